@@ -1,0 +1,471 @@
+"""The catalogue of generated ``qs_*`` functions: names, argument order, documentation.
+
+Each entry builds its CasADi Function from the :mod:`quadstep.symbolic` derivations through
+:func:`quadstep.codegen.translate.to_casadi`; nothing here restates an equation.  Inputs and
+outputs are in exactly the order of the public C contract (matrices column-major).
+"""
+
+from __future__ import annotations
+
+from functools import cache
+
+import casadi
+import sympy as sp
+
+from ..symbolic import backstepping, conditions, haptics, pspm, virtual_point
+from ..symbolic import filter as filter_
+from ..symbolic import potential as potential_
+from .spec import Arg, FunctionSpec
+from .translate import to_casadi, to_casadi_matrix
+
+__all__ = ["DEFAULT_OBSTACLES", "catalogue", "margin_names"]
+
+#: Columns of the obstacle table of ``qs_vp`` (a generation option).
+DEFAULT_OBSTACLES = 4
+
+_GAINS_DOC = (
+    "(m [kg], g [m/s^2], b [N s/m], k [N/m], gamma [N/s^2 per m/s], alpha [1/s], eps [1/s])"
+)
+
+
+def _sym(arg: Arg) -> casadi.SX:
+    return casadi.SX.sym(arg.name, arg.rows, arg.cols)
+
+
+def _bind(symbols: sp.Matrix, values: casadi.SX) -> dict[sp.Symbol, casadi.SX]:
+    """Map a SymPy vector/matrix of symbols onto an SX of the same shape."""
+    out: dict[sp.Symbol, casadi.SX] = {}
+    for i in range(symbols.rows):
+        for j in range(symbols.cols):
+            out[symbols[i, j]] = values[i, j]
+    return out
+
+
+def _vec(values: list[casadi.SX]) -> casadi.SX:
+    return casadi.vertcat(*values)
+
+
+def _function(
+    spec_name: str,
+    inputs: tuple[Arg, ...],
+    outputs: tuple[Arg, ...],
+    sx_in: list[casadi.SX],
+    sx_out: list[casadi.SX],
+) -> casadi.Function:
+    return casadi.Function(
+        spec_name,
+        sx_in,
+        [casadi.densify(o) for o in sx_out],
+        [a.name for a in inputs],
+        [a.name for a in outputs],
+        {"cse": True, "allow_duplicate_io_names": True},
+    )
+
+
+# --- qs_controller: (3), (7)-(10) --------------------------------------------------------
+
+_CONTROLLER_IN = (
+    Arg("x", 3, 1, "m", "(1)", "measured position, NED"),
+    Arg("xdot", 3, 1, "m/s", "(1)", "measured velocity, NED"),
+    Arg("R", 3, 3, "-", "(2)", "attitude, body NED to inertial NED, column-major"),
+    Arg("lam", 1, 1, "N", "(1)", "current thrust lambda (integrator state), > 0"),
+    Arg("xd", 3, 1, "m", "(3)", "desired position x_d (the VP p in teleoperation)"),
+    Arg("xd_dot", 3, 1, "m/s", "(3)", "first derivative of x_d"),
+    Arg("xd_ddot", 3, 1, "m/s^2", "(3)", "second derivative of x_d"),
+    Arg("xd_dddot", 3, 1, "m/s^3", "(10)", "third derivative of x_d"),
+    Arg("w3", 1, 1, "rad/s", "(9)", "yaw rate command, passed through to w[2]"),
+    Arg("gains", 7, 1, "mixed", "(3),(5),(7)", f"gains {_GAINS_DOC}"),
+)
+_CONTROLLER_OUT = (
+    Arg("lamdot", 1, 1, "N/s", "(9)", "thrust rate: integrate to get lambda"),
+    Arg("w", 3, 1, "rad/s", "(9)", "body-rate command (w1, w2, w3); needs lam != 0"),
+    Arg("v_e", 3, 1, "N", "(3)", "control generation error lam R e3 - v"),
+)
+
+
+def _build_controller() -> casadi.Function:
+    law = backstepping.build_tracking_law()
+    sx = [_sym(a) for a in _CONTROLLER_IN]
+    x, xdot, R, lam, xd, xd_dot, xd_ddot, xd_dddot, w3, gains = sx
+    u = law.uav
+    mapping = {
+        **_bind(u.x, x),
+        **_bind(u.xdot, xdot),
+        **_bind(u.R, R),
+        u.lam: lam,
+        **_bind(law.xd, xd),
+        **_bind(law.xd_dot, xd_dot),
+        **_bind(law.xd_ddot, xd_ddot),
+        **_bind(law.xd_dddot, xd_dddot),
+        law.w3: w3,
+    }
+    mapping.update(dict(zip(law.gains(), [gains[i] for i in range(7)], strict=True)))
+    exprs = [law.lamdot, law.w1, law.w2, law.w3, *law.v_e]
+    out = to_casadi(exprs, mapping)
+    return _function(
+        "qs_controller",
+        _CONTROLLER_IN,
+        _CONTROLLER_OUT,
+        sx,
+        [out[0], _vec(out[1:4]), _vec(out[4:7])],
+    )
+
+
+# --- qs_filter_step: (12) -----------------------------------------------------------------
+
+_FILTER_IN = (
+    Arg("qbar", 3, 1, "q units", "(12)", "filter output qbar at t"),
+    Arg("qbar_dot", 3, 1, "q units/s", "(12)", "qbar_dot at t"),
+    Arg("q", 3, 1, "q units", "(12)", "received master command q(k), held over the step"),
+    Arg("bp", 1, 1, "1/s", "(12)", "b' > 0; k' = b'^2 (critical damping)"),
+    Arg("dt", 1, 1, "s", "(12)", "step length >= 0"),
+)
+_FILTER_OUT = (
+    Arg("qbar", 3, 1, "q units", "(12)", "exact qbar at t + dt"),
+    Arg("qbar_dot", 3, 1, "q units/s", "(12)", "exact qbar_dot at t + dt"),
+    Arg("qbar_ddot", 3, 1, "q units/s^2", "(12)", "qbar_ddot of (12) at t + dt"),
+)
+
+
+def _build_filter() -> casadi.Function:
+    f = filter_.derive_filter()
+    sx = [_sym(a) for a in _FILTER_IN]
+    qbar, qbar_dot, q, bp, dt = sx
+    outs: list[list[casadi.SX]] = [[], [], []]
+    for i in range(3):
+        mapping = {f.qbar: qbar[i], f.qbar_dot: qbar_dot[i], f.q: q[i], f.bp: bp, f.dt: dt}
+        values = to_casadi([f.qbar_next, f.qbar_dot_next, f.qbar_ddot_next], mapping)
+        for o, v in zip(outs, values, strict=True):
+            o.append(v)
+    return _function("qs_filter_step", _FILTER_IN, _FILTER_OUT, sx, [_vec(o) for o in outs])
+
+
+# --- qs_vp: (11), (13), (14) --------------------------------------------------------------
+
+
+def _vp_inputs(n_obstacles: int) -> tuple[Arg, ...]:
+    return (
+        Arg("p", 3, 1, "m", "(11)", "virtual point position"),
+        Arg("qbar", 3, 1, "q units", "(11)", "filter output (12)"),
+        Arg("qbar_dot", 3, 1, "q units/s", "(13)", "its first derivative"),
+        Arg("qbar_ddot", 3, 1, "q units/s^2", "(14)", "its second derivative"),
+        Arg("eta", 1, 1, "m/s per q unit", "(11)", "velocity scale eta > 0"),
+        Arg(
+            "obstacles",
+            6,
+            n_obstacles,
+            "m, m, m, m, m, m^2/s",
+            "(11)",
+            "column j: p_o (3), r_in, r_out, gain; gain <= 0 means inactive",
+        ),
+    )
+
+
+_VP_OUT = (
+    Arg("pdot", 3, 1, "m/s", "(11)", "eta qbar - grad phi"),
+    Arg("pddot", 3, 1, "m/s^2", "(13)", "eta qbar_dot - H pdot"),
+    Arg("pdddot", 3, 1, "m/s^3", "(14)", "eta qbar_ddot - H pddot - (dH/dt) pdot"),
+    Arg("grad_phi", 3, 1, "m/s", "(11)", "sum over obstacles of grad phi_o (NaN inside r_in)"),
+    Arg("phi", 1, 1, "m^2/s", "(11)", "sum of phi_o (+inf inside an obstacle's r_in)"),
+    Arg("hess", 3, 3, "1/s", "(13)", "sum of Hessians H"),
+    Arg("hess_dot", 3, 3, "1/s^2", "(14)", "dH/dt along pdot"),
+)
+
+
+def _build_vp(n_obstacles: int) -> casadi.Function:
+    pot = potential_.derive_potential()
+    vp = virtual_point.build_virtual_point()
+    inputs = _vp_inputs(n_obstacles)
+    sx = [_sym(a) for a in inputs]
+    p, qbar, qbar_dot, qbar_ddot, eta, obstacles = sx
+
+    def obstacle_mapping(j: int) -> dict[sp.Symbol, casadi.SX]:
+        p_o = obstacles[0:3, j]
+        mapping = {
+            **_bind(pot.p, p),
+            **_bind(pot.p_o, p_o),
+            pot.r_in: obstacles[3, j],
+            pot.r_out: obstacles[4, j],
+            pot.gain: obstacles[5, j],
+        }
+        mapping[pot.d] = casadi.norm_2(p - p_o)
+        return mapping
+
+    phi = casadi.SX(0.0)
+    grad = casadi.SX.zeros(3, 1)
+    hess = casadi.SX.zeros(3, 3)
+    for j in range(n_obstacles):
+        m = obstacle_mapping(j)
+        phi = phi + to_casadi([pot.phi], m)[0]
+        grad = grad + to_casadi_matrix(pot.grad, m)
+        hess = hess + to_casadi_matrix(pot.hess, m)
+    base = {
+        **_bind(vp.qbar, qbar),
+        **_bind(vp.qbar_dot, qbar_dot),
+        **_bind(vp.qbar_ddot, qbar_ddot),
+        vp.eta: eta,
+        **_bind(vp.grad, grad),
+        **_bind(vp.hess, hess),
+    }
+    pdot = to_casadi_matrix(vp.pdot, base)
+    hess_dot = casadi.SX.zeros(3, 3)
+    for j in range(n_obstacles):
+        m = {**obstacle_mapping(j), **_bind(pot.pdot, pdot)}
+        hess_dot = hess_dot + to_casadi_matrix(pot.hess_dot, m)
+    full = {**base, **_bind(vp.hess_dot, hess_dot)}
+    pddot = to_casadi_matrix(vp.pddot, full)
+    pdddot = to_casadi_matrix(vp.pdddot, full)
+    return _function("qs_vp", inputs, _VP_OUT, sx, [pdot, pddot, pdddot, grad, phi, hess, hess_dot])
+
+
+# --- qs_haptic (18), qs_master (19) -------------------------------------------------------
+
+_HAPTIC_IN = (
+    Arg("xdot", 3, 1, "m/s", "(18)", "UAV velocity"),
+    Arg("grad_phi", 3, 1, "m/s", "(18)", "summed potential gradient (qs_vp)"),
+    Arg("eta", 1, 1, "m/s per q unit", "(18)", "velocity scale of (11)"),
+)
+_HAPTIC_OUT = (Arg("y", 3, 1, "q units", "(18)", "haptic feedback (x_dot + grad phi)/eta"),)
+
+_MASTER_IN = (
+    Arg("q", 3, 1, "m", "(19)", "master device position"),
+    Arg("qdot", 3, 1, "m/s", "(19)", "master device velocity"),
+    Arg("ybar", 3, 1, "m", "(19)", "PSPM-modulated set-position ybar(k)"),
+    Arg("B", 3, 1, "N s/m", "(19)", "diagonal of the damping B > 0"),
+    Arg("K1", 3, 1, "N/m", "(19)", "diagonal of the stiffness K1 > 0"),
+    Arg("K", 3, 1, "N/m", "(19)", "diagonal of the coupling stiffness K > 0"),
+)
+_MASTER_OUT = (Arg("tau", 3, 1, "N", "(19)", "-B qdot - K1 q - K (q - ybar)"),)
+
+
+def _build_haptic() -> casadi.Function:
+    h = haptics.build_haptics()
+    sx = [_sym(a) for a in _HAPTIC_IN]
+    mapping = {**_bind(h.xdot, sx[0]), **_bind(h.grad, sx[1]), h.eta: sx[2]}
+    return _function("qs_haptic", _HAPTIC_IN, _HAPTIC_OUT, sx, [to_casadi_matrix(h.y, mapping)])
+
+
+def _build_master() -> casadi.Function:
+    h = haptics.build_haptics()
+    sx = [_sym(a) for a in _MASTER_IN]
+    mapping: dict[sp.Symbol, casadi.SX] = {}
+    for symbols, value in zip((h.q, h.qdot, h.ybar, h.B, h.K1, h.K), sx, strict=True):
+        mapping.update(_bind(symbols, value))
+    return _function("qs_master", _MASTER_IN, _MASTER_OUT, sx, [to_casadi_matrix(h.tau, mapping)])
+
+
+# --- qs_pspm, qs_dmin ---------------------------------------------------------------------
+
+_PSPM_IN = (
+    Arg("E_prev", 1, 1, "J", "PSPM", "reservoir E(k-1) >= 0"),
+    Arg("Dmin_prev", 1, 1, "J", "PSPM", "dissipation bound D_min(k-1) >= 0 (qs_dmin)"),
+    Arg("q_tk", 3, 1, "m", "PSPM", "master position at the reception time t_k"),
+    Arg("y_k", 3, 1, "m", "PSPM", "received feedback y(k)"),
+    Arg("ybar_prev", 3, 1, "m", "PSPM", "previous modulated set-position ybar(k-1)"),
+    Arg("K", 3, 1, "N/m", "(19)", "diagonal of K > 0"),
+    Arg("E_max", 1, 1, "J", "PSPM", "reservoir ceiling E_bar >= 0"),
+)
+_PSPM_OUT = (
+    Arg("ybar", 3, 1, "m", "PSPM", "ybar(k): closest point to y(k) keeping E(k) >= 0"),
+    Arg("E", 1, 1, "J", "PSPM", "reservoir E(k) after the ceiling"),
+    Arg("projected", 1, 1, "-", "PSPM", "1 if the passivity constraint was active, else 0"),
+    Arg("discarded", 1, 1, "J", "PSPM", "energy cut by the ceiling E_max"),
+)
+
+_DMIN_IN = (
+    Arg("B", 3, 1, "N s/m", "PSPM", "diagonal of B > 0"),
+    Arg("q_hi", 3, 1, "m", "PSPM", "max of each coordinate of q over [t_k, t_k+1)"),
+    Arg("q_lo", 3, 1, "m", "PSPM", "min of each coordinate of q over [t_k, t_k+1)"),
+    Arg("T", 1, 1, "s", "PSPM", "interval length t_k+1 - t_k; T <= 0 gives 0"),
+)
+_DMIN_OUT = (Arg("Dmin", 1, 1, "J", "PSPM", "sum_i B_i (q_hi_i - q_lo_i)^2 / T"),)
+
+
+def _build_pspm() -> casadi.Function:
+    ps = pspm.derive_pspm()
+    sx = [_sym(a) for a in _PSPM_IN]
+    E_prev, Dmin_prev, q_tk, y_k, ybar_prev, K, E_max = sx
+    mapping = {
+        ps.E_prev: E_prev,
+        ps.Dmin_prev: Dmin_prev,
+        **_bind(ps.q, q_tk),
+        **_bind(ps.y, y_k),
+        **_bind(ps.ybar_prev, ybar_prev),
+        **_bind(ps.K, K),
+        ps.E_max: E_max,
+    }
+    rho = to_casadi([ps.rho_value], mapping)[0]
+    mapping[ps.rho] = rho
+    mu = casadi.SX(0.0)
+    for _ in range(pspm.NEWTON_ITERATIONS):
+        mu = to_casadi([ps.newton_step], {**mapping, ps.mu: mu})[0]
+    mapping[ps.mu_final] = mu
+    ybar = to_casadi_matrix(ps.ybar_selected, mapping)
+    energy, projected = to_casadi([ps.energy_selected, ps.projected], mapping)
+    ceiling = {**mapping, ps.E_unceiled: energy}
+    E, discarded = to_casadi([ps.energy_ceiled, ps.discarded], ceiling)
+    return _function("qs_pspm", _PSPM_IN, _PSPM_OUT, sx, [ybar, E, projected, discarded])
+
+
+def _build_dmin() -> casadi.Function:
+    ps = pspm.derive_pspm()
+    sx = [_sym(a) for a in _DMIN_IN]
+    mapping = {**_bind(ps.B, sx[0]), **_bind(ps.q_hi, sx[1]), **_bind(ps.q_lo, sx[2]), ps.T: sx[3]}
+    return _function("qs_dmin", _DMIN_IN, _DMIN_OUT, sx, [to_casadi([ps.dmin], mapping)[0]])
+
+
+# --- qs_gain_margins ----------------------------------------------------------------------
+
+_MARGINS_IN = (
+    Arg("gains", 7, 1, "mixed", "(3),(5),(7)", f"gains {_GAINS_DOC}"),
+    Arg("eta", 1, 1, "m/s per q unit", "(11)", "velocity scale"),
+    Arg("bp", 1, 1, "1/s", "(12)", "filter b' (k' = b'^2)"),
+    Arg("epsbar", 1, 1, "1/s", "(15)", "V_p cross-term weight eps_bar"),
+)
+
+
+@cache
+def margin_names() -> tuple[tuple[str, str], ...]:
+    """``(key, label)`` of each entry of ``qs_gain_margins``' output, in order."""
+    margins, _ = conditions.derive_margins()
+    return tuple((m.key, m.label) for m in margins)
+
+
+def _margins_header() -> str:
+    names = margin_names()
+    lines = [
+        "/* Indices of qs_gain_margins' output: margin > 0 exactly when the condition holds. */",
+        "#ifndef QS_GAIN_MARGIN_COUNT",
+        f"#define QS_GAIN_MARGIN_COUNT {len(names)}",
+    ]
+    for i, (key, label) in enumerate(names):
+        lines.append(f"#define QS_GAIN_MARGIN_{key} {i} /* {label} */")
+    lines.append("#endif")
+    return "\n".join(lines) + "\n"
+
+
+def _build_margins() -> casadi.Function:
+    margins, _ = conditions.derive_margins()
+    s = conditions.margin_symbols()
+    sx = [_sym(a) for a in _MARGINS_IN]
+    gains, eta, bp, epsbar = sx
+    names = ("m", "g", "b", "k", "gamma", "alpha", "eps")
+    mapping = {s[n]: gains[i] for i, n in enumerate(names)}
+    mapping.update({s["eta"]: eta, s["bp"]: bp, s["epsbar"]: epsbar})
+    out = to_casadi([m.expr for m in margins], mapping)
+    outputs = (
+        Arg(
+            "margins",
+            len(margins),
+            1,
+            "mixed",
+            "(6),(16)",
+            "one entry per derived condition, > 0 exactly when it holds (QS_GAIN_MARGIN_*)",
+        ),
+    )
+    return _function("qs_gain_margins", _MARGINS_IN, outputs, sx, [_vec(out)])
+
+
+def catalogue(n_obstacles: int = DEFAULT_OBSTACLES) -> list[FunctionSpec]:
+    """All generated functions, in the order of the public contract.
+
+    Parameters
+    ----------
+    n_obstacles : int
+        Columns of the obstacle table of ``qs_vp`` (>= 1).
+
+    Returns
+    -------
+    list of FunctionSpec
+        The specs; ``build()`` derives and translates on demand.
+    """
+    if n_obstacles < 1:
+        raise ValueError(f"n_obstacles = {n_obstacles} must be at least 1")
+    sym = "symbolic/"
+    n_margins = len(margin_names())
+    return [
+        FunctionSpec(
+            "qs_controller",
+            "Backstepping tracking control: thrust rate and body rates.",
+            "(3), (7)-(10)",
+            _CONTROLLER_IN,
+            _CONTROLLER_OUT,
+            _build_controller,
+            (sym + "model.py", sym + "backstepping.py"),
+        ),
+        FunctionSpec(
+            "qs_filter_step",
+            "Exact step of the critically damped filter (12) with q held constant.",
+            "(12)",
+            _FILTER_IN,
+            _FILTER_OUT,
+            _build_filter,
+            (sym + "filter.py",),
+        ),
+        FunctionSpec(
+            "qs_vp",
+            "Virtual point velocity and its derivatives with the obstacle "
+            f"potential summed over {n_obstacles} obstacles.",
+            "(11), (13), (14)",
+            _vp_inputs(n_obstacles),
+            _VP_OUT,
+            lambda: _build_vp(n_obstacles),
+            (sym + "potential.py", sym + "virtual_point.py"),
+        ),
+        FunctionSpec(
+            "qs_haptic",
+            "Haptic feedback signal sent to the master.",
+            "(18)",
+            _HAPTIC_IN,
+            _HAPTIC_OUT,
+            _build_haptic,
+            (sym + "haptics.py",),
+        ),
+        FunctionSpec(
+            "qs_master",
+            "Master PD coupling torque.",
+            "(19)",
+            _MASTER_IN,
+            _MASTER_OUT,
+            _build_master,
+            (sym + "haptics.py",),
+        ),
+        FunctionSpec(
+            "qs_pspm",
+            "Passive set-position modulation: projection of y(k) onto the "
+            "passivity ellipsoid, reservoir update and ceiling.",
+            "PSPM (Sec. 4)",
+            _PSPM_IN,
+            _PSPM_OUT,
+            _build_pspm,
+            (sym + "pspm.py",),
+        ),
+        FunctionSpec(
+            "qs_dmin",
+            "PSPM dissipation lower bound over one reception interval.",
+            "PSPM (Sec. 4)",
+            _DMIN_IN,
+            _DMIN_OUT,
+            _build_dmin,
+            (sym + "pspm.py",),
+        ),
+        FunctionSpec(
+            "qs_gain_margins",
+            "Signed margins of every derived gain condition.",
+            "(6), (16), V_p, Q_bar",
+            _MARGINS_IN,
+            (
+                Arg(
+                    "margins",
+                    n_margins,
+                    1,
+                    "mixed",
+                    "(6),(16)",
+                    "one entry per derived condition, > 0 exactly when it holds",
+                ),
+            ),
+            _build_margins,
+            (sym + "conditions.py", sym + "tracking_lyapunov.py", sym + "teleop_lyapunov.py"),
+            header_extra=_margins_header(),
+        ),
+    ]

@@ -1,0 +1,198 @@
+"""Lyapunov analysis of the tracking law: (4), (5), (6), V1, V2 and Theorem 1's rate.
+
+Along the closed loop (4) ``m e_ddot + b e_dot + k e = -v_e`` with the update law (7)
+``v_e_dot = gamma (e_dot + eps e) - alpha v_e``, this module derives ``V1_dot`` and
+``V2_dot``, reads ``P`` and ``Q`` off the quadratic forms (``V1 = zeta^T P zeta / 2``,
+``V1_dot|_{v_e=0} = -zeta^T Q zeta``, ``zeta = (e_dot, e)``), derives their exact
+positive-definiteness conditions by Sylvester's criterion and the exponential rate ``c`` with
+``V2(t) <= V2(0) exp(-c t)`` that V2 guarantees.  The printed forms of (5), V2_dot and (6) are
+transcribed (``printed_*``) only to be compared.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+import sympy as sp
+
+from .calculus import leading_principal_minors, quadratic_form_matrix, time_derivative
+
+__all__ = [
+    "TrackingLyapunov",
+    "derive_tracking_lyapunov",
+    "error_system_matrix",
+    "guaranteed_rate",
+]
+
+
+@dataclass(frozen=True)
+class TrackingLyapunov:
+    """Scalar (one-axis) Lyapunov analysis; the 3-D matrices are these ``(x) I3``.
+
+    Each axis of (4)+(7) is decoupled and identical, so the Kronecker structure of the paper's
+    ``P``, ``Q`` (``(.) (x) I3``) is exact and positive-definiteness is decided per axis.
+
+    Attributes
+    ----------
+    m, b, k, gamma, alpha, eps : sympy.Symbol
+        Positive parameters.
+    e, edot, ve : sympy.Symbol
+        One axis of ``e``, ``e_dot``, ``v_e``.
+    V1, V2 : sympy.Expr
+        As printed.
+    V1_dot, V2_dot : sympy.Expr
+        Derived along (4) (and (7) for V2), simplified.
+    V1_dot_printed, V2_dot_printed : sympy.Expr
+        The paper's (5) and its V2_dot (after (7)).
+    P, Q : sympy.Matrix
+        2x2 blocks in ``zeta = (e_dot, e)``.
+    P_minors, Q_minors : list of sympy.Expr
+        Leading principal minors (Sylvester).
+    A : sympy.Matrix
+        Linear error dynamics ``d/dt (e, e_dot, v_e) = A (e, e_dot, v_e)``.
+    P2, Q2 : sympy.Matrix
+        ``V2 = z^T P2 z / 2`` and ``V2_dot = -z^T Q2 z`` in ``z = (e, e_dot, v_e)``.
+    """
+
+    m: sp.Symbol
+    b: sp.Symbol
+    k: sp.Symbol
+    gamma: sp.Symbol
+    alpha: sp.Symbol
+    eps: sp.Symbol
+    e: sp.Symbol
+    edot: sp.Symbol
+    ve: sp.Symbol
+    V1: sp.Expr
+    V2: sp.Expr
+    V1_dot: sp.Expr
+    V2_dot: sp.Expr
+    V1_dot_printed: sp.Expr
+    V2_dot_printed: sp.Expr
+    P: sp.Matrix
+    Q: sp.Matrix
+    P_minors: list[sp.Expr]
+    Q_minors: list[sp.Expr]
+    A: sp.Matrix
+    P2: sp.Matrix
+    Q2: sp.Matrix
+
+
+def derive_tracking_lyapunov() -> TrackingLyapunov:
+    """Derive V1_dot (5), V2_dot, P, Q and their Sylvester conditions.
+
+    Returns
+    -------
+    TrackingLyapunov
+        Every expression of the analysis.
+    """
+    m, b, k, gamma, alpha, eps = sp.symbols("m b k gamma alpha eps", positive=True)
+    e, edot, ve = sp.symbols("e edot v_e", real=True)
+
+    eddot = (-b * edot - k * e - ve) / m  # (4)
+    ve_dot_law = gamma * (edot + eps * e) - alpha * ve  # (7)
+    ve_dot_free = sp.Symbol("v_e_dot", real=True)
+
+    V1 = m * edot**2 / 2 + m * eps * e * edot + (k + eps * b) * e**2 / 2
+    V2 = V1 + ve**2 / (2 * gamma)
+
+    V1_dot = sp.expand(time_derivative(V1, {e: edot, edot: eddot}))
+    V2_dot_free = sp.expand(time_derivative(V2, {e: edot, edot: eddot, ve: ve_dot_free}))
+    V2_dot = sp.expand(V2_dot_free.subs(ve_dot_free, ve_dot_law))
+
+    V1_dot_printed = -(b - m * eps) * edot**2 - eps * k * e**2 - (edot + eps * e) * ve  # (5)
+    V2_dot_printed = -b / 2 * edot**2 - eps * k * e**2 - alpha / gamma * ve**2
+
+    zeta = [edot, e]
+    P = quadratic_form_matrix(2 * V1, zeta)
+    Q = quadratic_form_matrix(-V1_dot.subs(ve, 0), zeta)
+
+    z = [e, edot, ve]
+    A = sp.Matrix([[0, 1, 0], [-k / m, -b / m, -1 / m], [gamma * eps, gamma, -alpha]])
+    # A is (4)+(7) written out; check it reproduces the derivation it summarises.
+    state_rates = A * sp.Matrix(z)
+    if sp.simplify(state_rates[1] - eddot) != 0 or sp.simplify(state_rates[2] - ve_dot_law) != 0:
+        raise RuntimeError("error system matrix does not match (4)+(7)")
+    P2 = quadratic_form_matrix(2 * V2, z)
+    Q2 = quadratic_form_matrix(-V2_dot, z)
+    return TrackingLyapunov(
+        m=m,
+        b=b,
+        k=k,
+        gamma=gamma,
+        alpha=alpha,
+        eps=eps,
+        e=e,
+        edot=edot,
+        ve=ve,
+        V1=V1,
+        V2=V2,
+        V1_dot=V1_dot,
+        V2_dot=V2_dot,
+        V1_dot_printed=sp.expand(V1_dot_printed),
+        V2_dot_printed=sp.expand(V2_dot_printed),
+        P=P,
+        Q=Q,
+        P_minors=leading_principal_minors(P),
+        Q_minors=leading_principal_minors(Q),
+        A=A,
+        P2=P2,
+        Q2=Q2,
+    )
+
+
+def error_system_matrix(
+    m: float, b: float, k: float, gamma: float, alpha: float, eps: float
+) -> np.ndarray:
+    """Numeric per-axis matrix of the linear error system (4)+(7).
+
+    Parameters
+    ----------
+    m, b, k, gamma, alpha, eps : float
+        Mass and gains.
+
+    Returns
+    -------
+    numpy.ndarray
+        3x3 matrix ``A`` with ``d/dt (e, e_dot, v_e) = A (e, e_dot, v_e)`` on each axis.
+    """
+    ly = _cached()
+    values = {ly.m: m, ly.b: b, ly.k: k, ly.gamma: gamma, ly.alpha: alpha, ly.eps: eps}
+    return np.array(ly.A.subs(values), dtype=float)
+
+
+def guaranteed_rate(m: float, b: float, k: float, gamma: float, alpha: float, eps: float) -> float:
+    """Largest ``c`` with ``V2_dot <= -c V2`` (so ``V2(t) <= V2(0) exp(-c t)``).
+
+    ``V2 = z^T P2 z / 2`` and ``V2_dot = -z^T Q2 z`` give
+    ``c = 2 * lambda_min(P2^{-1} Q2)`` (generalised eigenvalue), the best constant the
+    quadratic forms allow; it is positive iff P2 and Q2 are positive definite.
+
+    Parameters
+    ----------
+    m, b, k, gamma, alpha, eps : float
+        Mass and gains.
+
+    Returns
+    -------
+    float
+        The rate c [1/s]; the errors ``(e, e_dot, v_e)`` then decay at least as
+        ``exp(-c t / 2)``.
+    """
+    ly = _cached()
+    values = {ly.m: m, ly.b: b, ly.k: k, ly.gamma: gamma, ly.alpha: alpha, ly.eps: eps}
+    P2 = np.array(ly.P2.subs(values), dtype=float)
+    Q2 = np.array(ly.Q2.subs(values), dtype=float)
+    eig = scipy.linalg.eigh(Q2, P2, eigvals_only=True)
+    return float(2.0 * eig.min())
+
+
+_CACHE: list[TrackingLyapunov] = []
+
+
+def _cached() -> TrackingLyapunov:
+    if not _CACHE:
+        _CACHE.append(derive_tracking_lyapunov())
+    return _CACHE[0]
