@@ -20,12 +20,12 @@ evidently positive, so (6) implies ``P > 0``.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import sympy as sp
 
-from . import teleop_lyapunov, tracking_lyapunov
+from . import potential, teleop_lyapunov, tracking_lyapunov
 
 __all__ = [
     "Margin",
@@ -34,6 +34,11 @@ __all__ = [
     "derive_margins",
     "margin_symbols",
     "implication_proofs",
+    "Prop1Result",
+    "potential_slope_is_monotone",
+    "prop1_evaluation",
+    "SampledPassivity",
+    "sampled_coupling_passivity",
 ]
 
 
@@ -226,3 +231,214 @@ def implication_proofs() -> dict[str, sp.Expr]:
         "(6) => P > 0": sp.factor(p_minor.subs(eps, b / m * u / (1 + u))),
         "eps_bar < 2b' => V_p > 0": sp.factor(vp_minor.subs(epsbar, 2 * bp * u / (1 + u))),
     }
+
+
+@dataclass(frozen=True)
+class Prop1Result:
+    """Evaluation of Prop. 1's bound (17) on the summed potential.
+
+    Attributes
+    ----------
+    bound : float
+        Required gradient magnitude ``k' q_max sqrt(1 + eps_bar^2) / sigma_min[Q_bar]`` [m/s].
+    min_gradient : float
+        Smallest ``||grad Phi||`` over the set ``Phi >= M_bar`` [m/s] (``inf`` if empty).
+    margin : float
+        ``min_gradient - bound`` (>= 0 when (17) holds).
+    method : str
+        ``"exact"`` (disjoint influence regions: radial, monotone slope) or ``"sampled"``.
+    levels : tuple of float
+        Per obstacle: the distance ``d_M`` with ``phi_o(d_M) = M_bar``.
+    """
+
+    bound: float
+    min_gradient: float
+    margin: float
+    method: str
+    levels: tuple[float, ...]
+
+
+def potential_slope_is_monotone() -> sp.Expr:
+    """``d^2 phi_o / d d^2`` of the formula branch with ``sigma = u/(1+u)``, ``u > 0``.
+
+    Returns
+    -------
+    sympy.Expr
+        An expression SymPy proves positive: ``|d phi_o / d d|`` increases towards ``r_in``,
+        so on ``{phi_o >= M_bar}`` (``d <= d_M``) the slope is smallest at ``d_M``.
+    """
+    pot = potential.derive_potential()
+    u = sp.Symbol("u", positive=True)
+    second = sp.diff(pot.phi_d, pot.d, 2)
+    sigma_u = u / (1 + u)
+    d_of_u = pot.r_out - sigma_u * (pot.r_out - pot.r_in)
+    delta = sp.Symbol("Delta", positive=True)  # r_out - r_in
+    gain = sp.Symbol("G", positive=True)
+    expr = second.subs(pot.d, d_of_u).subs({pot.r_out: pot.r_in + delta, pot.gain: gain})
+    return sp.factor(sp.simplify(expr))
+
+
+def prop1_evaluation(
+    obstacles: Sequence[tuple[Sequence[float], float, float, float]],
+    eta: float,
+    bp: float,
+    epsbar: float,
+    q_max: float,
+    M_bar: float,
+) -> Prop1Result:
+    """Evaluate (17) for the configured potential.
+
+    For each active obstacle ``phi_o(d_M) = M_bar`` is solved for ``d_M`` (phi_o decreases
+    strictly on ``(r_in, r_out)``); with disjoint influence balls ``{Phi >= M_bar}`` is the
+    union of the balls ``d <= d_M`` and, the slope being monotone
+    (:func:`potential_slope_is_monotone`), ``min ||grad Phi||`` is ``|phi_o'(d_M)|``.
+    Overlapping influence regions are sampled on rays through each obstacle (a numerical
+    estimate, reported as ``"sampled"``).
+
+    Parameters
+    ----------
+    obstacles : sequence
+        ``(position, r_in, r_out, gain)`` per obstacle.
+    eta, bp, epsbar : float
+        Parameters of (11), (12), V_p.
+    q_max : float
+        Bound on ``||q(k)||``.
+    M_bar : float
+        Level of Prop. 1.
+
+    Returns
+    -------
+    Prop1Result
+        The evaluation.
+    """
+    import numpy as np
+    import scipy.optimize
+
+    bound = teleop_lyapunov.prop1_gradient_bound(eta, bp, epsbar, q_max)
+    pot = potential.derive_potential()
+    phi = pot.lambdify_profile()
+    slope = pot.lambdify_slope()
+    active = [o for o in obstacles if o[3] > 0.0]
+    levels = []
+    for _, r_in, r_out, gain in active:
+        lo, hi = r_in + 1e-12 * (r_out - r_in), r_out
+        d_M = scipy.optimize.brentq(
+            lambda d, r_in=r_in, r_out=r_out, gain=gain: phi(d, r_in, r_out, gain) - M_bar,
+            lo,
+            hi,
+            xtol=1e-14,
+            rtol=1e-14,
+        )
+        levels.append(d_M)
+    if not active:
+        return Prop1Result(bound, float("inf"), float("inf"), "exact", ())
+    centres = [np.asarray(o[0], dtype=float) for o in active]
+    overlapping = any(
+        np.linalg.norm(centres[i] - centres[j]) < active[i][2] + active[j][2]
+        for i in range(len(active))
+        for j in range(i + 1, len(active))
+    )
+    if not overlapping:
+        gradients = [
+            abs(slope(d_M, o[1], o[2], o[3])) for d_M, o in zip(levels, active, strict=True)
+        ]
+        min_gradient = float(min(gradients))
+        return Prop1Result(bound, min_gradient, min_gradient - bound, "exact", tuple(levels))
+    min_gradient = _sampled_min_gradient(active, M_bar, pot)
+    return Prop1Result(bound, min_gradient, min_gradient - bound, "sampled", tuple(levels))
+
+
+def _sampled_min_gradient(
+    active: Sequence[tuple[Sequence[float], float, float, float]],
+    M_bar: float,
+    pot: potential.ObstaclePotential,
+) -> float:
+    import numpy as np
+
+    args = (*pot.p, *pot.p_o, pot.r_in, pot.r_out, pot.gain, pot.d)
+    phi_f = sp.lambdify(args, pot.phi_d, "numpy")
+    grad_f = sp.lambdify(args, list(pot.grad_formula), "numpy")
+    rng = np.random.default_rng(0)
+    directions = rng.normal(size=(2000, 3))
+    directions /= np.linalg.norm(directions, axis=1, keepdims=True)
+    best = float("inf")
+    for centre, r_in, r_out, _ in active:
+        radii = np.linspace(r_in, r_out, 400)[1:]
+        pts = (
+            np.asarray(centre)[None, None, :] + radii[None, :, None] * directions[:, None, :]
+        ).reshape(-1, 3)
+        total_phi = np.zeros(len(pts))
+        total_grad = np.zeros((len(pts), 3))
+        inside = np.zeros(len(pts), dtype=bool)
+        for c2, ri2, ro2, g2 in active:
+            d = np.linalg.norm(pts - np.asarray(c2), axis=1)
+            mask = (d > ri2) & (d < ro2)
+            inside |= d <= ri2
+            a = (
+                pts[mask, 0],
+                pts[mask, 1],
+                pts[mask, 2],
+                c2[0],
+                c2[1],
+                c2[2],
+                ri2,
+                ro2,
+                g2,
+                d[mask],
+            )
+            total_phi[mask] += phi_f(*a)
+            total_grad[mask] += np.stack([np.broadcast_to(gk, mask.sum()) for gk in grad_f(*a)], 1)
+        sel = (total_phi >= M_bar) & ~inside
+        if sel.any():
+            best = min(best, float(np.linalg.norm(total_grad[sel], axis=1).min()))
+    return best
+
+
+@dataclass(frozen=True)
+class SampledPassivity:
+    """Colgate-Schenkel passivity of the sampled master coupling, per axis.
+
+    Attributes
+    ----------
+    required : tuple of float
+        ``(K1_i + K_i) T / 2 + B_i`` [N s/m].
+    margin : tuple of float
+        ``D_i - required_i``.
+    """
+
+    required: tuple[float, float, float]
+    margin: tuple[float, float, float]
+
+
+def sampled_coupling_passivity(
+    B: Sequence[float],
+    K1: Sequence[float],
+    K: Sequence[float],
+    D: Sequence[float],
+    rate_hz: float,
+) -> SampledPassivity:
+    """Colgate and Schenkel's condition ``D > K_v T / 2 + |B_v|`` for the coupling (19).
+
+    A virtual spring ``K_v`` and damper ``B_v`` evaluated at period ``T`` and held (zero-order
+    hold) is passive iff the device's physical damping ``D`` exceeds ``K_v T/2 + |B_v|``
+    (J. E. Colgate, G. G. Schenkel, "Passivity of a class of sampled-data systems: application
+    to haptic interfaces", J. Robotic Systems 14(1), 1997).  In (19) the virtual stiffness
+    acting on ``q`` is ``K1 + K`` and the virtual damping ``B``.  This is a cited result,
+    not derived from the paper; ``tests/conditions_test.py`` checks it numerically.
+
+    Parameters
+    ----------
+    B, K1, K, D : sequence of float
+        Diagonals [N s/m, N/m, N/m, N s/m].
+    rate_hz : float
+        Haptic loop rate [Hz].
+
+    Returns
+    -------
+    SampledPassivity
+        Required damping and margins per axis.
+    """
+    T = 1.0 / rate_hz
+    required = tuple((K1[i] + K[i]) * T / 2 + abs(B[i]) for i in range(3))
+    margin = tuple(D[i] - required[i] for i in range(3))
+    return SampledPassivity(required, margin)  # type: ignore[arg-type]

@@ -179,12 +179,19 @@ def guaranteed_rate(m: float, b: float, k: float, gamma: float, alpha: float, ep
     -------
     float
         The rate c [1/s]; the errors ``(e, e_dot, v_e)`` then decay at least as
-        ``exp(-c t / 2)``.
+        ``exp(-c t / 2)``.  Non-positive when Q2 is not positive definite.
+
+    Raises
+    ------
+    ValueError
+        If P2 is not positive definite (V2 is then no Lyapunov function).
     """
     ly = _cached()
     values = {ly.m: m, ly.b: b, ly.k: k, ly.gamma: gamma, ly.alpha: alpha, ly.eps: eps}
     P2 = np.array(ly.P2.subs(values), dtype=float)
     Q2 = np.array(ly.Q2.subs(values), dtype=float)
+    if np.linalg.eigvalsh(P2).min() <= 0.0:
+        raise ValueError("V2 is not positive definite for these gains: no guaranteed rate")
     eig = scipy.linalg.eigh(Q2, P2, eigvals_only=True)
     return float(2.0 * eig.min())
 

@@ -1,0 +1,255 @@
+"""``quadstep check-gains``: every derived condition for a configuration, with margins.
+
+The derived conditions come from :mod:`quadstep.symbolic.conditions` (the same margins that
+``qs_gain_margins`` compiles); the printed (6), (16) and printed V_p condition are shown beside
+them for comparison only: a printed form that fails while its derived condition holds is a
+warning, not a failure.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import sympy as sp
+
+from .config import Config
+from .symbolic import conditions, tracking_lyapunov
+from .symbolic import filter as filter_
+
+__all__ = ["CheckRow", "CheckReport", "run_checks", "format_report"]
+
+
+@dataclass(frozen=True)
+class CheckRow:
+    """One printed line of the report."""
+
+    group: str
+    name: str
+    formula: str
+    value: str
+    holds: bool
+    margin: float
+    message: str = ""
+
+
+@dataclass
+class CheckReport:
+    """All rows, plus the guaranteed rate and warnings."""
+
+    derived: list[CheckRow] = field(default_factory=list)
+    printed: list[CheckRow] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
+    rate: float = 0.0
+    rate_formula: str = ""
+
+    @property
+    def failures(self) -> list[CheckRow]:
+        """Derived conditions that fail."""
+        return [r for r in self.derived if not r.holds]
+
+
+_EQUATION = {"P_": "P > 0", "Q_": "(6)", "VP": "V_p > 0", "QB": "(16)"}
+_SUBJECT = {"P_": "eps", "Q_": "eps", "VP": "epsbar", "QB": "epsbar"}
+
+
+def _margin_message(margin: conditions.Margin, values: dict[str, float], value: float) -> str:
+    """Name the condition and the numbers, solving the margin for its subject symbolically."""
+    s = conditions.margin_symbols()
+    if margin.key.endswith("_POSITIVE"):
+        name = margin.key[: -len("_POSITIVE")].lower()
+        return f"{name} = {values[name]:g} is not positive"
+    prefix = margin.key[:2]
+    tag = _EQUATION.get(prefix, margin.key)
+    subject = s[_SUBJECT[prefix]]
+    numeric = {s[n]: v for n, v in values.items() if n in s and s[n] != subject}
+    roots = sp.solve(sp.Eq(margin.expr, 0), subject)
+    best = None
+    for root in roots:
+        root_value = complex(root.subs(numeric))
+        if abs(root_value.imag) > 1e-12 or root_value.real <= 0:
+            continue
+        slope = float(sp.diff(margin.expr, subject).subs(numeric).subs(subject, root_value.real))
+        relation = "below" if slope < 0 else "above"
+        current = values[str(subject)]
+        best = f"{subject} = {current:g} is not {relation} {sp.sstr(root)} = {root_value.real:g}"
+    if best is None:
+        best = f"{sp.sstr(margin.expr)} = {value:g} is not positive"
+    return f"{tag} fails: {best}"
+
+
+def _prop1_message(prop1: conditions.Prop1Result) -> str:
+    if prop1.bound == float("inf"):
+        return "(17) cannot hold: Q_bar is not positive definite (see the (16) rows)"
+    return (
+        f"(17) fails: min ||grad Phi|| = {prop1.min_gradient:g} m/s "
+        f"is below the bound {prop1.bound:g} m/s"
+    )
+
+
+def run_checks(config: Config) -> CheckReport:
+    """Evaluate every condition for ``config``.
+
+    Parameters
+    ----------
+    config : Config
+        A validated configuration.
+
+    Returns
+    -------
+    CheckReport
+        Derived rows (failures are errors), printed rows (comparison), warnings, and the
+        guaranteed rate of Theorem 1.
+    """
+    values = config.parameter_values()
+    report = CheckReport()
+    margins, _ = conditions.derive_margins()
+    for margin in margins:
+        value = conditions.evaluate(margin.expr, values)
+        holds = value > 0.0
+        report.derived.append(
+            CheckRow(
+                group=margin.source,
+                name=margin.label,
+                formula=f"{sp.sstr(margin.expr)} > 0",
+                value=f"{value:.6g}",
+                holds=holds,
+                margin=value,
+                message="" if holds else _margin_message(margin, values, value),
+            )
+        )
+
+    f = filter_.derive_filter()
+    kp = float(f.critical_kp.subs(f.bp, config.bp))
+    discriminant = sp.discriminant(f.characteristic, f.s)
+    report.derived.append(
+        CheckRow(
+            group="filter (12)",
+            name="critical damping of (12)",
+            formula=f"discriminant {sp.sstr(discriminant)} = 0 <=> k' = {sp.sstr(f.critical_kp)}",
+            value=f"k' = {kp:g}, double pole at -{config.bp:g}",
+            holds=True,
+            margin=0.0,
+        )
+    )
+
+    obstacles = [(o.position, o.r_in, o.r_out, o.gain) for o in config.obstacles]
+    prop1 = conditions.prop1_evaluation(
+        obstacles, config.eta, config.bp, config.epsbar, config.q_max, config.M_bar
+    )
+    holds = prop1.margin >= 0.0
+    report.derived.append(
+        CheckRow(
+            group="Prop. 1 (17)",
+            name=f"min ||grad Phi|| on Phi >= M_bar ({prop1.method})",
+            formula="min ||grad Phi|| >= k' q_max sqrt(1 + epsbar^2) / sigma_min[Q_bar]",
+            value=f"{prop1.min_gradient:.6g} vs {prop1.bound:.6g} m/s",
+            holds=holds,
+            margin=prop1.margin,
+            message="" if holds else _prop1_message(prop1),
+        )
+    )
+    if prop1.method == "sampled":
+        report.warnings.append(
+            "Prop. 1: influence regions overlap; (17) was evaluated by sampling, not proved"
+        )
+
+    passivity = conditions.sampled_coupling_passivity(
+        config.B, config.K1, config.K, config.D_device, config.rate_hz
+    )
+    for i, axis in enumerate("xyz"):
+        ok = passivity.margin[i] > 0.0
+        report.derived.append(
+            CheckRow(
+                group="master sampling (Colgate-Schenkel)",
+                name=f"axis {axis}",
+                formula="D_device > (K1 + K) T / 2 + B",
+                value=f"{config.D_device[i]:g} vs {passivity.required[i]:g} N s/m",
+                holds=ok,
+                margin=passivity.margin[i],
+                message=""
+                if ok
+                else (
+                    f"sampled passivity fails on axis {axis}: D_device = "
+                    f"{config.D_device[i]:g} is not above (K1+K)T/2 + B = "
+                    f"{passivity.required[i]:g}"
+                ),
+            )
+        )
+
+    for printed in conditions.PRINTED:
+        value = conditions.evaluate(printed.expr, values)
+        ok = value > 0.0
+        report.printed.append(
+            CheckRow(
+                group="printed",
+                name=printed.label,
+                formula=f"{sp.sstr(printed.expr)} > 0",
+                value=f"{value:.6g}",
+                holds=ok,
+                margin=value,
+            )
+        )
+        if not ok:
+            report.warnings.append(
+                f"printed {printed.label} fails (margin {value:.4g}) while the derived "
+                "conditions decide admissibility; see docs/errata.md"
+            )
+
+    trk = tracking_lyapunov.derive_tracking_lyapunov()
+    try:
+        report.rate = tracking_lyapunov.guaranteed_rate(
+            config.m, config.b, config.k, config.gamma, config.alpha, config.eps
+        )
+    except ValueError as exc:
+        report.rate = float("nan")
+        report.warnings.append(str(exc))
+    report.rate_formula = (
+        f"c = 2 lambda_min(P2^-1 Q2), V2 = z'P2 z/2, V2_dot = -z'Q2 z, "
+        f"P2 = {sp.sstr(trk.P2.tolist())}, Q2 = {sp.sstr(trk.Q2.tolist())}"
+    )
+    return report
+
+
+def format_report(report: CheckReport, config: Config) -> str:
+    """Human-readable report.
+
+    Parameters
+    ----------
+    report : CheckReport
+        Output of :func:`run_checks`.
+    config : Config
+        The configuration (for its name).
+
+    Returns
+    -------
+    str
+        Text ending in a newline.
+    """
+    lines = [f"quadstep check-gains {config.source}", "", "Derived conditions:"]
+    for row in report.derived:
+        status = "holds" if row.holds else "FAILS"
+        lines.append(f"  [{status:5}] {row.group}: {row.name}")
+        lines.append(f"          formula: {row.formula}")
+        lines.append(f"          value:   {row.value}   margin {row.margin:.6g}")
+        if row.message:
+            lines.append(f"          {row.message}")
+    lines += ["", "Printed conditions (transcribed from the paper, for comparison only):"]
+    for row in report.printed:
+        status = "holds" if row.holds else "fails"
+        lines.append(f"  [{status:5}] {row.name}   ({row.formula}; value {row.value})")
+    lines += [
+        "",
+        "Theorem 1 guaranteed rate: V2(t) <= V2(0) exp(-c t)",
+        f"  {report.rate_formula}",
+        f"  c = {report.rate:.6g} 1/s",
+    ]
+    if report.warnings:
+        lines += ["", "Warnings:"] + [f"  - {w}" for w in report.warnings]
+    failures = report.failures
+    lines.append("")
+    if failures:
+        lines.append(f"RESULT: {len(failures)} derived condition(s) fail:")
+        lines += [f"  {r.message or r.name}" for r in failures]
+    else:
+        lines.append("RESULT: every derived condition holds")
+    return "\n".join(lines) + "\n"
