@@ -1,0 +1,253 @@
+"""Tests of quadstep.symbolic against closed forms, numeric counterexamples and simulation."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import sympy as sp
+from quadstep.symbolic import (
+    backstepping,
+    conditions,
+    model,
+    pspm,
+    teleop_lyapunov,
+    tracking_lyapunov,
+    virtual_point,
+)
+from quadstep.symbolic import filter as filter_
+from scipy.integrate import solve_ivp
+
+sys.path.insert(0, str(Path(__file__).parent))
+import paper_numpy  # noqa: E402
+
+
+def test_skew_and_vee_are_inverse_and_cross_product():
+    a, b = sp.Matrix(sp.symbols("a0:3")), sp.Matrix(sp.symbols("b0:3"))
+    assert sp.simplify(model.skew(a) * b - a.cross(b)) == sp.zeros(3, 1)
+    assert model.vee(model.skew(a)) == a
+    assert model.skew(a).T == -model.skew(a)
+
+
+def test_decoding_solves_8():
+    law = backstepping.build_tracking_law()
+    u = law.uav
+    rng = np.random.default_rng(0)
+    R = paper_numpy.random_rotation(rng)
+    values = {s: v for s, v in zip(u.R, R.ravel(), strict=True)}
+    values.update(
+        {
+            u.lam: 4.2,
+            u.m: 0.5,
+            u.g: 9.81,
+            law.b: 2,
+            law.k: 2,
+            law.gamma: 10,
+            law.alpha: 6,
+            law.eps: 2,
+            law.w3: 0.3,
+        }
+    )
+    for vec in (u.x, u.xdot, law.xd, law.xd_dot, law.xd_ddot, law.xd_dddot):
+        values.update(dict(zip(vec, rng.normal(size=3), strict=True)))
+    w = np.array([float(c.subs(values)) for c in law.w])
+    lamdot = float(law.lamdot.subs(values))
+    vbar = np.array([float(c.subs(values)) for c in law.vbar])
+    lam, alpha = 4.2, 6.0
+    S = np.array([[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]])
+    lhs = ((lamdot + alpha * lam) * R + lam * R @ S) @ np.array([0, 0, 1.0])
+    assert np.allclose(lhs, vbar, rtol=1e-12, atol=1e-12)
+
+
+def test_v_e_obeys_7_along_the_closed_loop():
+    """d/dt v_e along (1)-(2) under the decoded (lamdot, w) equals (7), symbolically."""
+    law = backstepping.build_tracking_law()
+    u = law.uav
+    # Rates of every time-varying symbol under the closed loop, with R_dot = R S(w).
+    acc = model.translational_acceleration(u.lam, u.R, u.m, u.g)
+    R_dot = model.attitude_rate(u.R, law.w)
+    rates = {
+        **dict(zip(u.x, u.xdot, strict=True)),
+        **dict(zip(u.xdot, acc, strict=True)),
+        **dict(zip(u.R, R_dot, strict=True)),
+        u.lam: law.lamdot,
+    }
+    for lo, hi in ((law.xd, law.xd_dot), (law.xd_dot, law.xd_ddot), (law.xd_ddot, law.xd_dddot)):
+        rates.update(dict(zip(lo, hi, strict=True)))
+    from quadstep.symbolic.calculus import time_derivative
+
+    ve_dot = time_derivative(law.v_e, rates)
+    target = law.gamma * (law.edot + law.eps * law.e) - law.alpha * law.v_e
+    # Holds on SO(3): evaluate at random rotations (the identity uses R^T R = I).
+    rng = np.random.default_rng(1)
+    for _ in range(3):
+        R = paper_numpy.random_rotation(rng)
+        vals = {s: v for s, v in zip(u.R, R.ravel(), strict=True)}
+        vals.update(
+            {
+                u.lam: rng.uniform(2, 8),
+                u.m: 0.5,
+                u.g: 9.81,
+                law.b: 2.0,
+                law.k: 2.5,
+                law.gamma: 10.0,
+                law.alpha: 6.0,
+                law.eps: 1.5,
+                law.w3: 0.2,
+            }
+        )
+        for vec in (u.x, u.xdot, law.xd, law.xd_dot, law.xd_ddot, law.xd_dddot):
+            vals.update(dict(zip(vec, rng.normal(size=3), strict=True)))
+        diff = [float((a - b).subs(vals)) for a, b in zip(ve_dot, target, strict=True)]
+        assert np.max(np.abs(diff)) < 1e-10
+
+
+def test_P_Q_conditions_by_sylvester():
+    ly = tracking_lyapunov.derive_tracking_lyapunov()
+    assert ly.P_minors[1] == sp.factor(ly.m * (ly.k + ly.eps * ly.b - ly.eps**2 * ly.m))
+    assert ly.Q_minors[0] == ly.b - ly.eps * ly.m
+    rng = np.random.default_rng(2)
+    for _ in range(200):  # minors decide definiteness exactly as eigenvalues do
+        m, b, k, eps = rng.uniform(0.1, 3, 4)
+        vals = {ly.m: m, ly.b: b, ly.k: k, ly.eps: eps}
+        P = np.array(ly.P.subs(vals), dtype=float)
+        by_minors = all(float(x.subs(vals)) > 0 for x in ly.P_minors)
+        assert by_minors == (np.linalg.eigvalsh(P).min() > 0)
+
+
+def test_guaranteed_rate_bounds_the_simulated_decay():
+    m, b, k, gamma, alpha, eps = 0.5, 2.0, 2.0, 10.0, 6.0, 2.0
+    c = tracking_lyapunov.guaranteed_rate(m, b, k, gamma, alpha, eps)
+    A = paper_numpy.error_system_matrix(m, b, k, gamma, alpha, eps)
+    P2 = np.array([[k + eps * b, eps * m, 0], [eps * m, m, 0], [0, 0, 1 / gamma]])
+    rng = np.random.default_rng(5)
+    for _ in range(10):
+        z0 = rng.normal(size=3)
+        sol = solve_ivp(
+            lambda t, z: A @ z, (0, 5), z0, t_eval=np.linspace(0, 5, 51), rtol=1e-10, atol=1e-12
+        )
+        V = np.einsum("it,ij,jt->t", sol.y, P2, sol.y) / 2
+        assert np.all(V <= V[0] * np.exp(-c * sol.t) * (1 + 1e-8) + 1e-14)
+    # and c is tight: some initial state decays no faster than e^{-ct} at t = 0.
+    Q2 = np.diag([eps * k, b - eps * m, alpha / gamma])
+    import scipy.linalg
+
+    w, vecs = scipy.linalg.eigh(Q2, P2)
+    z = vecs[:, 0]
+    assert np.isclose(z @ Q2 @ z / (z @ P2 @ z / 2), c)
+
+
+def test_filter_critical_damping_and_exact_step():
+    f = filter_.derive_filter()
+    assert sp.simplify(f.critical_kp - f.bp**2) == 0
+    roots = sp.roots(sp.Poly(f.characteristic.subs(f.kp, f.critical_kp), f.s))
+    assert roots == {-f.bp: 2}
+    step = sp.lambdify(
+        (f.qbar, f.qbar_dot, f.q, f.bp, f.dt), [f.qbar_next, f.qbar_dot_next, f.qbar_ddot_next]
+    )
+    rng = np.random.default_rng(6)
+    for _ in range(20):
+        qb, qbd, q = rng.normal(size=3)
+        bp, dt = rng.uniform(0.5, 10), rng.uniform(0, 0.2)
+        ours = np.array(step(qb, qbd, q, bp, dt), dtype=float)
+        ref = np.array(
+            [
+                r[0]
+                for r in paper_numpy.filter_step(
+                    np.array([qb]), np.array([qbd]), np.array([q]), bp, dt
+                )
+            ]
+        )
+        assert np.allclose(ours, ref, rtol=1e-12, atol=1e-12)
+
+
+def test_vp_13_14_follow_from_11():
+    d13, d14 = virtual_point.verify_derivatives()
+    assert d13 == sp.zeros(3, 1) and d14 == sp.zeros(3, 1)
+
+
+def test_teleop_lyapunov_derived_forms():
+    t = teleop_lyapunov.derive_teleop_lyapunov()
+    assert sp.simplify(t.c_derived - (t.kp + 2 * t.epsbar * t.bp)) == 0
+    expected = sp.Matrix(
+        [[1, -t.eta / 2, 0], [-t.eta / 2, t.epsbar * t.kp, 0], [0, 0, 2 * t.bp - t.epsbar]]
+    )
+    assert sp.simplify(t.Qbar - expected) == sp.zeros(3, 3)
+    # (17)'s ||u|| = k' ||q|| sqrt(1 + eps_bar^2), as printed.
+    unorm = sp.sqrt((t.u.T * t.u)[0, 0])
+    assert sp.simplify(unorm - t.kp * sp.Abs(t.q) * sp.sqrt(1 + t.epsbar**2)) == 0
+
+
+def test_margins_are_positive_exactly_when_definiteness_holds():
+    margins, _ = conditions.derive_margins()
+    t = teleop_lyapunov.derive_teleop_lyapunov()
+    rng = np.random.default_rng(7)
+    for _ in range(300):
+        eta, bp, epsbar = rng.uniform(0.1, 6, 3)
+        values = {
+            "m": 0.5,
+            "g": 9.81,
+            "b": 2,
+            "k": 2,
+            "gamma": 10,
+            "alpha": 6,
+            "eps": 2,
+            "eta": eta,
+            "bp": bp,
+            "epsbar": epsbar,
+        }
+        sub = {t.eta: eta, t.bp: bp, t.kp: bp**2, t.epsbar: epsbar}
+        Qbar = np.array(t.Qbar.subs(sub), dtype=float)
+        Vp = np.array(t.Vp_block.subs(sub), dtype=float)
+        expected = np.linalg.eigvalsh(Qbar).min() > 0 and np.linalg.eigvalsh(Vp).min() > 0
+        assert all(conditions.evaluate(m.expr, values) > 0 for m in margins) == expected
+
+
+def test_potential_slope_monotone_proof():
+    assert conditions.potential_slope_is_monotone().is_positive
+
+
+def test_prop1_bound_matches_closed_form():
+    # |phi'| = phi (4/sigma + 1/(1-sigma)) / Delta on the formula branch; at phi = M_bar.
+    res = conditions.prop1_evaluation([((0, 0, 0), 0.5, 1.5, 1.0)], 10, 4, 3, 0.12, 2.0)
+    sigma = (1.5 - res.levels[0]) / 1.0
+    assert np.isclose(1.0 * sigma**4 / (1 - sigma), 2.0)
+    assert np.isclose(res.min_gradient, 2.0 * (4 / sigma + 1 / (1 - sigma)))
+    Qbar = np.array([[1, -5, 0], [-5, 3 * 16, 0], [0, 0, 8 - 3]])
+    assert np.isclose(res.bound, 16 * 0.12 * np.sqrt(10) / np.linalg.eigvalsh(Qbar).min())
+
+
+def test_pspm_ellipsoid_size_and_kkt_point():
+    ps = pspm.derive_pspm()
+    assert not any(ps.rho_value.has(s) for s in ps.ybar)
+    # The KKT point satisfies stationarity for any mu.
+    resid = ps.ybar_of_mu - ps.y + ps.mu * sp.diag(*ps.K) * (ps.ybar_of_mu - ps.q)
+    assert sp.simplify(resid) == sp.zeros(3, 1)
+
+
+def test_colgate_schenkel_condition_numerically():
+    """A sampled virtual spring/damper on a damped mass: passive iff D > K T/2 + B."""
+    M, T, K, B = 0.05, 1e-3, 3000.0, 0.5
+    required = conditions.sampled_coupling_passivity(
+        [B] * 3, [K / 2] * 3, [K / 2] * 3, [0] * 3, 1 / T
+    ).required[0]
+
+    def min_energy(D):
+        # Excite with a passive-limit test: free oscillation from q = 0.01, no human.
+        # Energy of a passive system (physical + virtual spring) must not grow.
+        q, qd, tau = 0.01, 0.0, 0.0
+        energy0 = 0.5 * K * q**2
+        dt = T / 50
+        worst = 0.0
+        for n in range(20000):
+            if n % 50 == 0:
+                tau = -K * q - B * qd
+            qdd = (tau - D * qd) / M
+            qd += qdd * dt
+            q += qd * dt
+            worst = max(worst, 0.5 * M * qd**2 + 0.5 * K * q**2 - energy0)
+        return worst
+
+    assert min_energy(required * 1.3) < 1e-6 * (0.5 * K * 0.01**2) + 1e-9
+    assert min_energy(required * 0.3) > 0.01 * (0.5 * K * 0.01**2)
