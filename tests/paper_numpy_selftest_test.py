@@ -1,4 +1,4 @@
-"""Self-test of the numpy reference ``tests/paper_numpy.py`` against independent facts.
+"""Self-test of the numpy reference ``quadstep/paper_numpy.py`` against independent facts.
 
 The reference is the second oracle for the generated C, so it is itself checked here
 without any SymPy or ``quadstep`` code: finite differences of the potential chain,
@@ -10,17 +10,13 @@ the KKT conditions of the PSPM projection.
 from __future__ import annotations
 
 import math
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 import scipy.linalg
 from scipy.integrate import solve_ivp
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-import paper_numpy as pn  # noqa: E402
+from quadstep import paper_numpy as pn
 
 # ---------------------------------------------------------------------------------------
 # helpers

@@ -2,9 +2,6 @@
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
 import numpy as np
 import sympy as sp
 from quadstep.symbolic import (
@@ -19,8 +16,7 @@ from quadstep.symbolic import (
 from quadstep.symbolic import filter as filter_
 from scipy.integrate import solve_ivp
 
-sys.path.insert(0, str(Path(__file__).parent))
-import paper_numpy  # noqa: E402
+from quadstep import paper_numpy
 
 
 def test_skew_and_vee_are_inverse_and_cross_product():

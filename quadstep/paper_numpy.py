@@ -2,7 +2,7 @@
 
 Everything here is written by hand from the paper
 *Backstepping Control of Quadrotor-Type UAVs and Its Application to Teleoperation over
-the Internet* (file ``/work/shared/paper/000_1c760176ebdd9951.txt``), with no SymPy and no
+the Internet* (``shared/paper/000_1c760176ebdd9951.txt``), with no SymPy and no
 import from the ``quadstep`` package, so that a mistake in the symbolic derivation cannot
 be copied into the reference.  The compiled C generated from SymPy is compared against
 these functions to ``1e-12``.
