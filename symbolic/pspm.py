@@ -133,9 +133,14 @@ def derive_pspm() -> Pspm:
     energy = E_prev + Dmin_prev - delta_P
 
     # E(k) >= 0  <=>  ||ybar - q||_K^2 <= rho, with rho = 2 (E + ||q - ybar||_K^2 / 2).
-    rho_value = sp.expand(2 * (energy + _k_norm2(q - ybar, K) / 2))
-    if any(rho_value.has(s) for s in ybar):
+    rho_expanded = sp.expand(2 * (energy + _k_norm2(q - ybar, K) / 2))
+    if any(rho_expanded.has(s) for s in ybar):
         raise RuntimeError("PSPM ellipsoid size must not depend on ybar")
+    # The same value in unexpanded form: with ybar(k-1) = q(t_k) and an empty reservoir it is
+    # exactly 0 in floating point (the expanded K q^2 - 2 K q ybar + K ybar^2 is not).
+    rho_value = 2 * (E_prev + Dmin_prev) + _k_norm2(q - ybar_prev, K)
+    if sp.expand(rho_value - rho_expanded) != 0:
+        raise RuntimeError("PSPM ellipsoid size: factored form mismatch")
     rho = sp.Symbol("rho", real=True)
 
     mu = sp.Symbol("mu", nonnegative=True)

@@ -1,0 +1,545 @@
+"""Compiled C (through cffi) against SymPy (lambdify) and the independent numpy reference.
+
+Per function: >= 10 000 random admissible inputs (tests/random_inputs.py, including VP near
+r_in, active PSPM constraints and small lambda); the double C agrees with both references to
+1e-12 per element relative to max(1, |reference|).  The float variants agree with double
+within bounds stated in FLOAT_BOUNDS (fixed before the fresh-seed run, see docs/codegen.md).
+The VP's derivative outputs are also checked by finite differences, and the controller by a
+closed-loop simulation that cannot share a derivation error with the code.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import random_inputs
+import scipy.linalg
+import sympy as sp
+from quadstep.symbolic import (
+    backstepping,
+    conditions,
+    haptics,
+    potential,
+    pspm,
+    virtual_point,
+)
+from quadstep.symbolic import filter as filter_
+from scipy.integrate import solve_ivp
+
+from quadstep import paper_numpy
+
+N = 10_000
+DOUBLE_TOLERANCE = 1e-12
+#: Float variant vs double: max |f32 - f64| / max(1, |f64|).  Stated in advance: 4x the
+#: maximum observed on the calibration seed 777 (N = 10 000), then tested on the fresh seed
+#: 12345.  The largest are driven by conditioning, not by the generator: small lambda in
+#: w = c/lambda (controller), k' = b'^2 up to 400 in qbar_ddot (filter), and (r_in/gap)^2
+#: amplification near an obstacle (vp).
+FLOAT_BOUNDS = {
+    "qs_controller": 5e-4,
+    "qs_filter_step": 3e-4,
+    "qs_vp": 4e-3,
+    "qs_haptic": 2e-6,
+    "qs_master": 6e-6,
+    "qs_pspm": 2e-6,
+    "qs_dmin": 2e-6,
+    "qs_gain_margins": 2e-4,
+}
+
+
+#: Output columns compared normwise (relative to max(1, largest entry of the block)):
+#: qs_vp's pdddot (cols 6-8), hess (13-21) and hess_dot (22-30).  Single entries of these are
+#: sums of terms up to ~1e4 times larger than themselves (e.g. H_ii = phi'' n_i^2 +
+#: (phi'/d)(1 - n_i^2) near r_in), so *any* two correct double implementations differ there by
+#: that factor times the unit roundoff; every other output is compared entry by entry.
+NORMWISE_BLOCKS = {"qs_vp": [(6, 9), (13, 22), (22, 31)]}
+
+
+def _rel_err(got: np.ndarray, ref: np.ndarray, name: str = "") -> float:
+    got = np.asarray(got, dtype=float).reshape(len(ref), -1)
+    ref = np.asarray(ref, dtype=float).reshape(len(ref), -1)
+    both_nan = np.isnan(got) & np.isnan(ref)
+    scale = np.maximum(1.0, np.abs(ref))
+    for lo, hi in NORMWISE_BLOCKS.get(name, []):
+        scale[:, lo:hi] = np.maximum(1.0, np.max(np.abs(ref[:, lo:hi]), axis=1, keepdims=True))
+    err = np.abs(got - ref) / scale
+    err[both_nan] = 0.0
+    return float(np.max(err)) if err.size else 0.0
+
+
+def _flat(outputs) -> np.ndarray:
+    n = len(outputs[0])
+    return np.concatenate(
+        [
+            np.asarray(o, dtype=float).reshape(n, -1, order="C")
+            if np.ndim(o) < 3
+            else np.asarray(o, dtype=float).transpose(0, 2, 1).reshape(n, -1)
+            for o in outputs
+        ],
+        axis=1,
+    )
+
+
+def _c_batch(library, name, inputs):
+    fn = library.function(name)
+    args = []
+    for arg in fn.input_names:
+        value = np.asarray(inputs[arg], dtype=float)
+        args.append(value)
+    return fn.batch(*args)
+
+
+# --- SymPy evaluation paths (lambdify, vectorised) ------------------------------------------
+
+
+def _lam(args, exprs):
+    return sp.lambdify(args, exprs, modules="numpy")
+
+
+def _broadcast(values, n):
+    return np.stack([np.broadcast_to(np.asarray(v, dtype=float), (n,)) for v in values], axis=1)
+
+
+def sympy_controller(inp):
+    law = backstepping.build_tracking_law()
+    u = law.uav
+    args = (
+        *u.x,
+        *u.xdot,
+        *u.R,
+        u.lam,
+        *law.xd,
+        *law.xd_dot,
+        *law.xd_ddot,
+        *law.xd_dddot,
+        law.w3,
+        *law.gains(),
+    )
+    f = _lam(args, [law.lamdot, law.w1, law.w2, law.w3, *law.v_e])
+    R = inp["R"]
+    values = [
+        *inp["x"].T,
+        *inp["xdot"].T,
+        *R.reshape(len(R), 9).T,
+        inp["lam"],
+        *inp["xd"].T,
+        *inp["xd_dot"].T,
+        *inp["xd_ddot"].T,
+        *inp["xd_dddot"].T,
+        inp["w3"],
+        *inp["gains"].T,
+    ]
+    return _broadcast(f(*values), len(R))
+
+
+def sympy_filter(inp):
+    fd = filter_.derive_filter()
+    f = _lam(
+        (fd.qbar, fd.qbar_dot, fd.q, fd.bp, fd.dt),
+        [fd.qbar_next, fd.qbar_dot_next, fd.qbar_ddot_next],
+    )
+    n = len(inp["bp"])
+    cols = [
+        f(inp["qbar"][:, i], inp["qbar_dot"][:, i], inp["q"][:, i], inp["bp"], inp["dt"])
+        for i in range(3)
+    ]
+    return np.concatenate([np.stack([cols[i][k] for i in range(3)], 1) for k in range(3)], 1)[:n]
+
+
+def sympy_vp(inp):
+    pot = potential.derive_potential()
+    vpd = virtual_point.build_virtual_point()
+    n = len(inp["eta"])
+    base = (*pot.p, *pot.p_o, pot.r_in, pot.r_out, pot.gain, pot.d)
+    f_phi = _lam(base, pot.phi)
+    f_grad = _lam(base, list(pot.grad))
+    f_hess = _lam(base, list(pot.hess))
+    f_hdot = _lam((*base, *pot.pdot), list(pot.hess_dot))
+    p, obs = inp["p"], inp["obstacles"]
+
+    def per_obstacle(j):
+        d = np.linalg.norm(p - obs[:, 0:3, j], axis=1)
+        return (*p.T, *obs[:, 0:3, j].T, obs[:, 3, j], obs[:, 4, j], obs[:, 5, j], d)
+
+    with np.errstate(all="ignore"):
+        phi = sum(_broadcast([f_phi(*per_obstacle(j))], n)[:, 0] for j in range(obs.shape[2]))
+        grad = sum(_broadcast(f_grad(*per_obstacle(j)), n) for j in range(obs.shape[2]))
+        hess = sum(_broadcast(f_hess(*per_obstacle(j)), n) for j in range(obs.shape[2]))
+        f_pdot = _lam((*vpd.qbar, vpd.eta, *vpd.grad), list(vpd.pdot))
+        pdot = _broadcast(f_pdot(*inp["qbar"].T, inp["eta"], *grad.T), n)
+        hdot = sum(_broadcast(f_hdot(*per_obstacle(j), *pdot.T), n) for j in range(obs.shape[2]))
+    full = (*vpd.qbar, *vpd.qbar_dot, *vpd.qbar_ddot, vpd.eta, *vpd.grad, *vpd.hess, *vpd.hess_dot)
+    vals = (
+        *inp["qbar"].T,
+        *inp["qbar_dot"].T,
+        *inp["qbar_ddot"].T,
+        inp["eta"],
+        *grad.T,
+        *hess.T,
+        *hdot.T,
+    )
+    pddot = _broadcast(_lam(full, list(vpd.pddot))(*vals), n)
+    pdddot = _broadcast(_lam(full, list(vpd.pdddot))(*vals), n)
+    # hess, hdot from SymPy are row-major; the C output is column-major: symmetric anyway
+    # for hess, but not for hess_dot in general, so transpose explicitly.
+    hess_cm = hess.reshape(n, 3, 3).transpose(0, 2, 1).reshape(n, 9)
+    hdot_cm = hdot.reshape(n, 3, 3).transpose(0, 2, 1).reshape(n, 9)
+    return np.concatenate([pdot, pddot, pdddot, grad, phi[:, None], hess_cm, hdot_cm], axis=1)
+
+
+def sympy_haptic(inp):
+    h = haptics.build_haptics()
+    f = _lam((*h.xdot, *h.grad, h.eta), list(h.y))
+    return _broadcast(f(*inp["xdot"].T, *inp["grad_phi"].T, inp["eta"]), len(inp["eta"]))
+
+
+def sympy_master(inp):
+    h = haptics.build_haptics()
+    f = _lam((*h.q, *h.qdot, *h.ybar, *h.B, *h.K1, *h.K), list(h.tau))
+    vals = [*inp["q"].T, *inp["qdot"].T, *inp["ybar"].T, *inp["B"].T, *inp["K1"].T, *inp["K"].T]
+    return _broadcast(f(*vals), len(inp["q"]))
+
+
+def sympy_pspm(inp):
+    ps = pspm.derive_pspm()
+    n = len(inp["E_prev"])
+    base = (ps.E_prev, ps.Dmin_prev, *ps.q, *ps.y, *ps.ybar_prev, *ps.K, ps.E_max)
+    vals = [
+        inp["E_prev"],
+        inp["Dmin_prev"],
+        *inp["q_tk"].T,
+        *inp["y_k"].T,
+        *inp["ybar_prev"].T,
+        *inp["K"].T,
+        inp["E_max"],
+    ]
+    with np.errstate(all="ignore"):
+        rho = np.broadcast_to(_lam(base, ps.rho_value)(*vals), (n,))
+        step = _lam((*base, ps.rho, ps.mu), ps.newton_step)
+        mu = np.zeros(n)
+        for _ in range(pspm.NEWTON_ITERATIONS):
+            mu = step(*vals, rho, mu)
+        sel = (*base, ps.rho, ps.mu_final)
+        ybar = _broadcast(_lam(sel, list(ps.ybar_selected))(*vals, rho, mu), n)
+        energy = np.broadcast_to(_lam(sel, ps.energy_selected)(*vals, rho, mu), (n,))
+        projected = np.broadcast_to(_lam(sel, ps.projected)(*vals, rho, mu), (n,))
+        E = np.broadcast_to(
+            _lam((ps.E_unceiled, ps.E_max), ps.energy_ceiled)(energy, inp["E_max"]), (n,)
+        )
+        disc = np.broadcast_to(
+            _lam((ps.E_unceiled, ps.E_max), ps.discarded)(energy, inp["E_max"]), (n,)
+        )
+    return np.concatenate([ybar, E[:, None], projected[:, None], disc[:, None]], axis=1)
+
+
+def sympy_dmin(inp):
+    ps = pspm.derive_pspm()
+    f = _lam((*ps.B, *ps.q_hi, *ps.q_lo, ps.T), ps.dmin)
+    with np.errstate(all="ignore"):
+        out = f(*inp["B"].T, *inp["q_hi"].T, *inp["q_lo"].T, inp["T"])
+    return np.broadcast_to(out, (len(inp["T"]),))[:, None]
+
+
+def sympy_margins(inp):
+    margins, _ = conditions.derive_margins()
+    s = conditions.margin_symbols()
+    names = ("m", "g", "b", "k", "gamma", "alpha", "eps", "eta", "bp", "epsbar")
+    f = _lam([s[n] for n in names], [m.expr for m in margins])
+    vals = [*inp["gains"].T, inp["eta"], inp["bp"], inp["epsbar"]]
+    return _broadcast(f(*vals), len(inp["eta"]))
+
+
+SYMPY = {
+    "qs_controller": sympy_controller,
+    "qs_filter_step": sympy_filter,
+    "qs_vp": sympy_vp,
+    "qs_haptic": sympy_haptic,
+    "qs_master": sympy_master,
+    "qs_pspm": sympy_pspm,
+    "qs_dmin": sympy_dmin,
+    "qs_gain_margins": sympy_margins,
+}
+
+
+# --- numpy reference paths (per record) ----------------------------------------------------
+
+
+def numpy_reference(name, inp):
+    n = len(next(iter(inp.values())))
+    rows = []
+    for i in range(n):
+        rec = {k: v[i] for k, v in inp.items()}
+        if name == "qs_controller":
+            lamdot, w, v_e = paper_numpy.controller(
+                rec["x"],
+                rec["xdot"],
+                rec["R"],
+                rec["lam"],
+                rec["xd"],
+                rec["xd_dot"],
+                rec["xd_ddot"],
+                rec["xd_dddot"],
+                rec["w3"],
+                tuple(rec["gains"]),
+            )
+            rows.append(np.concatenate([[lamdot], w, v_e]))
+        elif name == "qs_filter_step":
+            rows.append(
+                np.concatenate(
+                    paper_numpy.filter_step(
+                        rec["qbar"], rec["qbar_dot"], rec["q"], rec["bp"], rec["dt"]
+                    )
+                )
+            )
+        elif name == "qs_vp":
+            out = paper_numpy.vp(
+                rec["p"],
+                rec["qbar"],
+                rec["qbar_dot"],
+                rec["qbar_ddot"],
+                rec["eta"],
+                rec["obstacles"],
+            )
+            pdot, pddot, pdddot, grad, phi, hess, hdot = out
+            rows.append(
+                np.concatenate(
+                    [
+                        pdot,
+                        pddot,
+                        pdddot,
+                        grad,
+                        [phi],
+                        np.ravel(hess, order="F"),
+                        np.ravel(hdot, order="F"),
+                    ]
+                )
+            )
+        elif name == "qs_haptic":
+            rows.append(paper_numpy.haptic(rec["xdot"], rec["grad_phi"], rec["eta"]))
+        elif name == "qs_master":
+            rows.append(
+                paper_numpy.master(
+                    rec["q"], rec["qdot"], rec["ybar"], rec["B"], rec["K1"], rec["K"]
+                )
+            )
+        elif name == "qs_pspm":
+            ybar, E, projected, disc = paper_numpy.pspm(
+                rec["E_prev"],
+                rec["Dmin_prev"],
+                rec["q_tk"],
+                rec["y_k"],
+                rec["ybar_prev"],
+                rec["K"],
+                rec["E_max"],
+            )
+            rows.append(np.concatenate([ybar, [E, projected, disc]]))
+        elif name == "qs_dmin":
+            rows.append([paper_numpy.dmin(rec["B"], rec["q_hi"], rec["q_lo"], rec["T"])])
+    return np.array(rows)
+
+
+def _inputs(name, seed, n=N):
+    return random_inputs.GENERATORS[name](np.random.default_rng(seed), n)
+
+
+@pytest.mark.parametrize("name", list(SYMPY))
+def test_double_matches_sympy(library, name):
+    inp = _inputs(name, 100)
+    got = _flat(_c_batch(library, name, inp))
+    assert _rel_err(got, SYMPY[name](inp), name) <= DOUBLE_TOLERANCE
+
+
+@pytest.mark.parametrize("name", [n for n in SYMPY if n != "qs_gain_margins"])
+def test_double_matches_independent_numpy(library, name):
+    inp = _inputs(name, 200)
+    got = _flat(_c_batch(library, name, inp))
+    assert _rel_err(got, numpy_reference(name, inp), name) <= DOUBLE_TOLERANCE
+
+
+def test_gain_margins_sign_matches_eigenvalues(library):
+    """Independent of the margin formulas: definiteness by numpy eigenvalues."""
+    inp = _inputs("qs_gain_margins", 300)
+    margins = np.asarray(_c_batch(library, "qs_gain_margins", inp)[0])
+    for i in range(len(inp["eta"])):
+        m, g, b, k, gamma, alpha, eps = inp["gains"][i]
+        eta, bp, epsbar = inp["eta"][i], inp["bp"][i], inp["epsbar"][i]
+        kp = bp * bp
+        mats = [
+            np.array([[m, eps * m], [eps * m, k + eps * b]]),  # P of V1 (printed, verified)
+            np.diag([b - eps * m, eps * k]),  # Q of (5)
+            np.array([[kp + 2 * epsbar * bp, epsbar], [epsbar, 1.0]]),  # V_p (derived)
+            np.array([[1, -eta / 2, 0], [-eta / 2, epsbar * kp, 0], [0, 0, 2 * bp - epsbar]]),
+        ]
+        expected = all(np.linalg.eigvalsh(M).min() > 0 for M in mats)
+        assert bool(np.all(margins[i] > 0)) == expected
+
+
+@pytest.mark.parametrize("name", list(SYMPY))
+def test_float_within_stated_bound(library, name):
+    inp = _inputs(name, 12345)  # fresh seed, not used to choose FLOAT_BOUNDS
+    double = _flat(_c_batch(library, name, inp))
+    single = _flat(_c_batch(library, name + "_f32", inp))
+    if name == "qs_pspm":  # the 'projected' flag may flip exactly on the boundary
+        flips = single[:, 4] != double[:, 4]
+        assert flips.mean() < 1e-3
+        single, double = single[~flips], double[~flips]
+    assert _rel_err(single, double, name) <= FLOAT_BOUNDS[name]
+
+
+def test_pspm_kkt_conditions(library):
+    inp = _inputs("qs_pspm", 400)
+    ybar, E, projected, disc = _c_batch(library, "qs_pspm", inp)
+    q, y, K = inp["q_tk"], inp["y_k"], inp["K"]
+    rho = 2 * (inp["E_prev"] + inp["Dmin_prev"]) + np.sum(K * (q - inp["ybar_prev"]) ** 2, 1)
+    active = np.asarray(projected).ravel() == 1
+    active &= rho > 0
+    assert active.mean() > 0.2  # the constraint is exercised
+    z = ybar[active] - q[active]
+    # Primal feasibility / complementary slackness: on the ellipsoid.
+    on = np.sum(K[active] * z**2, 1)
+    assert np.max(np.abs(on - rho[active]) / np.maximum(1.0, rho[active])) < 1e-12
+    # Stationarity: y - ybar = mu K (ybar - q) with one mu >= 0 (least squares estimate).
+    r = y[active] - ybar[active]
+    kz = K[active] * z
+    mu = np.sum(r * kz, 1) / np.sum(kz * kz, 1)
+    assert np.all(mu >= 0)
+    resid = r - mu[:, None] * kz
+    scale = np.maximum(1.0, np.max(np.abs(y[active]), 1))
+    assert np.max(np.linalg.norm(resid, axis=1) / scale) < 1e-12
+    assert np.all(np.asarray(E) >= 0)
+
+
+def test_vp_derivatives_by_finite_differences(library):
+    """pddot, pdddot, H and dH/dt of the compiled qs_vp against finite differences."""
+    f = library.function("qs_vp")
+    obs = np.zeros((6, 4))
+    obs[:, 0] = [1.0, 0.2, -0.1, 0.4, 1.4, 0.9]
+    obs[:, 1] = [-0.5, 1.0, 0.3, 0.3, 1.2, 0.5]
+    w = np.array([0.7, 1.1, 0.5])
+
+    def qbar_of(t):  # smooth filter output and its derivatives
+        return (
+            np.sin(w * t) * 0.3,
+            0.3 * w * np.cos(w * t),
+            -0.3 * w**2 * np.sin(w * t),
+            -0.3 * w**3 * np.cos(w * t),
+        )
+
+    eta = 1.3
+
+    def vp_at(p, t):
+        qb, qbd, qbdd, _ = qbar_of(t)
+        return f(p, qb, qbd, qbdd, eta, obs)
+
+    sol = solve_ivp(
+        lambda t, p: vp_at(p, t)[0],
+        (0, 2),
+        [0.1, 0.2, 0.0],
+        method="DOP853",
+        rtol=1e-12,
+        atol=1e-13,
+        dense_output=True,
+    )
+    h = 1e-4
+    for t in (0.5, 1.2, 1.8):
+        p = sol.sol(t)
+        pdot, pddot, pdddot, grad, phi, hess, hdot = vp_at(p, t)
+        assert np.linalg.norm(grad) > 1e-2  # an obstacle is active here
+        pd = [vp_at(sol.sol(t + s * h), t + s * h)[0] for s in (-1, 0, 1)]
+        fd_pddot = (pd[2] - pd[0]) / (2 * h)
+        fd_pdddot = (pd[2] - 2 * pd[1] + pd[0]) / h**2
+        assert np.allclose(fd_pddot, pddot, rtol=1e-6, atol=1e-7)
+        assert np.allclose(fd_pdddot, pdddot, rtol=1e-4, atol=1e-4)
+        hm = vp_at(sol.sol(t - h), t - h)[5]
+        hp = vp_at(sol.sol(t + h), t + h)[5]
+        assert np.allclose((hp - hm) / (2 * h), hdot, rtol=1e-6, atol=1e-7)
+        fd_hess = np.zeros((3, 3))
+        for j in range(3):
+            e = np.zeros(3)
+            e[j] = 1e-6
+            fd_hess[:, j] = (vp_at(p + e, t)[3] - vp_at(p - e, t)[3]) / 2e-6
+        assert np.allclose(fd_hess, hess, rtol=1e-6, atol=1e-7)
+        assert np.max(np.abs(hess - hess.T)) < 1e-12  # off-diagonals (errata E13)
+
+
+def _reference_traj(t):
+    w = 1.1
+    c, s = np.cos(w * t), np.sin(w * t)
+    return [
+        np.array([c, s, -0.5 + 0.2 * s]),
+        w * np.array([-s, c, 0.2 * c]),
+        w**2 * np.array([-c, -s, -0.2 * s]),
+        w**3 * np.array([s, -c, -0.2 * c]),
+    ]
+
+
+def test_closed_loop_matches_linear_error_system(library):
+    """(1)-(2) with the compiled (lamdot, w): v_e obeys (7) and (e, e_dot, v_e) = expm(A t) z0."""
+    ctrl = library.function("qs_controller")
+    m, g = 0.5, 9.81
+    gains = np.array([m, g, 2.0, 2.0, 10.0, 6.0, 2.0])
+    A = paper_numpy.error_system_matrix(*gains[[0, 2, 3, 4, 5, 6]])
+
+    def control(t, s):
+        x, xdot, R, lam = s[0:3], s[3:6], s[6:15].reshape(3, 3), s[15]
+        xd = _reference_traj(t)
+        lamdot, wcmd, v_e = ctrl(x, xdot, R, lam, *xd, 0.2, gains)
+        return lamdot[0], wcmd, v_e
+
+    def rhs(t, s):
+        R, lam = s[6:15].reshape(3, 3), s[15]
+        lamdot, wcmd, _ = control(t, s)
+        S = np.array([[0, -wcmd[2], wcmd[1]], [wcmd[2], 0, -wcmd[0]], [-wcmd[1], wcmd[0], 0]])
+        acc = (-lam * R[:, 2] + m * g * np.array([0, 0, 1.0])) / m
+        return np.concatenate([s[3:6], acc, (R @ S).ravel(), [lamdot]])
+
+    x0 = np.array([0.3, -0.2, -0.2])
+    angle = 0.2
+    R0 = scipy.linalg.expm(np.array([[0, 0, angle], [0, 0, 0], [-angle, 0, 0]]))
+    s0 = np.concatenate([x0, [0.1, 0.0, 0.2], R0.ravel(), [m * g * 1.1]])
+    sol = solve_ivp(rhs, (0, 3), s0, method="DOP853", rtol=1e-12, atol=1e-12, dense_output=True)
+
+    def errors(t):
+        s = sol.sol(t)
+        xd = _reference_traj(t)
+        v_e = control(t, s)[2]
+        return np.stack([s[0:3] - xd[0], s[3:6] - xd[1], v_e])  # rows e, e_dot, v_e
+
+    z0 = errors(0.0)
+    for t in (0.5, 1.0, 2.0, 3.0):
+        predicted = scipy.linalg.expm(A * t) @ z0
+        assert np.max(np.abs(errors(t) - predicted)) < 1e-9
+        h = 1e-4
+        fd = (errors(t + h)[2] - errors(t - h)[2]) / (2 * h) if t < 3.0 else None
+        if fd is not None:
+            e, edot, v_e = errors(t)
+            assert np.allclose(fd, 10.0 * (edot + 2.0 * e) - 6.0 * v_e, atol=1e-6)
+    # R stayed on SO(3) and lambda positive along the way.
+    R_end = sol.y[6:15, -1].reshape(3, 3)
+    assert np.max(np.abs(R_end.T @ R_end - np.eye(3))) < 1e-9
+    assert sol.y[15].min() > 0
+
+
+def test_vp_very_near_r_in_within_conditioning(library):
+    """0.01 % to 1 % of r_in from the surface.
+
+    There the inputs themselves fix the accuracy: d - r_in carries a relative rounding error
+    u r_in / gap (u = 2^-53).  An output growing like gap^-n inherits n times that (first
+    order): n = 1 for phi, 2 for grad and pdot, 3 for H, 5 for pddot = eta qbar_dot - H pdot,
+    6 for dH/dt = (third derivatives) pdot, 8 for pdddot.  Each output block is compared
+    normwise against 32 n u (r_in/gap) -- 32 covering the few dozen roundings of each
+    expression -- instead of 1e-12, which the tests above enforce down to 1 % of r_in.
+    """
+    inp = random_inputs.vp(np.random.default_rng(500), 3000, gap_exponents=(-4.0, -2.0))
+    got = _flat(_c_batch(library, "qs_vp", inp))
+    ref = numpy_reference("qs_vp", inp)
+    obs, p = inp["obstacles"], inp["p"]
+    d = np.linalg.norm(p[:, :, None] - obs[:, 0:3, :], axis=1)
+    active = (obs[:, 5, :] > 0) & (d < obs[:, 4, :])
+    ratio = np.where(active, obs[:, 3, :] / (d - obs[:, 3, :]), 1.0).max(axis=1)
+    blocks = {(0, 3): 2, (3, 6): 5, (6, 9): 8, (9, 12): 2, (12, 13): 1, (13, 22): 3, (22, 31): 6}
+    for (lo, hi), power in blocks.items():
+        bound = 32 * power * 2.0**-53 * np.maximum(1.0, ratio)
+        scale = np.maximum(1.0, np.max(np.abs(ref[:, lo:hi]), axis=1))
+        err = np.max(np.abs(got[:, lo:hi] - ref[:, lo:hi]), axis=1) / scale
+        assert np.all(err <= bound)
