@@ -86,12 +86,9 @@ def _parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_build)
 
     p = sub.add_parser("tune", help="propose gains from time constants and check them")
-    try:
-        from . import tune
+    from . import tune
 
-        tune.add_arguments(p)
-    except ImportError:  # pragma: no cover - tune is part of the package
-        pass
+    tune.add_arguments(p)
     p.set_defaults(func=_tune)
     return parser
 

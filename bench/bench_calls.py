@@ -1,0 +1,118 @@
+"""Nanoseconds per call of every generated function, four ways.
+
+Usage::
+
+    python bench/bench_calls.py [NAME ...] [--batch N]
+
+For each function (default: all of them, double variants):
+
+* cffi single: the fast path -- inputs written into the preallocated ``in_buffer``,
+  ``call_flat()``, outputs read from ``out_buffer`` (target <= 500 ns);
+* cffi batched: ``batch()`` over N records in one C loop, per element;
+* casadi.Function: the same expressions evaluated by CasADi from Python;
+* numpy: the independent reference :mod:`quadstep.paper_numpy` (per record).
+
+Numbers are the best of repeated timings on this machine; they print, they do not assert.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import timeit
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
+import random_inputs  # noqa: E402
+from quadstep.codegen import bindings  # noqa: E402
+from quadstep.codegen.catalogue import catalogue  # noqa: E402
+
+from quadstep import paper_numpy  # noqa: E402
+
+
+def _ns(fn, budget_s: float = 0.4) -> float:
+    timer = timeit.Timer(fn)
+    n, t = timer.autorange()
+    reps = max(1, int(budget_s / max(t, 1e-9) * n / 3))
+    return min(timer.repeat(3, reps)) / reps * 1e9
+
+
+def _numpy_call(name: str, rec: dict):
+    table = {
+        "qs_controller": lambda: paper_numpy.controller(
+            rec["x"],
+            rec["xdot"],
+            rec["R"],
+            rec["lam"],
+            rec["xd"],
+            rec["xd_dot"],
+            rec["xd_ddot"],
+            rec["xd_dddot"],
+            rec["w3"],
+            tuple(rec["gains"]),
+        ),
+        "qs_filter_step": lambda: paper_numpy.filter_step(
+            rec["qbar"], rec["qbar_dot"], rec["q"], rec["bp"], rec["dt"]
+        ),
+        "qs_vp": lambda: paper_numpy.vp(
+            rec["p"], rec["qbar"], rec["qbar_dot"], rec["qbar_ddot"], rec["eta"], rec["obstacles"]
+        ),
+        "qs_haptic": lambda: paper_numpy.haptic(rec["xdot"], rec["grad_phi"], rec["eta"]),
+        "qs_master": lambda: paper_numpy.master(
+            rec["q"], rec["qdot"], rec["ybar"], rec["B"], rec["K1"], rec["K"]
+        ),
+        "qs_pspm": lambda: paper_numpy.pspm(
+            rec["E_prev"],
+            rec["Dmin_prev"],
+            rec["q_tk"],
+            rec["y_k"],
+            rec["ybar_prev"],
+            rec["K"],
+            rec["E_max"],
+        ),
+        "qs_dmin": lambda: paper_numpy.dmin(rec["B"], rec["q_hi"], rec["q_lo"], rec["T"]),
+    }
+    return table.get(name)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("names", nargs="*")
+    parser.add_argument("--batch", type=int, default=20000)
+    args = parser.parse_args(argv)
+    library = bindings.load()
+    specs = {s.name: s for s in catalogue()}
+    names = args.names or list(random_inputs.GENERATORS)
+    rng = np.random.default_rng(0)
+    print(
+        f"{'function':18} {'cffi single':>12} {'cffi batch/el':>14} {'casadi.Function':>16} "
+        f"{'numpy':>10}   (ns per call)"
+    )
+    for name in names:
+        fn = library.function(name)
+        inputs = random_inputs.GENERATORS[name](rng, args.batch)
+        arrays = [np.asarray(inputs[a], dtype=float) for a in fn.input_names]
+        # cffi single: one record's flat inputs written into the preallocated buffer.
+        flat = np.concatenate([np.ravel(a[0], order="F") for a in arrays])
+        in_buf, out_buf = fn.in_buffer, fn.out_buffer
+
+        def single(in_buf=in_buf, out_buf=out_buf, flat=flat, fn=fn) -> None:
+            in_buf[:] = flat
+            fn.call_flat()
+            out_buf.copy()
+
+        t_single = _ns(single)
+        t_batch = _ns(lambda fn=fn, arrays=arrays: fn.batch(*arrays), budget_s=1.0) / args.batch
+        casadi_fn = specs[name].build()
+        record = [np.asarray(a[0]) for a in arrays]
+        t_casadi = _ns(lambda f=casadi_fn, r=record: f(*r))
+        numpy_fn = _numpy_call(name, {k: v[0] for k, v in inputs.items()})
+        t_numpy = _ns(numpy_fn) if numpy_fn else float("nan")
+        print(f"{name:18} {t_single:12.0f} {t_batch:14.1f} {t_casadi:16.0f} {t_numpy:10.0f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
