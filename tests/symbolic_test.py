@@ -247,3 +247,14 @@ def test_colgate_schenkel_condition_numerically():
 
     assert min_energy(required * 1.3) < 1e-6 * (0.5 * K * 0.01**2) + 1e-9
     assert min_energy(required * 0.3) > 0.01 * (0.5 * K * 0.01**2)
+
+
+def test_potential_is_C3_at_r_out_and_unbounded_at_r_in():
+    from quadstep.symbolic import potential
+
+    pot = potential.derive_potential()
+    f = pot.phi_d
+    for order in range(4):  # phi and its first three derivatives vanish at r_out: C^3
+        assert sp.simplify(sp.diff(f, pot.d, order).subs(pot.d, pot.r_out)) == 0
+    assert sp.simplify(sp.diff(f, pot.d, 4).subs(pot.d, pot.r_out)) != 0  # not C^4
+    assert sp.limit(f.subs({pot.r_in: 1, pot.r_out: 2, pot.gain: 1}), pot.d, 1, "+") == sp.oo

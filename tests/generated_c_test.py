@@ -1,0 +1,134 @@
+"""The committed generated/ itself: strict builds, symbols, float purity, one translation unit.
+
+tests/emit_test.py proves the emitter on toy specs; this file checks the real output that
+users compile into flight code.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+from emit_test import (
+    ARM_FLAGS,
+    DOUBLE_LIBM,
+    FLOAT_FLAGS,
+    HOST_FLAGS,
+    _defined_globals,
+    _run,
+    _undefined,
+)
+
+GENERATED = Path(__file__).resolve().parent.parent / "generated"
+MANIFEST = json.loads((GENERATED / "manifest.json").read_text())
+NAMES = [f["name"] for f in MANIFEST["functions"]]
+
+CONTRACT = [
+    "qs_controller",
+    "qs_filter_step",
+    "qs_vp",
+    "qs_haptic",
+    "qs_master",
+    "qs_pspm",
+    "qs_dmin",
+    "qs_gain_margins",
+]
+
+
+def test_every_contract_function_in_both_precisions():
+    assert set(NAMES) == set(CONTRACT) | {n + "_f32" for n in CONTRACT}
+
+
+def test_argument_order_is_the_contract():
+    by_name = {f["name"]: f for f in MANIFEST["functions"]}
+    expected = {
+        "qs_controller": (
+            ["x", "xdot", "R", "lam", "xd", "xd_dot", "xd_ddot", "xd_dddot", "w3", "gains"],
+            ["lamdot", "w", "v_e"],
+        ),
+        "qs_filter_step": (
+            ["qbar", "qbar_dot", "q", "bp", "dt"],
+            ["qbar", "qbar_dot", "qbar_ddot"],
+        ),
+        "qs_vp": (
+            ["p", "qbar", "qbar_dot", "qbar_ddot", "eta", "obstacles"],
+            ["pdot", "pddot", "pdddot", "grad_phi", "phi", "hess", "hess_dot"],
+        ),
+        "qs_haptic": (["xdot", "grad_phi", "eta"], ["y"]),
+        "qs_master": (["q", "qdot", "ybar", "B", "K1", "K"], ["tau"]),
+        "qs_pspm": (
+            ["E_prev", "Dmin_prev", "q_tk", "y_k", "ybar_prev", "K", "E_max"],
+            ["ybar", "E", "projected", "discarded"],
+        ),
+        "qs_dmin": (["B", "q_hi", "q_lo", "T"], ["Dmin"]),
+        "qs_gain_margins": (["gains", "eta", "bp", "epsbar"], ["margins"]),
+    }
+    for name, (ins, outs) in expected.items():
+        for variant in (name, name + "_f32"):
+            f = by_name[variant]
+            assert [a["name"] for a in f["inputs"]] == ins
+            assert [a["name"] for a in f["outputs"]] == outs
+    vp = by_name["qs_vp"]
+    assert (vp["inputs"][5]["rows"], vp["inputs"][5]["cols"]) == (6, 4)
+    assert (
+        by_name["qs_controller"]["inputs"][2]["rows"],
+        by_name["qs_controller"]["inputs"][9]["rows"],
+    ) == (3, 7)
+
+
+@pytest.fixture(scope="module")
+def host_objects(tmp_path_factory) -> list[Path]:
+    out = tmp_path_factory.mktemp("gen_obj")
+    objects = []
+    for name in NAMES:
+        flags = FLOAT_FLAGS if name.endswith("_f32") else HOST_FLAGS
+        obj = out / f"{name}.o"
+        _run(["gcc", *flags, "-O2", "-c", str(GENERATED / f"{name}.c"), "-o", str(obj)])
+        objects.append(obj)
+    return objects
+
+
+def test_host_symbols_prefix_libm_only_no_malloc(host_objects):
+    for obj in host_objects:
+        exported = _defined_globals("nm", obj)
+        assert obj.stem in exported and f"{obj.stem}_work" in exported
+        assert not [s for s in exported if not s.startswith("qs_")], obj.name
+        undefined = set(_undefined("nm", obj))
+        assert undefined <= DOUBLE_LIBM | {f + "f" for f in DOUBLE_LIBM}, (obj.name, undefined)
+        assert not {"malloc", "calloc", "realloc", "free"} & undefined
+        if obj.stem.endswith("_f32"):
+            assert not undefined & DOUBLE_LIBM, obj.name
+
+
+def test_all_headers_in_one_translation_unit(host_objects, tmp_path):
+    includes = "".join(f'#include "{n}.h"\n' for n in NAMES)
+    src = tmp_path / "all.c"
+    src.write_text(includes + "int main(void) { return QS_GAIN_MARGIN_COUNT == 15 ? 0 : 1; }\n")
+    exe = tmp_path / "all"
+    _run(
+        [
+            "gcc",
+            *FLOAT_FLAGS,
+            f"-I{GENERATED}",
+            str(src),
+            *map(str, host_objects),
+            "-lm",
+            "-o",
+            str(exe),
+        ]
+    )
+    _run([str(exe)])
+
+
+@pytest.mark.arm
+def test_cortex_m4f_float_objects_use_no_double(tmp_path, require_executable):
+    cc = require_executable("arm-none-eabi-gcc", "the Cortex-M4F float-only check of generated/")
+    nm = require_executable("arm-none-eabi-nm", "the Cortex-M4F float-only check of generated/")
+    for name in [n for n in NAMES if n.endswith("_f32")]:
+        obj = tmp_path / f"{name}.o"
+        _run([cc, *ARM_FLAGS, "-c", str(GENERATED / f"{name}.c"), "-o", str(obj)])
+        undefined = set(_undefined(nm, obj))
+        assert not {s for s in undefined if s.startswith("__aeabi_d") or s == "__aeabi_f2d"}
+        assert not undefined & DOUBLE_LIBM, (name, undefined & DOUBLE_LIBM)
+        assert not [s for s in _defined_globals(nm, obj) if not s.startswith("qs_")]

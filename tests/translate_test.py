@@ -1,0 +1,64 @@
+"""The SymPy -> CasADi translator, construct by construct, against SymPy's own evaluation."""
+
+from __future__ import annotations
+
+import casadi
+import numpy as np
+import pytest
+import sympy as sp
+from quadstep.codegen.translate import TranslationError, to_casadi, to_casadi_matrix
+
+x, y, z = sp.symbols("x y z", real=True)
+
+CASES = [
+    x**4 * y / (3 * z),
+    sp.sqrt(x**2 + y**2) ** 3,
+    x ** sp.Rational(-3, 2),
+    sp.exp(-x) * sp.Min(x, y) + sp.Max(y, z),
+    sp.Abs(x - y) + sp.sign(z) + sp.sin(x) * sp.cos(y) - sp.tan(z / 7),
+    sp.Piecewise((0, x > 1), (sp.oo, y < -0.5), (x * y, True)),
+    sp.Piecewise((1, sp.And(x > 0, y > 0)), (2, sp.Or(z < 0, sp.Not(x < 0.5))), (3, True)),
+    sp.log(x**2 + 1) + sp.atan2(y, z) + sp.pi * sp.E,
+    (x + y) ** -2 - 1 / (x * y * z) + sp.Rational(5, 7) * x,
+]
+
+
+@pytest.mark.parametrize("expr", CASES, ids=[str(i) for i in range(len(CASES))])
+def test_construct_matches_sympy(expr):
+    X, Y, Z = (casadi.SX.sym(n) for n in "xyz")
+    f = casadi.Function("f", [X, Y, Z], to_casadi([expr], {x: X, y: Y, z: Z}))
+    g = sp.lambdify((x, y, z), expr, "numpy")
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        v = rng.uniform(0.1, 2.0, 3) * rng.choice([-1.0, 1.0], 3)
+        v[0] = abs(v[0])  # keep x ** -3/2 real
+        got = float(f(*v))
+        ref = float(g(*v))
+        assert (np.isinf(got) and np.isinf(ref)) or abs(got - ref) <= 1e-14 * max(1, abs(ref))
+
+
+def test_integer_powers_use_products_not_pow():
+    X = casadi.SX.sym("x")
+    (e,) = to_casadi([x**7], {x: X})
+    assert "pow" not in str(e)
+    f = casadi.Function("f", [X], [e])
+    assert float(f(1.3)) == pytest.approx(1.3**7, rel=1e-15)
+
+
+def test_matrix_shape_and_composition():
+    X = casadi.SX.sym("x", 2)
+    M = sp.Matrix([[x, y], [x * y, 1]])
+    out = to_casadi_matrix(M, {x: X[0], y: X[1] ** 2})
+    assert out.shape == (2, 2)
+    f = casadi.Function("f", [X], [out])
+    assert np.allclose(np.array(f([2.0, 3.0])), [[2, 9], [18, 1]])
+
+
+def test_missing_symbol_is_named():
+    with pytest.raises(TranslationError, match="symbols without a CasADi value: y"):
+        to_casadi([x + y], {x: casadi.SX.sym("x")})
+
+
+def test_unsupported_construct_is_refused():
+    with pytest.raises(TranslationError):
+        to_casadi([sp.gamma(x)], {x: casadi.SX.sym("x")})
