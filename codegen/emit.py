@@ -423,6 +423,40 @@ def _next_significant(tokens: Sequence[Token], i: int) -> Token | None:
     return None
 
 
+def float_math_macro(name: str) -> str:
+    """The macro a float variant calls for the C99 function ``name``: ``sqrt`` -> ``QS_SQRTF``.
+
+    Each defaults to the float libm function (``sqrtf``); a runtime that needs bit-identical
+    results across targets defines ``QS_MATH_F32_HEADER`` (a header defining the macros) when
+    compiling the generated file -- firmware_c does, with its portable implementations.
+    """
+    return f"QS_{name.upper()}F"
+
+
+def _float_math_hooks(tokens: Sequence[Token]) -> str:
+    used = sorted(
+        {
+            t.text
+            for t in tokens
+            if t.kind == "ident"
+            and t.text.startswith("QS_")
+            and t.text.endswith("F")
+            and t.text[3:-1].lower() in _C99_MATH
+        }
+    )
+    if not used:
+        return ""
+    lines = [
+        "/* Float math: libm by default; define QS_MATH_F32_HEADER to supply replacements */",
+        "#ifdef QS_MATH_F32_HEADER",
+        "#include QS_MATH_F32_HEADER",
+        "#endif",
+    ]
+    for macro in used:
+        lines += [f"#ifndef {macro}", f"#define {macro} {macro[3:-1].lower()}f", "#endif"]
+    return "\n".join(lines) + "\n"
+
+
 def _float_tokens(tokens: list[Token], where: str) -> list[Token]:
     out = []
     for i, tok in enumerate(tokens):
@@ -432,7 +466,7 @@ def _float_tokens(tokens: list[Token], where: str) -> list[Token]:
             elif tok.text in _C99_MATH:
                 nxt = _next_significant(tokens, i + 1)
                 if nxt is not None and nxt.text == "(":
-                    tok = Token("ident", tok.text + "f")
+                    tok = Token("ident", float_math_macro(tok.text))
         elif tok.kind == "number" and _is_float_literal(tok.text):
             text = tok.text
             if text[-1] in "fF":
@@ -563,6 +597,9 @@ def postprocess(code: str, *, variant: Variant, header: str, banner: str) -> str
     tokens = _void_unused_parameters(tokens)
     _check_clean(tokens, variant, header)
     code = "".join(t.text for t in tokens)
+    if variant.is_float:
+        own = f'#include "{header}"\n'
+        code = code.replace(own, own + _float_math_hooks(tokens), 1)
     lines = [line.rstrip() for line in code.split("\n")]
     code = "\n".join(lines).strip("\n") + "\n"
     return re.sub(r"\n{3,}", "\n\n", code)

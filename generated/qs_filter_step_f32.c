@@ -24,6 +24,13 @@ extern "C" {
 
 #include <math.h>
 #include "qs_filter_step_f32.h"
+/* Float math: libm by default; define QS_MATH_F32_HEADER to supply replacements */
+#ifdef QS_MATH_F32_HEADER
+#include QS_MATH_F32_HEADER
+#endif
+#ifndef QS_EXPF
+#define QS_EXPF expf
+#endif
 
 #ifndef casadi_int
 #define casadi_int long long int
@@ -60,7 +67,7 @@ static int casadi_f0(const float** arg, float** res, casadi_int* iw, float* w, i
   a01=arg[3]? arg[3][0] : 0;
   a02=(a00*a01);
   a03=(-a02);
-  a03=expf(a03);
+  a03=QS_EXPF(a03);
   a04=arg[0]? arg[0][0] : 0;
   a05=arg[2]? arg[2][0] : 0;
   a04=(a04-a05);

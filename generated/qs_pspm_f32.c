@@ -24,6 +24,19 @@ extern "C" {
 
 #include <math.h>
 #include "qs_pspm_f32.h"
+/* Float math: libm by default; define QS_MATH_F32_HEADER to supply replacements */
+#ifdef QS_MATH_F32_HEADER
+#include QS_MATH_F32_HEADER
+#endif
+#ifndef QS_FMAXF
+#define QS_FMAXF fmaxf
+#endif
+#ifndef QS_FMINF
+#define QS_FMINF fminf
+#endif
+#ifndef QS_SQRTF
+#define QS_SQRTF sqrtf
+#endif
 
 #ifndef casadi_int
 #define casadi_int long long int
@@ -40,11 +53,11 @@ extern "C" {
 static float casadi_sq(float x) { return x*x;}
 
 static float casadi_fmin(float x, float y) {
-  return fminf(x, y);
+  return QS_FMINF(x, y);
 }
 
 static float casadi_fmax(float x, float y) {
-  return fmaxf(x, y);
+  return QS_FMAXF(x, y);
 }
 
 /* Configuration this file was compiled with */
@@ -121,11 +134,11 @@ static int casadi_f0(const float** arg, float** res, casadi_int* iw, float* w, i
   a31=(a29+a30);
   a32=(a15*a11);
   a31=(a31+a32);
-  a33=sqrtf(a31);
+  a33=QS_SQRTF(a31);
   a31=(a31*a33);
   a33=(1.0f/a33);
   a34=-1.0f;
-  a35=sqrtf(a17);
+  a35=QS_SQRTF(a17);
   a34=(a34/a35);
   a33=(a33+a34);
   a31=(a31*a33);
@@ -152,7 +165,7 @@ static int casadi_f0(const float** arg, float** res, casadi_int* iw, float* w, i
   a40=casadi_sq(a39);
   a41=(a32/a40);
   a36=(a36+a41);
-  a41=sqrtf(a36);
+  a41=QS_SQRTF(a36);
   a36=(a36*a41);
   a41=(1.0f/a41);
   a41=(a41+a34);
@@ -181,7 +194,7 @@ static int casadi_f0(const float** arg, float** res, casadi_int* iw, float* w, i
   a35=casadi_sq(a38);
   a41=(a32/a35);
   a39=(a39+a41);
-  a41=sqrtf(a39);
+  a41=QS_SQRTF(a39);
   a39=(a39*a41);
   a41=(1.0f/a41);
   a41=(a41+a34);
@@ -210,7 +223,7 @@ static int casadi_f0(const float** arg, float** res, casadi_int* iw, float* w, i
   a33=casadi_sq(a37);
   a41=(a32/a33);
   a38=(a38+a41);
-  a41=sqrtf(a38);
+  a41=QS_SQRTF(a38);
   a38=(a38*a41);
   a41=(1.0f/a41);
   a41=(a41+a34);
@@ -239,7 +252,7 @@ static int casadi_f0(const float** arg, float** res, casadi_int* iw, float* w, i
   a36=casadi_sq(a40);
   a41=(a32/a36);
   a37=(a37+a41);
-  a41=sqrtf(a37);
+  a41=QS_SQRTF(a37);
   a37=(a37*a41);
   a41=(1.0f/a41);
   a41=(a41+a34);
@@ -268,7 +281,7 @@ static int casadi_f0(const float** arg, float** res, casadi_int* iw, float* w, i
   a39=casadi_sq(a35);
   a41=(a32/a39);
   a40=(a40+a41);
-  a41=sqrtf(a40);
+  a41=QS_SQRTF(a40);
   a40=(a40*a41);
   a41=(1.0f/a41);
   a41=(a41+a34);
@@ -297,7 +310,7 @@ static int casadi_f0(const float** arg, float** res, casadi_int* iw, float* w, i
   a38=casadi_sq(a33);
   a41=(a32/a38);
   a35=(a35+a41);
-  a41=sqrtf(a35);
+  a41=QS_SQRTF(a35);
   a35=(a35*a41);
   a41=(1.0f/a41);
   a41=(a41+a34);
@@ -326,7 +339,7 @@ static int casadi_f0(const float** arg, float** res, casadi_int* iw, float* w, i
   a37=casadi_sq(a36);
   a41=(a32/a37);
   a33=(a33+a41);
-  a41=sqrtf(a33);
+  a41=QS_SQRTF(a33);
   a33=(a33*a41);
   a41=(1.0f/a41);
   a41=(a41+a34);
@@ -355,7 +368,7 @@ static int casadi_f0(const float** arg, float** res, casadi_int* iw, float* w, i
   a40=casadi_sq(a39);
   a41=(a32/a40);
   a36=(a36+a41);
-  a41=sqrtf(a36);
+  a41=QS_SQRTF(a36);
   a36=(a36*a41);
   a41=(1.0f/a41);
   a41=(a41+a34);
@@ -384,7 +397,7 @@ static int casadi_f0(const float** arg, float** res, casadi_int* iw, float* w, i
   a35=casadi_sq(a38);
   a41=(a32/a35);
   a39=(a39+a41);
-  a41=sqrtf(a39);
+  a41=QS_SQRTF(a39);
   a39=(a39*a41);
   a41=(1.0f/a41);
   a41=(a41+a34);
@@ -413,7 +426,7 @@ static int casadi_f0(const float** arg, float** res, casadi_int* iw, float* w, i
   a33=casadi_sq(a37);
   a41=(a32/a33);
   a38=(a38+a41);
-  a41=sqrtf(a38);
+  a41=QS_SQRTF(a38);
   a38=(a38*a41);
   a41=(1.0f/a41);
   a41=(a41+a34);
@@ -442,7 +455,7 @@ static int casadi_f0(const float** arg, float** res, casadi_int* iw, float* w, i
   a35=casadi_sq(a30);
   a32=(a32/a35);
   a29=(a29+a32);
-  a32=sqrtf(a29);
+  a32=QS_SQRTF(a29);
   a29=(a29*a32);
   a32=(1.0f/a32);
   a32=(a32+a34);

@@ -24,6 +24,13 @@ extern "C" {
 
 #include <math.h>
 #include "qs_vp_f32.h"
+/* Float math: libm by default; define QS_MATH_F32_HEADER to supply replacements */
+#ifdef QS_MATH_F32_HEADER
+#include QS_MATH_F32_HEADER
+#endif
+#ifndef QS_SQRTF
+#define QS_SQRTF sqrtf
+#endif
 
 #ifndef casadi_int
 #define casadi_int long long int
@@ -96,7 +103,7 @@ static int casadi_f0(const float** arg, float** res, casadi_int* iw, float* w, i
   a009=(a008-a009);
   a010=casadi_sq(a009);
   a005=(a005+a010);
-  a010=sqrtf(a005);
+  a010=QS_SQRTF(a005);
   a011=(a002<=a010);
   a012=arg[5]? arg[5][5] : 0;
   a013=0.0f;
@@ -146,7 +153,7 @@ static int casadi_f0(const float** arg, float** res, casadi_int* iw, float* w, i
   a037=(a008-a037);
   a038=casadi_sq(a037);
   a035=(a035+a038);
-  a038=sqrtf(a035);
+  a038=QS_SQRTF(a035);
   a039=(a033<=a038);
   a040=arg[5]? arg[5][11] : 0;
   a041=(a040<=a013);
@@ -193,7 +200,7 @@ static int casadi_f0(const float** arg, float** res, casadi_int* iw, float* w, i
   a060=(a008-a060);
   a061=casadi_sq(a060);
   a058=(a058+a061);
-  a061=sqrtf(a058);
+  a061=QS_SQRTF(a058);
   a062=(a056<=a061);
   a063=arg[5]? arg[5][17] : 0;
   a064=(a063<=a013);
@@ -240,7 +247,7 @@ static int casadi_f0(const float** arg, float** res, casadi_int* iw, float* w, i
   a008=(a008-a081);
   a081=casadi_sq(a008);
   a080=(a080+a081);
-  a081=sqrtf(a080);
+  a081=QS_SQRTF(a080);
   a082=(a079<=a081);
   a083=arg[5]? arg[5][23] : 0;
   a013=(a083<=a013);
