@@ -340,6 +340,11 @@ def _margins_header() -> str:
     ]
     for i, (key, label) in enumerate(names):
         lines.append(f"#define QS_GAIN_MARGIN_{key} {i} /* {label} */")
+    labels = ", ".join('"' + label.replace('"', "'") + '"' for _, label in names)
+    lines.append("/* Initializer for a table of the labels above, in index order. */")
+    lines.append(f"#define QS_GAIN_MARGIN_LABELS {{ {labels} }}")
+    keys = ", ".join(f'"QS_GAIN_MARGIN_{key}"' for key, _ in names)
+    lines.append(f"#define QS_GAIN_MARGIN_KEYS {{ {keys} }}")
     lines.append("#endif")
     return "\n".join(lines) + "\n"
 

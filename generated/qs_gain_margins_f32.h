@@ -90,6 +90,9 @@ extern "C" {
 #define QS_GAIN_MARGIN_VP_MINOR2 12 /* V_p > 0: bp**2 + 2*bp*epsbar - epsbar**2 > 0 */
 #define QS_GAIN_MARGIN_QBAR_MINOR2 13 /* Q_bar > 0: 4*bp**2*epsbar - eta**2 > 0 */
 #define QS_GAIN_MARGIN_QBAR_MINOR3 14 /* Q_bar > 0: 2*bp - epsbar > 0 */
+/* Initializer for a table of the labels above, in index order. */
+#define QS_GAIN_MARGIN_LABELS { "m > 0", "g > 0", "b > 0", "k > 0", "gamma > 0", "alpha > 0", "eps > 0", "eta > 0", "bp > 0", "epsbar > 0", "P > 0 (V1 > 0): b*eps - eps**2*m + k > 0", "Q > 0 (V1_dot < 0): b - eps*m > 0", "V_p > 0: bp**2 + 2*bp*epsbar - epsbar**2 > 0", "Q_bar > 0: 4*bp**2*epsbar - eta**2 > 0", "Q_bar > 0: 2*bp - epsbar > 0" }
+#define QS_GAIN_MARGIN_KEYS { "QS_GAIN_MARGIN_M_POSITIVE", "QS_GAIN_MARGIN_G_POSITIVE", "QS_GAIN_MARGIN_B_POSITIVE", "QS_GAIN_MARGIN_K_POSITIVE", "QS_GAIN_MARGIN_GAMMA_POSITIVE", "QS_GAIN_MARGIN_ALPHA_POSITIVE", "QS_GAIN_MARGIN_EPS_POSITIVE", "QS_GAIN_MARGIN_ETA_POSITIVE", "QS_GAIN_MARGIN_BP_POSITIVE", "QS_GAIN_MARGIN_EPSBAR_POSITIVE", "QS_GAIN_MARGIN_P_MINOR2", "QS_GAIN_MARGIN_Q_MINOR1", "QS_GAIN_MARGIN_VP_MINOR2", "QS_GAIN_MARGIN_QBAR_MINOR2", "QS_GAIN_MARGIN_QBAR_MINOR3" }
 #endif
 
 /* CasADi entry points */
