@@ -559,6 +559,71 @@ def _check_clean(tokens: Sequence[Token], variant: Variant, where: str) -> None:
                 raise EmitError(f"{where}: double literal {tok.text} in float code")
 
 
+_ARG_READ = re.compile(r"arg\[(\d+)\]\? arg\[\1\]\[(\d+)\] : 0")
+_RES_WRITE = re.compile(r"if \(res\[(\d+)\]!=0\) res\[\1\]\[(\d+)\]=")
+_BODY_START = re.compile(
+    r"static int (casadi_f\d+)\(const casadi_real\*\* arg, casadi_real\*\* res, "
+    r"casadi_int\* iw, casadi_real\* w, int mem\) \{\n"
+)
+
+
+def resolve_null_arguments(code: str) -> str:
+    """Resolve CasADi's NULL-argument convention once per argument instead of per element.
+
+    CasADi reads every input element as ``arg[i]? arg[i][j] : 0`` and guards every output
+    element with ``if (res[i]!=0)``: a compare and branch per scalar.  This pass keeps the
+    convention exactly (a NULL input reads as zeros, a NULL output is not written) but decides
+    it once per argument: ``qs_in_i = arg[i] ? arg[i] : zeros`` (a static const zero array)
+    and ``qs_out_i = res[i] ? res[i] : sink`` (a local scratch array), then reads and writes
+    plain ``qs_in_i[j]``, ``qs_out_i[j]``.  Only straight-line SX bodies are rewritten.
+
+    Parameters
+    ----------
+    code : str
+        C source from CasADi (before the float conversion).
+
+    Returns
+    -------
+    str
+        The source with those bodies rewritten.
+    """
+    out: list[str] = []
+    pos = 0
+    for match in _BODY_START.finditer(code):
+        end = code.index("\n}\n", match.end())
+        body = code[match.end() : end]
+        reads = [(int(i), int(j)) for i, j in _ARG_READ.findall(body)]
+        writes = [(int(i), int(j)) for i, j in _RES_WRITE.findall(body)]
+        if not reads and not writes:
+            continue
+        fname = match.group(1)
+        body = _ARG_READ.sub(lambda m: f"qs_in{m.group(1)}[{m.group(2)}]", body)
+        body = _RES_WRITE.sub(lambda m: f"qs_out{m.group(1)}[{m.group(2)}]=", body)
+        prologue = [
+            "  /* NULL input = zeros, NULL output = not written (CasADi's convention), */",
+            "  /* resolved once per argument. */",
+        ]
+        zeros = f"qs_zeros_{fname}"
+        if reads:
+            for i in sorted({i for i, _ in reads}):
+                prologue.append(f"  const casadi_real* qs_in{i} = arg[{i}] ? arg[{i}] : {zeros};")
+        if writes:
+            sink = max(j for _, j in writes) + 1
+            prologue.append(f"  casadi_real qs_sink[{sink}];")
+            for i in sorted({i for i, _ in writes}):
+                prologue.append(f"  casadi_real* qs_out{i} = res[{i}] ? res[{i}] : qs_sink;")
+        out.append(code[pos : match.start()])
+        if reads:
+            size = max(j for _, j in reads) + 1
+            out.append(f"static const casadi_real {zeros}[{size}] = {{0}};\n\n")
+        out.append(code[match.start() : match.end()])
+        out.append("\n".join(prologue) + "\n")
+        out.append(body)
+        pos = end
+    out.append(code[pos:])
+    return "".join(out)
+
+
 def postprocess(code: str, *, variant: Variant, header: str, banner: str) -> str:
     """Deterministic post-pass over one CasADi-generated C source.
 
@@ -591,6 +656,7 @@ def postprocess(code: str, *, variant: Variant, header: str, banner: str) -> str
     if variant.is_float:
         code = _remove_real_define(code, variant.real)
     code = _add_own_include(code, header)
+    code = resolve_null_arguments(code)
     tokens = tokenize(code)
     if variant.is_float:
         tokens = _float_tokens(tokens, header)

@@ -54,37 +54,47 @@ static const casadi_int casadi_s0[3] = {3, 1, 1};
 static const casadi_int casadi_s1[3] = {1, 1, 1};
 
 /* qs_dmin:(B[3],q_hi[3],q_lo[3],T)->(Dmin) */
+static const casadi_real qs_zeros_casadi_f0[3] = {0};
+
 static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   (void)iw;
   (void)w;
   (void)mem;
+  /* NULL input = zeros, NULL output = not written (CasADi's convention), */
+  /* resolved once per argument. */
+  const casadi_real* qs_in0 = arg[0] ? arg[0] : qs_zeros_casadi_f0;
+  const casadi_real* qs_in1 = arg[1] ? arg[1] : qs_zeros_casadi_f0;
+  const casadi_real* qs_in2 = arg[2] ? arg[2] : qs_zeros_casadi_f0;
+  const casadi_real* qs_in3 = arg[3] ? arg[3] : qs_zeros_casadi_f0;
+  casadi_real qs_sink[1];
+  casadi_real* qs_out0 = res[0] ? res[0] : qs_sink;
   casadi_real a0, a1, a2, a3, a4, a5;
   a0=0.;
-  a1=arg[3]? arg[3][0] : 0;
+  a1=qs_in3[0];
   a0=(a0<a1);
-  a2=arg[0]? arg[0][0] : 0;
-  a3=arg[1]? arg[1][0] : 0;
-  a4=arg[2]? arg[2][0] : 0;
+  a2=qs_in0[0];
+  a3=qs_in1[0];
+  a4=qs_in2[0];
   a3=(a3-a4);
   a3=casadi_sq(a3);
   a2=(a2*a3);
-  a3=arg[0]? arg[0][1] : 0;
-  a4=arg[1]? arg[1][1] : 0;
-  a5=arg[2]? arg[2][1] : 0;
+  a3=qs_in0[1];
+  a4=qs_in1[1];
+  a5=qs_in2[1];
   a4=(a4-a5);
   a4=casadi_sq(a4);
   a3=(a3*a4);
   a2=(a2+a3);
-  a3=arg[0]? arg[0][2] : 0;
-  a4=arg[1]? arg[1][2] : 0;
-  a5=arg[2]? arg[2][2] : 0;
+  a3=qs_in0[2];
+  a4=qs_in1[2];
+  a5=qs_in2[2];
   a4=(a4-a5);
   a4=casadi_sq(a4);
   a3=(a3*a4);
   a2=(a2+a3);
   a2=(a2/a1);
   a0=(a0?a2:0);
-  if (res[0]!=0) res[0][0]=a0;
+  qs_out0[0]=a0;
   return 0;
 }
 

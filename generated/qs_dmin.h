@@ -48,7 +48,7 @@ extern "C" {
  *
  * Work arrays: arg[] and res[] need QS_DMIN_SZ_ARG and QS_DMIN_SZ_RES pointers,
  * iw[] QS_DMIN_SZ_IW casadi_ints and w[] QS_DMIN_SZ_W reals; a size of 0 allows NULL.
- * Stack: 6 local double temporaries in the function body; w[] is unused.
+ * Stack: 7 local double temporaries in the function body; w[] is unused.
  * Memory: no dynamic allocation, no static mutable state; needs only libm.
  * Thread-safety: re-entrant; mem is ignored (pass 0); checkout/release/incref/decref
  * are no-ops kept for CasADi compatibility.

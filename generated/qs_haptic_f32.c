@@ -47,27 +47,36 @@ static const casadi_int casadi_s0[3] = {3, 1, 1};
 static const casadi_int casadi_s1[3] = {1, 1, 1};
 
 /* qs_haptic_f32:(xdot[3],grad_phi[3],eta)->(y[3]) */
+static const float qs_zeros_casadi_f0[3] = {0};
+
 static int casadi_f0(const float** arg, float** res, casadi_int* iw, float* w, int mem) {
   (void)iw;
   (void)w;
   (void)mem;
+  /* NULL input = zeros, NULL output = not written (CasADi's convention), */
+  /* resolved once per argument. */
+  const float* qs_in0 = arg[0] ? arg[0] : qs_zeros_casadi_f0;
+  const float* qs_in1 = arg[1] ? arg[1] : qs_zeros_casadi_f0;
+  const float* qs_in2 = arg[2] ? arg[2] : qs_zeros_casadi_f0;
+  float qs_sink[3];
+  float* qs_out0 = res[0] ? res[0] : qs_sink;
   float a0, a1, a2;
-  a0=arg[1]? arg[1][0] : 0;
-  a1=arg[0]? arg[0][0] : 0;
+  a0=qs_in1[0];
+  a1=qs_in0[0];
   a0=(a0+a1);
-  a1=arg[2]? arg[2][0] : 0;
+  a1=qs_in2[0];
   a0=(a0/a1);
-  if (res[0]!=0) res[0][0]=a0;
-  a0=arg[1]? arg[1][1] : 0;
-  a2=arg[0]? arg[0][1] : 0;
+  qs_out0[0]=a0;
+  a0=qs_in1[1];
+  a2=qs_in0[1];
   a0=(a0+a2);
   a0=(a0/a1);
-  if (res[0]!=0) res[0][1]=a0;
-  a0=arg[1]? arg[1][2] : 0;
-  a2=arg[0]? arg[0][2] : 0;
+  qs_out0[1]=a0;
+  a0=qs_in1[2];
+  a2=qs_in0[2];
   a0=(a0+a2);
   a0=(a0/a1);
-  if (res[0]!=0) res[0][2]=a0;
+  qs_out0[2]=a0;
   return 0;
 }
 

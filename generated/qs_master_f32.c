@@ -45,53 +45,65 @@ int qs_master_f32_casadi_real_size(void) { return (int) sizeof(float); }
 static const casadi_int casadi_s0[3] = {3, 1, 1};
 
 /* qs_master_f32:(q[3],qdot[3],ybar[3],B[3],K1[3],K[3])->(tau[3]) */
+static const float qs_zeros_casadi_f0[3] = {0};
+
 static int casadi_f0(const float** arg, float** res, casadi_int* iw, float* w, int mem) {
   (void)iw;
   (void)w;
   (void)mem;
+  /* NULL input = zeros, NULL output = not written (CasADi's convention), */
+  /* resolved once per argument. */
+  const float* qs_in0 = arg[0] ? arg[0] : qs_zeros_casadi_f0;
+  const float* qs_in1 = arg[1] ? arg[1] : qs_zeros_casadi_f0;
+  const float* qs_in2 = arg[2] ? arg[2] : qs_zeros_casadi_f0;
+  const float* qs_in3 = arg[3] ? arg[3] : qs_zeros_casadi_f0;
+  const float* qs_in4 = arg[4] ? arg[4] : qs_zeros_casadi_f0;
+  const float* qs_in5 = arg[5] ? arg[5] : qs_zeros_casadi_f0;
+  float qs_sink[3];
+  float* qs_out0 = res[0] ? res[0] : qs_sink;
   float a0, a1, a2, a3;
-  a0=arg[3]? arg[3][0] : 0;
-  a1=arg[1]? arg[1][0] : 0;
+  a0=qs_in3[0];
+  a1=qs_in1[0];
   a0=(a0*a1);
-  a1=arg[4]? arg[4][0] : 0;
-  a2=arg[0]? arg[0][0] : 0;
+  a1=qs_in4[0];
+  a2=qs_in0[0];
   a1=(a1*a2);
   a0=(a0+a1);
-  a1=arg[5]? arg[5][0] : 0;
-  a3=arg[2]? arg[2][0] : 0;
+  a1=qs_in5[0];
+  a3=qs_in2[0];
   a2=(a2-a3);
   a1=(a1*a2);
   a0=(a0+a1);
   a0=(-a0);
-  if (res[0]!=0) res[0][0]=a0;
-  a0=arg[3]? arg[3][1] : 0;
-  a1=arg[1]? arg[1][1] : 0;
+  qs_out0[0]=a0;
+  a0=qs_in3[1];
+  a1=qs_in1[1];
   a0=(a0*a1);
-  a1=arg[4]? arg[4][1] : 0;
-  a2=arg[0]? arg[0][1] : 0;
+  a1=qs_in4[1];
+  a2=qs_in0[1];
   a1=(a1*a2);
   a0=(a0+a1);
-  a1=arg[5]? arg[5][1] : 0;
-  a3=arg[2]? arg[2][1] : 0;
+  a1=qs_in5[1];
+  a3=qs_in2[1];
   a2=(a2-a3);
   a1=(a1*a2);
   a0=(a0+a1);
   a0=(-a0);
-  if (res[0]!=0) res[0][1]=a0;
-  a0=arg[3]? arg[3][2] : 0;
-  a1=arg[1]? arg[1][2] : 0;
+  qs_out0[1]=a0;
+  a0=qs_in3[2];
+  a1=qs_in1[2];
   a0=(a0*a1);
-  a1=arg[4]? arg[4][2] : 0;
-  a2=arg[0]? arg[0][2] : 0;
+  a1=qs_in4[2];
+  a2=qs_in0[2];
   a1=(a1*a2);
   a0=(a0+a1);
-  a1=arg[5]? arg[5][2] : 0;
-  a3=arg[2]? arg[2][2] : 0;
+  a1=qs_in5[2];
+  a3=qs_in2[2];
   a2=(a2-a3);
   a1=(a1*a2);
   a0=(a0+a1);
   a0=(-a0);
-  if (res[0]!=0) res[0][2]=a0;
+  qs_out0[2]=a0;
   return 0;
 }
 

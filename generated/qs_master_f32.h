@@ -47,7 +47,7 @@ extern "C" {
  *
  * Work arrays: arg[] and res[] need QS_MASTER_F32_SZ_ARG and QS_MASTER_F32_SZ_RES pointers,
  * iw[] QS_MASTER_F32_SZ_IW casadi_ints and w[] QS_MASTER_F32_SZ_W reals; a size of 0 allows NULL.
- * Stack: 4 local float temporaries in the function body; w[] is unused.
+ * Stack: 5 local float temporaries in the function body; w[] is unused.
  * Memory: no dynamic allocation, no static mutable state; needs only libm.
  * Thread-safety: re-entrant; mem is ignored (pass 0); checkout/release/incref/decref
  * are no-ops kept for CasADi compatibility.

@@ -73,50 +73,66 @@ static const casadi_int casadi_s0[3] = {1, 1, 1};
 static const casadi_int casadi_s1[3] = {3, 1, 1};
 
 /* qs_pspm_f32:(E_prev,Dmin_prev,q_tk[3],y_k[3],ybar_prev[3],K[3],E_max)->(ybar[3],E,projected,discarded) */
+static const float qs_zeros_casadi_f0[3] = {0};
+
 static int casadi_f0(const float** arg, float** res, casadi_int* iw, float* w, int mem) {
   (void)iw;
   (void)w;
   (void)mem;
+  /* NULL input = zeros, NULL output = not written (CasADi's convention), */
+  /* resolved once per argument. */
+  const float* qs_in0 = arg[0] ? arg[0] : qs_zeros_casadi_f0;
+  const float* qs_in1 = arg[1] ? arg[1] : qs_zeros_casadi_f0;
+  const float* qs_in2 = arg[2] ? arg[2] : qs_zeros_casadi_f0;
+  const float* qs_in3 = arg[3] ? arg[3] : qs_zeros_casadi_f0;
+  const float* qs_in4 = arg[4] ? arg[4] : qs_zeros_casadi_f0;
+  const float* qs_in5 = arg[5] ? arg[5] : qs_zeros_casadi_f0;
+  const float* qs_in6 = arg[6] ? arg[6] : qs_zeros_casadi_f0;
+  float qs_sink[3];
+  float* qs_out0 = res[0] ? res[0] : qs_sink;
+  float* qs_out1 = res[1] ? res[1] : qs_sink;
+  float* qs_out2 = res[2] ? res[2] : qs_sink;
+  float* qs_out3 = res[3] ? res[3] : qs_sink;
   float a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   float a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
   float a24, a25, a26, a27, a28, a29, a30, a31, a32, a33, a34, a35;
   float a36, a37, a38, a39, a40, a41;
-  a00=arg[5]? arg[5][0] : 0;
-  a01=arg[3]? arg[3][0] : 0;
-  a02=arg[2]? arg[2][0] : 0;
+  a00=qs_in5[0];
+  a01=qs_in3[0];
+  a02=qs_in2[0];
   a03=(a01-a02);
   a04=casadi_sq(a03);
   a05=(a00*a04);
-  a06=arg[5]? arg[5][1] : 0;
-  a07=arg[3]? arg[3][1] : 0;
-  a08=arg[2]? arg[2][1] : 0;
+  a06=qs_in5[1];
+  a07=qs_in3[1];
+  a08=qs_in2[1];
   a09=(a07-a08);
   a10=casadi_sq(a09);
   a11=(a06*a10);
   a05=(a05+a11);
-  a11=arg[5]? arg[5][2] : 0;
-  a12=arg[3]? arg[3][2] : 0;
-  a13=arg[2]? arg[2][2] : 0;
+  a11=qs_in5[2];
+  a12=qs_in3[2];
+  a13=qs_in2[2];
   a14=(a12-a13);
   a15=casadi_sq(a14);
   a16=(a11*a15);
   a05=(a05+a16);
-  a16=arg[1]? arg[1][0] : 0;
+  a16=qs_in1[0];
   a17=(2.0f*a16);
-  a18=arg[0]? arg[0][0] : 0;
+  a18=qs_in0[0];
   a19=(2.0f*a18);
   a17=(a17+a19);
-  a19=arg[4]? arg[4][0] : 0;
+  a19=qs_in4[0];
   a19=(a02-a19);
   a19=casadi_sq(a19);
   a20=(a00*a19);
   a17=(a17+a20);
-  a20=arg[4]? arg[4][1] : 0;
+  a20=qs_in4[1];
   a20=(a08-a20);
   a20=casadi_sq(a20);
   a21=(a06*a20);
   a17=(a17+a21);
-  a21=arg[4]? arg[4][2] : 0;
+  a21=qs_in4[2];
   a21=(a13-a21);
   a21=casadi_sq(a21);
   a22=(a11*a21);
@@ -478,7 +494,7 @@ static int casadi_f0(const float** arg, float** res, casadi_int* iw, float* w, i
   a26=(a26+a03);
   a26=(a23?a26:0);
   a22=(a22+a26);
-  if (res[0]!=0) res[0][0]=a22;
+  qs_out0[0]=a22;
   a22=(a05?a07:0);
   a26=(a25?a08:0);
   a03=(a31*a06);
@@ -489,7 +505,7 @@ static int casadi_f0(const float** arg, float** res, casadi_int* iw, float* w, i
   a26=(a26+a09);
   a26=(a23?a26:0);
   a22=(a22+a26);
-  if (res[0]!=0) res[0][1]=a22;
+  qs_out0[1]=a22;
   a05=(a05?a12:0);
   a25=(a25?a13:0);
   a31=(a31*a11);
@@ -500,8 +516,8 @@ static int casadi_f0(const float** arg, float** res, casadi_int* iw, float* w, i
   a25=(a25+a27);
   a23=(a23?a25:0);
   a05=(a05+a23);
-  if (res[0]!=0) res[0][2]=a05;
-  a05=arg[6]? arg[6][0] : 0;
+  qs_out0[2]=a05;
+  a05=qs_in6[0];
   a02=(a02-a01);
   a02=casadi_sq(a02);
   a01=(a00*a02);
@@ -533,13 +549,13 @@ static int casadi_f0(const float** arg, float** res, casadi_int* iw, float* w, i
   a16=(a16-a11);
   a16=(a01?a16:0);
   a11=casadi_fmin(a05,a16);
-  if (res[1]!=0) res[1][0]=a11;
+  qs_out1[0]=a11;
   a01=(!a01);
   a01=(a01?a28:0);
-  if (res[2]!=0) res[2][0]=a01;
+  qs_out2[0]=a01;
   a16=(a16-a05);
   a24=casadi_fmax(a24,a16);
-  if (res[3]!=0) res[3][0]=a24;
+  qs_out3[0]=a24;
   return 0;
 }
 

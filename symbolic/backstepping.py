@@ -19,7 +19,13 @@ import sympy as sp
 from .calculus import time_derivative, vector
 from .model import E3, UavSymbols, skew, translational_acceleration
 
-__all__ = ["TrackingLaw", "body_frame_vbar", "build_tracking_law", "printed_vdot"]
+__all__ = [
+    "TrackingLaw",
+    "body_frame_vbar",
+    "build_tracking_law",
+    "collect_by_error",
+    "printed_vdot",
+]
 
 
 @dataclass(frozen=True)
@@ -135,8 +141,10 @@ def build_tracking_law() -> TrackingLaw:
     if len(solution) != 1:
         raise RuntimeError(f"decoding (9) expected one solution, SymPy found {len(solution)}")
     sol = solution[0]
-    c_value = body_frame_vbar(vbar, uav)
+    grouping = (xd, xd_dot, xd_ddot, xd_dddot)
+    c_value = body_frame_vbar(collect_by_error(vbar, uav, grouping), uav)
     subs = dict(zip(c, c_value, strict=True))
+    v_e = collect_by_error(v_e, uav, grouping)
     return TrackingLaw(
         uav=uav,
         xd=xd,
@@ -159,6 +167,56 @@ def build_tracking_law() -> TrackingLaw:
         w2=sol[w2s].subs(subs),
         lamdot=sol[lamdots].subs(subs),
     )
+
+
+def collect_by_error(
+    expr: sp.Matrix, uav: UavSymbols, reference: tuple[sp.Matrix, ...]
+) -> sp.Matrix:
+    """Rewrite ``expr`` as gain combinations times ``e``, ``e_dot`` and the reference terms.
+
+    ``x = e + x_d`` and ``x_dot = e_dot + xd_dot`` are substituted, the result expanded and
+    collected per component in ``e_i, e_dot_i, xd_ddot_i, xd_dddot_i, lambda`` (each coefficient
+    factored), and ``e`` mapped back to ``x - x_d``: e.g. ``v_bar`` becomes
+    ``(alpha k + gamma eps) e + (k + alpha b + gamma) e_dot - (b + alpha m) xd_ddot - ...``, so the
+    compiled code forms each gain combination once.  The result is checked equal to ``expr``.
+
+    Parameters
+    ----------
+    expr : sympy.Matrix
+        Expression in the model and reference symbols.
+    uav : UavSymbols
+        Model symbols.
+    reference : tuple of sympy.Matrix
+        ``(xd, xd_dot, xd_ddot, xd_dddot)``.
+
+    Returns
+    -------
+    sympy.Matrix
+        The same expression, grouped.
+    """
+    xd, xd_dot, xd_ddot, xd_dddot = reference
+    e_sym, edot_sym = vector("e_err"), vector("edot_err")
+    to_errors = {
+        **{uav.x[i]: e_sym[i] + xd[i] for i in range(3)},
+        **{uav.xdot[i]: edot_sym[i] + xd_dot[i] for i in range(3)},
+    }
+    back = {
+        **{e_sym[i]: uav.x[i] - xd[i] for i in range(3)},
+        **{edot_sym[i]: uav.xdot[i] - xd_dot[i] for i in range(3)},
+    }
+    rows = []
+    for i in range(expr.rows):
+        terms = sp.expand(expr[i].subs(to_errors))
+        keys = [e_sym[i], edot_sym[i], xd_ddot[i], xd_dddot[i], uav.lam]
+        grouped = sp.collect(terms, keys, evaluate=False)
+        total = sp.Integer(0)
+        for key, coefficient in grouped.items():
+            total += sp.factor(sp.cancel(coefficient)) * key
+        rows.append(total.subs(back, simultaneous=True))
+    result = sp.Matrix(rows)
+    if sp.expand(result - expr) != sp.zeros(expr.rows, expr.cols):
+        raise RuntimeError("grouping by tracking error changed the expression")
+    return result
 
 
 def body_frame_vbar(vbar: sp.Matrix, uav: UavSymbols) -> sp.Matrix:

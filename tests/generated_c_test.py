@@ -132,3 +132,48 @@ def test_cortex_m4f_float_objects_use_no_double(tmp_path, require_executable):
         assert not {s for s in undefined if s.startswith("__aeabi_d") or s == "__aeabi_f2d"}
         assert not undefined & DOUBLE_LIBM, (name, undefined & DOUBLE_LIBM)
         assert not [s for s in _defined_globals(nm, obj) if not s.startswith("qs_")]
+
+
+NULL_CONVENTION_C = r"""
+#include <stdio.h>
+#include <string.h>
+#include "qs_controller.h"
+#include "qs_controller_f32.h"
+
+/* CasADi's convention, kept by emit.resolve_null_arguments: a NULL input reads as zeros and a
+   NULL output is not written. */
+int main(void) {
+  double x[3] = {0.1, -0.2, 0.3}, xd[3] = {0.2, 0.1, -0.1}, R[9] = {1, 0, 0, 0, 1, 0, 0, 0, 1};
+  double lam = 5.0, zero3[3] = {0, 0, 0}, zero1 = 0.0;
+  double gains[7] = {0.5, 9.81, 2, 2, 10, 6, 2};
+  double lamdot_a, w_a[3], ve_a[3], lamdot_b, w_b[3], ve_b[3] = {7, 7, 7};
+  const double* arg_a[10] = {x, zero3, R, &lam, xd, zero3, zero3, zero3, &zero1, gains};
+  const double* arg_b[10] = {x, NULL, R, &lam, xd, NULL, NULL, NULL, NULL, gains};
+  double* res_a[3] = {&lamdot_a, w_a, ve_a};
+  double* res_b[3] = {&lamdot_b, w_b, NULL};
+  if (qs_controller(arg_a, res_a, 0, 0, 0) || qs_controller(arg_b, res_b, 0, 0, 0)) return 1;
+  if (memcmp(&lamdot_a, &lamdot_b, sizeof lamdot_a) || memcmp(w_a, w_b, sizeof w_a)) return 2;
+  if (ve_b[0] != 7 || ve_b[1] != 7 || ve_b[2] != 7) return 3; /* NULL output untouched */
+  puts("null convention ok");
+  return 0;
+}
+"""
+
+
+def test_casadi_null_argument_convention_is_kept(host_objects, tmp_path):
+    src = tmp_path / "null.c"
+    src.write_text(NULL_CONVENTION_C)
+    exe = tmp_path / "null"
+    _run(
+        [
+            "gcc",
+            *HOST_FLAGS,
+            f"-I{GENERATED}",
+            str(src),
+            *map(str, host_objects),
+            "-lm",
+            "-o",
+            str(exe),
+        ]
+    )
+    assert "null convention ok" in _run([str(exe)])
