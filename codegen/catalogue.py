@@ -172,50 +172,79 @@ _VP_OUT = (
 )
 
 
-def _build_vp(n_obstacles: int) -> casadi.Function:
+def _obstacle_functions() -> tuple[casadi.Function, casadi.Function]:
+    """Per-obstacle potential terms as SX functions of (p, obstacle column[6], pdot)."""
     pot = potential_.derive_potential()
+    p, column = casadi.SX.sym("p", 3), casadi.SX.sym("obstacle", 6)
+    pdot = casadi.SX.sym("pdot", 3)
+    mapping = {
+        **_bind(pot.p, p),
+        **_bind(pot.p_o, column[0:3]),
+        pot.r_in: column[3],
+        pot.r_out: column[4],
+        pot.gain: column[5],
+    }
+    mapping[pot.d] = casadi.norm_2(p - column[0:3])
+    phi = to_casadi([pot.phi], mapping)[0]
+    grad = to_casadi_matrix(pot.grad, mapping)
+    hess = casadi.vec(to_casadi_matrix(pot.hess, mapping))
+    hess_dot = casadi.vec(to_casadi_matrix(pot.hess_dot, {**mapping, **_bind(pot.pdot, pdot)}))
+    terms = casadi.Function("qs_vp_obstacle_terms", [p, column], [phi, grad, hess], {"cse": True})
+    rate = casadi.Function("qs_vp_obstacle_rate", [p, column, pdot], [hess_dot], {"cse": True})
+    return terms, rate
+
+
+def _build_vp(n_obstacles: int) -> casadi.Function:
+    """(11), (13), (14) with the potential summed over the obstacle table.
+
+    The per-obstacle terms are SX functions evaluated in a C loop over the table's columns
+    (CasADi ``map`` with the position broadcast and the outputs summed), so code size and
+    stack do not grow with the number of obstacles.
+    """
     vp = virtual_point.build_virtual_point()
     inputs = _vp_inputs(n_obstacles)
-    sx = [_sym(a) for a in inputs]
-    p, qbar, qbar_dot, qbar_ddot, eta, obstacles = sx
+    terms, rate = _obstacle_functions()
+    summed_terms = terms.map("qs_vp_obstacles", "serial", n_obstacles, [0], [0, 1, 2])
+    summed_rate = rate.map("qs_vp_obstacles_rate", "serial", n_obstacles, [0, 2], [0])
 
-    def obstacle_mapping(j: int) -> dict[sp.Symbol, casadi.SX]:
-        p_o = obstacles[0:3, j]
-        mapping = {
-            **_bind(pot.p, p),
-            **_bind(pot.p_o, p_o),
-            pot.r_in: obstacles[3, j],
-            pot.r_out: obstacles[4, j],
-            pot.gain: obstacles[5, j],
-        }
-        mapping[pot.d] = casadi.norm_2(p - p_o)
-        return mapping
-
-    phi = casadi.SX(0.0)
-    grad = casadi.SX.zeros(3, 1)
-    hess = casadi.SX.zeros(3, 3)
-    for j in range(n_obstacles):
-        m = obstacle_mapping(j)
-        phi = phi + to_casadi([pot.phi], m)[0]
-        grad = grad + to_casadi_matrix(pot.grad, m)
-        hess = hess + to_casadi_matrix(pot.hess, m)
+    qbar, qbar_dot, qbar_ddot = (casadi.SX.sym(n, 3) for n in ("qbar", "qbar_dot", "qbar_ddot"))
+    eta = casadi.SX.sym("eta")
+    grad_s, hess_s = casadi.SX.sym("grad", 3), casadi.SX.sym("hess", 3, 3)
+    hdot_s = casadi.SX.sym("hess_dot", 3, 3)
     base = {
         **_bind(vp.qbar, qbar),
         **_bind(vp.qbar_dot, qbar_dot),
         **_bind(vp.qbar_ddot, qbar_ddot),
         vp.eta: eta,
-        **_bind(vp.grad, grad),
-        **_bind(vp.hess, hess),
+        **_bind(vp.grad, grad_s),
+        **_bind(vp.hess, hess_s),
+        **_bind(vp.hess_dot, hdot_s),
     }
-    pdot = to_casadi_matrix(vp.pdot, base)
-    hess_dot = casadi.SX.zeros(3, 3)
-    for j in range(n_obstacles):
-        m = {**obstacle_mapping(j), **_bind(pot.pdot, pdot)}
-        hess_dot = hess_dot + to_casadi_matrix(pot.hess_dot, m)
-    full = {**base, **_bind(vp.hess_dot, hess_dot)}
-    pddot = to_casadi_matrix(vp.pddot, full)
-    pdddot = to_casadi_matrix(vp.pdddot, full)
-    return _function("qs_vp", inputs, _VP_OUT, sx, [pdot, pddot, pdddot, grad, phi, hess, hess_dot])
+    f_pdot = casadi.Function(
+        "qs_vp_pdot", [qbar, eta, grad_s], [to_casadi_matrix(vp.pdot, base)], {"cse": True}
+    )
+    f_tail = casadi.Function(
+        "qs_vp_tail",
+        [qbar, qbar_dot, qbar_ddot, eta, grad_s, hess_s, hdot_s],
+        [to_casadi_matrix(vp.pddot, base), to_casadi_matrix(vp.pdddot, base)],
+        {"cse": True},
+    )
+
+    mx = [casadi.MX.sym(a.name, a.rows, a.cols) for a in inputs]
+    p, qb, qbd, qbdd, et, obstacles = mx
+    phi, grad, hess = summed_terms(p, obstacles)
+    hess = casadi.reshape(hess, 3, 3)
+    pdot = f_pdot(qb, et, grad)
+    hess_dot = casadi.reshape(summed_rate(p, obstacles, pdot), 3, 3)
+    pddot, pdddot = f_tail(qb, qbd, qbdd, et, grad, hess, hess_dot)
+    return casadi.Function(
+        "qs_vp",
+        mx,
+        [pdot, pddot, pdddot, grad, phi, hess, hess_dot],
+        [a.name for a in inputs],
+        [a.name for a in _VP_OUT],
+        {"cse": True},
+    )
 
 
 # --- qs_haptic (18), qs_master (19) -------------------------------------------------------

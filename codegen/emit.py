@@ -12,7 +12,7 @@ plus ``manifest.json`` (machine-readable shapes and work sizes, the only thing
 The pipeline is
 
 1. ``spec.build()`` gives a ``casadi.Function``; it is checked against the spec (names,
-   shapes, dense inputs), MX functions are expanded to SX, outputs are densified, and the
+   shapes, dense inputs), MX functions keep their call structure, outputs are densified, and the
    expression is wrapped into one Function per precision named ``qs_NAME`` and
    ``qs_NAME_f32`` (the C symbol is the Function name).
 2. ``casadi.CodeGenerator`` writes the C source with the options in :func:`casadi_options`.
@@ -698,7 +698,7 @@ def _check_against_spec(spec: FunctionSpec, fun: casadi.Function) -> casadi.Func
     where = spec.name
     if not isinstance(fun, casadi.Function):
         raise EmitError(f"{where}: build() returned {type(fun).__name__}, not casadi.Function")
-    if not fun.is_a("SXFunction"):
+    if not (fun.is_a("SXFunction") or fun.is_a("MXFunction")):
         fun = fun.expand()
     for kind, args, n, name_of, size_of, sp_of in (
         ("input", spec.inputs, fun.n_in(), fun.name_in, fun.size_in, fun.sparsity_in),
@@ -748,7 +748,9 @@ def _validate_spec(spec: FunctionSpec) -> None:
 
 def _functions_for(spec: FunctionSpec) -> dict[Variant, casadi.Function]:
     fun = _check_against_spec(spec, spec.build())
-    ins = fun.sx_in()
+    # MX functions keep their structure (calls of sub-functions in C loops, e.g. the
+    # per-obstacle terms of qs_vp); SX functions become straight-line code.
+    ins = fun.mx_in() if fun.is_a("MXFunction") else fun.sx_in()
     outs = [casadi.densify(o) for o in fun.call(ins)]
     names_in = [a.name for a in spec.inputs]
     names_out = [a.name for a in spec.outputs]

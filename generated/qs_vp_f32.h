@@ -54,7 +54,7 @@ extern "C" {
  *
  * Work arrays: arg[] and res[] need QS_VP_F32_SZ_ARG and QS_VP_F32_SZ_RES pointers,
  * iw[] QS_VP_F32_SZ_IW casadi_ints and w[] QS_VP_F32_SZ_W reals; a size of 0 allows NULL.
- * Stack: 145 local float temporaries in the function body; w[] is unused.
+ * Stack: 0 local float temporaries in the function body; w[] is unused.
  * Memory: no dynamic allocation, no static mutable state; needs only libm.
  * Thread-safety: re-entrant; mem is ignored (pass 0); checkout/release/incref/decref
  * are no-ops kept for CasADi compatibility.
@@ -66,10 +66,10 @@ extern "C" {
 
 #define QS_VP_F32_N_IN                6  /* number of inputs */
 #define QS_VP_F32_N_OUT               7  /* number of outputs */
-#define QS_VP_F32_SZ_ARG              6  /* length of arg[] */
-#define QS_VP_F32_SZ_RES              7  /* length of res[] */
+#define QS_VP_F32_SZ_ARG              15  /* length of arg[] */
+#define QS_VP_F32_SZ_RES              16  /* length of res[] */
 #define QS_VP_F32_SZ_IW               0  /* length of iw[] */
-#define QS_VP_F32_SZ_W                0  /* length of w[] */
+#define QS_VP_F32_SZ_W                181  /* length of w[] */
 #define QS_VP_F32_ARG_P               0  /* index of p in arg[] */
 #define QS_VP_F32_ARG_P_NUMEL         3  /* 3x1 p */
 #define QS_VP_F32_ARG_QBAR            1  /* index of qbar in arg[] */

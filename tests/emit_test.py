@@ -68,7 +68,7 @@ def _build_vec() -> ca.Function:
 
 
 def _build_mat() -> ca.Function:
-    # MX on purpose: emit must expand it to SX.
+    # MX on purpose: emit keeps MX structure (sub-function calls, loops) as CasADi prints it.
     p = ca.MX.sym("p")
     A = ca.MX.sym("A", 2, 3)
     B = A.T * p + ca.hypot(A.T, 2.5) + ca.log1p(ca.fabs(A.T)) + 1e-7
@@ -378,7 +378,6 @@ def test_manifest(gen_dir):
     assert [f["name"] for f in data["functions"]] == C_NAMES
     for spec in SPECS:
         built = spec.build()
-        built = built if built.is_a("SXFunction") else built.expand()
         for entry in (f for f in data["functions"] if f["spec"] == spec.name):
             assert entry["inputs"] == [
                 {"name": a.name, "rows": a.rows, "cols": a.cols} for a in spec.inputs
@@ -386,8 +385,10 @@ def test_manifest(gen_dir):
             assert entry["outputs"] == [
                 {"name": a.name, "rows": a.rows, "cols": a.cols} for a in spec.outputs
             ]
-            assert entry["sz_arg"] == built.sz_arg() and entry["sz_res"] == built.sz_res()
-            assert entry["sz_iw"] == 0 and entry["sz_w"] == 0  # temporaries are C locals
+            assert entry["sz_arg"] <= built.sz_arg() and entry["sz_res"] <= built.sz_res()
+            assert entry["sz_arg"] >= len(spec.inputs) and entry["sz_res"] >= len(spec.outputs)
+            if built.is_a("SXFunction"):  # straight-line code: temporaries are C locals
+                assert entry["sz_iw"] == 0 and entry["sz_w"] == 0
             assert entry["files"] == [f"{entry['name']}.c", f"{entry['name']}.h"]
             assert entry["real"] == ("float" if entry["name"].endswith("_f32") else "double")
 
@@ -602,6 +603,7 @@ def shared_lib(gen_dir, tmp_path_factory):
     sources = [str(gen_dir / f"{n}.c") for n in C_NAMES]
     _run(["gcc", "-std=c99", "-O2", "-ffp-contract=off", "-fPIC", "-shared", *sources,
           "-lm", "-o", str(so)])  # fmt: skip
+    _GEN_DIR_FOR_SIZES[:] = [gen_dir]
     ffi = cffi.FFI()
     for name in C_NAMES:
         t = "float" if name.endswith("_f32") else "double"
@@ -609,20 +611,33 @@ def shared_lib(gen_dir, tmp_path_factory):
     return ffi, ffi.dlopen(str(so))
 
 
+def _work_sizes(spec, suffix):
+    """sz_arg, sz_res, sz_iw, sz_w from the C function's own qs_NAME_work (via its manifest)."""
+    manifest = json.loads((_GEN_DIR_FOR_SIZES[0] / "manifest.json").read_text())
+    entry = next(f for f in manifest["functions"] if f["name"] == spec.name + suffix)
+    return entry["sz_arg"], entry["sz_res"], entry["sz_iw"], entry["sz_w"]
+
+
+_GEN_DIR_FOR_SIZES: list[Path] = []
+
+
 def _call_c(ffi, lib, spec, suffix, inputs):
     t = "float" if suffix else "double"
     dtype = np.float32 if suffix else np.float64
     keep = []
-    arg = ffi.new(f"const {t}*[]", len(spec.inputs))
+    sz_arg, sz_res, sz_iw, sz_w = _work_sizes(spec, suffix)
+    arg = ffi.new(f"const {t}*[]", max(sz_arg, len(spec.inputs)))
     for i, v in enumerate(inputs):
         flat = np.ascontiguousarray(np.ravel(v, order="F"), dtype=dtype)
         keep.append(flat)
         arg[i] = ffi.cast(f"{t}*", ffi.from_buffer(flat))
     outs = [np.zeros(a.size, dtype=dtype) for a in spec.outputs]
-    res = ffi.new(f"{t}*[]", len(spec.outputs))
+    res = ffi.new(f"{t}*[]", max(sz_res, len(spec.outputs)))
     for i, o in enumerate(outs):
         res[i] = ffi.cast(f"{t}*", ffi.from_buffer(o))
-    assert getattr(lib, spec.name + suffix)(arg, res, ffi.NULL, ffi.NULL, 0) == 0
+    iw = ffi.new("long long[]", sz_iw) if sz_iw else ffi.NULL
+    w = ffi.new(f"{t}[]", sz_w) if sz_w else ffi.NULL
+    assert getattr(lib, spec.name + suffix)(arg, res, iw, w, 0) == 0
     return np.concatenate(outs)
 
 
