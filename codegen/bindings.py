@@ -30,11 +30,12 @@ Examples
 >>> lib = bindings.load()                                   # doctest: +SKIP
 >>> f = lib.function("qs_controller")                       # doctest: +SKIP
 >>> outputs = f(*inputs)                                    # doctest: +SKIP
->>> f.in_buffer[:] = flat_inputs; f.call_flat(); f.out_buffer   # doctest: +SKIP
+>>> f.in_buffer[:] = flat_inputs; status = f.call_flat(); f.out_buffer  # doctest: +SKIP
 """
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import importlib.util
 import json
@@ -527,6 +528,7 @@ class CompiledFunction:
         self._cout = ffi.new(self._ctype, max(info.n_out, 1))
         self.in_buffer = np.frombuffer(ffi.buffer(self._cin), dtype=self.dtype)[: info.n_in]
         self.out_buffer = np.frombuffer(ffi.buffer(self._cout), dtype=self.dtype)[: info.n_out]
+        self.call_flat = functools.partial(self.raw, self._cin, self._cout)  # type: ignore[method-assign]
 
     def _check_against_c(self, ffi: Any, lib: Any) -> None:
         info = self._info
@@ -563,20 +565,22 @@ class CompiledFunction:
 
     # ---- fast path ------------------------------------------------------------------
 
-    def call_flat(self) -> None:
+    def call_flat(self) -> int:
         """Evaluate on :attr:`in_buffer`, writing :attr:`out_buffer` (no allocation).
 
-        The buffers belong to this object: the fast path is not thread-safe, and
-        :attr:`out_buffer` is overwritten by the next call (copy what you keep).
-        :meth:`__call__` and :meth:`batch` allocate per call and are re-entrant.
+        Replaced per instance by a ``functools.partial`` of the raw cffi function bound to
+        the two buffers (no Python frame of its own: about 150 ns here), so it returns the
+        C status instead of raising: 0 on success.  The buffers belong to this object: the
+        fast path is not thread-safe, and :attr:`out_buffer` is overwritten by the next call
+        (copy what you keep).  :meth:`__call__` and :meth:`batch` allocate per call, check
+        the status and are re-entrant.
 
-        Raises
-        ------
-        RuntimeError
-            If the C function returns a non-zero status.
+        Returns
+        -------
+        int
+            The C function's status (0 = success).
         """
-        if self.raw(self._cin, self._cout):
-            raise RuntimeError(f"{self.name} returned a non-zero status")
+        return int(self.raw(self._cin, self._cout))
 
     def input_view(self, name: str) -> np.ndarray:
         """Writable view of one input inside :attr:`in_buffer`, shaped like ``__call__``'s.

@@ -130,7 +130,7 @@ def test_fast_path(toy_lib):
     f.input_view("A")[:] = A
     f.input_view("s")[:] = s
     np.testing.assert_array_equal(f.in_buffer, np.concatenate([q, A.ravel(order="F"), [s]]))
-    assert f.call_flat() is None
+    assert f.call_flat() == 0
     expected = f(q, A, s)
     np.testing.assert_array_equal(f.output_view("r"), expected[0])
     np.testing.assert_array_equal(f.output_view("S"), expected[1])
