@@ -24,6 +24,8 @@ __all__ = [
     "derive_tracking_lyapunov",
     "error_system_matrix",
     "guaranteed_rate",
+    "DisturbanceResponse",
+    "derive_disturbance_response",
 ]
 
 
@@ -203,3 +205,60 @@ def _cached() -> TrackingLyapunov:
     if not _CACHE:
         _CACHE.append(derive_tracking_lyapunov())
     return _CACHE[0]
+
+
+@dataclass(frozen=True)
+class DisturbanceResponse:
+    """Linear closed loop (4)+(7) with a disturbance force delta in (1), one axis.
+
+    Attributes
+    ----------
+    delta : sympy.Symbol
+        One axis of the disturbance [N].
+    ve_dot_mismatch : sympy.Expr
+        ``d v_e/dt`` along the true model minus the law (7): ``-(b/m) delta`` (derived).
+    B : sympy.Matrix
+        Input matrix: ``d/dt (e, e_dot, v_e) = A (e, e_dot, v_e) + B delta``.
+    steady_state : sympy.Matrix
+        ``(e, e_dot, v_e)`` at rest for constant delta: ``-A^-1 B delta``.
+    """
+
+    delta: sp.Symbol
+    ve_dot_mismatch: sp.Expr
+    B: sp.Matrix
+    steady_state: sp.Matrix
+
+
+def derive_disturbance_response() -> DisturbanceResponse:
+    """Derive how a constant disturbance delta of (1) enters (4)+(7), and the offset it leaves.
+
+    The controller computes ``v_dot`` along (1) with ``delta = 0``; along the true model the
+    derivative of ``v`` differs by ``b delta/m`` (through ``b e_ddot``), so the decoded law
+    enforces ``v_e_dot = gamma (e_dot + eps e) - alpha v_e - (b/m) delta`` instead of (7), and
+    (4) gains ``+ delta``: ``m e_ddot + b e_dot + k e = -v_e + delta``.
+
+    Returns
+    -------
+    DisturbanceResponse
+        Input matrix and steady state; for constant delta
+        ``e_ss = delta (alpha + b/m) / (alpha k + gamma eps)``.
+    """
+    from . import backstepping, model
+
+    law = backstepping.build_tracking_law()
+    u = law.uav
+    rates = {**dict(zip(u.x, u.xdot, strict=True))}
+    acc_true = model.translational_acceleration(u.lam, u.R, u.m, u.g, u.delta)
+    rates.update(dict(zip(u.xdot, acc_true, strict=True)))
+    for lo, hi in ((law.xd, law.xd_dot), (law.xd_dot, law.xd_ddot), (law.xd_ddot, law.xd_dddot)):
+        rates.update(dict(zip(lo, hi, strict=True)))
+    vdot_true = sp.Matrix(time_derivative(law.v, rates))
+    # v_e = lam R e3 - v and the decoding makes d/dt(lam R e3) = vdot_law + alpha v +
+    # gamma (e_dot + eps e) - alpha lam R e3, so v_e_dot = (7) + (vdot_law - vdot_true).
+    mismatch = sp.simplify(law.vdot[0] - vdot_true[0])
+    ly = _cached()
+    delta = sp.Symbol("delta", real=True)
+    mismatch_axis = mismatch.subs({u.delta[0]: delta, u.m: ly.m, law.b: ly.b})
+    B = sp.Matrix([0, 1 / ly.m, mismatch_axis / delta])
+    steady = sp.simplify(-ly.A.inv() * B * delta)
+    return DisturbanceResponse(delta, mismatch_axis, B, steady)

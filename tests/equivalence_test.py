@@ -543,3 +543,33 @@ def test_vp_very_near_r_in_within_conditioning(library):
         scale = np.maximum(1.0, np.max(np.abs(ref[:, lo:hi]), axis=1))
         err = np.max(np.abs(got[:, lo:hi] - ref[:, lo:hi]), axis=1) / scale
         assert np.all(err <= bound)
+
+
+def test_constant_disturbance_offset_matches_derivation(library):
+    """(1) with a constant delta under the compiled law settles at the derived offset."""
+    from quadstep.symbolic import tracking_lyapunov
+
+    resp = tracking_lyapunov.derive_disturbance_response()
+    ctrl = library.function("qs_controller")
+    m, g, b, k, gamma, alpha, eps = 0.5, 9.81, 2.0, 2.0, 10.0, 6.0, 2.0
+    gains = np.array([m, g, b, k, gamma, alpha, eps])
+    delta = np.array([0.3, -0.2, 0.4])  # N, wind
+    ly = tracking_lyapunov.derive_tracking_lyapunov()
+    values = {ly.m: m, ly.b: b, ly.k: k, ly.gamma: gamma, ly.alpha: alpha, ly.eps: eps}
+    zero = np.zeros(3)
+    xd = [np.array([0.0, 0.0, -1.0]), zero, zero, zero]
+
+    def rhs(t, s):
+        R, lam = s[6:15].reshape(3, 3), s[15]
+        lamdot, w, _ = ctrl(s[0:3], s[3:6], R, lam, *xd, 0.0, gains)
+        S = np.array([[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]])
+        acc = (-lam * R[:, 2] + m * g * np.array([0, 0, 1.0]) + delta) / m
+        return np.concatenate([s[3:6], acc, (R @ S).ravel(), [lamdot[0]]])
+
+    s0 = np.concatenate([[0.1, 0.0, -1.0], zero, np.eye(3).ravel(), [m * g]])
+    sol = solve_ivp(rhs, (0, 20), s0, method="DOP853", rtol=1e-10, atol=1e-12)
+    e_end = sol.y[0:3, -1] - xd[0]
+    for i in range(3):
+        predicted = float(resp.steady_state[0].subs({**values, resp.delta: delta[i]}))
+        assert abs(e_end[i] - predicted) < 1e-7
+    assert np.linalg.norm(e_end) > 1e-3  # the offset is not trivially zero
