@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from quadstep.sim.network import LinkModel, schedule
 
 SEND = np.arange(20000) * 0.01  # 100 Hz for 200 s
