@@ -164,6 +164,7 @@ def _digest_inputs(
     cdef: str,
     wrapper_source: str,
     extra_files: Sequence[Path],
+    flags: Sequence[str] = COMPILE_FLAGS,
 ) -> str:
     h = hashlib.sha256()
 
@@ -174,7 +175,7 @@ def _digest_inputs(
     feed("module", module_name.encode())
     feed("cdef", cdef.encode())
     feed("wrapper", wrapper_source.encode())
-    feed("flags", "\0".join(COMPILE_FLAGS).encode())
+    feed("flags", "\0".join(flags).encode())
     feed("cffi", cffi.__version__.encode())
     feed("python", sys.version.encode())
     feed("abi", str(sysconfig.get_config_var("EXT_SUFFIX")).encode())
@@ -215,6 +216,7 @@ def _compile_into(
     cdef: str,
     wrapper_source: str,
     info: dict[str, Any],
+    flags: Sequence[str] = COMPILE_FLAGS,
 ) -> None:
     final.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{full_name}-", dir=final.parent))
@@ -226,7 +228,7 @@ def _compile_into(
             wrapper_source,
             sources=[str(Path(s).resolve()) for s in sources],
             include_dirs=[str(Path(d).resolve()) for d in include_dirs],
-            extra_compile_args=list(COMPILE_FLAGS),
+            extra_compile_args=list(flags),
             libraries=["m"],
         )
         work = tmp / "work"
@@ -255,6 +257,7 @@ def ensure_extension(
     *,
     extra_hash_files: Sequence[Path] = (),
     cache_dir: Path | None = None,
+    extra_compile_args: Sequence[str] = (),
 ) -> BuiltExtension:
     """Build (if needed), cache and import a cffi API-mode extension.
 
@@ -275,6 +278,9 @@ def ensure_extension(
         Further files whose content must invalidate the cache (e.g. a manifest).
     cache_dir : pathlib.Path, optional
         Defaults to :func:`default_cache_dir`.
+    extra_compile_args : sequence of str, optional
+        Flags after :data:`COMPILE_FLAGS` for this build only (e.g. ``-DQS_REAL_DOUBLE=1``);
+        part of the cache key.
 
     Returns
     -------
@@ -289,7 +295,10 @@ def ensure_extension(
     """
     if not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", module_name):
         raise ValueError(f"module name {module_name!r} is not a Python identifier")
-    key = _digest_inputs(module_name, sources, include_dirs, cdef, wrapper_source, extra_hash_files)
+    flags = (*COMPILE_FLAGS, *extra_compile_args)
+    key = _digest_inputs(
+        module_name, sources, include_dirs, cdef, wrapper_source, extra_hash_files, flags
+    )
     full_name = f"{module_name}_{key[:16]}"
     cache = Path(cache_dir) if cache_dir is not None else default_cache_dir()
     final = cache / full_name
@@ -305,11 +314,13 @@ def ensure_extension(
             "module": full_name,
             "key": key,
             "sources": [Path(s).name for s in sources],
-            "flags": list(COMPILE_FLAGS),
+            "flags": list(flags),
             "cffi": cffi.__version__,
             "python": sys.version.split()[0],
         }
-        _compile_into(final, full_name, sources, include_dirs, cdef, wrapper_source, info)
+        _compile_into(
+            final, full_name, sources, include_dirs, cdef, wrapper_source, info, flags
+        )
         so = _shared_object(final, full_name)
         if so is None:
             raise RuntimeError(f"building {full_name} left no shared object in {final}")

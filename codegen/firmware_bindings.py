@@ -8,10 +8,13 @@ a new key and a rebuild):
 * ``"float"`` (the flight build): ``generated/*_f32.c``, compiled with
   ``-DQS_MATH_F32_HEADER="qs_math_f32.h"`` (firmware_c's portable float math) and
   ``-fno-math-errno``;
-* ``"double"``: the double ``generated/qs_*.c``, compiled with ``-DQS_REAL_DOUBLE=1``.
+* ``"double"``: the double ``generated/qs_*.c``, compiled with ``-DQS_REAL_DOUBLE=1`` and
+  ``-fno-math-errno`` (as firmware_c/Makefile).
 
 Both add ``-ffp-contract=off`` (already in :data:`bindings.COMPILE_FLAGS`).  The include
-path is ``firmware_c/include`` and ``generated/``.
+path is ``firmware_c/include`` and ``generated/``.  The precision flags go to
+``ensure_extension(extra_compile_args=...)``, which hashes them into the cache key, so float
+and double builds are cached separately.
 
 The cffi declarations are *derived* from ``firmware_c/include/qs_runtime.h``: the header
 (minus its ``#include`` lines) is run through the C preprocessor with the precision's
@@ -43,9 +46,7 @@ import re
 import shlex
 import subprocess
 import sysconfig
-import threading
-from collections.abc import Iterator, Sequence
-from contextlib import contextmanager
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -80,7 +81,7 @@ PRECISIONS = ("float", "double")
 
 _PRECISION_FLAGS: dict[str, tuple[str, ...]] = {
     "float": ('-DQS_MATH_F32_HEADER="qs_math_f32.h"', "-fno-math-errno"),
-    "double": ("-DQS_REAL_DOUBLE=1",),
+    "double": ("-DQS_REAL_DOUBLE=1", "-fno-math-errno"),
 }
 _CPP_DEFINES: dict[str, tuple[str, ...]] = {"float": (), "double": ("-DQS_REAL_DOUBLE=1",)}
 _REAL = {"float": "float", "double": "double"}
@@ -88,7 +89,6 @@ _DTYPE = {"float": np.dtype(np.float32), "double": np.dtype(np.float64)}
 
 # ``#define QS_NAME value`` (object-like: no parenthesis glued to the name).
 _DEFINE_RE = re.compile(r"^[ \t]*#[ \t]*define[ \t]+(QS_[A-Za-z0-9_]+)(?![A-Za-z0-9_(])[ \t]*(.*)$")
-_FLAG_LOCK = threading.Lock()
 
 
 class FirmwareError(RuntimeError):
@@ -99,7 +99,7 @@ class FirmwareError(RuntimeError):
     status : int
         The ``qs_status`` code.
     message : str
-        ``qs_status_string(status)``.
+        ``qs_status_format(status)`` (plus the failing range check for ``QS_ERR_CONFIG``).
     """
 
     def __init__(self, what: str, status: int, message: str) -> None:
@@ -212,20 +212,6 @@ def _sources(precision: str, generated: Path) -> list[Path]:
     return runtime + gen
 
 
-@contextmanager
-def _extra_compile_flags(extra: Sequence[str]) -> Iterator[None]:
-    # bindings.ensure_extension has no per-build flag argument; it compiles with (and hashes)
-    # the module-level bindings.COMPILE_FLAGS, read at call time.  Extend it for the duration
-    # of one build, under a lock so that concurrent loads in this process do not interleave.
-    with _FLAG_LOCK:
-        saved = bindings.COMPILE_FLAGS
-        bindings.COMPILE_FLAGS = (*saved, *extra)
-        try:
-            yield
-        finally:
-            bindings.COMPILE_FLAGS = saved
-
-
 _WRAPPER = """\
 /* quadstep.codegen.firmware_bindings: the firmware_c runtime, {precision} build. */
 #include "qs_runtime.h"
@@ -268,16 +254,17 @@ def load(
     size = 4 if precision == "float" else 8
     wrapper = _WRAPPER.format(precision=precision, size=size)
     include_dirs = [FIRMWARE_DIR / "include", gen]
-    with _extra_compile_flags(_PRECISION_FLAGS[precision]):
-        flags = bindings.COMPILE_FLAGS
-        ext = bindings.ensure_extension(
-            f"_quadstep_firmware_{precision}",
-            sources,
-            [*include_dirs, FIRMWARE_DIR / "src"],
-            cdef,
-            wrapper,
-            cache_dir=cache_dir,
-        )
+    extra = tuple(_PRECISION_FLAGS[precision])
+    flags = (*bindings.COMPILE_FLAGS, *extra)
+    ext = bindings.ensure_extension(
+        f"_quadstep_firmware_{precision}",
+        sources,
+        [*include_dirs, FIRMWARE_DIR / "src"],
+        cdef,
+        wrapper,
+        cache_dir=cache_dir,
+        extra_compile_args=extra,
+    )
     return FirmwareLibrary(ext, precision, cdef, tuple(flags), sources)
 
 
@@ -523,8 +510,29 @@ class FirmwareLibrary:
     # ---- diagnostics ------------------------------------------------------------------
 
     def status_string(self, code: int) -> str:
-        """``qs_status_string(code)``."""
+        """``qs_status_string(code)`` (for ``QS_ERR_GAIN(i)``: the condition's key)."""
         return self.ffi.string(self.lib.qs_status_string(int(code))).decode()
+
+    def status_format(self, code: int) -> str:
+        """``qs_status_format(code, ...)``: the full sentence (key and label of a gain code)."""
+        n = int(self.lib.qs_status_format(int(code), self.ffi.NULL, 0))
+        buf = self.ffi.new("char[]", n + 1)
+        self.lib.qs_status_format(int(code), buf, n + 1)
+        return self.ffi.string(buf).decode()
+
+    def gain_condition_label(self, i: int) -> str | None:
+        """``qs_gain_condition_label(i)``, or ``None`` out of range."""
+        label = self.lib.qs_gain_condition_label(int(i))
+        return None if label == self.ffi.NULL else self.ffi.string(label).decode()
+
+    def config_problem(self, config: OnboardConfig | MasterConfig) -> str | None:
+        """``qs_onboard_config_problem`` / ``qs_master_config_problem``: the first failing
+        range check, or ``None``."""
+        if isinstance(config, MasterConfig):
+            text = self.lib.qs_master_config_problem(self.master_config_struct(config))
+        else:
+            text = self.lib.qs_onboard_config_problem(self.onboard_config_struct(config))
+        return None if text == self.ffi.NULL else self.ffi.string(text).decode()
 
     def flag_names(self, flags: int) -> tuple[str, ...]:
         """Names of the ``QS_FLAG_*`` bits set in ``flags`` (in bit order)."""
@@ -660,7 +668,10 @@ class Onboard:
         self.fw, self.config = fw, config
         status, self.state = fw.init_status(config, x0, xdot0, R0)
         if status != fw.lib.QS_OK:
-            raise FirmwareError("qs_onboard_init", status, fw.status_string(status))
+            message = fw.status_format(status)
+            if status == fw.lib.QS_ERR_CONFIG:
+                message += f" ({fw.config_problem(config)})"
+            raise FirmwareError("qs_onboard_init", status, message)
         ffi = fw.ffi
         self._lib_step = fw.lib.qs_onboard_step
         self._lib_cmd = fw.lib.qs_onboard_on_command
@@ -675,6 +686,8 @@ class Onboard:
         self._ov = {n: view(ffi.addressof(out[0], n), 3) for n in ("w", "y", "v_e", "p", "pdot")}
         s = self.state
         self._sv = {n: view(ffi.addressof(s[0], n), 3) for n in ("qbar", "qbar_dot", "p", "q_used")}
+        fields = {name for name, _ in ffi.typeof("qs_onboard_t").fields}
+        self._has_reader_copy = {"cmd_q", "cmd_t", "cmd_valid"} <= fields
 
     # ---- calls ------------------------------------------------------------------------
 
@@ -781,9 +794,22 @@ class Onboard:
         return int(self.state.mailbox.ignored)
 
     def snapshot(self) -> dict[str, Any]:
-        """The whole state as Python numbers and fresh arrays."""
+        """The whole state as Python numbers and fresh arrays.
+
+        Keys: ``time lam qbar qbar_dot p q_used w3_external flags steps faults`` and
+        ``mailbox`` (a dict of its fields); the reader's copy of the last command
+        (``cmd_q``, ``cmd_t``, ``cmd_valid``) when the struct has it.
+        """
         s, mb = self.state, self.state.mailbox
+        extra: dict[str, Any] = {}
+        if self._has_reader_copy:
+            extra = {
+                "cmd_q": np.array([s.cmd_q[0], s.cmd_q[1], s.cmd_q[2]], dtype=self.fw.dtype),
+                "cmd_t": float(s.cmd_t),
+                "cmd_valid": int(s.cmd_valid),
+            }
         return {
+            **extra,
             "time": float(s.time),
             "lam": float(s.lam),
             "qbar": self.qbar,
@@ -822,7 +848,10 @@ class Master:
         self._cfg = fw.master_config_struct(config)
         status = int(fw.lib.qs_master_init(self.state, self._cfg))
         if status != fw.lib.QS_OK:
-            raise FirmwareError("qs_master_init", status, fw.status_string(status))
+            message = fw.status_format(status)
+            if status == fw.lib.QS_ERR_CONFIG:
+                message += f" ({fw.config_problem(config)})"
+            raise FirmwareError("qs_master_init", status, message)
         self._q, self._qdot = ffi.new("qs_real[3]"), ffi.new("qs_real[3]")
         self._y, self._tau = ffi.new("qs_real[3]"), ffi.new("qs_real[3]")
         view = fw.array_view

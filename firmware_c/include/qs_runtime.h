@@ -12,10 +12,21 @@
  * Equations refer to the paper ("Backstepping Control of Quadrotor-Type UAVs and Its
  * Application to Teleoperation over the Internet"); see docs/firmware.md for the
  * discretisation, its error orders and the concurrency contract.
+ *
+ * Errors: every function validates its pointers (QS_ERR_NULL) and inputs; no function
+ * aborts, loops unboundedly, allocates or touches global state.  Functions on different
+ * qs_onboard_t / qs_master_t objects are independent (reentrant).
+ *
+ * Stack (float build, arm-none-eabi-gcc 12.2 -O2 Cortex-M4F, -fstack-usage summed along the
+ * deepest call chain; `make size` reports current figures): qs_onboard_step ~1.65 KB
+ * (544 B own frame + 904 B for qs_vp's stack-allocated work arrays, QS_VP_F32_SZ_W = 181
+ * floats, + 200 B inside qs_vp_f32), qs_onboard_init ~1.34 KB, qs_master_on_feedback
+ * ~350 B, qs_master_step ~110 B, qs_onboard_on_command 16 B, the string functions < 16 B.
  */
 #ifndef QS_RUNTIME_H
 #define QS_RUNTIME_H
 
+#include <stddef.h>
 #include <stdint.h>
 
 #ifdef __cplusplus
@@ -25,8 +36,10 @@ extern "C" {
 /* ---- precision --------------------------------------------------------------------- */
 #if defined(QS_REAL_DOUBLE) && QS_REAL_DOUBLE
 typedef double qs_real;
+#define QS_REAL_IS_DOUBLE 1 /* 1 in the double build, 0 in the float (flight) build */
 #else
 typedef float qs_real;
+#define QS_REAL_IS_DOUBLE 0
 #endif
 
 /* ---- sizes ------------------------------------------------------------------------- */
@@ -34,6 +47,8 @@ typedef float qs_real;
 #define QS_MAX_OBSTACLES 4
 /** Upper bound on VP sub-steps per qs_onboard_step (see vp_max_substeps). */
 #define QS_VP_MAX_SUBSTEPS 16
+/** Attempts of the reader of the command mailbox's sequence lock (docs/firmware.md). */
+#define QS_MAILBOX_READ_ATTEMPTS 4
 
 /* ---- status codes ------------------------------------------------------------------ */
 typedef int qs_status;
@@ -54,7 +69,9 @@ typedef int qs_status;
 #define QS_FLAG_THRUST_SATURATED  (1u << 2)  /* lambda clamped at thrust_max (anti-windup) */
 #define QS_FLAG_LAMBDA_FLOOR      (1u << 3)  /* lambda clamped at thrust_min = eps_lambda > 0 */
 #define QS_FLAG_RATE_SATURATED    (1u << 4)  /* a body rate clamped at rate_max */
-#define QS_FLAG_LAW_INVALID       (1u << 5)  /* any saturation: (7) does not hold this step */
+#define QS_FLAG_LAW_INVALID       (1u << 5)  /* a rate or the thrust was clamped this step
+                                               (RATE_SATURATED, THRUST_SATURATED or
+                                               LAMBDA_FLOOR): (7) does not hold */
 #define QS_FLAG_VP_SUBSTEPPED     (1u << 6)  /* the VP step was split near an obstacle */
 #define QS_FLAG_VP_STEP_LIMITED   (1u << 7)  /* even sub-stepped the VP would have reached r_in:
                                                the displacement was limited */
@@ -113,7 +130,15 @@ typedef struct {
 } qs_onboard_config_t;
 
 /** Single-writer (qs_onboard_on_command) / single-reader (qs_onboard_step) mailbox.
- *  The writer owns every field; the reader only reads, under a sequence lock. */
+ *  The writer owns every field; the reader only reads q, t and has_command, under a
+ *  sequence lock: the writer makes generation odd, QS_BARRIER(), writes, QS_BARRIER(),
+ *  makes it even; the reader reads generation, QS_BARRIER(), copies, QS_BARRIER(), reads
+ *  generation again and retries (at most QS_MAILBOX_READ_ATTEMPTS times) on an odd or
+ *  changed value.  QS_BARRIER() is GCC's __sync_synchronize() (a full compiler and
+ *  hardware barrier: dmb on the Cortex-M4, mfence on x86), overridable with -DQS_BARRIER=...
+ *  On a single core where the writer is an interrupt handler, volatile alone would suffice
+ *  (volatile accesses are emitted in program order, and one core observes its own memory
+ *  operations in order); the barrier is needed for a writer on another core or thread. */
 typedef struct {
   volatile uint32_t generation; /* odd while a write is in progress */
   volatile qs_real q[3];        /* last accepted q(k) */
@@ -132,11 +157,17 @@ typedef struct {
   qs_real qbar_dot[3];
   qs_real p[3];      /* VP position (11) */
   qs_real q_used[3]; /* q(k) fed to the filter in the last step (after the timeout ramp) */
-  qs_real w3_external;
-  uint32_t flags;    /* flags of the last step */
+  qs_real w3_external; /* rad/s, yaw rate of qs_onboard_set_yaw_rate (QS_HEADING_EXTERNAL) */
+  uint32_t flags;    /* flags of the last step (after init: LAMBDA_FLOOR / THRUST_SATURATED
+                        if lambda(0) was clamped) */
   uint32_t steps;    /* qs_onboard_step calls that completed without fault */
   uint32_t faults;   /* qs_onboard_step calls that returned a safe command */
   qs_command_mailbox_t mailbox;
+  /* Reader's copy of the last command read consistently from the mailbox (control loop
+   * only); used again when the mailbox is busy (QS_FLAG_MAILBOX_BUSY). */
+  qs_real cmd_q[3];  /* q(k) */
+  qs_real cmd_t;     /* s, its reception time */
+  int cmd_valid;     /* 0 until a command was read */
 } qs_onboard_t;
 
 typedef struct {
@@ -150,30 +181,73 @@ typedef struct {
   uint32_t flags;  /* QS_FLAG_* */
 } qs_onboard_output_t;
 
+/** The first range check of cfg that fails, as a static string naming it (e.g.
+ *  "thrust_max: finite and > max(thrust_min, m*g)"), or NULL if every range check passes
+ *  (the gains' sign and stability conditions are qs_gain_margins' job, see init).
+ *  The checks, in order (each also requires the values to be finite):
+ *    m, g, b, k, gamma, alpha, eps, eta, bp, epsbar finite;
+ *    every obstacle slot: all fields finite, gain >= 0, and if gain > 0: r_in > 0,
+ *      r_out > r_in;
+ *    thrust_min > 0;  thrust_max > thrust_min and thrust_max > m*g;  rate_max[i] > 0;
+ *    command_timeout >= 0;  command_ramp > 0;
+ *    heading_mode is QS_HEADING_HOLD or QS_HEADING_EXTERNAL;  heading_gain >= 0;
+ *    |heading_ref_cos^2 + heading_ref_sin^2 - 1| <= 1e-3 (checked in both modes);
+ *    0 < orthonormality_tol <= 0.1;  0 < vp_step_fraction < 1;
+ *    1 <= vp_max_substeps <= QS_VP_MAX_SUBSTEPS.
+ *  cfg NULL: returns "cfg is NULL".  Pure, reentrant. */
+const char* qs_onboard_config_problem(const qs_onboard_config_t* cfg);
+
 /** Validate cfg (ranges, then gains with the generated qs_gain_margins) and start:
- *  p(0) = x0, filter at rest (qbar = qbar_dot = 0), lambda(0) = (R0 e3)^T v(0), the value
- *  that zeroes the component of v_e(0) along R0 e3 (all of v_e(0) when R0 e3 is parallel to
- *  v(0), e.g. level hover).  Returns QS_OK, QS_ERR_NULL, QS_ERR_CONFIG or QS_ERR_GAIN(i).
- *  On error *s is left zeroed.  Not reentrant; call before any other onboard function. */
+ *  p(0) = x0, filter at rest (qbar = qbar_dot = 0), mailbox empty, time = 0,
+ *  lambda(0) = (R0 e3)^T v(0) with v(0) = -m pddot(0) + m g e3 + b (xdot0 - pdot(0)) and
+ *  pdot(0), pddot(0) from qs_vp at p = x0 (the value that zeroes the component of v_e(0)
+ *  along R0 e3; all of v_e(0) when R0 e3 is parallel to v(0), e.g. level hover), clamped
+ *  to [thrust_min, thrust_max] (s->flags records QS_FLAG_LAMBDA_FLOOR /
+ *  QS_FLAG_THRUST_SATURATED).
+ *  Returns QS_OK; QS_ERR_NULL (a NULL pointer); QS_ERR_CONFIG (qs_onboard_config_problem
+ *  names the check); QS_ERR_GAIN(i) (the first margin i of qs_gain_margins that is not > 0,
+ *  NaN included); QS_ERR_INPUT (x0, xdot0 or R0 not finite, or R0 not orthonormal within
+ *  orthonormality_tol with det > 0); QS_ERR_NUMERIC (qs_vp or lambda(0) not finite, e.g.
+ *  x0 on or inside an active obstacle's r_in).
+ *  On error *s is left zeroed (if s is not NULL).  Not reentrant; call before any other
+ *  onboard function on s. */
 qs_status qs_onboard_init(qs_onboard_t* s, const qs_onboard_config_t* cfg, const qs_real x0[3],
                           const qs_real xdot0[3], const qs_real R0[9]);
 
-/** A master packet q(k) with sequence number seq arrived at time t (step clock, s).
- *  Accepted only if seq is newer than every accepted one (else QS_ERR_STALE, counted).
- *  Non-finite q or t: QS_ERR_INPUT, ignored and counted.  Concurrency: may run in an
- *  interrupt or another thread concurrently with qs_onboard_step (one writer only); it is
- *  wait-free and touches only s->mailbox. */
+/** A master packet q(k) (q units, as y) with sequence number seq arrived at time t (s, in
+ *  the step clock s->time).  Accepted (QS_OK, mailbox.accepted counted) only if it is the
+ *  first or seq is greater than every accepted one; else QS_ERR_STALE (older or duplicate,
+ *  mailbox.ignored counted).  Non-finite q or t: QS_ERR_INPUT, ignored and counted in
+ *  mailbox.ignored.  NULL s or q: QS_ERR_NULL.
+ *  Concurrency: the single writer of the mailbox.  May run in an interrupt or another thread
+ *  concurrently with qs_onboard_step; it is wait-free (no loop), touches only s->mailbox and
+ *  publishes the command under the mailbox's sequence lock (generation odd while writing,
+ *  a QS_BARRIER() memory barrier around the writes).  Must not run concurrently with itself
+ *  or with qs_onboard_init. */
 qs_status qs_onboard_on_command(qs_onboard_t* s, const qs_real q[3], uint64_t seq, qs_real t);
 
-/** Yaw-rate command used when heading_mode == QS_HEADING_EXTERNAL (rad/s). */
+/** Yaw-rate command w3 (rad/s) used when heading_mode == QS_HEADING_EXTERNAL (kept, unused,
+ *  in QS_HEADING_HOLD); it is clamped to +-rate_max[2] like the other rates.  QS_OK,
+ *  QS_ERR_NULL, or QS_ERR_INPUT for a non-finite w3 (previous value kept).  Control loop
+ *  only (not concurrently with qs_onboard_step). */
 qs_status qs_onboard_set_yaw_rate(qs_onboard_t* s, qs_real w3);
 
-/** One control period of length dt (s, > 0): exact filter step (12), VP integration (11),
- *  controller (8)-(10), lambda integration, limits, haptic feedback (18).  Measured x (m),
- *  xdot (m/s), R (column-major).  On non-finite input or non-orthonormal R, returns
- *  QS_ERR_INPUT and a safe command (lambda = m g clamped to the limits, w = 0, y = 0)
- *  without advancing the state; QS_ERR_NUMERIC likewise if a computed value is not finite.
- *  out is always fully written and never contains NaN. */
+/** One control period of length dt (s, finite, > 0), as specified in docs/firmware.md:
+ *  command from the mailbox (with the link-timeout ramp), reference p and derivatives from
+ *  qs_vp (11), (13), (14), controller (8)-(10) with heading law and rate limits, haptic
+ *  feedback (18), VP Taylor step with obstacle-aware sub-steps and the exact filter step
+ *  (12), forward-Euler lambda with thrust limits.  Measured x (m, NED), xdot (m/s),
+ *  R (column-major, body to inertial).  Returns QS_OK.
+ *  Fault path (docs/firmware.md item 8): on non-finite dt, x, xdot or R, or dt <= 0
+ *  (QS_FLAG_FAULT_INPUT), or R not orthonormal (QS_FLAG_FAULT_ATTITUDE), returns
+ *  QS_ERR_INPUT; if a computed value is not finite (QS_FLAG_FAULT_NUMERIC), QS_ERR_NUMERIC.
+ *  Both output the safe command: lam = m g clamped to [thrust_min, thrust_max], w = y =
+ *  v_e = pdot = 0, phi = 0, p = the unchanged VP position, flags = that one fault flag; the
+ *  state (lambda, filter, p, q_used) is not advanced, s->faults is counted, and s->time
+ *  advances by dt only if dt is finite and > 0.
+ *  NULL s, x, xdot or R: QS_ERR_NULL; out (if not NULL) gets the safe command (all zeros if
+ *  s is NULL) and s is not touched.  out is always fully written and never contains NaN.
+ *  Concurrency: control loop only; may run concurrently with qs_onboard_on_command. */
 qs_status qs_onboard_step(qs_onboard_t* s, const qs_real x[3], const qs_real xdot[3],
                           const qs_real R[9], qs_real dt, qs_onboard_output_t* out);
 
@@ -204,26 +278,57 @@ typedef struct {
   uint32_t flags;        /* QS_FLAG_PSPM_PROJECTED of the last feedback */
 } qs_master_t;
 
-/** Validate cfg and start with E = E0, ybar = q0.  QS_OK, QS_ERR_NULL or QS_ERR_CONFIG. */
+/** The first range check of cfg that fails, as a static string, or NULL when cfg is valid.
+ *  Checks in order: B[i] finite and > 0; K1[i] finite and > 0; K[i] finite and > 0;
+ *  E0 finite and >= 0; E_max finite and >= E0; q0 finite.  cfg NULL: "cfg is NULL". */
+const char* qs_master_config_problem(const qs_master_config_t* cfg);
+
+/** Validate cfg and start: E = E0, ybar = q_last = q_hi = q_lo = q0, time = t_last = 0,
+ *  counters 0.  QS_OK, QS_ERR_NULL or QS_ERR_CONFIG (qs_master_config_problem names the
+ *  check; *s is then zeroed). */
 qs_status qs_master_init(qs_master_t* s, const qs_master_config_t* cfg);
 
-/** Feedback y(k) received at t_k (master clock, s, >= the previous one): closes the interval
- *  [t_{k-1}, t_k), computes D_min(k-1) (qs_dmin) and PSPM (qs_pspm) with q(t_k) = the last
- *  stepped q.  Non-finite y or t_k, or t_k earlier than the last: QS_ERR_INPUT, ignored.
+/** Feedback y(k) (q units) received at t_k (master clock, s, >= the previous one): closes
+ *  the interval [t_last, t_k): Dmin = qs_dmin(B, q_hi, q_lo, t_k - t_last) (0 if the
+ *  interval is empty), then qs_pspm(E, Dmin, q_last, y, ybar, K, E_max) updates ybar and E
+ *  (0 <= E <= E_max); Dmin_last = Dmin, discarded += the energy cut by the ceiling,
+ *  feedbacks += 1, projections += 1 and flags = QS_FLAG_PSPM_PROJECTED if y was modulated
+ *  (else flags = 0); t_last = t_k and q_hi = q_lo = q_last.
+ *  Non-finite y or t_k, or t_k < t_last: QS_ERR_INPUT, ignored (state unchanged).  A
+ *  non-finite PSPM result: QS_ERR_NUMERIC, state unchanged.  NULL: QS_ERR_NULL.
  *  Not reentrant: call from the haptic loop, between qs_master_step calls. */
 qs_status qs_master_on_feedback(qs_master_t* s, const qs_real y[3], qs_real t_k);
 
-/** Haptic-rate step: records q for D_min and returns tau (N) of (19) with the current ybar.
- *  Non-finite q or qdot: QS_ERR_INPUT and tau = 0. */
+/** Haptic-rate step of length dt (s, finite, > 0) with the device position q (m) and velocity
+ *  qdot (m/s): q_hi = max(q_hi, q), q_lo = min(q_lo, q), q_last = q, time += dt, and
+ *  tau = qs_master(q, qdot, ybar, B, K1, K) (N) of (19) with the current ybar.
+ *  Non-finite q, qdot or dt, or dt <= 0: QS_ERR_INPUT, tau = 0, state unchanged; a
+ *  non-finite tau (overflow): QS_ERR_NUMERIC, tau = 0 (q is recorded).  NULL s, q, qdot:
+ *  QS_ERR_NULL (tau = 0 if tau is not NULL); NULL tau: QS_ERR_NULL, nothing done. */
 qs_status qs_master_step(qs_master_t* s, const qs_real q[3], const qs_real qdot[3], qs_real dt,
                          qs_real tau[3]);
 
 /* ---- diagnostics ------------------------------------------------------------------- */
 
-/** A static, human-readable description of a status code (never NULL); for QS_ERR_GAIN(i)
- *  it names the derived condition, e.g. "gain condition QS_GAIN_MARGIN_Q_MINOR1 fails:
- *  Q > 0 (V1_dot < 0): b - eps*m > 0". */
+/** A static description of a status code (never NULL).  For QS_ERR_GAIN(i) it is the key of
+ *  the condition, e.g. "QS_GAIN_MARGIN_Q_MINOR1" (from the generated QS_GAIN_MARGIN_KEYS;
+ *  a static string that also carried the label would need a table of composed strings the
+ *  generated header does not provide: use qs_status_format for the full sentence);
+ *  "unknown gain condition" for an index >= QS_GAIN_MARGIN_COUNT; "unknown status" for
+ *  other unknown codes.  Pure, reentrant. */
 const char* qs_status_string(qs_status code);
+
+/** The label of derived gain condition i (QS_GAIN_MARGIN_*), e.g. "Q > 0 (V1_dot < 0):
+ *  b - eps*m > 0" (from QS_GAIN_MARGIN_LABELS), or NULL if i is out of range. */
+const char* qs_gain_condition_label(int i);
+
+/** Writes a full description of code into buf (size bytes, always NUL-terminated when
+ *  size > 0, truncated if needed), e.g. for QS_ERR_GAIN(QS_GAIN_MARGIN_Q_MINOR1):
+ *  "gain condition QS_GAIN_MARGIN_Q_MINOR1 fails: Q > 0 (V1_dot < 0): b - eps*m > 0";
+ *  otherwise qs_status_string(code).  Returns the length of the full description
+ *  (excluding the NUL; >= size means truncated).  buf may be NULL if size is 0.
+ *  No stdio; reentrant. */
+size_t qs_status_format(qs_status code, char* buf, size_t size);
 
 #ifdef __cplusplus
 }

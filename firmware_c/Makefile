@@ -1,0 +1,145 @@
+# firmware_c/Makefile -- quadstep onboard/master runtime (see README.md).
+#
+#   make host-test      runtime + generated code in float AND double, host gcc with
+#                       ASan/UBSan, runs the unit tests (tests/test_*.c)
+#   make arm            Cortex-M4F cross build -> build/arm/libquadstep.a, -Werror clean,
+#                       fails if any double-precision helper or libm symbol is referenced
+#   make all            host-test + arm
+#   make expf-exhaustive  qs_expf against double exp() on all 2^32 inputs (~2 min, 2 jobs)
+#   make clean
+#
+# Variables below are exported for the targets in mk/*.mk (pil, bench, size, ...).
+
+# ---- sources ----------------------------------------------------------------------------
+GEN_DIR      := ../generated
+RUNTIME_SRCS := $(sort $(wildcard src/*.c))
+GEN_F32_SRCS := $(sort $(wildcard $(GEN_DIR)/*_f32.c))
+GEN_F64_SRCS := $(sort $(filter-out %_f32.c,$(wildcard $(GEN_DIR)/*.c)))
+TEST_SRCS    := $(sort $(wildcard tests/test_*.c)) tests/qs_test_main.c
+TEST_HDRS    := $(wildcard tests/*.h)
+HDRS         := $(wildcard include/*.h) $(wildcard $(GEN_DIR)/*.h)
+INCLUDES     := -Iinclude -I$(GEN_DIR)
+
+# ---- flags ------------------------------------------------------------------------------
+CSTD        := -std=c99
+WARN_COMMON := -Wall -Wextra -Wpedantic -Werror -Wdouble-promotion -Wshadow -Wcast-qual \
+               -Wstrict-prototypes
+# The float (flight) build; WARN_F64 is the same set for the double build.
+WARN        := $(CSTD) $(WARN_COMMON) -Wfloat-conversion
+WARN_F64    := $(CSTD) $(WARN_COMMON) -Wfloat-conversion
+# Determinism: no FMA contraction, no errno (sqrt inlines to the instruction).
+FP_FLAGS    := -ffp-contract=off -fno-math-errno
+FLOAT_DEFS  := -DQS_MATH_F32_HEADER='"qs_math_f32.h"'
+DOUBLE_DEFS := -DQS_REAL_DOUBLE=1
+
+HOST_CC     ?= gcc
+HOST_CFLAGS := -O2 -g $(FP_FLAGS)
+SAN_FLAGS   := -fsanitize=address,undefined -fno-sanitize-recover=all -fno-omit-frame-pointer
+HOST_LDLIBS := -lm
+
+ARM_PREFIX  ?= arm-none-eabi-
+ARM_CC      := $(ARM_PREFIX)gcc
+ARM_AR      := $(ARM_PREFIX)ar
+ARM_NM      := $(ARM_PREFIX)nm
+ARM_CFLAGS  := -mcpu=cortex-m4 -mthumb -mfloat-abi=hard -mfpu=fpv4-sp-d16 -O2 \
+               -ffp-contract=off -ffunction-sections -fdata-sections -fno-math-errno
+
+# ---- build layout -----------------------------------------------------------------------
+BUILD       := build
+HOST_F32    := $(BUILD)/host/f32
+HOST_F64    := $(BUILD)/host/f64
+ARM_DIR     := $(BUILD)/arm
+ARM_LIB     := $(ARM_DIR)/libquadstep.a
+
+# Objects: <dir>/rt (src/), <dir>/gen (generated/), <dir>/tests (tests/).
+rt_objs   = $(patsubst src/%.c,$(1)/rt/%.o,$(RUNTIME_SRCS))
+gen_objs  = $(patsubst $(GEN_DIR)/%.c,$(1)/gen/%.o,$(2))
+test_objs = $(patsubst tests/%.c,$(1)/tests/%.o,$(TEST_SRCS))
+
+HOST_F32_OBJS := $(call rt_objs,$(HOST_F32)) $(call gen_objs,$(HOST_F32),$(GEN_F32_SRCS)) \
+                 $(call test_objs,$(HOST_F32))
+HOST_F64_OBJS := $(call rt_objs,$(HOST_F64)) $(call gen_objs,$(HOST_F64),$(GEN_F64_SRCS)) \
+                 $(call test_objs,$(HOST_F64))
+ARM_OBJS      := $(call rt_objs,$(ARM_DIR)) $(call gen_objs,$(ARM_DIR),$(GEN_F32_SRCS))
+
+# Symbols the float library must not reference: soft-float double helpers of the ARM EABI
+# (__aeabi_d*, __aeabi_f2d, __aeabi_[u]i2d / [u]l2d), double libm, and the float libm
+# functions the runtime replaces (their bits differ between host and newlib).
+ARM_FORBIDDEN := '^(__aeabi_d.*|__aeabi_f2d|__aeabi_u?[il]2d|__aeabi_.*2d|(exp|log|log2|log10|pow|sqrt|cbrt|sin|cos|tan|asin|acos|atan|atan2|sinh|cosh|tanh|floor|ceil|round|trunc|fmod|fabs|fmin|fmax|hypot|ldexp|frexp|modf|expm1|log1p)f?)$$'
+
+.PHONY: all host-test arm clean expf-exhaustive
+all: host-test arm
+
+# ---- host -------------------------------------------------------------------------------
+HOST_F32_CC = $(HOST_CC) $(HOST_CFLAGS) $(SAN_FLAGS) $(WARN) $(FLOAT_DEFS) $(INCLUDES) -Itests
+HOST_F64_CC = $(HOST_CC) $(HOST_CFLAGS) $(SAN_FLAGS) $(WARN_F64) $(DOUBLE_DEFS) $(INCLUDES) -Itests
+
+$(HOST_F32)/rt/%.o: src/%.c $(HDRS)
+	@mkdir -p $(@D)
+	$(HOST_F32_CC) -c $< -o $@
+$(HOST_F32)/gen/%.o: $(GEN_DIR)/%.c $(HDRS)
+	@mkdir -p $(@D)
+	$(HOST_F32_CC) -c $< -o $@
+$(HOST_F32)/tests/%.o: tests/%.c $(HDRS) $(TEST_HDRS)
+	@mkdir -p $(@D)
+	$(HOST_F32_CC) -c $< -o $@
+$(HOST_F64)/rt/%.o: src/%.c $(HDRS)
+	@mkdir -p $(@D)
+	$(HOST_F64_CC) -c $< -o $@
+$(HOST_F64)/gen/%.o: $(GEN_DIR)/%.c $(HDRS)
+	@mkdir -p $(@D)
+	$(HOST_F64_CC) -c $< -o $@
+$(HOST_F64)/tests/%.o: tests/%.c $(HDRS) $(TEST_HDRS)
+	@mkdir -p $(@D)
+	$(HOST_F64_CC) -c $< -o $@
+
+$(HOST_F32)/qs_tests: $(HOST_F32_OBJS)
+	$(HOST_CC) $(SAN_FLAGS) $^ $(HOST_LDLIBS) -o $@
+
+$(HOST_F64)/qs_tests: $(HOST_F64_OBJS)
+	$(HOST_CC) $(SAN_FLAGS) $^ $(HOST_LDLIBS) -o $@
+
+host-test: $(HOST_F32)/qs_tests $(HOST_F64)/qs_tests
+	@echo "== float build (qs_*_f32, qs_math_f32) =="
+	./$(HOST_F32)/qs_tests
+	@echo "== double build (QS_REAL_DOUBLE=1, qs_*) =="
+	./$(HOST_F64)/qs_tests
+
+$(BUILD)/host/expf_exhaustive: tests/expf_exhaustive.c src/qs_math_f32.c include/qs_math_f32.h | $(BUILD)/host
+	$(HOST_CC) -O2 $(FP_FLAGS) $(WARN) -Wno-double-promotion -Wno-float-conversion $(INCLUDES) \
+	  tests/expf_exhaustive.c src/qs_math_f32.c $(HOST_LDLIBS) -o $@
+
+expf-exhaustive: $(BUILD)/host/expf_exhaustive
+	./$< 00000000 7fffffff & p=$$!; ./$< 80000000 ffffffff; r=$$?; wait $$p && exit $$r
+
+# ---- Cortex-M4F ---------------------------------------------------------------------------
+ARM_F32_CC = $(ARM_CC) $(ARM_CFLAGS) $(WARN) $(FLOAT_DEFS) $(INCLUDES)
+
+$(ARM_DIR)/rt/%.o: src/%.c $(HDRS)
+	@mkdir -p $(@D)
+	$(ARM_F32_CC) -c $< -o $@
+$(ARM_DIR)/gen/%.o: $(GEN_DIR)/%.c $(HDRS)
+	@mkdir -p $(@D)
+	$(ARM_F32_CC) -c $< -o $@
+
+$(ARM_LIB): $(ARM_OBJS)
+	rm -f $@
+	$(ARM_AR) rcs $@ $^
+
+arm: $(ARM_LIB)
+	@bad=$$($(ARM_NM) -u $(ARM_LIB) | awk '{print $$NF}' | grep -E $(ARM_FORBIDDEN) | sort -u); \
+	if [ -n "$$bad" ]; then \
+	  echo "error: $(ARM_LIB) references double-precision or libm symbols:"; echo "$$bad"; exit 1; \
+	fi; \
+	echo "$(ARM_LIB): no double-precision or libm symbol referenced; undefined symbols:"; \
+	$(ARM_NM) -u $(ARM_LIB) | awk '{print $$NF}' | grep -v ':$$' | sort -u | \
+	  while read s; do $(ARM_NM) --defined-only $(ARM_LIB) | awk '{print $$NF}' | grep -qx "$$s" || echo "  $$s"; done
+
+$(BUILD)/host:
+	mkdir -p $@
+
+clean:
+	rm -rf $(BUILD)
+
+# Targets of others (pil, bench, size, ...): they may use every variable above.
+-include $(wildcard mk/*.mk)

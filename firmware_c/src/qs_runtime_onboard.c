@@ -1,0 +1,796 @@
+/*
+ * qs_runtime_onboard.c -- onboard (slave) runtime: docs/firmware.md "Init" and "Onboard step".
+ *
+ * One source for both precisions: QS_GEN(qs_vp) is qs_vp_f32 in the float build and qs_vp
+ * with -DQS_REAL_DOUBLE=1.  The generated functions take their work arrays from the caller;
+ * they are declared on the stack here with the sizes of the generated QS_*_SZ_* macros
+ * (compile-time constants: no VLA, no malloc, no mutable globals, no recursion).
+ *
+ * Arithmetic order matters for step-by-step comparison with tests/firmware_reference.py;
+ * every formula below is written in the order it is evaluated (C evaluates a + b + c as
+ * (a + b) + c, and -ffp-contract=off forbids fused multiply-adds).
+ */
+#include "qs_runtime.h"
+
+#include <string.h>
+
+#if QS_REAL_IS_DOUBLE
+#include <math.h>
+
+#include "qs_controller.h"
+#include "qs_filter_step.h"
+#include "qs_gain_margins.h"
+#include "qs_haptic.h"
+#include "qs_vp.h"
+#define QS_GEN(name) name
+#define QS_GENM(prefix, field) prefix##_##field
+#define QS_SQRT(x) sqrt(x)
+#else
+#include "qs_controller_f32.h"
+#include "qs_filter_step_f32.h"
+#include "qs_gain_margins_f32.h"
+#include "qs_haptic_f32.h"
+#include "qs_math_f32.h"
+#include "qs_vp_f32.h"
+#define QS_GEN(name) name##_f32
+#define QS_GENM(prefix, field) prefix##_F32_##field
+#define QS_SQRT(x) qs_sqrtf(x)
+#endif
+
+#ifndef QS_BARRIER
+#if defined(__GNUC__)
+#define QS_BARRIER() __sync_synchronize()
+#else
+#define QS_BARRIER() ((void)0) /* supply a barrier for other compilers with -DQS_BARRIER */
+#endif
+#endif
+
+#define QS_R(x) ((qs_real)(x))
+
+/* ---- compile-time checks against the generated interface ----------------------------- */
+#define QS_STATIC_ASSERT(name, cond) typedef char qs_static_assert_##name[(cond) ? 1 : -1]
+QS_STATIC_ASSERT(vp_obstacle_columns, QS_GENM(QS_VP, ARG_OBSTACLES_NUMEL) == 6 * QS_MAX_OBSTACLES);
+QS_STATIC_ASSERT(controller_gains, QS_GENM(QS_CONTROLLER, ARG_GAINS_NUMEL) == 7);
+QS_STATIC_ASSERT(margins_gains, QS_GENM(QS_GAIN_MARGINS, ARG_GAINS_NUMEL) == 7);
+QS_STATIC_ASSERT(margins_count, QS_GENM(QS_GAIN_MARGINS, RES_MARGINS_NUMEL) == QS_GAIN_MARGIN_COUNT);
+QS_STATIC_ASSERT(vp_substeps, QS_VP_MAX_SUBSTEPS >= 1);
+
+/* Work arrays of a generated function (a size of 0 still declares one element: C99 has no
+ * zero-length arrays; the generated code does not touch w[]/iw[] when their size is 0). */
+#define QS_NZ(n) ((n) > 0 ? (n) : 1)
+#define QS_GEN_WORK(PREFIX)                                   \
+  const qs_real* arg[QS_NZ(QS_GENM(PREFIX, SZ_ARG))];         \
+  qs_real* res[QS_NZ(QS_GENM(PREFIX, SZ_RES))];               \
+  casadi_int iw[QS_NZ(QS_GENM(PREFIX, SZ_IW))];               \
+  qs_real w[QS_NZ(QS_GENM(PREFIX, SZ_W))];                    \
+  qs_clear_ptrs(arg, res, QS_NZ(QS_GENM(PREFIX, SZ_ARG)), QS_NZ(QS_GENM(PREFIX, SZ_RES)))
+
+static void qs_clear_ptrs(const qs_real** arg, qs_real** res, int n_arg, int n_res)
+{
+  int i;
+  for (i = 0; i < n_arg; ++i) {
+    arg[i] = NULL;
+  }
+  for (i = 0; i < n_res; ++i) {
+    res[i] = NULL;
+  }
+}
+
+/* ---- small helpers ------------------------------------------------------------------- */
+
+/* Finite (not NaN, not +-inf): x - x is 0 exactly for finite x and NaN otherwise.  (No
+ * math.h isfinite: the float build must not depend on libm, and this is type-generic.) */
+static int qs_finite(qs_real x)
+{
+  return (x - x) == QS_R(0);
+}
+
+static int qs_finite_n(const qs_real* v, int n)
+{
+  int i;
+  for (i = 0; i < n; ++i) {
+    if (!qs_finite(v[i])) {
+      return 0;
+    }
+  }
+  return 1;
+}
+
+static qs_real qs_abs(qs_real x)
+{
+  return (x < QS_R(0)) ? -x : x;
+}
+
+static qs_real qs_dot3(const qs_real a[3], const qs_real b[3])
+{
+  return (a[0] * b[0] + a[1] * b[1]) + a[2] * b[2];
+}
+
+static qs_real qs_norm3(const qs_real v[3])
+{
+  return QS_SQRT(qs_dot3(v, v));
+}
+
+/* R (column-major) orthonormal within tol: max_ij |(R^T R - I)_ij| <= tol and det R > 0.
+ * (R^T R)_ij is the dot product of columns i and j; det R = c0 . (c1 x c2). */
+static int qs_orthonormal(const qs_real R[9], qs_real tol)
+{
+  int i;
+  int j;
+  qs_real cross[3];
+  for (i = 0; i < 3; ++i) {
+    for (j = 0; j < 3; ++j) {
+      const qs_real d = qs_dot3(&R[3 * i], &R[3 * j]) - ((i == j) ? QS_R(1) : QS_R(0));
+      if (!(qs_abs(d) <= tol)) {
+        return 0;
+      }
+    }
+  }
+  cross[0] = R[4] * R[8] - R[5] * R[7];
+  cross[1] = R[5] * R[6] - R[3] * R[8];
+  cross[2] = R[3] * R[7] - R[4] * R[6];
+  return qs_dot3(&R[0], cross) > QS_R(0);
+}
+
+static void qs_pack_gains(const qs_onboard_config_t* c, qs_real g[7])
+{
+  g[0] = c->m;
+  g[1] = c->g;
+  g[2] = c->b;
+  g[3] = c->k;
+  g[4] = c->gamma;
+  g[5] = c->alpha;
+  g[6] = c->eps;
+}
+
+/* Column j of the generated 6 x QS_MAX_OBSTACLES matrix: p_o (3), r_in, r_out, gain. */
+static void qs_pack_obstacles(const qs_onboard_config_t* c, qs_real o[6 * QS_MAX_OBSTACLES])
+{
+  int j;
+  for (j = 0; j < QS_MAX_OBSTACLES; ++j) {
+    const qs_obstacle_t* ob = &c->obstacles[j];
+    o[6 * j + 0] = ob->position[0];
+    o[6 * j + 1] = ob->position[1];
+    o[6 * j + 2] = ob->position[2];
+    o[6 * j + 3] = ob->r_in;
+    o[6 * j + 4] = ob->r_out;
+    o[6 * j + 5] = ob->gain;
+  }
+}
+
+/* ---- wrappers of the generated functions ------------------------------------------------ */
+
+typedef struct {
+  qs_real pdot[3];
+  qs_real pddot[3];
+  qs_real pdddot[3];
+  qs_real grad_phi[3];
+  qs_real phi;
+} qs_vp_eval_t;
+
+/* qs_vp; returns 1 if every output used here is finite. */
+static int qs_eval_vp(const qs_real p[3], const qs_real qbar[3], const qs_real qbar_dot[3],
+                      const qs_real qbar_ddot[3], qs_real eta,
+                      const qs_real obstacles[6 * QS_MAX_OBSTACLES], qs_vp_eval_t* o)
+{
+  QS_GEN_WORK(QS_VP);
+  arg[QS_GENM(QS_VP, ARG_P)] = p;
+  arg[QS_GENM(QS_VP, ARG_QBAR)] = qbar;
+  arg[QS_GENM(QS_VP, ARG_QBAR_DOT)] = qbar_dot;
+  arg[QS_GENM(QS_VP, ARG_QBAR_DDOT)] = qbar_ddot;
+  arg[QS_GENM(QS_VP, ARG_ETA)] = &eta;
+  arg[QS_GENM(QS_VP, ARG_OBSTACLES)] = obstacles;
+  res[QS_GENM(QS_VP, RES_PDOT)] = o->pdot;
+  res[QS_GENM(QS_VP, RES_PDDOT)] = o->pddot;
+  res[QS_GENM(QS_VP, RES_PDDDOT)] = o->pdddot;
+  res[QS_GENM(QS_VP, RES_GRAD_PHI)] = o->grad_phi;
+  res[QS_GENM(QS_VP, RES_PHI)] = &o->phi;
+  if (QS_GEN(qs_vp)(arg, res, iw, w, 0) != 0) {
+    return 0;
+  }
+  return qs_finite_n(o->pdot, 3) && qs_finite_n(o->pddot, 3) && qs_finite_n(o->pdddot, 3) &&
+         qs_finite_n(o->grad_phi, 3) && qs_finite(o->phi);
+}
+
+typedef struct {
+  qs_real lamdot;
+  qs_real w[3];
+  qs_real v_e[3];
+} qs_ctrl_eval_t;
+
+static int qs_eval_controller(const qs_real x[3], const qs_real xdot[3], const qs_real R[9],
+                              qs_real lam, const qs_real p[3], const qs_vp_eval_t* vp,
+                              qs_real w3, const qs_real gains[7], qs_ctrl_eval_t* o)
+{
+  QS_GEN_WORK(QS_CONTROLLER);
+  arg[QS_GENM(QS_CONTROLLER, ARG_X)] = x;
+  arg[QS_GENM(QS_CONTROLLER, ARG_XDOT)] = xdot;
+  arg[QS_GENM(QS_CONTROLLER, ARG_R)] = R;
+  arg[QS_GENM(QS_CONTROLLER, ARG_LAM)] = &lam;
+  arg[QS_GENM(QS_CONTROLLER, ARG_XD)] = p;
+  arg[QS_GENM(QS_CONTROLLER, ARG_XD_DOT)] = vp->pdot;
+  arg[QS_GENM(QS_CONTROLLER, ARG_XD_DDOT)] = vp->pddot;
+  arg[QS_GENM(QS_CONTROLLER, ARG_XD_DDDOT)] = vp->pdddot;
+  arg[QS_GENM(QS_CONTROLLER, ARG_W3)] = &w3;
+  arg[QS_GENM(QS_CONTROLLER, ARG_GAINS)] = gains;
+  res[QS_GENM(QS_CONTROLLER, RES_LAMDOT)] = &o->lamdot;
+  res[QS_GENM(QS_CONTROLLER, RES_W)] = o->w;
+  res[QS_GENM(QS_CONTROLLER, RES_V_E)] = o->v_e;
+  if (QS_GEN(qs_controller)(arg, res, iw, w, 0) != 0) {
+    return 0;
+  }
+  return qs_finite(o->lamdot) && qs_finite_n(o->w, 3) && qs_finite_n(o->v_e, 3);
+}
+
+static int qs_eval_haptic(const qs_real xdot[3], const qs_real grad_phi[3], qs_real eta,
+                          qs_real y[3])
+{
+  QS_GEN_WORK(QS_HAPTIC);
+  arg[QS_GENM(QS_HAPTIC, ARG_XDOT)] = xdot;
+  arg[QS_GENM(QS_HAPTIC, ARG_GRAD_PHI)] = grad_phi;
+  arg[QS_GENM(QS_HAPTIC, ARG_ETA)] = &eta;
+  res[QS_GENM(QS_HAPTIC, RES_Y)] = y;
+  if (QS_GEN(qs_haptic)(arg, res, iw, w, 0) != 0) {
+    return 0;
+  }
+  return qs_finite_n(y, 3);
+}
+
+/* Exact filter step (12) over h with q held: (qbar, qbar_dot) updated in place. */
+static int qs_eval_filter(qs_real qbar[3], qs_real qbar_dot[3], const qs_real q[3], qs_real bp,
+                          qs_real h)
+{
+  qs_real qbar_in[3];
+  qs_real qbar_dot_in[3];
+  QS_GEN_WORK(QS_FILTER_STEP);
+  memcpy(qbar_in, qbar, sizeof qbar_in);
+  memcpy(qbar_dot_in, qbar_dot, sizeof qbar_dot_in);
+  arg[QS_GENM(QS_FILTER_STEP, ARG_QBAR)] = qbar_in;
+  arg[QS_GENM(QS_FILTER_STEP, ARG_QBAR_DOT)] = qbar_dot_in;
+  arg[QS_GENM(QS_FILTER_STEP, ARG_Q)] = q;
+  arg[QS_GENM(QS_FILTER_STEP, ARG_BP)] = &bp;
+  arg[QS_GENM(QS_FILTER_STEP, ARG_DT)] = &h;
+  res[QS_GENM(QS_FILTER_STEP, RES_QBAR)] = qbar;
+  res[QS_GENM(QS_FILTER_STEP, RES_QBAR_DOT)] = qbar_dot;
+  if (QS_GEN(qs_filter_step)(arg, res, iw, w, 0) != 0) {
+    return 0;
+  }
+  return qs_finite_n(qbar, 3) && qs_finite_n(qbar_dot, 3);
+}
+
+/* Index of the first gain margin that is not > 0 (NaN included), or -1 if all hold. */
+static int qs_first_failed_margin(const qs_onboard_config_t* c)
+{
+  qs_real gains[7];
+  qs_real margins[QS_GAIN_MARGIN_COUNT];
+  int i;
+  QS_GEN_WORK(QS_GAIN_MARGINS);
+  qs_pack_gains(c, gains);
+  arg[QS_GENM(QS_GAIN_MARGINS, ARG_GAINS)] = gains;
+  arg[QS_GENM(QS_GAIN_MARGINS, ARG_ETA)] = &c->eta;
+  arg[QS_GENM(QS_GAIN_MARGINS, ARG_BP)] = &c->bp;
+  arg[QS_GENM(QS_GAIN_MARGINS, ARG_EPSBAR)] = &c->epsbar;
+  res[QS_GENM(QS_GAIN_MARGINS, RES_MARGINS)] = margins;
+  if (QS_GEN(qs_gain_margins)(arg, res, iw, w, 0) != 0) {
+    return 0;
+  }
+  for (i = 0; i < QS_GAIN_MARGIN_COUNT; ++i) {
+    if (!(margins[i] > QS_R(0))) {
+      return i;
+    }
+  }
+  return -1;
+}
+
+/* ---- configuration ------------------------------------------------------------------- */
+
+const char* qs_onboard_config_problem(const qs_onboard_config_t* c)
+{
+  int j;
+  qs_real hn;
+  if (c == NULL) {
+    return "cfg is NULL";
+  }
+  if (!(qs_finite(c->m) && qs_finite(c->g) && qs_finite(c->b) && qs_finite(c->k) &&
+        qs_finite(c->gamma) && qs_finite(c->alpha) && qs_finite(c->eps) && qs_finite(c->eta) &&
+        qs_finite(c->bp) && qs_finite(c->epsbar))) {
+    return "m, g, b, k, gamma, alpha, eps, eta, bp, epsbar: finite";
+  }
+  for (j = 0; j < QS_MAX_OBSTACLES; ++j) {
+    const qs_obstacle_t* ob = &c->obstacles[j];
+    if (!(qs_finite_n(ob->position, 3) && qs_finite(ob->r_in) && qs_finite(ob->r_out) &&
+          qs_finite(ob->gain))) {
+      return "obstacles[]: position, r_in, r_out, gain finite";
+    }
+    if (!(ob->gain >= QS_R(0))) {
+      return "obstacles[].gain >= 0 (0: unused slot)";
+    }
+    if (ob->gain > QS_R(0)) {
+      if (!(ob->r_in > QS_R(0))) {
+        return "obstacles[].r_in > 0 (active obstacle)";
+      }
+      if (!(ob->r_out > ob->r_in)) {
+        return "obstacles[].r_out > r_in (active obstacle)";
+      }
+    }
+  }
+  if (!(qs_finite(c->thrust_min) && c->thrust_min > QS_R(0))) {
+    return "thrust_min: finite and > 0";
+  }
+  if (!(qs_finite(c->thrust_max) && c->thrust_max > c->thrust_min &&
+        c->thrust_max > c->m * c->g)) {
+    return "thrust_max: finite and > max(thrust_min, m*g)";
+  }
+  for (j = 0; j < 3; ++j) {
+    if (!(qs_finite(c->rate_max[j]) && c->rate_max[j] > QS_R(0))) {
+      return "rate_max[i]: finite and > 0";
+    }
+  }
+  if (!(qs_finite(c->command_timeout) && c->command_timeout >= QS_R(0))) {
+    return "command_timeout: finite and >= 0";
+  }
+  if (!(qs_finite(c->command_ramp) && c->command_ramp > QS_R(0))) {
+    return "command_ramp: finite and > 0";
+  }
+  if (c->heading_mode != QS_HEADING_HOLD && c->heading_mode != QS_HEADING_EXTERNAL) {
+    return "heading_mode: QS_HEADING_HOLD or QS_HEADING_EXTERNAL";
+  }
+  if (!(qs_finite(c->heading_gain) && c->heading_gain >= QS_R(0))) {
+    return "heading_gain: finite and >= 0";
+  }
+  hn = (c->heading_ref_cos * c->heading_ref_cos + c->heading_ref_sin * c->heading_ref_sin) -
+       QS_R(1);
+  if (!(qs_abs(hn) <= QS_R(1e-3))) {
+    return "heading_ref_cos, heading_ref_sin: a unit vector (|c^2 + s^2 - 1| <= 1e-3)";
+  }
+  if (!(c->orthonormality_tol > QS_R(0) && c->orthonormality_tol <= QS_R(0.1))) {
+    return "orthonormality_tol in (0, 0.1]";
+  }
+  if (!(c->vp_step_fraction > QS_R(0) && c->vp_step_fraction < QS_R(1))) {
+    return "vp_step_fraction in (0, 1)";
+  }
+  if (!(c->vp_max_substeps >= 1 && c->vp_max_substeps <= QS_VP_MAX_SUBSTEPS)) {
+    return "vp_max_substeps in [1, QS_VP_MAX_SUBSTEPS]";
+  }
+  return NULL;
+}
+
+static qs_real qs_clamp_thrust(const qs_onboard_config_t* c, qs_real lam, uint32_t* flags)
+{
+  if (lam < c->thrust_min) {
+    *flags |= QS_FLAG_LAMBDA_FLOOR;
+    return c->thrust_min;
+  }
+  if (lam > c->thrust_max) {
+    *flags |= QS_FLAG_THRUST_SATURATED;
+    return c->thrust_max;
+  }
+  return lam;
+}
+
+/* ---- init ------------------------------------------------------------------------------ */
+
+qs_status qs_onboard_init(qs_onboard_t* s, const qs_onboard_config_t* cfg, const qs_real x0[3],
+                          const qs_real xdot0[3], const qs_real R0[9])
+{
+  static const qs_real zero3[3] = {0, 0, 0};
+  qs_real obst[6 * QS_MAX_OBSTACLES];
+  qs_vp_eval_t vp;
+  qs_real v[3];
+  qs_real lam0;
+  qs_real mg;
+  uint32_t flags = 0;
+  int failed;
+  int i;
+
+  if (s == NULL) {
+    return QS_ERR_NULL;
+  }
+  memset(s, 0, sizeof *s);
+  if (cfg == NULL || x0 == NULL || xdot0 == NULL || R0 == NULL) {
+    return QS_ERR_NULL;
+  }
+  if (qs_onboard_config_problem(cfg) != NULL) {
+    return QS_ERR_CONFIG;
+  }
+  failed = qs_first_failed_margin(cfg);
+  if (failed >= 0) {
+    return QS_ERR_GAIN(failed);
+  }
+  if (!(qs_finite_n(x0, 3) && qs_finite_n(xdot0, 3) && qs_finite_n(R0, 9) &&
+        qs_orthonormal(R0, cfg->orthonormality_tol))) {
+    return QS_ERR_INPUT;
+  }
+
+  /* Reference at the initial state: p = x0, qbar = qbar_dot = 0 and (q = 0) qbar_ddot = 0. */
+  qs_pack_obstacles(cfg, obst);
+  if (!qs_eval_vp(x0, zero3, zero3, zero3, cfg->eta, obst, &vp)) {
+    return QS_ERR_NUMERIC;
+  }
+  /* v(0) = -m pddot(0) + m g e3 + b (xdot0 - pdot(0)), evaluated per component as
+   * ((-m) * pddot_i + (i == 2 ? m * g : 0)) + b * (xdot0_i - pdot_i). */
+  mg = cfg->m * cfg->g;
+  for (i = 0; i < 3; ++i) {
+    v[i] = ((-cfg->m) * vp.pddot[i] + ((i == 2) ? mg : QS_R(0))) +
+           cfg->b * (xdot0[i] - vp.pdot[i]);
+  }
+  lam0 = qs_dot3(&R0[6], v); /* (R0 e3)^T v(0): R0 e3 is the third column */
+  if (!qs_finite(lam0)) {
+    return QS_ERR_NUMERIC;
+  }
+  lam0 = qs_clamp_thrust(cfg, lam0, &flags);
+
+  s->cfg = *cfg;
+  s->time = QS_R(0);
+  s->lam = lam0;
+  for (i = 0; i < 3; ++i) {
+    s->p[i] = x0[i];
+  }
+  s->flags = flags;
+  return QS_OK;
+}
+
+/* ---- command mailbox --------------------------------------------------------------------- */
+
+qs_status qs_onboard_on_command(qs_onboard_t* s, const qs_real q[3], uint64_t seq, qs_real t)
+{
+  qs_command_mailbox_t* mb;
+  if (s == NULL || q == NULL) {
+    return QS_ERR_NULL;
+  }
+  mb = &s->mailbox;
+  if (!(qs_finite(q[0]) && qs_finite(q[1]) && qs_finite(q[2]) && qs_finite(t))) {
+    mb->ignored = mb->ignored + 1u;
+    return QS_ERR_INPUT;
+  }
+  if (mb->has_command && seq <= mb->seq) {
+    mb->ignored = mb->ignored + 1u;
+    return QS_ERR_STALE;
+  }
+  mb->generation = mb->generation + 1u; /* odd: write in progress */
+  QS_BARRIER();
+  mb->q[0] = q[0];
+  mb->q[1] = q[1];
+  mb->q[2] = q[2];
+  mb->t = t;
+  mb->seq = seq;
+  mb->has_command = 1;
+  QS_BARRIER();
+  mb->generation = mb->generation + 1u; /* even: consistent */
+  mb->accepted = mb->accepted + 1u;
+  return QS_OK;
+}
+
+/* Reader side of the sequence lock; 1 and the command on a consistent read, 0 if the writer
+ * kept the mailbox busy for QS_MAILBOX_READ_ATTEMPTS attempts. */
+static int qs_read_mailbox(const qs_command_mailbox_t* mb, qs_real q[3], qs_real* t, int* has)
+{
+  int attempt;
+  for (attempt = 0; attempt < QS_MAILBOX_READ_ATTEMPTS; ++attempt) {
+    const uint32_t g1 = mb->generation;
+    qs_real qq[3];
+    qs_real tt;
+    int hh;
+    QS_BARRIER();
+    if (g1 & 1u) {
+      continue;
+    }
+    qq[0] = mb->q[0];
+    qq[1] = mb->q[1];
+    qq[2] = mb->q[2];
+    tt = mb->t;
+    hh = mb->has_command;
+    QS_BARRIER();
+    if (mb->generation == g1) {
+      q[0] = qq[0];
+      q[1] = qq[1];
+      q[2] = qq[2];
+      *t = tt;
+      *has = hh;
+      return 1;
+    }
+  }
+  return 0;
+}
+
+qs_status qs_onboard_set_yaw_rate(qs_onboard_t* s, qs_real w3)
+{
+  if (s == NULL) {
+    return QS_ERR_NULL;
+  }
+  if (!qs_finite(w3)) {
+    return QS_ERR_INPUT;
+  }
+  s->w3_external = w3;
+  return QS_OK;
+}
+
+/* ---- step -------------------------------------------------------------------------------- */
+
+static void qs_safe_output(const qs_onboard_t* s, uint32_t flags, qs_onboard_output_t* out)
+{
+  memset(out, 0, sizeof *out);
+  if (s != NULL) {
+    uint32_t ignored = 0;
+    int i;
+    out->lam = qs_clamp_thrust(&s->cfg, s->cfg.m * s->cfg.g, &ignored);
+    for (i = 0; i < 3; ++i) {
+      out->p[i] = s->p[i];
+    }
+  }
+  out->flags = flags;
+}
+
+static qs_status qs_fault(qs_onboard_t* s, qs_real dt, uint32_t flag, qs_status code,
+                          qs_onboard_output_t* out)
+{
+  qs_safe_output(s, flag, out);
+  s->flags = flag;
+  s->faults = s->faults + 1u;
+  if (qs_finite(dt) && dt > QS_R(0)) {
+    s->time = s->time + dt;
+  }
+  return code;
+}
+
+/* Delta(h) = pdot h + pddot h^2/2 + pdddot h^3/6, evaluated per component as
+ * (pdot_i * h + (pddot_i * h2) / 2) + (pdddot_i * h3) / 6 with h2 = h * h, h3 = h2 * h. */
+static void qs_taylor_delta(const qs_vp_eval_t* vp, qs_real h, qs_real d[3])
+{
+  const qs_real h2 = h * h;
+  const qs_real h3 = h2 * h;
+  int i;
+  for (i = 0; i < 3; ++i) {
+    d[i] = (vp->pdot[i] * h + (vp->pddot[i] * h2) / QS_R(2)) + (vp->pdddot[i] * h3) / QS_R(6);
+  }
+}
+
+/* D = min over active obstacles (gain > 0) of ||p - p_o|| - r_in; 0 if there is none. */
+static int qs_obstacle_clearance(const qs_onboard_config_t* c, const qs_real p[3], qs_real* D)
+{
+  int any = 0;
+  int j;
+  for (j = 0; j < QS_MAX_OBSTACLES; ++j) {
+    const qs_obstacle_t* ob = &c->obstacles[j];
+    if (ob->gain > QS_R(0)) {
+      qs_real d[3];
+      qs_real dj;
+      d[0] = p[0] - ob->position[0];
+      d[1] = p[1] - ob->position[1];
+      d[2] = p[2] - ob->position[2];
+      dj = qs_norm3(d) - ob->r_in;
+      if (!any || dj < *D) {
+        *D = dj;
+      }
+      any = 1;
+    }
+  }
+  return any;
+}
+
+/* qbar_ddot = k' (q - qbar) - 2 b' qbar_dot with k' = b'^2, per component as
+ * kp * (q_i - qbar_i) - (2 * bp) * qbar_dot_i, kp = bp * bp. */
+static void qs_filter_accel(qs_real bp, const qs_real q[3], const qs_real qbar[3],
+                            const qs_real qbar_dot[3], qs_real qdd[3])
+{
+  const qs_real kp = bp * bp;
+  const qs_real two_bp = QS_R(2) * bp;
+  int i;
+  for (i = 0; i < 3; ++i) {
+    qdd[i] = kp * (q[i] - qbar[i]) - two_bp * qbar_dot[i];
+  }
+}
+
+qs_status qs_onboard_step(qs_onboard_t* s, const qs_real x[3], const qs_real xdot[3],
+                          const qs_real R[9], qs_real dt, qs_onboard_output_t* out)
+{
+  const qs_onboard_config_t* c;
+  uint32_t flags = 0;
+  qs_real q_used[3];
+  qs_real qbar_ddot[3];
+  qs_real obst[6 * QS_MAX_OBSTACLES];
+  qs_real gains[7];
+  qs_vp_eval_t vp0;
+  qs_ctrl_eval_t ctl;
+  qs_real w3;
+  qs_real y[3];
+  qs_real p_new[3];
+  qs_real qbar_new[3];
+  qs_real qbar_dot_new[3];
+  qs_real lam_new;
+  int have_obstacle;
+  qs_real allowed = QS_R(0);
+  int n;
+  int k;
+  int i;
+
+  if (out == NULL) {
+    return QS_ERR_NULL;
+  }
+  if (s == NULL || x == NULL || xdot == NULL || R == NULL) {
+    qs_safe_output(s, QS_FLAG_FAULT_INPUT, out);
+    return QS_ERR_NULL;
+  }
+  c = &s->cfg;
+
+  /* 0. Validate. */
+  if (!(qs_finite(dt) && dt > QS_R(0) && qs_finite_n(x, 3) && qs_finite_n(xdot, 3) &&
+        qs_finite_n(R, 9))) {
+    return qs_fault(s, dt, QS_FLAG_FAULT_INPUT, QS_ERR_INPUT, out);
+  }
+  if (!qs_orthonormal(R, c->orthonormality_tol)) {
+    return qs_fault(s, dt, QS_FLAG_FAULT_ATTITUDE, QS_ERR_INPUT, out);
+  }
+
+  /* 1. Command. */
+  {
+    qs_real q_cmd[3];
+    qs_real t_cmd;
+    int has;
+    if (qs_read_mailbox(&s->mailbox, q_cmd, &t_cmd, &has)) {
+      if (has) {
+        s->cmd_q[0] = q_cmd[0];
+        s->cmd_q[1] = q_cmd[1];
+        s->cmd_q[2] = q_cmd[2];
+        s->cmd_t = t_cmd;
+        s->cmd_valid = 1;
+      }
+    } else {
+      flags |= QS_FLAG_MAILBOX_BUSY;
+    }
+    if (!s->cmd_valid) {
+      flags |= QS_FLAG_NO_COMMAND;
+      q_used[0] = q_used[1] = q_used[2] = QS_R(0);
+    } else {
+      const qs_real age = s->time - s->cmd_t;
+      if (age > c->command_timeout) {
+        qs_real f = QS_R(1) - (age - c->command_timeout) / c->command_ramp;
+        if (f < QS_R(0)) {
+          f = QS_R(0);
+        }
+        for (i = 0; i < 3; ++i) {
+          q_used[i] = f * s->cmd_q[i];
+        }
+        flags |= QS_FLAG_LINK_TIMEOUT;
+      } else {
+        for (i = 0; i < 3; ++i) {
+          q_used[i] = s->cmd_q[i];
+        }
+      }
+    }
+  }
+
+  /* 2. Reference at t_n. */
+  qs_pack_obstacles(c, obst);
+  qs_filter_accel(c->bp, q_used, s->qbar, s->qbar_dot, qbar_ddot);
+  if (!qs_finite_n(qbar_ddot, 3) ||
+      !qs_eval_vp(s->p, s->qbar, s->qbar_dot, qbar_ddot, c->eta, obst, &vp0)) {
+    return qs_fault(s, dt, QS_FLAG_FAULT_NUMERIC, QS_ERR_NUMERIC, out);
+  }
+
+  /* 3. Controller. */
+  if (c->heading_mode == QS_HEADING_EXTERNAL) {
+    w3 = s->w3_external;
+  } else {
+    const qs_real r00 = R[0];
+    const qs_real r10 = R[1];
+    const qs_real nrm = QS_SQRT(r00 * r00 + r10 * r10);
+    qs_real sin_err = QS_R(0);
+    if (!(nrm < QS_R(1e-6))) {
+      sin_err = (r10 * c->heading_ref_cos - r00 * c->heading_ref_sin) / nrm;
+    }
+    w3 = -c->heading_gain * sin_err;
+  }
+  qs_pack_gains(c, gains);
+  if (!qs_eval_controller(x, xdot, R, s->lam, s->p, &vp0, w3, gains, &ctl)) {
+    return qs_fault(s, dt, QS_FLAG_FAULT_NUMERIC, QS_ERR_NUMERIC, out);
+  }
+  for (i = 0; i < 3; ++i) {
+    if (ctl.w[i] > c->rate_max[i]) {
+      ctl.w[i] = c->rate_max[i];
+      flags |= QS_FLAG_RATE_SATURATED;
+    } else if (ctl.w[i] < -c->rate_max[i]) {
+      ctl.w[i] = -c->rate_max[i];
+      flags |= QS_FLAG_RATE_SATURATED;
+    }
+  }
+
+  /* 4. Haptic feedback. */
+  if (!qs_eval_haptic(xdot, vp0.grad_phi, c->eta, y)) {
+    return qs_fault(s, dt, QS_FLAG_FAULT_NUMERIC, QS_ERR_NUMERIC, out);
+  }
+
+  /* 5. VP and filter over dt, on copies of the state (committed only without fault). */
+  for (i = 0; i < 3; ++i) {
+    p_new[i] = s->p[i];
+    qbar_new[i] = s->qbar[i];
+    qbar_dot_new[i] = s->qbar_dot[i];
+  }
+  {
+    qs_real D = QS_R(0);
+    n = 1;
+    have_obstacle = qs_obstacle_clearance(c, p_new, &D);
+    if (have_obstacle) {
+      qs_real d_full[3];
+      qs_real norm_full;
+      allowed = c->vp_step_fraction * D;
+      qs_taylor_delta(&vp0, dt, d_full);
+      norm_full = qs_norm3(d_full);
+      while (n < c->vp_max_substeps && !(norm_full / (qs_real)n <= allowed)) {
+        ++n;
+      }
+      if (n > 1) {
+        flags |= QS_FLAG_VP_SUBSTEPPED;
+      }
+    }
+  }
+  {
+    const qs_real h = dt / (qs_real)n;
+    qs_vp_eval_t vpk = vp0;
+    for (k = 0; k < n; ++k) {
+      qs_real delta[3];
+      if (k > 0) {
+        qs_real qdd[3];
+        qs_real D = QS_R(0);
+        qs_filter_accel(c->bp, q_used, qbar_new, qbar_dot_new, qdd);
+        if (!qs_finite_n(qdd, 3) ||
+            !qs_eval_vp(p_new, qbar_new, qbar_dot_new, qdd, c->eta, obst, &vpk)) {
+          return qs_fault(s, dt, QS_FLAG_FAULT_NUMERIC, QS_ERR_NUMERIC, out);
+        }
+        (void)qs_obstacle_clearance(c, p_new, &D);
+        allowed = c->vp_step_fraction * D;
+      }
+      qs_taylor_delta(&vpk, h, delta);
+      if (have_obstacle) {
+        const qs_real nd = qs_norm3(delta);
+        if (nd > allowed) {
+          const qs_real scale = allowed / nd;
+          for (i = 0; i < 3; ++i) {
+            delta[i] = delta[i] * scale;
+          }
+          flags |= QS_FLAG_VP_STEP_LIMITED;
+        }
+      }
+      for (i = 0; i < 3; ++i) {
+        p_new[i] = p_new[i] + delta[i];
+      }
+      if (!qs_finite_n(p_new, 3) || !qs_eval_filter(qbar_new, qbar_dot_new, q_used, c->bp, h)) {
+        return qs_fault(s, dt, QS_FLAG_FAULT_NUMERIC, QS_ERR_NUMERIC, out);
+      }
+    }
+  }
+
+  /* 6. Thrust: forward Euler, clamped (the clamp of the state is the anti-windup). */
+  lam_new = s->lam + ctl.lamdot * dt;
+  if (!qs_finite(lam_new)) {
+    return qs_fault(s, dt, QS_FLAG_FAULT_NUMERIC, QS_ERR_NUMERIC, out);
+  }
+  lam_new = qs_clamp_thrust(c, lam_new, &flags);
+  if (flags & (QS_FLAG_RATE_SATURATED | QS_FLAG_THRUST_SATURATED | QS_FLAG_LAMBDA_FLOOR)) {
+    flags |= QS_FLAG_LAW_INVALID;
+  }
+
+  /* 7. Output (values at t_n) and commit. */
+  out->lam = s->lam;
+  for (i = 0; i < 3; ++i) {
+    out->w[i] = ctl.w[i];
+    out->y[i] = y[i];
+    out->v_e[i] = ctl.v_e[i];
+    out->p[i] = s->p[i];
+    out->pdot[i] = vp0.pdot[i];
+  }
+  out->phi = vp0.phi;
+  out->flags = flags;
+
+  s->lam = lam_new;
+  for (i = 0; i < 3; ++i) {
+    s->p[i] = p_new[i];
+    s->qbar[i] = qbar_new[i];
+    s->qbar_dot[i] = qbar_dot_new[i];
+    s->q_used[i] = q_used[i];
+  }
+  s->flags = flags;
+  s->steps = s->steps + 1u;
+  s->time = s->time + dt;
+  return QS_OK;
+}

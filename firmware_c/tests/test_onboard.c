@@ -1,0 +1,1205 @@
+/* test_onboard.c -- qs_onboard_init / on_command / step (docs/firmware.md). */
+#include "qs_test.h"
+
+#include <stdint.h>
+
+#if QS_REAL_IS_DOUBLE
+#include "qs_controller.h"
+#include "qs_filter_step.h"
+#include "qs_gain_margins.h"
+#include "qs_haptic.h"
+#include "qs_vp.h"
+#define GEN(name) name
+#define GENM(prefix, field) prefix##_##field
+#else
+#include "qs_controller_f32.h"
+#include "qs_filter_step_f32.h"
+#include "qs_gain_margins_f32.h"
+#include "qs_haptic_f32.h"
+#include "qs_vp_f32.h"
+#define GEN(name) name##_f32
+#define GENM(prefix, field) prefix##_F32_##field
+#endif
+
+/* Work arrays of a generated function, sized by its QS_*_SZ_* macros, arg/res cleared. */
+#define NZ(n) ((n) > 0 ? (n) : 1)
+#define GEN_WORK(PREFIX)                                            \
+  const qs_real* arg[NZ(GENM(PREFIX, SZ_ARG))] = {NULL};            \
+  qs_real* res[NZ(GENM(PREFIX, SZ_RES))] = {NULL};                  \
+  casadi_int iw[NZ(GENM(PREFIX, SZ_IW))];                           \
+  qs_real work[NZ(GENM(PREFIX, SZ_W))]
+
+/* Relative tolerance of the precision under test. */
+#define TOL (QS_REAL_IS_DOUBLE ? 1e-12 : 2e-6)
+
+static const qs_real I3[9] = {1, 0, 0, 0, 1, 0, 0, 0, 1};
+static const qs_real ZERO3[3] = {0, 0, 0};
+
+/* examples/hummingbird.toml plus limits and safeguards. */
+static qs_onboard_config_t default_cfg(void)
+{
+  qs_onboard_config_t c;
+  memset(&c, 0, sizeof c);
+  c.m = QS_R(0.5);
+  c.g = QS_R(9.81);
+  c.b = QS_R(2.0);
+  c.k = QS_R(2.0);
+  c.gamma = QS_R(10.0);
+  c.alpha = QS_R(6.0);
+  c.eps = QS_R(2.0);
+  c.eta = QS_R(10.0);
+  c.bp = QS_R(4.0);
+  c.epsbar = QS_R(3.0);
+  c.obstacles[0].position[0] = QS_R(3.0);
+  c.obstacles[0].position[1] = QS_R(0.0);
+  c.obstacles[0].position[2] = QS_R(-1.0);
+  c.obstacles[0].r_in = QS_R(0.5);
+  c.obstacles[0].r_out = QS_R(1.5);
+  c.obstacles[0].gain = QS_R(1.0);
+  c.thrust_min = QS_R(0.5);
+  c.thrust_max = QS_R(15.0);
+  c.rate_max[0] = QS_R(3.0);
+  c.rate_max[1] = QS_R(3.0);
+  c.rate_max[2] = QS_R(1.5);
+  c.command_timeout = QS_R(0.2);
+  c.command_ramp = QS_R(0.5);
+  c.heading_mode = QS_HEADING_HOLD;
+  c.heading_gain = QS_R(1.0);
+  c.heading_ref_cos = QS_R(1.0);
+  c.heading_ref_sin = QS_R(0.0);
+  c.orthonormality_tol = QS_R(1e-3);
+  c.vp_step_fraction = QS_R(0.5);
+  c.vp_max_substeps = 8;
+  return c;
+}
+
+static void rot_x(double a, qs_real R[9])
+{
+  const qs_real c = (qs_real)cos(a);
+  const qs_real s = (qs_real)sin(a);
+  const qs_real r[9] = {1, 0, 0, 0, c, s, 0, -s, c};
+  memcpy(R, r, sizeof r);
+}
+
+static void rot_z(double a, qs_real R[9])
+{
+  const qs_real c = (qs_real)cos(a);
+  const qs_real s = (qs_real)sin(a);
+  const qs_real r[9] = {c, s, 0, -s, c, 0, 0, 0, 1};
+  memcpy(R, r, sizeof r);
+}
+
+static int finite_r(qs_real x)
+{
+  return (x - x) == QS_R(0);
+}
+
+static int output_finite(const qs_onboard_output_t* o)
+{
+  int ok = finite_r(o->lam) && finite_r(o->phi);
+  int i;
+  for (i = 0; i < 3; ++i) {
+    ok = ok && finite_r(o->w[i]) && finite_r(o->y[i]) && finite_r(o->v_e[i]) &&
+         finite_r(o->p[i]) && finite_r(o->pdot[i]);
+  }
+  return ok;
+}
+
+static void pack_gains(const qs_onboard_config_t* c, qs_real g[7])
+{
+  g[0] = c->m;
+  g[1] = c->g;
+  g[2] = c->b;
+  g[3] = c->k;
+  g[4] = c->gamma;
+  g[5] = c->alpha;
+  g[6] = c->eps;
+}
+
+static void pack_obstacles(const qs_onboard_config_t* c, qs_real o[24])
+{
+  int j;
+  for (j = 0; j < 4; ++j) {
+    o[6 * j + 0] = c->obstacles[j].position[0];
+    o[6 * j + 1] = c->obstacles[j].position[1];
+    o[6 * j + 2] = c->obstacles[j].position[2];
+    o[6 * j + 3] = c->obstacles[j].r_in;
+    o[6 * j + 4] = c->obstacles[j].r_out;
+    o[6 * j + 5] = c->obstacles[j].gain;
+  }
+}
+
+/* Independent calls of the generated functions. */
+static void call_vp(const qs_onboard_config_t* c, const qs_real p[3], const qs_real qb[3],
+                    const qs_real qbd[3], const qs_real qbdd[3], qs_real pdot[3],
+                    qs_real pddot[3], qs_real pdddot[3], qs_real grad[3], qs_real* phi)
+{
+  qs_real obst[24];
+  GEN_WORK(QS_VP);
+  pack_obstacles(c, obst);
+  arg[GENM(QS_VP, ARG_P)] = p;
+  arg[GENM(QS_VP, ARG_QBAR)] = qb;
+  arg[GENM(QS_VP, ARG_QBAR_DOT)] = qbd;
+  arg[GENM(QS_VP, ARG_QBAR_DDOT)] = qbdd;
+  arg[GENM(QS_VP, ARG_ETA)] = &c->eta;
+  arg[GENM(QS_VP, ARG_OBSTACLES)] = obst;
+  res[GENM(QS_VP, RES_PDOT)] = pdot;
+  res[GENM(QS_VP, RES_PDDOT)] = pddot;
+  res[GENM(QS_VP, RES_PDDDOT)] = pdddot;
+  res[GENM(QS_VP, RES_GRAD_PHI)] = grad;
+  res[GENM(QS_VP, RES_PHI)] = phi;
+  QS_CHECK(GEN(qs_vp)(arg, res, iw, work, 0) == 0);
+}
+
+static void call_controller(const qs_onboard_config_t* c, const qs_real x[3],
+                            const qs_real xdot[3], const qs_real R[9], qs_real lam,
+                            const qs_real xd[3], const qs_real xd1[3], const qs_real xd2[3],
+                            const qs_real xd3[3], qs_real w3, qs_real* lamdot, qs_real w_out[3],
+                            qs_real v_e[3])
+{
+  qs_real gains[7];
+  GEN_WORK(QS_CONTROLLER);
+  pack_gains(c, gains);
+  arg[GENM(QS_CONTROLLER, ARG_X)] = x;
+  arg[GENM(QS_CONTROLLER, ARG_XDOT)] = xdot;
+  arg[GENM(QS_CONTROLLER, ARG_R)] = R;
+  arg[GENM(QS_CONTROLLER, ARG_LAM)] = &lam;
+  arg[GENM(QS_CONTROLLER, ARG_XD)] = xd;
+  arg[GENM(QS_CONTROLLER, ARG_XD_DOT)] = xd1;
+  arg[GENM(QS_CONTROLLER, ARG_XD_DDOT)] = xd2;
+  arg[GENM(QS_CONTROLLER, ARG_XD_DDDOT)] = xd3;
+  arg[GENM(QS_CONTROLLER, ARG_W3)] = &w3;
+  arg[GENM(QS_CONTROLLER, ARG_GAINS)] = gains;
+  res[GENM(QS_CONTROLLER, RES_LAMDOT)] = lamdot;
+  res[GENM(QS_CONTROLLER, RES_W)] = w_out;
+  res[GENM(QS_CONTROLLER, RES_V_E)] = v_e;
+  QS_CHECK(GEN(qs_controller)(arg, res, iw, work, 0) == 0);
+}
+
+static qs_status init_default(qs_onboard_t* s, const qs_onboard_config_t* c)
+{
+  return qs_onboard_init(s, c, ZERO3, ZERO3, I3);
+}
+
+/* ---- init ------------------------------------------------------------------------------ */
+
+static void test_init_level_hover(void)
+{
+  qs_onboard_config_t c = default_cfg();
+  qs_onboard_t s;
+  qs_real lamdot;
+  qs_real w[3];
+  qs_real v_e[3];
+  const qs_real w3 = 0;
+  QS_CHECK(init_default(&s, &c) == QS_OK);
+  QS_CHECK(s.lam == c.m * c.g); /* exactly m g: v(0) = m g e3 */
+  QS_CHECK(s.flags == 0u);
+  QS_CHECK(s.time == QS_R(0));
+  QS_CHECK(s.p[0] == 0 && s.p[1] == 0 && s.p[2] == 0);
+  QS_CHECK(s.qbar[0] == 0 && s.qbar_dot[2] == 0);
+  QS_CHECK(s.mailbox.has_command == 0 && s.mailbox.generation == 0u);
+  QS_CHECK(s.cfg.m == c.m);
+  /* v_e(0) = 0 through the generated controller itself. */
+  call_controller(&c, ZERO3, ZERO3, I3, s.lam, s.p, ZERO3, ZERO3, ZERO3, w3, &lamdot, w, v_e);
+  QS_CHECK_NEAR(v_e[0], 0.0, 1e-6);
+  QS_CHECK_NEAR(v_e[1], 0.0, 1e-6);
+  QS_CHECK_NEAR(v_e[2], 0.0, 1e-6);
+  QS_CHECK_NEAR(lamdot, 0.0, 1e-5);
+  QS_CHECK_NEAR(w[0], 0.0, 1e-6);
+  QS_CHECK_NEAR(w[1], 0.0, 1e-6);
+}
+
+/* Tilted, moving, inside an obstacle's influence: the component of v_e(0) along R0 e3 is 0
+ * and lambda(0) is (R0 e3)^T v(0) with v(0) from qs_vp. */
+static void test_init_tilted_moving_near_obstacle(void)
+{
+  qs_onboard_config_t c = default_cfg();
+  qs_onboard_t s;
+  qs_real R[9];
+  const qs_real x0[3] = {QS_R(2.0), QS_R(0.2), QS_R(-0.4)}; /* 1.1 m from the obstacle */
+  const qs_real xdot0[3] = {QS_R(0.5), QS_R(-0.2), QS_R(0.1)};
+  qs_real pdot[3], pddot[3], pdddot[3], grad[3], phi;
+  qs_real lamdot, w[3], v_e[3];
+  double v[3];
+  double lam_ref;
+  int i;
+  rot_x(0.3, R);
+  QS_CHECK(qs_onboard_init(&s, &c, x0, xdot0, R) == QS_OK);
+  call_vp(&c, x0, ZERO3, ZERO3, ZERO3, pdot, pddot, pdddot, grad, &phi);
+  QS_CHECK(phi > 0); /* the obstacle is active here */
+  for (i = 0; i < 3; ++i) {
+    v[i] = -(double)c.m * (double)pddot[i] + (i == 2 ? (double)c.m * (double)c.g : 0.0) +
+           (double)c.b * ((double)xdot0[i] - (double)pdot[i]);
+  }
+  lam_ref = (double)R[6] * v[0] + (double)R[7] * v[1] + (double)R[8] * v[2];
+  QS_CHECK_NEAR(s.lam, lam_ref, 1e-5 * fabs(lam_ref) + 1e-6);
+  call_controller(&c, x0, xdot0, R, s.lam, x0, pdot, pddot, pdddot, 0, &lamdot, w, v_e);
+  QS_CHECK_NEAR((double)R[6] * (double)v_e[0] + (double)R[7] * (double)v_e[1] +
+                    (double)R[8] * (double)v_e[2],
+                0.0, 1e-5);
+}
+
+static void test_init_clamps_lambda(void)
+{
+  qs_onboard_config_t c = default_cfg();
+  qs_onboard_t s;
+  const qs_real fast_up[3] = {0, 0, QS_R(-20.0)};
+  const qs_real fast_down[3] = {0, 0, QS_R(20.0)};
+  /* v(0)_z = m g + b xdot_z: climbing fast (xdot_z < 0) needs less than thrust_min. */
+  QS_CHECK(qs_onboard_init(&s, &c, ZERO3, fast_up, I3) == QS_OK);
+  QS_CHECK(s.lam == c.thrust_min);
+  QS_CHECK(s.flags == QS_FLAG_LAMBDA_FLOOR);
+  QS_CHECK(qs_onboard_init(&s, &c, ZERO3, fast_down, I3) == QS_OK);
+  QS_CHECK(s.lam == c.thrust_max);
+  QS_CHECK(s.flags == QS_FLAG_THRUST_SATURATED);
+}
+
+static int all_zero(const void* p, size_t n)
+{
+  const unsigned char* b = (const unsigned char*)p;
+  size_t i;
+  for (i = 0; i < n; ++i) {
+    if (b[i] != 0) {
+      return 0;
+    }
+  }
+  return 1;
+}
+
+/* Each range check of qs_onboard_config_problem, in order, with the message it gives. */
+static const char* mutate_config(qs_onboard_config_t* c, int which)
+{
+  const qs_real nan = (qs_real)NAN;
+  const qs_real inf = (qs_real)INFINITY;
+  switch (which) {
+  case 0: c->m = nan; return "m, g, b, k, gamma, alpha, eps, eta, bp, epsbar: finite";
+  case 1: c->eps = inf; return "m, g, b, k, gamma, alpha, eps, eta, bp, epsbar: finite";
+  case 2: c->epsbar = -inf; return "m, g, b, k, gamma, alpha, eps, eta, bp, epsbar: finite";
+  case 3: c->obstacles[2].position[1] = nan; return "obstacles[]: position, r_in, r_out, gain finite";
+  case 4: c->obstacles[0].gain = inf; return "obstacles[]: position, r_in, r_out, gain finite";
+  case 5: c->obstacles[1].gain = QS_R(-1.0); return "obstacles[].gain >= 0 (0: unused slot)";
+  case 6: c->obstacles[0].r_in = 0; return "obstacles[].r_in > 0 (active obstacle)";
+  case 7: c->obstacles[0].r_out = c->obstacles[0].r_in; return "obstacles[].r_out > r_in (active obstacle)";
+  case 8: c->thrust_min = 0; return "thrust_min: finite and > 0";
+  case 9: c->thrust_min = nan; return "thrust_min: finite and > 0";
+  case 10: c->thrust_min = QS_R(6.0); c->thrust_max = QS_R(6.0); return "thrust_max: finite and > max(thrust_min, m*g)";
+  case 11: c->thrust_max = c->m * c->g; return "thrust_max: finite and > max(thrust_min, m*g)";
+  case 12: c->thrust_max = inf; return "thrust_max: finite and > max(thrust_min, m*g)";
+  case 13: c->rate_max[2] = 0; return "rate_max[i]: finite and > 0";
+  case 14: c->rate_max[0] = nan; return "rate_max[i]: finite and > 0";
+  case 15: c->rate_max[1] = inf; return "rate_max[i]: finite and > 0";
+  case 16: c->command_timeout = QS_R(-0.1); return "command_timeout: finite and >= 0";
+  case 17: c->command_timeout = inf; return "command_timeout: finite and >= 0";
+  case 18: c->command_ramp = 0; return "command_ramp: finite and > 0";
+  case 19: c->heading_mode = 2; return "heading_mode: QS_HEADING_HOLD or QS_HEADING_EXTERNAL";
+  case 20: c->heading_gain = QS_R(-1.0); return "heading_gain: finite and >= 0";
+  case 21: c->heading_ref_cos = QS_R(0.9); return "heading_ref_cos, heading_ref_sin: a unit vector (|c^2 + s^2 - 1| <= 1e-3)";
+  case 22: c->heading_ref_sin = nan; return "heading_ref_cos, heading_ref_sin: a unit vector (|c^2 + s^2 - 1| <= 1e-3)";
+  case 23: c->orthonormality_tol = 0; return "orthonormality_tol in (0, 0.1]";
+  case 24: c->orthonormality_tol = QS_R(0.2); return "orthonormality_tol in (0, 0.1]";
+  case 25: c->orthonormality_tol = nan; return "orthonormality_tol in (0, 0.1]";
+  case 26: c->vp_step_fraction = QS_R(1.0); return "vp_step_fraction in (0, 1)";
+  case 27: c->vp_step_fraction = 0; return "vp_step_fraction in (0, 1)";
+  case 28: c->vp_max_substeps = 0; return "vp_max_substeps in [1, QS_VP_MAX_SUBSTEPS]";
+  case 29: c->vp_max_substeps = QS_VP_MAX_SUBSTEPS + 1; return "vp_max_substeps in [1, QS_VP_MAX_SUBSTEPS]";
+  default: return NULL;
+  }
+}
+
+static void test_init_every_config_check(void)
+{
+  int which;
+  int count = 0;
+  for (which = 0;; ++which) {
+    qs_onboard_config_t c = default_cfg();
+    qs_onboard_t s;
+    const char* expect = mutate_config(&c, which);
+    const char* got;
+    if (expect == NULL) {
+      break;
+    }
+    ++count;
+    got = qs_onboard_config_problem(&c);
+    if (!QS_CHECK(got != NULL && strcmp(got, expect) == 0)) {
+      printf("    case %d: expected \"%s\", got \"%s\"\n", which, expect, got ? got : "NULL");
+    }
+    memset(&s, 0xa5, sizeof s);
+    QS_CHECK(init_default(&s, &c) == QS_ERR_CONFIG);
+    QS_CHECK(all_zero(&s, sizeof s));
+  }
+  QS_CHECK(count == 30);
+  {
+    /* Valid corner cases: inactive slots need no radii; timeout 0; tol 0.1; one sub-step. */
+    qs_onboard_config_t c = default_cfg();
+    qs_onboard_t s;
+    c.obstacles[3].r_in = QS_R(-5.0);
+    c.command_timeout = 0;
+    c.orthonormality_tol = QS_R(0.1);
+    c.vp_max_substeps = 1;
+    c.heading_mode = QS_HEADING_EXTERNAL;
+    QS_CHECK(qs_onboard_config_problem(&c) == NULL);
+    QS_CHECK(init_default(&s, &c) == QS_OK);
+    c.vp_max_substeps = QS_VP_MAX_SUBSTEPS;
+    QS_CHECK(init_default(&s, &c) == QS_OK);
+  }
+  QS_CHECK(strcmp(qs_onboard_config_problem(NULL), "cfg is NULL") == 0);
+}
+
+/* The first non-positive margin of qs_gain_margins refuses the gains with QS_ERR_GAIN(i). */
+static void test_init_gain_refusal_names_condition(void)
+{
+  struct {
+    int field; /* 0 m, 1 g, 2 b, 3 k, 4 gamma, 5 alpha, 6 eps, 7 eta, 8 bp, 9 epsbar */
+    double value;
+    int expect;
+  } cases[] = {
+      {6, 4.0, QS_GAIN_MARGIN_Q_MINOR1},      /* eps = b/m */
+      {6, 3.999, -1},                          /* just inside (6) */
+      {6, 10.0, QS_GAIN_MARGIN_P_MINOR2},     /* b eps - eps^2 m + k < 0 */
+      {6, 0.0, QS_GAIN_MARGIN_EPS_POSITIVE},
+      {0, 0.0, QS_GAIN_MARGIN_M_POSITIVE},
+      {1, -9.81, QS_GAIN_MARGIN_G_POSITIVE},
+      {2, 0.0, QS_GAIN_MARGIN_B_POSITIVE},
+      {3, -1.0, QS_GAIN_MARGIN_K_POSITIVE},
+      {4, 0.0, QS_GAIN_MARGIN_GAMMA_POSITIVE},
+      {5, -6.0, QS_GAIN_MARGIN_ALPHA_POSITIVE},
+      {7, 0.0, QS_GAIN_MARGIN_ETA_POSITIVE},
+      {8, 0.0, QS_GAIN_MARGIN_BP_POSITIVE},
+      {9, 0.0, QS_GAIN_MARGIN_EPSBAR_POSITIVE},
+      {9, 1.0, QS_GAIN_MARGIN_QBAR_MINOR2},   /* 4 bp^2 epsbar < eta^2 */
+      {9, 8.0, QS_GAIN_MARGIN_QBAR_MINOR3},   /* epsbar = 2 bp */
+      {9, 9.7, QS_GAIN_MARGIN_VP_MINOR2},     /* epsbar > bp (1 + sqrt 2) */
+  };
+  size_t i;
+  for (i = 0; i < sizeof cases / sizeof cases[0]; ++i) {
+    qs_onboard_config_t c = default_cfg();
+    qs_onboard_t s;
+    qs_real* fields[10];
+    qs_status st;
+    fields[0] = &c.m;
+    fields[1] = &c.g;
+    fields[2] = &c.b;
+    fields[3] = &c.k;
+    fields[4] = &c.gamma;
+    fields[5] = &c.alpha;
+    fields[6] = &c.eps;
+    fields[7] = &c.eta;
+    fields[8] = &c.bp;
+    fields[9] = &c.epsbar;
+    *fields[cases[i].field] = (qs_real)cases[i].value;
+    QS_CHECK(qs_onboard_config_problem(&c) == NULL);
+    st = init_default(&s, &c);
+    if (cases[i].expect < 0) {
+      QS_CHECK(st == QS_OK);
+    } else {
+      char buf[200];
+      if (!QS_CHECK(st == QS_ERR_GAIN(cases[i].expect))) {
+        printf("    case %u: status %d (%s)\n", (unsigned)i, st, qs_status_string(st));
+      }
+      QS_CHECK(QS_ERR_IS_GAIN(st));
+      QS_CHECK(all_zero(&s, sizeof s));
+      (void)qs_status_format(st, buf, sizeof buf);
+      QS_CHECK(strstr(buf, qs_gain_condition_label(cases[i].expect)) != NULL);
+    }
+  }
+  {
+    qs_onboard_config_t c = default_cfg();
+    qs_onboard_t s;
+    c.eps = c.b / c.m;
+    QS_CHECK(init_default(&s, &c) == QS_ERR_GAIN(QS_GAIN_MARGIN_Q_MINOR1));
+    QS_CHECK(strstr(qs_status_string(QS_ERR_GAIN(QS_GAIN_MARGIN_Q_MINOR1)), "Q_MINOR1") != NULL);
+  }
+}
+
+static void test_init_input_errors(void)
+{
+  qs_onboard_config_t c = default_cfg();
+  qs_onboard_t s;
+  qs_real x[3] = {0, 0, 0};
+  qs_real R[9];
+  QS_CHECK(qs_onboard_init(NULL, &c, ZERO3, ZERO3, I3) == QS_ERR_NULL);
+  QS_CHECK(qs_onboard_init(&s, NULL, ZERO3, ZERO3, I3) == QS_ERR_NULL);
+  QS_CHECK(qs_onboard_init(&s, &c, NULL, ZERO3, I3) == QS_ERR_NULL);
+  QS_CHECK(qs_onboard_init(&s, &c, ZERO3, NULL, I3) == QS_ERR_NULL);
+  QS_CHECK(qs_onboard_init(&s, &c, ZERO3, ZERO3, NULL) == QS_ERR_NULL);
+  x[1] = (qs_real)NAN;
+  QS_CHECK(qs_onboard_init(&s, &c, x, ZERO3, I3) == QS_ERR_INPUT);
+  QS_CHECK(all_zero(&s, sizeof s));
+  memcpy(R, I3, sizeof R);
+  R[0] = QS_R(1.01);
+  QS_CHECK(qs_onboard_init(&s, &c, ZERO3, ZERO3, R) == QS_ERR_INPUT);
+  memcpy(R, I3, sizeof R);
+  R[8] = QS_R(-1.0); /* reflection: det = -1 */
+  QS_CHECK(qs_onboard_init(&s, &c, ZERO3, ZERO3, R) == QS_ERR_INPUT);
+  /* Inside the obstacle's r_in: qs_vp is NaN there. */
+  x[0] = QS_R(3.0);
+  x[1] = QS_R(0.0);
+  x[2] = QS_R(-1.2);
+  QS_CHECK(qs_onboard_init(&s, &c, x, ZERO3, I3) == QS_ERR_NUMERIC);
+  QS_CHECK(all_zero(&s, sizeof s));
+}
+
+/* ---- command mailbox --------------------------------------------------------------------- */
+
+static void test_on_command_ordering(void)
+{
+  qs_onboard_config_t c = default_cfg();
+  qs_onboard_t s;
+  qs_onboard_output_t out;
+  const qs_real q5[3] = {QS_R(0.01), QS_R(0.02), QS_R(0.03)};
+  const qs_real q3[3] = {QS_R(-0.05), 0, 0};
+  const qs_real q6[3] = {QS_R(0.04), QS_R(-0.01), 0};
+  qs_real qn[3] = {0, 0, 0};
+  QS_CHECK(init_default(&s, &c) == QS_OK);
+  QS_CHECK(qs_onboard_step(&s, ZERO3, ZERO3, I3, QS_R(0.01), &out) == QS_OK);
+  QS_CHECK(out.flags & QS_FLAG_NO_COMMAND);
+  QS_CHECK(s.q_used[0] == 0 && s.q_used[1] == 0 && s.q_used[2] == 0);
+
+  QS_CHECK(qs_onboard_on_command(&s, q5, 5u, QS_R(0.0)) == QS_OK);
+  QS_CHECK(s.mailbox.accepted == 1u && s.mailbox.ignored == 0u);
+  QS_CHECK(s.mailbox.generation == 2u); /* even: consistent */
+  QS_CHECK(qs_onboard_on_command(&s, q3, 3u, QS_R(0.0)) == QS_ERR_STALE); /* older */
+  QS_CHECK(qs_onboard_on_command(&s, q3, 5u, QS_R(0.0)) == QS_ERR_STALE); /* duplicate */
+  QS_CHECK(s.mailbox.ignored == 2u && s.mailbox.accepted == 1u);
+  qn[0] = (qs_real)NAN;
+  QS_CHECK(qs_onboard_on_command(&s, qn, 9u, QS_R(0.0)) == QS_ERR_INPUT);
+  qn[0] = 0;
+  QS_CHECK(qs_onboard_on_command(&s, qn, 9u, (qs_real)INFINITY) == QS_ERR_INPUT);
+  QS_CHECK(s.mailbox.ignored == 4u && s.mailbox.accepted == 1u);
+  QS_CHECK(s.mailbox.seq == 5u && s.mailbox.q[0] == q5[0] && s.mailbox.generation == 2u);
+  QS_CHECK(qs_onboard_on_command(NULL, q5, 7u, 0) == QS_ERR_NULL);
+  QS_CHECK(qs_onboard_on_command(&s, NULL, 7u, 0) == QS_ERR_NULL);
+
+  QS_CHECK(qs_onboard_step(&s, ZERO3, ZERO3, I3, QS_R(0.01), &out) == QS_OK);
+  QS_CHECK(!(out.flags & QS_FLAG_NO_COMMAND));
+  QS_CHECK(s.q_used[0] == q5[0] && s.q_used[1] == q5[1] && s.q_used[2] == q5[2]);
+
+  QS_CHECK(qs_onboard_on_command(&s, q6, 6u, QS_R(0.01)) == QS_OK);
+  QS_CHECK(qs_onboard_on_command(&s, q5, 5u, QS_R(0.01)) == QS_ERR_STALE);
+  QS_CHECK(qs_onboard_step(&s, ZERO3, ZERO3, I3, QS_R(0.01), &out) == QS_OK);
+  QS_CHECK(s.q_used[0] == q6[0] && s.q_used[1] == q6[1] && s.q_used[2] == q6[2]);
+  QS_CHECK(s.mailbox.accepted == 2u && s.mailbox.ignored == 5u);
+  /* Sequence 0 is a valid first packet; 64-bit sequence numbers. */
+  QS_CHECK(init_default(&s, &c) == QS_OK);
+  QS_CHECK(qs_onboard_on_command(&s, q5, 0u, 0) == QS_OK);
+  QS_CHECK(qs_onboard_on_command(&s, q5, 0u, 0) == QS_ERR_STALE);
+  QS_CHECK(qs_onboard_on_command(&s, q5, UINT64_C(0x100000000), 0) == QS_OK);
+  QS_CHECK(qs_onboard_on_command(&s, q5, UINT64_C(0xffffffff), 0) == QS_ERR_STALE);
+}
+
+/* A reader that finds the writer mid-write keeps the previous command (MAILBOX_BUSY). */
+static void test_mailbox_busy_keeps_previous_command(void)
+{
+  qs_onboard_config_t c = default_cfg();
+  qs_onboard_t s;
+  qs_onboard_output_t out;
+  const qs_real qa[3] = {QS_R(0.01), 0, 0};
+  QS_CHECK(init_default(&s, &c) == QS_OK);
+  /* Busy before any command: no command, q = 0. */
+  s.mailbox.generation = 1u;
+  QS_CHECK(qs_onboard_step(&s, ZERO3, ZERO3, I3, QS_R(0.01), &out) == QS_OK);
+  QS_CHECK(out.flags & QS_FLAG_MAILBOX_BUSY);
+  QS_CHECK(out.flags & QS_FLAG_NO_COMMAND);
+  s.mailbox.generation = 0u;
+  QS_CHECK(qs_onboard_on_command(&s, qa, 1u, s.time) == QS_OK);
+  QS_CHECK(qs_onboard_step(&s, ZERO3, ZERO3, I3, QS_R(0.01), &out) == QS_OK);
+  QS_CHECK(!(out.flags & (QS_FLAG_MAILBOX_BUSY | QS_FLAG_NO_COMMAND)));
+  QS_CHECK(s.q_used[0] == qa[0]);
+  /* Simulate a writer interrupted half-way: generation odd, q partly overwritten. */
+  s.mailbox.generation = s.mailbox.generation + 1u;
+  s.mailbox.q[0] = QS_R(0.09);
+  QS_CHECK(qs_onboard_step(&s, ZERO3, ZERO3, I3, QS_R(0.01), &out) == QS_OK);
+  QS_CHECK(out.flags & QS_FLAG_MAILBOX_BUSY);
+  QS_CHECK(!(out.flags & QS_FLAG_NO_COMMAND));
+  QS_CHECK(s.q_used[0] == qa[0]);
+  /* Writer done. */
+  s.mailbox.generation = s.mailbox.generation + 1u;
+  QS_CHECK(qs_onboard_step(&s, ZERO3, ZERO3, I3, QS_R(0.01), &out) == QS_OK);
+  QS_CHECK(!(out.flags & QS_FLAG_MAILBOX_BUSY));
+  QS_CHECK(s.q_used[0] == QS_R(0.09));
+}
+
+static void test_link_timeout_ramp_and_clearing(void)
+{
+  qs_onboard_config_t c = default_cfg();
+  qs_onboard_t s;
+  qs_onboard_output_t out;
+  const qs_real q[3] = {QS_R(0.05), QS_R(-0.02), QS_R(0.01)};
+  const qs_real q2[3] = {QS_R(0.03), 0, 0};
+  const qs_real dt = QS_R(0.01);
+  int n;
+  int saw_timeout = 0;
+  int saw_zero = 0;
+  QS_CHECK(init_default(&s, &c) == QS_OK);
+  QS_CHECK(qs_onboard_on_command(&s, q, 1u, 0) == QS_OK);
+  for (n = 0; n < 100; ++n) {
+    const qs_real age = s.time - 0;
+    int i;
+    QS_CHECK(qs_onboard_step(&s, ZERO3, ZERO3, I3, dt, &out) == QS_OK);
+    if (age > c.command_timeout) {
+      qs_real f = QS_R(1) - (age - c.command_timeout) / c.command_ramp;
+      if (f < 0) {
+        f = 0;
+        saw_zero = 1;
+      }
+      saw_timeout = 1;
+      QS_CHECK(out.flags & QS_FLAG_LINK_TIMEOUT);
+      for (i = 0; i < 3; ++i) {
+        QS_CHECK(s.q_used[i] == f * q[i]);
+      }
+    } else {
+      QS_CHECK(!(out.flags & QS_FLAG_LINK_TIMEOUT));
+      for (i = 0; i < 3; ++i) {
+        QS_CHECK(s.q_used[i] == q[i]);
+      }
+    }
+  }
+  QS_CHECK(saw_timeout && saw_zero);
+  QS_CHECK(s.q_used[0] == 0 && s.q_used[1] == 0 && s.q_used[2] == 0);
+  /* A fresh packet clears the flag at once. */
+  QS_CHECK(qs_onboard_on_command(&s, q2, 2u, s.time) == QS_OK);
+  QS_CHECK(qs_onboard_step(&s, ZERO3, ZERO3, I3, dt, &out) == QS_OK);
+  QS_CHECK(!(out.flags & QS_FLAG_LINK_TIMEOUT));
+  QS_CHECK(s.q_used[0] == q2[0] && s.q_used[1] == 0);
+  /* ... and an old-stamped one (age > timeout) keeps it. */
+  QS_CHECK(qs_onboard_on_command(&s, q2, 3u, s.time - QS_R(0.5)) == QS_OK);
+  QS_CHECK(qs_onboard_step(&s, ZERO3, ZERO3, I3, dt, &out) == QS_OK);
+  QS_CHECK(out.flags & QS_FLAG_LINK_TIMEOUT);
+  QS_CHECK(s.q_used[0] < q2[0] && s.q_used[0] > 0);
+}
+
+/* ---- fault paths --------------------------------------------------------------------------- */
+
+static void check_safe_output(const qs_onboard_t* s, const qs_onboard_output_t* o, uint32_t flag)
+{
+  const qs_onboard_config_t* c = &s->cfg;
+  qs_real mg = c->m * c->g;
+  int i;
+  if (mg < c->thrust_min) {
+    mg = c->thrust_min;
+  }
+  if (mg > c->thrust_max) {
+    mg = c->thrust_max;
+  }
+  QS_CHECK(output_finite(o));
+  QS_CHECK(o->lam == mg);
+  QS_CHECK(o->flags == flag);
+  QS_CHECK(o->phi == 0);
+  for (i = 0; i < 3; ++i) {
+    QS_CHECK(o->w[i] == 0 && o->y[i] == 0 && o->v_e[i] == 0 && o->pdot[i] == 0);
+    QS_CHECK(o->p[i] == s->p[i]);
+  }
+}
+
+/* The dynamic state a fault must not advance. */
+typedef struct {
+  qs_real lam, qbar[3], qbar_dot[3], p[3], q_used[3];
+  uint32_t steps;
+} dyn_state_t;
+
+static dyn_state_t dyn_state(const qs_onboard_t* s)
+{
+  dyn_state_t d;
+  memset(&d, 0, sizeof d);
+  d.lam = s->lam;
+  memcpy(d.qbar, s->qbar, sizeof d.qbar);
+  memcpy(d.qbar_dot, s->qbar_dot, sizeof d.qbar_dot);
+  memcpy(d.p, s->p, sizeof d.p);
+  memcpy(d.q_used, s->q_used, sizeof d.q_used);
+  d.steps = s->steps;
+  return d;
+}
+
+static void test_fault_paths(void)
+{
+  const qs_real nan = (qs_real)NAN;
+  const qs_real inf = (qs_real)INFINITY;
+  const qs_real q[3] = {QS_R(0.02), QS_R(0.01), 0};
+  struct {
+    int kind; /* 0 x, 1 xdot, 2 R, 3 dt */
+    int index;
+    double value;
+    uint32_t flag;
+    int time_advances;
+  } cases[] = {
+      {0, 0, NAN, QS_FLAG_FAULT_INPUT, 1},
+      {0, 2, INFINITY, QS_FLAG_FAULT_INPUT, 1},
+      {1, 1, NAN, QS_FLAG_FAULT_INPUT, 1},
+      {1, 2, -INFINITY, QS_FLAG_FAULT_INPUT, 1},
+      {2, 4, NAN, QS_FLAG_FAULT_INPUT, 1},
+      {2, 0, 1.01, QS_FLAG_FAULT_ATTITUDE, 1},  /* not orthonormal (tol 1e-3) */
+      {2, 3, 0.01, QS_FLAG_FAULT_ATTITUDE, 1},  /* skewed */
+      {2, -1, 0.0, QS_FLAG_FAULT_ATTITUDE, 1},  /* reflection, det = -1 */
+      {3, 0, 0.0, QS_FLAG_FAULT_INPUT, 0},      /* dt = 0 */
+      {3, 0, -0.01, QS_FLAG_FAULT_INPUT, 0},
+      {3, 0, NAN, QS_FLAG_FAULT_INPUT, 0},
+      {3, 0, INFINITY, QS_FLAG_FAULT_INPUT, 0},
+  };
+  size_t k;
+  (void)nan;
+  (void)inf;
+  for (k = 0; k < sizeof cases / sizeof cases[0]; ++k) {
+    qs_onboard_config_t c = default_cfg();
+    qs_onboard_t s;
+    qs_onboard_output_t out;
+    qs_real x[3] = {QS_R(0.1), QS_R(-0.1), QS_R(0.05)};
+    qs_real xdot[3] = {QS_R(0.2), 0, 0};
+    qs_real R[9];
+    qs_real dt = QS_R(0.01);
+    qs_real t0;
+    dyn_state_t before;
+    dyn_state_t after;
+    uint32_t faults0;
+    int n;
+    rot_x(0.1, R);
+    QS_CHECK(init_default(&s, &c) == QS_OK);
+    QS_CHECK(qs_onboard_on_command(&s, q, 1u, 0) == QS_OK);
+    for (n = 0; n < 5; ++n) {
+      QS_CHECK(qs_onboard_step(&s, x, xdot, R, dt, &out) == QS_OK);
+    }
+    switch (cases[k].kind) {
+    case 0: x[cases[k].index] = (qs_real)cases[k].value; break;
+    case 1: xdot[cases[k].index] = (qs_real)cases[k].value; break;
+    case 2:
+      if (cases[k].index < 0) {
+        R[6] = -R[6];
+        R[7] = -R[7];
+        R[8] = -R[8];
+      } else if (cases[k].index == 3) {
+        R[3] = R[3] + (qs_real)cases[k].value;
+      } else if (cases[k].index == 0) {
+        R[0] = (qs_real)cases[k].value;
+      } else {
+        R[cases[k].index] = (qs_real)cases[k].value;
+      }
+      break;
+    default: dt = (qs_real)cases[k].value; break;
+    }
+    before = dyn_state(&s);
+    t0 = s.time;
+    faults0 = s.faults;
+    memset(&out, 0xff, sizeof out); /* NaN patterns: every field must be rewritten */
+    QS_CHECK(qs_onboard_step(&s, x, xdot, R, dt, &out) == QS_ERR_INPUT);
+    check_safe_output(&s, &out, cases[k].flag);
+    after = dyn_state(&s);
+    QS_CHECK(memcmp(&before, &after, sizeof before) == 0);
+    QS_CHECK(s.faults == faults0 + 1u);
+    QS_CHECK(s.flags == cases[k].flag);
+    QS_CHECK(s.time == (cases[k].time_advances ? t0 + dt : t0));
+    /* Recovery: the next good step proceeds from the unchanged state. */
+    rot_x(0.1, R);
+    x[0] = QS_R(0.1); x[1] = QS_R(-0.1); x[2] = QS_R(0.05);
+    xdot[0] = QS_R(0.2); xdot[1] = 0; xdot[2] = 0;
+    QS_CHECK(qs_onboard_step(&s, x, xdot, R, QS_R(0.01), &out) == QS_OK);
+    QS_CHECK(output_finite(&out) && !(out.flags & QS_FLAG_FAULT));
+  }
+}
+
+static void test_numeric_fault(void)
+{
+  qs_onboard_config_t c = default_cfg();
+  qs_onboard_t s;
+  qs_onboard_output_t out;
+  dyn_state_t before;
+  dyn_state_t after;
+  qs_real x[3] = {0, 0, 0};
+  QS_CHECK(init_default(&s, &c) == QS_OK);
+  /* VP inside an obstacle's r_in (not reachable by stepping; forced here): qs_vp is NaN. */
+  s.p[0] = QS_R(3.0);
+  s.p[1] = QS_R(0.1);
+  s.p[2] = QS_R(-1.0);
+  before = dyn_state(&s);
+  QS_CHECK(qs_onboard_step(&s, ZERO3, ZERO3, I3, QS_R(0.01), &out) == QS_ERR_NUMERIC);
+  check_safe_output(&s, &out, QS_FLAG_FAULT_NUMERIC);
+  after = dyn_state(&s);
+  QS_CHECK(memcmp(&before, &after, sizeof before) == 0);
+  QS_CHECK(s.time == QS_R(0.01) && s.faults == 1u && s.steps == 0u);
+  /* Overflow in the controller from a finite but absurd position. */
+  QS_CHECK(init_default(&s, &c) == QS_OK);
+  x[0] = QS_REAL_IS_DOUBLE ? (qs_real)1e308 : (qs_real)3e38; /* k e overflows */
+  QS_CHECK(qs_onboard_step(&s, x, ZERO3, I3, QS_R(0.01), &out) == QS_ERR_NUMERIC);
+  check_safe_output(&s, &out, QS_FLAG_FAULT_NUMERIC);
+  QS_CHECK(s.lam == c.m * c.g);
+}
+
+static void test_null_arguments(void)
+{
+  qs_onboard_config_t c = default_cfg();
+  qs_onboard_t s;
+  qs_onboard_output_t out;
+  QS_CHECK(init_default(&s, &c) == QS_OK);
+  QS_CHECK(qs_onboard_step(&s, ZERO3, ZERO3, I3, QS_R(0.01), NULL) == QS_ERR_NULL);
+  QS_CHECK(qs_onboard_step(&s, NULL, ZERO3, I3, QS_R(0.01), &out) == QS_ERR_NULL);
+  check_safe_output(&s, &out, QS_FLAG_FAULT_INPUT);
+  QS_CHECK(s.time == 0 && s.faults == 0u);
+  memset(&out, 0xff, sizeof out);
+  QS_CHECK(qs_onboard_step(NULL, ZERO3, ZERO3, I3, QS_R(0.01), &out) == QS_ERR_NULL);
+  QS_CHECK(output_finite(&out) && out.lam == 0);
+  QS_CHECK(qs_onboard_set_yaw_rate(NULL, 0) == QS_ERR_NULL);
+  QS_CHECK(qs_onboard_set_yaw_rate(&s, (qs_real)NAN) == QS_ERR_INPUT);
+}
+
+/* ---- limits ---------------------------------------------------------------------------------- */
+
+static void test_lambda_floor_and_thrust_ceiling(void)
+{
+  qs_onboard_config_t c = default_cfg();
+  qs_onboard_t s;
+  qs_onboard_output_t out;
+  const qs_real below[3] = {0, 0, QS_R(3.0)}; /* 3 m below the VP (NED: z down) */
+  const qs_real above[3] = {0, 0, QS_R(-3.0)};
+  const qs_real dt = QS_R(0.5);
+  qs_real lam0;
+  /* Below the VP the law asks for more thrust: one long step saturates at thrust_max. */
+  QS_CHECK(init_default(&s, &c) == QS_OK);
+  lam0 = s.lam;
+  QS_CHECK(qs_onboard_step(&s, below, ZERO3, I3, dt, &out) == QS_OK);
+  QS_CHECK(out.lam == lam0); /* output is lambda_n */
+  QS_CHECK(s.lam == c.thrust_max);
+  QS_CHECK(out.flags & QS_FLAG_THRUST_SATURATED);
+  QS_CHECK(out.flags & QS_FLAG_LAW_INVALID);
+  QS_CHECK(!(out.flags & QS_FLAG_LAMBDA_FLOOR));
+  QS_CHECK(qs_onboard_step(&s, below, ZERO3, I3, dt, &out) == QS_OK);
+  QS_CHECK(out.lam == c.thrust_max && s.lam <= c.thrust_max); /* the clamped state is used */
+  /* Above it: floor. */
+  QS_CHECK(init_default(&s, &c) == QS_OK);
+  QS_CHECK(qs_onboard_step(&s, above, ZERO3, I3, dt, &out) == QS_OK);
+  QS_CHECK(s.lam == c.thrust_min);
+  QS_CHECK(out.flags & QS_FLAG_LAMBDA_FLOOR);
+  QS_CHECK(out.flags & QS_FLAG_LAW_INVALID);
+  QS_CHECK(!(out.flags & QS_FLAG_THRUST_SATURATED));
+  QS_CHECK(qs_onboard_step(&s, above, ZERO3, I3, dt, &out) == QS_OK);
+  QS_CHECK(out.lam == c.thrust_min && out.lam > 0);
+  /* Small error, short step: no saturation, lambda_{n+1} = lambda_n + lamdot dt exactly. */
+  QS_CHECK(init_default(&s, &c) == QS_OK);
+  {
+    const qs_real x[3] = {QS_R(0.01), 0, QS_R(0.02)};
+    qs_real pdot[3], pddot[3], pdddot[3], grad[3], phi;
+    qs_real lamdot, w[3], v_e[3];
+    const qs_real zero = 0;
+    call_vp(&c, s.p, s.qbar, s.qbar_dot, ZERO3, pdot, pddot, pdddot, grad, &phi);
+    call_controller(&c, x, ZERO3, I3, s.lam, s.p, pdot, pddot, pdddot, zero, &lamdot, w, v_e);
+    lam0 = s.lam;
+    QS_CHECK(qs_onboard_step(&s, x, ZERO3, I3, QS_R(0.01), &out) == QS_OK);
+    QS_CHECK(s.lam == lam0 + lamdot * QS_R(0.01));
+    QS_CHECK(!(out.flags & (QS_FLAG_LAW_INVALID | QS_FLAG_THRUST_SATURATED | QS_FLAG_LAMBDA_FLOOR)));
+  }
+}
+
+static void test_rate_limits_and_heading(void)
+{
+  qs_onboard_config_t c = default_cfg();
+  qs_onboard_t s;
+  qs_onboard_output_t out;
+  qs_real R[9];
+  int i;
+  /* Rolled 0.5 rad with tight rate limits: clamped, flagged. */
+  c.rate_max[0] = QS_R(0.05);
+  c.rate_max[1] = QS_R(0.05);
+  rot_x(0.5, R);
+  QS_CHECK(qs_onboard_init(&s, &c, ZERO3, ZERO3, R) == QS_OK);
+  QS_CHECK(qs_onboard_step(&s, ZERO3, ZERO3, R, QS_R(0.01), &out) == QS_OK);
+  QS_CHECK(out.flags & QS_FLAG_RATE_SATURATED);
+  QS_CHECK(out.flags & QS_FLAG_LAW_INVALID);
+  for (i = 0; i < 3; ++i) {
+    QS_CHECK(out.w[i] <= c.rate_max[i] && out.w[i] >= -c.rate_max[i]);
+  }
+  QS_CHECK(out.w[0] == c.rate_max[0] || out.w[0] == -c.rate_max[0]);
+  /* Heading hold: yawed by 0.5 rad, w3 = -heading_gain sin(0.5) (within rate_max[2]). */
+  c = default_cfg();
+  c.heading_gain = QS_R(2.0);
+  rot_z(0.5, R);
+  QS_CHECK(qs_onboard_init(&s, &c, ZERO3, ZERO3, R) == QS_OK);
+  QS_CHECK(qs_onboard_step(&s, ZERO3, ZERO3, R, QS_R(0.01), &out) == QS_OK);
+  QS_CHECK_NEAR(out.w[2], -2.0 * sin(0.5), 1e-6);
+  QS_CHECK(!(out.flags & QS_FLAG_RATE_SATURATED));
+  /* A reference heading of 0.5 rad: no correction. */
+  c.heading_ref_cos = (qs_real)cos(0.5);
+  c.heading_ref_sin = (qs_real)sin(0.5);
+  QS_CHECK(qs_onboard_init(&s, &c, ZERO3, ZERO3, R) == QS_OK);
+  QS_CHECK(qs_onboard_step(&s, ZERO3, ZERO3, R, QS_R(0.01), &out) == QS_OK);
+  QS_CHECK_NEAR(out.w[2], 0.0, 1e-6);
+  /* Large yaw error: w3 clamped to rate_max[2]. */
+  c = default_cfg();
+  c.heading_gain = QS_R(10.0);
+  rot_z(1.0, R);
+  QS_CHECK(qs_onboard_init(&s, &c, ZERO3, ZERO3, R) == QS_OK);
+  QS_CHECK(qs_onboard_step(&s, ZERO3, ZERO3, R, QS_R(0.01), &out) == QS_OK);
+  QS_CHECK(out.w[2] == -c.rate_max[2]);
+  QS_CHECK(out.flags & QS_FLAG_RATE_SATURATED);
+  /* Pointing straight down the body x axis (R00 = R10 = 0): sin term taken as 0. */
+  {
+    const qs_real Rp[9] = {0, 0, 1, 0, 1, 0, -1, 0, 0}; /* pitch 90 degrees */
+    c = default_cfg();
+    c.rate_max[0] = c.rate_max[1] = QS_R(100.0);
+    c.rate_max[2] = QS_R(100.0);
+    QS_CHECK(qs_onboard_init(&s, &c, ZERO3, ZERO3, Rp) == QS_OK);
+    QS_CHECK(qs_onboard_step(&s, ZERO3, ZERO3, Rp, QS_R(0.01), &out) == QS_OK);
+    QS_CHECK(out.w[2] == 0);
+  }
+  /* External yaw rate: passed through, clamped. */
+  c = default_cfg();
+  c.heading_mode = QS_HEADING_EXTERNAL;
+  QS_CHECK(init_default(&s, &c) == QS_OK);
+  QS_CHECK(qs_onboard_set_yaw_rate(&s, QS_R(0.3)) == QS_OK);
+  QS_CHECK(qs_onboard_step(&s, ZERO3, ZERO3, I3, QS_R(0.01), &out) == QS_OK);
+  QS_CHECK(out.w[2] == QS_R(0.3));
+  QS_CHECK(qs_onboard_set_yaw_rate(&s, QS_R(-5.0)) == QS_OK);
+  QS_CHECK(qs_onboard_step(&s, ZERO3, ZERO3, I3, QS_R(0.01), &out) == QS_OK);
+  QS_CHECK(out.w[2] == -c.rate_max[2]);
+  QS_CHECK(out.flags & QS_FLAG_RATE_SATURATED);
+}
+
+/* ---- VP ---------------------------------------------------------------------------------------- */
+
+/* Without obstacles one step is: q_used = q, qbar_ddot (12), qs_vp, Taylor step over dt,
+ * exact filter step; compared bit for bit with direct calls of the generated code. */
+static void test_step_composition_without_obstacles(void)
+{
+  qs_onboard_config_t c = default_cfg();
+  qs_onboard_t s;
+  qs_onboard_output_t out;
+  const qs_real q[3] = {QS_R(0.03), QS_R(-0.02), QS_R(0.01)};
+  const qs_real x[3] = {QS_R(0.05), QS_R(0.02), QS_R(-0.01)};
+  const qs_real xdot[3] = {QS_R(0.1), QS_R(-0.05), QS_R(0.02)};
+  const qs_real dt = QS_R(0.02);
+  qs_real R[9];
+  int n;
+  int i;
+  c.obstacles[0].gain = 0; /* no active obstacle */
+  rot_x(0.05, R);
+  QS_CHECK(qs_onboard_init(&s, &c, x, xdot, R) == QS_OK);
+  QS_CHECK(qs_onboard_on_command(&s, q, 1u, 0) == QS_OK);
+  for (n = 0; n < 20; ++n) {
+    const qs_real kp = c.bp * c.bp;
+    qs_real qbdd[3], pdot[3], pddot[3], pdddot[3], grad[3], phi;
+    qs_real lamdot, w[3], v_e[3], y[3];
+    qs_real p_new[3], qb_new[3], qbd_new[3];
+    const qs_real lam = s.lam;
+    const qs_real h2 = dt * dt;
+    const qs_real h3 = h2 * dt;
+    qs_real sin_err;
+    for (i = 0; i < 3; ++i) {
+      qbdd[i] = kp * (q[i] - s.qbar[i]) - (QS_R(2) * c.bp) * s.qbar_dot[i];
+    }
+    call_vp(&c, s.p, s.qbar, s.qbar_dot, qbdd, pdot, pddot, pdddot, grad, &phi);
+    sin_err = (R[1] * c.heading_ref_cos - R[0] * c.heading_ref_sin) /
+              (qs_real)sqrt((double)(R[0] * R[0] + R[1] * R[1]));
+    call_controller(&c, x, xdot, R, lam, s.p, pdot, pddot, pdddot, -c.heading_gain * sin_err,
+                    &lamdot, w, v_e);
+    {
+      GEN_WORK(QS_HAPTIC);
+      arg[GENM(QS_HAPTIC, ARG_XDOT)] = xdot;
+      arg[GENM(QS_HAPTIC, ARG_GRAD_PHI)] = grad;
+      arg[GENM(QS_HAPTIC, ARG_ETA)] = &c.eta;
+      res[GENM(QS_HAPTIC, RES_Y)] = y;
+      QS_CHECK(GEN(qs_haptic)(arg, res, iw, work, 0) == 0);
+    }
+    for (i = 0; i < 3; ++i) {
+      const qs_real d =
+          (pdot[i] * dt + (pddot[i] * h2) / QS_R(2)) + (pdddot[i] * h3) / QS_R(6);
+      p_new[i] = s.p[i] + d;
+    }
+    {
+      GEN_WORK(QS_FILTER_STEP);
+      arg[GENM(QS_FILTER_STEP, ARG_QBAR)] = s.qbar;
+      arg[GENM(QS_FILTER_STEP, ARG_QBAR_DOT)] = s.qbar_dot;
+      arg[GENM(QS_FILTER_STEP, ARG_Q)] = q;
+      arg[GENM(QS_FILTER_STEP, ARG_BP)] = &c.bp;
+      arg[GENM(QS_FILTER_STEP, ARG_DT)] = &dt;
+      res[GENM(QS_FILTER_STEP, RES_QBAR)] = qb_new;
+      res[GENM(QS_FILTER_STEP, RES_QBAR_DOT)] = qbd_new;
+      QS_CHECK(GEN(qs_filter_step)(arg, res, iw, work, 0) == 0);
+    }
+    QS_CHECK(qs_onboard_step(&s, x, xdot, R, dt, &out) == QS_OK);
+    if (!QS_CHECK(out.flags == 0u)) {
+      printf("    step %d: flags 0x%x\n", n, (unsigned)out.flags);
+    }
+    QS_CHECK(qs_onboard_on_command(&s, q, (uint64_t)n + 2u, s.time) == QS_OK);
+    QS_CHECK(out.lam == lam);
+    QS_CHECK(s.lam == lam + lamdot * dt);
+    QS_CHECK(out.phi == phi);
+    for (i = 0; i < 3; ++i) {
+      QS_CHECK(out.w[i] == w[i]);
+      QS_CHECK(out.v_e[i] == v_e[i]);
+      QS_CHECK(out.y[i] == y[i]);
+      QS_CHECK(out.pdot[i] == pdot[i]);
+      QS_CHECK(s.p[i] == p_new[i]);
+      QS_CHECK(s.qbar[i] == qb_new[i]);
+      QS_CHECK(s.qbar_dot[i] == qbd_new[i]);
+    }
+  }
+  QS_CHECK(s.steps == 20u && s.faults == 0u);
+  QS_CHECK_NEAR(s.time, 20 * 0.02, 1e-5);
+}
+
+static double dist_to(const qs_real p[3], const qs_obstacle_t* o)
+{
+  const double d0 = (double)p[0] - (double)o->position[0];
+  const double d1 = (double)p[1] - (double)o->position[1];
+  const double d2 = (double)p[2] - (double)o->position[2];
+  return sqrt(d0 * d0 + d1 * d1 + d2 * d2);
+}
+
+/* Drive the VP at an obstacle with long steps; returns the flags seen, fails on any entry
+ * into r_in or any fault. */
+static uint32_t run_at_obstacle(int max_substeps, double fraction, double dt_d, int steps,
+                                double* min_clearance)
+{
+  qs_onboard_config_t c = default_cfg();
+  qs_onboard_t s;
+  qs_onboard_output_t out;
+  const qs_real q[3] = {QS_R(0.3), 0, 0}; /* eta q = 3 m/s towards +x */
+  uint32_t seen = 0;
+  int n;
+  c.obstacles[0].position[0] = QS_R(1.0);
+  c.obstacles[0].position[1] = QS_R(0.05);
+  c.obstacles[0].position[2] = QS_R(0.0);
+  c.obstacles[0].r_in = QS_R(0.5);
+  c.obstacles[0].r_out = QS_R(1.0);
+  c.obstacles[0].gain = QS_R(0.2);
+  c.vp_max_substeps = max_substeps;
+  c.vp_step_fraction = (qs_real)fraction;
+  c.thrust_max = QS_R(1000.0);
+  c.rate_max[0] = c.rate_max[1] = c.rate_max[2] = QS_R(1000.0);
+  QS_CHECK(init_default(&s, &c) == QS_OK);
+  QS_CHECK(qs_onboard_on_command(&s, q, 1u, 0) == QS_OK);
+  memset(&out, 0, sizeof out);
+  *min_clearance = 1e9;
+  for (n = 0; n < steps; ++n) {
+    qs_status st;
+    double d;
+    /* Perfect tracking: the UAV is at the VP with its velocity. */
+    qs_real x[3];
+    memcpy(x, s.p, sizeof x);
+    {
+      qs_real xdot[3];
+      memcpy(xdot, out.pdot, sizeof xdot);
+      st = qs_onboard_step(&s, x, xdot, I3, (qs_real)dt_d, &out);
+    }
+    if (!QS_CHECK(st == QS_OK)) {
+      printf("    step %d: %s\n", n, qs_status_string(st));
+      break;
+    }
+    seen |= out.flags;
+    d = dist_to(s.p, &c.obstacles[0]) - (double)c.obstacles[0].r_in;
+    if (d < *min_clearance) {
+      *min_clearance = d;
+    }
+    if (!QS_CHECK(d > 0.0)) {
+      printf("    step %d: VP inside r_in (clearance %g)\n", n, d);
+      break;
+    }
+    /* Keep the command fresh. */
+    QS_CHECK(qs_onboard_on_command(&s, q, (uint64_t)n + 2u, s.time) == QS_OK);
+  }
+  return seen;
+}
+
+static void test_vp_substeps_near_obstacle(void)
+{
+  double clearance;
+  uint32_t seen = run_at_obstacle(8, 0.5, 0.05, 400, &clearance);
+  QS_CHECK(seen & QS_FLAG_VP_SUBSTEPPED);
+  QS_CHECK(!(seen & QS_FLAG_FAULT));
+  QS_CHECK(clearance > 0.0);
+  printf("  VP at obstacle, 8 sub-steps: min clearance %.4g m, flags 0x%x\n", clearance, seen);
+  /* One sub-step only and long steps: the displacement has to be limited. */
+  seen = run_at_obstacle(1, 0.5, 0.2, 200, &clearance);
+  QS_CHECK(seen & QS_FLAG_VP_STEP_LIMITED);
+  QS_CHECK(!(seen & QS_FLAG_VP_SUBSTEPPED));
+  QS_CHECK(clearance > 0.0);
+  printf("  VP at obstacle, 1 sub-step:  min clearance %.4g m, flags 0x%x\n", clearance, seen);
+  /* A tiny fraction and the maximum of sub-steps: both flags. */
+  seen = run_at_obstacle(QS_VP_MAX_SUBSTEPS, 0.05, 0.2, 200, &clearance);
+  QS_CHECK((seen & QS_FLAG_VP_SUBSTEPPED) && (seen & QS_FLAG_VP_STEP_LIMITED));
+  QS_CHECK(clearance > 0.0);
+}
+
+/* The sub-step count is the smallest n with ||Delta(dt)||/n <= fraction * D. */
+static void test_vp_substep_count(void)
+{
+  qs_onboard_config_t c = default_cfg();
+  qs_onboard_t s;
+  qs_onboard_output_t out;
+  int n_expect;
+  qs_real qbdd[3], pdot[3], pddot[3], pdddot[3], grad[3], phi, d[3], nd, D, allowed;
+  const qs_real dt = QS_R(0.1);
+  int i;
+  c.obstacles[0].position[0] = QS_R(2.0);
+  c.obstacles[0].position[1] = 0;
+  c.obstacles[0].position[2] = 0;
+  c.obstacles[0].r_in = QS_R(0.5);
+  c.obstacles[0].r_out = QS_R(1.0);
+  c.vp_max_substeps = QS_VP_MAX_SUBSTEPS;
+  QS_CHECK(init_default(&s, &c) == QS_OK);
+  /* Filter already moving: qbar = 0.2 (2 m/s), no command (q = 0). */
+  s.qbar[0] = QS_R(0.2);
+  for (i = 0; i < 3; ++i) {
+    qbdd[i] = (c.bp * c.bp) * (0 - s.qbar[i]) - (QS_R(2) * c.bp) * s.qbar_dot[i];
+  }
+  call_vp(&c, s.p, s.qbar, s.qbar_dot, qbdd, pdot, pddot, pdddot, grad, &phi);
+  for (i = 0; i < 3; ++i) {
+    d[i] = (pdot[i] * dt + (pddot[i] * (dt * dt)) / QS_R(2)) + (pdddot[i] * (dt * dt * dt)) / QS_R(6);
+  }
+  nd = (qs_real)sqrt((double)((d[0] * d[0] + d[1] * d[1]) + d[2] * d[2]));
+  D = QS_R(2.0) - QS_R(0.5);
+  allowed = c.vp_step_fraction * D;
+  for (n_expect = 1; n_expect < c.vp_max_substeps; ++n_expect) {
+    if (nd / (qs_real)n_expect <= allowed) {
+      break;
+    }
+  }
+  QS_CHECK(n_expect == 1); /* 0.2 m vs allowed 0.75 m */
+  QS_CHECK(qs_onboard_step(&s, ZERO3, ZERO3, I3, dt, &out) == QS_OK);
+  QS_CHECK(!(out.flags & QS_FLAG_VP_SUBSTEPPED));
+  /* 20 m/s: ||Delta(dt)|| ~ 2 m -> 3 sub-steps. */
+  QS_CHECK(init_default(&s, &c) == QS_OK);
+  s.qbar[0] = QS_R(2.0);
+  QS_CHECK(qs_onboard_step(&s, ZERO3, ZERO3, I3, dt, &out) == QS_OK);
+  QS_CHECK(out.flags & QS_FLAG_VP_SUBSTEPPED);
+  QS_CHECK(dist_to(s.p, &c.obstacles[0]) > (double)c.obstacles[0].r_in);
+}
+
+/* ---- closed loop --------------------------------------------------------------------------- */
+
+/* Quadrotor (1)-(2) integrated in double (Rodrigues for R) under the runtime's commands:
+ * the UAV follows the VP, which moves at eta q. */
+static void test_closed_loop_tracks_vp(void)
+{
+  qs_onboard_config_t c = default_cfg();
+  qs_onboard_t s;
+  qs_onboard_output_t out;
+  const qs_real q[3] = {QS_R(0.01), QS_R(-0.005), QS_R(0.002)};
+  double x[3] = {0.2, -0.1, 0.1};
+  double v[3] = {0, 0, 0};
+  double R[9];
+  const double dt = 0.002;
+  double max_ve = 0.0;
+  int n;
+  int i;
+  c.obstacles[0].gain = 0;
+  {
+    qs_real Rr[9];
+    rot_x(0.05, Rr);
+    for (i = 0; i < 9; ++i) {
+      R[i] = (double)Rr[i];
+    }
+  }
+  {
+    qs_real Rr[9];
+    for (i = 0; i < 9; ++i) {
+      Rr[i] = (qs_real)R[i];
+    }
+    QS_CHECK(qs_onboard_init(&s, &c, ZERO3, ZERO3, Rr) == QS_OK);
+  }
+  QS_CHECK(qs_onboard_on_command(&s, q, 1u, 0) == QS_OK);
+  for (n = 0; n < 5000; ++n) { /* 10 s */
+    qs_real xr[3], vr[3], Rr[9];
+    double w[3], lam, th, k[3], K[9], RK[9];
+    int a, b;
+    for (i = 0; i < 3; ++i) {
+      xr[i] = (qs_real)x[i];
+      vr[i] = (qs_real)v[i];
+    }
+    for (i = 0; i < 9; ++i) {
+      Rr[i] = (qs_real)R[i];
+    }
+    if (!QS_CHECK(qs_onboard_step(&s, xr, vr, Rr, (qs_real)dt, &out) == QS_OK)) {
+      break;
+    }
+    if ((n % 50) == 0) {
+      QS_CHECK(qs_onboard_on_command(&s, q, (uint64_t)n + 10u, s.time) == QS_OK);
+    }
+    if (n > 2500) {
+      const double ve = sqrt((double)(out.v_e[0] * out.v_e[0] + out.v_e[1] * out.v_e[1] +
+                                      out.v_e[2] * out.v_e[2]));
+      if (ve > max_ve) {
+        max_ve = ve;
+      }
+    }
+    lam = (double)out.lam;
+    for (i = 0; i < 3; ++i) {
+      w[i] = (double)out.w[i];
+    }
+    /* m xddot = -lam R e3 + m g e3 */
+    for (i = 0; i < 3; ++i) {
+      const double acc = -lam * R[6 + i] / (double)c.m + (i == 2 ? (double)c.g : 0.0);
+      x[i] += v[i] * dt;
+      v[i] += acc * dt;
+    }
+    /* R <- R expm(S(w) dt) */
+    th = sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2]) * dt;
+    for (i = 0; i < 9; ++i) {
+      K[i] = 0.0;
+    }
+    if (th > 0.0) {
+      for (i = 0; i < 3; ++i) {
+        k[i] = w[i] * dt / th;
+      }
+      /* column-major S(k): S = [[0,-k2,k1],[k2,0,-k0],[-k1,k0,0]] */
+      K[1] = k[2];
+      K[2] = -k[1];
+      K[3] = -k[2];
+      K[5] = k[0];
+      K[6] = k[1];
+      K[7] = -k[0];
+    }
+    {
+      double E[9], K2[9];
+      for (a = 0; a < 3; ++a) {
+        for (b = 0; b < 3; ++b) {
+          K2[a + 3 * b] = K[a + 0] * K[0 + 3 * b] + K[a + 3] * K[1 + 3 * b] + K[a + 6] * K[2 + 3 * b];
+        }
+      }
+      for (i = 0; i < 9; ++i) {
+        E[i] = ((i % 4) == 0 ? 1.0 : 0.0) + sin(th) * K[i] + (1.0 - cos(th)) * K2[i];
+      }
+      for (a = 0; a < 3; ++a) {
+        for (b = 0; b < 3; ++b) {
+          RK[a + 3 * b] = R[a + 0] * E[0 + 3 * b] + R[a + 3] * E[1 + 3 * b] + R[a + 6] * E[2 + 3 * b];
+        }
+      }
+      memcpy(R, RK, sizeof R);
+    }
+  }
+  {
+    /* After 10 s the VP moved at eta q (0.1, -0.05, 0.02) m/s and the UAV is on it. */
+    double e = 0.0;
+    double pv = 0.0;
+    for (i = 0; i < 3; ++i) {
+      e += (x[i] - (double)s.p[i]) * (x[i] - (double)s.p[i]);
+      pv += ((double)out.pdot[i] - (double)c.eta * (double)q[i]) *
+            ((double)out.pdot[i] - (double)c.eta * (double)q[i]);
+    }
+    printf("  closed loop 10 s: |x - p| = %.3g m, |pdot - eta q| = %.3g m/s, max |v_e| (t > 5 s) = %.3g N\n",
+           sqrt(e), sqrt(pv), max_ve);
+    QS_CHECK(sqrt(e) < 0.02);
+    QS_CHECK(sqrt(pv) < 1e-3);
+    QS_CHECK_NEAR(s.p[0], 0.1 * 10.0, 0.1);
+    QS_CHECK(max_ve < 0.05);
+    QS_CHECK(s.faults == 0u);
+  }
+}
+
+void qs_suite_onboard(void)
+{
+  QS_RUN(test_init_level_hover);
+  QS_RUN(test_init_tilted_moving_near_obstacle);
+  QS_RUN(test_init_clamps_lambda);
+  QS_RUN(test_init_every_config_check);
+  QS_RUN(test_init_gain_refusal_names_condition);
+  QS_RUN(test_init_input_errors);
+  QS_RUN(test_on_command_ordering);
+  QS_RUN(test_mailbox_busy_keeps_previous_command);
+  QS_RUN(test_link_timeout_ramp_and_clearing);
+  QS_RUN(test_fault_paths);
+  QS_RUN(test_numeric_fault);
+  QS_RUN(test_null_arguments);
+  QS_RUN(test_lambda_floor_and_thrust_ceiling);
+  QS_RUN(test_rate_limits_and_heading);
+  QS_RUN(test_step_composition_without_obstacles);
+  QS_RUN(test_vp_substeps_near_obstacle);
+  QS_RUN(test_vp_substep_count);
+  QS_RUN(test_closed_loop_tracks_vp);
+}
