@@ -63,7 +63,7 @@ def _power(base: casadi.SX, exponent: sp.Expr) -> casadi.SX:
     if exponent.is_Integer:
         n = int(exponent)
         if n == 0:
-            return casadi.SX(1.0)
+            return type(base)(1.0)
         positive = _integer_power(base, abs(n))
         return positive if n > 0 else 1 / positive
     if exponent.is_Rational and exponent.q == 2:
@@ -77,6 +77,9 @@ def _power(base: casadi.SX, exponent: sp.Expr) -> casadi.SX:
 class _Translator:
     def __init__(self, mapping: Mapping[sp.Symbol, casadi.SX]) -> None:
         self.memo: dict[sp.Basic, casadi.SX] = dict(mapping)
+        # Constants take the symbolic type of the values (SX, or MX for call graphs).
+        is_mx = any(isinstance(v, casadi.MX) for v in mapping.values())
+        self.const: Callable[[float], casadi.SX] = casadi.MX if is_mx else casadi.SX
 
     def __call__(self, expr: sp.Basic) -> casadi.SX:
         # Iterative post-order walk: SymPy trees of (14) are deep enough to make naive
@@ -100,19 +103,19 @@ class _Translator:
         if isinstance(node, sp.Symbol):
             raise TranslationError(f"symbol {node} has no CasADi value")
         if node is sp.oo:
-            return casadi.SX(casadi.inf)
+            return self.const(casadi.inf)
         if node is sp.S.NegativeInfinity:
-            return casadi.SX(-casadi.inf)
+            return self.const(-casadi.inf)
         if node is sp.nan:
-            return casadi.SX(float("nan"))
+            return self.const(float("nan"))
         if isinstance(node, sp.Number):
-            return casadi.SX(float(node))
+            return self.const(float(node))
         if node in (sp.true, sp.S.true):
-            return casadi.SX(1.0)
+            return self.const(1.0)
         if node in (sp.false, sp.S.false):
-            return casadi.SX(0.0)
+            return self.const(0.0)
         if isinstance(node, sp.NumberSymbol):
-            return casadi.SX(float(node))
+            return self.const(float(node))
         if isinstance(node, sp.Add):
             total = args[0]
             for a in args[1:]:
@@ -126,7 +129,7 @@ class _Translator:
             return self._piecewise(node)
         if isinstance(node, ExprCondPair):
             # Its parts are translated as children; the pair itself is read by _piecewise.
-            return casadi.SX(0.0)
+            return self.const(0.0)
         if isinstance(node, sp.StrictLessThan):
             return args[0] < args[1]
         if isinstance(node, sp.LessThan):
@@ -170,12 +173,12 @@ class _Translator:
                 numerator.append(self.memo[factor])
         if coefficient.is_Rational and coefficient.q != 1 and not denominator:
             # x/3 is exact as a division and cheaper to state than x*0.333...
-            num = _fold(lambda a, b: a * b, numerator) if numerator else casadi.SX(1.0)
+            num = _fold(lambda a, b: a * b, numerator) if numerator else self.const(1.0)
             scaled = num * float(coefficient.p) if coefficient.p != 1 else num
             return scaled / float(coefficient.q)
         value: casadi.SX | None = None
         if coefficient != 1 or not numerator:
-            value = casadi.SX(float(coefficient))
+            value = self.const(float(coefficient))
         for f in numerator:
             value = f if value is None else value * f
         assert value is not None
@@ -260,7 +263,7 @@ def to_casadi_matrix(
         ``rows x cols`` SX.
     """
     flat = to_casadi(list(matrix), mapping, cse=cse)  # row-major from SymPy
-    out = casadi.SX(matrix.rows, matrix.cols)
-    for idx, value in enumerate(flat):
-        out[idx // matrix.cols, idx % matrix.cols] = value
-    return out
+    rows = [
+        casadi.horzcat(*flat[r * matrix.cols : (r + 1) * matrix.cols]) for r in range(matrix.rows)
+    ]
+    return casadi.vertcat(*rows)

@@ -62,3 +62,11 @@ def test_missing_symbol_is_named():
 def test_unsupported_construct_is_refused():
     with pytest.raises(TranslationError):
         to_casadi([sp.gamma(x)], {x: casadi.SX.sym("x")})
+
+
+def test_mx_values_give_mx_expressions():
+    X = casadi.MX.sym("x", 2)
+    (e,) = to_casadi([sp.Piecewise((0, x > 1), (x * y + 2, True))], {x: X[0], y: X[1]})
+    assert isinstance(e, casadi.MX)
+    f = casadi.Function("f", [X], [e])
+    assert float(f([0.5, 4.0])) == 4.0 and float(f([2.0, 4.0])) == 0.0
