@@ -1,0 +1,198 @@
+/*
+ * bench_main.c -- instruction counts per call of the runtime and generated functions on
+ * the emulated Cortex-M4F (QEMU mps2-an386), driven by the recorded PIL stream.
+ *
+ * The stream pil/vectors.c is replayed as in pil/pil_main.c, but each call is bracketed by
+ * two calls of bench_mark() (bench/bench_mark.c) and its label is printed afterwards:
+ *
+ *     <inputs prepared>  bench_mark();  f(args);  bench_mark();   puts("M <label>")
+ *
+ * bench/qs_icount.c counts the executed instructions and records the count at each
+ * bench_mark(); tools/bench_report.py pairs the marks with the labels and subtracts the
+ * count of an empty bracket (bench_mark(); bench_mark();), so a figure is the instructions
+ * of the call itself: argument set-up, the BL, the callee and everything it calls, the
+ * return.  The bench first measures the empty bracket and a known 10-instruction call
+ * (a self-test of the counting).
+ *
+ * Labels: the function name, and for qs_onboard_step a path suffix (":nominal",
+ * ":substepped" when the VP step was split, ":fault" for the safe-command path) and for
+ * qs_master_on_feedback ":projected" when the PSPM constraint was active.
+ */
+#include <stdio.h>
+#include <string.h>
+
+#include "pil_events.h"
+#include "qs_controller_f32.h"
+#include "qs_dmin_f32.h"
+#include "qs_filter_step_f32.h"
+#include "qs_gain_margins_f32.h"
+#include "qs_haptic_f32.h"
+#include "qs_master_f32.h"
+#include "qs_pspm_f32.h"
+#include "qs_runtime.h"
+#include "qs_vp_f32.h"
+#include "vectors.h"
+
+void bench_mark(void);
+void bench_known10(void);
+
+#define BRACKET(call) \
+  do {                \
+    bench_mark();     \
+    call;             \
+    bench_mark();     \
+  } while (0)
+
+static void label(const char* name, const char* suffix) {
+  fputs("M ", stdout);
+  fputs(name, stdout);
+  if (suffix) fputs(suffix, stdout);
+  fputc('\n', stdout);
+}
+
+static qs_onboard_t onboard;
+static qs_master_t master;
+
+static void reals_from(const uint32_t* w, qs_real* v, int n) {
+  for (int i = 0; i < n; i++) v[i] = (qs_real)pil_f(w[i]);
+}
+
+static volatile int sink;
+
+static void call_generated(int g, const uint32_t* p) {
+  static float in[PIL_GEN_MAX_WORDS], out[PIL_GEN_MAX_WORDS];
+  const float* arg[PIL_GEN_MAX_ARGS];
+  float* res[PIL_GEN_MAX_ARGS];
+  casadi_int* iw = pil_gen_iw;
+  float* w = pil_gen_w;
+  int k = 0, m = 0, rc = 0;
+  for (int i = 0; i < (int)pil_gen[g].n_in(); i++) {
+    arg[i] = in + k;
+    k += pil_gen_numel(g, 0, i);
+  }
+  for (int i = 0; i < k; i++) in[i] = pil_f(p[i]);
+  for (int i = 0; i < (int)pil_gen[g].n_out(); i++) {
+    res[i] = out + m;
+    m += pil_gen_numel(g, 1, i);
+  }
+  switch (g) { /* direct calls (BL), as the runtime makes them */
+    case PIL_GEN_CONTROLLER: BRACKET(rc = qs_controller_f32(arg, res, iw, w, 0)); break;
+    case PIL_GEN_VP: BRACKET(rc = qs_vp_f32(arg, res, iw, w, 0)); break;
+    case PIL_GEN_FILTER_STEP: BRACKET(rc = qs_filter_step_f32(arg, res, iw, w, 0)); break;
+    case PIL_GEN_HAPTIC: BRACKET(rc = qs_haptic_f32(arg, res, iw, w, 0)); break;
+    case PIL_GEN_MASTER: BRACKET(rc = qs_master_f32(arg, res, iw, w, 0)); break;
+    case PIL_GEN_DMIN: BRACKET(rc = qs_dmin_f32(arg, res, iw, w, 0)); break;
+    case PIL_GEN_PSPM: BRACKET(rc = qs_pspm_f32(arg, res, iw, w, 0)); break;
+    case PIL_GEN_GAIN_MARGINS: BRACKET(rc = qs_gain_margins_f32(arg, res, iw, w, 0)); break;
+    default: return;
+  }
+  sink = rc;
+  label(pil_gen[g].name, 0);
+}
+
+int main(void) {
+  static char obuf[4096];
+  setvbuf(stdout, obuf, _IOFBF, sizeof obuf);
+  const char* too_big = pil_gen_check_capacity();
+  if (too_big) {
+    printf("error: %s exceeds the buffers of pil_events.h (PIL_GEN_MAX_*)\n", too_big);
+    return 2;
+  }
+
+  for (int i = 0; i < 16; i++) {
+    BRACKET((void)0);
+    label("_empty", 0);
+  }
+  for (int i = 0; i < 16; i++) {
+    BRACKET(bench_known10());
+    label("_known10", 0);
+  }
+
+  const uint32_t* v = pil_vectors;
+  const uint32_t* end = pil_vectors + pil_vectors_words;
+  qs_onboard_config_t cfg;
+  qs_master_config_t mcfg;
+  while (v < end) {
+    uint32_t kind = v[0], n = v[1];
+    const uint32_t* p = v + 2;
+    int want = pil_event_words(kind);
+    if (want < 0 || (uint32_t)want != n) {
+      printf("error: vectors out of date (event kind %lu); run make -C firmware_c pil-record\n",
+             (unsigned long)kind);
+      return 2;
+    }
+    qs_status st = 0;
+    switch (kind) {
+      case PIL_EV_INIT_ONBOARD: {
+        qs_real x0[3], xdot0[3], R0[9];
+        pil_onboard_cfg_from_words(p, &cfg);
+        reals_from(p + PIL_ONBOARD_CFG_WORDS, x0, 3);
+        reals_from(p + PIL_ONBOARD_CFG_WORDS + 3, xdot0, 3);
+        reals_from(p + PIL_ONBOARD_CFG_WORDS + 6, R0, 9);
+        BRACKET(st = qs_onboard_init(&onboard, &cfg, x0, xdot0, R0));
+        label("qs_onboard_init", st == QS_OK ? 0 : ":refused");
+        break;
+      }
+      case PIL_EV_INIT_MASTER: {
+        pil_master_cfg_from_words(p, &mcfg);
+        BRACKET(st = qs_master_init(&master, &mcfg));
+        label("qs_master_init", st == QS_OK ? 0 : ":refused");
+        break;
+      }
+      case PIL_EV_ONBOARD_STEP: {
+        qs_real x[3], xdot[3], R[9], dt;
+        qs_onboard_output_t out;
+        reals_from(p, x, 3);
+        reals_from(p + 3, xdot, 3);
+        reals_from(p + 6, R, 9);
+        dt = (qs_real)pil_f(p[15]);
+        BRACKET(st = qs_onboard_step(&onboard, x, xdot, R, dt, &out));
+        label("qs_onboard_step", (out.flags & QS_FLAG_FAULT)           ? ":fault"
+                                 : (out.flags & QS_FLAG_VP_SUBSTEPPED) ? ":substepped"
+                                                                       : ":nominal");
+        break;
+      }
+      case PIL_EV_ON_COMMAND: {
+        qs_real q[3];
+        reals_from(p, q, 3);
+        uint64_t seq = (uint64_t)p[3] | ((uint64_t)p[4] << 32);
+        qs_real t = (qs_real)pil_f(p[5]);
+        BRACKET(st = qs_onboard_on_command(&onboard, q, seq, t));
+        label("qs_onboard_on_command", st == QS_OK ? 0 : ":rejected");
+        break;
+      }
+      case PIL_EV_SET_YAW_RATE: {
+        qs_real w3 = (qs_real)pil_f(p[0]);
+        BRACKET(st = qs_onboard_set_yaw_rate(&onboard, w3));
+        label("qs_onboard_set_yaw_rate", 0);
+        break;
+      }
+      case PIL_EV_MASTER_STEP: {
+        qs_real q[3], qdot[3], tau[3];
+        reals_from(p, q, 3);
+        reals_from(p + 3, qdot, 3);
+        qs_real dt = (qs_real)pil_f(p[6]);
+        BRACKET(st = qs_master_step(&master, q, qdot, dt, tau));
+        label("qs_master_step", st == QS_OK ? 0 : ":rejected");
+        break;
+      }
+      case PIL_EV_MASTER_FEEDBACK: {
+        qs_real y[3];
+        reals_from(p, y, 3);
+        qs_real t = (qs_real)pil_f(p[3]);
+        BRACKET(st = qs_master_on_feedback(&master, y, t));
+        label("qs_master_on_feedback",
+              st != QS_OK ? ":rejected" : (master.flags & QS_FLAG_PSPM_PROJECTED) ? ":projected" : 0);
+        break;
+      }
+      default:
+        call_generated((int)(kind - PIL_EV_CALL), p);
+        break;
+    }
+    sink = st;
+    v = p + n;
+  }
+  fputs("END\n", stdout);
+  fflush(stdout);
+  return 0;
+}

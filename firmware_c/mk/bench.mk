@@ -1,0 +1,41 @@
+# bench.mk -- exact instruction counts per call on the emulated Cortex-M4F.
+# Read by the sub-make of mk/targets.mk (QS_IMPL=1; inert when the Makefile includes it).
+#
+#   bench        build the TCG plugin bench/qs_icount.c (host gcc; QEMU plugin API v1,
+#                declared in the source: Debian ships no qemu-plugin.h) and the bench image
+#                (bench/bench_main.c on the recorded stream pil/vectors.c, -O2 like the
+#                firmware), run it on QEMU with the plugin counting the instructions between
+#                calls of bench_mark(), and print the table (tools/bench_report.py); fails if
+#                a maximum exceeds budget.json
+#   bench-build  build without running
+
+ifeq ($(QS_IMPL),1)
+
+QS_BENCH_DIR := $(QS_T)/bench
+QS_BENCH_ELF := $(QS_BENCH_DIR)/bench.elf
+QS_ICOUNT := $(QS_BENCH_DIR)/libqs_icount.so
+QS_BENCH_SRCS = $(QS_FW_SRCS) pil/pil_events.c pil/vectors.c pil/startup.c bench/bench_main.c \
+                bench/bench_mark.c
+
+$(QS_ICOUNT): bench/qs_icount.c | $(QS_BENCH_DIR)/.dir
+	$(HOST_CC) -shared -fPIC -O2 -Wall -Wextra $< -o $@
+
+$(QS_BENCH_ELF): $(call qs_obj,$(QS_ARM_OBJ),$(QS_BENCH_SRCS)) pil/mps2_an386.ld | $(QS_BENCH_DIR)/.dir
+	$(ARM_CC) $(QS_ARM_LDFLAGS) -Wl,-Map=$(QS_BENCH_DIR)/bench.map \
+	  $(call qs_obj,$(QS_ARM_OBJ),$(QS_BENCH_SRCS)) -o $@
+
+.PHONY: bench bench-build
+bench-build: $(QS_BENCH_ELF) $(QS_ICOUNT)
+
+bench: bench-build
+	@mark=$$($(ARM_NM) $(QS_BENCH_ELF) | awk '$$3 == "bench_mark" { print "0x" $$1 }'); \
+	echo "== bench: $(QS_QEMU_RUN) -kernel $(QS_BENCH_ELF) -plugin $(QS_ICOUNT),mark=$$mark,out=... </dev/null"; \
+	rm -f $(QS_BENCH_DIR)/icount.txt; \
+	timeout 300 $(QS_QEMU_RUN) -kernel $(QS_BENCH_ELF) \
+	  -plugin $(abspath $(QS_ICOUNT)),mark=$$mark,out=$(abspath $(QS_BENCH_DIR))/icount.txt \
+	  </dev/null > $(QS_BENCH_DIR)/guest.out 2> $(QS_BENCH_DIR)/guest.err; rc=$$?; \
+	if [ $$rc -ne 0 ]; then echo "bench: QEMU exit status $$rc"; cat $(QS_BENCH_DIR)/guest.err; \
+	  tail -n 5 $(QS_BENCH_DIR)/guest.out; exit 1; fi
+	@QS_UPDATE_BUDGET=$(QS_UPDATE_BUDGET) $(PYTHON) tools/bench_report.py $(QS_BENCH_DIR)/guest.out $(QS_BENCH_DIR)/icount.txt budget.json
+
+endif

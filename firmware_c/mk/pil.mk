@@ -1,0 +1,47 @@
+# pil.mk -- processor-in-the-loop test on QEMU's mps2-an386 (Cortex-M4F) against the host.
+# Read by the sub-make of mk/targets.mk (QS_IMPL=1; inert when the Makefile includes it).
+#
+#   pil         build pil/pil_main.c + pil/vectors.c + runtime + generated float code for the
+#               board (startup pil/startup.c, linker script pil/mps2_an386.ld, newlib with
+#               semihosting) and for the host; run both (QEMU with stdin </dev/null); pass iff
+#               both exit 0 and their outputs are byte-identical (tools/pil_compare.py)
+#   pil-record  rebuild pil/record.c (host, float runtime) and rewrite pil/vectors.c, .h
+#   pil-build   build both PIL programs without running them
+
+ifeq ($(QS_IMPL),1)
+
+QS_PIL_DIR := $(QS_T)/pil
+QS_PIL_ELF := $(QS_PIL_DIR)/pil.elf
+QS_PIL_HOST := $(QS_PIL_DIR)/pil_host
+QS_RECORD := $(QS_PIL_DIR)/record
+
+QS_PIL_SRCS := pil/pil_events.c pil/vectors.c pil/pil_main.c
+QS_PIL_ARM_SRCS = $(QS_FW_SRCS) $(QS_PIL_SRCS) pil/startup.c
+QS_PIL_HOST_SRCS = $(QS_FW_SRCS) $(QS_PIL_SRCS)
+QS_REC_SRCS = $(QS_FW_SRCS) pil/pil_events.c pil/record.c
+
+$(QS_PIL_ELF): $(call qs_obj,$(QS_ARM_OBJ),$(QS_PIL_ARM_SRCS)) pil/mps2_an386.ld | $(QS_PIL_DIR)/.dir
+	$(ARM_CC) $(QS_ARM_LDFLAGS) -Wl,-Map=$(QS_PIL_DIR)/pil.map \
+	  $(call qs_obj,$(QS_ARM_OBJ),$(QS_PIL_ARM_SRCS)) -o $@
+
+$(QS_PIL_HOST): $(call qs_obj,$(QS_HOST_OBJ),$(QS_PIL_HOST_SRCS)) | $(QS_PIL_DIR)/.dir
+	$(HOST_CC) $(HOST_CFLAGS) $^ -o $@
+
+$(QS_RECORD): $(call qs_obj,$(QS_HOST_OBJ),$(QS_REC_SRCS)) | $(QS_PIL_DIR)/.dir
+	$(HOST_CC) $(HOST_CFLAGS) $^ -lm -o $@
+
+.PHONY: pil pil-record pil-build
+pil-build: $(QS_PIL_ELF) $(QS_PIL_HOST)
+
+pil: pil-build
+	@echo "== pil: host replay ($(HOST_CC), float, -ffp-contract=off, portable math)"
+	@$(QS_PIL_HOST) > $(QS_PIL_DIR)/host.out 2> $(QS_PIL_DIR)/host.err; echo $$? > $(QS_PIL_DIR)/host.rc
+	@echo "== pil: Cortex-M4F replay: $(QS_QEMU_RUN) -kernel $(QS_PIL_ELF) </dev/null"
+	@timeout 300 $(QS_QEMU_RUN) -kernel $(QS_PIL_ELF) </dev/null \
+	  > $(QS_PIL_DIR)/arm.out 2> $(QS_PIL_DIR)/arm.err; echo $$? > $(QS_PIL_DIR)/arm.rc
+	@$(PYTHON) tools/pil_compare.py $(QS_PIL_DIR)
+
+pil-record: $(QS_RECORD)
+	$(QS_RECORD) pil
+
+endif

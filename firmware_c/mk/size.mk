@@ -1,0 +1,39 @@
+# size.mk -- flash/RAM per module and worst-case stack per function of the ARM float build.
+# Read by the sub-make of mk/targets.mk (QS_IMPL=1; inert when the Makefile includes it).
+#
+#   size   link runtime + generated float code with --gc-sections, keeping every public
+#          function of qs_runtime.h (-Wl,-u,NAME; tools/size_main.c is an empty main);
+#          report flash (text + rodata
+#          + data) and RAM (data + bss) per object from the map (tools/size_report.py) and
+#          the worst-case stack of every public runtime function and generated qs_*_f32
+#          function from the objects' .su and .ci files (-fstack-usage,
+#          -fcallgraph-info=su; tools/stack_report.py); fails over budget.json or on
+#          dynamic stack, recursion, indirect calls or unknown callees
+
+ifeq ($(QS_IMPL),1)
+
+QS_SIZE_DIR := $(QS_T)/size
+QS_SIZE_ELF := $(QS_SIZE_DIR)/size.elf
+QS_SIZE_SRCS = $(QS_FW_SRCS) tools/size_main.c pil/startup.c
+QS_FW_OBJS = $(call qs_obj,$(QS_ARM_OBJ),$(QS_FW_SRCS))
+QS_GEN_ENTRY_POINTS = $(basename $(notdir $(GEN_F32_SRCS)))
+QS_PUBLIC_FUNCS = $(shell $(PYTHON) tools/stack_report.py --list-public include/qs_runtime.h)
+qs_comma := ,
+
+$(QS_SIZE_ELF): $(call qs_obj,$(QS_ARM_OBJ),$(QS_SIZE_SRCS)) pil/mps2_an386.ld | $(QS_SIZE_DIR)/.dir
+	$(ARM_CC) $(QS_ARM_LDFLAGS) -Wl,-Map=$(QS_SIZE_DIR)/size.map \
+	  $(addprefix -Wl$(qs_comma)-u$(qs_comma),$(QS_PUBLIC_FUNCS)) \
+	  $(call qs_obj,$(QS_ARM_OBJ),$(QS_SIZE_SRCS)) -o $@
+
+.PHONY: size
+size: $(QS_SIZE_ELF)
+	@rc=0; \
+	QS_UPDATE_BUDGET=$(QS_UPDATE_BUDGET) $(PYTHON) tools/size_report.py $(QS_SIZE_DIR)/size.map --objects "$(notdir $(QS_FW_OBJS))" \
+	  --budget budget.json || rc=1; \
+	echo; \
+	QS_UPDATE_BUDGET=$(QS_UPDATE_BUDGET) $(PYTHON) tools/stack_report.py --objdir $(QS_ARM_OBJ) --objects "$(notdir $(QS_FW_OBJS))" \
+	  --header include/qs_runtime.h --generated "$(QS_GEN_ENTRY_POINTS)" --budget budget.json \
+	  --elf $(QS_SIZE_ELF) --objdump $(ARM_OBJDUMP) --nm $(ARM_NM) || rc=1; \
+	exit $$rc
+
+endif

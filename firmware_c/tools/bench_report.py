@@ -1,0 +1,135 @@
+#!/usr/bin/env python3
+"""Instruction counts per call from the bench run (make -C firmware_c bench).
+
+Usage: bench_report.py GUEST_OUT ICOUNT_OUT BUDGET_JSON
+
+GUEST_OUT  the bench program's stdout (bench/bench_main.c): one "M <label>" line per
+           measured bracket  bench_mark(); call; bench_mark();  then "END"
+ICOUNT_OUT the plugin's output (bench/qs_icount.c): "total N", then one "mark C" line per
+           execution of bench_mark(), C = executed instructions so far
+
+A call's figure is (C_end - C_begin) minus the same for an empty bracket: the exact number
+of instructions the call executes (argument set-up, BL, callee and its callees, return).
+Prints a table per label (function[:path]) and per function: calls, min, median, max, mean.
+Fails (exit 1) if a function's or label's maximum exceeds "instructions_max" in the budget
+file, if the counting self-test (a known 10-instruction call) is off, or if the outputs are
+inconsistent.  "goals" are reported but not enforced.  With QS_UPDATE_BUDGET=1 in the
+environment (make -C firmware_c budget-update) the measured maxima are written to
+"instructions_max" instead of being checked.  Python 3 standard library only.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import statistics
+import sys
+from pathlib import Path
+
+PRIMARY = ["qs_controller_f32", "qs_onboard_step", "qs_master_step", "qs_master_on_feedback"]
+
+
+def main(argv: list[str]) -> int:
+    if len(argv) != 4:
+        print(__doc__, file=sys.stderr)
+        return 2
+    guest = Path(argv[1]).read_text(errors="replace").splitlines()
+    counts = Path(argv[2]).read_text().splitlines()
+    budget_path = Path(argv[3])
+    budget = json.loads(budget_path.read_text())
+    update = os.environ.get("QS_UPDATE_BUDGET") == "1"
+    limits: dict[str, int] = {} if update else budget.get("instructions_max", {})
+    measured: dict[str, int] = {}
+    goals: dict[str, int] = budget.get("goals", {}).get("instructions", {})
+
+    if "END" not in guest:
+        print("bench: FAIL: the bench program did not finish; its output ends with:")
+        for line in guest[-5:]:
+            print(f"bench:   {line}")
+        return 1
+    labels = [x[2:].strip() for x in guest if x.startswith("M ")]
+    marks = [int(x.split()[1]) for x in counts if x.startswith("mark ")]
+    total = next((int(x.split()[1]) for x in counts if x.startswith("total ")), None)
+    if len(marks) != 2 * len(labels):
+        print(f"bench: FAIL: {len(marks)} marks for {len(labels)} labelled brackets")
+        return 1
+    deltas = [marks[2 * i + 1] - marks[2 * i] for i in range(len(labels))]
+    empty = [d for lab, d in zip(labels, deltas, strict=True) if lab == "_empty"]
+    if not empty:
+        print("bench: FAIL: no empty bracket measured")
+        return 1
+    base = min(empty)
+    ok = True
+    if max(empty) != base:
+        print(f"bench: FAIL: empty bracket not constant: {sorted(set(empty))}")
+        ok = False
+    known = sorted({d - base for lab, d in zip(labels, deltas, strict=True) if lab == "_known10"})
+    if known != [10]:
+        print(f"bench: FAIL: counting self-test: a 10-instruction call counted as {known}")
+        ok = False
+
+    by_label: dict[str, list[int]] = {}
+    by_func: dict[str, list[int]] = {}
+    for lab, d in zip(labels, deltas, strict=True):
+        if lab.startswith("_"):
+            continue
+        by_label.setdefault(lab, []).append(d - base)
+        by_func.setdefault(lab.split(":")[0], []).append(d - base)
+
+    print(
+        f"bench: {len(labels)} brackets, {total} instructions executed in all; "
+        f"empty bracket = {base} instructions (subtracted), self-test 10 -> {known}"
+    )
+    print(
+        "bench: instructions per call on the emulated Cortex-M4F (QEMU mps2-an386, -O2, "
+        "call included)"
+    )
+    header = (
+        f"{'function[:path]':<34} {'calls':>6} {'min':>7} {'median':>7} {'max':>7} "
+        f"{'mean':>9} {'budget':>7} {'goal':>6}"
+    )
+    print(header)
+    print("-" * len(header))
+    funcs = [f for f in PRIMARY if f in by_func] + sorted(f for f in by_func if f not in PRIMARY)
+    over: list[str] = []
+    over_goal: list[str] = []
+    for f in funcs:
+        rows = [(f, by_func[f])]
+        subs = sorted(lab for lab in by_label if lab.startswith(f + ":"))
+        if subs and not (len(subs) == 1 and by_label[subs[0]] == by_func[f]):
+            rows += [(lab, by_label[lab]) for lab in subs]
+        elif subs:
+            rows = [(subs[0], by_func[f])]
+        for name, vals in rows:
+            lim = limits.get(name)
+            goal = goals.get(name)
+            mx = max(vals)
+            measured[name] = mx
+            print(
+                f"{name:<34} {len(vals):>6} {min(vals):>7} {int(statistics.median(vals)):>7} "
+                f"{mx:>7} {statistics.fmean(vals):>9.1f} {lim if lim is not None else '-':>7} "
+                f"{goal if goal is not None else '-':>6}"
+            )
+            if lim is not None and mx > lim:
+                over.append(f"{name}: max {mx} > budget {lim}")
+            if goal is not None and mx > goal:
+                over_goal.append(f"{name}: max {mx} > goal {goal}")
+    for key in limits:
+        if key not in by_label and key not in by_func:
+            print(f"bench: warning: budget key {key!r} was not measured")
+    if update:
+        budget["instructions_max"] = measured
+        budget_path.write_text(json.dumps(budget, indent=2) + "\n")
+        print(f"bench: {budget_path}: instructions_max set to the measured maxima")
+    for o in over_goal:
+        print(f"bench: goal not met (not enforced): {o}")
+    for o in over:
+        print(f"bench: OVER BUDGET: {o}")
+    if over:
+        ok = False
+    print("BENCH PASS" if ok else "BENCH FAIL")
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv))

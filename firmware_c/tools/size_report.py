@@ -1,0 +1,212 @@
+#!/usr/bin/env python3
+"""Flash and RAM per module of the ARM float build, from the GNU ld map file.
+
+Usage: size_report.py MAP --objects A.o,B.o,... [--budget budget.json]
+
+MAP is the map (-Wl,-Map) of an image linked with --gc-sections (tools/size_main.c keeps
+every public runtime function alive), so only the input sections that survived garbage
+collection are counted.  Every input section is attributed to its object file and
+classified by its name: .text* -> text, .rodata* -> rodata, .data* -> data, .bss* and
+COMMON -> bss (other sections, e.g. .ARM.exidx, count as rodata when they are in the image).
+Per module: flash = text + rodata + data (the initial values of .data are stored in flash),
+RAM = data + bss.  The listed objects are the firmware (runtime + generated float code); the
+library members they pull in (e.g. memset) are listed separately, and the rest of the image
+(start-up, newlib with semihosting) is summarised on one line.
+
+Fails (exit 1) when the firmware's flash or RAM exceeds "flash_bytes" / "ram_bytes"
+{"firmware": N} in the budget file; "goals" are reported, not enforced.  With
+QS_UPDATE_BUDGET=1 in the environment the measured figures are written there instead.
+Python 3 standard library only.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import sys
+from pathlib import Path
+
+SECTION_RE = re.compile(r"^ (\S+)(?:\s+0x([0-9a-fA-F]+)\s+0x([0-9a-fA-F]+)\s+(.*\S))?\s*$")
+CONT_RE = re.compile(r"^\s+0x([0-9a-fA-F]+)\s+0x([0-9a-fA-F]+)\s+(.*\S)\s*$")
+MEMBER_RE = re.compile(r"^(\S+\.a)\(([^)]+)\)\s*$")
+KINDS = ("text", "rodata", "data", "bss")
+
+
+def classify(sec: str) -> str | None:
+    if sec.startswith((".text", ".glue_7", ".vfp11_veneer", ".v4_bx", ".init", ".fini")):
+        return "text"
+    if sec.startswith(
+        (
+            ".rodata",
+            ".ARM.exidx",
+            ".ARM.extab",
+            ".init_array",
+            ".fini_array",
+            ".preinit_array",
+            ".isr_vector",
+        )
+    ):
+        return "rodata"
+    if sec.startswith(".data"):
+        return "data"
+    if sec.startswith((".bss", "COMMON")):
+        return "bss"
+    return None
+
+
+def parse_map(text: str) -> tuple[dict[str, dict[str, int]], dict[str, str]]:
+    """Sizes per input file and kind; and library member -> first referencing file."""
+    lines = text.splitlines()
+    # Archive members included, and by whom (the map's first section).
+    needed_by: dict[str, str] = {}
+    i = 0
+    while i < len(lines) and not lines[i].startswith("Archive member included"):
+        i += 1
+    i += 1
+    while i < len(lines) and not lines[i].startswith(("Discarded input", "Memory Configuration")):
+        m = MEMBER_RE.match(lines[i].strip()) if not lines[i].startswith(" ") else None
+        if m and i + 1 < len(lines):
+            ref = lines[i + 1].strip()
+            needed_by[f"{m.group(1)}({m.group(2)})"] = ref.split(" (")[0]
+            i += 2
+            continue
+        i += 1
+    try:
+        start = next(k for k, x in enumerate(lines) if x.startswith("Linker script and memory map"))
+    except StopIteration:
+        raise SystemExit("size: not a GNU ld map file") from None
+    sizes: dict[str, dict[str, int]] = {}
+    k = start + 1
+    while k < len(lines):
+        line = lines[k]
+        if line.startswith(("OUTPUT(", "LOAD ", "/DISCARD/")):
+            k += 1
+            continue
+        m = SECTION_RE.match(line)
+        if m and not line.startswith("  "):
+            sec = m.group(1)
+            if m.group(2) is not None:
+                size, owner = int(m.group(3), 16), m.group(4)
+            elif k + 1 < len(lines) and (c := CONT_RE.match(lines[k + 1])):
+                size, owner = int(c.group(2), 16), c.group(3)
+                k += 1
+            else:
+                k += 1
+                continue
+            kind = classify(sec)
+            if kind and size and sec != "*fill*" and not owner.startswith("load address"):
+                sizes.setdefault(owner, dict.fromkeys(KINDS, 0))[kind] += size
+        k += 1
+    return sizes, needed_by
+
+
+def main(argv: list[str]) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("map", type=Path)
+    ap.add_argument("--objects", required=True)
+    ap.add_argument("--budget", type=Path)
+    args = ap.parse_args(argv[1:])
+    fw = [o for o in re.split(r"[,\s]+", args.objects) if o]
+    fw_names = {Path(o).name for o in fw}
+    budget = json.loads(args.budget.read_text()) if args.budget else {}
+    sizes, needed_by = parse_map(args.map.read_text())
+
+    def is_fw(owner: str) -> bool:
+        return Path(owner).name in fw_names and "(" not in owner
+
+    rows = {Path(o).name: v for o, v in sizes.items() if is_fw(o)}
+    lib_rows = {}
+    for owner, v in sizes.items():
+        ref = needed_by.get(owner)
+        if ref is not None and Path(ref).name in fw_names:
+            lib_rows[owner] = (v, Path(ref).name)
+    rest = dict.fromkeys(KINDS, 0)
+    for owner, v in sizes.items():
+        if not is_fw(owner) and owner not in lib_rows:
+            for kd in KINDS:
+                rest[kd] += v[kd]
+
+    def flash(v: dict[str, int]) -> int:
+        return v["text"] + v["rodata"] + v["data"]
+
+    def ram(v: dict[str, int]) -> int:
+        return v["data"] + v["bss"]
+
+    print("size: flash and RAM per module (ARM float build, -ffunction-sections, --gc-sections)")
+    header = (
+        f"{'module':<34} {'text':>7} {'rodata':>7} {'data':>6} {'bss':>6} {'flash':>7} {'RAM':>6}"
+    )
+    print(header)
+    print("-" * len(header))
+    total = dict.fromkeys(KINDS, 0)
+    for name in sorted(fw_names):
+        v = rows.get(name, dict.fromkeys(KINDS, 0))
+        for kd in KINDS:
+            total[kd] += v[kd]
+        print(
+            f"{name:<34} {v['text']:>7} {v['rodata']:>7} {v['data']:>6} {v['bss']:>6} "
+            f"{flash(v):>7} {ram(v):>6}"
+        )
+    print("-" * len(header))
+    print(
+        f"{'firmware (runtime + generated)':<34} {total['text']:>7} {total['rodata']:>7} "
+        f"{total['data']:>6} {total['bss']:>6} {flash(total):>7} {ram(total):>6}"
+    )
+    lib_total = dict.fromkeys(KINDS, 0)
+    notes = []
+    for owner, (v, ref) in sorted(lib_rows.items()):
+        member = owner.split("(")[-1].rstrip(")").removeprefix("lib_a-").removesuffix(".o")
+        lib = Path(owner.split("(")[0]).stem
+        label = f"  + {lib} {member}"
+        notes.append(f"size: {lib} {member} is linked in for {ref}")
+        for kd in KINDS:
+            lib_total[kd] += v[kd]
+        print(
+            f"{label:<34} {v['text']:>7} {v['rodata']:>7} {v['data']:>6} {v['bss']:>6} "
+            f"{flash(v):>7} {ram(v):>6}"
+        )
+    if lib_rows:
+        both = {kd: total[kd] + lib_total[kd] for kd in KINDS}
+        print(
+            f"{'firmware + library code it needs':<34} {both['text']:>7} {both['rodata']:>7} "
+            f"{both['data']:>6} {both['bss']:>6} {flash(both):>7} {ram(both):>6}"
+        )
+    print(
+        f"{'(rest of the test image)':<34} {rest['text']:>7} {rest['rodata']:>7} "
+        f"{rest['data']:>6} {rest['bss']:>6} {flash(rest):>7} {ram(rest):>6}"
+    )
+
+    for note in notes:
+        print(note)
+    ok = True
+    missing = sorted(n for n in fw_names if n not in rows)
+    if missing:
+        print(f"size: note: nothing kept from {', '.join(missing)}")
+    if os.environ.get("QS_UPDATE_BUDGET") == "1" and args.budget:
+        budget["flash_bytes"] = {"firmware": flash(total)}
+        budget["ram_bytes"] = {"firmware": ram(total)}
+        args.budget.write_text(json.dumps(budget, indent=2) + "\n")
+        print(f"size: {args.budget}: flash_bytes / ram_bytes set to the measured figures")
+    fb = budget.get("flash_bytes", {}).get("firmware")
+    rb = budget.get("ram_bytes", {}).get("firmware")
+    goal = budget.get("goals", {}).get("flash_bytes")
+    print(
+        f"size: firmware flash {flash(total)} B (budget {fb}, goal {goal}), "
+        f"RAM {ram(total)} B (budget {rb})"
+    )
+    if goal is not None and flash(total) > goal:
+        print(f"size: goal not met (not enforced): flash {flash(total)} B > goal {goal} B")
+    if fb is not None and flash(total) > fb:
+        print(f"size: OVER BUDGET: flash {flash(total)} B > {fb} B")
+        ok = False
+    if rb is not None and ram(total) > rb:
+        print(f"size: OVER BUDGET: RAM {ram(total)} B > {rb} B")
+        ok = False
+    print("SIZE PASS" if ok else "SIZE FAIL")
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv))

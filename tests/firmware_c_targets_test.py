@@ -1,0 +1,96 @@
+"""The firmware_c make targets pil, bench and size (mk/*.mk), run as a user runs them.
+
+Each test runs ``make -C firmware_c TARGET`` and checks its exit status and key output
+lines.  They need the ARM cross compiler and QEMU: a missing tool skips the test with the
+reason, except with ``CI=true``, where it fails (CI installs everything).
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+FIRMWARE = Path(__file__).resolve().parent.parent / "firmware_c"
+TOOLS = ("arm-none-eabi-gcc", "qemu-system-arm", "make")
+pytestmark = pytest.mark.arm
+
+
+def _require_tools() -> None:
+    missing = [t for t in TOOLS if shutil.which(t) is None]
+    if not missing:
+        return
+    message = f"{', '.join(missing)} not found on PATH; needed for the firmware_c PIL/bench/size"
+    if os.environ.get("CI") == "true":
+        pytest.fail(f"{message} (CI=true: the tools are mandatory)")
+    pytest.skip(message)
+
+
+def _make(target: str) -> tuple[int, str]:
+    _require_tools()
+    proc = subprocess.run(
+        ["make", "-C", str(FIRMWARE), "-j2", f"PYTHON={sys.executable}", target],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    return proc.returncode, proc.stdout + proc.stderr
+
+
+def _tail(out: str, n: int = 60) -> str:
+    return "\n".join(out.splitlines()[-n:])
+
+
+def _row(out: str, name: str) -> list[str]:
+    """The fields of the table row that starts with ``name``."""
+    for line in out.splitlines():
+        fields = line.split()
+        if fields and fields[0] == name:
+            return fields
+    raise AssertionError(f"no table row {name!r} in:\n{_tail(out)}")
+
+
+def test_pil_host_and_cortex_m4_bit_identical():
+    rc, out = _make("pil")
+    assert rc == 0, _tail(out)
+    assert "PIL PASS" in out, _tail(out)
+    assert re.search(r"outputs bit-identical: \d+ lines", out), _tail(out)
+    assert "arm (QEMU) exit status 0" in out, _tail(out)
+    m = re.search(r"summary events \d+ input_vectors (\d+)", out)
+    assert m and int(m.group(1)) >= 1000, _tail(out)
+    cats = re.search(r"pil: host: categories (.*)", out)
+    assert cats, _tail(out)
+    counts = dict(kv.split("=") for kv in cats.group(1).split())
+    assert set(counts) == {"near_r_in", "pspm_projected", "lambda_floor", "fault"}
+    assert all(int(v) > 0 for v in counts.values()), counts
+    assert "nan_in_onboard_outputs 0" in out, _tail(out)
+
+
+def test_bench_instruction_counts_within_budget():
+    rc, out = _make("bench")
+    assert rc == 0, _tail(out)
+    assert "BENCH PASS" in out, _tail(out)
+    assert "self-test 10 -> [10]" in out, _tail(out)
+    for name in ("qs_controller_f32", "qs_onboard_step", "qs_master_step", "qs_master_on_feedback"):
+        fields = _row(out, name)
+        calls, lo, _median, hi = (int(x) for x in fields[1:5])
+        assert calls > 0 and 0 < lo <= hi, fields
+    # straight-line generated code: the same count on every call
+    fields = _row(out, "qs_controller_f32")
+    assert fields[2] == fields[4], fields
+
+
+def test_size_flash_ram_and_stack_within_budget():
+    rc, out = _make("size")
+    assert rc == 0, _tail(out)
+    assert "SIZE PASS" in out and "STACK PASS" in out, _tail(out)
+    fields = _row(out, "firmware")
+    assert int(fields[-2]) > 0, fields  # flash of runtime + generated code
+    for name in ("qs_onboard_step", "qs_master_on_feedback", "qs_controller_f32", "qs_vp_f32"):
+        fields = _row(out, name)
+        assert int(fields[3]) >= int(fields[2]) >= 0, fields  # worst >= own frame
