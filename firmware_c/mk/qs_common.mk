@@ -54,10 +54,9 @@ QS_FP_FLAGS = -ffp-contract=off -fno-math-errno -UQS_REAL_DOUBLE
 QS_ARM_FLAGS = $(ARM_CFLAGS) $(WARN) $(FLOAT_DEFS) $(INCLUDES) -Ipil -Ibench $(QS_FP_FLAGS) \
                -ffunction-sections -fdata-sections -fstack-usage -fcallgraph-info=su
 QS_HOST_FLAGS = $(HOST_CFLAGS) $(WARN) $(FLOAT_DEFS) $(INCLUDES) -Ipil -Ibench $(QS_FP_FLAGS)
-# Own sources (pil/, bench/, tools/) are compiled with these warnings, never as errors (the
-# Makefile's WARN may carry -Werror for the firmware; a new warning there must not break the
-# test programs).
-QS_OWN_WARN = -Wall -Wextra -Wdouble-promotion -Wno-error
+# Own sources (pil/, bench/, tools/): the project's C standard, warnings as errors (the
+# firmware itself also gets -Wshadow -Wcast-qual -Wstrict-prototypes -Wfloat-conversion).
+QS_OWN_WARN = -std=c99 -Wall -Wextra -Wpedantic -Werror -Wdouble-promotion
 
 QS_ARM_LDFLAGS = $(ARM_CFLAGS) -T pil/mps2_an386.ld --specs=rdimon.specs -nostartfiles \
                  -Wl,--gc-sections
