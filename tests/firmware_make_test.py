@@ -32,3 +32,42 @@ def test_cortex_m4f_library_builds_clean(require_executable):
     proc = _make("arm")
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     assert (FIRMWARE / "build" / "arm" / "libquadstep.a").is_file()
+
+
+def test_minimal_loop_example_builds_and_flies(tmp_path, require_executable):
+    """The README's flight-loop example compiles with the project's C flags and runs."""
+    cc = require_executable("gcc", "building the firmware_c example")
+    root = FIRMWARE.parent
+    sources = [
+        FIRMWARE / "examples" / "minimal_loop.c",
+        *sorted((FIRMWARE / "src").glob("*.c")),
+        *sorted((root / "generated").glob("qs_*_f32.c")),
+    ]
+    exe = tmp_path / "minimal_loop"
+    build = subprocess.run(
+        [
+            cc,
+            "-std=c99",
+            "-Wall",
+            "-Wextra",
+            "-Wpedantic",
+            "-Werror",
+            "-Wdouble-promotion",
+            f"-I{FIRMWARE / 'include'}",
+            f"-I{root / 'generated'}",
+            '-DQS_MATH_F32_HEADER="qs_math_f32.h"',
+            "-ffp-contract=off",
+            "-fno-math-errno",
+            *map(str, sources),
+            "-lm",
+            "-o",
+            str(exe),
+        ],
+        capture_output=True,
+        text=True,
+    )
+    assert build.returncode == 0, build.stderr
+    run = subprocess.run([str(exe)], capture_output=True, text=True, timeout=60)
+    assert run.returncode == 0, run.stderr
+    lam, vp_x = map(float, re.findall(r"[-\d.]+", run.stdout)[:2])
+    assert abs(lam - 0.5 * 9.81) < 0.5 and vp_x > 0.05  # hovering; the VP follows q(k)
