@@ -45,8 +45,9 @@ def test_bursts_cluster_losses():
 
 
 def test_seed_reproducibility():
-    model = LinkModel(delay=0.1, jitter=0.02, loss=0.1, duplicate=0.05, reorder=0.1,
-                      reorder_delay=0.03)
+    model = LinkModel(
+        delay=0.1, jitter=0.02, loss=0.1, duplicate=0.05, reorder=0.1, reorder_delay=0.03
+    )
     a = schedule(SEND, model, np.random.default_rng(7))
     b = schedule(SEND, model, np.random.default_rng(7))
     assert np.array_equal(a.packet, b.packet) and np.array_equal(a.arrival, b.arrival)
