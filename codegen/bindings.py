@@ -318,9 +318,7 @@ def ensure_extension(
             "cffi": cffi.__version__,
             "python": sys.version.split()[0],
         }
-        _compile_into(
-            final, full_name, sources, include_dirs, cdef, wrapper_source, info, flags
-        )
+        _compile_into(final, full_name, sources, include_dirs, cdef, wrapper_source, info, flags)
         so = _shared_object(final, full_name)
         if so is None:
             raise RuntimeError(f"building {full_name} left no shared object in {final}")
