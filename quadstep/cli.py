@@ -1,8 +1,9 @@
 """The ``quadstep`` command line.
 
 Commands: ``build`` (the main job), ``generate`` (write or ``--check`` generated/),
-``check-gains CONFIG`` and ``tune``.  Exit codes of ``check-gains``: 0 every derived condition
-holds, 1 a derived condition fails (named), 2 an unreadable or incomplete configuration.
+``check-gains CONFIG``, ``tune`` and ``sim`` (fig1, track, adversarial, sweep).  Exit codes
+of ``check-gains``: 0 every derived condition holds, 1 a derived condition fails (named),
+2 an unreadable or incomplete configuration.
 """
 
 from __future__ import annotations
@@ -84,6 +85,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--config", default=str(REPO_ROOT / "examples" / "hummingbird.toml"))
     p.add_argument("--out", default=str(REPO_ROOT / "generated"))
     p.set_defaults(func=_build)
+
+    from .sim import cli as sim_cli
+
+    sim_cli.add_arguments(sub)
 
     p = sub.add_parser("tune", help="propose gains from time constants and check them")
     from . import tune

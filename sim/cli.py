@@ -1,0 +1,254 @@
+"""``quadstep sim ...``: the software-in-the-loop experiments from the command line.
+
+Subcommands::
+
+    quadstep sim fig1 --out DIR [--config F] [--seed S] [--precision float|double] [--pspm-off]
+    quadstep sim track --trajectory circle|figure8 [--out DIR] [--config F] [--seed S]
+    quadstep sim adversarial [--out DIR] [--config F] [--seed S] [--push M]
+
+The lead wires it into ``quadstep.cli`` with :func:`add_arguments` (on the top-level
+subparsers) and :func:`run`; ``python -m quadstep.sim`` runs it standalone (:func:`main`).
+
+Exit codes: 0 the run completed and its sanity checks hold (fig1: the VP never inside
+``r_in``, ``int f_h' q_dot >= -(E0 + E_dev(0))``, no onboard fault, lambda > 0; track: the
+measured V2 decay rate at least the guaranteed one; adversarial: the bound holds with PSPM);
+1 a sanity check failed (named on stderr); 2 an unreadable configuration or a failed run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+from typing import Any
+
+__all__ = ["add_arguments", "main", "run"]
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--config", default=None, help="TOML configuration (default examples/hummingbird.toml)"
+    )
+    p.add_argument("--seed", type=int, default=0, help="network, gust and mocap seed")
+    p.add_argument(
+        "--precision",
+        choices=("float", "double"),
+        default="float",
+        help="firmware build (float: the flight build)",
+    )
+
+
+def add_arguments(subparsers: Any) -> argparse.ArgumentParser:
+    """Add the ``sim`` command (with its subcommands) to ``subparsers``.
+
+    Parameters
+    ----------
+    subparsers : argparse._SubParsersAction
+        The top-level ``add_subparsers()`` object of ``quadstep``.
+
+    Returns
+    -------
+    argparse.ArgumentParser
+        The ``sim`` parser (its default ``func`` is :func:`run`).
+    """
+    sim = subparsers.add_parser(
+        "sim",
+        help="software-in-the-loop closed loop (Fig. 1, Theorem 1, passivity attack)",
+        description=__doc__.splitlines()[0],
+    )
+    sub = sim.add_subparsers(dest="sim_command", required=True)
+
+    p = sub.add_parser("fig1", help="the paper's Fig. 1 teleoperation experiment")
+    p.add_argument("--out", required=True, help="output directory (PNGs, CSV, metrics.json)")
+    p.add_argument("--pspm-off", action="store_true", help="ybar = y(k): no PSPM")
+    _common(p)
+
+    p = sub.add_parser("track", help="Theorem 1: tracking convergence rate")
+    p.add_argument("--trajectory", choices=("circle", "figure8"), default="circle")
+    p.add_argument("--out", default=None, help="output directory (optional)")
+    p.add_argument("--duration", type=float, default=10.0, help="[s]")
+    _common(p)
+
+    p = sub.add_parser(
+        "adversarial", help="energy-extracting operator, PSPM on and off (Theorem 2.1)"
+    )
+    p.add_argument("--out", default=None, help="output directory (optional)")
+    p.add_argument("--push", type=float, default=0.0, help="scripted push amplitude [m]")
+    _common(p)
+
+    sim.set_defaults(func=run)
+    return sim
+
+
+def _load_config(args: argparse.Namespace) -> Any:
+    from quadstep.config import ConfigError
+
+    from .experiments import default_config
+
+    try:
+        return default_config(args.config)
+    except ConfigError as exc:
+        print(f"quadstep sim: {exc}", file=sys.stderr)
+        return None
+
+
+def _fig1_failures(m: dict[str, Any]) -> list[str]:
+    bad = []
+    clear = m["min_obstacle_clearance_m"]
+    if clear is not None and not clear > 0.0:
+        bad.append(f"the VP reached r_in (min clearance {clear:.4f} m)")
+    if not m["passivity_holds"] and not m["pspm_off"]:
+        bad.append(
+            f"passivity: min int f'qdot = {m['passivity_min_J']:.4f} J < bound "
+            f"{m['passivity_bound_J']:.4f} J"
+        )
+    if m["onboard_faults"]:
+        bad.append(f"{m['onboard_faults']} onboard steps took the fault path")
+    if not m["lambda_min_N"] > 0.0:
+        bad.append(f"thrust reached {m['lambda_min_N']:.3f} N")
+    return bad
+
+
+def _print(pairs: Sequence[tuple[str, Any]]) -> None:
+    for key, value in pairs:
+        text = f"{value:.6g}" if isinstance(value, float) else str(value)
+        print(f"  {key:28s} {text}")
+
+
+def _run_fig1(args: argparse.Namespace) -> int:
+    from .experiments import run_fig1
+
+    config = _load_config(args)
+    if config is None:
+        return 2
+    run = run_fig1(
+        config, args.seed, out=args.out, precision=args.precision, pspm_off=args.pspm_off
+    )
+    m = run.metrics
+    print(f"fig1 ({args.precision} firmware, seed {args.seed}) -> {args.out}")
+    _print(
+        [
+            (k, m[k])
+            for k in (
+                "tracking_rms_m",
+                "min_obstacle_clearance_m",
+                "min_uav_clearance_m",
+                "passivity_min_J",
+                "passivity_bound_J",
+                "lambda_min_N",
+                "pspm_projections",
+                "cmd_stale",
+                "fb_stale",
+                "realtime_factor",
+            )
+        ]
+    )
+    bad = _fig1_failures(m)
+    for b in bad:
+        print(f"quadstep sim fig1: {b}", file=sys.stderr)
+    return 1 if bad else 0
+
+
+def _run_track(args: argparse.Namespace) -> int:
+    from .experiments import run_tracking
+
+    config = _load_config(args)
+    if config is None:
+        return 2
+    run = run_tracking(
+        config,
+        args.trajectory,
+        args.seed,
+        out=args.out,
+        precision=args.precision,
+        duration=args.duration,
+    )
+    m = run.metrics
+    print(f"track {args.trajectory} ({args.precision} controller)")
+    _print(
+        [
+            (k, m[k])
+            for k in (
+                "measured_rate_V2",
+                "guaranteed_rate_V2",
+                "eigen_rate_V2",
+                "min_rate_V2",
+                "slowest_eigenvalue",
+                "fit_window_s",
+                "initial_error_m",
+                "final_error_m",
+                "lambda_min_N",
+                "realtime_factor",
+            )
+        ]
+    )
+    if not m["bound_holds"]:
+        print(
+            f"quadstep sim track: V2 decayed slower than guaranteed somewhere: min rate "
+            f"{m['min_rate_V2']:.4f} < c = {m['guaranteed_rate_V2']:.4f}",
+            file=sys.stderr,
+        )
+        return 1
+    return 0
+
+
+def _run_adversarial(args: argparse.Namespace) -> int:
+    from .experiments import run_adversarial
+
+    config = _load_config(args)
+    if config is None:
+        return 2
+    runs = run_adversarial(
+        config, args.seed, out=args.out, precision=args.precision, push_amplitude=args.push
+    )
+    for name, run in runs.items():
+        m = run.metrics
+        print(name)
+        _print(
+            [
+                (k, m[k])
+                for k in (
+                    "passivity_min_J",
+                    "passivity_bound_J",
+                    "passivity_holds",
+                    "pspm_projections",
+                    "E_min_J",
+                )
+            ]
+        )
+    if not runs["pspm_on"].metrics["passivity_holds"]:
+        print("quadstep sim adversarial: the bound fails with PSPM on", file=sys.stderr)
+        return 1
+    return 0
+
+
+def run(args: argparse.Namespace) -> int:
+    """Execute a parsed ``quadstep sim ...`` command.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        From a parser built with :func:`add_arguments`.
+
+    Returns
+    -------
+    int
+        Exit code (0 ok, 1 a sanity check failed, 2 unreadable configuration or a failed
+        run).
+    """
+    from .core import SimError
+
+    handlers = {"fig1": _run_fig1, "track": _run_track, "adversarial": _run_adversarial}
+    try:
+        return handlers[args.sim_command](args)
+    except SimError as exc:
+        print(f"quadstep sim {args.sim_command}: {exc}", file=sys.stderr)
+        return 2
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Standalone entry point: ``python -m quadstep.sim [fig1|track|adversarial] ...``."""
+    parser = argparse.ArgumentParser(prog="quadstep")
+    add_arguments(parser.add_subparsers(dest="command", required=True))
+    args = parser.parse_args(["sim", *(argv if argv is not None else sys.argv[1:])])
+    return int(args.func(args))

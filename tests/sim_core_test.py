@@ -1,0 +1,430 @@
+"""quadstep.sim: the C simulation core (plant, device, mocap, network replay) and the
+experiments built on it (Fig. 1, passivity attack, Theorem 1 tracking).
+
+The onboard and master runtimes inside the core are the firmware_c code, tested on its own
+in firmware_test.py; here the models around it are checked against independent references
+(scipy's solve_ivp, closed forms, the arrival schedules) and the experiments for their
+physical claims.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+from quadstep.sim import cli, core, experiments, network
+from quadstep.sim import scenarios as sc
+from scipy.integrate import solve_ivp
+
+from quadstep import config as qconfig
+
+CONFIG = qconfig.load(core.REPO_CONFIG)
+
+
+@pytest.fixture(scope="module")
+def sim() -> core.SimCore:
+    return core.load_core("float")
+
+
+def _skew(w):
+    return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+
+
+# --------------------------------------------------------------------------------------
+# plant (1)-(2)
+# --------------------------------------------------------------------------------------
+
+
+def _gusts(seed: int, n: int = 4):
+    rng = np.random.default_rng(seed)
+    omega = 2 * np.pi * rng.uniform(0.2, 2.0, n)
+    amp = rng.uniform(0.0, 0.3, (n, 3))
+    phase = rng.uniform(0, 2 * np.pi, (n, 3))
+    return omega, amp, phase
+
+
+def _delta(t, wind, omega, amp, phase):
+    return np.asarray(wind) + np.sum(amp * np.sin(omega[:, None] * t + phase), axis=0)
+
+
+def _reference_flight(m, g, wind, gusts, lam, w, dt, block, x0, v0, R0, tau=0.0):
+    """solve_ivp of (1)-(2) (plus the rate lag when tau > 0), input held per block."""
+    omega, amp, phase = gusts
+
+    def rhs(t, s, lam_k, w_k):
+        R = s[6:15].reshape(3, 3)
+        w_act = s[15:18] if tau > 0 else w_k
+        acc = -lam_k / m * R[:, 2] + np.array([0, 0, g]) + _delta(t, wind, omega, amp, phase) / m
+        dR = R @ _skew(w_act)
+        dw = (w_k - s[15:18]) / tau if tau > 0 else np.zeros(3)
+        return np.concatenate([s[3:6], acc, dR.ravel(), dw])
+
+    s = np.concatenate([x0, v0, np.asarray(R0).ravel(), np.zeros(3)])
+    out = [s]
+    n = len(lam)
+    for k0 in range(0, n, block):
+        t0 = k0 * dt
+        ts = t0 + dt * np.arange(1, min(block, n - k0) + 1)
+        sol = solve_ivp(
+            rhs,
+            (t0, ts[-1]),
+            s,
+            args=(lam[k0], w[k0]),
+            t_eval=ts,
+            rtol=1e-12,
+            atol=1e-13,
+            method="DOP853",
+        )
+        out.extend(sol.y.T)
+        s = sol.y[:, -1]
+    return np.array(out)
+
+
+@pytest.mark.parametrize("tau", [0.0, 0.03])
+def test_plant_matches_solve_ivp_and_keeps_R_on_SO3(sim, tau):
+    m, g, dt, block, n = 0.5, 9.81, 1e-3, 20, 1200
+    rng = np.random.default_rng(3)
+    lam = np.repeat(m * g * rng.uniform(0.7, 1.3, n // block), block)
+    w = np.repeat(rng.uniform(-1.5, 1.5, (n // block, 3)), block, axis=0)
+    gusts = _gusts(1)
+    wind = (0.1, -0.05, 0.02)
+    params = sim.plant_params(m, g, tau, wind, *gusts)
+    R0 = np.eye(3)
+    got = sim.plant_steps(params, [0, 0, -1], [0.1, 0, 0], R0, lam, w, dt)
+    ref = _reference_flight(
+        m, g, wind, gusts, lam, w, dt, block, np.array([0, 0, -1.0]), np.array([0.1, 0, 0]), R0, tau
+    )
+    x_err = np.abs(got["x"] - ref[:, 0:3]).max()
+    v_err = np.abs(got["v"] - ref[:, 3:6]).max()
+    R_err = np.abs(got["R"] - ref[:, 6:15].reshape(-1, 3, 3)).max()
+    if tau == 0.0:
+        # R by the exact exponential, translation RK4 with exact R at the stages
+        assert x_err < 1e-10 and v_err < 1e-9 and R_err < 1e-11, (x_err, v_err, R_err)
+    else:
+        # the lagged rate changes direction within a tick: exp(S(integral w)) is O(h^2)
+        assert x_err < 1e-6 and v_err < 1e-5 and R_err < 1e-5, (x_err, v_err, R_err)
+        assert np.abs(got["w_act"] - ref[:, 15:18]).max() < 1e-10
+    RtR = np.einsum("nji,njk->nik", got["R"], got["R"])
+    assert np.abs(RtR - np.eye(3)).max() < 1e-14
+    assert np.all(np.linalg.det(got["R"]) > 0)
+
+
+def test_R_stays_orthonormal_over_long_fast_rotation(sim):
+    n = 20000
+    w = np.tile([2.0, -3.0, 1.0], (n, 1)) + 0.5 * np.sin(np.arange(n)[:, None] * [0.01, 0.02, 0.03])
+    params = sim.plant_params(0.5, 9.81)
+    got = sim.plant_steps(params, [0, 0, 0], [0, 0, 0], np.eye(3), np.full(n, 4.9), w, 1e-3)
+    RtR = np.einsum("nji,njk->nik", got["R"], got["R"])
+    assert np.abs(RtR - np.eye(3)).max() < 1e-14
+
+
+def test_rodrigues_matches_expm(sim):
+    from scipy.linalg import expm
+
+    E = sim.ffi.new("double[9]")
+    th = sim.ffi.new("double[3]")
+    rng = np.random.default_rng(0)
+    for v in [*rng.normal(size=(20, 3)), [1e-6, 0, 2e-6], [0, 0, 0], [3.0, 0.0, 0.0]]:
+        th[0], th[1], th[2] = v
+        sim.lib.qs_sim_rodrigues(th, E)
+        got = np.array(list(E)).reshape(3, 3, order="F")
+        assert np.abs(got - expm(_skew(v))).max() < 1e-14
+
+
+# --------------------------------------------------------------------------------------
+# master device
+# --------------------------------------------------------------------------------------
+
+
+def test_device_matches_closed_form(sim):
+    M, D, dt, n = 0.08, 1.2, 1e-3, 2000
+    F = np.array([0.5, -0.3, 0.2])
+    q, qd = sim.device_steps([M] * 3, [D] * 3, [1.0] * 3, 2000.0, 5.0, np.tile(F, (n, 1)), dt)
+    t = np.arange(n + 1) * dt
+    a = D / M
+    q_ref = np.outer(t, F / D) - np.outer(1 - np.exp(-a * t), F * M / D**2)
+    qd_ref = np.outer(1 - np.exp(-a * t), F / D)
+    # RK4 on the stable linear mode: local error x^5/120 (x = D h / M = 0.015) of the
+    # remaining velocity change, summed over the decay: at most about x^4/120 of F/D
+    bound = (a * dt) ** 4 / 60
+    assert np.abs(qd - qd_ref).max() < bound * np.abs(F / D).max()
+    assert np.abs(q - q_ref).max() < bound * np.abs(F * M / D**2).max()
+
+
+def test_device_wall_is_a_passive_spring_damper(sim):
+    M, D, k_w, b_w, lim, dt, n = 0.08, 1.2, 2000.0, 5.0, 0.05, 1e-3, 3000
+    F = np.array([1.0, 0.0, 0.0])
+    q, qd = sim.device_steps([M] * 3, [D] * 3, [lim] * 3, k_w, b_w, np.tile(F, (n, 1)), dt)
+    # pushed against the wall, it settles at the penetration F/k_w
+    assert q[-1, 0] == pytest.approx(lim + F[0] / k_w, rel=1e-6)
+    # released from inside the wall, it is pushed out and never gains energy
+    q, qd = sim.device_steps(
+        [M] * 3, [D] * 3, [lim] * 3, k_w, b_w, np.zeros((n, 3)), dt, q0=[lim + 0.01, 0, 0]
+    )
+    pen = np.maximum(q[:, 0] - lim, 0.0)
+    energy = 0.5 * M * qd[:, 0] ** 2 + 0.5 * k_w * pen**2
+    assert np.all(np.diff(energy) <= 1e-12)
+    assert q[-1, 0] < lim
+
+
+# --------------------------------------------------------------------------------------
+# full loop: mocap, network replay
+# --------------------------------------------------------------------------------------
+
+
+def _short(duration=3.0, **changes):
+    return sc.fig1_scenario(duration=duration, **changes)
+
+
+def test_mocap_latency_and_noise(sim):
+    mocap = sc.MocapModel(
+        rate_hz=100.0, latency_s=0.017, sigma_x=2e-3, sigma_v=2e-2, sigma_att=math.radians(1.0)
+    )
+    run = sc.run_teleop(CONFIG, _short(duration=6.0, mocap=mocap), seed=5, core=sim)
+    log, div, lat = run.log, 10, 17
+    n = np.arange(len(log["t"]))
+    steps = n % run.control_div == 0
+    steps &= n > 100
+    meas_tick = log["meas_tick"][steps].astype(np.int64)
+    expected = ((n[steps] - lat) // div) * div  # newest sample with sample + latency <= n
+    assert np.array_equal(meas_tick, expected)
+    age = n[steps] - meas_tick
+    assert age.min() >= lat and age.max() <= lat + div - 1
+    # the noise: measured minus true state at the sample tick
+    ex = log["x_meas"][steps] - log["x"][meas_tick]
+    ev = log["xdot_meas"][steps] - log["xdot"][meas_tick]
+    for err, sigma in ((ex, 2e-3), (ev, 2e-2)):
+        assert np.abs(err.mean(axis=0)).max() < 4 * sigma / np.sqrt(len(err))
+        assert err.std(axis=0) == pytest.approx(np.full(3, sigma), rel=0.1)
+    R_true = log["R"][meas_tick]
+    R_meas = log["R_meas"][steps]
+    E = np.einsum("nji,njk->nik", R_true, R_meas)  # R_true^T R_meas = exp(S(theta))
+    theta = (
+        np.stack(
+            [E[:, 2, 1] - E[:, 1, 2], E[:, 0, 2] - E[:, 2, 0], E[:, 1, 0] - E[:, 0, 1]], axis=1
+        )
+        / 2
+    )
+    assert theta.std(axis=0) == pytest.approx(np.full(3, math.radians(1.0)), rel=0.1)
+    assert np.abs(np.einsum("nji,njk->nik", R_meas, R_meas) - np.eye(3)).max() < 1e-14
+
+
+def test_core_randn_is_standard_normal(sim):
+    z = sim.randn(42, 200000)
+    assert abs(z.mean()) < 0.01 and z.std() == pytest.approx(1.0, abs=0.01)
+    assert np.array_equal(z, sim.randn(42, 200000))
+
+
+def _expected_acceptance(packets: np.ndarray) -> np.ndarray:
+    """A receiver that accepts a packet iff its index exceeds every accepted one."""
+    out, last = np.zeros(len(packets), bool), -1
+    for i, p in enumerate(packets):
+        if p > last:
+            out[i], last = True, p
+    return out
+
+
+def test_network_delivery_matches_schedule(sim):
+    link = network.LinkModel(
+        delay=0.03,
+        jitter=0.04,
+        loss=0.1,
+        burst_enter=0.05,
+        burst_exit=0.3,
+        duplicate=0.1,
+        reorder=0.1,
+        reorder_delay=0.05,
+    )
+    net = sc.NetworkModel(uplink=link, downlink=link, cmd_rate_hz=100.0)
+    run = sc.run_teleop(CONFIG, _short(duration=4.0, network=net), seed=11, core=sim)
+    cr, res, dt = run.core_run, run.result, run.dt
+    n_ticks = len(run.log["t"])
+    for name, div, status, ok in (
+        ("uplink", 10, cr.cmd_status, 0),
+        ("downlink", run.control_div, cr.fb_status, 0),
+    ):
+        sched = run.schedules[name]
+        tick = np.maximum(np.ceil(sched.arrival / dt - 1e-9).astype(int), sched.packet * div + 1)
+        order = np.argsort(tick, kind="stable")
+        pkt, tick = sched.packet[order], tick[order]
+        pkt = pkt[tick < n_ticks]
+        assert len(status) == len(pkt)
+        assert sched.lost > 0 and sched.duplicated > 0  # the link did impair
+        accepted = _expected_acceptance(pkt)
+        assert np.array_equal(status == ok, accepted), name
+        prefix = "cmd" if name == "uplink" else "fb"
+        assert res[f"{prefix}_delivered"] == len(pkt)
+        assert res[f"{prefix}_accepted"] == accepted.sum()
+        assert res[f"{prefix}_stale"] == (~accepted).sum()
+    # packets kept with their send ticks (seq = index + 1)
+    assert np.array_equal(cr.cmd_send_tick, np.arange(len(cr.cmd_q)) * 10)
+    assert np.array_equal(cr.fb_send_tick, np.arange(len(cr.fb_y)) * run.control_div)
+    # onboard side: the runtime's own stale check reported QS_ERR_STALE
+    assert set(np.unique(cr.cmd_status)) <= {0, int(sim.lib.QS_ERR_STALE)}
+    # content: y_recv at the master is the y of the newest accepted packet
+    sched = run.schedules["downlink"]
+    tick = np.maximum(
+        np.ceil(sched.arrival / dt - 1e-9).astype(int), sched.packet * run.control_div + 1
+    )
+    order = np.argsort(tick, kind="stable")
+    pkt, tick = sched.packet[order], tick[order]
+    acc = _expected_acceptance(pkt[tick < n_ticks])
+    pkt, tick = pkt[tick < n_ticks][acc], tick[tick < n_ticks][acc]
+    rows = np.arange(n_ticks)
+    idx = np.searchsorted(tick, rows, side="right") - 1  # last accepted at a tick <= row
+    have = idx >= 0
+    # delivered after the master step of its tick: visible from that tick's row on
+    assert np.array_equal(run.log["y_recv"][have], cr.fb_y[pkt[idx[have]]])
+    assert np.all(run.log["y_recv"][~have] == 0.0)
+    # each packet is the y the onboard sent at its step
+    assert np.array_equal(cr.fb_y, run.log["y"][:: run.control_div])
+    # onboard side: q_used is the newest accepted command (no timeout in this run)
+    assert res["timeout_steps"] == 0
+    sched = run.schedules["uplink"]
+    tick = np.maximum(np.ceil(sched.arrival / dt - 1e-9).astype(int), sched.packet * 10 + 1)
+    order = np.argsort(tick, kind="stable")
+    pkt, tick = sched.packet[order], tick[order]
+    acc = _expected_acceptance(pkt[tick < n_ticks])
+    pkt, tick = pkt[tick < n_ticks][acc], tick[tick < n_ticks][acc]
+    steps = np.arange(0, n_ticks, run.control_div)
+    idx = np.searchsorted(tick, steps, side="right") - 1
+    have = idx >= 0
+    want = cr.cmd_q[pkt[idx[have]]].astype(np.float32).astype(float)
+    assert np.array_equal(run.log["q_used"][steps[have]], want)
+
+
+def test_schedule_inconsistency_is_refused(sim):
+    run = sc.run_teleop(CONFIG, _short(duration=0.2), seed=0, core=sim)
+    assert run.result["status"] == 0
+    none = (np.zeros(0, np.int64), np.zeros(0, np.int64))
+    segments = (np.array([0]), np.array([0]), np.zeros((1, 3)))
+    kw = dict(n_cmd=20, n_fb=40, fb_arrivals=none, segments=segments, log_rows=0)
+    ok = (np.array([5], np.int64), np.array([51], np.int64))  # packet 5 is sent at tick 50
+    assert sim.run(cfg_from_run(sim, run), cmd_arrivals=ok, **kw).result["cmd_accepted"] == 1
+    for bad in (
+        (np.array([5], np.int64), np.array([50], np.int64)),  # arrives when it is sent
+        (np.array([5, 6], np.int64), np.array([80, 70], np.int64)),  # unsorted
+    ):
+        with pytest.raises(core.SimError, match="arrival"):
+            sim.run(cfg_from_run(sim, run), cmd_arrivals=bad, **kw)
+
+
+def cfg_from_run(sim, run):
+    """A qs_sim_config_t for a 0.2 s teleoperation run with run's firmware configs."""
+    cfg = sim.new_config()
+    cfg.dt, cfg.n_ticks, cfg.control_div, cfg.cmd_div = 1e-3, 200, 5, 10
+    cfg.mocap_div, cfg.mocap_latency, cfg.log_div = 5, 0, 1
+    cfg.mode = int(sim.lib.QS_SIM_MODE_TELEOP)
+    cfg.plant = sim.plant_params(CONFIG.m, CONFIG.g)[0]
+    cfg.x0[2] = -1.0
+    for i in range(9):
+        cfg.R0[i] = 1.0 if i in (0, 4, 8) else 0.0
+    cfg.onboard = sim.firmware.onboard_config_struct(run.onboard_config)[0]
+    cfg.master = sim.firmware.master_config_struct(run.master_config)[0]
+    for i in range(3):
+        cfg.device.M[i], cfg.device.D[i], cfg.device.q_lim[i] = 0.08, 1.2, 0.08
+        cfg.tau_max[i] = 3.3
+    return cfg
+
+
+def test_runs_are_reproducible_from_the_seed(sim):
+    a = sc.run_teleop(CONFIG, _short(duration=2.0), seed=7, core=sim)
+    b = sc.run_teleop(CONFIG, _short(duration=2.0), seed=7, core=sim)
+    c = sc.run_teleop(CONFIG, _short(duration=2.0), seed=8, core=sim)
+    assert all(np.array_equal(a.log[k], b.log[k]) for k in a.log)
+    assert not np.array_equal(a.log["x"], c.log["x"])
+
+
+# --------------------------------------------------------------------------------------
+# experiments
+# --------------------------------------------------------------------------------------
+
+
+def test_fig1_runs_writes_files_and_is_sane(tmp_path, capsys, record_property):
+    out = tmp_path / "fig1"
+    assert cli.main(["fig1", "--out", str(out), "--seed", "0"]) == 0
+    names = {p.name for p in out.iterdir()}
+    for f in (
+        "positions",
+        "topview",
+        "obstacle_distance",
+        "haptics",
+        "reservoir",
+        "inputs",
+        "overview",
+    ):
+        assert f"fig1_{f}.png" in names
+    assert "fig1_signals.csv" in names and "metrics.json" in names
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["min_obstacle_clearance_m"] > 0.3  # the VP never inside r_in, a margin left
+    assert m["min_uav_clearance_m"] > 0.3
+    assert m["passivity_min_J"] >= m["passivity_bound_J"]
+    assert m["passivity_bound_J"] == pytest.approx(-CONFIG.E0)  # device at rest at q = 0
+    assert 0.0 < m["tracking_rms_m"] < 0.1
+    assert m["lambda_min_N"] > 0.5 * CONFIG.m * CONFIG.g
+    assert m["onboard_faults"] == 0 and m["law_invalid_steps"] == 0
+    assert m["cmd_stale"] > 0 and m["fb_stale"] > 0  # the link reordered and duplicated
+    header = (out / "fig1_signals.csv").read_text().splitlines()[0].split(",")
+    assert {"t", "x_0", "p_0", "vp_clear", "f_h_0", "E", "lam", "w_2"} <= set(header)
+    # the phases of Fig. 1: velocity perception, obstacle perception, velocity again
+    run = experiments.run_fig1(seed=0)
+    t, log = run.log["t"], run.log
+    obstacle = np.linalg.norm(log["grad_phi"], axis=1) > np.linalg.norm(log["xdot_meas"], axis=1)
+    assert not obstacle[(t > 2) & (t < 4)].any()
+    assert obstacle[(t > 5.5) & (t < 8)].all()
+    assert not obstacle[t > 9.5].any()
+    speed = np.linalg.norm(log["xdot"], axis=1)
+    assert speed[(t > 2.5) & (t < 4)].min() > 0.3 and speed[(t > 6) & (t < 8)].max() < 0.1
+    rtf = run.metrics["realtime_factor"]
+    record_property("fig1_realtime_factor", rtf)
+    with capsys.disabled():
+        print(
+            f"\n[sim] fig1 realtime factor {rtf:.0f}x (C core "
+            f"{run.metrics['core_realtime_factor']:.0f}x)"
+        )
+    assert rtf > 20.0  # >= 50x on one idle core (bench/bench_sim.py); margin for CI load
+
+
+def test_adversarial_operator_is_bounded_by_pspm_only():
+    runs = experiments.run_adversarial(seed=1)
+    on, off = runs["pspm_on"].metrics, runs["pspm_off"].metrics
+    assert on["passivity_min_J"] >= on["passivity_bound_J"]
+    assert on["pspm_projections"] > 0
+    # without PSPM the same operator extracts several times the bound
+    assert off["passivity_min_J"] < 3 * off["passivity_bound_J"]
+
+
+def test_pspm_off_matches_pspm_on_while_pspm_is_inactive(sim):
+    a = sc.run_teleop(CONFIG, _short(duration=2.0), seed=2, core=sim)
+    b = sc.run_teleop(CONFIG, _short(duration=2.0, pspm_off=True), seed=2, core=sim)
+    assert a.metrics["pspm_projections"] == 0
+    assert np.abs(a.log["tau"] - b.log["tau"]).max() < 1e-6
+    assert np.abs(a.log["q"] - b.log["q"]).max() < 1e-7
+
+
+@pytest.mark.parametrize("trajectory", ["circle", "figure8"])
+def test_tracking_converges_at_least_at_the_guaranteed_rate(trajectory):
+    run = experiments.run_tracking(trajectory=trajectory)
+    m = run.metrics
+    assert m["bound_holds"]  # V2(t) <= V2(0) exp(-c t) along the decay
+    assert m["measured_rate_V2"] >= m["guaranteed_rate_V2"]
+    assert m["measured_rate_V2"] == pytest.approx(m["eigen_rate_V2"], rel=0.1)
+    assert m["final_error_m"] < 1e-3 * m["initial_error_m"]
+    assert m["lambda_min_N"] > 0
+
+
+def test_double_build_runs_fig1_close_to_float():
+    f = sc.run_teleop(CONFIG, _short(duration=3.0), seed=0, precision="float")
+    d = sc.run_teleop(CONFIG, _short(duration=3.0), seed=0, precision="double")
+    assert np.abs(f.log["x"] - d.log["x"]).max() < 1e-3
+    assert d.metrics["onboard_faults"] == 0
+
+
+def test_cli_track_and_bad_config(tmp_path, capsys):
+    assert cli.main(["track", "--trajectory", "figure8", "--duration", "6"]) == 0
+    assert "measured_rate_V2" in capsys.readouterr().out
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[uav]\nm = 1\n")
+    assert cli.main(["fig1", "--out", str(tmp_path / "x"), "--config", str(bad)]) == 2
