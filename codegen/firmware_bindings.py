@@ -17,8 +17,11 @@ path is ``firmware_c/include`` and ``generated/``.  The precision flags go to
 and double builds are cached separately.
 
 The cffi declarations are *derived* from ``firmware_c/include/qs_runtime.h``: the header
-(minus its ``#include`` lines) is run through the C preprocessor with the precision's
-defines, which expands the array sizes and selects ``typedef float/double qs_real``; every
+(minus its ``#include <...>`` lines) is run through the C preprocessor with the precision's
+defines and the include path of the build, which expands the array sizes (also those taken
+from the generated headers it includes, e.g. ``QS_VP_F32_SZ_W``) and selects ``typedef
+float/double qs_real``; only the header's own lines are kept (the preprocessor's line
+markers tell them from those of the included headers); every
 object-like ``QS_*`` integer macro becomes a cffi constant (``lib.QS_FLAG_...``), whose
 value cffi reads from the compiled header.  Nothing is re-typed, so the bindings cannot
 drift from the header.
@@ -145,7 +148,9 @@ def _preprocessor() -> list[str]:
     return shlex.split(cc)
 
 
-def runtime_cdef(precision: str, header: Path = HEADER) -> str:
+def runtime_cdef(
+    precision: str, header: Path = HEADER, include_dirs: Sequence[Path] | None = None
+) -> str:
     """cffi declarations of ``qs_runtime.h`` for one precision.
 
     Parameters
@@ -154,6 +159,10 @@ def runtime_cdef(precision: str, header: Path = HEADER) -> str:
         Selects ``typedef float/double qs_real`` through the header's own ``#if``.
     header : pathlib.Path
         Header to translate.
+    include_dirs : sequence of pathlib.Path, optional
+        Search path of its ``#include "..."`` (the generated headers that give the sizes of
+        the work arrays); default: the header's directory, ``firmware_c/include`` and
+        :func:`quadstep.codegen.bindings.resolve_generated_dir`.
 
     Returns
     -------
@@ -168,18 +177,38 @@ def runtime_cdef(precision: str, header: Path = HEADER) -> str:
     """
     _check_precision(precision)
     text = header.read_text(encoding="utf-8")
-    # <stdint.h> would pull in the C library's headers; cffi knows uint32_t/uint64_t.
-    text = re.sub(r"^[ \t]*#[ \t]*include[^\n]*$", "", text, flags=re.M)
-    cmd = [*_preprocessor(), "-E", "-P", "-x", "c", "-std=c99", *_CPP_DEFINES[precision], "-"]
+    # <stdint.h> would pull in the C library's headers; cffi knows uint32_t/uint64_t.  The
+    # quoted includes stay: they supply macros (array sizes, casadi_int), not declarations.
+    text = re.sub(r"^[ \t]*#[ \t]*include[ \t]*<[^\n]*$", "", text, flags=re.M)
+    if include_dirs is None:
+        include_dirs = (header.parent, FIRMWARE_DIR / "include", bindings.resolve_generated_dir())
+    incs = [f"-I{d}" for d in include_dirs]
+    cmd = [*_preprocessor(), "-E", "-x", "c", "-std=c99", *_CPP_DEFINES[precision], *incs, "-"]
     try:
         proc = subprocess.run(cmd, input=text, capture_output=True, text=True, check=False)
     except OSError as exc:
         raise RuntimeError(f"cannot run the C preprocessor {cmd[0]!r}: {exc}") from None
     if proc.returncode != 0:
         raise RuntimeError(f"preprocessing {header} failed ({' '.join(cmd)}):\n{proc.stderr}")
-    decls = "\n".join(line for line in proc.stdout.splitlines() if line.strip())
+    decls = "\n".join(line for line in _own_lines(proc.stdout) if line.strip())
     defines = "\n".join(f"#define {name} ..." for name in header_constants(header))
     return f"{defines}\n{decls}\n"
+
+
+# ``# 12 "file" 1``: a line marker of the preprocessor's output (the file of what follows).
+_LINE_MARKER_RE = re.compile(r'^#\s*(?:line\s+)?\d+\s+"((?:[^"\\]|\\.)*)"')
+
+
+def _own_lines(output: str) -> list[str]:
+    """Lines of preprocessor output that come from the input itself (``<stdin>``)."""
+    own, lines = True, []
+    for line in output.splitlines():
+        m = _LINE_MARKER_RE.match(line)
+        if m:
+            own = m.group(1) == "<stdin>"
+        elif own:
+            lines.append(line)
+    return lines
 
 
 # --------------------------------------------------------------------------------------
@@ -250,10 +279,10 @@ def load(
     _check_precision(precision)
     gen = bindings.resolve_generated_dir(generated_dir).resolve()
     sources = _sources(precision, gen)
-    cdef = runtime_cdef(precision)
+    include_dirs = [FIRMWARE_DIR / "include", gen]
+    cdef = runtime_cdef(precision, include_dirs=include_dirs)
     size = 4 if precision == "float" else 8
     wrapper = _WRAPPER.format(precision=precision, size=size)
-    include_dirs = [FIRMWARE_DIR / "include", gen]
     extra = tuple(_PRECISION_FLAGS[precision])
     flags = (*bindings.COMPILE_FLAGS, *extra)
     ext = bindings.ensure_extension(

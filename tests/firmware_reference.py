@@ -210,6 +210,30 @@ def first_failing_margin(cfg: Any, keys: tuple[str, ...]) -> int | None:
 
 
 # ---------------------------------------------------------------------------------------
+# the clock (docs/firmware.md "Clock")
+# ---------------------------------------------------------------------------------------
+
+
+def clock_advance(hi: Any, lo: Any, dt: Any) -> tuple[Any, Any]:
+    """``(time, time_lo)`` advanced by ``dt``: the compensated clock, in the spec's order.
+
+    Plain arithmetic on the argument type: Python floats give the double clock, numpy
+    ``float32`` scalars reproduce the float build's operations one for one.
+    """
+    s = hi + dt
+    b = s - hi
+    e = (hi - (s - b)) + (dt - b)  # two-sum: s + e = hi + dt exactly
+    low = lo + e
+    new_hi = s + low
+    return new_hi, low - (new_hi - s)  # fast two-sum
+
+
+def command_age(time: Any, time_lo: Any, t_cmd: Any) -> Any:
+    """Item 1: ``age = (time - t_cmd) + time_lo``."""
+    return (time - t_cmd) + time_lo
+
+
+# ---------------------------------------------------------------------------------------
 # onboard
 # ---------------------------------------------------------------------------------------
 
@@ -296,6 +320,7 @@ class OnboardReference:
 
     def _zero(self) -> None:
         self.time = 0.0
+        self.time_lo = 0.0  # the clock is time + time_lo (docs/firmware.md "Clock")
         self.lam = 0.0
         self.qbar = np.zeros(3)
         self.qbar_dot = np.zeros(3)
@@ -424,7 +449,7 @@ class OnboardReference:
         c = self.cfg
         safe = min(max(c.m * c.g, c.thrust_min), c.thrust_max)
         if math.isfinite(dt) and dt > 0:
-            self.time += dt
+            self.time, self.time_lo = clock_advance(self.time, self.time_lo, dt)
         self.faults += 1
         self.flags = flag
         z = np.zeros(3)
@@ -469,7 +494,7 @@ class OnboardReference:
             q_used = np.zeros(3)
             flags |= C.QS_FLAG_NO_COMMAND
         else:
-            age = self.time - self.cmd_t
+            age = command_age(self.time, self.time_lo, self.cmd_t)
             if age > c.command_timeout:
                 scale = max(0.0, 1.0 - (age - c.command_timeout) / c.command_ramp)
                 q_used = scale * self.cmd_q
@@ -557,12 +582,16 @@ class OnboardReference:
         self.q_used = q_used
         self.flags = flags
         self.steps += 1
-        self.time += dt
+        self.time, self.time_lo = clock_advance(self.time, self.time_lo, dt)
         return out
 
     def load_state(self, snap: Mapping[str, Any]) -> None:
-        """Overwrite the state with a snapshot (e.g. the C's, for one-step comparisons)."""
+        """Overwrite the state with a snapshot (e.g. the C's, for one-step comparisons).
+
+        ``time_lo`` (the clock's low part) is read when the snapshot has it, else 0.
+        """
         self.time = float(snap["time"])
+        self.time_lo = float(snap.get("time_lo", 0.0))
         self.lam = float(snap["lam"])
         for name in ("qbar", "qbar_dot", "p", "q_used"):
             setattr(self, name, np.asarray(snap[name], dtype=float).copy())
@@ -578,10 +607,12 @@ class OnboardReference:
         )  # fmt: skip
 
     def snapshot(self) -> dict[str, Any]:
-        """The state in the layout of ``firmware_bindings.Onboard.snapshot``."""
+        """The state in the layout of ``firmware_bindings.Onboard.snapshot``, plus
+        ``time_lo``."""
         mb = self.mailbox
         return {
             "time": self.time,
+            "time_lo": self.time_lo,
             "lam": self.lam,
             "qbar": self.qbar.copy(),
             "qbar_dot": self.qbar_dot.copy(),
@@ -634,7 +665,7 @@ class MasterReference:
         )
         self.init_status = constants.QS_OK if ok else constants.QS_ERR_CONFIG
         q0 = np.asarray(cfg.q0, dtype=float)
-        self.time = 0.0
+        self.time, self.time_lo = 0.0, 0.0
         self.E = float(cfg.E0)
         self.ybar, self.q_last, self.q_hi, self.q_lo = q0.copy(), q0.copy(), q0.copy(), q0.copy()
         self.t_last = 0.0
@@ -653,7 +684,7 @@ class MasterReference:
         self.q_hi = np.maximum(self.q_hi, q)
         self.q_lo = np.minimum(self.q_lo, q)
         self.q_last = q.copy()
-        self.time += float(dt)
+        self.time, self.time_lo = clock_advance(self.time, self.time_lo, float(dt))
         tau = pn.master(q, qdot, self.ybar, self.B, self.K1, self.K)
         if not _finite(tau):
             return self.C.QS_ERR_NUMERIC, np.zeros(3)
@@ -681,13 +712,14 @@ class MasterReference:
         return self.C.QS_OK
 
     def snapshot(self) -> dict[str, Any]:
-        """State in the layout of ``firmware_bindings.Master.snapshot``."""
+        """State in the layout of ``firmware_bindings.Master.snapshot``, plus ``time_lo``."""
         return {
             "ybar": self.ybar.copy(),
             "q_last": self.q_last.copy(),
             "q_hi": self.q_hi.copy(),
             "q_lo": self.q_lo.copy(),
             "time": self.time,
+            "time_lo": self.time_lo,
             "E": self.E,
             "t_last": self.t_last,
             "Dmin_last": self.Dmin_last,

@@ -18,18 +18,21 @@ Bounds (all relative to ``max(1, |reference|)``, normwise per vector field):
   the worst-conditioned output is ``w = c/lambda``: ``c`` is a difference of O(m g) terms
   (~ 20 u of m g) and ``lambda`` can sit at ``thrust_min = 0.1 m g`` (a factor 10), i.e.
   ~ 1e-5 at worst; observed 1.5e-6 (w, at the thrust floor after the gust).
-* float build, free running (reference state never re-seeded, ``FLOAT_RUN_TOL = 2e-3``): the
-  accumulation of those errors through the integrators p, qbar, lambda and through
-  ``s->time`` itself, which the float build accumulates in single precision (3e-4 s off after
-  3000 steps of 5 ms, shifting the link-timeout ramp); during the saturated phases after the
-  gusts ``w = c/lambda`` at ``lambda = thrust_min`` amplifies the state difference by
-  ``m g / thrust_min = 10``.  Observed 6.5e-4.
+* float build, free running (reference state never re-seeded, ``FLOAT_RUN_TOL = 2e-4``): the
+  accumulation of those errors through the integrators p, qbar, lambda; during the saturated
+  phases after the gusts ``w = c/lambda`` at ``lambda = thrust_min`` amplifies the state
+  difference by ``m g / thrust_min = 10``.  Observed 2.4e-5 (w).  The clock is not among the
+  sources: the float build keeps it compensated (docs/firmware.md "Clock"; ``time +
+  time_lo`` equals the reference's clock exactly here), where a plain float sum was 3e-4 s
+  off after 3000 steps and shifted the link-timeout ramp (6.5e-4 then).
 * float flags: compared exactly, except where the reference shows the quantity behind the
   flag within ``FLIP_MARGIN = 1e-4`` (relative) of its threshold; such threshold flips are
   counted, at most ``MAX_FLIPS = 10`` are allowed, and in re-seeded runs that step is not
-  scored (observed: none re-seeded, one LINK_TIMEOUT flip free running -- the float clock).
+  scored (observed: none, re-seeded or free running).
 
-Further tests: the observed discretisation orders (VP ~3, lambda ~1, against solve_ivp along
+Further tests: the clock (the spec's compensated arithmetic in float32 and the C's, bit for
+bit, against exact rational summation; the link timeout at 36 h and 48 h), the observed
+discretisation orders (VP ~3, lambda ~1, against solve_ivp along
 the same measured inputs), gain refusal (QS_ERR_GAIN(i) named by qs_status_string), range
 checks, the initial state, the link-timeout ramp, stale/duplicate/non-finite packets, the
 mailbox sequence lock held busy, every fault path (safe command, no NaN, state frozen), the
@@ -45,6 +48,7 @@ import re
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from fractions import Fraction
 from pathlib import Path
 from typing import Any
 
@@ -64,7 +68,7 @@ E3 = np.array([0.0, 0.0, 1.0])
 
 DOUBLE_TOL = 1e-12
 FLOAT_STEP_TOL = 2e-5
-FLOAT_RUN_TOL = 2e-3
+FLOAT_RUN_TOL = 2e-4
 FLIP_MARGIN = 1e-4
 MAX_FLIPS = 10
 
@@ -191,8 +195,15 @@ def rel_err(got: Any, want: Any) -> float:
 
 
 OUT_FIELDS = ("lam", "w", "y", "v_e", "p", "pdot", "phi")
-STATE_FIELDS = ("time", "lam", "qbar", "qbar_dot", "p", "q_used")
+STATE_FIELDS = ("time", "time_lo", "lam", "qbar", "qbar_dot", "p", "q_used")
 MAILBOX_FIELDS = ("seq", "accepted", "ignored", "has_command")
+
+
+def c_snapshot(uav: fb.Onboard) -> dict[str, Any]:
+    """``uav.snapshot()`` plus the clock's low part ``time_lo`` (docs/firmware.md "Clock")."""
+    snap = uav.snapshot()
+    snap["time_lo"] = float(uav.state.time_lo)
+    return snap
 
 
 @dataclass
@@ -228,6 +239,8 @@ def compare_step(
         cmp.add("out." + f, rel_err(getattr(out_c, f), getattr(out_r, f)), n)
     for f in STATE_FIELDS:
         cmp.add("state." + f, rel_err(snap_c[f], snap_r[f]), n)
+    clock_c = float(snap_c["time"]) + float(snap_c["time_lo"])  # the clock: time + time_lo
+    cmp.add("state.clock", rel_err(clock_c, snap_r["time"] + snap_r["time_lo"]), n)
     cmp.add("mailbox.q", rel_err(snap_c["mailbox"]["q"], snap_r["mailbox"]["q"]), n)
     cmp.add("mailbox.t", rel_err(snap_c["mailbox"]["t"], snap_r["mailbox"]["t"]), n)
     if out_c.status != out_r.status:
@@ -375,7 +388,7 @@ def threshold_distances(
     mb = r.mailbox
     q = np.zeros(3)
     if mb.has_command:
-        age = r.time - mb.t
+        age = ref.command_age(r.time, r.time_lo, mb.t)
         out["timeout"] = abs(age - c.command_timeout) / max(1.0, c.command_timeout)
         q = mb.q * (
             max(0.0, 1.0 - (age - c.command_timeout) / c.command_ramp)
@@ -422,7 +435,7 @@ def run_closed_loop(
     compare_step(
         cmp, -1, fb.OnboardOutput(0, r.lam, *[np.zeros(3)] * 5, 0.0, 0),
         ref.OnboardOutputRef(0, r.lam, *[np.zeros(3)] * 5, 0.0, 0),
-        uav.snapshot(), r.snapshot(),
+        c_snapshot(uav), r.snapshot(),
     )  # fmt: skip
     flips: list[tuple[int, int, int, str]] = []
     flag_counts: dict[str, int] = {}
@@ -442,7 +455,7 @@ def run_closed_loop(
         x, v, R, dt_n = inject(sc.faults.get(n), plant.x, plant.v, plant.R, dt)
         x, v, R, dt_n = cast(x), cast(v), cast(R), float(cast(dt_n))
         if resync:
-            r.load_state(uav.snapshot())
+            r.load_state(c_snapshot(uav))
         diag = threshold_distances(r, x, v, R, dt_n) if fw.precision == "float" else {}
         t0 = time.perf_counter()
         out_c = uav.step(x, v, R, dt_n)
@@ -452,7 +465,7 @@ def run_closed_loop(
         statuses[out_c.status] = statuses.get(out_c.status, 0) + 1
         for name in fw.flag_names(out_c.flags):
             flag_counts[name] = flag_counts.get(name, 0) + 1
-        snap_c, snap_r = uav.snapshot(), r.snapshot()
+        snap_c, snap_r = c_snapshot(uav), r.snapshot()
         flip = None
         if fw.precision == "float" and out_c.flags != out_r.flags:
             flip = flip_is_marginal(out_c.flags ^ out_r.flags, C, diag, FLIP_MARGIN)
@@ -884,6 +897,114 @@ def test_stale_packets_ignored_and_counted(fw, C, base_cfg):
 
 
 # ---------------------------------------------------------------------------------------
+# the clock (docs/firmware.md "Clock"): compensated, against exact summation
+# ---------------------------------------------------------------------------------------
+
+CLOCK_STEPS = 120_000  # 10 min at 200 Hz
+
+
+def _exact_clock(start: float, n: int, dt: float) -> Fraction:
+    """``start + n dt`` in exact rational arithmetic (the sum of n equal qs_real steps)."""
+    return Fraction(start) + n * Fraction(dt)
+
+
+def _clock_bound(start: float, n: int, dt: float, u: float = 2.0**-24) -> Fraction:
+    """The clock's rigorous error bound: ``2 u^2 (time + dt)`` per advance (docs/firmware.md)."""
+    return n * 2 * Fraction(u) ** 2 * (Fraction(start) + n * Fraction(dt))
+
+
+def test_clock_reference_float32_against_exact_sum():
+    """The spec's clock in float32 arithmetic follows the exact sum; a plain sum does not."""
+    dt = np.float32(0.005)
+    hi, lo = np.float32(0.0), np.float32(0.0)
+    worst = Fraction(0)
+    for n in range(1, CLOCK_STEPS + 1):
+        hi, lo = ref.clock_advance(hi, lo, dt)
+        assert type(hi) is np.float32 and type(lo) is np.float32  # no double on the way
+        if n % 1000 == 0:
+            clock = Fraction(float(hi)) + Fraction(float(lo))
+            worst = max(worst, abs(clock - _exact_clock(0, n, float(dt))))
+            assert abs(float(lo)) <= 0.5 * float(np.spacing(hi))  # hi is the clock rounded
+    naive = np.add.accumulate(np.full(CLOCK_STEPS, dt, dtype=np.float32))  # sequential float sum
+    naive_err = abs(Fraction(float(naive[-1])) - _exact_clock(0, CLOCK_STEPS, float(dt)))
+    print(f"10 min at 200 Hz: compensated {float(worst):.3g} s, plain {float(naive_err):.3g} s")
+    assert worst == 0  # the partial sums n dt fit two floats: exact
+    assert naive_err > 0.4  # the drift that the compensated clock removes (0.43 s)
+    # Late starts, 5 ms and 1 ms steps: within the bound; from 2^17 s a plain float sum no
+    # longer moves (half an ulp of the time exceeds the step).
+    for start in (36 * 3600.0, 2.0**17, 48 * 3600.0, 72 * 3600.0):
+        for dt in (np.float32(0.005), np.float32(0.001)):
+            hi, lo = np.float32(start), np.float32(0.0)
+            assert float(hi) == start
+            for _ in range(2000):
+                hi, lo = ref.clock_advance(hi, lo, dt)
+            clock = Fraction(float(hi)) + Fraction(float(lo))
+            err = abs(clock - _exact_clock(start, 2000, float(dt)))
+            assert err <= _clock_bound(start, 2000, float(dt)), (start, dt, float(err))
+            if start >= 2.0**17:
+                assert np.float32(start) + dt == np.float32(start)  # plain float: stuck
+
+
+def test_clock_c_matches_spec_and_exact_sum(fw):
+    """The C clock equals the spec's arithmetic in qs_real bit for bit, and the exact sum."""
+    real = fw.dtype.type
+    u = 2.0**-24 if fw.precision == "float" else 2.0**-53
+    dt = real(0.005)
+    uav = fw.onboard(fb.OnboardConfig.from_config(qconfig.load(HUMMINGBIRD)))
+    ffi, st = fw.ffi, uav.state
+    x, v = ffi.new("qs_real[3]"), ffi.new("qs_real[3]")
+    R, out = ffi.new("qs_real[9]", [1, 0, 0, 0, 1, 0, 0, 0, 1]), ffi.new("qs_onboard_output_t*")
+    step = fw.lib.qs_onboard_step
+    for start in (0.0, 48 * 3600.0):
+        st.time, st.time_lo = start, 0.0
+        hi, lo = real(start), real(0.0)
+        for n in range(1, CLOCK_STEPS // 2 + 1):
+            assert step(st, x, v, R, float(dt), out) == fw.lib.QS_OK
+            hi, lo = ref.clock_advance(hi, lo, dt)
+            if n % 500 == 0:
+                assert (real(st.time), real(st.time_lo)) == (hi, lo), (start, n)
+        exact = _exact_clock(start, CLOCK_STEPS // 2, float(dt))
+        err = abs(Fraction(float(st.time)) + Fraction(float(st.time_lo)) - exact)
+        assert err <= _clock_bound(start, CLOCK_STEPS // 2, float(dt), u), (start, float(err))
+        half_ulp = Fraction(float(np.spacing(real(st.time)))) / 2
+        assert abs(Fraction(float(st.time)) - exact) <= half_ulp  # time: the clock rounded
+
+
+@pytest.mark.parametrize("hours", [36, 48])
+def test_link_timeout_fires_after_hours(fw, C, base_cfg, hours):
+    """At 36 h and 48 h (a plain float clock would run 1.56x fast / stand still): the link
+    timeout fires at its nominal age, the ramp reaches 0, C and reference agree."""
+    cfg = base_cfg.replace(command_timeout=0.5025, command_ramp=1.0)  # between two steps
+    rcfg = cfg if fw.precision == "double" else round_config(cfg, fw.dtype)
+    uav = fw.onboard(cfg)
+    r = ref.OnboardReference(rcfg, C)
+    start = hours * 3600.0
+    uav.state.time, uav.state.time_lo = start, 0.0
+    r.load_state(c_snapshot(uav))
+    dt = float(fw.dtype.type(0.005))
+    q = np.array([0.02, -0.01, 0.005])
+    stamp = uav.time  # the clock rounded to qs_real: here exactly the start
+    assert uav.on_command(q, 1, stamp) == r.on_command(q.astype(fw.dtype).astype(float), 1, stamp)
+    tol = DOUBLE_TOL if fw.precision == "double" else 1e-5
+    first = None
+    x, v, R = np.zeros(3), np.zeros(3), np.eye(3)
+    for k in range(330):
+        oc, orf = uav.step(x, v, R, dt), r.step(x, v, R, dt)
+        assert oc.status == orf.status == C.QS_OK
+        assert oc.flags == orf.flags, (k, fw.flag_names(oc.flags), C.flag_names(orf.flags))
+        assert rel_err(uav.q_used, r.q_used) <= tol, k
+        if oc.flags & C.QS_FLAG_LINK_TIMEOUT and first is None:
+            first = k
+    assert first == 101  # the first k with k dt > 0.5025 s
+    assert np.all(uav.q_used == 0.0)  # ramp over at k dt > 1.5025 s
+    clock = Fraction(uav.time) + Fraction(float(uav.state.time_lo))
+    u = 2.0**-24 if fw.precision == "float" else 2.0**-53
+    assert abs(clock - _exact_clock(start, 330, dt)) <= _clock_bound(start, 330, dt, u)
+    if fw.precision == "float" and hours == 48:
+        assert np.float32(start) + np.float32(dt) == np.float32(start)  # plain float: stuck
+
+
+# ---------------------------------------------------------------------------------------
 # faults: safe command, no NaN, state frozen
 # ---------------------------------------------------------------------------------------
 
@@ -998,11 +1119,11 @@ def test_vp_never_enters_r_in_dense_approach(fw, C, base_cfg, variant):
             # near r_in a 1-ulp difference of p is amplified by the potential's derivatives
             # (~ (r_in/gap)^n, see test_vp_very_near_r_in_within_conditioning): compare one
             # step at a time from the C's state
-            r.load_state(uav.snapshot())
+            r.load_state(c_snapshot(uav))
         out = uav.step(x, v, np.eye(3), dt)
         if fw.precision == "double":
             out_r = r.step(x, v, np.eye(3), dt)
-            compare_step(cmp, n, out, out_r, uav.snapshot(), r.snapshot())
+            compare_step(cmp, n, out, out_r, c_snapshot(uav), r.snapshot())
             ref_min_gap = min(ref_min_gap, out_r.min_gap)
         assert out.status == C.QS_OK, (n, fw.flag_names(out.flags))
         seen |= out.flags

@@ -18,10 +18,18 @@
  * qs_onboard_t / qs_master_t objects are independent (reentrant).
  *
  * Stack (float build, arm-none-eabi-gcc 12.2 -O2 Cortex-M4F, -fstack-usage summed along the
- * deepest call chain; `make size` reports current figures): qs_onboard_step ~1.65 KB
- * (544 B own frame + 904 B for qs_vp's stack-allocated work arrays, QS_VP_F32_SZ_W = 181
- * floats, + 200 B inside qs_vp_f32), qs_onboard_init ~1.34 KB, qs_master_on_feedback
- * ~350 B, qs_master_step ~110 B, qs_onboard_on_command 16 B, the string functions < 16 B.
+ * deepest call chain; `make size` reports current figures): every public function <= 512 B:
+ * qs_onboard_step 420 B (184 B own frame + 24 B qs_eval_vp + 212 B inside qs_vp_f32),
+ * qs_onboard_init 396 B, qs_master_on_feedback 352 B (200 B of it inside qs_pspm_f32),
+ * qs_master_step 112 B, qs_onboard_on_command 16 B, the string functions < 16 B.  The work
+ * arrays of the generated functions the step calls (qs_vp's QS_VP_F32_SZ_W = 181 reals,
+ * arg[], res[]), their packed arguments, the qs_vp evaluation and the step's working copy
+ * of the state are not on the stack: they live in the caller-owned qs_onboard_t (its `work`
+ * member: scratch without meaning between calls, 1072 B of the 1416 B of qs_onboard_t on
+ * the Cortex-M4F).
+ *
+ * Include path: this header includes the generated qs_vp.h / qs_vp_f32.h (the sizes of the
+ * work arrays), so the generated/ directory must be on the include path with include/.
  */
 #ifndef QS_RUNTIME_H
 #define QS_RUNTIME_H
@@ -34,13 +42,33 @@ extern "C" {
 #endif
 
 /* ---- precision --------------------------------------------------------------------- */
+/* QS_ONBOARD_WORK_*: lengths of the work arrays of qs_onboard_work_t, those the generated
+ * qs_vp of the build's precision asks for (QS_VP_SZ_* / QS_VP_F32_SZ_*, at least 1): qs_vp is
+ * the largest of the generated functions that the onboard side calls on them, and
+ * qs_runtime_onboard.c checks at build time that qs_controller, qs_haptic and qs_filter_step
+ * fit (qs_gain_margins, run by init before *s is written, keeps its small arrays on the
+ * stack). */
 #if defined(QS_REAL_DOUBLE) && QS_REAL_DOUBLE
 typedef double qs_real;
 #define QS_REAL_IS_DOUBLE 1 /* 1 in the double build, 0 in the float (flight) build */
+#include "qs_vp.h"
+#define QS_ONBOARD_WORK_ARG QS_NZ(QS_VP_SZ_ARG)
+#define QS_ONBOARD_WORK_RES QS_NZ(QS_VP_SZ_RES)
+#define QS_ONBOARD_WORK_IW QS_NZ(QS_VP_SZ_IW)
+#define QS_ONBOARD_WORK_W QS_NZ(QS_VP_SZ_W)
 #else
 typedef float qs_real;
 #define QS_REAL_IS_DOUBLE 0
+#include "qs_vp_f32.h"
+#define QS_ONBOARD_WORK_ARG QS_NZ(QS_VP_F32_SZ_ARG)
+#define QS_ONBOARD_WORK_RES QS_NZ(QS_VP_F32_SZ_RES)
+#define QS_ONBOARD_WORK_IW QS_NZ(QS_VP_F32_SZ_IW)
+#define QS_ONBOARD_WORK_W QS_NZ(QS_VP_F32_SZ_W)
 #endif
+/** n, or 1 if n == 0 (C99 has no zero-length arrays), for a size n >= 0: plain integer
+ *  arithmetic (no ?:), so the array lengths stay constant expressions that cffi's parser of
+ *  the derived declarations (codegen/firmware_bindings.py) evaluates. */
+#define QS_NZ(n) ((n) + 1 / ((n) + 1))
 
 /* ---- sizes ------------------------------------------------------------------------- */
 /** Obstacle slots; equals the obstacle columns of the generated qs_vp (checked at build). */
@@ -149,9 +177,40 @@ typedef struct {
   volatile int has_command;
 } qs_command_mailbox_t;
 
+/** The outputs of one qs_vp evaluation that the onboard loop uses (docs/firmware.md item 2). */
+typedef struct {
+  qs_real pdot[3];     /* m/s (11) */
+  qs_real pddot[3];    /* m/s^2 (13) */
+  qs_real pdddot[3];   /* m/s^3 (14) */
+  qs_real grad_phi[3]; /* m/s */
+  qs_real phi;         /* m^2/s */
+} qs_vp_eval_t;
+
+/** Scratch of qs_onboard_init and qs_onboard_step (kept out of the stack): the work arrays
+ *  the generated functions take from their caller (arg[], res[], iw[], w[], shared: the
+ *  functions are called one at a time), their packed arguments, the qs_vp evaluation of the
+ *  current (sub-)step and the step's working copy of the state (committed only without
+ *  fault).  No meaning between calls; written only by the control loop (init and step), so
+ *  it is outside the mailbox's concurrency contract. */
+typedef struct {
+  const qs_real* arg[QS_ONBOARD_WORK_ARG];
+  qs_real* res[QS_ONBOARD_WORK_RES];
+  casadi_int iw[QS_ONBOARD_WORK_IW];
+  qs_real w[QS_ONBOARD_WORK_W];
+  qs_real obstacles[6 * QS_MAX_OBSTACLES]; /* cfg.obstacles as qs_vp's 6 x N matrix */
+  qs_real gains[7];                        /* (m, g, b, k, gamma, alpha, eps) */
+  qs_vp_eval_t vp;                         /* qs_vp at the current (sub-)step start */
+  qs_real p[3];                            /* VP position, filter state being advanced */
+  qs_real qbar[3];
+  qs_real qbar_dot[3];
+} qs_onboard_work_t;
+
 typedef struct {
   qs_onboard_config_t cfg;
-  qs_real time;      /* s, advanced by every qs_onboard_step */
+  qs_real time;      /* s, the step clock rounded to qs_real (stamp packets with it); the
+                        clock is time + time_lo, advanced by every qs_onboard_step
+                        (compensated, docs/firmware.md "Clock") */
+  qs_real time_lo;   /* s, its low part: |time_lo| <= ulp(time)/2 */
   qs_real lam;       /* N, thrust integrator state */
   qs_real qbar[3];   /* filter (12) output */
   qs_real qbar_dot[3];
@@ -168,6 +227,7 @@ typedef struct {
   qs_real cmd_q[3];  /* q(k) */
   qs_real cmd_t;     /* s, its reception time */
   int cmd_valid;     /* 0 until a command was read */
+  qs_onboard_work_t work; /* scratch of init and step (no meaning between calls) */
 } qs_onboard_t;
 
 typedef struct {
@@ -210,13 +270,15 @@ const char* qs_onboard_config_problem(const qs_onboard_config_t* cfg);
  *  orthonormality_tol with det > 0); QS_ERR_NUMERIC (qs_vp or lambda(0) not finite, e.g.
  *  x0 on or inside an active obstacle's r_in).
  *  On error *s is left zeroed (if s is not NULL).  Not reentrant; call before any other
- *  onboard function on s. */
+ *  onboard function on s.  Uses s->work as scratch. */
 qs_status qs_onboard_init(qs_onboard_t* s, const qs_onboard_config_t* cfg, const qs_real x0[3],
                           const qs_real xdot0[3], const qs_real R0[9]);
 
 /** A master packet q(k) (q units, as y) with sequence number seq arrived at time t (s, in
- *  the step clock s->time).  Accepted (QS_OK, mailbox.accepted counted) only if it is the
- *  first or seq is greater than every accepted one; else QS_ERR_STALE (older or duplicate,
+ *  the step clock: normally s->time read at reception; in the float build a single float
+ *  resolves the clock to 2^-24 t, e.g. 3.9 ms at 18-36 h: the link timeout fires to within
+ *  that, docs/firmware.md "Clock").  Accepted (QS_OK, mailbox.accepted counted) only if it
+ *  is the first or seq is greater than every accepted one; else QS_ERR_STALE (older or duplicate,
  *  mailbox.ignored counted).  Non-finite q or t: QS_ERR_INPUT, ignored and counted in
  *  mailbox.ignored.  NULL s or q: QS_ERR_NULL.
  *  Concurrency: the single writer of the mailbox.  May run in an interrupt or another thread
@@ -243,8 +305,10 @@ qs_status qs_onboard_set_yaw_rate(qs_onboard_t* s, qs_real w3);
  *  QS_ERR_INPUT; if a computed value is not finite (QS_FLAG_FAULT_NUMERIC), QS_ERR_NUMERIC.
  *  Both output the safe command: lam = m g clamped to [thrust_min, thrust_max], w = y =
  *  v_e = pdot = 0, phi = 0, p = the unchanged VP position, flags = that one fault flag; the
- *  state (lambda, filter, p, q_used) is not advanced, s->faults is counted, and s->time
- *  advances by dt only if dt is finite and > 0.
+ *  state (lambda, filter, p, q_used) is not advanced, s->faults is counted, and the clock
+ *  (s->time, s->time_lo) advances by dt only if dt is finite and > 0.
+ *  Command age: (s->time - t) + s->time_lo (compensated clock, docs/firmware.md "Clock").
+ *  Uses s->work as scratch.
  *  NULL s, x, xdot or R: QS_ERR_NULL; out (if not NULL) gets the safe command (all zeros if
  *  s is NULL) and s is not touched.  out is always fully written and never contains NaN.
  *  Concurrency: control loop only; may run concurrently with qs_onboard_on_command. */
@@ -264,7 +328,9 @@ typedef struct {
 
 typedef struct {
   qs_master_config_t cfg;
-  qs_real time;          /* s, advanced by qs_master_step */
+  qs_real time;          /* s, the master clock rounded to qs_real; the clock is time +
+                            time_lo, advanced by qs_master_step (compensated, as onboard) */
+  qs_real time_lo;       /* s, its low part: |time_lo| <= ulp(time)/2 */
   qs_real E;             /* J, reservoir E(k) */
   qs_real ybar[3];       /* m, modulated set-position ybar(k) */
   qs_real q_last[3];     /* m, q at the last step (q(t_k) for the next feedback) */
@@ -283,12 +349,15 @@ typedef struct {
  *  E0 finite and >= 0; E_max finite and >= E0; q0 finite.  cfg NULL: "cfg is NULL". */
 const char* qs_master_config_problem(const qs_master_config_t* cfg);
 
-/** Validate cfg and start: E = E0, ybar = q_last = q_hi = q_lo = q0, time = t_last = 0,
+/** Validate cfg and start: E = E0, ybar = q_last = q_hi = q_lo = q0, time = time_lo =
+ *  t_last = 0,
  *  counters 0.  QS_OK, QS_ERR_NULL or QS_ERR_CONFIG (qs_master_config_problem names the
  *  check; *s is then zeroed). */
 qs_status qs_master_init(qs_master_t* s, const qs_master_config_t* cfg);
 
-/** Feedback y(k) (q units) received at t_k (master clock, s, >= the previous one): closes
+/** Feedback y(k) (q units) received at t_k (master clock, s, >= the previous one; normally
+ *  s->time read at reception: in the float build an interval t_k - t_last of two float
+ *  timestamps is known to ulp(t_k), docs/firmware.md "Clock"): closes
  *  the interval [t_last, t_k): Dmin = qs_dmin(B, q_hi, q_lo, t_k - t_last) (0 if the
  *  interval is empty), then qs_pspm(E, Dmin, q_last, y, ybar, K, E_max) updates ybar and E
  *  (0 <= E <= E_max); Dmin_last = Dmin, discarded += the energy cut by the ceiling,
@@ -300,7 +369,8 @@ qs_status qs_master_init(qs_master_t* s, const qs_master_config_t* cfg);
 qs_status qs_master_on_feedback(qs_master_t* s, const qs_real y[3], qs_real t_k);
 
 /** Haptic-rate step of length dt (s, finite, > 0) with the device position q (m) and velocity
- *  qdot (m/s): q_hi = max(q_hi, q), q_lo = min(q_lo, q), q_last = q, time += dt, and
+ *  qdot (m/s): q_hi = max(q_hi, q), q_lo = min(q_lo, q), q_last = q, the clock (time,
+ *  time_lo) advances by dt (compensated, docs/firmware.md "Clock"), and
  *  tau = qs_master(q, qdot, ybar, B, K1, K) (N) of (19) with the current ybar.
  *  Non-finite q, qdot or dt, or dt <= 0: QS_ERR_INPUT, tau = 0, state unchanged; a
  *  non-finite tau (overflow): QS_ERR_NUMERIC, tau = 0 (q is recorded).  NULL s, q, qdot:

@@ -1,8 +1,9 @@
 /*
  * qs_runtime_master.c -- master runtime: (19) coupling and PSPM (docs/firmware.md "Master").
  *
- * Single-threaded by contract (haptic loop).  Same precision switch and stack-allocated
- * work arrays as qs_runtime_onboard.c.
+ * Single-threaded by contract (haptic loop).  Same precision switch as qs_runtime_onboard.c;
+ * the generated functions here need only small work arrays (no w[]), kept on the stack
+ * (QS_NZ of qs_runtime.h: a size of 0 still declares one element).
  */
 #include "qs_runtime.h"
 
@@ -24,7 +25,6 @@
 
 #define QS_R(x) ((qs_real)(x))
 
-#define QS_NZ(n) ((n) > 0 ? (n) : 1)
 #define QS_GEN_WORK(PREFIX)                                   \
   const qs_real* arg[QS_NZ(QS_GENM(PREFIX, SZ_ARG))];         \
   qs_real* res[QS_NZ(QS_GENM(PREFIX, SZ_RES))];               \
@@ -52,6 +52,19 @@ static int qs_finite(qs_real x)
 static int qs_finite3(const qs_real v[3])
 {
   return qs_finite(v[0]) && qs_finite(v[1]) && qs_finite(v[2]);
+}
+
+/* docs/firmware.md "Clock": (*hi, *lo) += dt, compensated (as qs_runtime_onboard.c). */
+static void qs_clock_advance(qs_real* hi, qs_real* lo, qs_real dt)
+{
+  const qs_real h = *hi;
+  const qs_real s = h + dt;
+  const qs_real b = s - h;
+  const qs_real e = (h - (s - b)) + (dt - b);
+  const qs_real l = *lo + e;
+  const qs_real t = s + l;
+  *lo = l - (t - s);
+  *hi = t;
 }
 
 static int qs_positive3(const qs_real v[3])
@@ -134,7 +147,7 @@ qs_status qs_master_step(qs_master_t* s, const qs_real q[3], const qs_real qdot[
     }
     s->q_last[i] = q[i];
   }
-  s->time = s->time + dt;
+  qs_clock_advance(&s->time, &s->time_lo, dt);
 
   arg[QS_GENM(QS_MASTER, ARG_Q)] = q;
   arg[QS_GENM(QS_MASTER, ARG_QDOT)] = qdot;

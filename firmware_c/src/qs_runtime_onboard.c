@@ -2,9 +2,14 @@
  * qs_runtime_onboard.c -- onboard (slave) runtime: docs/firmware.md "Init" and "Onboard step".
  *
  * One source for both precisions: QS_GEN(qs_vp) is qs_vp_f32 in the float build and qs_vp
- * with -DQS_REAL_DOUBLE=1.  The generated functions take their work arrays from the caller;
- * they are declared on the stack here with the sizes of the generated QS_*_SZ_* macros
- * (compile-time constants: no VLA, no malloc, no mutable globals, no recursion).
+ * with -DQS_REAL_DOUBLE=1.  The generated functions take their work arrays from the caller:
+ * they are s->work (qs_onboard_work_t, sized by the generated QS_VP_*SZ_* macros in
+ * qs_runtime.h; the other functions' sizes are checked to fit below), shared by the calls,
+ * which run one at a time, so the stack holds none of them (no VLA, no malloc, no mutable
+ * globals, no recursion).  Only qs_gain_margins, which init runs before it writes *s, has
+ * its (small, no w[]) arrays on the stack.  Stack budget: <= 512 B per public function on
+ * the Cortex-M4F (qs_runtime.h); the step keeps one qs_vp evaluation at a time (in s->work)
+ * and writes its results to *out once no input can alias it any more.
  *
  * Arithmetic order matters for step-by-step comparison with tests/firmware_reference.py;
  * every formula below is written in the order it is evaluated (C evaluates a + b + c as
@@ -55,26 +60,35 @@ QS_STATIC_ASSERT(margins_gains, QS_GENM(QS_GAIN_MARGINS, ARG_GAINS_NUMEL) == 7);
 QS_STATIC_ASSERT(margins_count, QS_GENM(QS_GAIN_MARGINS, RES_MARGINS_NUMEL) == QS_GAIN_MARGIN_COUNT);
 QS_STATIC_ASSERT(vp_substeps, QS_VP_MAX_SUBSTEPS >= 1);
 
-/* Work arrays of a generated function (a size of 0 still declares one element: C99 has no
- * zero-length arrays; the generated code does not touch w[]/iw[] when their size is 0). */
-#define QS_NZ(n) ((n) > 0 ? (n) : 1)
-#define QS_GEN_WORK(PREFIX)                                   \
-  const qs_real* arg[QS_NZ(QS_GENM(PREFIX, SZ_ARG))];         \
-  qs_real* res[QS_NZ(QS_GENM(PREFIX, SZ_RES))];               \
-  casadi_int iw[QS_NZ(QS_GENM(PREFIX, SZ_IW))];               \
-  qs_real w[QS_NZ(QS_GENM(PREFIX, SZ_W))];                    \
-  qs_clear_ptrs(arg, res, QS_NZ(QS_GENM(PREFIX, SZ_ARG)), QS_NZ(QS_GENM(PREFIX, SZ_RES)))
+/* The shared work arrays of s->work (sized for qs_vp in qs_runtime.h) fit every generated
+ * function called on them (a size of 0 still declares one element; the generated code does
+ * not touch w[]/iw[] when their size is 0). */
+#define QS_WORK_FITS(P)                                                                      \
+  (QS_GENM(P, SZ_ARG) <= QS_ONBOARD_WORK_ARG && QS_GENM(P, SZ_RES) <= QS_ONBOARD_WORK_RES &&    \
+   QS_GENM(P, SZ_IW) <= QS_ONBOARD_WORK_IW && QS_GENM(P, SZ_W) <= QS_ONBOARD_WORK_W &&          \
+   QS_GENM(P, N_IN) <= QS_GENM(P, SZ_ARG) && QS_GENM(P, N_OUT) <= QS_GENM(P, SZ_RES))
+QS_STATIC_ASSERT(work_vp, QS_WORK_FITS(QS_VP));
+QS_STATIC_ASSERT(work_controller, QS_WORK_FITS(QS_CONTROLLER));
+QS_STATIC_ASSERT(work_haptic, QS_WORK_FITS(QS_HAPTIC));
+QS_STATIC_ASSERT(work_filter_step, QS_WORK_FITS(QS_FILTER_STEP));
 
-static void qs_clear_ptrs(const qs_real** arg, qs_real** res, int n_arg, int n_res)
+/* Prepares s->work for one call of a function with n_in inputs and n_out outputs: those
+ * arg[] / res[] pointers NULL (a NULL input reads as zeros, a NULL output is skipped; the
+ * caller then sets those it uses).  The entries beyond them are the function's own
+ * workspace (CasADi writes arg[n_in..], res[n_out..] before reading them). */
+static qs_onboard_work_t* qs_work(qs_onboard_t* s, int n_in, int n_out)
 {
+  qs_onboard_work_t* wk = &s->work;
   int i;
-  for (i = 0; i < n_arg; ++i) {
-    arg[i] = NULL;
+  for (i = 0; i < n_in; ++i) {
+    wk->arg[i] = NULL;
   }
-  for (i = 0; i < n_res; ++i) {
-    res[i] = NULL;
+  for (i = 0; i < n_out; ++i) {
+    wk->res[i] = NULL;
   }
+  return wk;
 }
+#define QS_WORK(s, PREFIX) qs_work((s), QS_GENM(PREFIX, N_IN), QS_GENM(PREFIX, N_OUT))
 
 /* ---- small helpers ------------------------------------------------------------------- */
 
@@ -158,34 +172,27 @@ static void qs_pack_obstacles(const qs_onboard_config_t* c, qs_real o[6 * QS_MAX
   }
 }
 
-/* ---- wrappers of the generated functions ------------------------------------------------ */
+/* ---- wrappers of the generated functions (work arrays in s->work) ---------------------- */
 
-typedef struct {
-  qs_real pdot[3];
-  qs_real pddot[3];
-  qs_real pdddot[3];
-  qs_real grad_phi[3];
-  qs_real phi;
-} qs_vp_eval_t;
-
-/* qs_vp; returns 1 if every output used here is finite. */
-static int qs_eval_vp(const qs_real p[3], const qs_real qbar[3], const qs_real qbar_dot[3],
-                      const qs_real qbar_ddot[3], qs_real eta,
-                      const qs_real obstacles[6 * QS_MAX_OBSTACLES], qs_vp_eval_t* o)
+/* qs_vp at (p, qbar, qbar_dot, qbar_ddot) with eta and s->work.obstacles (packed by the
+ * caller) into *o (qs_vp_eval_t of qs_runtime.h; hess and hess_dot are not requested);
+ * returns 1 if every output used here is finite. */
+static int qs_eval_vp(qs_onboard_t* s, const qs_real p[3], const qs_real qbar[3],
+                      const qs_real qbar_dot[3], const qs_real qbar_ddot[3], qs_vp_eval_t* o)
 {
-  QS_GEN_WORK(QS_VP);
-  arg[QS_GENM(QS_VP, ARG_P)] = p;
-  arg[QS_GENM(QS_VP, ARG_QBAR)] = qbar;
-  arg[QS_GENM(QS_VP, ARG_QBAR_DOT)] = qbar_dot;
-  arg[QS_GENM(QS_VP, ARG_QBAR_DDOT)] = qbar_ddot;
-  arg[QS_GENM(QS_VP, ARG_ETA)] = &eta;
-  arg[QS_GENM(QS_VP, ARG_OBSTACLES)] = obstacles;
-  res[QS_GENM(QS_VP, RES_PDOT)] = o->pdot;
-  res[QS_GENM(QS_VP, RES_PDDOT)] = o->pddot;
-  res[QS_GENM(QS_VP, RES_PDDDOT)] = o->pdddot;
-  res[QS_GENM(QS_VP, RES_GRAD_PHI)] = o->grad_phi;
-  res[QS_GENM(QS_VP, RES_PHI)] = &o->phi;
-  if (QS_GEN(qs_vp)(arg, res, iw, w, 0) != 0) {
+  qs_onboard_work_t* wk = QS_WORK(s, QS_VP);
+  wk->arg[QS_GENM(QS_VP, ARG_P)] = p;
+  wk->arg[QS_GENM(QS_VP, ARG_QBAR)] = qbar;
+  wk->arg[QS_GENM(QS_VP, ARG_QBAR_DOT)] = qbar_dot;
+  wk->arg[QS_GENM(QS_VP, ARG_QBAR_DDOT)] = qbar_ddot;
+  wk->arg[QS_GENM(QS_VP, ARG_ETA)] = &s->cfg.eta;
+  wk->arg[QS_GENM(QS_VP, ARG_OBSTACLES)] = wk->obstacles;
+  wk->res[QS_GENM(QS_VP, RES_PDOT)] = o->pdot;
+  wk->res[QS_GENM(QS_VP, RES_PDDOT)] = o->pddot;
+  wk->res[QS_GENM(QS_VP, RES_PDDDOT)] = o->pdddot;
+  wk->res[QS_GENM(QS_VP, RES_GRAD_PHI)] = o->grad_phi;
+  wk->res[QS_GENM(QS_VP, RES_PHI)] = &o->phi;
+  if (QS_GEN(qs_vp)(wk->arg, wk->res, wk->iw, wk->w, 0) != 0) {
     return 0;
   }
   return qs_finite_n(o->pdot, 3) && qs_finite_n(o->pddot, 3) && qs_finite_n(o->pdddot, 3) &&
@@ -198,73 +205,79 @@ typedef struct {
   qs_real v_e[3];
 } qs_ctrl_eval_t;
 
-static int qs_eval_controller(const qs_real x[3], const qs_real xdot[3], const qs_real R[9],
-                              qs_real lam, const qs_real p[3], const qs_vp_eval_t* vp,
-                              qs_real w3, const qs_real gains[7], qs_ctrl_eval_t* o)
+/* qs_controller with x_d = s->p and its derivatives from vp, gains s->work.gains (packed by
+ * the caller). */
+static int qs_eval_controller(qs_onboard_t* s, const qs_real x[3], const qs_real xdot[3],
+                              const qs_real R[9], const qs_vp_eval_t* vp, qs_real w3,
+                              qs_ctrl_eval_t* o)
 {
-  QS_GEN_WORK(QS_CONTROLLER);
-  arg[QS_GENM(QS_CONTROLLER, ARG_X)] = x;
-  arg[QS_GENM(QS_CONTROLLER, ARG_XDOT)] = xdot;
-  arg[QS_GENM(QS_CONTROLLER, ARG_R)] = R;
-  arg[QS_GENM(QS_CONTROLLER, ARG_LAM)] = &lam;
-  arg[QS_GENM(QS_CONTROLLER, ARG_XD)] = p;
-  arg[QS_GENM(QS_CONTROLLER, ARG_XD_DOT)] = vp->pdot;
-  arg[QS_GENM(QS_CONTROLLER, ARG_XD_DDOT)] = vp->pddot;
-  arg[QS_GENM(QS_CONTROLLER, ARG_XD_DDDOT)] = vp->pdddot;
-  arg[QS_GENM(QS_CONTROLLER, ARG_W3)] = &w3;
-  arg[QS_GENM(QS_CONTROLLER, ARG_GAINS)] = gains;
-  res[QS_GENM(QS_CONTROLLER, RES_LAMDOT)] = &o->lamdot;
-  res[QS_GENM(QS_CONTROLLER, RES_W)] = o->w;
-  res[QS_GENM(QS_CONTROLLER, RES_V_E)] = o->v_e;
-  if (QS_GEN(qs_controller)(arg, res, iw, w, 0) != 0) {
+  qs_onboard_work_t* wk = QS_WORK(s, QS_CONTROLLER);
+  wk->arg[QS_GENM(QS_CONTROLLER, ARG_X)] = x;
+  wk->arg[QS_GENM(QS_CONTROLLER, ARG_XDOT)] = xdot;
+  wk->arg[QS_GENM(QS_CONTROLLER, ARG_R)] = R;
+  wk->arg[QS_GENM(QS_CONTROLLER, ARG_LAM)] = &s->lam;
+  wk->arg[QS_GENM(QS_CONTROLLER, ARG_XD)] = s->p;
+  wk->arg[QS_GENM(QS_CONTROLLER, ARG_XD_DOT)] = vp->pdot;
+  wk->arg[QS_GENM(QS_CONTROLLER, ARG_XD_DDOT)] = vp->pddot;
+  wk->arg[QS_GENM(QS_CONTROLLER, ARG_XD_DDDOT)] = vp->pdddot;
+  wk->arg[QS_GENM(QS_CONTROLLER, ARG_W3)] = &w3;
+  wk->arg[QS_GENM(QS_CONTROLLER, ARG_GAINS)] = wk->gains;
+  wk->res[QS_GENM(QS_CONTROLLER, RES_LAMDOT)] = &o->lamdot;
+  wk->res[QS_GENM(QS_CONTROLLER, RES_W)] = o->w;
+  wk->res[QS_GENM(QS_CONTROLLER, RES_V_E)] = o->v_e;
+  if (QS_GEN(qs_controller)(wk->arg, wk->res, wk->iw, wk->w, 0) != 0) {
     return 0;
   }
   return qs_finite(o->lamdot) && qs_finite_n(o->w, 3) && qs_finite_n(o->v_e, 3);
 }
 
-static int qs_eval_haptic(const qs_real xdot[3], const qs_real grad_phi[3], qs_real eta,
+static int qs_eval_haptic(qs_onboard_t* s, const qs_real xdot[3], const qs_real grad_phi[3],
                           qs_real y[3])
 {
-  QS_GEN_WORK(QS_HAPTIC);
-  arg[QS_GENM(QS_HAPTIC, ARG_XDOT)] = xdot;
-  arg[QS_GENM(QS_HAPTIC, ARG_GRAD_PHI)] = grad_phi;
-  arg[QS_GENM(QS_HAPTIC, ARG_ETA)] = &eta;
-  res[QS_GENM(QS_HAPTIC, RES_Y)] = y;
-  if (QS_GEN(qs_haptic)(arg, res, iw, w, 0) != 0) {
+  qs_onboard_work_t* wk = QS_WORK(s, QS_HAPTIC);
+  wk->arg[QS_GENM(QS_HAPTIC, ARG_XDOT)] = xdot;
+  wk->arg[QS_GENM(QS_HAPTIC, ARG_GRAD_PHI)] = grad_phi;
+  wk->arg[QS_GENM(QS_HAPTIC, ARG_ETA)] = &s->cfg.eta;
+  wk->res[QS_GENM(QS_HAPTIC, RES_Y)] = y;
+  if (QS_GEN(qs_haptic)(wk->arg, wk->res, wk->iw, wk->w, 0) != 0) {
     return 0;
   }
   return qs_finite_n(y, 3);
 }
 
 /* Exact filter step (12) over h with q held: (qbar, qbar_dot) updated in place. */
-static int qs_eval_filter(qs_real qbar[3], qs_real qbar_dot[3], const qs_real q[3], qs_real bp,
-                          qs_real h)
+static int qs_eval_filter(qs_onboard_t* s, qs_real qbar[3], qs_real qbar_dot[3],
+                          const qs_real q[3], qs_real h)
 {
-  qs_real qbar_in[3];
-  qs_real qbar_dot_in[3];
-  QS_GEN_WORK(QS_FILTER_STEP);
-  memcpy(qbar_in, qbar, sizeof qbar_in);
-  memcpy(qbar_dot_in, qbar_dot, sizeof qbar_dot_in);
-  arg[QS_GENM(QS_FILTER_STEP, ARG_QBAR)] = qbar_in;
-  arg[QS_GENM(QS_FILTER_STEP, ARG_QBAR_DOT)] = qbar_dot_in;
-  arg[QS_GENM(QS_FILTER_STEP, ARG_Q)] = q;
-  arg[QS_GENM(QS_FILTER_STEP, ARG_BP)] = &bp;
-  arg[QS_GENM(QS_FILTER_STEP, ARG_DT)] = &h;
-  res[QS_GENM(QS_FILTER_STEP, RES_QBAR)] = qbar;
-  res[QS_GENM(QS_FILTER_STEP, RES_QBAR_DOT)] = qbar_dot;
-  if (QS_GEN(qs_filter_step)(arg, res, iw, w, 0) != 0) {
+  qs_real in[6]; /* qbar, qbar_dot before the step (the outputs overwrite them) */
+  qs_onboard_work_t* wk = QS_WORK(s, QS_FILTER_STEP);
+  memcpy(in, qbar, 3 * sizeof in[0]);
+  memcpy(in + 3, qbar_dot, 3 * sizeof in[0]);
+  wk->arg[QS_GENM(QS_FILTER_STEP, ARG_QBAR)] = in;
+  wk->arg[QS_GENM(QS_FILTER_STEP, ARG_QBAR_DOT)] = in + 3;
+  wk->arg[QS_GENM(QS_FILTER_STEP, ARG_Q)] = q;
+  wk->arg[QS_GENM(QS_FILTER_STEP, ARG_BP)] = &s->cfg.bp;
+  wk->arg[QS_GENM(QS_FILTER_STEP, ARG_DT)] = &h;
+  wk->res[QS_GENM(QS_FILTER_STEP, RES_QBAR)] = qbar;
+  wk->res[QS_GENM(QS_FILTER_STEP, RES_QBAR_DOT)] = qbar_dot;
+  if (QS_GEN(qs_filter_step)(wk->arg, wk->res, wk->iw, wk->w, 0) != 0) {
     return 0;
   }
   return qs_finite_n(qbar, 3) && qs_finite_n(qbar_dot, 3);
 }
 
-/* Index of the first gain margin that is not > 0 (NaN included), or -1 if all hold. */
+/* Index of the first gain margin of cfg that is not > 0 (NaN included), or -1 if all hold.
+ * Runs before anything of *s is written (a refusal leaves *s zeroed at no cost), so its
+ * small work arrays (no w[]) stay on the stack. */
 static int qs_first_failed_margin(const qs_onboard_config_t* c)
 {
+  const qs_real* arg[QS_NZ(QS_GENM(QS_GAIN_MARGINS, SZ_ARG))] = {NULL};
+  qs_real* res[QS_NZ(QS_GENM(QS_GAIN_MARGINS, SZ_RES))] = {NULL};
+  casadi_int iw[QS_NZ(QS_GENM(QS_GAIN_MARGINS, SZ_IW))];
+  qs_real w[QS_NZ(QS_GENM(QS_GAIN_MARGINS, SZ_W))];
   qs_real gains[7];
   qs_real margins[QS_GAIN_MARGIN_COUNT];
   int i;
-  QS_GEN_WORK(QS_GAIN_MARGINS);
   qs_pack_gains(c, gains);
   arg[QS_GENM(QS_GAIN_MARGINS, ARG_GAINS)] = gains;
   arg[QS_GENM(QS_GAIN_MARGINS, ARG_ETA)] = &c->eta;
@@ -368,21 +381,72 @@ static qs_real qs_clamp_thrust(const qs_onboard_config_t* c, qs_real lam, uint32
   return lam;
 }
 
+/* ---- clock ---------------------------------------------------------------------------- */
+
+/* docs/firmware.md "Clock": (*hi, *lo) += dt, compensated (two-sum of hi and dt, the error
+ * added to lo, then fast two-sum); *hi + *lo follows the exact sum of the dt with relative
+ * error <= 2u^2 per call.  Written in evaluation order (no FMA, no reassociation). */
+static void qs_clock_advance(qs_real* hi, qs_real* lo, qs_real dt)
+{
+  const qs_real h = *hi;
+  const qs_real s = h + dt;
+  const qs_real b = s - h;
+  const qs_real e = (h - (s - b)) + (dt - b);
+  const qs_real l = *lo + e;
+  const qs_real t = s + l;
+  *lo = l - (t - s);
+  *hi = t;
+}
+
 /* ---- init ------------------------------------------------------------------------------ */
 
-qs_status qs_onboard_init(qs_onboard_t* s, const qs_onboard_config_t* cfg, const qs_real x0[3],
-                          const qs_real xdot0[3], const qs_real R0[9])
+/* Init after the range and gain checks and with valid initial measurements: s->cfg set,
+ * everything else of *s zero.  QS_OK, or QS_ERR_NUMERIC (then the caller zeroes *s again:
+ * s->work was used). */
+static qs_status qs_onboard_start(qs_onboard_t* s, const qs_real x0[3], const qs_real xdot0[3],
+                                  const qs_real R0[9])
 {
   static const qs_real zero3[3] = {0, 0, 0};
-  qs_real obst[6 * QS_MAX_OBSTACLES];
-  qs_vp_eval_t vp;
+  const qs_onboard_config_t* c = &s->cfg;
+  qs_vp_eval_t* vp = &s->work.vp;
   qs_real v[3];
   qs_real lam0;
   qs_real mg;
   uint32_t flags = 0;
-  int failed;
   int i;
 
+  /* Reference at the initial state: p = x0, qbar = qbar_dot = 0 and (q = 0) qbar_ddot = 0. */
+  qs_pack_obstacles(c, s->work.obstacles);
+  if (!qs_eval_vp(s, x0, zero3, zero3, zero3, vp)) {
+    return QS_ERR_NUMERIC;
+  }
+  /* v(0) = -m pddot(0) + m g e3 + b (xdot0 - pdot(0)), evaluated per component as
+   * ((-m) * pddot_i + (i == 2 ? m * g : 0)) + b * (xdot0_i - pdot_i). */
+  mg = c->m * c->g;
+  for (i = 0; i < 3; ++i) {
+    v[i] = ((-c->m) * vp->pddot[i] + ((i == 2) ? mg : QS_R(0))) + c->b * (xdot0[i] - vp->pdot[i]);
+  }
+  lam0 = qs_dot3(&R0[6], v); /* (R0 e3)^T v(0): R0 e3 is the third column */
+  if (!qs_finite(lam0)) {
+    return QS_ERR_NUMERIC;
+  }
+  lam0 = qs_clamp_thrust(c, lam0, &flags);
+
+  s->time = QS_R(0);
+  s->time_lo = QS_R(0);
+  s->lam = lam0;
+  for (i = 0; i < 3; ++i) {
+    s->p[i] = x0[i];
+  }
+  s->flags = flags;
+  return QS_OK;
+}
+
+qs_status qs_onboard_init(qs_onboard_t* s, const qs_onboard_config_t* cfg, const qs_real x0[3],
+                          const qs_real xdot0[3], const qs_real R0[9])
+{
+  int failed;
+  qs_status st;
   if (s == NULL) {
     return QS_ERR_NULL;
   }
@@ -401,33 +465,12 @@ qs_status qs_onboard_init(qs_onboard_t* s, const qs_onboard_config_t* cfg, const
         qs_orthonormal(R0, cfg->orthonormality_tol))) {
     return QS_ERR_INPUT;
   }
-
-  /* Reference at the initial state: p = x0, qbar = qbar_dot = 0 and (q = 0) qbar_ddot = 0. */
-  qs_pack_obstacles(cfg, obst);
-  if (!qs_eval_vp(x0, zero3, zero3, zero3, cfg->eta, obst, &vp)) {
-    return QS_ERR_NUMERIC;
-  }
-  /* v(0) = -m pddot(0) + m g e3 + b (xdot0 - pdot(0)), evaluated per component as
-   * ((-m) * pddot_i + (i == 2 ? m * g : 0)) + b * (xdot0_i - pdot_i). */
-  mg = cfg->m * cfg->g;
-  for (i = 0; i < 3; ++i) {
-    v[i] = ((-cfg->m) * vp.pddot[i] + ((i == 2) ? mg : QS_R(0))) +
-           cfg->b * (xdot0[i] - vp.pdot[i]);
-  }
-  lam0 = qs_dot3(&R0[6], v); /* (R0 e3)^T v(0): R0 e3 is the third column */
-  if (!qs_finite(lam0)) {
-    return QS_ERR_NUMERIC;
-  }
-  lam0 = qs_clamp_thrust(cfg, lam0, &flags);
-
   s->cfg = *cfg;
-  s->time = QS_R(0);
-  s->lam = lam0;
-  for (i = 0; i < 3; ++i) {
-    s->p[i] = x0[i];
+  st = qs_onboard_start(s, x0, xdot0, R0);
+  if (st != QS_OK) {
+    memset(s, 0, sizeof *s); /* cfg and the scratch were written: zeroed again */
   }
-  s->flags = flags;
-  return QS_OK;
+  return st;
 }
 
 /* ---- command mailbox --------------------------------------------------------------------- */
@@ -521,15 +564,12 @@ static void qs_safe_output(const qs_onboard_t* s, uint32_t flags, qs_onboard_out
   out->flags = flags;
 }
 
-static qs_status qs_fault(qs_onboard_t* s, qs_real dt, uint32_t flag, qs_status code,
-                          qs_onboard_output_t* out)
+/* Item 8 (the clock is advanced by the caller, qs_onboard_step). */
+static qs_status qs_fault(qs_onboard_t* s, uint32_t flag, qs_status code, qs_onboard_output_t* out)
 {
   qs_safe_output(s, flag, out);
   s->flags = flag;
   s->faults = s->faults + 1u;
-  if (qs_finite(dt) && dt > QS_R(0)) {
-    s->time = s->time + dt;
-  }
   return code;
 }
 
@@ -581,96 +621,57 @@ static void qs_filter_accel(qs_real bp, const qs_real q[3], const qs_real qbar[3
   }
 }
 
-qs_status qs_onboard_step(qs_onboard_t* s, const qs_real x[3], const qs_real xdot[3],
-                          const qs_real R[9], qs_real dt, qs_onboard_output_t* out)
+/* Item 1: the command from the mailbox (or the reader's copy when it is busy) with the
+ * link-timeout ramp; returns the item's flags. */
+static uint32_t qs_command(qs_onboard_t* s, qs_real q_used[3])
 {
-  const qs_onboard_config_t* c;
+  const qs_onboard_config_t* c = &s->cfg;
   uint32_t flags = 0;
-  qs_real q_used[3];
-  qs_real qbar_ddot[3];
-  qs_real obst[6 * QS_MAX_OBSTACLES];
-  qs_real gains[7];
-  qs_vp_eval_t vp0;
-  qs_ctrl_eval_t ctl;
-  qs_real w3;
-  qs_real y[3];
-  qs_real p_new[3];
-  qs_real qbar_new[3];
-  qs_real qbar_dot_new[3];
-  qs_real lam_new;
-  int have_obstacle;
-  qs_real allowed = QS_R(0);
-  int n;
-  int k;
+  qs_real q_cmd[3];
+  qs_real t_cmd;
+  int has;
   int i;
-
-  if (out == NULL) {
-    return QS_ERR_NULL;
-  }
-  if (s == NULL || x == NULL || xdot == NULL || R == NULL) {
-    qs_safe_output(s, QS_FLAG_FAULT_INPUT, out);
-    return QS_ERR_NULL;
-  }
-  c = &s->cfg;
-
-  /* 0. Validate. */
-  if (!(qs_finite(dt) && dt > QS_R(0) && qs_finite_n(x, 3) && qs_finite_n(xdot, 3) &&
-        qs_finite_n(R, 9))) {
-    return qs_fault(s, dt, QS_FLAG_FAULT_INPUT, QS_ERR_INPUT, out);
-  }
-  if (!qs_orthonormal(R, c->orthonormality_tol)) {
-    return qs_fault(s, dt, QS_FLAG_FAULT_ATTITUDE, QS_ERR_INPUT, out);
-  }
-
-  /* 1. Command. */
-  {
-    qs_real q_cmd[3];
-    qs_real t_cmd;
-    int has;
-    if (qs_read_mailbox(&s->mailbox, q_cmd, &t_cmd, &has)) {
-      if (has) {
-        s->cmd_q[0] = q_cmd[0];
-        s->cmd_q[1] = q_cmd[1];
-        s->cmd_q[2] = q_cmd[2];
-        s->cmd_t = t_cmd;
-        s->cmd_valid = 1;
-      }
-    } else {
-      flags |= QS_FLAG_MAILBOX_BUSY;
+  if (qs_read_mailbox(&s->mailbox, q_cmd, &t_cmd, &has)) {
+    if (has) {
+      s->cmd_q[0] = q_cmd[0];
+      s->cmd_q[1] = q_cmd[1];
+      s->cmd_q[2] = q_cmd[2];
+      s->cmd_t = t_cmd;
+      s->cmd_valid = 1;
     }
-    if (!s->cmd_valid) {
-      flags |= QS_FLAG_NO_COMMAND;
-      q_used[0] = q_used[1] = q_used[2] = QS_R(0);
+  } else {
+    flags |= QS_FLAG_MAILBOX_BUSY;
+  }
+  if (!s->cmd_valid) {
+    flags |= QS_FLAG_NO_COMMAND;
+    q_used[0] = q_used[1] = q_used[2] = QS_R(0);
+  } else {
+    /* The age on the compensated clock: (time - t_cmd) is exact while t_cmd >= time / 2. */
+    const qs_real age = (s->time - s->cmd_t) + s->time_lo;
+    if (age > c->command_timeout) {
+      qs_real f = QS_R(1) - (age - c->command_timeout) / c->command_ramp;
+      if (f < QS_R(0)) {
+        f = QS_R(0);
+      }
+      for (i = 0; i < 3; ++i) {
+        q_used[i] = f * s->cmd_q[i];
+      }
+      flags |= QS_FLAG_LINK_TIMEOUT;
     } else {
-      const qs_real age = s->time - s->cmd_t;
-      if (age > c->command_timeout) {
-        qs_real f = QS_R(1) - (age - c->command_timeout) / c->command_ramp;
-        if (f < QS_R(0)) {
-          f = QS_R(0);
-        }
-        for (i = 0; i < 3; ++i) {
-          q_used[i] = f * s->cmd_q[i];
-        }
-        flags |= QS_FLAG_LINK_TIMEOUT;
-      } else {
-        for (i = 0; i < 3; ++i) {
-          q_used[i] = s->cmd_q[i];
-        }
+      for (i = 0; i < 3; ++i) {
+        q_used[i] = s->cmd_q[i];
       }
     }
   }
+  return flags;
+}
 
-  /* 2. Reference at t_n. */
-  qs_pack_obstacles(c, obst);
-  qs_filter_accel(c->bp, q_used, s->qbar, s->qbar_dot, qbar_ddot);
-  if (!qs_finite_n(qbar_ddot, 3) ||
-      !qs_eval_vp(s->p, s->qbar, s->qbar_dot, qbar_ddot, c->eta, obst, &vp0)) {
-    return qs_fault(s, dt, QS_FLAG_FAULT_NUMERIC, QS_ERR_NUMERIC, out);
-  }
-
-  /* 3. Controller. */
+/* Item 3's heading law: w3. */
+static qs_real qs_heading_w3(const qs_onboard_t* s, const qs_real R[9])
+{
+  const qs_onboard_config_t* c = &s->cfg;
   if (c->heading_mode == QS_HEADING_EXTERNAL) {
-    w3 = s->w3_external;
+    return s->w3_external;
   } else {
     const qs_real r00 = R[0];
     const qs_real r10 = R[1];
@@ -679,28 +680,94 @@ qs_status qs_onboard_step(qs_onboard_t* s, const qs_real x[3], const qs_real xdo
     if (!(nrm < QS_R(1e-6))) {
       sin_err = (r10 * c->heading_ref_cos - r00 * c->heading_ref_sin) / nrm;
     }
-    w3 = -c->heading_gain * sin_err;
+    return -c->heading_gain * sin_err;
   }
-  qs_pack_gains(c, gains);
-  if (!qs_eval_controller(x, xdot, R, s->lam, s->p, &vp0, w3, gains, &ctl)) {
-    return qs_fault(s, dt, QS_FLAG_FAULT_NUMERIC, QS_ERR_NUMERIC, out);
+}
+
+/* Items 0-8 of docs/firmware.md for valid pointers, except the clock (qs_onboard_step). */
+static qs_status qs_step(qs_onboard_t* s, const qs_real x[3], const qs_real xdot[3],
+                         const qs_real R[9], qs_real dt, qs_onboard_output_t* out)
+{
+  const qs_onboard_config_t* c;
+  uint32_t flags;
+  qs_real q_used[3];
+  qs_vp_eval_t* vp;  /* s->work.vp: qs_vp at the current (sub-)step start, one at a time */
+  qs_real* p_new;    /* s->work.p, .qbar, .qbar_dot: the state being advanced (item 5) */
+  qs_real* qbar_new;
+  qs_real* qbar_dot_new;
+  qs_real lamdot;
+  qs_real lam_new;
+  int have_obstacle;
+  qs_real allowed = QS_R(0);
+  int n;
+  int k;
+  int i;
+
+  c = &s->cfg;
+  vp = &s->work.vp;
+  p_new = s->work.p;
+  qbar_new = s->work.qbar;
+  qbar_dot_new = s->work.qbar_dot;
+
+  /* 0. Validate. */
+  if (!(qs_finite(dt) && dt > QS_R(0) && qs_finite_n(x, 3) && qs_finite_n(xdot, 3) &&
+        qs_finite_n(R, 9))) {
+    return qs_fault(s, QS_FLAG_FAULT_INPUT, QS_ERR_INPUT, out);
   }
-  for (i = 0; i < 3; ++i) {
-    if (ctl.w[i] > c->rate_max[i]) {
-      ctl.w[i] = c->rate_max[i];
-      flags |= QS_FLAG_RATE_SATURATED;
-    } else if (ctl.w[i] < -c->rate_max[i]) {
-      ctl.w[i] = -c->rate_max[i];
-      flags |= QS_FLAG_RATE_SATURATED;
+  if (!qs_orthonormal(R, c->orthonormality_tol)) {
+    return qs_fault(s, QS_FLAG_FAULT_ATTITUDE, QS_ERR_INPUT, out);
+  }
+
+  /* 1. Command. */
+  flags = qs_command(s, q_used);
+
+  /* 2. Reference at t_n. */
+  qs_pack_obstacles(c, s->work.obstacles);
+  {
+    qs_real qbar_ddot[3];
+    qs_filter_accel(c->bp, q_used, s->qbar, s->qbar_dot, qbar_ddot);
+    if (!qs_finite_n(qbar_ddot, 3) ||
+        !qs_eval_vp(s, s->p, s->qbar, s->qbar_dot, qbar_ddot, vp)) {
+      goto numeric_fault;
     }
   }
 
-  /* 4. Haptic feedback. */
-  if (!qs_eval_haptic(xdot, vp0.grad_phi, c->eta, y)) {
-    return qs_fault(s, dt, QS_FLAG_FAULT_NUMERIC, QS_ERR_NUMERIC, out);
+  /* 3. Controller and 4. haptic feedback. */
+  {
+    qs_ctrl_eval_t ctl;
+    qs_real y[3];
+    qs_pack_gains(c, s->work.gains);
+    if (!qs_eval_controller(s, x, xdot, R, vp, qs_heading_w3(s, R), &ctl)) {
+      goto numeric_fault;
+    }
+    for (i = 0; i < 3; ++i) {
+      if (ctl.w[i] > c->rate_max[i]) {
+        ctl.w[i] = c->rate_max[i];
+        flags |= QS_FLAG_RATE_SATURATED;
+      } else if (ctl.w[i] < -c->rate_max[i]) {
+        ctl.w[i] = -c->rate_max[i];
+        flags |= QS_FLAG_RATE_SATURATED;
+      }
+    }
+    if (!qs_eval_haptic(s, xdot, vp->grad_phi, y)) {
+      goto numeric_fault;
+    }
+    /* Item 7's outputs (values at t_n), written now that x, xdot and R (which may alias
+     * *out) are no longer read; a later fault overwrites all of *out with the safe command. */
+    lamdot = ctl.lamdot;
+    out->lam = s->lam;
+    for (i = 0; i < 3; ++i) {
+      out->w[i] = ctl.w[i];
+      out->y[i] = y[i];
+      out->v_e[i] = ctl.v_e[i];
+      out->p[i] = s->p[i];
+      out->pdot[i] = vp->pdot[i];
+    }
+    out->phi = vp->phi;
   }
 
-  /* 5. VP and filter over dt, on copies of the state (committed only without fault). */
+  /* 5. VP and filter over dt, on copies of the state in s->work (committed only without
+   * fault). */
   for (i = 0; i < 3; ++i) {
     p_new[i] = s->p[i];
     qbar_new[i] = s->qbar[i];
@@ -714,7 +781,7 @@ qs_status qs_onboard_step(qs_onboard_t* s, const qs_real x[3], const qs_real xdo
       qs_real d_full[3];
       qs_real norm_full;
       allowed = c->vp_step_fraction * D;
-      qs_taylor_delta(&vp0, dt, d_full);
+      qs_taylor_delta(vp, dt, d_full);
       norm_full = qs_norm3(d_full);
       while (n < c->vp_max_substeps && !(norm_full / (qs_real)n <= allowed)) {
         ++n;
@@ -726,21 +793,19 @@ qs_status qs_onboard_step(qs_onboard_t* s, const qs_real x[3], const qs_real xdo
   }
   {
     const qs_real h = dt / (qs_real)n;
-    qs_vp_eval_t vpk = vp0;
     for (k = 0; k < n; ++k) {
       qs_real delta[3];
-      if (k > 0) {
+      if (k > 0) { /* qs_vp at this sub-step's start (k = 0: the evaluation of item 2) */
         qs_real qdd[3];
         qs_real D = QS_R(0);
         qs_filter_accel(c->bp, q_used, qbar_new, qbar_dot_new, qdd);
-        if (!qs_finite_n(qdd, 3) ||
-            !qs_eval_vp(p_new, qbar_new, qbar_dot_new, qdd, c->eta, obst, &vpk)) {
-          return qs_fault(s, dt, QS_FLAG_FAULT_NUMERIC, QS_ERR_NUMERIC, out);
+        if (!qs_finite_n(qdd, 3) || !qs_eval_vp(s, p_new, qbar_new, qbar_dot_new, qdd, vp)) {
+          goto numeric_fault;
         }
         (void)qs_obstacle_clearance(c, p_new, &D);
         allowed = c->vp_step_fraction * D;
       }
-      qs_taylor_delta(&vpk, h, delta);
+      qs_taylor_delta(vp, h, delta);
       if (have_obstacle) {
         const qs_real nd = qs_norm3(delta);
         if (nd > allowed) {
@@ -754,34 +819,24 @@ qs_status qs_onboard_step(qs_onboard_t* s, const qs_real x[3], const qs_real xdo
       for (i = 0; i < 3; ++i) {
         p_new[i] = p_new[i] + delta[i];
       }
-      if (!qs_finite_n(p_new, 3) || !qs_eval_filter(qbar_new, qbar_dot_new, q_used, c->bp, h)) {
-        return qs_fault(s, dt, QS_FLAG_FAULT_NUMERIC, QS_ERR_NUMERIC, out);
+      if (!qs_finite_n(p_new, 3) || !qs_eval_filter(s, qbar_new, qbar_dot_new, q_used, h)) {
+        goto numeric_fault;
       }
     }
   }
 
   /* 6. Thrust: forward Euler, clamped (the clamp of the state is the anti-windup). */
-  lam_new = s->lam + ctl.lamdot * dt;
+  lam_new = s->lam + lamdot * dt;
   if (!qs_finite(lam_new)) {
-    return qs_fault(s, dt, QS_FLAG_FAULT_NUMERIC, QS_ERR_NUMERIC, out);
+    goto numeric_fault;
   }
   lam_new = qs_clamp_thrust(c, lam_new, &flags);
   if (flags & (QS_FLAG_RATE_SATURATED | QS_FLAG_THRUST_SATURATED | QS_FLAG_LAMBDA_FLOOR)) {
     flags |= QS_FLAG_LAW_INVALID;
   }
 
-  /* 7. Output (values at t_n) and commit. */
-  out->lam = s->lam;
-  for (i = 0; i < 3; ++i) {
-    out->w[i] = ctl.w[i];
-    out->y[i] = y[i];
-    out->v_e[i] = ctl.v_e[i];
-    out->p[i] = s->p[i];
-    out->pdot[i] = vp0.pdot[i];
-  }
-  out->phi = vp0.phi;
+  /* 7. Output (its values were written after item 4; the flags now) and commit. */
   out->flags = flags;
-
   s->lam = lam_new;
   for (i = 0; i < 3; ++i) {
     s->p[i] = p_new[i];
@@ -791,6 +846,27 @@ qs_status qs_onboard_step(qs_onboard_t* s, const qs_real x[3], const qs_real xdo
   }
   s->flags = flags;
   s->steps = s->steps + 1u;
-  s->time = s->time + dt;
   return QS_OK;
+
+numeric_fault: /* item 8: a computed value was not finite (one exit for every item) */
+  return qs_fault(s, QS_FLAG_FAULT_NUMERIC, QS_ERR_NUMERIC, out);
+}
+
+qs_status qs_onboard_step(qs_onboard_t* s, const qs_real x[3], const qs_real xdot[3],
+                          const qs_real R[9], qs_real dt, qs_onboard_output_t* out)
+{
+  qs_status st;
+  if (out == NULL) {
+    return QS_ERR_NULL;
+  }
+  if (s == NULL || x == NULL || xdot == NULL || R == NULL) {
+    qs_safe_output(s, QS_FLAG_FAULT_INPUT, out);
+    return QS_ERR_NULL;
+  }
+  st = qs_step(s, x, xdot, R, dt, out);
+  /* Item 7 / 8: the clock advances by dt after a step and after a fault, if dt is valid. */
+  if (qs_finite(dt) && dt > QS_R(0)) {
+    qs_clock_advance(&s->time, &s->time_lo, dt);
+  }
+  return st;
 }

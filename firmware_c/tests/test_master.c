@@ -301,6 +301,36 @@ static void test_master_ceiling_bookkeeping(void)
   QS_CHECK(s.flags == 0u);
 }
 
+/* docs/firmware.md "Clock": the master clock is compensated too; from 48 h (where a plain
+ * float sum no longer moves by 1 ms) 1 s of 1 ms steps advances it by 1 s. */
+static void test_master_clock_after_48h(void)
+{
+  qs_master_config_t c = default_mcfg();
+  qs_master_t s;
+  qs_real tau[3];
+  const qs_real dt = QS_R(0.001);
+  const double start = 48.0 * 3600.0;
+  qs_real naive = (qs_real)start;
+  double clock;
+  int n;
+  QS_CHECK(qs_master_init(&s, &c) == QS_OK);
+  QS_CHECK(s.time == 0 && s.time_lo == 0);
+  s.time = (qs_real)start; /* exactly representable */
+  for (n = 0; n < 1000; ++n) {
+    QS_CHECK(qs_master_step(&s, c.q0, c.q0, dt, tau) == QS_OK);
+    naive = naive + dt;
+  }
+  clock = (double)s.time + (double)s.time_lo;
+  /* Float: the clock's bound, 2 u^2 (time + dt) per step with u = 2^-24, 1.2e-6 s here
+   * (measured 5.7e-8 s: two floats resolve 172801 s only to 2^-31 s).  Double: both sides
+   * are rounded to one double here (ulp(172801) / 2 = 1.5e-11 s). */
+  QS_CHECK_NEAR(clock, start + 1000.0 * (double)dt,
+                QS_REAL_IS_DOUBLE ? 1e-10 : 1000.0 * 0x1p-47 * (start + 1.0));
+#if !QS_REAL_IS_DOUBLE
+  QS_CHECK(naive == (qs_real)start); /* plain float: 1 ms < ulp(172800) / 2 */
+#endif
+}
+
 void qs_suite_master(void)
 {
   QS_RUN(test_master_init_and_config_checks);
@@ -308,4 +338,5 @@ void qs_suite_master(void)
   QS_RUN(test_master_dmin_interval);
   QS_RUN(test_master_pspm_invariants);
   QS_RUN(test_master_ceiling_bookkeeping);
+  QS_RUN(test_master_clock_after_48h);
 }

@@ -533,7 +533,7 @@ static void test_link_timeout_ramp_and_clearing(void)
   QS_CHECK(init_default(&s, &c) == QS_OK);
   QS_CHECK(qs_onboard_on_command(&s, q, 1u, 0) == QS_OK);
   for (n = 0; n < 100; ++n) {
-    const qs_real age = s.time - 0;
+    const qs_real age = (s.time - 0) + s.time_lo; /* docs/firmware.md item 1 */
     int i;
     QS_CHECK(qs_onboard_step(&s, ZERO3, ZERO3, I3, dt, &out) == QS_OK);
     if (age > c.command_timeout) {
@@ -566,6 +566,106 @@ static void test_link_timeout_ramp_and_clearing(void)
   QS_CHECK(qs_onboard_step(&s, ZERO3, ZERO3, I3, dt, &out) == QS_OK);
   QS_CHECK(out.flags & QS_FLAG_LINK_TIMEOUT);
   QS_CHECK(s.q_used[0] < q2[0] && s.q_used[0] > 0);
+}
+
+/* docs/firmware.md "Clock": 48 h of 5 ms steps.  The clock is advanced through the public
+ * step's input-fault path (it advances the clock exactly as a good step does and costs only
+ * the input check), compared every hour with the exact sum of the steps, then the link
+ * timeout fires at its nominal age and the ramp reaches 0.  A plain qs_real sum (as the clock
+ * was) is shown to stop at 2^17 s in the float build: the timeout would never fire. */
+static void test_clock_48h_link_timeout(void)
+{
+  qs_onboard_config_t c = default_cfg();
+  qs_onboard_t s;
+  qs_onboard_output_t out;
+  const qs_real dt = QS_R(0.005);
+  const long steps_per_hour = 3600L * 200L;
+  const long hours = 48;
+  const qs_real q[3] = {QS_R(0.02), QS_R(-0.01), QS_R(0.005)};
+  const qs_real x_bad[3] = {(qs_real)NAN, 0, 0};
+  /* Exact reference: n dt is exact in double for a float dt (24 + 26 bits); in the double
+   * build the product is rounded once (<= 2^-53 * 1.8e5 s = 2e-11 s). */
+  const double ref_tol = QS_REAL_IS_DOUBLE ? 1e-10 : 0.0;
+  double worst = 0.0;
+  double worst_hi = 0.0;
+  qs_real naive = 0;
+  qs_real t_cmd;
+  qs_real t_lo; /* the clock's low part when the packet is stamped */
+  long n;
+  long h;
+  int k;
+  int first_timeout = -1;
+  int bad_steps = 0;
+  c.command_timeout = QS_R(0.5025); /* between two steps of the nominal ages */
+  c.command_ramp = QS_R(1.0);
+  QS_CHECK(init_default(&s, &c) == QS_OK);
+  for (h = 1; h <= hours; ++h) {
+    for (n = 0; n < steps_per_hour; ++n) {
+      bad_steps += qs_onboard_step(&s, x_bad, ZERO3, I3, dt, &out) != QS_ERR_INPUT;
+      naive = naive + dt;
+    }
+    {
+      const double exact = (double)(h * steps_per_hour) * (double)dt;
+      const double clock = (double)s.time + (double)s.time_lo;
+      const double err = fabs(clock - exact);
+      const double err_hi = fabs((double)s.time - exact); /* time: the clock rounded */
+      worst = err > worst ? err : worst;
+      worst_hi = err_hi > worst_hi ? err_hi : worst_hi;
+    }
+  }
+  QS_CHECK(bad_steps == 0);
+  QS_CHECK(s.faults == (uint32_t)(hours * steps_per_hour) && s.steps == 0u);
+  printf("  clock after %ld h of 5 ms steps: |time + time_lo - sum dt| <= %.3g s (hourly), "
+         "|time - sum dt| <= %.3g s; plain qs_real sum: %.9g s\n",
+         hours, worst, worst_hi, (double)naive);
+  /* Measured 0: the partial sums n dt of a 5 ms float step fit two floats, so the clock is
+   * exact (the bound of docs/firmware.md, 2 u^2 t per step, allows 0.02 s here). */
+  QS_CHECK(worst <= 1e-6 + ref_tol);
+  /* time is within half an ulp (plus the tiny clock error) of the exact sum: 2^-24 t. */
+  QS_CHECK(worst_hi <= (QS_REAL_IS_DOUBLE ? 1e-10 : 0.0078125 + 1e-6));
+  QS_CHECK(fabs((double)s.time_lo) <= (QS_REAL_IS_DOUBLE ? 1e-10 : 0.0078125));
+#if !QS_REAL_IS_DOUBLE
+  QS_CHECK(naive == QS_R(131072.0)); /* 2^17 s: adding 5 ms no longer changes a float */
+#endif
+
+  /* A packet stamped with s.time (the clock rounded to a float: up to 7.8 ms from the exact
+   * clock at 48 h), then silence: the flag and the ramp follow the exact age. */
+  t_cmd = s.time;
+  t_lo = s.time_lo;
+  QS_CHECK(qs_onboard_on_command(&s, q, 1u, t_cmd) == QS_OK);
+  for (k = 0; k < 320; ++k) {
+    const double age = ((double)s.time - (double)t_cmd) + (double)s.time_lo; /* exact here */
+    const double over = age - (double)c.command_timeout;
+    int i;
+    QS_CHECK(qs_onboard_step(&s, ZERO3, ZERO3, I3, dt, &out) == QS_OK);
+    if (fabs(over) < 1e-5) {
+      continue; /* rounding of the age in qs_real may decide */
+    }
+    if (over > 0) {
+      double f = 1.0 - over / (double)c.command_ramp;
+      f = f < 0.0 ? 0.0 : f;
+      if (first_timeout < 0) {
+        first_timeout = k;
+      }
+      QS_CHECK(out.flags & QS_FLAG_LINK_TIMEOUT);
+      for (i = 0; i < 3; ++i) {
+        QS_CHECK_NEAR(s.q_used[i], f * (double)q[i], 1e-6 * fabs((double)q[i]));
+      }
+    } else {
+      QS_CHECK(!(out.flags & QS_FLAG_LINK_TIMEOUT));
+      for (i = 0; i < 3; ++i) {
+        QS_CHECK(s.q_used[i] == q[i]);
+      }
+    }
+  }
+  printf("  link timeout after 48 h: first flagged step %d (nominal 101 at 5 ms; the stamp is "
+         "%.3g ms ahead of the exact clock)\n",
+         first_timeout, -1e3 * (double)t_lo);
+  /* Nominal: the first step with k dt > 0.5025 s is k = 101; the float stamp may move it by
+   * up to 7.8 ms, i.e. 2 steps. */
+  QS_CHECK(first_timeout >= 99 && first_timeout <= 103);
+  QS_CHECK(s.q_used[0] == 0 && s.q_used[1] == 0 && s.q_used[2] == 0); /* ramp done (k > 303) */
+  QS_CHECK(s.steps == 320u);
 }
 
 /* ---- fault paths --------------------------------------------------------------------------- */
@@ -647,6 +747,7 @@ static void test_fault_paths(void)
     qs_real R[9];
     qs_real dt = QS_R(0.01);
     qs_real t0;
+    qs_real t0_lo;
     dyn_state_t before;
     dyn_state_t after;
     uint32_t faults0;
@@ -677,6 +778,7 @@ static void test_fault_paths(void)
     }
     before = dyn_state(&s);
     t0 = s.time;
+    t0_lo = s.time_lo;
     faults0 = s.faults;
     memset(&out, 0xff, sizeof out); /* NaN patterns: every field must be rewritten */
     QS_CHECK(qs_onboard_step(&s, x, xdot, R, dt, &out) == QS_ERR_INPUT);
@@ -685,7 +787,12 @@ static void test_fault_paths(void)
     QS_CHECK(memcmp(&before, &after, sizeof before) == 0);
     QS_CHECK(s.faults == faults0 + 1u);
     QS_CHECK(s.flags == cases[k].flag);
-    QS_CHECK(s.time == (cases[k].time_advances ? t0 + dt : t0));
+    if (cases[k].time_advances) { /* the compensated clock advances by dt */
+      QS_CHECK_NEAR((double)s.time + (double)s.time_lo, ((double)t0 + (double)t0_lo) + (double)dt,
+                    1e-15);
+    } else {
+      QS_CHECK(s.time == t0 && s.time_lo == t0_lo);
+    }
     /* Recovery: the next good step proceeds from the unchanged state. */
     rot_x(0.1, R);
     x[0] = QS_R(0.1); x[1] = QS_R(-0.1); x[2] = QS_R(0.05);
@@ -1193,6 +1300,7 @@ void qs_suite_onboard(void)
   QS_RUN(test_on_command_ordering);
   QS_RUN(test_mailbox_busy_keeps_previous_command);
   QS_RUN(test_link_timeout_ramp_and_clearing);
+  QS_RUN(test_clock_48h_link_timeout);
   QS_RUN(test_fault_paths);
   QS_RUN(test_numeric_fault);
   QS_RUN(test_null_arguments);
