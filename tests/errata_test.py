@@ -83,18 +83,13 @@ def test_E1_printed_eq10_is_not_the_time_derivative_of_v():
 # --- E3: which of P > 0 and Q > 0 implies which -------------------------------------------
 
 
-def test_E3_P_positive_does_not_imply_Q_positive_and_V1_can_grow():
-    m, b, k, eps = 1.0, 1.0, 100.0, 2.0
-    P = np.array([[m, eps * m], [eps * m, k + eps * b]])
-    Q = np.array([[b - eps * m, 0], [0, eps * k]])
-    assert np.linalg.eigvalsh(P).min() > 0  # P > 0 holds ...
-    assert np.linalg.eigvalsh(Q).min() < 0  # ... but Q > 0 does not.
+def _V1_rate_at_start(m: float, b: float, k: float, eps: float) -> float:
+    """dV1/dt at t = 0 by finite differences along (4) with v_e = 0 from (e_dot, e) = (1, 0)."""
 
     def V1(z):
         edot, e = z
         return 0.5 * m * edot**2 + m * eps * e * edot + 0.5 * (k + eps * b) * e**2
 
-    # (4) with v_e = 0 from (e_dot, e) = (1, 0): V1 increases at t = 0.
     sol = solve_ivp(
         lambda t, z: [(-b * z[0] - k * z[1]) / m, z[0]],
         (0, 1e-3),
@@ -102,7 +97,17 @@ def test_E3_P_positive_does_not_imply_Q_positive_and_V1_can_grow():
         dense_output=True,
         **RTOL,
     )
-    assert _central_difference(lambda t: V1(sol.sol(t)), 1e-4, 1e-5) > 0
+    return _central_difference(lambda t: V1(sol.sol(t)), 1e-4, 1e-5)
+
+
+def test_E3_P_positive_does_not_imply_Q_positive_and_V1_can_grow():
+    m, b, k, eps = 1.0, 1.0, 100.0, 2.0
+    P = np.array([[m, eps * m], [eps * m, k + eps * b]])
+    Q = np.array([[b - eps * m, 0], [0, eps * k]])
+    assert np.linalg.eigvalsh(P).min() > 0  # P > 0 holds ...
+    assert np.linalg.eigvalsh(Q).min() < 0  # ... but Q > 0 does not.
+
+    assert _V1_rate_at_start(m, b, k, eps) > 0
 
 
 def test_E3_condition_6_implies_P_positive():
@@ -148,18 +153,7 @@ def test_E5_eps_from_16_can_violate_6_and_make_V1_grow():
     assert eta**2 / (2 * bp**2) < eps < bp
     assert not eps < b / m
 
-    def V1(z):
-        edot, e = z
-        return 0.5 * m * edot**2 + m * eps * e * edot + 0.5 * (k + eps * b) * e**2
-
-    sol = solve_ivp(
-        lambda t, z: [(-b * z[0] - k * z[1]) / m, z[0]],
-        (0, 1e-3),
-        [1.0, 0.0],
-        dense_output=True,
-        **RTOL,
-    )
-    assert _central_difference(lambda t: V1(sol.sol(t)), 1e-4, 1e-5) > 0
+    assert _V1_rate_at_start(m, b, k, eps) > 0
 
 
 # --- E6, E7, E11: V_p, Q_bar and u -----------------------------------------------------------
