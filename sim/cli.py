@@ -5,13 +5,15 @@ Subcommands::
     quadstep sim fig1 --out DIR [--config F] [--seed S] [--precision float|double] [--pspm-off]
     quadstep sim track --trajectory circle|figure8 [--out DIR] [--config F] [--seed S]
     quadstep sim adversarial [--out DIR] [--config F] [--seed S] [--push M]
+    quadstep sim sweep --runs N [--jobs J] [--out FILE.json] [--seed S] [--config F]
 
 The lead wires it into ``quadstep.cli`` with :func:`add_arguments` (on the top-level
 subparsers) and :func:`run`; ``python -m quadstep.sim`` runs it standalone (:func:`main`).
 
 Exit codes: 0 the run completed and its sanity checks hold (fig1: the VP never inside
 ``r_in``, ``int f_h' q_dot >= -(E0 + E_dev(0))``, no onboard fault, lambda > 0; track: the
-measured V2 decay rate at least the guaranteed one; adversarial: the bound holds with PSPM);
+measured V2 decay rate at least the guaranteed one; adversarial: the bound holds with PSPM;
+sweep: every claim of :data:`quadstep.sim.sweep.SWEEP_CLAIMS` that counts held in every run);
 1 a sanity check failed (named on stderr); 2 an unreadable configuration or a failed run.
 """
 
@@ -36,6 +38,13 @@ def _common(p: argparse.ArgumentParser) -> None:
         default="float",
         help="firmware build (float: the flight build)",
     )
+
+
+def _positive_int(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
 
 
 def add_arguments(subparsers: Any) -> argparse.ArgumentParser:
@@ -74,6 +83,17 @@ def add_arguments(subparsers: Any) -> argparse.ArgumentParser:
     )
     p.add_argument("--out", default=None, help="output directory (optional)")
     p.add_argument("--push", type=float, default=0.0, help="scripted push amplitude [m]")
+    _common(p)
+
+    p = sub.add_parser(
+        "sweep",
+        help="seeded network/disturbance sweep in parallel; table of the claims that held",
+    )
+    p.add_argument("--runs", type=_positive_int, required=True, help="number of runs N")
+    p.add_argument(
+        "--jobs", type=_positive_int, default=None, help="worker processes (default: CPUs)"
+    )
+    p.add_argument("--out", default=None, help="JSON file for the table and per-run metrics")
     _common(p)
 
     sim.set_defaults(func=run)
@@ -222,6 +242,24 @@ def _run_adversarial(args: argparse.Namespace) -> int:
     return 0
 
 
+def _run_sweep(args: argparse.Namespace) -> int:
+    from .sweep import failed_runs, format_table, run_sweep, write_json
+
+    config = _load_config(args)
+    if config is None:
+        return 2
+    result = run_sweep(
+        args.runs, jobs=args.jobs, seed=args.seed, config=config, precision=args.precision
+    )
+    sys.stdout.write(format_table(result))
+    if args.out is not None:
+        print(f"  -> {write_json(result, args.out)}")
+    bad = failed_runs(result)
+    for index, keys in bad:
+        print(f"quadstep sim sweep: run {index} failed: {', '.join(keys)}", file=sys.stderr)
+    return 1 if bad else 0
+
+
 def run(args: argparse.Namespace) -> int:
     """Execute a parsed ``quadstep sim ...`` command.
 
@@ -238,7 +276,12 @@ def run(args: argparse.Namespace) -> int:
     """
     from .core import SimError
 
-    handlers = {"fig1": _run_fig1, "track": _run_track, "adversarial": _run_adversarial}
+    handlers = {
+        "fig1": _run_fig1,
+        "track": _run_track,
+        "adversarial": _run_adversarial,
+        "sweep": _run_sweep,
+    }
     try:
         return handlers[args.sim_command](args)
     except SimError as exc:
@@ -247,7 +290,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Standalone entry point: ``python -m quadstep.sim [fig1|track|adversarial] ...``."""
+    """Standalone entry point: ``python -m quadstep.sim [fig1|track|adversarial|sweep] ...``."""
     parser = argparse.ArgumentParser(prog="quadstep")
     add_arguments(parser.add_subparsers(dest="command", required=True))
     args = parser.parse_args(["sim", *(argv if argv is not None else sys.argv[1:])])
