@@ -3,7 +3,7 @@
 Per function: >= 10 000 random admissible inputs (tests/random_inputs.py, including VP near
 r_in, active PSPM constraints and small lambda); the double C agrees with both references to
 1e-12 per element relative to max(1, |reference|).  The float variants agree with double
-within bounds stated in FLOAT_BOUNDS (fixed before the fresh-seed run, see docs/codegen.md).
+within bounds stated in FLOAT_BOUNDS (fixed on a calibration seed before the fresh-seed run).
 The VP's derivative outputs are also checked by finite differences, and the controller by a
 closed-loop simulation that cannot share a derivation error with the code.
 """
