@@ -530,7 +530,7 @@ class OnboardReference:
         frac = c.vp_step_fraction
         finite = _finite(pdot, pddot, pdddot, grad, phi, lamdot, w, v_e, y)
         full = pdot * dt + pddot * dt**2 / 2.0 + pdddot * dt**3 / 6.0
-        allowed = frac * self._gap(self.p)
+        allowed = max(0.0, frac * self._gap(self.p))
         nrm = float(np.linalg.norm(full))
         n = int(c.vp_max_substeps)
         for cand in range(1, int(c.vp_max_substeps) + 1):
@@ -553,7 +553,7 @@ class OnboardReference:
                 finite = _finite(d1, d2, d3)
                 if not finite:
                     break
-            allowed_i = frac * self._gap(p)
+            allowed_i = max(0.0, frac * self._gap(p))
             delta = d1 * h + d2 * h**2 / 2.0 + d3 * h**3 / 6.0
             nd = float(np.linalg.norm(delta))
             if nd > allowed_i:

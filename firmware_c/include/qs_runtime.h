@@ -270,7 +270,8 @@ const char* qs_onboard_config_problem(const qs_onboard_config_t* cfg);
  *  orthonormality_tol with det > 0); QS_ERR_NUMERIC (qs_vp or lambda(0) not finite, e.g.
  *  x0 on or inside an active obstacle's r_in).
  *  On error *s is left zeroed (if s is not NULL).  Not reentrant; call before any other
- *  onboard function on s.  Uses s->work as scratch. */
+ *  onboard function on s.  Uses s->work as scratch.  cfg, x0, xdot0 and R0 must not point
+ *  into *s (init zeroes *s first): to re-initialise from the current state, copy them out. */
 qs_status qs_onboard_init(qs_onboard_t* s, const qs_onboard_config_t* cfg, const qs_real x0[3],
                           const qs_real xdot0[3], const qs_real R0[9]);
 
@@ -284,8 +285,11 @@ qs_status qs_onboard_init(qs_onboard_t* s, const qs_onboard_config_t* cfg, const
  *  Concurrency: the single writer of the mailbox.  May run in an interrupt or another thread
  *  concurrently with qs_onboard_step; it is wait-free (no loop), touches only s->mailbox and
  *  publishes the command under the mailbox's sequence lock (generation odd while writing,
- *  a QS_BARRIER() memory barrier around the writes).  Must not run concurrently with itself
- *  or with qs_onboard_init. */
+ *  a QS_BARRIER() memory barrier around the writes; without GCC builtins, define QS_BARRIER()
+ *  or QS_SINGLE_CORE_ISR_WRITER).  Must not run concurrently with itself or with
+ *  qs_onboard_init.  Reading s->time for t from the writer is a plain read of a qs_real the
+ *  control loop writes: single-copy atomic for float on 32-bit MCUs, not for double there;
+ *  a writer that cannot rely on that should stamp t from its own clock in the same timebase. */
 qs_status qs_onboard_on_command(qs_onboard_t* s, const qs_real q[3], uint64_t seq, qs_real t);
 
 /** Yaw-rate command w3 (rad/s) used when heading_mode == QS_HEADING_EXTERNAL (kept, unused,

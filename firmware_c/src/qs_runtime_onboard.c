@@ -45,8 +45,10 @@
 #ifndef QS_BARRIER
 #if defined(__GNUC__)
 #define QS_BARRIER() __sync_synchronize()
+#elif defined(QS_SINGLE_CORE_ISR_WRITER)
+#define QS_BARRIER() ((void)0) /* volatile ordering suffices for an ISR writer on one core */
 #else
-#define QS_BARRIER() ((void)0) /* supply a barrier for other compilers with -DQS_BARRIER */
+#error "define QS_BARRIER() (a full memory barrier) or QS_SINGLE_CORE_ISR_WRITER"
 #endif
 #endif
 
@@ -586,6 +588,15 @@ static void qs_taylor_delta(const qs_vp_eval_t* vp, qs_real h, qs_real d[3])
 }
 
 /* D = min over active obstacles (gain > 0) of ||p - p_o|| - r_in; 0 if there is none. */
+/* Largest VP displacement a sub-step may make: a fraction of the clearance D to the nearest
+ * active r_in, never negative (D can round to <= 0 right at r_in; a negative bound would
+ * reverse the step towards the obstacle). */
+static qs_real qs_allowed_step(const qs_onboard_config_t* c, qs_real D)
+{
+  const qs_real allowed = c->vp_step_fraction * D;
+  return (allowed > QS_R(0)) ? allowed : QS_R(0);
+}
+
 static int qs_obstacle_clearance(const qs_onboard_config_t* c, const qs_real p[3], qs_real* D)
 {
   int any = 0;
@@ -780,7 +791,7 @@ static qs_status qs_step(qs_onboard_t* s, const qs_real x[3], const qs_real xdot
     if (have_obstacle) {
       qs_real d_full[3];
       qs_real norm_full;
-      allowed = c->vp_step_fraction * D;
+      allowed = qs_allowed_step(c, D);
       qs_taylor_delta(vp, dt, d_full);
       norm_full = qs_norm3(d_full);
       while (n < c->vp_max_substeps && !(norm_full / (qs_real)n <= allowed)) {
@@ -803,7 +814,7 @@ static qs_status qs_step(qs_onboard_t* s, const qs_real x[3], const qs_real xdot
           goto numeric_fault;
         }
         (void)qs_obstacle_clearance(c, p_new, &D);
-        allowed = c->vp_step_fraction * D;
+        allowed = qs_allowed_step(c, D);
       }
       qs_taylor_delta(vp, h, delta);
       if (have_obstacle) {
