@@ -485,7 +485,7 @@ def load_core(
     gen = bindings.resolve_generated_dir(generated_dir).resolve()
     sources = _sources(precision, gen)
     cdef = fb.runtime_cdef(precision) + fb.runtime_cdef(precision, header=SIM_HEADER)
-    include_dirs = [fb.FIRMWARE_DIR / "include", gen, CSRC_DIR]
+    include_dirs = [fb.FIRMWARE_DIR / "include", fb.FIRMWARE_DIR / "src", gen, CSRC_DIR]
     extra = _FLAGS[precision]
     flags = (*bindings.COMPILE_FLAGS, *extra)
     ext = bindings.ensure_extension(

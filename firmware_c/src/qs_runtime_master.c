@@ -6,6 +6,7 @@
  * (QS_NZ of qs_runtime.h: a size of 0 still declares one element).
  */
 #include "qs_runtime.h"
+#include "qs_runtime_internal.h"
 
 #include <string.h>
 
@@ -13,17 +14,12 @@
 #include "qs_dmin.h"
 #include "qs_master.h"
 #include "qs_pspm.h"
-#define QS_GEN(name) name
-#define QS_GENM(prefix, field) prefix##_##field
 #else
 #include "qs_dmin_f32.h"
 #include "qs_master_f32.h"
 #include "qs_pspm_f32.h"
-#define QS_GEN(name) name##_f32
-#define QS_GENM(prefix, field) prefix##_F32_##field
 #endif
 
-#define QS_R(x) ((qs_real)(x))
 
 #define QS_GEN_WORK(PREFIX)                                   \
   const qs_real* arg[QS_NZ(QS_GENM(PREFIX, SZ_ARG))];         \
@@ -43,29 +39,12 @@ static void qs_clear_ptrs(const qs_real** arg, qs_real** res, int n_arg, int n_r
   }
 }
 
-/* Finite: x - x is exactly 0 for finite x, NaN otherwise (no libm). */
-static int qs_finite(qs_real x)
-{
-  return (x - x) == QS_R(0);
-}
 
 static int qs_finite3(const qs_real v[3])
 {
   return qs_finite(v[0]) && qs_finite(v[1]) && qs_finite(v[2]);
 }
 
-/* docs/firmware.md "Clock": (*hi, *lo) += dt, compensated (as qs_runtime_onboard.c). */
-static void qs_clock_advance(qs_real* hi, qs_real* lo, qs_real dt)
-{
-  const qs_real h = *hi;
-  const qs_real s = h + dt;
-  const qs_real b = s - h;
-  const qs_real e = (h - (s - b)) + (dt - b);
-  const qs_real l = *lo + e;
-  const qs_real t = s + l;
-  *lo = l - (t - s);
-  *hi = t;
-}
 
 static int qs_positive3(const qs_real v[3])
 {

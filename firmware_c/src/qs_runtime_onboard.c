@@ -16,6 +16,7 @@
  * (a + b) + c, and -ffp-contract=off forbids fused multiply-adds).
  */
 #include "qs_runtime.h"
+#include "qs_runtime_internal.h"
 
 #include <string.h>
 
@@ -27,8 +28,6 @@
 #include "qs_gain_margins.h"
 #include "qs_haptic.h"
 #include "qs_vp.h"
-#define QS_GEN(name) name
-#define QS_GENM(prefix, field) prefix##_##field
 #define QS_SQRT(x) sqrt(x)
 #else
 #include "qs_controller_f32.h"
@@ -37,8 +36,6 @@
 #include "qs_haptic_f32.h"
 #include "qs_math_f32.h"
 #include "qs_vp_f32.h"
-#define QS_GEN(name) name##_f32
-#define QS_GENM(prefix, field) prefix##_F32_##field
 #define QS_SQRT(x) qs_sqrtf(x)
 #endif
 
@@ -52,7 +49,6 @@
 #endif
 #endif
 
-#define QS_R(x) ((qs_real)(x))
 
 /* ---- compile-time checks against the generated interface ----------------------------- */
 #define QS_STATIC_ASSERT(name, cond) typedef char qs_static_assert_##name[(cond) ? 1 : -1]
@@ -94,12 +90,6 @@ static qs_onboard_work_t* qs_work(qs_onboard_t* s, int n_in, int n_out)
 
 /* ---- small helpers ------------------------------------------------------------------- */
 
-/* Finite (not NaN, not +-inf): x - x is 0 exactly for finite x and NaN otherwise.  (No
- * math.h isfinite: the float build must not depend on libm, and this is type-generic.) */
-static int qs_finite(qs_real x)
-{
-  return (x - x) == QS_R(0);
-}
 
 static int qs_finite_n(const qs_real* v, int n)
 {
@@ -385,20 +375,6 @@ static qs_real qs_clamp_thrust(const qs_onboard_config_t* c, qs_real lam, uint32
 
 /* ---- clock ---------------------------------------------------------------------------- */
 
-/* docs/firmware.md "Clock": (*hi, *lo) += dt, compensated (two-sum of hi and dt, the error
- * added to lo, then fast two-sum); *hi + *lo follows the exact sum of the dt with relative
- * error <= 2u^2 per call.  Written in evaluation order (no FMA, no reassociation). */
-static void qs_clock_advance(qs_real* hi, qs_real* lo, qs_real dt)
-{
-  const qs_real h = *hi;
-  const qs_real s = h + dt;
-  const qs_real b = s - h;
-  const qs_real e = (h - (s - b)) + (dt - b);
-  const qs_real l = *lo + e;
-  const qs_real t = s + l;
-  *lo = l - (t - s);
-  *hi = t;
-}
 
 /* ---- init ------------------------------------------------------------------------------ */
 
