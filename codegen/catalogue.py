@@ -172,11 +172,53 @@ _VP_OUT = (
 )
 
 
-def _obstacle_functions() -> tuple[casadi.Function, casadi.Function]:
-    """Per-obstacle potential terms as SX functions of (p, obstacle column[6], pdot)."""
+_OBSTACLE_COLUMN = Arg(
+    "obstacle", 6, 1, "m, m, m, m, m, m^2/s", "(11)", "p_o (3), r_in, r_out, gain (as qs_vp)"
+)
+_VP_P = Arg("p", 3, 1, "m", "(11)", "virtual point position")
+_VP_OBSTACLE_ACTIVE_IN = (_VP_P, _OBSTACLE_COLUMN)
+_VP_OBSTACLE_ACTIVE_OUT = (
+    Arg("active", 1, 1, "-", "(11)", "1 unless gain <= 0 or ||p - p_o|| >= r_out, else 0"),
+)
+_VP_OBSTACLE_IN = (_VP_P, _OBSTACLE_COLUMN)
+_VP_OBSTACLE_OUT = (
+    Arg("phi", 1, 1, "m^2/s", "(11)", "phi_o (+inf inside r_in, 0 when inactive)"),
+    Arg("grad_phi", 3, 1, "m/s", "(11)", "grad phi_o (NaN inside r_in)"),
+    Arg("hess", 3, 3, "1/s", "(13)", "Hessian of phi_o"),
+)
+_VP_OBSTACLE_RATE_IN = (
+    _VP_P,
+    _OBSTACLE_COLUMN,
+    Arg("pdot", 3, 1, "m/s", "(14)", "VP velocity (qs_vp_velocity)"),
+)
+_VP_OBSTACLE_RATE_OUT = (Arg("hess_dot", 3, 3, "1/s^2", "(14)", "dH/dt of phi_o along pdot"),)
+_VP_SUMMED_GRAD = Arg("grad_phi", 3, 1, "m/s", "(11)", "sum over obstacles of grad phi_o")
+_VP_VELOCITY_IN = (
+    Arg("qbar", 3, 1, "q units", "(11)", "filter output (12)"),
+    Arg("eta", 1, 1, "m/s per q unit", "(11)", "velocity scale eta > 0"),
+    _VP_SUMMED_GRAD,
+)
+_VP_VELOCITY_OUT = (Arg("pdot", 3, 1, "m/s", "(11)", "eta qbar - grad phi"),)
+_VP_DERIVATIVES_IN = (
+    Arg("qbar", 3, 1, "q units", "(11)", "filter output (12)"),
+    Arg("qbar_dot", 3, 1, "q units/s", "(13)", "its first derivative"),
+    Arg("qbar_ddot", 3, 1, "q units/s^2", "(14)", "its second derivative"),
+    Arg("eta", 1, 1, "m/s per q unit", "(11)", "velocity scale eta > 0"),
+    _VP_SUMMED_GRAD,
+    Arg("hess", 3, 3, "1/s", "(13)", "sum over obstacles of the Hessians"),
+    Arg("hess_dot", 3, 3, "1/s^2", "(14)", "sum over obstacles of dH/dt along pdot"),
+)
+_VP_DERIVATIVES_OUT = (
+    Arg("pddot", 3, 1, "m/s^2", "(13)", "eta qbar_dot - H pdot"),
+    Arg("pdddot", 3, 1, "m/s^3", "(14)", "eta qbar_ddot - H pddot - (dH/dt) pdot"),
+)
+
+
+def _obstacle_mapping(
+    p: casadi.SX, column: casadi.SX
+) -> tuple[potential_.ObstaclePotential, dict[sp.Symbol, casadi.SX]]:
+    """The potential of one obstacle with its symbols bound to (p, obstacle column[6])."""
     pot = potential_.derive_potential()
-    p, column = casadi.SX.sym("p", 3), casadi.SX.sym("obstacle", 6)
-    pdot = casadi.SX.sym("pdot", 3)
     mapping = {
         **_bind(pot.p, p),
         **_bind(pot.p_o, column[0:3]),
@@ -185,50 +227,87 @@ def _obstacle_functions() -> tuple[casadi.Function, casadi.Function]:
         pot.gain: column[5],
     }
     mapping[pot.d] = casadi.norm_2(p - column[0:3])
+    return pot, mapping
+
+
+def _build_vp_obstacle_active() -> casadi.Function:
+    """Support of phi_o: the complement of the potential's ``inactive`` region."""
+    sx = [_sym(a) for a in _VP_OBSTACLE_ACTIVE_IN]
+    pot, mapping = _obstacle_mapping(*sx)
+    active = to_casadi([sp.Piecewise((0, pot.inactive), (1, True))], mapping)[0]
+    return _function(
+        "qs_vp_obstacle_active", _VP_OBSTACLE_ACTIVE_IN, _VP_OBSTACLE_ACTIVE_OUT, sx, [active]
+    )
+
+
+def _build_vp_obstacle() -> casadi.Function:
+    """phi_o, its gradient and Hessian of one obstacle (13)."""
+    sx = [_sym(a) for a in _VP_OBSTACLE_IN]
+    pot, mapping = _obstacle_mapping(*sx)
     phi = to_casadi([pot.phi], mapping)[0]
     grad = to_casadi_matrix(pot.grad, mapping)
-    hess = casadi.vec(to_casadi_matrix(pot.hess, mapping))
-    hess_dot = casadi.vec(to_casadi_matrix(pot.hess_dot, {**mapping, **_bind(pot.pdot, pdot)}))
-    terms = casadi.Function("qs_vp_obstacle_terms", [p, column], [phi, grad, hess], {"cse": True})
-    rate = casadi.Function("qs_vp_obstacle_rate", [p, column, pdot], [hess_dot], {"cse": True})
-    return terms, rate
+    hess = to_casadi_matrix(pot.hess, mapping)
+    return _function("qs_vp_obstacle", _VP_OBSTACLE_IN, _VP_OBSTACLE_OUT, sx, [phi, grad, hess])
+
+
+def _build_vp_obstacle_rate() -> casadi.Function:
+    """dH/dt of one obstacle along pdot (14)."""
+    sx = [_sym(a) for a in _VP_OBSTACLE_RATE_IN]
+    p, column, pdot = sx
+    pot, mapping = _obstacle_mapping(p, column)
+    hess_dot = to_casadi_matrix(pot.hess_dot, {**mapping, **_bind(pot.pdot, pdot)})
+    return _function(
+        "qs_vp_obstacle_rate", _VP_OBSTACLE_RATE_IN, _VP_OBSTACLE_RATE_OUT, sx, [hess_dot]
+    )
+
+
+def _vp_bindings(vp: virtual_point.VirtualPoint, sx: dict[str, casadi.SX]) -> dict:
+    names = {
+        "qbar": vp.qbar,
+        "qbar_dot": vp.qbar_dot,
+        "qbar_ddot": vp.qbar_ddot,
+        "grad_phi": vp.grad,
+        "hess": vp.hess,
+        "hess_dot": vp.hess_dot,
+    }
+    out: dict[sp.Symbol, casadi.SX] = {vp.eta: sx["eta"]}
+    for name, value in sx.items():
+        if name in names:
+            out.update(_bind(names[name], value))
+    return out
+
+
+def _build_vp_velocity() -> casadi.Function:
+    """(11): the VP velocity from the summed gradient."""
+    vp = virtual_point.build_virtual_point()
+    sx = [_sym(a) for a in _VP_VELOCITY_IN]
+    base = _vp_bindings(vp, {a.name: v for a, v in zip(_VP_VELOCITY_IN, sx, strict=True)})
+    pdot = to_casadi_matrix(vp.pdot, base)
+    return _function("qs_vp_velocity", _VP_VELOCITY_IN, _VP_VELOCITY_OUT, sx, [pdot])
+
+
+def _build_vp_derivatives() -> casadi.Function:
+    """(13), (14): pddot and pdddot from the summed potential derivatives."""
+    vp = virtual_point.build_virtual_point()
+    sx = [_sym(a) for a in _VP_DERIVATIVES_IN]
+    base = _vp_bindings(vp, {a.name: v for a, v in zip(_VP_DERIVATIVES_IN, sx, strict=True)})
+    outs = [to_casadi_matrix(vp.pddot, base), to_casadi_matrix(vp.pdddot, base)]
+    return _function("qs_vp_derivatives", _VP_DERIVATIVES_IN, _VP_DERIVATIVES_OUT, sx, outs)
 
 
 def _build_vp(n_obstacles: int) -> casadi.Function:
     """(11), (13), (14) with the potential summed over the obstacle table.
 
-    The per-obstacle terms are SX functions evaluated in a C loop over the table's columns
-    (CasADi ``map`` with the position broadcast and the outputs summed), so code size and
-    stack do not grow with the number of obstacles.
+    The per-obstacle terms are the SX functions of ``qs_vp_obstacle`` and
+    ``qs_vp_obstacle_rate``, evaluated in a C loop over the table's columns (CasADi ``map``
+    with the position broadcast and the outputs summed), so code size and stack do not grow
+    with the number of obstacles.
     """
-    vp = virtual_point.build_virtual_point()
     inputs = _vp_inputs(n_obstacles)
-    terms, rate = _obstacle_functions()
+    terms, rate = _build_vp_obstacle(), _build_vp_obstacle_rate()
     summed_terms = terms.map("qs_vp_obstacles", "serial", n_obstacles, [0], [0, 1, 2])
     summed_rate = rate.map("qs_vp_obstacles_rate", "serial", n_obstacles, [0, 2], [0])
-
-    qbar, qbar_dot, qbar_ddot = (casadi.SX.sym(n, 3) for n in ("qbar", "qbar_dot", "qbar_ddot"))
-    eta = casadi.SX.sym("eta")
-    grad_s, hess_s = casadi.SX.sym("grad", 3), casadi.SX.sym("hess", 3, 3)
-    hdot_s = casadi.SX.sym("hess_dot", 3, 3)
-    base = {
-        **_bind(vp.qbar, qbar),
-        **_bind(vp.qbar_dot, qbar_dot),
-        **_bind(vp.qbar_ddot, qbar_ddot),
-        vp.eta: eta,
-        **_bind(vp.grad, grad_s),
-        **_bind(vp.hess, hess_s),
-        **_bind(vp.hess_dot, hdot_s),
-    }
-    f_pdot = casadi.Function(
-        "qs_vp_pdot", [qbar, eta, grad_s], [to_casadi_matrix(vp.pdot, base)], {"cse": True}
-    )
-    f_tail = casadi.Function(
-        "qs_vp_tail",
-        [qbar, qbar_dot, qbar_ddot, eta, grad_s, hess_s, hdot_s],
-        [to_casadi_matrix(vp.pddot, base), to_casadi_matrix(vp.pdddot, base)],
-        {"cse": True},
-    )
+    f_pdot, f_tail = _build_vp_velocity(), _build_vp_derivatives()
 
     mx = [casadi.MX.sym(a.name, a.rows, a.cols) for a in inputs]
     p, qb, qbd, qbdd, et, obstacles = mx
@@ -501,5 +580,52 @@ def catalogue(n_obstacles: int = DEFAULT_OBSTACLES) -> list[FunctionSpec]:
             _build_margins,
             (sym + "conditions.py", sym + "tracking_lyapunov.py", sym + "teleop_lyapunov.py"),
             header_extra=_margins_header(),
+        ),
+        # The pieces of qs_vp, for a runtime that sums only the obstacles whose potential is
+        # non-zero at p (the firmware_c onboard step): same derivation, same arithmetic.
+        FunctionSpec(
+            "qs_vp_obstacle_active",
+            "Whether one obstacle's potential can be non-zero at p (its support).",
+            "(11)",
+            _VP_OBSTACLE_ACTIVE_IN,
+            _VP_OBSTACLE_ACTIVE_OUT,
+            _build_vp_obstacle_active,
+            (sym + "potential.py",),
+        ),
+        FunctionSpec(
+            "qs_vp_obstacle",
+            "One obstacle's potential, gradient and Hessian.",
+            "(11), (13)",
+            _VP_OBSTACLE_IN,
+            _VP_OBSTACLE_OUT,
+            _build_vp_obstacle,
+            (sym + "potential.py",),
+        ),
+        FunctionSpec(
+            "qs_vp_obstacle_rate",
+            "One obstacle's Hessian rate along the VP velocity.",
+            "(14)",
+            _VP_OBSTACLE_RATE_IN,
+            _VP_OBSTACLE_RATE_OUT,
+            _build_vp_obstacle_rate,
+            (sym + "potential.py",),
+        ),
+        FunctionSpec(
+            "qs_vp_velocity",
+            "Virtual point velocity from the summed potential gradient.",
+            "(11)",
+            _VP_VELOCITY_IN,
+            _VP_VELOCITY_OUT,
+            _build_vp_velocity,
+            (sym + "virtual_point.py",),
+        ),
+        FunctionSpec(
+            "qs_vp_derivatives",
+            "Virtual point acceleration and jerk from the summed potential derivatives.",
+            "(13), (14)",
+            _VP_DERIVATIVES_IN,
+            _VP_DERIVATIVES_OUT,
+            _build_vp_derivatives,
+            (sym + "virtual_point.py",),
         ),
     ]

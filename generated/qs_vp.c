@@ -97,7 +97,7 @@ static const casadi_int casadi_s3[3] = {3, 3, 1};
 static const casadi_real casadi_zeros[24] =
   {0.};
 
-/* qs_vp_obstacle_terms:(i0[3],i1[6])->(o0,o1[3],o2[9]) */
+/* qs_vp_obstacle:(p[3],obstacle[6])->(phi,grad_phi[3],hess[3x3]) */
 static const casadi_real qs_zeros_casadi_f3[6] = {0};
 
 static int casadi_f3(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
@@ -269,7 +269,7 @@ static int casadi_f3(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   return 0;
 }
 
-/* map4_qs_vp_obstacle_terms:(i0[3x4],i1[6x4])->(o0[1x4],o1[3x4],o2[9x4]) */
+/* map4_qs_vp_obstacle:(p[3x4],obstacle[6x4])->(phi[1x4],grad_phi[3x4],hess[3x12]) */
 static int casadi_f2(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   (void)mem;
   casadi_int i;
@@ -290,7 +290,7 @@ static int casadi_f2(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   return 0;
 }
 
-/* qs_vp_obstacles:(i0[3],i1[6x4])->(o0,o1[3],o2[9]) */
+/* qs_vp_obstacles:(p[3],obstacle[6x4])->(phi,grad_phi[3],hess[3x3]) */
 static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   (void)mem;
   casadi_int i, j;
@@ -331,7 +331,7 @@ static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   return 0;
 }
 
-/* qs_vp_pdot:(i0[3],i1,i2[3])->(o0[3]) */
+/* qs_vp_velocity:(qbar[3],eta,grad_phi[3])->(pdot[3]) */
 static const casadi_real qs_zeros_casadi_f4[3] = {0};
 
 static int casadi_f4(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
@@ -365,7 +365,7 @@ static int casadi_f4(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   return 0;
 }
 
-/* qs_vp_obstacle_rate:(i0[3],i1[6],i2[3])->(o0[9]) */
+/* qs_vp_obstacle_rate:(p[3],obstacle[6],pdot[3])->(hess_dot[3x3]) */
 static const casadi_real qs_zeros_casadi_f7[6] = {0};
 
 static int casadi_f7(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
@@ -665,7 +665,7 @@ static int casadi_f7(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   return 0;
 }
 
-/* map4_qs_vp_obstacle_rate:(i0[3x4],i1[6x4],i2[3x4])->(o0[9x4]) */
+/* map4_qs_vp_obstacle_rate:(p[3x4],obstacle[6x4],pdot[3x4])->(hess_dot[3x12]) */
 static int casadi_f6(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   (void)mem;
   casadi_int i;
@@ -685,7 +685,7 @@ static int casadi_f6(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   return 0;
 }
 
-/* qs_vp_obstacles_rate:(i0[3],i1[6x4],i2[3])->(o0[9]) */
+/* qs_vp_obstacles_rate:(p[3],obstacle[6x4],pdot[3])->(hess_dot[3x3]) */
 static int casadi_f5(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   (void)mem;
   casadi_int i, j;
@@ -715,7 +715,7 @@ static int casadi_f5(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   return 0;
 }
 
-/* qs_vp_tail:(i0[3],i1[3],i2[3],i3,i4[3],i5[3x3],i6[3x3])->(o0[3],o1[3]) */
+/* qs_vp_derivatives:(qbar[3],qbar_dot[3],qbar_ddot[3],eta,grad_phi[3],hess[3x3],hess_dot[3x3])->(pddot[3],pdddot[3]) */
 static const casadi_real qs_zeros_casadi_f8[9] = {0};
 
 static int casadi_f8(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
@@ -845,8 +845,7 @@ static int casadi_f8(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 /* qs_vp:(p[3],qbar[3],qbar_dot[3],qbar_ddot[3],eta,obstacles[6x4])->(pdot[3],pddot[3],pdddot[3],grad_phi[3],phi,hess[3x3],hess_dot[3x3]) */
 static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   (void)mem;
-  casadi_real **res1=res+7, *w00=w+127, w01, *w02=w+130, w04, *w05=w+133, *w06=w+136, *w07=w+145, *w08=w+148, *w09=w+151, *w10=w+154, *w11=w+163;
-  casadi_real *w12=w+172;
+  casadi_real **res1=res+7, *w00=w+127, w01, *w02=w+130, w04, *w05=w+133, *w06=w+136, *w07=w+145, *w08=w+148, *w09=w+151, *w10=w+154;
   const casadi_real **arg1=arg+6, *wr03;
   casadi_copy(arg[1], 3, w00);
   w01 = arg[4] ? arg[4][0] : 0;
@@ -866,20 +865,18 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   casadi_copy(w07, 3, res[0]);
   casadi_copy(arg[2], 3, w08);
   casadi_copy(arg[3], 3, w09);
-  casadi_copy(w06, 9, w10);
   arg1[0]=w02;
   arg1[1]=wr03;
   arg1[2]=w07;
-  res1[0]=w11;
+  res1[0]=w10;
   if (casadi_f5(arg1, res1, iw, w, 0)) return 1;
-  casadi_copy(w11, 9, w12);
   arg1[0]=w00;
   arg1[1]=w08;
   arg1[2]=w09;
   arg1[3]=(&w01);
   arg1[4]=w05;
-  arg1[5]=w10;
-  arg1[6]=w12;
+  arg1[5]=w06;
+  arg1[6]=w10;
   res1[0]=w02;
   res1[1]=w07;
   if (casadi_f8(arg1, res1, iw, w, 0)) return 1;
@@ -888,7 +885,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   casadi_copy(w05, 3, res[3]);
   if (res[4]) res[4][0] = w04;
   casadi_copy(w06, 9, res[5]);
-  casadi_copy(w11, 9, res[6]);
+  casadi_copy(w10, 9, res[6]);
   return 0;
 }
 
@@ -974,7 +971,7 @@ int qs_vp_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi
   if (sz_arg) *sz_arg = 15;
   if (sz_res) *sz_res = 16;
   if (sz_iw) *sz_iw = 0;
-  if (sz_w) *sz_w = 181;
+  if (sz_w) *sz_w = 163;
   return 0;
 }
 
@@ -982,7 +979,7 @@ int qs_vp_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, 
   if (sz_arg) *sz_arg = 15*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 16*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
-  if (sz_w) *sz_w = 181*sizeof(casadi_real);
+  if (sz_w) *sz_w = 163*sizeof(casadi_real);
   return 0;
 }
 

@@ -100,7 +100,7 @@ static const casadi_int casadi_s3[3] = {3, 3, 1};
 static const float casadi_zeros[24] =
   {0.0f};
 
-/* qs_vp_obstacle_terms:(i0[3],i1[6])->(o0,o1[3],o2[9]) */
+/* qs_vp_obstacle:(p[3],obstacle[6])->(phi,grad_phi[3],hess[3x3]) */
 static const float qs_zeros_casadi_f3[6] = {0};
 
 static int casadi_f3(const float** arg, float** res, casadi_int* iw, float* w, int mem) {
@@ -272,7 +272,7 @@ static int casadi_f3(const float** arg, float** res, casadi_int* iw, float* w, i
   return 0;
 }
 
-/* map4_qs_vp_obstacle_terms:(i0[3x4],i1[6x4])->(o0[1x4],o1[3x4],o2[9x4]) */
+/* map4_qs_vp_obstacle:(p[3x4],obstacle[6x4])->(phi[1x4],grad_phi[3x4],hess[3x12]) */
 static int casadi_f2(const float** arg, float** res, casadi_int* iw, float* w, int mem) {
   (void)mem;
   casadi_int i;
@@ -293,7 +293,7 @@ static int casadi_f2(const float** arg, float** res, casadi_int* iw, float* w, i
   return 0;
 }
 
-/* qs_vp_obstacles:(i0[3],i1[6x4])->(o0,o1[3],o2[9]) */
+/* qs_vp_obstacles:(p[3],obstacle[6x4])->(phi,grad_phi[3],hess[3x3]) */
 static int casadi_f1(const float** arg, float** res, casadi_int* iw, float* w, int mem) {
   (void)mem;
   casadi_int i, j;
@@ -334,7 +334,7 @@ static int casadi_f1(const float** arg, float** res, casadi_int* iw, float* w, i
   return 0;
 }
 
-/* qs_vp_pdot:(i0[3],i1,i2[3])->(o0[3]) */
+/* qs_vp_velocity:(qbar[3],eta,grad_phi[3])->(pdot[3]) */
 static const float qs_zeros_casadi_f4[3] = {0};
 
 static int casadi_f4(const float** arg, float** res, casadi_int* iw, float* w, int mem) {
@@ -368,7 +368,7 @@ static int casadi_f4(const float** arg, float** res, casadi_int* iw, float* w, i
   return 0;
 }
 
-/* qs_vp_obstacle_rate:(i0[3],i1[6],i2[3])->(o0[9]) */
+/* qs_vp_obstacle_rate:(p[3],obstacle[6],pdot[3])->(hess_dot[3x3]) */
 static const float qs_zeros_casadi_f7[6] = {0};
 
 static int casadi_f7(const float** arg, float** res, casadi_int* iw, float* w, int mem) {
@@ -668,7 +668,7 @@ static int casadi_f7(const float** arg, float** res, casadi_int* iw, float* w, i
   return 0;
 }
 
-/* map4_qs_vp_obstacle_rate:(i0[3x4],i1[6x4],i2[3x4])->(o0[9x4]) */
+/* map4_qs_vp_obstacle_rate:(p[3x4],obstacle[6x4],pdot[3x4])->(hess_dot[3x12]) */
 static int casadi_f6(const float** arg, float** res, casadi_int* iw, float* w, int mem) {
   (void)mem;
   casadi_int i;
@@ -688,7 +688,7 @@ static int casadi_f6(const float** arg, float** res, casadi_int* iw, float* w, i
   return 0;
 }
 
-/* qs_vp_obstacles_rate:(i0[3],i1[6x4],i2[3])->(o0[9]) */
+/* qs_vp_obstacles_rate:(p[3],obstacle[6x4],pdot[3])->(hess_dot[3x3]) */
 static int casadi_f5(const float** arg, float** res, casadi_int* iw, float* w, int mem) {
   (void)mem;
   casadi_int i, j;
@@ -718,7 +718,7 @@ static int casadi_f5(const float** arg, float** res, casadi_int* iw, float* w, i
   return 0;
 }
 
-/* qs_vp_tail:(i0[3],i1[3],i2[3],i3,i4[3],i5[3x3],i6[3x3])->(o0[3],o1[3]) */
+/* qs_vp_derivatives:(qbar[3],qbar_dot[3],qbar_ddot[3],eta,grad_phi[3],hess[3x3],hess_dot[3x3])->(pddot[3],pdddot[3]) */
 static const float qs_zeros_casadi_f8[9] = {0};
 
 static int casadi_f8(const float** arg, float** res, casadi_int* iw, float* w, int mem) {
@@ -848,8 +848,7 @@ static int casadi_f8(const float** arg, float** res, casadi_int* iw, float* w, i
 /* qs_vp_f32:(p[3],qbar[3],qbar_dot[3],qbar_ddot[3],eta,obstacles[6x4])->(pdot[3],pddot[3],pdddot[3],grad_phi[3],phi,hess[3x3],hess_dot[3x3]) */
 static int casadi_f0(const float** arg, float** res, casadi_int* iw, float* w, int mem) {
   (void)mem;
-  float **res1=res+7, *w00=w+127, w01, *w02=w+130, w04, *w05=w+133, *w06=w+136, *w07=w+145, *w08=w+148, *w09=w+151, *w10=w+154, *w11=w+163;
-  float *w12=w+172;
+  float **res1=res+7, *w00=w+127, w01, *w02=w+130, w04, *w05=w+133, *w06=w+136, *w07=w+145, *w08=w+148, *w09=w+151, *w10=w+154;
   const float **arg1=arg+6, *wr03;
   casadi_copy(arg[1], 3, w00);
   w01 = arg[4] ? arg[4][0] : 0;
@@ -869,20 +868,18 @@ static int casadi_f0(const float** arg, float** res, casadi_int* iw, float* w, i
   casadi_copy(w07, 3, res[0]);
   casadi_copy(arg[2], 3, w08);
   casadi_copy(arg[3], 3, w09);
-  casadi_copy(w06, 9, w10);
   arg1[0]=w02;
   arg1[1]=wr03;
   arg1[2]=w07;
-  res1[0]=w11;
+  res1[0]=w10;
   if (casadi_f5(arg1, res1, iw, w, 0)) return 1;
-  casadi_copy(w11, 9, w12);
   arg1[0]=w00;
   arg1[1]=w08;
   arg1[2]=w09;
   arg1[3]=(&w01);
   arg1[4]=w05;
-  arg1[5]=w10;
-  arg1[6]=w12;
+  arg1[5]=w06;
+  arg1[6]=w10;
   res1[0]=w02;
   res1[1]=w07;
   if (casadi_f8(arg1, res1, iw, w, 0)) return 1;
@@ -891,7 +888,7 @@ static int casadi_f0(const float** arg, float** res, casadi_int* iw, float* w, i
   casadi_copy(w05, 3, res[3]);
   if (res[4]) res[4][0] = w04;
   casadi_copy(w06, 9, res[5]);
-  casadi_copy(w11, 9, res[6]);
+  casadi_copy(w10, 9, res[6]);
   return 0;
 }
 
@@ -977,7 +974,7 @@ int qs_vp_f32_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, ca
   if (sz_arg) *sz_arg = 15;
   if (sz_res) *sz_res = 16;
   if (sz_iw) *sz_iw = 0;
-  if (sz_w) *sz_w = 181;
+  if (sz_w) *sz_w = 163;
   return 0;
 }
 
@@ -985,7 +982,7 @@ int qs_vp_f32_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_
   if (sz_arg) *sz_arg = 15*sizeof(const float*);
   if (sz_res) *sz_res = 16*sizeof(float*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
-  if (sz_w) *sz_w = 181*sizeof(float);
+  if (sz_w) *sz_w = 163*sizeof(float);
   return 0;
 }
 

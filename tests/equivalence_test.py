@@ -573,3 +573,131 @@ def test_constant_disturbance_offset_matches_derivation(library):
         predicted = float(resp.steady_state[0].subs({**values, resp.delta: delta[i]}))
         assert abs(e_end[i] - predicted) < 1e-7
     assert np.linalg.norm(e_end) > 1e-3  # the offset is not trivially zero
+
+
+# --- the qs_vp pieces the onboard runtime sums over the active obstacles ---------------------
+
+
+def _vp_by_pieces(library, inp, suffix=""):
+    """(11), (13), (14) as firmware_c's step computes them: qs_vp_obstacle_active selects the
+    columns, qs_vp_obstacle / qs_vp_obstacle_rate are summed over those only (in column order,
+    from zero), qs_vp_velocity and qs_vp_derivatives combine.  Returns qs_vp's output layout."""
+    p, obs = inp["p"], inp["obstacles"]
+    n, n_obs = len(p), obs.shape[2]
+    active = [
+        np.asarray(
+            _c_batch(library, "qs_vp_obstacle_active" + suffix, {"p": p, "obstacle": obs[:, :, j]})[
+                0
+            ]
+        ).reshape(n)
+        != 0
+        for j in range(n_obs)
+    ]
+    # Sums in the precision of the C code (the runtime's qs_real).
+    dt = np.float32 if suffix else np.float64
+    phi, grad = np.zeros(n, dt), np.zeros((n, 3), dt)
+    hess, hdot = np.zeros((n, 3, 3), dt), np.zeros((n, 3, 3), dt)
+    with np.errstate(all="ignore"):
+        for j in range(n_obs):
+            a = active[j]
+            t_phi, t_grad, t_hess = _c_batch(
+                library, "qs_vp_obstacle" + suffix, {"p": p[a], "obstacle": obs[a, :, j]}
+            )
+            phi[a] += np.asarray(t_phi).reshape(-1)
+            grad[a] += t_grad
+            hess[a] += t_hess
+        (pdot,) = _c_batch(
+            library,
+            "qs_vp_velocity" + suffix,
+            {"qbar": inp["qbar"], "eta": inp["eta"], "grad_phi": grad},
+        )
+        for j in range(n_obs):
+            a = active[j]
+            (t_hdot,) = _c_batch(
+                library,
+                "qs_vp_obstacle_rate" + suffix,
+                {"p": p[a], "obstacle": obs[a, :, j], "pdot": pdot[a]},
+            )
+            hdot[a] += t_hdot
+        pddot, pdddot = _c_batch(
+            library,
+            "qs_vp_derivatives" + suffix,
+            {
+                "qbar": inp["qbar"],
+                "qbar_dot": inp["qbar_dot"],
+                "qbar_ddot": inp["qbar_ddot"],
+                "eta": inp["eta"],
+                "grad_phi": grad,
+                "hess": hess,
+                "hess_dot": hdot,
+            },
+        )
+    return _flat([pdot, pddot, pdddot, grad, phi[:, None], hess, hdot])
+
+
+def test_vp_pieces_match_independent_numpy(library):
+    inp = _inputs("qs_vp", 210)
+    got = _vp_by_pieces(library, inp)
+    assert _rel_err(got, numpy_reference("qs_vp", inp), "qs_vp") <= DOUBLE_TOLERANCE
+
+
+def test_vp_pieces_reproduce_qs_vp_exactly(library):
+    """Same derivation, same arithmetic: skipping an inactive column drops an exact zero."""
+    for suffix in ("", "_f32"):
+        inp = _inputs("qs_vp", 220)
+        got = _vp_by_pieces(library, inp, suffix)
+        whole = _flat(_c_batch(library, "qs_vp" + suffix, inp))
+        same = (got == whole) | (np.isnan(got) & np.isnan(whole))
+        assert same.all(), f"qs_vp{suffix}: {np.count_nonzero(~same)} entries differ"
+
+
+def test_vp_pieces_float_within_stated_bound(library):
+    inp = _inputs("qs_vp", 12346)
+    single, double = _vp_by_pieces(library, inp, "_f32"), _vp_by_pieces(library, inp)
+    assert _rel_err(single, double, "qs_vp") <= FLOAT_BOUNDS["qs_vp"]
+
+
+@pytest.mark.parametrize("suffix", ["", "_f32"])
+def test_vp_obstacle_terms_vanish_exactly_where_inactive(library, suffix):
+    """Outside the support that qs_vp_obstacle_active reports, every term is exactly 0, down
+    to points within a few ulps of r_out; and the support is d < r_out with gain > 0."""
+    rng = np.random.default_rng(230)
+    n = 20_000
+    dtype = np.float32 if suffix else np.float64
+    obstacle = np.zeros((n, 6))
+    obstacle[:, 0:3] = rng.normal(size=(n, 3))
+    obstacle[:, 3] = rng.uniform(0.2, 0.6, n)
+    obstacle[:, 4] = obstacle[:, 3] + rng.uniform(0.3, 1.5, n)
+    obstacle[:, 5] = np.where(rng.random(n) < 0.9, rng.uniform(0.1, 2.0, n), -rng.random(n))
+    direction = rng.normal(size=(n, 3))
+    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+    # Radii: a quarter within 4 ulps of r_out (either side), the rest across 1.05 r_in..2 r_in
+    # + the influence band.
+    r_out = obstacle[:, 4].astype(dtype)
+    steps = rng.integers(-4, 5, n)
+    at_boundary = r_out.copy()
+    for k in range(4):
+        move = np.abs(steps) > k
+        toward = np.where(steps > 0, np.inf, -np.inf).astype(dtype)
+        at_boundary[move] = np.nextafter(at_boundary[move], toward[move])
+    spread = rng.uniform(1.05 * obstacle[:, 3], 2.0 * obstacle[:, 4])
+    radius = np.where(rng.random(n) < 0.25, at_boundary.astype(float), spread)
+    p = obstacle[:, 0:3] + radius[:, None] * direction
+    obstacle, p = obstacle.astype(dtype).astype(float), p.astype(dtype).astype(float)
+    args = {"p": p, "obstacle": obstacle}
+    active = np.asarray(_c_batch(library, "qs_vp_obstacle_active" + suffix, args)[0]).reshape(n)
+    assert set(np.unique(active)) <= {0.0, 1.0}
+    inactive = active == 0
+    assert 0.2 < inactive.mean() < 0.9  # both sides are exercised
+    phi, grad, hess = _c_batch(library, "qs_vp_obstacle" + suffix, args)
+    (hdot,) = _c_batch(
+        library, "qs_vp_obstacle_rate" + suffix, {**args, "pdot": rng.normal(size=(n, 3))}
+    )
+    for out in (phi, grad, hess, hdot):
+        flat = np.asarray(out).reshape(n, -1)
+        assert np.all(flat[inactive] == 0.0)
+    # Independent predicate (numpy's norm may differ by an ulp right at r_out: skip those).
+    d = np.linalg.norm(p - obstacle[:, 0:3], axis=1)
+    clear = np.abs(d - obstacle[:, 4]) > 8 * np.finfo(dtype).eps * obstacle[:, 4]
+    expected = (obstacle[:, 5] > 0) & (d < obstacle[:, 4])
+    assert np.array_equal((active == 1)[clear], expected[clear])

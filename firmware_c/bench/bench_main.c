@@ -14,8 +14,10 @@
  * return.  The bench first measures the empty bracket and a known 10-instruction call
  * (a self-test of the counting).
  *
- * Labels: the function name, and for qs_onboard_step a path suffix (":nominal",
- * ":substepped" when the VP step was split, ":fault" for the safe-command path) and for
+ * Labels: the function name, and for qs_onboard_step a path suffix (":nominal" with the VP
+ * outside every obstacle's influence (phi = 0: no per-obstacle terms are evaluated),
+ * ":near_obstacle" inside an r_out (phi > 0), ":substepped" when the VP step was split,
+ * ":fault" for the safe-command path) and for
  * qs_master_on_feedback ":projected" when the PSPM constraint was active.
  */
 #include <stdio.h>
@@ -149,6 +151,7 @@ int main(void) {
         BRACKET(st = qs_onboard_step(&onboard, x, xdot, R, dt, &out));
         label("qs_onboard_step", (out.flags & QS_FLAG_FAULT)           ? ":fault"
                                  : (out.flags & QS_FLAG_VP_SUBSTEPPED) ? ":substepped"
+                                 : (out.phi > (qs_real)0)              ? ":near_obstacle"
                                                                        : ":nominal");
         break;
       }

@@ -19,17 +19,17 @@
  *
  * Stack (float build, arm-none-eabi-gcc 12.2 -O2 Cortex-M4F, -fstack-usage summed along the
  * deepest call chain; `make size` reports current figures): every public function <= 512 B:
- * qs_onboard_step 420 B (184 B own frame + 24 B qs_eval_vp + 212 B inside qs_vp_f32),
- * qs_onboard_init 396 B, qs_master_on_feedback 352 B (200 B of it inside qs_pspm_f32),
+ * qs_onboard_step 424 B (200 B own frame + qs_eval_vp + qs_vp_obstacle_rate_f32),
+ * qs_onboard_init 384 B, qs_master_on_feedback 352 B (200 B of it inside qs_pspm_f32),
  * qs_master_step 112 B, qs_onboard_on_command 16 B, the string functions < 16 B.  The work
- * arrays of the generated functions the step calls (qs_vp's QS_VP_F32_SZ_W = 181 reals,
- * arg[], res[]), their packed arguments, the qs_vp evaluation and the step's working copy
- * of the state are not on the stack: they live in the caller-owned qs_onboard_t (its `work`
- * member: scratch without meaning between calls, 1072 B of the 1416 B of qs_onboard_t on
- * the Cortex-M4F).
+ * arrays of the generated functions the step calls (arg[], res[]: every one of them is
+ * straight-line code without w[]), the obstacle sums, the VP evaluation and the step's
+ * working copy of the state are not on the stack: they live in the caller-owned
+ * qs_onboard_t (its `work` member: scratch without meaning between calls, 296 B of the
+ * 760 B of qs_onboard_t on the Cortex-M4F).
  *
- * Include path: this header includes the generated qs_vp.h / qs_vp_f32.h (the sizes of the
- * work arrays), so the generated/ directory must be on the include path with include/.
+ * Include path: this header includes the generated qs_controller.h / qs_controller_f32.h
+ * (the sizes of the work arrays), so the generated/ directory must be on the include path with include/.
  */
 #ifndef QS_RUNTIME_H
 #define QS_RUNTIME_H
@@ -43,27 +43,28 @@ extern "C" {
 
 /* ---- precision --------------------------------------------------------------------- */
 /* QS_ONBOARD_WORK_*: lengths of the work arrays of qs_onboard_work_t, those the generated
- * qs_vp of the build's precision asks for (QS_VP_SZ_* / QS_VP_F32_SZ_*, at least 1): qs_vp is
- * the largest of the generated functions that the onboard side calls on them, and
- * qs_runtime_onboard.c checks at build time that qs_controller, qs_haptic and qs_filter_step
- * fit (qs_gain_margins, run by init before *s is written, keeps its small arrays on the
- * stack). */
+ * qs_controller of the build's precision asks for (QS_CONTROLLER_SZ_* /
+ * QS_CONTROLLER_F32_SZ_*, at least 1): it has the most arguments of the generated functions
+ * that the onboard side calls on them, all of which are straight-line code without w[] or
+ * iw[], and qs_runtime_onboard.c checks at build time that qs_filter_step, qs_haptic and the
+ * qs_vp_* pieces fit (qs_gain_margins, run by init before *s is written, keeps its small
+ * arrays on the stack). */
 #if defined(QS_REAL_DOUBLE) && QS_REAL_DOUBLE
 typedef double qs_real;
 #define QS_REAL_IS_DOUBLE 1 /* 1 in the double build, 0 in the float (flight) build */
-#include "qs_vp.h"
-#define QS_ONBOARD_WORK_ARG QS_NZ(QS_VP_SZ_ARG)
-#define QS_ONBOARD_WORK_RES QS_NZ(QS_VP_SZ_RES)
-#define QS_ONBOARD_WORK_IW QS_NZ(QS_VP_SZ_IW)
-#define QS_ONBOARD_WORK_W QS_NZ(QS_VP_SZ_W)
+#include "qs_controller.h"
+#define QS_ONBOARD_WORK_ARG QS_NZ(QS_CONTROLLER_SZ_ARG)
+#define QS_ONBOARD_WORK_RES QS_NZ(QS_CONTROLLER_SZ_RES)
+#define QS_ONBOARD_WORK_IW QS_NZ(QS_CONTROLLER_SZ_IW)
+#define QS_ONBOARD_WORK_W QS_NZ(QS_CONTROLLER_SZ_W)
 #else
 typedef float qs_real;
 #define QS_REAL_IS_DOUBLE 0
-#include "qs_vp_f32.h"
-#define QS_ONBOARD_WORK_ARG QS_NZ(QS_VP_F32_SZ_ARG)
-#define QS_ONBOARD_WORK_RES QS_NZ(QS_VP_F32_SZ_RES)
-#define QS_ONBOARD_WORK_IW QS_NZ(QS_VP_F32_SZ_IW)
-#define QS_ONBOARD_WORK_W QS_NZ(QS_VP_F32_SZ_W)
+#include "qs_controller_f32.h"
+#define QS_ONBOARD_WORK_ARG QS_NZ(QS_CONTROLLER_F32_SZ_ARG)
+#define QS_ONBOARD_WORK_RES QS_NZ(QS_CONTROLLER_F32_SZ_RES)
+#define QS_ONBOARD_WORK_IW QS_NZ(QS_CONTROLLER_F32_SZ_IW)
+#define QS_ONBOARD_WORK_W QS_NZ(QS_CONTROLLER_F32_SZ_W)
 #endif
 /** n, or 1 if n == 0 (C99 has no zero-length arrays), for a size n >= 0: plain integer
  *  arithmetic (no ?:), so the array lengths stay constant expressions that cffi's parser of
@@ -71,7 +72,8 @@ typedef float qs_real;
 #define QS_NZ(n) ((n) + 1 / ((n) + 1))
 
 /* ---- sizes ------------------------------------------------------------------------- */
-/** Obstacle slots; equals the obstacle columns of the generated qs_vp (checked at build). */
+/** Obstacle slots (the step sums the generated per-obstacle terms over the active ones; the
+ *  generated qs_vp of the default generation has the same number of columns). */
 #define QS_MAX_OBSTACLES 4
 /** Upper bound on VP sub-steps per qs_onboard_step (see vp_max_substeps). */
 #define QS_VP_MAX_SUBSTEPS 16
@@ -186,6 +188,17 @@ typedef struct {
   qs_real phi;         /* m^2/s */
 } qs_vp_eval_t;
 
+/** Sums over the active obstacles of one VP evaluation and the last obstacle's terms. */
+typedef struct {
+  qs_real phi;          /* m^2/s */
+  qs_real grad_phi[3];  /* m/s */
+  qs_real hess[9];      /* 1/s, column-major */
+  qs_real hess_dot[9];  /* 1/s^2, column-major */
+  qs_real term_phi;     /* one obstacle's phi_o */
+  qs_real term_grad[3]; /* one obstacle's grad phi_o */
+  qs_real term_mat[9];  /* one obstacle's Hessian, then its Hessian rate */
+} qs_vp_sums_t;
+
 /** Scratch of qs_onboard_init and qs_onboard_step (kept out of the stack): the work arrays
  *  the generated functions take from their caller (arg[], res[], iw[], w[], shared: the
  *  functions are called one at a time), their packed arguments, the qs_vp evaluation of the
@@ -197,9 +210,8 @@ typedef struct {
   qs_real* res[QS_ONBOARD_WORK_RES];
   casadi_int iw[QS_ONBOARD_WORK_IW];
   qs_real w[QS_ONBOARD_WORK_W];
-  qs_real obstacles[6 * QS_MAX_OBSTACLES]; /* cfg.obstacles as qs_vp's 6 x N matrix */
-  qs_real gains[7];                        /* (m, g, b, k, gamma, alpha, eps) */
-  qs_vp_eval_t vp;                         /* qs_vp at the current (sub-)step start */
+  qs_vp_eval_t vp;                         /* (11)-(14) at the current (sub-)step start */
+  qs_vp_sums_t vp_sums;                    /* the obstacle sums behind vp */
   qs_real p[3];                            /* VP position, filter state being advanced */
   qs_real qbar[3];
   qs_real qbar_dot[3];
@@ -227,6 +239,9 @@ typedef struct {
   qs_real cmd_q[3];  /* q(k) */
   qs_real cmd_t;     /* s, its reception time */
   int cmd_valid;     /* 0 until a command was read */
+  /* cfg as the generated functions take it, packed by init (cfg must not change after). */
+  qs_real obstacle_table[6 * QS_MAX_OBSTACLES]; /* columns (p_o, r_in, r_out, gain) */
+  qs_real gain_vector[7];                       /* (m, g, b, k, gamma, alpha, eps) */
   qs_onboard_work_t work; /* scratch of init and step (no meaning between calls) */
 } qs_onboard_t;
 

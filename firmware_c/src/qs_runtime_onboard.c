@@ -27,7 +27,11 @@
 #include "qs_filter_step.h"
 #include "qs_gain_margins.h"
 #include "qs_haptic.h"
-#include "qs_vp.h"
+#include "qs_vp_derivatives.h"
+#include "qs_vp_obstacle.h"
+#include "qs_vp_obstacle_active.h"
+#include "qs_vp_obstacle_rate.h"
+#include "qs_vp_velocity.h"
 #define QS_SQRT(x) sqrt(x)
 #else
 #include "qs_controller_f32.h"
@@ -35,7 +39,11 @@
 #include "qs_gain_margins_f32.h"
 #include "qs_haptic_f32.h"
 #include "qs_math_f32.h"
-#include "qs_vp_f32.h"
+#include "qs_vp_derivatives_f32.h"
+#include "qs_vp_obstacle_active_f32.h"
+#include "qs_vp_obstacle_f32.h"
+#include "qs_vp_obstacle_rate_f32.h"
+#include "qs_vp_velocity_f32.h"
 #define QS_SQRT(x) qs_sqrtf(x)
 #endif
 
@@ -52,7 +60,8 @@
 
 /* ---- compile-time checks against the generated interface ----------------------------- */
 #define QS_STATIC_ASSERT(name, cond) typedef char qs_static_assert_##name[(cond) ? 1 : -1]
-QS_STATIC_ASSERT(vp_obstacle_columns, QS_GENM(QS_VP, ARG_OBSTACLES_NUMEL) == 6 * QS_MAX_OBSTACLES);
+QS_STATIC_ASSERT(vp_obstacle_column, QS_GENM(QS_VP_OBSTACLE, ARG_OBSTACLE_NUMEL) == 6);
+QS_STATIC_ASSERT(vp_obstacle_mask, QS_MAX_OBSTACLES <= 16); /* bits of qs_eval_vp's mask */
 QS_STATIC_ASSERT(controller_gains, QS_GENM(QS_CONTROLLER, ARG_GAINS_NUMEL) == 7);
 QS_STATIC_ASSERT(margins_gains, QS_GENM(QS_GAIN_MARGINS, ARG_GAINS_NUMEL) == 7);
 QS_STATIC_ASSERT(margins_count, QS_GENM(QS_GAIN_MARGINS, RES_MARGINS_NUMEL) == QS_GAIN_MARGIN_COUNT);
@@ -65,7 +74,11 @@ QS_STATIC_ASSERT(vp_substeps, QS_VP_MAX_SUBSTEPS >= 1);
   (QS_GENM(P, SZ_ARG) <= QS_ONBOARD_WORK_ARG && QS_GENM(P, SZ_RES) <= QS_ONBOARD_WORK_RES &&    \
    QS_GENM(P, SZ_IW) <= QS_ONBOARD_WORK_IW && QS_GENM(P, SZ_W) <= QS_ONBOARD_WORK_W &&          \
    QS_GENM(P, N_IN) <= QS_GENM(P, SZ_ARG) && QS_GENM(P, N_OUT) <= QS_GENM(P, SZ_RES))
-QS_STATIC_ASSERT(work_vp, QS_WORK_FITS(QS_VP));
+QS_STATIC_ASSERT(work_vp_obstacle_active, QS_WORK_FITS(QS_VP_OBSTACLE_ACTIVE));
+QS_STATIC_ASSERT(work_vp_obstacle, QS_WORK_FITS(QS_VP_OBSTACLE));
+QS_STATIC_ASSERT(work_vp_obstacle_rate, QS_WORK_FITS(QS_VP_OBSTACLE_RATE));
+QS_STATIC_ASSERT(work_vp_velocity, QS_WORK_FITS(QS_VP_VELOCITY));
+QS_STATIC_ASSERT(work_vp_derivatives, QS_WORK_FITS(QS_VP_DERIVATIVES));
 QS_STATIC_ASSERT(work_controller, QS_WORK_FITS(QS_CONTROLLER));
 QS_STATIC_ASSERT(work_haptic, QS_WORK_FITS(QS_HAPTIC));
 QS_STATIC_ASSERT(work_filter_step, QS_WORK_FITS(QS_FILTER_STEP));
@@ -118,24 +131,23 @@ static qs_real qs_norm3(const qs_real v[3])
 }
 
 /* R (column-major) orthonormal within tol: max_ij |(R^T R - I)_ij| <= tol and det R > 0.
- * (R^T R)_ij is the dot product of columns i and j; det R = c0 . (c1 x c2). */
+ * (R^T R)_ij is the dot product of columns i and j, symmetric, so its upper triangle
+ * decides; det R = c0 . (c1 x c2).  Unrolled: it runs on every step. */
 static int qs_orthonormal(const qs_real R[9], qs_real tol)
 {
-  int i;
-  int j;
   qs_real cross[3];
-  for (i = 0; i < 3; ++i) {
-    for (j = 0; j < 3; ++j) {
-      const qs_real d = qs_dot3(&R[3 * i], &R[3 * j]) - ((i == j) ? QS_R(1) : QS_R(0));
-      if (!(qs_abs(d) <= tol)) {
-        return 0;
-      }
-    }
+  const qs_real* c0 = &R[0];
+  const qs_real* c1 = &R[3];
+  const qs_real* c2 = &R[6];
+  if (!(qs_abs(qs_dot3(c0, c0) - QS_R(1)) <= tol && qs_abs(qs_dot3(c1, c1) - QS_R(1)) <= tol &&
+        qs_abs(qs_dot3(c2, c2) - QS_R(1)) <= tol && qs_abs(qs_dot3(c0, c1)) <= tol &&
+        qs_abs(qs_dot3(c0, c2)) <= tol && qs_abs(qs_dot3(c1, c2)) <= tol)) {
+    return 0;
   }
   cross[0] = R[4] * R[8] - R[5] * R[7];
   cross[1] = R[5] * R[6] - R[3] * R[8];
   cross[2] = R[3] * R[7] - R[4] * R[6];
-  return qs_dot3(&R[0], cross) > QS_R(0);
+  return qs_dot3(c0, cross) > QS_R(0);
 }
 
 static void qs_pack_gains(const qs_onboard_config_t* c, qs_real g[7])
@@ -166,27 +178,107 @@ static void qs_pack_obstacles(const qs_onboard_config_t* c, qs_real o[6 * QS_MAX
 
 /* ---- wrappers of the generated functions (work arrays in s->work) ---------------------- */
 
-/* qs_vp at (p, qbar, qbar_dot, qbar_ddot) with eta and s->work.obstacles (packed by the
- * caller) into *o (qs_vp_eval_t of qs_runtime.h; hess and hess_dot are not requested);
- * returns 1 if every output used here is finite. */
+/* (11), (13), (14) at (p, qbar, qbar_dot, qbar_ddot) with eta and s->obstacle_table (packed
+ * by init) into *o: what the generated qs_vp computes, summed only over the obstacles
+ * whose potential is non-zero at p.  qs_vp evaluates every column of the table (its SX
+ * branches are ternaries over values computed for both sides), so an inactive obstacle costs
+ * as much as an active one there; here the generated support test qs_vp_obstacle_active
+ * (the complement of the potential's own "inactive" condition, the same arithmetic as the
+ * distance inside qs_vp_obstacle) selects the columns, whose terms are exactly zero
+ * otherwise, and the sums run in column order from zero as in qs_vp.  Returns 0 on a failed
+ * call or a non-finite output. */
 static int qs_eval_vp(qs_onboard_t* s, const qs_real p[3], const qs_real qbar[3],
                       const qs_real qbar_dot[3], const qs_real qbar_ddot[3], qs_vp_eval_t* o)
 {
-  qs_onboard_work_t* wk = QS_WORK(s, QS_VP);
-  wk->arg[QS_GENM(QS_VP, ARG_P)] = p;
-  wk->arg[QS_GENM(QS_VP, ARG_QBAR)] = qbar;
-  wk->arg[QS_GENM(QS_VP, ARG_QBAR_DOT)] = qbar_dot;
-  wk->arg[QS_GENM(QS_VP, ARG_QBAR_DDOT)] = qbar_ddot;
-  wk->arg[QS_GENM(QS_VP, ARG_ETA)] = &s->cfg.eta;
-  wk->arg[QS_GENM(QS_VP, ARG_OBSTACLES)] = wk->obstacles;
-  wk->res[QS_GENM(QS_VP, RES_PDOT)] = o->pdot;
-  wk->res[QS_GENM(QS_VP, RES_PDDOT)] = o->pddot;
-  wk->res[QS_GENM(QS_VP, RES_PDDDOT)] = o->pdddot;
-  wk->res[QS_GENM(QS_VP, RES_GRAD_PHI)] = o->grad_phi;
-  wk->res[QS_GENM(QS_VP, RES_PHI)] = &o->phi;
-  if (QS_GEN(qs_vp)(wk->arg, wk->res, wk->iw, wk->w, 0) != 0) {
+  qs_onboard_work_t* wk = &s->work;
+  qs_vp_sums_t* sum = &wk->vp_sums;
+  unsigned active_mask = 0u;
+  int j;
+  int i;
+
+  sum->phi = QS_R(0);
+  for (i = 0; i < 3; ++i) {
+    sum->grad_phi[i] = QS_R(0);
+  }
+  for (i = 0; i < 9; ++i) {
+    sum->hess[i] = QS_R(0);
+    sum->hess_dot[i] = QS_R(0);
+  }
+  /* Every argument and result pointer of the qs_vp_* pieces is set below, so the NULL
+   * defaults of QS_WORK are not needed. */
+  for (j = 0; j < QS_MAX_OBSTACLES; ++j) {
+    const qs_real* column = &s->obstacle_table[6 * j];
+    qs_real active = QS_R(0);
+    if (!(column[5] > QS_R(0))) {
+      continue; /* gain <= 0: an unused slot, inactive by the table's definition */
+    }
+    wk->arg[QS_GENM(QS_VP_OBSTACLE_ACTIVE, ARG_P)] = p;
+    wk->arg[QS_GENM(QS_VP_OBSTACLE_ACTIVE, ARG_OBSTACLE)] = column;
+    wk->res[QS_GENM(QS_VP_OBSTACLE_ACTIVE, RES_ACTIVE)] = &active;
+    if (QS_GEN(qs_vp_obstacle_active)(wk->arg, wk->res, wk->iw, wk->w, 0) != 0) {
+      return 0;
+    }
+    if (!(active != QS_R(0))) {
+      continue;
+    }
+    active_mask |= 1u << j;
+    wk->arg[QS_GENM(QS_VP_OBSTACLE, ARG_P)] = p;
+    wk->arg[QS_GENM(QS_VP_OBSTACLE, ARG_OBSTACLE)] = column;
+    wk->res[QS_GENM(QS_VP_OBSTACLE, RES_PHI)] = &sum->term_phi;
+    wk->res[QS_GENM(QS_VP_OBSTACLE, RES_GRAD_PHI)] = sum->term_grad;
+    wk->res[QS_GENM(QS_VP_OBSTACLE, RES_HESS)] = sum->term_mat;
+    if (QS_GEN(qs_vp_obstacle)(wk->arg, wk->res, wk->iw, wk->w, 0) != 0) {
+      return 0;
+    }
+    sum->phi = sum->phi + sum->term_phi;
+    for (i = 0; i < 3; ++i) {
+      sum->grad_phi[i] = sum->grad_phi[i] + sum->term_grad[i];
+    }
+    for (i = 0; i < 9; ++i) {
+      sum->hess[i] = sum->hess[i] + sum->term_mat[i];
+    }
+  }
+
+  wk->arg[QS_GENM(QS_VP_VELOCITY, ARG_QBAR)] = qbar;
+  wk->arg[QS_GENM(QS_VP_VELOCITY, ARG_ETA)] = &s->cfg.eta;
+  wk->arg[QS_GENM(QS_VP_VELOCITY, ARG_GRAD_PHI)] = sum->grad_phi;
+  wk->res[QS_GENM(QS_VP_VELOCITY, RES_PDOT)] = o->pdot;
+  if (QS_GEN(qs_vp_velocity)(wk->arg, wk->res, wk->iw, wk->w, 0) != 0) {
     return 0;
   }
+
+  for (j = 0; j < QS_MAX_OBSTACLES; ++j) {
+    if ((active_mask & (1u << j)) == 0u) {
+      continue;
+    }
+    wk->arg[QS_GENM(QS_VP_OBSTACLE_RATE, ARG_P)] = p;
+    wk->arg[QS_GENM(QS_VP_OBSTACLE_RATE, ARG_OBSTACLE)] = &s->obstacle_table[6 * j];
+    wk->arg[QS_GENM(QS_VP_OBSTACLE_RATE, ARG_PDOT)] = o->pdot;
+    wk->res[QS_GENM(QS_VP_OBSTACLE_RATE, RES_HESS_DOT)] = sum->term_mat;
+    if (QS_GEN(qs_vp_obstacle_rate)(wk->arg, wk->res, wk->iw, wk->w, 0) != 0) {
+      return 0;
+    }
+    for (i = 0; i < 9; ++i) {
+      sum->hess_dot[i] = sum->hess_dot[i] + sum->term_mat[i];
+    }
+  }
+
+  wk->arg[QS_GENM(QS_VP_DERIVATIVES, ARG_QBAR)] = qbar;
+  wk->arg[QS_GENM(QS_VP_DERIVATIVES, ARG_QBAR_DOT)] = qbar_dot;
+  wk->arg[QS_GENM(QS_VP_DERIVATIVES, ARG_QBAR_DDOT)] = qbar_ddot;
+  wk->arg[QS_GENM(QS_VP_DERIVATIVES, ARG_ETA)] = &s->cfg.eta;
+  wk->arg[QS_GENM(QS_VP_DERIVATIVES, ARG_GRAD_PHI)] = sum->grad_phi;
+  wk->arg[QS_GENM(QS_VP_DERIVATIVES, ARG_HESS)] = sum->hess;
+  wk->arg[QS_GENM(QS_VP_DERIVATIVES, ARG_HESS_DOT)] = sum->hess_dot;
+  wk->res[QS_GENM(QS_VP_DERIVATIVES, RES_PDDOT)] = o->pddot;
+  wk->res[QS_GENM(QS_VP_DERIVATIVES, RES_PDDDOT)] = o->pdddot;
+  if (QS_GEN(qs_vp_derivatives)(wk->arg, wk->res, wk->iw, wk->w, 0) != 0) {
+    return 0;
+  }
+  for (i = 0; i < 3; ++i) {
+    o->grad_phi[i] = sum->grad_phi[i];
+  }
+  o->phi = sum->phi;
   return qs_finite_n(o->pdot, 3) && qs_finite_n(o->pddot, 3) && qs_finite_n(o->pdddot, 3) &&
          qs_finite_n(o->grad_phi, 3) && qs_finite(o->phi);
 }
@@ -197,8 +289,8 @@ typedef struct {
   qs_real v_e[3];
 } qs_ctrl_eval_t;
 
-/* qs_controller with x_d = s->p and its derivatives from vp, gains s->work.gains (packed by
- * the caller). */
+/* qs_controller with x_d = s->p and its derivatives from vp, gains s->gain_vector (packed by
+ * init). */
 static int qs_eval_controller(qs_onboard_t* s, const qs_real x[3], const qs_real xdot[3],
                               const qs_real R[9], const qs_vp_eval_t* vp, qs_real w3,
                               qs_ctrl_eval_t* o)
@@ -213,7 +305,7 @@ static int qs_eval_controller(qs_onboard_t* s, const qs_real x[3], const qs_real
   wk->arg[QS_GENM(QS_CONTROLLER, ARG_XD_DDOT)] = vp->pddot;
   wk->arg[QS_GENM(QS_CONTROLLER, ARG_XD_DDDOT)] = vp->pdddot;
   wk->arg[QS_GENM(QS_CONTROLLER, ARG_W3)] = &w3;
-  wk->arg[QS_GENM(QS_CONTROLLER, ARG_GAINS)] = wk->gains;
+  wk->arg[QS_GENM(QS_CONTROLLER, ARG_GAINS)] = s->gain_vector;
   wk->res[QS_GENM(QS_CONTROLLER, RES_LAMDOT)] = &o->lamdot;
   wk->res[QS_GENM(QS_CONTROLLER, RES_W)] = o->w;
   wk->res[QS_GENM(QS_CONTROLLER, RES_V_E)] = o->v_e;
@@ -393,8 +485,10 @@ static qs_status qs_onboard_start(qs_onboard_t* s, const qs_real x0[3], const qs
   uint32_t flags = 0;
   int i;
 
+  /* The configuration as the generated functions take it, packed once (cfg is fixed). */
+  qs_pack_obstacles(c, s->obstacle_table);
+  qs_pack_gains(c, s->gain_vector);
   /* Reference at the initial state: p = x0, qbar = qbar_dot = 0 and (q = 0) qbar_ddot = 0. */
-  qs_pack_obstacles(c, s->work.obstacles);
   if (!qs_eval_vp(s, x0, zero3, zero3, zero3, vp)) {
     return QS_ERR_NUMERIC;
   }
@@ -686,6 +780,8 @@ static qs_status qs_step(qs_onboard_t* s, const qs_real x[3], const qs_real xdot
   qs_real lam_new;
   int have_obstacle;
   qs_real allowed = QS_R(0);
+  qs_real d_full[3];        /* the VP displacement of a full step (with an obstacle) */
+  qs_real norm_full = QS_R(0);
   int n;
   int k;
   int i;
@@ -709,7 +805,6 @@ static qs_status qs_step(qs_onboard_t* s, const qs_real x[3], const qs_real xdot
   flags = qs_command(s, q_used);
 
   /* 2. Reference at t_n. */
-  qs_pack_obstacles(c, s->work.obstacles);
   {
     qs_real qbar_ddot[3];
     qs_filter_accel(c->bp, q_used, s->qbar, s->qbar_dot, qbar_ddot);
@@ -723,7 +818,6 @@ static qs_status qs_step(qs_onboard_t* s, const qs_real x[3], const qs_real xdot
   {
     qs_ctrl_eval_t ctl;
     qs_real y[3];
-    qs_pack_gains(c, s->work.gains);
     if (!qs_eval_controller(s, x, xdot, R, vp, qs_heading_w3(s, R), &ctl)) {
       goto numeric_fault;
     }
@@ -765,8 +859,6 @@ static qs_status qs_step(qs_onboard_t* s, const qs_real x[3], const qs_real xdot
     n = 1;
     have_obstacle = qs_obstacle_clearance(c, p_new, &D);
     if (have_obstacle) {
-      qs_real d_full[3];
-      qs_real norm_full;
       allowed = qs_allowed_step(c, D);
       qs_taylor_delta(vp, dt, d_full);
       norm_full = qs_norm3(d_full);
@@ -792,9 +884,15 @@ static qs_status qs_step(qs_onboard_t* s, const qs_real x[3], const qs_real xdot
         (void)qs_obstacle_clearance(c, p_new, &D);
         allowed = qs_allowed_step(c, D);
       }
-      qs_taylor_delta(vp, h, delta);
+      if (have_obstacle && n == 1) { /* h = dt: the displacement and norm of the test */
+        for (i = 0; i < 3; ++i) {
+          delta[i] = d_full[i];
+        }
+      } else {
+        qs_taylor_delta(vp, h, delta);
+      }
       if (have_obstacle) {
-        const qs_real nd = qs_norm3(delta);
+        const qs_real nd = (n == 1) ? norm_full : qs_norm3(delta);
         if (nd > allowed) {
           const qs_real scale = allowed / nd;
           for (i = 0; i < 3; ++i) {
