@@ -1,7 +1,8 @@
 """The ``quadstep`` command line.
 
 Commands: ``build`` (the main job), ``generate`` (write or ``--check`` generated/),
-``check-gains CONFIG``, ``tune`` and ``sim`` (fig1, track, adversarial, sweep).  Exit codes
+``check-gains CONFIG``, ``tune``, ``sim`` (fig1, track, adversarial, sweep) and ``teleop``
+(keygen, onboard, master, relay: the real Internet link, docs/teleop.md).  Exit codes
 of ``check-gains``: 0 every derived condition holds, 1 a derived condition fails (named),
 2 an unreadable or incomplete configuration.
 """
@@ -89,6 +90,10 @@ def _parser() -> argparse.ArgumentParser:
     from .sim import cli as sim_cli
 
     sim_cli.add_arguments(sub)
+
+    from .teleop import cli as teleop_cli
+
+    teleop_cli.add_arguments(sub)
 
     p = sub.add_parser("tune", help="propose gains from time constants and check them")
     from . import tune

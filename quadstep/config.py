@@ -8,6 +8,12 @@ Tables and keys (all required unless marked optional; SI units)::
     [master]      B, K1, K (3-vectors), D_device (3-vector or scalar) [N s/m], rate_hz [Hz]
     [pspm]        E0 [J], E_max [J]
     [[obstacle]]  position (3-vector) [m], r_in [m], r_out [m], gain [m^2/s]  (zero or more)
+    [link]        (optional table, every key optional) the real Internet link's processes:
+                  onboard_listen, master_listen, master_peer ("HOST:PORT" strings),
+                  key_file (path, relative to the configuration file), control_rate_hz,
+                  plant_rate_hz, command_rate_hz, feedback_rate_hz, mavlink_rate_hz [Hz],
+                  hello_period_s, rehandshake_after_s, command_timeout_s,
+                  command_ramp_s [s] -- see :class:`LinkConfig` for defaults and ranges
 
 :func:`load` raises :class:`ConfigError` naming the table and key for anything missing,
 mistyped or out of its physical range (e.g. a negative mass); gain *conditions* are not
@@ -18,11 +24,21 @@ from __future__ import annotations
 
 import math
 import tomllib
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-__all__ = ["ConfigError", "Obstacle", "Config", "load", "parse"]
+__all__ = [
+    "ConfigError",
+    "Obstacle",
+    "Config",
+    "LinkConfig",
+    "check_link",
+    "load",
+    "parse",
+    "parse_address",
+]
 
 
 class ConfigError(ValueError):
@@ -37,6 +53,100 @@ class Obstacle:
     r_in: float
     r_out: float
     gain: float
+
+
+def parse_address(text: str, what: str = "address") -> tuple[str, int]:
+    """Split ``"HOST:PORT"`` into ``(host, port)``.
+
+    Parameters
+    ----------
+    text : str
+        E.g. ``"127.0.0.1:47600"`` or ``"[::1]:47600"`` (brackets around an IPv6 host);
+        port 0 asks the operating system for a free port when binding.
+    what : str
+        Name used in the error message (e.g. ``"[link] onboard_listen"``).
+
+    Returns
+    -------
+    tuple of (str, int)
+        Host and port.
+
+    Raises
+    ------
+    ValueError
+        If ``text`` is not ``HOST:PORT`` with a non-empty host and a port in 0 .. 65535.
+    """
+    if not isinstance(text, str):
+        raise ValueError(f"{what} must be a string HOST:PORT, got {text!r}")
+    host, sep, port = text.strip().rpartition(":")
+    if host.startswith("[") and host.endswith("]"):
+        host = host[1:-1]
+    if not sep or not host or not port.isdigit():
+        raise ValueError(f"{what} must be HOST:PORT (e.g. 127.0.0.1:47600), got {text!r}")
+    value = int(port)
+    if not 0 <= value <= 65535:
+        raise ValueError(f"{what}: port {value} is outside 0 .. 65535")
+    return host, value
+
+
+@dataclass(frozen=True)
+class LinkConfig:
+    """The optional ``[link]`` table: addresses, key file, rates and timeouts of the link.
+
+    Every key is optional; the command line of ``quadstep teleop`` overrides each of them.
+
+    Attributes
+    ----------
+    onboard_listen : str
+        ``HOST:PORT`` the onboard process binds (default ``"0.0.0.0:47600"``).
+    master_listen : str
+        ``HOST:PORT`` the master process binds (default ``"0.0.0.0:0"``: any free port).
+    master_peer : str
+        ``HOST:PORT`` the master sends to: the onboard process or a relay in front of it
+        (default ``"127.0.0.1:47600"``).
+    key_file : str or None
+        The 32-byte pre-shared key (docs/protocol.md); a relative path is relative to the
+        configuration file's directory.  Default: none (``--key`` is then required).
+    control_rate_hz : float
+        Onboard control loop rate (default 200 Hz), > 0.
+    plant_rate_hz : float
+        Tick of the simulated plant (default 1000 Hz), an integer multiple of
+        ``control_rate_hz``.
+    command_rate_hz : float
+        Rate of the master's COMMAND packets q(k) (default 100 Hz), > 0 and at most the
+        haptic rate ``[master] rate_hz``.
+    feedback_rate_hz : float
+        Rate of the onboard FEEDBACK packets y(k) (default 200 Hz), > 0 and at most
+        ``control_rate_hz``.
+    mavlink_rate_hz : float
+        SET_ATTITUDE_TARGET rate (default 100 Hz), >= 50 Hz.
+    hello_period_s : float
+        Period of the master's HELLO resend until a HELLO_ACK arrives (default 0.5 s), > 0.
+        It must exceed the worst round-trip time: a resend replaces the outstanding nonce,
+        so the answer to an earlier HELLO is refused as ``unsolicited``.
+    rehandshake_after_s : float
+        The master starts a new handshake after this long without an accepted FEEDBACK
+        (default 1 s), > 0 (docs/protocol.md: a rebooted onboard computer has no session).
+    command_timeout_s : float
+        Onboard ``command_timeout`` (qs_runtime.h, default 0.5 s), >= 0: after this silence
+        q(k) ramps to zero and QS_FLAG_LINK_TIMEOUT is raised.
+    command_ramp_s : float
+        Onboard ``command_ramp`` (default 1 s), > 0: duration of that ramp.
+    """
+
+    onboard_listen: str = "0.0.0.0:47600"
+    master_listen: str = "0.0.0.0:0"
+    master_peer: str = "127.0.0.1:47600"
+    key_file: str | None = None
+    control_rate_hz: float = 200.0
+    plant_rate_hz: float = 1000.0
+    command_rate_hz: float = 100.0
+    feedback_rate_hz: float = 200.0
+    mavlink_rate_hz: float = 100.0
+    hello_period_s: float = 0.5
+    rehandshake_after_s: float = 1.0
+    command_timeout_s: float = 0.5
+    command_ramp_s: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -64,6 +174,7 @@ class Config:
     E_max: float
     obstacles: tuple[Obstacle, ...] = field(default_factory=tuple)
     source: str = "<memory>"
+    link: LinkConfig = field(default_factory=LinkConfig)
 
     @property
     def gains(self) -> tuple[float, float, float, float, float, float, float]:
@@ -198,7 +309,115 @@ def parse(data: dict[str, Any], source: str = "<memory>") -> Config:
         if gain < 0.0:
             raise ConfigError(f"[{name}] gain = {gain} must be >= 0 (0 means inactive)")
         obstacles.append(Obstacle(position, r_in, r_out, gain))
-    return Config(**values, obstacles=tuple(obstacles), source=source)
+    link = _link(data, values["rate_hz"], source)
+    return Config(**values, obstacles=tuple(obstacles), source=source, link=link)
+
+
+_LINK_ADDRESSES = ("onboard_listen", "master_listen", "master_peer")
+_LINK_NUMBERS = (
+    "control_rate_hz",
+    "plant_rate_hz",
+    "command_rate_hz",
+    "feedback_rate_hz",
+    "mavlink_rate_hz",
+    "hello_period_s",
+    "rehandshake_after_s",
+    "command_timeout_s",
+    "command_ramp_s",
+)
+
+
+def check_link(
+    link: LinkConfig, haptic_rate_hz: float, names: Mapping[str, str] | None = None
+) -> None:
+    """Range checks of a :class:`LinkConfig` (also after command-line overrides).
+
+    Parameters
+    ----------
+    link : LinkConfig
+        The settings.
+    haptic_rate_hz : float
+        ``[master] rate_hz`` (or its override), the bound of ``command_rate_hz``.
+    names : mapping of str to str, optional
+        Label of each field in the messages (default ``"[link] <field>"``), e.g. the
+        command-line option that set it.
+
+    Raises
+    ------
+    ConfigError
+        Naming the setting and the bound it breaks.
+    """
+
+    def name(key: str) -> str:
+        return (names or {}).get(key, f"[link] {key}")
+
+    for key in _LINK_NUMBERS:
+        value = getattr(link, key)
+        if not math.isfinite(value):
+            raise ConfigError(f"{name(key)} must be finite, got {value}")
+        if key != "command_timeout_s" and not value > 0.0:
+            raise ConfigError(f"{name(key)} = {value} must be > 0")
+    if link.command_timeout_s < 0.0:
+        raise ConfigError(f"{name('command_timeout_s')} = {link.command_timeout_s} must be >= 0")
+    for key in _LINK_ADDRESSES:
+        try:
+            parse_address(getattr(link, key), name(key))
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from None
+    ratio = link.plant_rate_hz / link.control_rate_hz
+    if abs(ratio - round(ratio)) > 1e-9 * ratio or round(ratio) < 1:
+        raise ConfigError(
+            f"{name('plant_rate_hz')} = {link.plant_rate_hz} must be an integer multiple of "
+            f"{name('control_rate_hz')} = {link.control_rate_hz}"
+        )
+    if link.feedback_rate_hz > link.control_rate_hz:
+        raise ConfigError(
+            f"{name('feedback_rate_hz')} = {link.feedback_rate_hz} must not exceed "
+            f"{name('control_rate_hz')} = {link.control_rate_hz} (one FEEDBACK per control "
+            f"step at most)"
+        )
+    if link.command_rate_hz > haptic_rate_hz:
+        raise ConfigError(
+            f"{name('command_rate_hz')} = {link.command_rate_hz} must not exceed the haptic "
+            f"rate {haptic_rate_hz} Hz (one COMMAND per haptic tick at most)"
+        )
+    if link.mavlink_rate_hz < 50.0:
+        raise ConfigError(f"{name('mavlink_rate_hz')} = {link.mavlink_rate_hz} must be >= 50")
+
+
+def _link(data: dict[str, Any], haptic_rate_hz: float, source: str) -> LinkConfig:
+    """Validate the optional ``[link]`` table (see :class:`LinkConfig`)."""
+    if "link" not in data:
+        return LinkConfig()
+    table = data["link"]
+    if not isinstance(table, dict):
+        raise ConfigError("[link] must be a table")
+    known = {*_LINK_ADDRESSES, *_LINK_NUMBERS, "key_file"}
+    unknown = sorted(set(table) - known)
+    if unknown:
+        raise ConfigError(f"[link] has unknown key(s) {unknown}; known: {sorted(known)}")
+    values: dict[str, Any] = {}
+    for key in _LINK_ADDRESSES:
+        if key in table:
+            try:
+                parse_address(table[key], f"[link] {key}")
+            except ValueError as exc:
+                raise ConfigError(str(exc)) from None
+            values[key] = table[key].strip()
+    if "key_file" in table:
+        key_file = table["key_file"]
+        if not isinstance(key_file, str) or not key_file.strip():
+            raise ConfigError(f"[link] key_file must be a non-empty path string, got {key_file!r}")
+        path = Path(key_file).expanduser()
+        if not path.is_absolute() and source != "<memory>":
+            path = Path(source).resolve().parent / path
+        values["key_file"] = str(path)
+    for key in _LINK_NUMBERS:
+        if key in table:
+            values[key] = _number(table, "link", key)
+    link = LinkConfig(**values)
+    check_link(link, haptic_rate_hz)
+    return link
 
 
 def load(path: str | Path) -> Config:

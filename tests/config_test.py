@@ -75,3 +75,45 @@ def test_unreadable_and_invalid_toml(tmp_path):
     bad.write_text("[uav\nm = ")
     with pytest.raises(ConfigError, match="not valid TOML"):
         load(bad)
+
+
+# ---- the optional [link] table ------------------------------------------------------------
+
+
+def test_link_table_is_optional_with_defaults():
+    data = _example()
+    del data["link"]
+    link = parse(data).link
+    assert link.onboard_listen == "0.0.0.0:47600" and link.key_file is None
+    assert (link.command_timeout_s, link.command_ramp_s, link.hello_period_s) == (0.5, 1.0, 0.5)
+    assert load(EXAMPLE).link == link  # the example spells out the defaults
+
+
+def test_link_key_file_is_relative_to_the_config(tmp_path):
+    text = EXAMPLE.read_text().replace('# key_file = "link.key"', 'key_file = "keys/l.key"')
+    path = tmp_path / "c.toml"
+    path.write_text(text)
+    assert load(path).link.key_file == str(tmp_path / "keys" / "l.key")
+
+
+@pytest.mark.parametrize(
+    ("key", "value", "message"),
+    [
+        ("control_rate_hz", 0.0, r"\[link\] control_rate_hz = 0.0 must be > 0"),
+        ("command_timeout_s", -1.0, r"\[link\] command_timeout_s = -1.0 must be >= 0"),
+        ("plant_rate_hz", 1100.0, r"plant_rate_hz = 1100.0 must be an integer multiple"),
+        ("feedback_rate_hz", 400.0, r"feedback_rate_hz = 400.0 must not exceed"),
+        ("command_rate_hz", 2000.0, r"command_rate_hz = 2000.0 must not exceed the haptic rate"),
+        ("mavlink_rate_hz", 20.0, r"mavlink_rate_hz = 20.0 must be >= 50"),
+        ("hello_period_s", "1", r"\[link\] hello_period_s must be a number"),
+        ("master_peer", "localhost", r"\[link\] master_peer must be HOST:PORT"),
+        ("onboard_listen", "h:70000", r"port 70000 is outside 0 .. 65535"),
+        ("key_file", "", r"key_file must be a non-empty path"),
+        ("colour", 1, r"\[link\] has unknown key\(s\) \['colour'\]"),
+    ],
+)
+def test_link_invalid_values_are_named(key, value, message):
+    data = _example()
+    data["link"][key] = value
+    with pytest.raises(ConfigError, match=message):
+        parse(data)

@@ -1,0 +1,494 @@
+"""``quadstep teleop master``: the haptic loop of the real link (paper Sec. 4, (19) and PSPM).
+
+A fixed-rate loop (1 kHz by default, ``[master] rate_hz``; absolute deadlines on
+CLOCK_MONOTONIC, :class:`quadstep.teleop.cli.FixedRate`, overruns counted) whose tick ``n``
+is, in this order (the order of steps 4-5 of the simulation core ``sim/csrc/qs_sim.c``):
+
+1. ``q, q_dot = device.read()`` (:class:`quadstep.teleop.device.HapticDevice`);
+2. ``tau = qs_master_step(q, q_dot, dt)``: the PD coupling (19) ``tau = -B q_dot - K1 q -
+   K (q - ybar(k))`` of the firmware master runtime with the current PSPM set-position;
+3. ``device.command(tau)``;
+4. the UDP socket is drained without blocking: each datagram goes through
+   :meth:`quadstep.teleop.protocol.Master.receive`; an accepted HELLO_ACK starts the session;
+   an accepted FEEDBACK that is the newest of its session (a reordered older one is only
+   counted) gives ``qs_master_on_feedback(y(k), t_k)`` with ``t_k`` the master clock at
+   reception: PSPM closes the interval and modulates ``ybar(k)`` so that the reservoir
+   ``E(k) = E(k-1) + D_min(k-1) - Delta P(k) >= 0`` (Theorem 2.1); ``ybar`` takes effect
+   from tick ``n + 1``;
+5. a COMMAND with ``q(t_n)`` when one is due (``--command-rate-hz``, default 100 Hz, on the
+   grid of haptic ticks) and a session exists;
+6. the HELLO timer: with no session, or after ``--rehandshake-after-s`` (default 1 s)
+   without an accepted FEEDBACK, a HELLO with a fresh nonce is sent, and resent every
+   ``--hello-period-s`` (default 0.5 s) until a HELLO_ACK arrives (docs/protocol.md).  The
+   period must exceed the round-trip time: each resend replaces the outstanding nonce, so a
+   HELLO_ACK answering an earlier HELLO is refused as ``unsolicited``;
+7. one log row.
+
+The log (``--log FILE.npz``, :class:`quadstep.teleop.cli.Journal`) survives SIGKILL (the
+rows are in a memory-mapped journal) and is finalised at exit, also on SIGTERM/SIGINT.
+Channels: ``t`` (master clock [s]), ``wall`` (tick start [s], monotonic, from the loop
+start), ``q``, ``qdot``, ``tau`` (applied), ``tau_cmd`` ((19) before the device's
+saturation), ``f_h`` (human force, NaN if the device does not report it), ``ybar`` and ``E``
+(as used by this tick's ``tau``), ``y`` and ``onboard_status`` (newest accepted FEEDBACK),
+``session`` (index of the current session, 0 before the first), ``cmd_sent``,
+``hello_sent``, ``rx``, ``fb_applied``, ``rejected`` (cumulative counts), ``rtt_ms``,
+``m_status`` (``qs_master_step`` status), ``pspm_projected`` and ``work_device`` (the
+simulated device's own ``int f_h' q_dot dt``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import socket
+import sys
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
+
+from quadstep.codegen import firmware_bindings as fb
+
+from quadstep.config import Config, parse_address
+
+from . import protocol
+from .cli import (
+    EXIT_OK,
+    EXIT_RUNTIME,
+    FixedRate,
+    Journal,
+    SetupError,
+    bind_udp,
+    format_address,
+    install_stop_handlers,
+    resolve,
+    resolve_settings,
+)
+from .device import DeviceError, HapticDevice, SimulatedDevice, load_human, open_device
+
+__all__ = ["CHANNELS", "MasterLoop", "main"]
+
+CHANNELS: tuple[tuple[str, int], ...] = (
+    ("t", 1),
+    ("wall", 1),
+    ("q", 3),
+    ("qdot", 3),
+    ("tau", 3),
+    ("tau_cmd", 3),
+    ("f_h", 3),
+    ("ybar", 3),
+    ("E", 1),
+    ("y", 3),
+    ("onboard_status", 1),
+    ("session", 1),
+    ("cmd_sent", 1),
+    ("hello_sent", 1),
+    ("rx", 1),
+    ("fb_applied", 1),
+    ("rejected", 1),
+    ("rtt_ms", 1),
+    ("m_status", 1),
+    ("pspm_projected", 1),
+    ("work_device", 1),
+)
+_NAN3 = (math.nan, math.nan, math.nan)
+
+
+class MasterLoop:
+    """The master side, one haptic tick per :meth:`tick` (the caller owns the timing).
+
+    Parameters
+    ----------
+    fw : quadstep.codegen.firmware_bindings.FirmwareLibrary
+        The firmware runtime (``qs_master_*``).
+    config : quadstep.config.Config
+        Gains ``B, K1, K`` of (19), reservoir ``E0, E_max``.
+    key : bytes
+        Pre-shared key (32 bytes).
+    device : HapticDevice
+        The device, started; read once here for ``q0`` (so ``ybar(0) = q(0)``).
+    sock : socket.socket
+        Bound, non-blocking UDP socket.
+    peer : tuple
+        Socket address of the onboard process (or of a relay in front of it).
+    rate_hz, command_rate_hz : float
+        Haptic rate and COMMAND rate [Hz] (``command_rate_hz <= rate_hz``).
+    hello_period_s, rehandshake_after_s : float
+        HELLO resend period and the FEEDBACK silence that starts a new handshake [s].
+    journal : Journal, optional
+        Log (one row per tick).
+    clock : callable, optional
+        Monotonic time [s] for the timers (default :func:`time.monotonic`).
+
+    Raises
+    ------
+    quadstep.codegen.firmware_bindings.FirmwareError
+        If ``qs_master_init`` refuses the configuration.
+    """
+
+    def __init__(
+        self,
+        fw: fb.FirmwareLibrary,
+        config: Config,
+        key: bytes,
+        device: HapticDevice,
+        sock: socket.socket,
+        peer: tuple[Any, ...],
+        *,
+        rate_hz: float,
+        command_rate_hz: float,
+        hello_period_s: float,
+        rehandshake_after_s: float,
+        journal: Journal | None = None,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        if not command_rate_hz <= rate_hz:
+            raise ValueError(
+                f"command_rate_hz = {command_rate_hz} must not exceed rate_hz = {rate_hz}"
+            )
+        self.fw, self.config, self.device = fw, config, device
+        self.sock, self.peer, self.journal = sock, peer, journal
+        self.dt = 1.0 / rate_hz
+        self.cmd_every = rate_hz / command_rate_hz
+        self.hello_period, self.rehandshake_after = hello_period_s, rehandshake_after_s
+        self._clock = clock
+        self.proto = protocol.Master(key)
+        sample = device.read()
+        self.q0 = tuple(float(v) for v in sample.q)
+        self.master = fw.master(fb.MasterConfig.from_config(config, q0=self.q0))
+        ffi, lib = fw.ffi, fw.lib
+        self._step, self._on_fb = lib.qs_master_step, lib.qs_master_on_feedback
+        self._ok = lib.QS_OK
+        self._projected_bit = lib.QS_FLAG_PSPM_PROJECTED
+        self._state = self.master.state
+        self._q, self._qd = ffi.new("qs_real[3]"), ffi.new("qs_real[3]")
+        self._tau, self._y = ffi.new("qs_real[3]"), ffi.new("qs_real[3]")
+        self._human = getattr(device, "human_force", None)
+        self._work = device if isinstance(device, SimulatedDevice) else None
+        self.n = 0
+        self.cmd_sent = self.hello_sent = self.rx = self.fb_applied = self.rejected = 0
+        self.send_errors = self.fb_errors = self.step_errors = 0
+        self.session_index = 0
+        self.sessions: list[dict[str, Any]] = []
+        self.y: tuple[float, float, float] = (0.0, 0.0, 0.0)
+        self.onboard_status = 0
+        self.rtt_ms = math.nan
+        self._echo_ns = 0
+        self._next_cmd = 0.0
+        self._last_hello: float | None = None
+        self._last_fb: float | None = None
+        self._t_start = clock()
+
+    # ---- one tick -----------------------------------------------------------------------
+
+    def tick(self, wall: float = 0.0) -> None:
+        """One haptic tick (steps 1-7 of the module docstring).
+
+        Parameters
+        ----------
+        wall : float
+            Start time of the tick [s] (logged; from :meth:`FixedRate.wait`).
+
+        Raises
+        ------
+        DeviceError
+            From the device.
+        """
+        s, qr, qdr, taur = self._state, self._q, self._qd, self._tau
+        sample = self.device.read()
+        q, qd = sample.q, sample.qdot
+        qr[0], qr[1], qr[2] = q[0], q[1], q[2]
+        qdr[0], qdr[1], qdr[2] = qd[0], qd[1], qd[2]
+        ybar = (float(s.ybar[0]), float(s.ybar[1]), float(s.ybar[2]))
+        E = float(s.E)
+        t = float(s.time) + float(s.time_lo)
+        status = int(self._step(s, qr, qdr, self.dt, taur))
+        if status != self._ok:
+            self.step_errors += 1
+        tau_cmd = (float(taur[0]), float(taur[1]), float(taur[2]))
+        f_h = self._human() if self._human is not None else _NAN3
+        applied = self.device.command(tau_cmd)
+        now = self._clock()
+        self._poll(now)
+        if self.proto.session is not None and self.n >= self._next_cmd:
+            self._next_cmd += self.cmd_every
+            if self._next_cmd <= self.n:  # no session for a while: no burst, re-base
+                self._next_cmd = self.n + self.cmd_every
+            t_ns = time.monotonic_ns()
+            self._send(self.proto.command(t_ns, self._echo_ns, (q[0], q[1], q[2])))
+            self.cmd_sent += 1
+        need_hello = self.proto.session is None or (
+            self._last_fb is not None and now - self._last_fb > self.rehandshake_after
+        )
+        if need_hello and (self._last_hello is None or now - self._last_hello >= self.hello_period):
+            self._send(self.proto.hello())
+            self.hello_sent += 1
+            self._last_hello = now
+        if self.journal is not None:
+            row = self.journal.next_row()
+            work = self._work.work if self._work is not None else math.nan
+            y = self.y
+            row[:] = (
+                t,
+                wall,
+                q[0],
+                q[1],
+                q[2],
+                qd[0],
+                qd[1],
+                qd[2],
+                applied[0],
+                applied[1],
+                applied[2],
+                tau_cmd[0],
+                tau_cmd[1],
+                tau_cmd[2],
+                f_h[0],
+                f_h[1],
+                f_h[2],
+                ybar[0],
+                ybar[1],
+                ybar[2],
+                E,
+                y[0],
+                y[1],
+                y[2],
+                self.onboard_status,
+                self.session_index,
+                self.cmd_sent,
+                self.hello_sent,
+                self.rx,
+                self.fb_applied,
+                self.rejected,
+                self.rtt_ms,
+                status,
+                1.0 if int(s.flags) & self._projected_bit else 0.0,
+                work,
+            )
+            self.journal.commit()
+        self.n += 1
+
+    def _send(self, data: bytes) -> None:
+        try:
+            self.sock.sendto(data, self.peer)
+        except OSError:  # buffer full, unreachable: the link is lossy anyway; counted
+            self.send_errors += 1
+
+    def _poll(self, now: float) -> None:
+        sock, proto = self.sock, self.proto
+        while True:
+            try:
+                data = sock.recv(protocol.MAX_SIZE + 1)
+            except (BlockingIOError, InterruptedError):
+                return
+            except ConnectionRefusedError:  # an ICMP error of an earlier send
+                continue
+            self.rx += 1
+            rx = proto.receive(data)
+            if rx.reason != protocol.Reason.OK:
+                self.rejected += 1
+                continue
+            pkt = rx.packet
+            assert pkt is not None
+            if pkt.type == protocol.PacketType.HELLO_ACK:
+                self.session_index += 1
+                self._last_fb = now
+                self.sessions.append(
+                    {
+                        "index": self.session_index,
+                        "session_id": f"{pkt.session_id:016x}",
+                        "wall": now - self._t_start,
+                        "tick": self.n,
+                    }
+                )
+                if self.journal is not None:
+                    self.journal.set_meta(sessions=self.sessions)
+                continue
+            self._last_fb = now
+            if not pkt.newest:
+                continue
+            y = self._y
+            y[0], y[1], y[2] = pkt.v
+            s = self._state
+            if int(self._on_fb(s, y, s.time)) == self._ok:
+                self.fb_applied += 1
+            else:
+                self.fb_errors += 1
+            self.y = pkt.v
+            self.onboard_status = pkt.status
+            self._echo_ns = pkt.t_send_ns
+            if pkt.t_echo_ns:
+                self.rtt_ms = (time.monotonic_ns() - pkt.t_echo_ns) * 1e-6
+
+    # ---- summary ------------------------------------------------------------------------
+
+    def stats(self) -> dict[str, Any]:
+        """Counters of the run (the log's ``meta``)."""
+        s = self.master.state
+        out: dict[str, Any] = {
+            "ticks": self.n,
+            "cmd_sent": self.cmd_sent,
+            "hello_sent": self.hello_sent,
+            "rx": self.rx,
+            "fb_applied": self.fb_applied,
+            "fb_errors": self.fb_errors,
+            "rejected": self.rejected,
+            "send_errors": self.send_errors,
+            "step_errors": self.step_errors,
+            "reasons": {r.name.lower(): n for r, n in self.proto.counters.items()},
+            "sessions": self.sessions,
+            "pspm_feedbacks": int(s.feedbacks),
+            "pspm_projections": int(s.projections),
+            "pspm_discarded_J": float(s.discarded),
+            "E_final_J": float(s.E),
+        }
+        if self._work is not None:
+            out["work_J"] = self._work.work
+            out["work_min_J"] = self._work.work_min
+        return out
+
+
+def _meta(config: Config, loop: MasterLoop, device: HapticDevice, args: Any) -> dict[str, Any]:
+    m = loop.master.config
+    meta: dict[str, Any] = {
+        "role": "master",
+        "config": config.source,
+        "precision": loop.fw.precision,
+        "rate_hz": 1.0 / loop.dt,
+        "command_rate_hz": (1.0 / loop.dt) / loop.cmd_every,
+        "hello_period_s": loop.hello_period,
+        "rehandshake_after_s": loop.rehandshake_after,
+        "B": m.B,
+        "K1": m.K1,
+        "K": m.K,
+        "E0": m.E0,
+        "E_max": m.E_max,
+        "q0": m.q0,
+        "device": args.device,
+        "human": args.human,
+    }
+    if isinstance(device, SimulatedDevice):
+        meta.update(
+            device_M=device.M,
+            device_D=device.D,
+            device_q_lim=device.q_lim,
+            device_wall_k=device.wall_k,
+            device_tau_max=device.tau_max,
+        )
+    return meta
+
+
+def main(args: argparse.Namespace, stop: threading.Event | None = None) -> int:
+    """Run ``quadstep teleop master`` with parsed options (:mod:`quadstep.teleop.cli`).
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        Options of the ``master`` subcommand.
+    stop : threading.Event, optional
+        Stop request (default: one set by SIGTERM/SIGINT).
+
+    Returns
+    -------
+    int
+        0 finished or stopped, 1 runtime failure (device fault, socket error).
+
+    Raises
+    ------
+    SetupError
+        Bad input (exit status 2 in the CLI).
+    """
+    stop = stop if stop is not None else install_stop_handlers()
+    config, link, key, rate_hz = resolve_settings(args, "master")
+    listen = parse_address(link.master_listen)
+    _, peer = resolve(parse_address(link.master_peer), "--peer")
+    if parse_address(link.master_peer)[1] == 0:
+        raise SetupError("--peer: port 0 is not a destination")
+    core: Any = None
+    if args.device == "sim":
+        from quadstep.sim.core import load_core
+
+        core = load_core(args.precision)
+        fw = core.firmware
+    else:
+        fw = fb.load(args.precision)
+    try:
+        human = load_human(args.human) if args.device == "sim" else None
+        device = open_device(args.device, config, core, human, 1.0 / rate_hz)
+    except ValueError as exc:
+        raise SetupError(str(exc)) from None
+    sock = bind_udp(listen)
+    try:
+        device.start()
+    except DeviceError as exc:
+        sock.close()
+        print(f"quadstep teleop master: error: device fault: {exc}", file=sys.stderr, flush=True)
+        return EXIT_RUNTIME
+    try:
+        journal = None
+        try:
+            loop = MasterLoop(
+                fw,
+                config,
+                key,
+                device,
+                sock,
+                peer,
+                rate_hz=rate_hz,
+                command_rate_hz=link.command_rate_hz,
+                hello_period_s=link.hello_period_s,
+                rehandshake_after_s=link.rehandshake_after_s,
+            )
+        except fb.FirmwareError as exc:
+            raise SetupError(f"the master runtime refuses the configuration: {exc}") from None
+        if args.log is not None:
+            journal = Journal(args.log, CHANNELS, _meta(config, loop, device, args))
+            loop.journal = journal
+        return _run(loop, sock, journal, rate_hz, args, stop)
+    finally:
+        device.stop()
+        sock.close()
+
+
+def _run(
+    loop: MasterLoop,
+    sock: socket.socket,
+    journal: Journal | None,
+    rate_hz: float,
+    args: argparse.Namespace,
+    stop: threading.Event,
+) -> int:
+    n_ticks = None if args.duration is None else int(round(args.duration * rate_hz))
+    print(
+        f"master ready: listening on {format_address(sock.getsockname())}, peer "
+        f"{format_address(loop.peer)}, haptic {rate_hz:g} Hz, commands "
+        f"{rate_hz / loop.cmd_every:g} Hz, HELLO every {loop.hello_period:g} s",
+        flush=True,
+    )
+    rate = FixedRate(rate_hz)
+    code, failure = EXIT_OK, ""
+    try:
+        t0: float | None = None
+        while not stop.is_set() and (n_ticks is None or loop.n < n_ticks):
+            now = rate.wait()
+            t0 = now if t0 is None else t0
+            loop.tick(now - t0)
+    except DeviceError as exc:
+        code, failure = EXIT_RUNTIME, f"device fault: {exc}"
+    except OSError as exc:
+        code, failure = EXIT_RUNTIME, f"socket error: {exc}"
+    finally:
+        loop.device.stop()
+        stats = {**loop.stats(), "loop": rate.stats(), "failure": failure, "exit_code": code}
+        if journal is not None:
+            journal.close(**stats)
+    if failure:
+        print(f"quadstep teleop master: error: {failure}", file=sys.stderr, flush=True)
+    if not args.quiet or failure:
+        print(
+            f"master done: {loop.n} ticks, overruns {rate.overruns}, skipped {rate.skipped}, "
+            f"sessions {loop.session_index}, commands {loop.cmd_sent}, feedback applied "
+            f"{loop.fb_applied}, rejected {loop.rejected}",
+            flush=True,
+        )
+    return code

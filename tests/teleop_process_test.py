@@ -1,0 +1,867 @@
+"""The link processes' parts, fast and in-process: device, loops, scheduler, log, keys, CLI.
+
+* :class:`SimulatedDevice` is checked tick by tick against the C simulation core's own device
+  and operator (``qs_sim_run`` of ``sim/csrc/qs_sim.c``): same forces in, same trajectory,
+  human force and operator work out, bit for bit.
+* :class:`MasterLoop` and :class:`OnboardLoop` run in lockstep on loopback sockets with an
+  injected clock (no sleeping): handshake, q(k) and y(k) flow, the VP velocity ``eta q`` of
+  (11), the link timeout's ramp to a standing VP, a restarted master's new session (the
+  firmware mailbox never refuses its seq 1), the HELLO resend period, forged packets.
+* MAVLink output and autopilot state input against frames parsed and signatures recomputed
+  here (hashlib, per the MAVLink 2 signing spec), and a quaternion convention checked with
+  SciPy.
+* :class:`FixedRate`, :class:`Journal` (including recovery after SIGKILL), key files and the
+  CLI's error messages and exit codes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import math
+import os
+import signal
+import socket
+import stat
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from quadstep.sim import scenarios as sc
+from quadstep.sim.core import load_core
+from quadstep.teleop import cli, device, mavlink, protocol
+from quadstep.teleop import master_process as mp
+from quadstep.teleop import onboard_process as op
+
+from quadstep import cli as quadstep_cli
+from quadstep.config import load
+
+REPO = Path(__file__).resolve().parent.parent
+CONFIG = REPO / "examples" / "hummingbird.toml"
+KEY = bytes(range(32))
+
+
+@pytest.fixture(scope="module")
+def core():
+    return load_core("float")
+
+
+@pytest.fixture(scope="module")
+def config():
+    return load(CONFIG)
+
+
+class Clock:
+    """A settable monotonic clock for the loops' timers."""
+
+    def __init__(self) -> None:
+        self.t = 0.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
+# ---- the simulated device ------------------------------------------------------------------
+
+
+def test_simulated_device_reproduces_the_sim_core_bit_for_bit(core, config):
+    """The same applied forces give the sim core's q, q_dot, f_h and int f_h' q_dot dt."""
+    scenario = sc.fig1_scenario(duration=2.0)
+    run = sc.run_teleop(config, scenario, 0, core=core)
+    log = run.log
+    dev = device.SimulatedDevice(core, config, scenario.device, scenario.human, run.dt)
+    n = len(log["t"])
+    q, qdot, fh, intent = (np.empty((n, 3)) for _ in range(4))
+    for k in range(n):
+        sample = dev.read()
+        q[k], qdot[k], fh[k], intent[k] = sample.q, sample.qdot, dev.f_h, dev.q_intent
+        applied = dev.command(log["tau"][k])  # tau as the sim applied it (saturated)
+        assert applied == tuple(log["tau"][k])
+    np.testing.assert_array_equal(q, log["q"])
+    np.testing.assert_array_equal(qdot, log["qdot"])
+    np.testing.assert_array_equal(fh, log["f_h"])
+    np.testing.assert_array_equal(intent, log["q_intent"])
+    assert dev.work == run.result["work_final"]
+    assert dev.work_min == run.result["work_min"]
+
+
+def test_simulated_device_saturates_and_energy_matches_sim(core, config):
+    scenario = sc.fig1_scenario(duration=1.0)
+    run = sc.run_teleop(config, scenario, 0, core=core)
+    dev = device.SimulatedDevice(core, config, scenario.device, scenario.human, run.dt)
+    assert dev.command((10.0, -10.0, 1.0)) == (3.3, -3.3, 1.0)
+    # device_energy against the core's own E_dev channel, at states away from rest
+    mc = run.master_config
+    for k in (0, 300, 700, 999):
+        lg = run.log
+        e = device.device_energy(
+            scenario.device.M,
+            mc.K1,
+            mc.K,
+            lg["q"][k],
+            lg["qdot"][k],
+            lg["ybar"][k],
+            scenario.device.q_lim,
+            scenario.device.wall_k,
+        )
+        assert e == pytest.approx(lg["E_dev"][k], rel=1e-12, abs=1e-15)
+    with pytest.raises(device.DeviceError, match="not finite"):
+        dev.command((math.nan, 0.0, 0.0))
+
+
+@pytest.mark.parametrize(
+    ("human", "message"),
+    [
+        (sc.HumanModel(segments=(sc.HumanSegment(0.1),)), "start at t = 0"),
+        (
+            sc.HumanModel(segments=(sc.HumanSegment(0.0), sc.HumanSegment(0.0))),
+            "increasing times",
+        ),
+        (sc.HumanModel(segments=(sc.HumanSegment(0.0, "wild"),)), "not one of"),
+        (sc.HumanModel(move_time=-1.0), "move_time"),
+    ],
+)
+def test_simulated_device_rejects_bad_scripts(core, config, human, message):
+    with pytest.raises(ValueError, match=message):
+        device.SimulatedDevice(core, config, sc.DeviceModel(), human, 1e-3)
+
+
+def test_simulated_device_rejects_bad_tick(core, config):
+    with pytest.raises(ValueError, match="dt must be finite and > 0"):
+        device.SimulatedDevice(core, config, sc.DeviceModel(), sc.HumanModel(), 0.0)
+
+
+def test_load_human(tmp_path):
+    assert device.load_human("fig1") == sc.fig1_scenario().human
+    assert device.load_human("hold").segments == (sc.HumanSegment(0.0, "impedance", (0, 0, 0)),)
+    f = tmp_path / "h.json"
+    f.write_text(
+        json.dumps(
+            {"K_h": 100, "move_time": 0.2, "segments": [{"t": 0}, {"t": 1, "q": [0.01, 0, 0]}]}
+        )
+    )
+    h = device.load_human(str(f))
+    assert h.K_h == (100.0, 100.0, 100.0) and h.move_time == 0.2
+    assert h.segments[1] == sc.HumanSegment(1.0, "impedance", (0.01, 0.0, 0.0))
+    for text, message in (
+        ('{"Kh": 1}', "unknown key"),
+        ('{"segments": []}', "non-empty"),
+        ('{"segments": [{"t": 0, "mode": "x"}]}', "not one of"),
+        ('{"segments": [{"q": [0, 0, 0]}]}', "with 't'"),
+        ("[1]", "JSON object"),
+        ("{", "not valid JSON"),
+    ):
+        f.write_text(text)
+        with pytest.raises(ValueError, match=message):
+            device.load_human(str(f))
+    with pytest.raises(ValueError, match="not fig1, hold or a readable file"):
+        device.load_human(str(tmp_path / "absent.json"))
+
+
+class ScriptedDevice:
+    """A minimal driver of the HapticDevice protocol (stands for a real device)."""
+
+    def __init__(self, config) -> None:
+        self.started = self.stopped = 0
+        self.forces: list[tuple[float, float, float]] = []
+        self.q = (0.01, 0.0, 0.0)
+
+    def start(self) -> None:
+        self.started += 1
+
+    def read(self) -> device.DeviceSample:
+        return device.DeviceSample(self.q, (0.0, 0.0, 0.0))
+
+    def command(self, tau):
+        self.forces.append(tuple(tau))
+        return tuple(tau)
+
+    def stop(self) -> None:
+        self.stopped += 1
+
+
+def make_scripted(config):
+    return ScriptedDevice(config)
+
+
+def make_nothing(config):
+    return object()
+
+
+def test_open_device_plugs_a_driver(config, core):
+    dev = device.open_device(f"{__name__}:make_scripted", config, None, None, 1e-3)
+    assert isinstance(dev, ScriptedDevice) and isinstance(dev, device.HapticDevice)
+    with pytest.raises(ValueError, match="lacks the HapticDevice methods"):
+        device.open_device(f"{__name__}:make_nothing", config, None, None, 1e-3)
+    with pytest.raises(ValueError, match="cannot import"):
+        device.open_device("no_such_module_x:f", config, None, None, 1e-3)
+    with pytest.raises(ValueError, match="sim' or MODULE:FACTORY"):
+        device.open_device("omni", config, None, None, 1e-3)
+    sim = device.open_device("sim", config, core, device.load_human("hold"), 1e-3)
+    assert isinstance(sim, device.SimulatedDevice) and isinstance(sim, device.HapticDevice)
+
+
+def test_master_drives_a_plugged_device_with_19(config, core):
+    """tau of (19) for the driver's q: -B qdot - K1 q - K (q - ybar), ybar(0) = q(0)."""
+    fw = core.firmware
+    dev = ScriptedDevice(config)
+    sock = cli.bind_udp(("127.0.0.1", 0))
+    try:
+        loop = mp.MasterLoop(
+            fw,
+            config,
+            KEY,
+            dev,
+            sock,
+            ("127.0.0.1", 9),
+            rate_hz=1000.0,
+            command_rate_hz=100.0,
+            hello_period_s=0.5,
+            rehandshake_after_s=1.0,
+        )
+        loop.tick()
+        dev.q = (0.02, -0.01, 0.0)
+        loop.tick()
+    finally:
+        sock.close()
+    K1, K = np.array(config.K1), np.array(config.K)
+    q0, q1 = np.array((0.01, 0.0, 0.0)), np.array(dev.q)
+    np.testing.assert_allclose(dev.forces[0], -K1 * q0, rtol=1e-6)
+    np.testing.assert_allclose(dev.forces[1], -K1 * q1 - K * (q1 - q0), rtol=1e-6)
+
+
+# ---- the two loops in lockstep -------------------------------------------------------------
+
+
+class Pair:
+    """Master and onboard loops on loopback sockets, stepped with a shared fake clock."""
+
+    def __init__(self, core, config, human, tmp_path=None, key_m=KEY) -> None:
+        self.core, self.config, self.clock = core, config, Clock()
+        self.so = cli.bind_udp(("127.0.0.1", 0))
+        self.plant = op.SimulatedPlant(core, config, sc.PlantModel(rate_tau=0.0), X0, 1e-3)
+        journal = None
+        if tmp_path is not None:
+            journal = cli.Journal(tmp_path / "ob.npz", op.channels(5), {})
+        self.ob = op.OnboardLoop(
+            core.firmware,
+            config,
+            KEY,
+            self.so,
+            control_rate_hz=200.0,
+            feedback_rate_hz=200.0,
+            x0=X0,
+            plant=self.plant,
+            plant_div=5,
+            journal=journal,
+            clock=self.clock,
+        )
+        self.k = 0
+        self.new_master(human, key_m)
+
+    def new_master(self, human, key=KEY) -> None:
+        self.sm = cli.bind_udp(("127.0.0.1", 0))
+        self.dev = device.SimulatedDevice(self.core, self.config, sc.DeviceModel(), human, 1e-3)
+        self.m = mp.MasterLoop(
+            self.core.firmware,
+            self.config,
+            key,
+            self.dev,
+            self.sm,
+            self.so.getsockname(),
+            rate_hz=1000.0,
+            command_rate_hz=100.0,
+            hello_period_s=0.5,
+            rehandshake_after_s=1.0,
+            clock=self.clock,
+        )
+
+    def run(self, seconds: float, master: bool = True) -> None:
+        for _ in range(int(round(seconds * 1000))):
+            self.clock.t = self.k * 1e-3
+            if master:
+                self.m.tick(self.clock.t)
+            if self.k % 5 == 0:
+                self.ob.tick(self.clock.t)
+            self.k += 1
+
+    def close(self) -> None:
+        self.so.close()
+        self.sm.close()
+
+
+X0 = (0.5, 0.0, -1.0)
+PUSH = sc.HumanModel(
+    segments=(sc.HumanSegment(0.0), sc.HumanSegment(0.2, "impedance", (0.0, 0.03, 0.0)))
+)
+
+
+def test_lockstep_handshake_command_feedback_and_vp_velocity(core, config):
+    pair = Pair(core, config, PUSH)
+    try:
+        pair.run(4.0)
+        m, ob = pair.m, pair.ob
+        assert m.session_index == 1 and ob.session_index == 1
+        assert m.sessions[0]["session_id"] == ob.sessions[0]["session_id"]
+        assert m.sessions[0]["tick"] <= 1  # HELLO at tick 0, HELLO_ACK at once on loopback
+        assert ob.cmd_newest == m.cmd_sent == 400 and m.rejected == 0 and ob.rejected == 0
+        assert m.fb_applied >= 790  # 200 Hz feedback
+        # q(k) arrives unchanged: q_used is the last q the master sent
+        np.testing.assert_allclose(ob.ob.q_used, pair.dev.q, atol=2e-5)
+        # VP (11) far from the obstacle: p_dot = eta qbar, qbar -> q (12) (east, 0.3 m/s)
+        snap = ob.ob.snapshot()
+        eta = config.eta
+        out = ob.ob.step(list(pair.plant.s.x), list(pair.plant.s.v), np.eye(3), 0.005)
+        np.testing.assert_allclose(out.pdot, eta * snap["qbar"], atol=1e-5)
+        assert out.pdot[1] == pytest.approx(eta * 0.03, rel=0.05)
+        # the UAV tracks the VP (Theorem 1 without disturbance: small error)
+        assert np.linalg.norm(np.array(list(pair.plant.s.x)) - out.p) < 0.05
+        # the master's PSPM set-position follows y(k) = (x_dot + grad phi)/eta (18)
+        ybar = np.array(list(m.master.state.ybar))
+        assert np.linalg.norm(ybar - np.array(m.y)) < 5e-3
+        assert 0.0 <= m.master.E <= config.E_max
+    finally:
+        pair.close()
+
+
+def test_lockstep_link_timeout_ramp_and_restarted_master(core, config, tmp_path):
+    """Master silent: after command_timeout the command ramps to 0 over command_ramp, the
+    VP stops; a new master gets a new session and its seq 1 is accepted by the mailbox."""
+    pair = Pair(core, config, PUSH, tmp_path)
+    try:
+        pair.run(3.0)
+        t_silent = pair.clock.t
+        pair.run(3.5, master=False)  # the master is gone
+        ob = pair.ob
+        snap = ob.ob.snapshot()
+        assert snap["flags"] & core.lib.QS_FLAG_LINK_TIMEOUT
+        np.testing.assert_array_equal(snap["q_used"], 0.0)
+        out = ob.ob.step(list(pair.plant.s.x), list(pair.plant.s.v), np.eye(3), 0.005)
+        assert np.linalg.norm(out.pdot) < 5e-3  # the VP comes to rest
+        assert not out.flags & core.lib.QS_FLAG_FAULT
+        pair.sm.close()
+        pair.new_master(sc.HumanModel(segments=(sc.HumanSegment(0.0, "impedance", (0.02, 0, 0)),)))
+        pair.run(1.0)
+        assert ob.session_index == 2 and pair.m.session_index == 1
+        assert ob.sessions[1]["session_id"] == pair.m.sessions[0]["session_id"]
+        assert ob.ob.state.mailbox.ignored == 0  # seq 1 of the new session was not stale
+        assert not ob.ob.flags & core.lib.QS_FLAG_LINK_TIMEOUT
+        np.testing.assert_allclose(ob.ob.q_used, pair.dev.q, atol=2e-5)
+        assert ob.proto.counters[protocol.Reason.OLD_SESSION] == 0
+    finally:
+        pair.close()
+    ob.journal.close(**ob.stats())
+    log = cli.read_log(tmp_path / "ob.npz")
+    t, flags, age = log["t"], log["flags"].astype(int), log["cmd_age"]
+    timeout_bit = core.lib.QS_FLAG_LINK_TIMEOUT
+    silent = (t > t_silent + 0.5 + 0.011) & (log["session"] == 1)
+    assert silent.any() and np.all(flags[silent] & timeout_bit)
+    assert not np.any(flags[(age < 0.49)] & timeout_bit)
+    # the ramp: q_used = max(0, 1 - (age - timeout)/ramp) q_cmd, q_cmd the last command
+    ramp = silent & (age < 1.5)
+    q_cmd = log["q_used"][np.flatnonzero((log["session"] == 1) & (age <= 0.5))[-1]]
+    expect = np.clip(1.0 - (age[ramp] - 0.5) / 1.0, 0.0, 1.0)[:, None] * q_cmd
+    np.testing.assert_allclose(log["q_used"][ramp], expect, atol=2e-4)
+
+
+def test_master_resends_hello_at_its_period_until_answered(core, config):
+    """No onboard listening: one HELLO per hello_period (fresh nonce each time)."""
+    clock = Clock()
+    sink = cli.bind_udp(("127.0.0.1", 0))  # receives the HELLOs, never answers
+    sm = cli.bind_udp(("127.0.0.1", 0))
+    dev = device.SimulatedDevice(core, config, sc.DeviceModel(), device.load_human("hold"), 1e-3)
+    loop = mp.MasterLoop(
+        core.firmware,
+        config,
+        KEY,
+        dev,
+        sm,
+        sink.getsockname(),
+        rate_hz=1000.0,
+        command_rate_hz=100.0,
+        hello_period_s=0.3,
+        rehandshake_after_s=1.0,
+        clock=clock,
+    )
+    try:
+        for k in range(2000):
+            clock.t = k * 1e-3
+            loop.tick()
+        nonces = []
+        while True:
+            try:
+                data = sink.recv(100)
+            except BlockingIOError:
+                break
+            reason, pkt = protocol.parse(KEY, data)
+            assert reason == protocol.Reason.OK and pkt.type == protocol.PacketType.HELLO
+            nonces.append(pkt.nonce_m)
+    finally:
+        sink.close()
+        sm.close()
+    assert loop.hello_sent == len(nonces) == 7  # t = 0, 0.3, ..., 1.8 s
+    assert len(set(nonces)) == 7 and loop.cmd_sent == 0
+
+
+def test_forged_and_foreign_packets_are_counted_not_acted_on(core, config):
+    pair = Pair(core, config, PUSH, key_m=bytes(32))  # the master has another key
+    try:
+        pair.run(1.0)
+        ob = pair.ob
+        assert ob.proto.counters[protocol.Reason.BAD_TAG] >= 1 and ob.hello_acks == 0
+        assert ob.session_index == 0 and ob.cmd_newest == 0
+        pair.so.sendto(b"QS\x01", pair.so.getsockname())
+        pair.run(0.01, master=False)
+        assert ob.proto.counters[protocol.Reason.TRUNCATED] == 1
+        assert ob.ob.flags & core.lib.QS_FLAG_NO_COMMAND
+    finally:
+        pair.close()
+
+
+# ---- MAVLink and the autopilot state --------------------------------------------------------
+
+
+def _frames(data: bytes) -> list:
+    parser = mavlink.mavlink2.MAVLink(None)
+    parser.robust_parsing = True
+    return [m for m in parser.parse_buffer(data) or [] if m.get_type() != "BAD_DATA"]
+
+
+def test_onboard_sends_set_attitude_target_at_its_rate(core, config):
+    clock = Clock()
+    sink = mavlink.BytesSink()
+    out = mavlink.MavlinkOutput(
+        sink, mavlink.ThrustModel(mass=config.m, hover_thrust=0.4, g=config.g), rate_hz=50.0
+    )
+    so = cli.bind_udp(("127.0.0.1", 0))
+    plant = op.SimulatedPlant(core, config, sc.PlantModel(rate_tau=0.0), X0, 1e-3)
+    loop = op.OnboardLoop(
+        core.firmware,
+        config,
+        KEY,
+        so,
+        control_rate_hz=200.0,
+        feedback_rate_hz=200.0,
+        x0=X0,
+        plant=plant,
+        plant_div=5,
+        mavlink=out,
+        clock=clock,
+    )
+    try:
+        for k in range(200):  # 1 s
+            clock.t = k * 0.005
+            loop.tick()
+    finally:
+        so.close()
+    msgs = [_frames(f)[0] for f in sink.frames]
+    assert loop.mav_sent == len(msgs) == 50
+    for msg in msgs:
+        assert msg.get_type() == "SET_ATTITUDE_TARGET" and msg.type_mask == 128
+        # hovering at rest: lambda = m g -> the hover throttle (linear model)
+        assert msg.thrust == pytest.approx(0.4, abs=1e-3)
+        assert max(abs(msg.body_roll_rate), abs(msg.body_pitch_rate)) < 1e-3
+
+
+def test_quaternion_to_matrix_matches_scipy():
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        q = rng.normal(size=4)
+        R = np.array(op.quaternion_to_matrix(q)).reshape(3, 3, order="F")
+        ref = Rotation.from_quat([q[1], q[2], q[3], q[0]]).as_matrix()  # scipy: (x, y, z, w)
+        np.testing.assert_allclose(R, ref, atol=1e-12)
+    assert all(math.isnan(v) for v in op.quaternion_to_matrix((0, 0, 0, 0)))
+
+
+def test_autopilot_state_in_signed_setpoints_out(config, tmp_path):
+    """--plant none: the state comes from LOCAL_POSITION_NED + ATTITUDE_QUATERNION; the
+    SET_ATTITUDE_TARGET frames go back on the same connection, MAVLink 2 signed; stale state
+    gives the runtime's safe command (FAULT_INPUT, lambda = m g, w = 0)."""
+    from pymavlink import mavutil
+
+    fw = load_core("float").firmware
+    ap = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # the fake autopilot
+    ap.bind(("127.0.0.1", 0))
+    probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    probe.bind(("127.0.0.1", 0))
+    port = probe.getsockname()[1]
+    probe.close()
+    conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=1)
+    enc = mavlink.mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    x_ap, v_ap = (1.0, -2.0, -3.0), (0.1, 0.0, -0.05)
+
+    def send_state(t_ms: int) -> None:
+        m1 = mavlink.mavlink2.MAVLink_local_position_ned_message(t_ms, *x_ap, *v_ap)
+        m2 = mavlink.mavlink2.MAVLink_attitude_quaternion_message(t_ms, 1, 0, 0, 0, 0, 0, 0)
+        for msg in (m1, m2):
+            ap.sendto(msg.pack(enc), ("127.0.0.1", port))
+
+    skey = bytes(range(100, 132))
+    clock = Clock()
+    out = mavlink.MavlinkOutput(
+        conn,
+        mavlink.ThrustModel(mass=config.m, hover_thrust=0.5, g=config.g),
+        rate_hz=100.0,
+        signing=mavlink.SigningConfig(skey, link_id=7),
+        clock=clock,
+    )
+    state = op.AutopilotState(conn, timeout_s=0.1, clock=clock)
+    so = cli.bind_udp(("127.0.0.1", 0))
+    try:
+        send_state(0)
+        deadline = time.monotonic() + 2.0
+        while not state.fresh() and time.monotonic() < deadline:
+            state.poll()
+            time.sleep(0.005)
+        assert state.fresh()
+        np.testing.assert_array_equal(state.x, np.float32(x_ap))  # MAVLink floats are float32
+        np.testing.assert_array_equal(state.v, np.float32(v_ap))
+        loop = op.OnboardLoop(
+            fw,
+            config,
+            KEY,
+            so,
+            control_rate_hz=200.0,
+            feedback_rate_hz=200.0,
+            x0=state.x,
+            autopilot=state,
+            mavlink=out,
+            clock=clock,
+        )
+        for k in range(40):  # 0.2 s with fresh state
+            clock.t = k * 0.005
+            send_state(k * 5)
+            time.sleep(0.001)
+            loop.tick()
+        assert loop.ob.flags & core_flags(fw, "FAULT") == 0
+        np.testing.assert_allclose(loop.ob.p, x_ap, atol=0.05)
+        for k in range(40, 80):  # the autopilot falls silent: stale after 0.1 s
+            clock.t = k * 0.005
+            loop.tick()
+        assert loop.ob.flags & fw.lib.QS_FLAG_FAULT_INPUT
+        time.sleep(0.05)
+        data = b""
+        ap.setblocking(False)
+        while True:
+            try:
+                data += ap.recv(65535)
+            except BlockingIOError:
+                break
+    finally:
+        so.close()
+        conn.close()
+        ap.close()
+    frames = _split_frames(data)
+    assert len(frames) == loop.mav_sent >= 30
+    for frame in frames:
+        assert frame[0] == 0xFD and frame[2] & 0x01  # MAVLink 2, signed
+        assert frame[-13] == 7  # link id
+        assert hashlib.sha256(skey + frame[:-6]).digest()[:6] == frame[-6:]
+    last = _frames(frames[-1])[0]
+    assert last.type_mask == 128 and last.thrust == pytest.approx(0.5, abs=1e-6)  # m g
+    assert (last.body_roll_rate, last.body_pitch_rate, last.body_yaw_rate) == (0.0, 0.0, 0.0)
+
+
+def core_flags(fw, name: str) -> int:
+    return int(getattr(fw.lib, f"QS_FLAG_{name}"))
+
+
+def _split_frames(data: bytes) -> list[bytes]:
+    """MAVLink 2 frames of a byte stream (header 10, payload, CRC 2, signature 13)."""
+    frames, i = [], 0
+    while i < len(data):
+        assert data[i] == 0xFD
+        n = 12 + data[i + 1] + (13 if data[i + 2] & 0x01 else 0)
+        frames.append(data[i : i + n])
+        i += n
+    return frames
+
+
+# ---- scheduler, journal, keys -----------------------------------------------------------
+
+
+def test_fixed_rate_deadlines_overruns_and_skips():
+    now = [0.0]
+    slept: list[float] = []
+
+    def sleep(d: float) -> None:
+        slept.append(d)
+        now[0] += d + 1e-5  # wake-up latency
+
+    rate = cli.FixedRate(1000.0, max_lag_periods=5, clock=lambda: now[0], sleep=sleep)
+    starts = [rate.wait()]
+    for _ in range(9):
+        now[0] += 2e-4  # work of a tick
+        starts.append(rate.wait())
+    # absolute deadlines: the wake-up latency does not accumulate
+    np.testing.assert_allclose(np.array(starts[1:]) - np.arange(1, 10) * 1e-3, 1e-5, atol=1e-12)
+    assert rate.overruns == 0 and rate.skipped == 0
+    now[0] += 2.5e-3  # a tick's work runs 2.5 periods: the next start is late
+    rate.wait()
+    assert rate.overruns == 1 and rate.skipped == 0
+    now[0] += 20e-3  # a stall of 20 periods: deadlines skipped, no burst
+    rate.wait()
+    assert rate.skipped == 20 and rate.overruns == 2
+    t = rate.wait()
+    assert slept[-1] > 0.0 and t > now[0] - 1e-4  # back on a grid, sleeping again
+    with pytest.raises(ValueError, match="rate_hz"):
+        cli.FixedRate(0.0)
+
+
+def test_journal_roundtrip_and_recovery(tmp_path):
+    chans = [("t", 1), ("v", 3)]
+    j = cli.Journal(tmp_path / "a.npz", chans, {"role": "x"}, segment_rows=7)
+    for k in range(20):
+        row = j.next_row()
+        row[:] = (k, k, 2 * k, 3 * k)
+        j.commit()
+    j.set_meta(sessions=[{"index": 1}])
+    rec = cli.read_log(tmp_path / "a.npz")  # the process still running: from the journal
+    assert not rec.complete and rec.meta["sessions"] == [{"index": 1}]
+    np.testing.assert_array_equal(rec["t"], np.arange(20))
+    np.testing.assert_array_equal(rec["v"][:, 2], 3 * np.arange(20))
+    j.close(extra=5)
+    log = cli.read_log(tmp_path / "a.npz")
+    assert log.complete and log.meta["extra"] == 5 and log.meta["role"] == "x"
+    np.testing.assert_array_equal(log["v"], rec["v"])
+    assert not cli.journal_dir(tmp_path / "a.npz").exists()
+    with pytest.raises(cli.SetupError, match="does not exist"):
+        cli.Journal(tmp_path / "no" / "b.npz", chans, {})
+    with pytest.raises(FileNotFoundError):
+        cli.read_log(tmp_path / "c.npz")
+
+
+def test_journal_survives_sigkill(tmp_path):
+    code = textwrap.dedent(
+        f"""
+        import os, signal
+        from quadstep.teleop.cli import Journal
+        j = Journal({str(tmp_path / "k.npz")!r}, [("t", 1), ("q", 3)], {{"role": "test"}},
+                    segment_rows=100)
+        for k in range(250):
+            r = j.next_row(); r[:] = (k, k, k, k); j.commit()
+        os.kill(os.getpid(), signal.SIGKILL)
+        """
+    )
+    proc = subprocess.run([sys.executable, "-c", code], timeout=60, capture_output=True)
+    assert proc.returncode == -signal.SIGKILL
+    log = cli.read_log(tmp_path / "k.npz")
+    assert not log.complete and log.meta["role"] == "test"
+    np.testing.assert_array_equal(log["t"], np.arange(250))
+
+
+def test_keys(tmp_path):
+    path = cli.write_key(tmp_path / "k")
+    assert stat.S_IMODE(path.stat().st_mode) == 0o600 and len(path.read_bytes()) == 32
+    assert cli.read_key(path) == path.read_bytes()
+    with pytest.raises(cli.SetupError, match="refusing to overwrite"):
+        cli.write_key(path)
+    assert cli.write_key(path, force=True).read_bytes() != b""
+    hexkey = tmp_path / "h"
+    hexkey.write_text(KEY.hex() + "\n")
+    os.chmod(hexkey, 0o600)
+    assert cli.read_key(hexkey) == KEY
+    bad = tmp_path / "b"
+    bad.write_bytes(b"short")
+    with pytest.raises(cli.SetupError, match="exactly 32 raw bytes or 64 hexadecimal"):
+        cli.read_key(bad)
+    with pytest.raises(cli.SetupError, match="cannot read"):
+        cli.read_key(tmp_path / "absent")
+
+
+# ---- command line --------------------------------------------------------------------------
+
+
+def _cli(capsys, *argv: str) -> tuple[int, str]:
+    try:
+        code = quadstep_cli.main(["teleop", *argv])
+    except SystemExit as exc:  # argparse
+        code = int(exc.code)
+    return code, capsys.readouterr().err
+
+
+def test_keygen_cli(tmp_path, capsys):
+    code, _ = _cli(capsys, "keygen", str(tmp_path / "k"))
+    assert code == 0 and stat.S_IMODE((tmp_path / "k").stat().st_mode) == 0o600
+    code, err = _cli(capsys, "keygen", str(tmp_path / "k"))
+    assert code == 2 and "refusing to overwrite" in err
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (("master",), "no key: give --key FILE or [link] key_file"),
+        (("master", "--key", "{key}", "--peer", "127.0.0.1"), "must be HOST:PORT"),
+        (("master", "--key", "{key}", "--peer", "127.0.0.1:0"), "port 0 is not a destination"),
+        (("master", "--key", "{key}", "--command-rate-hz", "2000"), "--command-rate-hz = 2000"),
+        (("master", "--key", "{key}", "--human", "nobody.json"), "not fig1, hold or a readable"),
+        (("master", "--key", "{key}", "--rate-hz", "-5"), "must be finite and > 0"),
+        (("onboard", "--key", "{key}", "--plant", "none"), "--plant none needs --mavlink"),
+        (
+            ("onboard", "--key", "{key}", "--plant", "none", "--mavlink", "udpout:1.2.3.4:5"),
+            "use udpin",
+        ),
+        (
+            ("onboard", "--key", "{key}", "--feedback-rate-hz", "500"),
+            "--feedback-rate-hz = 500.0 must not exceed [link] control_rate_hz",
+        ),
+        (("onboard", "--key", "{key}", "--plant-rate-hz", "1100"), "integer multiple"),
+        (
+            ("onboard", "--key", "{key}", "--mavlink-rate-hz", "20", "--mavlink", "udpout:x:1"),
+            ">= 50",
+        ),
+        (("onboard", "--key", "{key}", "--config", "nothing.toml"), "--config: cannot read"),
+        (("onboard", "--key", "{short}"), "exactly 32 raw bytes"),
+        (
+            ("onboard", "--key", "{key}", "--listen", "127.0.0.1:0", "--hover-thrust", "1.5")
+            + ("--mavlink", "udpout:x:1"),
+            "hover",
+        ),
+    ],
+)
+def test_cli_bad_input_exits_2_and_names_it(tmp_path, capsys, argv, message):
+    key = cli.write_key(tmp_path / "k")
+    short = tmp_path / "s"
+    short.write_bytes(b"1234")
+    argv = tuple(a.format(key=key, short=short) for a in argv)
+    code, err = _cli(capsys, *argv)
+    assert code == 2, err
+    assert message in err
+
+
+def test_cli_address_in_use_exits_2(tmp_path, capsys):
+    key = cli.write_key(tmp_path / "k")
+    busy = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    busy.bind(("127.0.0.1", 0))
+    try:
+        port = busy.getsockname()[1]
+        code, err = _cli(capsys, "onboard", "--key", str(key), "--listen", f"127.0.0.1:{port}")
+    finally:
+        busy.close()
+    assert code == 2 and "cannot bind" in err
+
+
+def test_link_config_defaults_feed_the_cli(tmp_path):
+    """[link] keys are the defaults; command-line options override them."""
+    text = CONFIG.read_text().replace('master_peer = "127.0.0.1:47600"', 'master_peer = "h:1"')
+    text = text.replace("# key_file", "key_file")
+    conf = tmp_path / "c.toml"
+    conf.write_text(text)
+    cli.write_key(tmp_path / "link.key")
+    ns = argparse.Namespace(
+        config=str(conf),
+        key=None,
+        listen=None,
+        peer=("127.0.0.1", 5),
+        rate_hz=None,
+        command_rate_hz=50.0,
+        hello_period_s=None,
+        rehandshake_after_s=None,
+    )
+    config, link, key, haptic = cli.resolve_settings(ns, "master")
+    assert key == (tmp_path / "link.key").read_bytes() and haptic == 1000.0
+    assert link.master_peer == "127.0.0.1:5" and link.command_rate_hz == 50.0
+    assert link.hello_period_s == 0.5 and config.link.master_peer == "h:1"
+
+
+def test_sigterm_stops_cleanly_and_writes_the_log(tmp_path):
+    """A real process: readiness line, SIGTERM, exit 0, complete log."""
+    key = cli.write_key(tmp_path / "k")
+    log = tmp_path / "ob.npz"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "quadstep.cli", "teleop", "onboard", "--key", str(key)]
+        + ["--listen", "127.0.0.1:0", "--log", str(log)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        line = proc.stdout.readline()
+        assert line.startswith("onboard ready: listening on 127.0.0.1:"), line
+        time.sleep(0.5)
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err
+    assert "onboard done:" in out
+    data = cli.read_log(log)
+    assert data.complete and data.meta["exit_code"] == 0 and len(data["t"]) >= 50
+    assert np.all(data["flags"].astype(int) & 1)  # QS_FLAG_NO_COMMAND: nobody commanded
+    np.testing.assert_allclose(data["x"][-1], (0.5, 0.0, -1.0), atol=0.05)  # hover at x0
+
+
+def test_onboard_process_flies_an_autopilot_over_signed_mavlink(tmp_path):
+    """``--plant none --mavlink udpin:...``: a fake autopilot streams a hovering state; the
+    process starts at its position and answers with signed SET_ATTITUDE_TARGET at 50 Hz."""
+    import threading
+
+    key = cli.write_key(tmp_path / "k")
+    skey_path = cli.write_key(tmp_path / "mav.key")
+    skey = skey_path.read_bytes()
+    probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    probe.bind(("127.0.0.1", 0))
+    port = probe.getsockname()[1]
+    probe.close()
+    ap = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    ap.bind(("127.0.0.1", 0))
+    ap.settimeout(0.01)
+    enc = mavlink.mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    x_ap = (2.0, 1.0, -1.5)
+    received: list[bytes] = []
+    done = threading.Event()
+
+    def autopilot() -> None:
+        k = 0
+        while not done.is_set():
+            for msg in (
+                mavlink.mavlink2.MAVLink_local_position_ned_message(k, *x_ap, 0, 0, 0),
+                mavlink.mavlink2.MAVLink_attitude_quaternion_message(k, 1, 0, 0, 0, 0, 0, 0),
+            ):
+                ap.sendto(msg.pack(enc), ("127.0.0.1", port))
+            k += 10
+            try:
+                received.append(ap.recv(65535))
+            except TimeoutError:
+                pass
+
+    thread = threading.Thread(target=autopilot, daemon=True)
+    thread.start()
+    log = tmp_path / "ob.npz"
+    try:
+        proc = subprocess.run(
+            [sys.executable, "-m", "quadstep.cli", "teleop", "onboard", "--key", str(key)]
+            + ["--listen", "127.0.0.1:0", "--plant", "none", "--mavlink", f"udpin:127.0.0.1:{port}"]
+            + ["--mavlink-signing-key", str(skey_path), "--mavlink-link-id", "3"]
+            + ["--mavlink-rate-hz", "50", "--hover-thrust", "0.45", "--duration", "1"]
+            + ["--log", str(log)],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+    finally:
+        done.set()
+        thread.join(timeout=5)
+        ap.close()
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.startswith("onboard ready:")
+    data = cli.read_log(log)
+    np.testing.assert_allclose(data["x"], np.broadcast_to(x_ap, data["x"].shape), atol=1e-6)
+    np.testing.assert_allclose(data["p"][-1], x_ap, atol=1e-3)  # the VP starts at the vehicle
+    assert not np.any(data["flags"].astype(int) & core_flags(load_core("float").firmware, "FAULT"))
+    frames = [f for chunk in received for f in _split_frames(chunk)]
+    assert abs(len(frames) - 50) <= 3 and data.meta["mav_sent"] == len(frames)
+    for frame in frames:
+        assert frame[2] & 0x01 and frame[-13] == 3
+        assert hashlib.sha256(skey + frame[:-6]).digest()[:6] == frame[-6:]
+        msg = _frames(frame)[0]
+        assert msg.get_type() == "SET_ATTITUDE_TARGET" and msg.type_mask == 128
+        assert msg.thrust == pytest.approx(0.45, abs=2e-3)  # hover: lambda = m g
