@@ -245,8 +245,8 @@ def _build_vp_obstacle() -> casadi.Function:
     sx = [_sym(a) for a in _VP_OBSTACLE_IN]
     pot, mapping = _obstacle_mapping(*sx)
     phi = to_casadi([pot.phi], mapping)[0]
-    grad = to_casadi_matrix(pot.grad, mapping)
-    hess = to_casadi_matrix(pot.hess, mapping)
+    grad = to_casadi_matrix(pot.grad_radial, mapping)
+    hess = to_casadi_matrix(pot.hess_radial, mapping)
     return _function("qs_vp_obstacle", _VP_OBSTACLE_IN, _VP_OBSTACLE_OUT, sx, [phi, grad, hess])
 
 
@@ -255,7 +255,7 @@ def _build_vp_obstacle_rate() -> casadi.Function:
     sx = [_sym(a) for a in _VP_OBSTACLE_RATE_IN]
     p, column, pdot = sx
     pot, mapping = _obstacle_mapping(p, column)
-    hess_dot = to_casadi_matrix(pot.hess_dot, {**mapping, **_bind(pot.pdot, pdot)})
+    hess_dot = to_casadi_matrix(pot.hess_dot_radial, {**mapping, **_bind(pot.pdot, pdot)})
     return _function(
         "qs_vp_obstacle_rate", _VP_OBSTACLE_RATE_IN, _VP_OBSTACLE_RATE_OUT, sx, [hess_dot]
     )

@@ -44,7 +44,7 @@ extern "C" {
  *
  * Work arrays: arg[] and res[] need QS_VP_OBSTACLE_RATE_F32_SZ_ARG and QS_VP_OBSTACLE_RATE_F32_SZ_RES pointers,
  * iw[] QS_VP_OBSTACLE_RATE_F32_SZ_IW casadi_ints and w[] QS_VP_OBSTACLE_RATE_F32_SZ_W reals; a size of 0 allows NULL.
- * Stack: 32 local float temporaries in the function body; w[] is unused.
+ * Stack: 41 local float temporaries in the function body; w[] is unused.
  * Memory: no dynamic allocation, no static mutable state; needs only libm.
  * Thread-safety: re-entrant; mem is ignored (pass 0); checkout/release/incref/decref
  * are no-ops kept for CasADi compatibility.

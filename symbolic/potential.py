@@ -19,6 +19,15 @@ holds, and Prop. 1's bound (17) can be met by choosing ``G``.  It is radial, as 
 The gradient, Hessian ``H`` and ``dH/dt`` along ``p_dot`` (the third-derivative tensor
 contracted with ``p_dot``) are derived by SymPy with the chain rule through ``d``
 (``d d / d p = (p - p_o)/d``), keeping ``d`` one symbol so it is computed once.
+
+The generated C uses the same derivatives assembled in radial form (``*_radial``): with
+``n = (p - p_o)/d``, ``s = n' p_dot`` and the profile's derivatives ``phi'``, ``phi''`` taken
+by SymPy in ``d``, the chain rule for a function of ``d`` alone gives ``grad = phi' n``,
+``H = a n n' + b I`` with ``a = phi'' - phi'/d``, ``b = phi'/d``, and ``dH/dt = (a' - 2a/d)
+s n n' + (a/d)(p_dot n' + n p_dot') + b' s I``.  That form needs about a third of the
+operations of the component-wise chain rule (the rank-one structure is explicit); that it
+equals the component-wise derivation is checked in tests/symbolic_test.py, and the
+component-wise form stays the reference of the equivalence tests.
 """
 
 from __future__ import annotations
@@ -76,6 +85,9 @@ class ObstaclePotential:
         The formula branches (valid for ``r_in < d < r_out``).
     inactive, inside : sympy.Boolean
         Region conditions.
+    grad_radial, hess_radial, hess_dot_radial : sympy.Matrix
+        The same outputs (piecewise) from the radial form of the module docstring, in ``p``,
+        ``p_o``, ``pdot`` and ``d``; ``*_radial_formula`` their formula branches.
     """
 
     p: sp.Matrix
@@ -96,6 +108,12 @@ class ObstaclePotential:
     hess_dot_formula: sp.Matrix
     inactive: sp.Boolean
     inside: sp.Boolean
+    grad_radial: sp.Matrix
+    hess_radial: sp.Matrix
+    hess_dot_radial: sp.Matrix
+    grad_radial_formula: sp.Matrix
+    hess_radial_formula: sp.Matrix
+    hess_dot_radial_formula: sp.Matrix
 
     def lambdify_profile(self) -> Callable[..., float]:
         """Numeric ``phi(d, r_in, r_out, gain)`` of the formula branch."""
@@ -111,6 +129,27 @@ class ObstaclePotential:
 def _radial_gradient(expr: sp.Expr, r: sp.Matrix, d: sp.Symbol) -> sp.Matrix:
     """``d expr / d p`` for ``expr(r, d)`` with ``r = p - p_o`` and ``d = ||r||``."""
     return sp.Matrix([sp.diff(expr, r_i) + sp.diff(expr, d) * r_i / d for r_i in r])
+
+
+def _radial_forms(
+    phi_d: sp.Expr, d: sp.Symbol, r: sp.Matrix, pdot: sp.Matrix
+) -> tuple[sp.Matrix, sp.Matrix, sp.Matrix]:
+    """Gradient, Hessian and Hessian rate of ``phi_d(d)``, ``d = ||r||``, in radial form."""
+    slope = sp.diff(phi_d, d)
+    curvature = sp.diff(slope, d)
+    n = r / d
+    s = (n.T * pdot)[0, 0]
+    a = curvature - slope / d  # H = a n n' + b I
+    b = slope / d
+    eye = sp.eye(3)
+    grad = slope * n
+    hess = a * (n * n.T) + b * eye
+    hess_dot = (
+        (sp.diff(a, d) - 2 * a / d) * s * (n * n.T)
+        + (a / d) * (pdot * n.T + n * pdot.T)
+        + sp.diff(b, d) * s * eye
+    )
+    return grad, hess, hess_dot
 
 
 def _piecewise(
@@ -150,6 +189,11 @@ def derive_potential() -> ObstaclePotential:
 
     inactive = sp.Or(gain <= 0, d >= r_out)
     inside = d <= r_in
+    grad_rad, hess_rad, hess_dot_rad = _radial_forms(phi_d, d, r, pdot)
+
+    def branches(m: sp.Matrix) -> sp.Matrix:
+        return m.applyfunc(lambda f: _piecewise(f, inactive, inside, sp.nan))
+
     return ObstaclePotential(
         p=p,
         p_o=p_o,
@@ -169,4 +213,10 @@ def derive_potential() -> ObstaclePotential:
         hess_dot_formula=hess_dot_f,
         inactive=inactive,
         inside=inside,
+        grad_radial=branches(grad_rad),
+        hess_radial=branches(hess_rad),
+        hess_dot_radial=branches(hess_dot_rad),
+        grad_radial_formula=grad_rad,
+        hess_radial_formula=hess_rad,
+        hess_dot_radial_formula=hess_dot_rad,
     )

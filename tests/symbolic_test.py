@@ -8,6 +8,7 @@ from quadstep.symbolic import (
     backstepping,
     conditions,
     model,
+    potential,
     pspm,
     teleop_lyapunov,
     tracking_lyapunov,
@@ -258,3 +259,54 @@ def test_potential_is_C3_at_r_out_and_unbounded_at_r_in():
         assert sp.simplify(sp.diff(f, pot.d, order).subs(pot.d, pot.r_out)) == 0
     assert sp.simplify(sp.diff(f, pot.d, 4).subs(pot.d, pot.r_out)) != 0  # not C^4
     assert sp.limit(f.subs({pot.r_in: 1, pot.r_out: 2, pot.gain: 1}), pot.d, 1, "+") == sp.oo
+
+
+def test_potential_radial_form_equals_componentwise_chain_rule():
+    """grad, H and dH/dt in radial form (what the C uses) equal the component-wise chain rule,
+    in exact rational arithmetic at points where d = ||p - p_o|| is rational (Pythagorean
+    quadruples), over random rational radii, gains and directions."""
+    pot = potential.derive_potential()
+    rng = np.random.default_rng(41)
+    quadruples = [
+        (1, 2, 2, 3),
+        (2, 3, 6, 7),
+        (1, 4, 8, 9),
+        (4, 4, 7, 9),
+        (2, 6, 9, 11),
+        (6, 6, 7, 11),
+    ]
+
+    def rational(lo: float, hi: float) -> sp.Rational:
+        return sp.Rational(int(rng.integers(int(lo * 64), int(hi * 64))), 64)
+
+    args = (pot.d, pot.r_in, pot.r_out, pot.gain, *pot.p, *pot.p_o, *pot.pdot)
+    differences = sp.lambdify(  # exact: sympy Rationals in, sympy arithmetic throughout
+        args,
+        [
+            list(pot.grad_radial_formula - pot.grad_formula),
+            list(pot.hess_radial_formula - pot.hess_formula),
+            list(pot.hess_dot_radial_formula - pot.hess_dot_formula),
+        ],
+        modules="sympy",
+    )
+    checked = 0
+    for x, y, z, dist in quadruples:
+        for _ in range(3):
+            scale = sp.Rational(int(rng.integers(1, 9)), 8)
+            signs = rng.choice([-1, 1], 3)
+            r = [scale * int(signs[0]) * x, scale * int(signs[1]) * y, scale * int(signs[2]) * z]
+            d = scale * dist
+            p_o = [rational(-2.0, 2.0) for _ in range(3)]
+            values = (
+                d,
+                d * rational(0.2, 0.9),  # r_in < d
+                d + rational(0.1, 2.0),  # r_out > d
+                rational(0.1, 3.0),
+                *[p_o[i] + r[i] for i in range(3)],
+                *p_o,
+                *[rational(-2.0, 2.0) for _ in range(3)],
+            )
+            for block in differences(*values):
+                assert all(e == 0 for e in block), (r, values)
+            checked += 1
+    assert checked == 18

@@ -19,8 +19,8 @@
  *
  * Stack (float build, arm-none-eabi-gcc 12.2 -O2 Cortex-M4F, -fstack-usage summed along the
  * deepest call chain; `make size` reports current figures): every public function <= 512 B:
- * qs_onboard_step 424 B (200 B own frame + qs_eval_vp + qs_vp_obstacle_rate_f32),
- * qs_onboard_init 384 B, qs_master_on_feedback 352 B (200 B of it inside qs_pspm_f32),
+ * qs_onboard_step 440 B (200 B own frame + qs_eval_vp + qs_vp_obstacle_rate_f32),
+ * qs_onboard_init 400 B, qs_master_on_feedback 352 B (200 B of it inside qs_pspm_f32),
  * qs_master_step 112 B, qs_onboard_on_command 16 B, the string functions < 16 B.  The work
  * arrays of the generated functions the step calls (arg[], res[]: every one of them is
  * straight-line code without w[]), the obstacle sums, the VP evaluation and the step's
