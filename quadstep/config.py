@@ -55,37 +55,53 @@ class Obstacle:
     gain: float
 
 
-def parse_address(text: str, what: str = "address") -> tuple[str, int]:
+def parse_address(
+    text: str, what: str = "address", allow_port_zero: bool = True
+) -> tuple[str, int]:
     """Split ``"HOST:PORT"`` into ``(host, port)``.
+
+    The one parser of ``HOST:PORT`` addresses: the ``[link]`` table, the ``--listen`` and
+    ``--peer`` options of ``quadstep teleop master/onboard`` and the relay's ``--listen``
+    and ``--onboard``.
 
     Parameters
     ----------
     text : str
-        E.g. ``"127.0.0.1:47600"`` or ``"[::1]:47600"`` (brackets around an IPv6 host);
-        port 0 asks the operating system for a free port when binding.
+        E.g. ``"127.0.0.1:47600"`` or ``"[::1]:47600"`` (an IPv6 host must be in brackets:
+        its colons would make the port ambiguous); surrounding white space is ignored.
+        Port 0 asks the operating system for a free port when binding.
     what : str
         Name used in the error message (e.g. ``"[link] onboard_listen"``).
+    allow_port_zero : bool
+        Whether port 0 is allowed (True for an address to bind, False for a destination).
 
     Returns
     -------
     tuple of (str, int)
-        Host and port.
+        Host (without brackets) and port.
 
     Raises
     ------
     ValueError
-        If ``text`` is not ``HOST:PORT`` with a non-empty host and a port in 0 .. 65535.
+        If ``text`` is not ``HOST:PORT`` with a non-empty host (an IPv6 one in brackets) and
+        a decimal port in 0 .. 65535 (1 .. 65535 without ``allow_port_zero``).
     """
     if not isinstance(text, str):
         raise ValueError(f"{what} must be a string HOST:PORT, got {text!r}")
+    usage = f"{what} must be HOST:PORT (e.g. 127.0.0.1:47600), got {text!r}"
     host, sep, port = text.strip().rpartition(":")
     if host.startswith("[") and host.endswith("]"):
         host = host[1:-1]
-    if not sep or not host or not port.isdigit():
-        raise ValueError(f"{what} must be HOST:PORT (e.g. 127.0.0.1:47600), got {text!r}")
+    elif ":" in host:
+        raise ValueError(f"{what} {text!r}: write an IPv6 address in brackets, [ADDR]:PORT")
+    if not sep or not host:
+        raise ValueError(usage)
+    if not (port.isascii() and port.isdigit()):
+        raise ValueError(f"{usage}: port {port!r} is not an integer")
     value = int(port)
-    if not 0 <= value <= 65535:
-        raise ValueError(f"{what}: port {value} is outside 0 .. 65535")
+    low = 0 if allow_port_zero else 1
+    if not low <= value <= 65535:
+        raise ValueError(f"{what}: port {value} is outside {low} .. 65535")
     return host, value
 
 

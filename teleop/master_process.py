@@ -1,7 +1,7 @@
 """``quadstep teleop master``: the haptic loop of the real link (paper Sec. 4, (19) and PSPM).
 
 A fixed-rate loop (1 kHz by default, ``[master] rate_hz``; absolute deadlines on
-CLOCK_MONOTONIC, :class:`quadstep.teleop.cli.FixedRate`, overruns counted) whose tick ``n``
+CLOCK_MONOTONIC, :class:`quadstep.teleop.process_io.FixedRate`, overruns counted) whose tick ``n``
 is, in this order (the order of steps 4-5 of the simulation core ``sim/csrc/qs_sim.c``):
 
 1. ``q, q_dot = device.read()`` (:class:`quadstep.teleop.device.HapticDevice`);
@@ -24,7 +24,7 @@ is, in this order (the order of steps 4-5 of the simulation core ``sim/csrc/qs_s
    HELLO_ACK answering an earlier HELLO is refused as ``unsolicited``;
 7. one log row.
 
-The log (``--log FILE.npz``, :class:`quadstep.teleop.cli.Journal`) survives SIGKILL (the
+The log (``--log FILE.npz``, :class:`quadstep.teleop.process_io.Journal`) survives SIGKILL (the
 rows are in a memory-mapped journal) and is finalised at exit, also on SIGTERM/SIGINT.
 Channels: ``t`` (master clock [s]), ``wall`` (tick start [s], monotonic, from the loop
 start), ``q``, ``qdot``, ``tau`` (applied), ``tau_cmd`` ((19) before the device's
@@ -52,19 +52,20 @@ from quadstep.codegen import firmware_bindings as fb
 from quadstep.config import Config, parse_address
 
 from . import protocol
-from .cli import (
-    EXIT_OK,
+from .device import DeviceError, HapticDevice, SimulatedDevice, load_human, open_device
+from .process_io import (
     EXIT_RUNTIME,
-    FixedRate,
     Journal,
+    LinkEndpoint,
     SetupError,
     bind_udp,
     format_address,
     install_stop_handlers,
+    load_firmware,
     resolve,
     resolve_settings,
+    run_loop,
 )
-from .device import DeviceError, HapticDevice, SimulatedDevice, load_human, open_device
 
 __all__ = ["CHANNELS", "MasterLoop", "main"]
 
@@ -94,7 +95,7 @@ CHANNELS: tuple[tuple[str, int], ...] = (
 _NAN3 = (math.nan, math.nan, math.nan)
 
 
-class MasterLoop:
+class MasterLoop(LinkEndpoint):
     """The master side, one haptic tick per :meth:`tick` (the caller owns the timing).
 
     Parameters
@@ -147,12 +148,13 @@ class MasterLoop:
                 f"command_rate_hz = {command_rate_hz} must not exceed rate_hz = {rate_hz}"
             )
         self.fw, self.config, self.device = fw, config, device
-        self.sock, self.peer, self.journal = sock, peer, journal
+        super().__init__(sock, protocol.Master(key), journal)
+        self.proto: protocol.Master
+        self.peer = peer
         self.dt = 1.0 / rate_hz
         self.cmd_every = rate_hz / command_rate_hz
         self.hello_period, self.rehandshake_after = hello_period_s, rehandshake_after_s
         self._clock = clock
-        self.proto = protocol.Master(key)
         sample = device.read()
         self.q0 = tuple(float(v) for v in sample.q)
         self.master = fw.master(fb.MasterConfig.from_config(config, q0=self.q0))
@@ -166,10 +168,8 @@ class MasterLoop:
         self._human = getattr(device, "human_force", None)
         self._work = device if isinstance(device, SimulatedDevice) else None
         self.n = 0
-        self.cmd_sent = self.hello_sent = self.rx = self.fb_applied = self.rejected = 0
-        self.send_errors = self.fb_errors = self.step_errors = 0
-        self.session_index = 0
-        self.sessions: list[dict[str, Any]] = []
+        self.cmd_sent = self.hello_sent = self.fb_applied = 0
+        self.fb_errors = self.step_errors = 0
         self.y: tuple[float, float, float] = (0.0, 0.0, 0.0)
         self.onboard_status = 0
         self.rtt_ms = math.nan
@@ -215,13 +215,13 @@ class MasterLoop:
             if self._next_cmd <= self.n:  # no session for a while: no burst, re-base
                 self._next_cmd = self.n + self.cmd_every
             t_ns = time.monotonic_ns()
-            self._send(self.proto.command(t_ns, self._echo_ns, (q[0], q[1], q[2])))
+            self._send(self.proto.command(t_ns, self._echo_ns, (q[0], q[1], q[2])), self.peer)
             self.cmd_sent += 1
         need_hello = self.proto.session is None or (
             self._last_fb is not None and now - self._last_fb > self.rehandshake_after
         )
         if need_hello and (self._last_hello is None or now - self._last_hello >= self.hello_period):
-            self._send(self.proto.hello())
+            self._send(self.proto.hello(), self.peer)
             self.hello_sent += 1
             self._last_hello = now
         if self.journal is not None:
@@ -268,41 +268,11 @@ class MasterLoop:
             self.journal.commit()
         self.n += 1
 
-    def _send(self, data: bytes) -> None:
-        try:
-            self.sock.sendto(data, self.peer)
-        except OSError:  # buffer full, unreachable: the link is lossy anyway; counted
-            self.send_errors += 1
-
     def _poll(self, now: float) -> None:
-        sock, proto = self.sock, self.proto
-        while True:
-            try:
-                data = sock.recv(protocol.MAX_SIZE + 1)
-            except (BlockingIOError, InterruptedError):
-                return
-            except ConnectionRefusedError:  # an ICMP error of an earlier send
-                continue
-            self.rx += 1
-            rx = proto.receive(data)
-            if rx.reason != protocol.Reason.OK:
-                self.rejected += 1
-                continue
-            pkt = rx.packet
-            assert pkt is not None
+        for pkt, _, _ in self._accepted():
             if pkt.type == protocol.PacketType.HELLO_ACK:
-                self.session_index += 1
                 self._last_fb = now
-                self.sessions.append(
-                    {
-                        "index": self.session_index,
-                        "session_id": f"{pkt.session_id:016x}",
-                        "wall": now - self._t_start,
-                        "tick": self.n,
-                    }
-                )
-                if self.journal is not None:
-                    self.journal.set_meta(sessions=self.sessions)
+                self._session_started(pkt.session_id, wall=now - self._t_start, tick=self.n)
                 continue
             self._last_fb = now
             if not pkt.newest:
@@ -404,14 +374,7 @@ def main(args: argparse.Namespace, stop: threading.Event | None = None) -> int:
     _, peer = resolve(parse_address(link.master_peer), "--peer")
     if parse_address(link.master_peer)[1] == 0:
         raise SetupError("--peer: port 0 is not a destination")
-    core: Any = None
-    if args.device == "sim":
-        from quadstep.sim.core import load_core
-
-        core = load_core(args.precision)
-        fw = core.firmware
-    else:
-        fw = fb.load(args.precision)
+    core, fw = load_firmware(args.precision, simulated=args.device == "sim")
     try:
         human = load_human(args.human) if args.device == "sim" else None
         device = open_device(args.device, config, core, human, 1.0 / rate_hz)
@@ -425,7 +388,6 @@ def main(args: argparse.Namespace, stop: threading.Event | None = None) -> int:
         print(f"quadstep teleop master: error: device fault: {exc}", file=sys.stderr, flush=True)
         return EXIT_RUNTIME
     try:
-        journal = None
         try:
             loop = MasterLoop(
                 fw,
@@ -441,54 +403,29 @@ def main(args: argparse.Namespace, stop: threading.Event | None = None) -> int:
             )
         except fb.FirmwareError as exc:
             raise SetupError(f"the master runtime refuses the configuration: {exc}") from None
-        if args.log is not None:
-            journal = Journal(args.log, CHANNELS, _meta(config, loop, device, args))
-            loop.journal = journal
-        return _run(loop, sock, journal, rate_hz, args, stop)
+        return run_loop(
+            loop,
+            "master",
+            rate_hz,
+            stop,
+            duration=args.duration,
+            log=args.log,
+            quiet=args.quiet,
+            channels=CHANNELS,
+            meta=_meta(config, loop, device, args),
+            ready=(
+                f"master ready: listening on {format_address(sock.getsockname())}, peer "
+                f"{format_address(loop.peer)}, haptic {rate_hz:g} Hz, commands "
+                f"{rate_hz / loop.cmd_every:g} Hz, HELLO every {loop.hello_period:g} s"
+            ),
+            summary=lambda rate: (
+                f"master done: {loop.n} ticks, overruns {rate.overruns}, skipped "
+                f"{rate.skipped}, sessions {loop.session_index}, commands {loop.cmd_sent}, "
+                f"feedback applied {loop.fb_applied}, rejected {loop.rejected}"
+            ),
+            failures=((DeviceError, "device fault"), (OSError, "socket error")),
+            release=device.stop,
+        )
     finally:
         device.stop()
         sock.close()
-
-
-def _run(
-    loop: MasterLoop,
-    sock: socket.socket,
-    journal: Journal | None,
-    rate_hz: float,
-    args: argparse.Namespace,
-    stop: threading.Event,
-) -> int:
-    n_ticks = None if args.duration is None else int(round(args.duration * rate_hz))
-    print(
-        f"master ready: listening on {format_address(sock.getsockname())}, peer "
-        f"{format_address(loop.peer)}, haptic {rate_hz:g} Hz, commands "
-        f"{rate_hz / loop.cmd_every:g} Hz, HELLO every {loop.hello_period:g} s",
-        flush=True,
-    )
-    rate = FixedRate(rate_hz)
-    code, failure = EXIT_OK, ""
-    try:
-        t0: float | None = None
-        while not stop.is_set() and (n_ticks is None or loop.n < n_ticks):
-            now = rate.wait()
-            t0 = now if t0 is None else t0
-            loop.tick(now - t0)
-    except DeviceError as exc:
-        code, failure = EXIT_RUNTIME, f"device fault: {exc}"
-    except OSError as exc:
-        code, failure = EXIT_RUNTIME, f"socket error: {exc}"
-    finally:
-        loop.device.stop()
-        stats = {**loop.stats(), "loop": rate.stats(), "failure": failure, "exit_code": code}
-        if journal is not None:
-            journal.close(**stats)
-    if failure:
-        print(f"quadstep teleop master: error: {failure}", file=sys.stderr, flush=True)
-    if not args.quiet or failure:
-        print(
-            f"master done: {loop.n} ticks, overruns {rate.overruns}, skipped {rate.skipped}, "
-            f"sessions {loop.session_index}, commands {loop.cmd_sent}, feedback applied "
-            f"{loop.fb_applied}, rejected {loop.rejected}",
-            flush=True,
-        )
-    return code

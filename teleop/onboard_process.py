@@ -1,7 +1,7 @@
 """``quadstep teleop onboard``: the onboard side of the real link (paper Sec. 4, (11)-(18)).
 
 A fixed-rate loop at the control rate (200 Hz by default, ``[link] control_rate_hz``;
-:class:`quadstep.teleop.cli.FixedRate`, overruns counted) around the firmware onboard runtime
+:class:`quadstep.teleop.process_io.FixedRate`, overruns counted) around the firmware onboard runtime
 (``qs_onboard_*`` of ``firmware_c``).  Tick ``n``:
 
 1. **Link.**  The UDP socket is drained without blocking; each datagram goes through
@@ -39,7 +39,7 @@ A fixed-rate loop at the control rate (200 Hz by default, ``[link] control_rate_
 6. **Plant** (``--plant sim``): ``lambda, w`` held over the control period's plant ticks.
 7. One log row.
 
-The log (``--log FILE.npz``, crash-safe, :class:`quadstep.teleop.cli.Journal`) has the
+The log (``--log FILE.npz``, crash-safe, :class:`quadstep.teleop.process_io.Journal`) has the
 channels ``t`` (step clock [s]), ``wall``, ``x``, ``xdot``, ``R`` (row-major 3x3, the state
 fed to the step), ``x_sub`` (the plant's position after each plant tick of the period,
 ``3 * plant_div`` columns), ``p``, ``pdot``, ``lam``, ``w``, ``y``, ``v_e``, ``phi``,
@@ -57,7 +57,6 @@ import argparse
 import dataclasses
 import math
 import socket
-import sys
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -69,18 +68,18 @@ from quadstep.codegen import firmware_bindings as fb
 from quadstep.config import Config, parse_address
 
 from . import protocol
-from .cli import (
-    EXIT_OK,
-    EXIT_RUNTIME,
-    FixedRate,
+from .process_io import (
     Journal,
+    LinkEndpoint,
     SetupError,
     bind_udp,
     format_address,
     install_stop_handlers,
+    load_firmware,
     read_key,
     resolve,
     resolve_settings,
+    run_loop,
 )
 
 if TYPE_CHECKING:
@@ -312,7 +311,7 @@ class AutopilotState:
 # --------------------------------------------------------------------------------------
 
 
-class OnboardLoop:
+class OnboardLoop(LinkEndpoint):
     """The onboard side, one control step per :meth:`tick` (the caller owns the timing).
 
     Parameters
@@ -381,13 +380,14 @@ class OnboardLoop:
                 f"feedback_rate_hz = {feedback_rate_hz} must not exceed "
                 f"control_rate_hz = {control_rate_hz}"
             )
-        self.fw, self.config, self.sock = fw, config, sock
+        super().__init__(sock, protocol.Onboard(key), journal)
+        self.proto: protocol.Onboard
+        self.fw, self.config = fw, config
         self.plant, self.plant_div, self.autopilot = plant, int(plant_div), autopilot
-        self.mavlink, self.fixed_peer, self.journal = mavlink, peer, journal
+        self.mavlink, self.fixed_peer = mavlink, peer
         self.dt = 1.0 / control_rate_hz
         self.fb_every = control_rate_hz / feedback_rate_hz
         self._clock = clock
-        self.proto = protocol.Onboard(key)
         self.ob_config = fb.OnboardConfig.from_config(
             config, command_timeout=command_timeout_s, command_ramp=command_ramp_s
         )
@@ -401,14 +401,12 @@ class OnboardLoop:
         self._ok = lib.QS_OK
         self._x_sub = [math.nan] * (3 * self.plant_div)
         self.n = 0
-        self.rx = self.rejected = self.hello_acks = self.cmd_newest = 0
-        self.fb_sent = self.send_errors = 0
+        self.hello_acks = self.cmd_newest = 0
+        self.fb_sent = 0
         self.mav_sent = 0
         self.mav_errors = 0
         self.thrust_norm = math.nan
         self.fw_seq = 0
-        self.session_index = 0
-        self.sessions: list[dict[str, Any]] = []
         self._session: int | None = None
         self._peer: tuple[Any, ...] | None = None
         self._echo_ns = 0
@@ -523,46 +521,22 @@ class OnboardLoop:
             self.journal.commit()
         self.n += 1
 
-    def _send(self, data: bytes, address: tuple[Any, ...]) -> None:
-        try:
-            self.sock.sendto(data, address)
-        except OSError:
-            self.send_errors += 1
-
     def _drain(self, t_rx: float) -> None:
-        sock, proto = self.sock, self.proto
-        while True:
-            try:
-                data, addr = sock.recvfrom(protocol.MAX_SIZE + 1)
-            except (BlockingIOError, InterruptedError):
-                return
-            except ConnectionRefusedError:
-                continue
-            self.rx += 1
-            rx = proto.receive(data)
-            if rx.reason != protocol.Reason.OK:
-                self.rejected += 1
-                continue
-            pkt = rx.packet
-            assert pkt is not None
+        proto = self.proto
+        for pkt, reply, addr in self._accepted():
             if pkt.type == protocol.PacketType.HELLO:
-                self._send(rx.reply, addr)
+                self._send(reply, addr)
                 self.hello_acks += 1
                 continue
             if proto.session != self._session:
                 self._session = proto.session
-                self.session_index += 1
-                self.sessions.append(
-                    {
-                        "index": self.session_index,
-                        "session_id": f"{proto.session:016x}",
-                        "wall": self._clock() - self._t_start,
-                        "t": t_rx,
-                        "step": self.n,
-                    }
+                assert proto.session is not None
+                self._session_started(
+                    proto.session,
+                    wall=self._clock() - self._t_start,
+                    t=t_rx,
+                    step=self.n,
                 )
-                if self.journal is not None:
-                    self.journal.set_meta(sessions=self.sessions)
             self._peer = addr
             self._echo_ns = pkt.t_send_ns
             if pkt.newest:
@@ -693,14 +667,7 @@ def main(args: argparse.Namespace, stop: threading.Event | None = None) -> int:
                 "arrive before anything is sent; use udpin:HOST:PORT (where the autopilot "
                 "streams, e.g. udpin:0.0.0.0:14540 for PX4 SITL), tcp: or a serial device"
             )
-    core: Any = None
-    if args.plant == "sim":
-        from quadstep.sim.core import load_core
-
-        core = load_core(args.precision)
-        fw = core.firmware
-    else:
-        fw = fb.load(args.precision)
+    core, fw = load_firmware(args.precision, simulated=args.plant == "sim")
     sock = bind_udp(listen)
     conn = mav = None
     try:
@@ -735,33 +702,52 @@ def main(args: argparse.Namespace, stop: threading.Event | None = None) -> int:
             )
         except fb.FirmwareError as exc:
             raise SetupError(f"the onboard runtime refuses the configuration: {exc}") from None
-        journal = None
-        if args.log is not None:
-            meta = {
-                "role": "onboard",
-                "config": config.source,
-                "precision": fw.precision,
-                "control_rate_hz": link.control_rate_hz,
-                "plant_rate_hz": link.plant_rate_hz if plant is not None else None,
-                "plant_div": plant_div,
-                "feedback_rate_hz": link.feedback_rate_hz,
-                "command_timeout_s": link.command_timeout_s,
-                "command_ramp_s": link.command_ramp_s,
-                "plant": args.plant,
-                "plant_model": None if plant is None else plant.model,
-                "seed": args.seed,
-                "x0": tuple(x0),
-                "eta": config.eta,
-                "m": config.m,
-                "g": config.g,
-                "obstacles": config.obstacles,
-                "mavlink": args.mavlink,
-                "mavlink_rate_hz": link.mavlink_rate_hz if mav is not None else None,
-                "mavlink_signed": args.mavlink_signing_key is not None,
-            }
-            journal = Journal(args.log, channels(plant_div), meta)
-            loop.journal = journal
-        return _run(loop, sock, journal, link.control_rate_hz, args, stop)
+        meta = {
+            "role": "onboard",
+            "config": config.source,
+            "precision": fw.precision,
+            "control_rate_hz": link.control_rate_hz,
+            "plant_rate_hz": link.plant_rate_hz if plant is not None else None,
+            "plant_div": plant_div,
+            "feedback_rate_hz": link.feedback_rate_hz,
+            "command_timeout_s": link.command_timeout_s,
+            "command_ramp_s": link.command_ramp_s,
+            "plant": args.plant,
+            "plant_model": None if plant is None else dataclasses.asdict(plant.model),
+            "seed": args.seed,
+            "x0": tuple(x0),
+            "eta": config.eta,
+            "m": config.m,
+            "g": config.g,
+            "obstacles": [dataclasses.asdict(o) for o in config.obstacles],
+            "mavlink": args.mavlink,
+            "mavlink_rate_hz": link.mavlink_rate_hz if mav is not None else None,
+            "mavlink_signed": args.mavlink_signing_key is not None,
+        }
+        rate_hz = link.control_rate_hz
+        peer_text = "newest COMMAND's source" if peer is None else format_address(peer)
+        return run_loop(
+            loop,
+            "onboard",
+            rate_hz,
+            stop,
+            duration=args.duration,
+            log=args.log,
+            quiet=args.quiet,
+            channels=channels(plant_div),
+            meta=meta,
+            ready=(
+                f"onboard ready: listening on {format_address(sock.getsockname())}, feedback "
+                f"to {peer_text}, control {rate_hz:g} Hz, timeout "
+                f"{loop.ob_config.command_timeout:g} s + ramp {loop.ob_config.command_ramp:g} s"
+            ),
+            summary=lambda rate: (
+                f"onboard done: {loop.n} steps, overruns {rate.overruns}, skipped "
+                f"{rate.skipped}, sessions {loop.session_index}, commands {loop.cmd_newest}, "
+                f"feedback {loop.fb_sent}, rejected {loop.rejected}, faults "
+                f"{int(loop.ob.state.faults)}"
+            ),
+        )
     finally:
         sock.close()
         if conn is not None:
@@ -779,45 +765,3 @@ def _wait_for_state(autopilot: AutopilotState, stop: threading.Event, limit_s: f
         f"--plant none: no LOCAL_POSITION_NED and ATTITUDE_QUATERNION from the autopilot "
         f"within {limit_s:g} s (is it streaming them to this connection?)"
     )
-
-
-def _run(
-    loop: OnboardLoop,
-    sock: socket.socket,
-    journal: Journal | None,
-    rate_hz: float,
-    args: argparse.Namespace,
-    stop: threading.Event,
-) -> int:
-    n_ticks = None if args.duration is None else int(round(args.duration * rate_hz))
-    peer = "newest COMMAND's source" if loop.fixed_peer is None else format_address(loop.peer)
-    print(
-        f"onboard ready: listening on {format_address(sock.getsockname())}, feedback to {peer}, "
-        f"control {rate_hz:g} Hz, timeout {loop.ob_config.command_timeout:g} s + ramp "
-        f"{loop.ob_config.command_ramp:g} s",
-        flush=True,
-    )
-    rate = FixedRate(rate_hz)
-    code, failure = EXIT_OK, ""
-    try:
-        t0: float | None = None
-        while not stop.is_set() and (n_ticks is None or loop.n < n_ticks):
-            now = rate.wait()
-            t0 = now if t0 is None else t0
-            loop.tick(now - t0)
-    except OSError as exc:
-        code, failure = EXIT_RUNTIME, f"socket error: {exc}"
-    finally:
-        stats = {**loop.stats(), "loop": rate.stats(), "failure": failure, "exit_code": code}
-        if journal is not None:
-            journal.close(**stats)
-    if failure:
-        print(f"quadstep teleop onboard: error: {failure}", file=sys.stderr, flush=True)
-    if not args.quiet or failure:
-        print(
-            f"onboard done: {loop.n} steps, overruns {rate.overruns}, skipped {rate.skipped}, "
-            f"sessions {loop.session_index}, commands {loop.cmd_newest}, feedback {loop.fb_sent}, "
-            f"rejected {loop.rejected}, faults {int(loop.ob.state.faults)}",
-            flush=True,
-        )
-    return code

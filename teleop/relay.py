@@ -41,7 +41,6 @@ from __future__ import annotations
 
 import argparse
 import heapq
-import ipaddress
 import json
 import math
 import numbers
@@ -59,15 +58,17 @@ from pathlib import Path
 from types import FrameType, TracebackType
 from typing import Any
 
+from quadstep.config import parse_address
+
+from .process_io import enlarge_buffers, format_address, resolve
+
 __all__ = [
     "DIRECTIONS",
     "Impairment",
     "Relay",
     "add_arguments",
-    "format_address",
     "impairments_from_args",
     "main",
-    "parse_address",
     "run",
 ]
 
@@ -78,7 +79,6 @@ _TIMES = ("delay_ms", "jitter_ms", "reorder_ms")
 _RECV_BYTES = 65535  # any UDP datagram; the relay never truncates
 _DRAIN_MAX = 256  # datagrams read per socket per loop turn, so delivery is never starved
 _IDLE_WAIT = 0.05  # [s] longest select() wait: how soon a stop request is noticed
-_SOCKET_BUFFER = 1 << 20  # requested SO_RCVBUF / SO_SNDBUF [bytes]
 
 
 @dataclass(frozen=True)
@@ -258,7 +258,7 @@ class Relay:
         self._forward = socket.socket(onboard_info[0], socket.SOCK_DGRAM)
         try:
             for sock in (self._listen, self._forward):
-                _enlarge_buffers(sock)
+                enlarge_buffers(sock)
                 sock.setblocking(False)
             self._listen.bind(listen_info[1])
             self._forward.connect(onboard_info[1])
@@ -436,15 +436,6 @@ class Relay:
         self.close()
 
 
-def _enlarge_buffers(sock: socket.socket) -> None:
-    """Ask for large socket buffers so that bursts are not lost in the kernel."""
-    for option in (socket.SO_RCVBUF, socket.SO_SNDBUF):
-        try:
-            sock.setsockopt(socket.SOL_SOCKET, option, _SOCKET_BUFFER)
-        except OSError:  # pragma: no cover - the kernel caps the size, it does not refuse
-            pass
-
-
 def _resolve(address: tuple[str, int], what: str) -> tuple[int, tuple[Any, ...]]:
     """Family and socket address of a numeric or resolvable ``(host, port)``."""
     try:
@@ -453,64 +444,10 @@ def _resolve(address: tuple[str, int], what: str) -> tuple[int, tuple[Any, ...]]
         raise ValueError(f"Relay {what} must be a (host, port) pair, got {address!r}") from None
     if isinstance(port, bool) or not isinstance(port, int) or not 0 <= port <= 65535:
         raise ValueError(f"Relay {what} port must be an int in 0..65535, got {port!r}")
-    try:
-        infos = socket.getaddrinfo(host, port, type=socket.SOCK_DGRAM)
-    except socket.gaierror as e:
-        raise ValueError(f"Relay {what} host {host!r} does not resolve: {e}") from None
-    family, _, _, _, sockaddr = infos[0]
-    return family, sockaddr
+    return resolve((host, port), f"Relay {what}")
 
 
 # ---- command line -------------------------------------------------------------------------
-
-
-def parse_address(text: str, allow_port_zero: bool = True) -> tuple[str, int]:
-    """Parse ``HOST:PORT`` (IPv6 as ``[ADDR]:PORT``).
-
-    Parameters
-    ----------
-    text : str
-        The address.
-    allow_port_zero : bool
-        Whether port 0 ("pick a free port", for a listening address) is allowed.
-
-    Returns
-    -------
-    tuple of (str, int)
-        Host and port.
-
-    Raises
-    ------
-    ValueError
-        On a missing host or port, or a port outside 0..65535 (1..65535 without
-        ``allow_port_zero``).
-    """
-    host, sep, port_text = text.rpartition(":")
-    if not sep or not host:
-        raise ValueError(f"{text!r} is not HOST:PORT")
-    if host.startswith("[") and host.endswith("]"):
-        host = host[1:-1]
-    elif ":" in host:
-        raise ValueError(f"{text!r}: write an IPv6 address in brackets, [ADDR]:PORT")
-    try:
-        port = int(port_text, 10)
-    except ValueError:
-        raise ValueError(f"{text!r}: port {port_text!r} is not an integer") from None
-    low = 0 if allow_port_zero else 1
-    if not low <= port <= 65535:
-        raise ValueError(f"{text!r}: port {port} must be in {low}..65535")
-    return host, port
-
-
-def format_address(address: tuple[str, int]) -> str:
-    """``HOST:PORT``, with IPv6 hosts in brackets."""
-    host, port = address[0], address[1]
-    try:
-        if ipaddress.ip_address(host).version == 6:
-            return f"[{host}]:{port}"
-    except ValueError:
-        pass
-    return f"{host}:{port}"
 
 
 def _listen_type(text: str) -> tuple[str, int]:

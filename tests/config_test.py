@@ -2,14 +2,17 @@
 
 from __future__ import annotations
 
+import re
 import tomllib
 from pathlib import Path
 
 import pytest
+from quadstep.teleop.process_io import format_address
 
-from quadstep.config import ConfigError, load, parse
+from quadstep.config import ConfigError, LinkConfig, load, parse, parse_address
 
-EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "hummingbird.toml"
+ROOT = Path(__file__).resolve().parent.parent
+EXAMPLE = ROOT / "examples" / "hummingbird.toml"
 
 
 def _example() -> dict:
@@ -117,3 +120,42 @@ def test_link_invalid_values_are_named(key, value, message):
     data["link"][key] = value
     with pytest.raises(ConfigError, match=message):
         parse(data)
+
+
+def test_parse_address():
+    """One parser for [link], the link processes' and the relay's HOST:PORT options."""
+    assert parse_address("127.0.0.1:0") == ("127.0.0.1", 0)
+    assert parse_address(" localhost:47600\n") == ("localhost", 47600)
+    assert parse_address("[::1]:9000") == ("::1", 9000)
+    for text in ("127.0.0.1:47600", "[::1]:9000", "vehicle.local:1"):
+        assert format_address(parse_address(text)) == text
+    for bad, why in [
+        ("127.0.0.1", "must be HOST:PORT"),
+        (":80", "must be HOST:PORT"),
+        ("[]:80", "must be HOST:PORT"),
+        ("h:x", "port 'x' is not an integer"),
+        ("h:+80", "not an integer"),
+        ("h:\u0668", "not an integer"),  # a non-ASCII digit
+        ("h:65536", r"port 65536 is outside 0 \.\. 65535"),
+        ("::1:80", "IPv6 address in brackets"),
+        (80, "must be a string"),
+    ]:
+        with pytest.raises(ValueError, match=why):
+            parse_address(bad)
+    assert parse_address("h:1", allow_port_zero=False) == ("h", 1)
+    with pytest.raises(ValueError, match=r"--onboard: port 0 is outside 1 \.\. 65535"):
+        parse_address("h:0", "--onboard", allow_port_zero=False)
+
+
+def test_protocol_doc_session_timers_are_the_link_defaults():
+    """docs/protocol.md's table of session timers gives LinkConfig's defaults and options."""
+    doc = (ROOT / "docs" / "protocol.md").read_text()
+    section = doc.split("## Session timers of the link processes")[1].split("\n## ")[0]
+    row = r"^\|[^|]+\|[^|]+\| ([0-9.]+) s \| `(--[a-z-]+)` \| `(\w+)` \|"
+    rows = re.findall(row, section, re.M)
+    timers = ("hello_period_s", "rehandshake_after_s", "command_timeout_s", "command_ramp_s")
+    assert sorted(key for *_, key in rows) == sorted(timers)
+    defaults = LinkConfig()
+    for default, option, key in rows:
+        assert float(default) == getattr(defaults, key), key
+        assert option == "--" + key.replace("_", "-")

@@ -30,6 +30,8 @@ import pytest
 from quadstep.teleop import relay as relay_mod
 from quadstep.teleop.relay import Impairment, Relay
 
+from quadstep.config import parse_address
+
 LOCAL = "127.0.0.1"
 FRAME = struct.Struct("<Id")  # seq, send time [s]
 SIZE = 80  # a COMMAND / FEEDBACK datagram of docs/protocol.md
@@ -406,23 +408,6 @@ def test_serve_returns_after_duration_and_close_stops_a_running_serve():
 # ---- command line ------------------------------------------------------------------------
 
 
-def test_parse_address():
-    assert relay_mod.parse_address("127.0.0.1:0") == ("127.0.0.1", 0)
-    assert relay_mod.parse_address("[::1]:9000") == ("::1", 9000)
-    assert relay_mod.format_address(("::1", 9000)) == "[::1]:9000"
-    for bad, why in [
-        ("127.0.0.1", "HOST:PORT"),
-        (":80", "HOST:PORT"),
-        ("h:x", "not an integer"),
-        ("h:65536", "0..65535"),
-        ("::1:80", "brackets"),
-    ]:
-        with pytest.raises(ValueError, match=why):
-            relay_mod.parse_address(bad)
-    with pytest.raises(ValueError, match="1..65535"):
-        relay_mod.parse_address("h:0", allow_port_zero=False)
-
-
 def test_add_arguments_and_per_direction_overrides():
     parser = argparse.ArgumentParser(prog="quadstep teleop")
     sub = parser.add_subparsers(dest="teleop_command", required=True)
@@ -481,7 +466,7 @@ def test_cli_prints_readiness_relays_and_writes_stats_on_a_signal(tmp_path: Path
         prefix, _, target = line.partition(" -> ")
         assert prefix.startswith("relay listening on 127.0.0.1:"), line
         assert target == f"{host}:{port}"
-        listen = relay_mod.parse_address(prefix.rsplit(" ", 1)[1])
+        listen = parse_address(prefix.rsplit(" ", 1)[1])
         assert listen[1] != 0
         rtts = [ping(master, listen, seq, timeout=2.0) for seq in range(10)]
         assert min(rtts) >= 0.020
@@ -542,8 +527,8 @@ def test_cli_bad_values_exit_2_naming_the_option(extra, option, bound):
     ("listen", "onboard", "option", "why"),
     [
         ("127.0.0.1", "127.0.0.1:9", "--listen", "HOST:PORT"),
-        ("127.0.0.1:0", "127.0.0.1:0", "--onboard", "1..65535"),
-        ("127.0.0.1:99999", "127.0.0.1:9", "--listen", "0..65535"),
+        ("127.0.0.1:0", "127.0.0.1:0", "--onboard", "port 0 is outside 1 .. 65535"),
+        ("127.0.0.1:99999", "127.0.0.1:9", "--listen", "port 99999 is outside 0 .. 65535"),
     ],
 )
 def test_cli_bad_addresses_exit_2(listen, onboard, option, why):

@@ -27,6 +27,7 @@ import stat
 import subprocess
 import sys
 import textwrap
+import threading
 import time
 from pathlib import Path
 
@@ -34,7 +35,7 @@ import numpy as np
 import pytest
 from quadstep.sim import scenarios as sc
 from quadstep.sim.core import load_core
-from quadstep.teleop import cli, device, mavlink, protocol
+from quadstep.teleop import device, mavlink, process_io, protocol
 from quadstep.teleop import master_process as mp
 from quadstep.teleop import onboard_process as op
 
@@ -210,7 +211,7 @@ def test_master_drives_a_plugged_device_with_19(config, core):
     """tau of (19) for the driver's q: -B qdot - K1 q - K (q - ybar), ybar(0) = q(0)."""
     fw = core.firmware
     dev = ScriptedDevice(config)
-    sock = cli.bind_udp(("127.0.0.1", 0))
+    sock = process_io.bind_udp(("127.0.0.1", 0))
     try:
         loop = mp.MasterLoop(
             fw,
@@ -243,11 +244,11 @@ class Pair:
 
     def __init__(self, core, config, human, tmp_path=None, key_m=KEY) -> None:
         self.core, self.config, self.clock = core, config, Clock()
-        self.so = cli.bind_udp(("127.0.0.1", 0))
+        self.so = process_io.bind_udp(("127.0.0.1", 0))
         self.plant = op.SimulatedPlant(core, config, sc.PlantModel(rate_tau=0.0), X0, 1e-3)
         journal = None
         if tmp_path is not None:
-            journal = cli.Journal(tmp_path / "ob.npz", op.channels(5), {})
+            journal = process_io.Journal(tmp_path / "ob.npz", op.channels(5), {})
         self.ob = op.OnboardLoop(
             core.firmware,
             config,
@@ -265,7 +266,7 @@ class Pair:
         self.new_master(human, key_m)
 
     def new_master(self, human, key=KEY) -> None:
-        self.sm = cli.bind_udp(("127.0.0.1", 0))
+        self.sm = process_io.bind_udp(("127.0.0.1", 0))
         self.dev = device.SimulatedDevice(self.core, self.config, sc.DeviceModel(), human, 1e-3)
         self.m = mp.MasterLoop(
             self.core.firmware,
@@ -356,7 +357,7 @@ def test_lockstep_link_timeout_ramp_and_restarted_master(core, config, tmp_path)
     finally:
         pair.close()
     ob.journal.close(**ob.stats())
-    log = cli.read_log(tmp_path / "ob.npz")
+    log = process_io.read_log(tmp_path / "ob.npz")
     t, flags, age = log["t"], log["flags"].astype(int), log["cmd_age"]
     timeout_bit = core.lib.QS_FLAG_LINK_TIMEOUT
     silent = (t > t_silent + 0.5 + 0.011) & (log["session"] == 1)
@@ -372,8 +373,8 @@ def test_lockstep_link_timeout_ramp_and_restarted_master(core, config, tmp_path)
 def test_master_resends_hello_at_its_period_until_answered(core, config):
     """No onboard listening: one HELLO per hello_period (fresh nonce each time)."""
     clock = Clock()
-    sink = cli.bind_udp(("127.0.0.1", 0))  # receives the HELLOs, never answers
-    sm = cli.bind_udp(("127.0.0.1", 0))
+    sink = process_io.bind_udp(("127.0.0.1", 0))  # receives the HELLOs, never answers
+    sm = process_io.bind_udp(("127.0.0.1", 0))
     dev = device.SimulatedDevice(core, config, sc.DeviceModel(), device.load_human("hold"), 1e-3)
     loop = mp.MasterLoop(
         core.firmware,
@@ -438,7 +439,7 @@ def test_onboard_sends_set_attitude_target_at_its_rate(core, config):
     out = mavlink.MavlinkOutput(
         sink, mavlink.ThrustModel(mass=config.m, hover_thrust=0.4, g=config.g), rate_hz=50.0
     )
-    so = cli.bind_udp(("127.0.0.1", 0))
+    so = process_io.bind_udp(("127.0.0.1", 0))
     plant = op.SimulatedPlant(core, config, sc.PlantModel(rate_tau=0.0), X0, 1e-3)
     loop = op.OnboardLoop(
         core.firmware,
@@ -513,7 +514,7 @@ def test_autopilot_state_in_signed_setpoints_out(config, tmp_path):
         clock=clock,
     )
     state = op.AutopilotState(conn, timeout_s=0.1, clock=clock)
-    so = cli.bind_udp(("127.0.0.1", 0))
+    so = process_io.bind_udp(("127.0.0.1", 0))
     try:
         send_state(0)
         deadline = time.monotonic() + 2.0
@@ -595,7 +596,7 @@ def test_fixed_rate_deadlines_overruns_and_skips():
         slept.append(d)
         now[0] += d + 1e-5  # wake-up latency
 
-    rate = cli.FixedRate(1000.0, max_lag_periods=5, clock=lambda: now[0], sleep=sleep)
+    rate = process_io.FixedRate(1000.0, max_lag_periods=5, clock=lambda: now[0], sleep=sleep)
     starts = [rate.wait()]
     for _ in range(9):
         now[0] += 2e-4  # work of a tick
@@ -612,37 +613,109 @@ def test_fixed_rate_deadlines_overruns_and_skips():
     t = rate.wait()
     assert slept[-1] > 0.0 and t > now[0] - 1e-4  # back on a grid, sleeping again
     with pytest.raises(ValueError, match="rate_hz"):
-        cli.FixedRate(0.0)
+        process_io.FixedRate(0.0)
+
+
+class _FakeLoop:
+    """A TickLoop that raises ``error`` at tick ``fail_at`` (None: never)."""
+
+    def __init__(self, error: BaseException | None = None, fail_at: int | None = None):
+        self.n, self.journal, self.error, self.fail_at = 0, None, error, fail_at
+        self.walls: list[float] = []
+
+    def tick(self, wall: float = 0.0) -> None:
+        if self.n == self.fail_at:
+            raise self.error
+        self.walls.append(wall)
+        self.journal.next_row()[:] = (self.n,)
+        self.journal.commit()
+        self.n += 1
+
+    def stats(self) -> dict:
+        return {"ticks_done": self.n}
+
+
+def _run_fake(tmp_path, loop: _FakeLoop, duration: float | None = None) -> int:
+    released: list[int] = []
+    code = process_io.run_loop(
+        loop,
+        "master",
+        1000.0,
+        threading.Event(),
+        duration=duration,
+        log=tmp_path / "f.npz",
+        quiet=True,
+        channels=[("n", 1)],
+        meta={"role": "fake"},
+        ready="fake ready",
+        summary=lambda rate: f"fake done: {loop.n} ticks",
+        failures=((device.DeviceError, "device fault"), (OSError, "socket error")),
+        release=lambda: released.append(loop.n),
+    )
+    assert released == [loop.n]  # released once, when the loop ended
+    return code
+
+
+def test_run_loop_duration_failures_and_the_log(tmp_path, capsys):
+    """run_loop: ``duration`` ticks, then exit 0 (quiet: no summary); a runtime failure of a
+    listed kind is exit 1 with its message on stderr and the summary; the log is closed with
+    the outcome either way, also when an unlisted exception propagates."""
+    loop = _FakeLoop()
+    assert _run_fake(tmp_path, loop, duration=0.02) == process_io.EXIT_OK
+    out, err = capsys.readouterr()
+    assert (out, err, loop.n, loop.walls[0]) == ("fake ready\n", "", 20, 0.0)
+    log = process_io.read_log(tmp_path / "f.npz")
+    assert log.complete and log.meta["exit_code"] == 0 and log.meta["failure"] == ""
+    assert log.meta["ticks_done"] == 20 and log.meta["loop"]["ticks"] == 20
+    np.testing.assert_array_equal(log["n"], np.arange(20))
+
+    for error, what in (
+        (device.DeviceError("encoder"), "device fault"),
+        (OSError("x"), "socket error"),
+    ):
+        loop = _FakeLoop(error, fail_at=3)
+        assert _run_fake(tmp_path, loop) == process_io.EXIT_RUNTIME
+        out, err = capsys.readouterr()
+        assert err == f"quadstep teleop master: error: {what}: {error}\n"
+        assert out == "fake ready\nfake done: 3 ticks\n"
+        log = process_io.read_log(tmp_path / "f.npz")
+        assert log.meta["exit_code"] == 1 and log.meta["failure"] == f"{what}: {error}"
+        assert len(log["n"]) == 3
+
+    with pytest.raises(ValueError, match="a bug"):  # not a runtime failure: propagates
+        _run_fake(tmp_path, _FakeLoop(ValueError("a bug"), fail_at=2))
+    log = process_io.read_log(tmp_path / "f.npz")
+    assert log.complete and len(log["n"]) == 2
 
 
 def test_journal_roundtrip_and_recovery(tmp_path):
     chans = [("t", 1), ("v", 3)]
-    j = cli.Journal(tmp_path / "a.npz", chans, {"role": "x"}, segment_rows=7)
+    j = process_io.Journal(tmp_path / "a.npz", chans, {"role": "x"}, segment_rows=7)
     for k in range(20):
         row = j.next_row()
         row[:] = (k, k, 2 * k, 3 * k)
         j.commit()
     j.set_meta(sessions=[{"index": 1}])
-    rec = cli.read_log(tmp_path / "a.npz")  # the process still running: from the journal
+    rec = process_io.read_log(tmp_path / "a.npz")  # the process still running: from the journal
     assert not rec.complete and rec.meta["sessions"] == [{"index": 1}]
     np.testing.assert_array_equal(rec["t"], np.arange(20))
     np.testing.assert_array_equal(rec["v"][:, 2], 3 * np.arange(20))
     j.close(extra=5)
-    log = cli.read_log(tmp_path / "a.npz")
+    log = process_io.read_log(tmp_path / "a.npz")
     assert log.complete and log.meta["extra"] == 5 and log.meta["role"] == "x"
     np.testing.assert_array_equal(log["v"], rec["v"])
-    assert not cli.journal_dir(tmp_path / "a.npz").exists()
-    with pytest.raises(cli.SetupError, match="does not exist"):
-        cli.Journal(tmp_path / "no" / "b.npz", chans, {})
+    assert not process_io.journal_dir(tmp_path / "a.npz").exists()
+    with pytest.raises(process_io.SetupError, match="does not exist"):
+        process_io.Journal(tmp_path / "no" / "b.npz", chans, {})
     with pytest.raises(FileNotFoundError):
-        cli.read_log(tmp_path / "c.npz")
+        process_io.read_log(tmp_path / "c.npz")
 
 
 def test_journal_survives_sigkill(tmp_path):
     code = textwrap.dedent(
         f"""
         import os, signal
-        from quadstep.teleop.cli import Journal
+        from quadstep.teleop.process_io import Journal
         j = Journal({str(tmp_path / "k.npz")!r}, [("t", 1), ("q", 3)], {{"role": "test"}},
                     segment_rows=100)
         for k in range(250):
@@ -652,28 +725,28 @@ def test_journal_survives_sigkill(tmp_path):
     )
     proc = subprocess.run([sys.executable, "-c", code], timeout=60, capture_output=True)
     assert proc.returncode == -signal.SIGKILL
-    log = cli.read_log(tmp_path / "k.npz")
+    log = process_io.read_log(tmp_path / "k.npz")
     assert not log.complete and log.meta["role"] == "test"
     np.testing.assert_array_equal(log["t"], np.arange(250))
 
 
 def test_keys(tmp_path):
-    path = cli.write_key(tmp_path / "k")
+    path = process_io.write_key(tmp_path / "k")
     assert stat.S_IMODE(path.stat().st_mode) == 0o600 and len(path.read_bytes()) == 32
-    assert cli.read_key(path) == path.read_bytes()
-    with pytest.raises(cli.SetupError, match="refusing to overwrite"):
-        cli.write_key(path)
-    assert cli.write_key(path, force=True).read_bytes() != b""
+    assert process_io.read_key(path) == path.read_bytes()
+    with pytest.raises(process_io.SetupError, match="refusing to overwrite"):
+        process_io.write_key(path)
+    assert process_io.write_key(path, force=True).read_bytes() != b""
     hexkey = tmp_path / "h"
     hexkey.write_text(KEY.hex() + "\n")
     os.chmod(hexkey, 0o600)
-    assert cli.read_key(hexkey) == KEY
+    assert process_io.read_key(hexkey) == KEY
     bad = tmp_path / "b"
     bad.write_bytes(b"short")
-    with pytest.raises(cli.SetupError, match="exactly 32 raw bytes or 64 hexadecimal"):
-        cli.read_key(bad)
-    with pytest.raises(cli.SetupError, match="cannot read"):
-        cli.read_key(tmp_path / "absent")
+    with pytest.raises(process_io.SetupError, match="exactly 32 raw bytes or 64 hexadecimal"):
+        process_io.read_key(bad)
+    with pytest.raises(process_io.SetupError, match="cannot read"):
+        process_io.read_key(tmp_path / "absent")
 
 
 # ---- command line --------------------------------------------------------------------------
@@ -727,7 +800,7 @@ def test_keygen_cli(tmp_path, capsys):
     ],
 )
 def test_cli_bad_input_exits_2_and_names_it(tmp_path, capsys, argv, message):
-    key = cli.write_key(tmp_path / "k")
+    key = process_io.write_key(tmp_path / "k")
     short = tmp_path / "s"
     short.write_bytes(b"1234")
     argv = tuple(a.format(key=key, short=short) for a in argv)
@@ -737,7 +810,7 @@ def test_cli_bad_input_exits_2_and_names_it(tmp_path, capsys, argv, message):
 
 
 def test_cli_address_in_use_exits_2(tmp_path, capsys):
-    key = cli.write_key(tmp_path / "k")
+    key = process_io.write_key(tmp_path / "k")
     busy = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     busy.bind(("127.0.0.1", 0))
     try:
@@ -754,7 +827,7 @@ def test_link_config_defaults_feed_the_cli(tmp_path):
     text = text.replace("# key_file", "key_file")
     conf = tmp_path / "c.toml"
     conf.write_text(text)
-    cli.write_key(tmp_path / "link.key")
+    process_io.write_key(tmp_path / "link.key")
     ns = argparse.Namespace(
         config=str(conf),
         key=None,
@@ -765,7 +838,7 @@ def test_link_config_defaults_feed_the_cli(tmp_path):
         hello_period_s=None,
         rehandshake_after_s=None,
     )
-    config, link, key, haptic = cli.resolve_settings(ns, "master")
+    config, link, key, haptic = process_io.resolve_settings(ns, "master")
     assert key == (tmp_path / "link.key").read_bytes() and haptic == 1000.0
     assert link.master_peer == "127.0.0.1:5" and link.command_rate_hz == 50.0
     assert link.hello_period_s == 0.5 and config.link.master_peer == "h:1"
@@ -773,7 +846,7 @@ def test_link_config_defaults_feed_the_cli(tmp_path):
 
 def test_sigterm_stops_cleanly_and_writes_the_log(tmp_path):
     """A real process: readiness line, SIGTERM, exit 0, complete log."""
-    key = cli.write_key(tmp_path / "k")
+    key = process_io.write_key(tmp_path / "k")
     log = tmp_path / "ob.npz"
     proc = subprocess.Popen(
         [sys.executable, "-m", "quadstep.cli", "teleop", "onboard", "--key", str(key)]
@@ -793,7 +866,7 @@ def test_sigterm_stops_cleanly_and_writes_the_log(tmp_path):
             proc.kill()
     assert proc.returncode == 0, err
     assert "onboard done:" in out
-    data = cli.read_log(log)
+    data = process_io.read_log(log)
     assert data.complete and data.meta["exit_code"] == 0 and len(data["t"]) >= 50
     assert np.all(data["flags"].astype(int) & 1)  # QS_FLAG_NO_COMMAND: nobody commanded
     np.testing.assert_allclose(data["x"][-1], (0.5, 0.0, -1.0), atol=0.05)  # hover at x0
@@ -802,10 +875,8 @@ def test_sigterm_stops_cleanly_and_writes_the_log(tmp_path):
 def test_onboard_process_flies_an_autopilot_over_signed_mavlink(tmp_path):
     """``--plant none --mavlink udpin:...``: a fake autopilot streams a hovering state; the
     process starts at its position and answers with signed SET_ATTITUDE_TARGET at 50 Hz."""
-    import threading
-
-    key = cli.write_key(tmp_path / "k")
-    skey_path = cli.write_key(tmp_path / "mav.key")
+    key = process_io.write_key(tmp_path / "k")
+    skey_path = process_io.write_key(tmp_path / "mav.key")
     skey = skey_path.read_bytes()
     probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     probe.bind(("127.0.0.1", 0))
@@ -853,7 +924,7 @@ def test_onboard_process_flies_an_autopilot_over_signed_mavlink(tmp_path):
         ap.close()
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.startswith("onboard ready:")
-    data = cli.read_log(log)
+    data = process_io.read_log(log)
     np.testing.assert_allclose(data["x"], np.broadcast_to(x_ap, data["x"].shape), atol=1e-6)
     np.testing.assert_allclose(data["p"][-1], x_ap, atol=1e-3)  # the VP starts at the vehicle
     assert not np.any(data["flags"].astype(int) & core_flags(load_core("float").firmware, "FAULT"))

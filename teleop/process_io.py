@@ -1,0 +1,925 @@
+"""Plumbing shared by the two link processes, ``quadstep teleop master`` and ``onboard``.
+
+:mod:`quadstep.teleop.master_process` and :mod:`quadstep.teleop.onboard_process` run the
+same kind of program: a fixed-rate loop around a firmware runtime that talks UDP with the
+authenticated protocol of docs/protocol.md and logs one row per tick.  What they have in
+common lives here, so that both behave alike (exit codes, messages, logs):
+
+* the settings: the configuration's ``[link]`` table overridden by the command line, and
+  the pre-shared key (:func:`resolve_settings`, :func:`read_key`; :func:`write_key` is
+  ``quadstep teleop keygen``); bad input raises :class:`SetupError` (exit status 2);
+* sockets and signals: :func:`resolve`, :func:`bind_udp`, :func:`datagrams` (drain a
+  non-blocking socket), :func:`format_address`, :func:`install_stop_handlers`;
+* the link end: :class:`LinkEndpoint`, the base of both loops (the protocol endpoint on its
+  socket: datagrams in through :mod:`quadstep.teleop.protocol`, counted; packets out; the
+  list of sessions, kept in the log's metadata);
+* the firmware: :func:`load_firmware` (with the simulation core when something is
+  simulated);
+* the loop: :class:`FixedRate` (absolute deadlines, overruns counted, no burst after a
+  stall) and :func:`run_loop`, the part of ``main()`` both processes share (readiness line,
+  ticks until ``--duration`` or a stop request, runtime failures to exit status 1, the log
+  closed, the summary line);
+* the crash-safe log: :class:`Journal` (memory-mapped rows that survive SIGKILL, an
+  ``.npz`` at exit) and :func:`read_log`, which reads either.
+
+The relay (:mod:`quadstep.teleop.relay`), a third process, uses :func:`resolve`,
+:func:`enlarge_buffers` and :func:`format_address`; :mod:`quadstep.teleop.cli` is the
+argument parsing that calls into the processes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import os
+import secrets
+import shutil
+import signal
+import socket
+import stat
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Protocol
+
+import numpy as np
+
+from quadstep.config import Config, ConfigError, LinkConfig, check_link, load
+
+from . import protocol
+
+if TYPE_CHECKING:
+    from quadstep.codegen.firmware_bindings import FirmwareLibrary
+
+__all__ = [
+    "EXIT_BAD_INPUT",
+    "EXIT_OK",
+    "EXIT_RUNTIME",
+    "KEY_BYTES",
+    "FixedRate",
+    "Journal",
+    "LinkEndpoint",
+    "LogData",
+    "SetupError",
+    "TickLoop",
+    "bind_udp",
+    "datagrams",
+    "enlarge_buffers",
+    "format_address",
+    "install_stop_handlers",
+    "journal_dir",
+    "load_firmware",
+    "read_key",
+    "read_log",
+    "resolve",
+    "resolve_settings",
+    "run_loop",
+    "write_key",
+]
+
+KEY_BYTES = 32
+SOCKET_BUFFER_BYTES = 1 << 20  # requested SO_RCVBUF / SO_SNDBUF
+
+EXIT_OK = 0
+EXIT_RUNTIME = 1
+EXIT_BAD_INPUT = 2
+
+
+class SetupError(ValueError):
+    """Bad input found before a process starts (exit status 2); the message names it."""
+
+
+# --------------------------------------------------------------------------------------
+# keys
+# --------------------------------------------------------------------------------------
+
+
+def read_key(path: str | os.PathLike[str], what: str = "key file") -> bytes:
+    """Read a 32-byte pre-shared key.
+
+    Parameters
+    ----------
+    path : path-like
+        A file of exactly 32 raw bytes (as :func:`write_key` writes), or of 64 hexadecimal
+        digits (surrounding whitespace ignored).
+    what : str
+        Name used in messages (e.g. ``"--mavlink-signing-key"``).
+
+    Returns
+    -------
+    bytes
+        The key.
+
+    Raises
+    ------
+    SetupError
+        The file is missing, unreadable or not a 32-byte key.
+    """
+    p = Path(path)
+    try:
+        data = p.read_bytes()
+    except OSError as exc:
+        raise SetupError(f"{what} {p}: cannot read: {exc.strerror}") from None
+    if len(data) == KEY_BYTES:
+        key = data
+    else:
+        text = data.strip()
+        try:
+            key = bytes.fromhex(text.decode("ascii"))
+        except (UnicodeDecodeError, ValueError):
+            key = b""
+        if len(key) != KEY_BYTES:
+            raise SetupError(
+                f"{what} {p} has {len(data)} bytes: it must hold exactly {KEY_BYTES} raw bytes "
+                f"or {2 * KEY_BYTES} hexadecimal digits (quadstep teleop keygen FILE writes one)"
+            )
+    mode = p.stat().st_mode
+    if mode & (stat.S_IRWXG | stat.S_IRWXO):
+        print(
+            f"warning: {what} {p} is accessible by group or others (mode {mode & 0o777:o}); "
+            f"chmod 600 it",
+            file=sys.stderr,
+        )
+    return key
+
+
+def write_key(path: str | os.PathLike[str], force: bool = False) -> Path:
+    """Write a fresh random 32-byte key (:func:`secrets.token_bytes`) with mode 0600.
+
+    Parameters
+    ----------
+    path : path-like
+        Destination.
+    force : bool
+        Replace an existing file (else refuse).
+
+    Returns
+    -------
+    pathlib.Path
+        The file written.
+
+    Raises
+    ------
+    SetupError
+        The file exists (without ``force``) or cannot be created.
+    """
+    p = Path(path)
+    flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL
+    if force and p.exists():
+        p.unlink()
+    try:
+        fd = os.open(p, flags, 0o600)
+    except FileExistsError:
+        raise SetupError(f"{p} exists: refusing to overwrite a key (use --force)") from None
+    except OSError as exc:
+        raise SetupError(f"cannot create {p}: {exc.strerror}") from None
+    try:
+        os.fchmod(fd, 0o600)  # regardless of the umask
+        os.write(fd, secrets.token_bytes(KEY_BYTES))
+    finally:
+        os.close(fd)
+    return p
+
+
+# --------------------------------------------------------------------------------------
+# sockets, signals
+# --------------------------------------------------------------------------------------
+
+
+def format_address(address: tuple[Any, ...]) -> str:
+    """``HOST:PORT`` (IPv6 hosts in brackets): what :func:`quadstep.config.parse_address` reads.
+
+    ``address`` is ``(host, port)`` or a socket address (an IPv6 one has four items; the
+    first two are used).
+    """
+    host, port = address[0], address[1]
+    return f"[{host}]:{port}" if ":" in str(host) else f"{host}:{port}"
+
+
+def resolve(address: tuple[str, int], what: str) -> tuple[int, tuple[Any, ...]]:
+    """Address family and socket address of ``(host, port)``.
+
+    Raises
+    ------
+    SetupError
+        If the host does not resolve.
+    """
+    try:
+        infos = socket.getaddrinfo(address[0], address[1], type=socket.SOCK_DGRAM)
+    except socket.gaierror as exc:
+        raise SetupError(f"{what} host {address[0]!r} does not resolve: {exc}") from None
+    family, _, _, _, sockaddr = infos[0]
+    return family, sockaddr
+
+
+def bind_udp(address: tuple[str, int], what: str = "--listen") -> socket.socket:
+    """A non-blocking UDP socket bound to ``address`` (port 0: any free port).
+
+    Raises
+    ------
+    SetupError
+        The host does not resolve or the address cannot be bound (in use, not local).
+    """
+    family, sockaddr = resolve(address, what)
+    sock = socket.socket(family, socket.SOCK_DGRAM)
+    try:
+        sock.bind(sockaddr)
+    except OSError as exc:
+        sock.close()
+        raise SetupError(f"{what} {format_address(address)}: cannot bind: {exc.strerror}") from None
+    sock.setblocking(False)
+    enlarge_buffers(sock)
+    return sock
+
+
+def enlarge_buffers(sock: socket.socket, size: int = SOCKET_BUFFER_BYTES) -> None:
+    """Ask for ``size``-byte receive and send buffers, so that bursts are not lost in the kernel.
+
+    The kernel caps the size (``net.core.rmem_max``) rather than refusing; a refusal is
+    ignored, the default buffers still work.
+    """
+    for opt in (socket.SO_RCVBUF, socket.SO_SNDBUF):
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, opt, size)
+        except OSError:  # pragma: no cover - a kernel limit; the default still works
+            pass
+
+
+def datagrams(sock: socket.socket, size: int) -> Iterator[tuple[bytes, Any]]:
+    """The datagrams waiting on a non-blocking socket, and their sources, without blocking.
+
+    Parameters
+    ----------
+    sock : socket.socket
+        Non-blocking UDP socket.
+    size : int
+        Receive buffer [bytes] (one more than the largest valid datagram, so that an
+        oversized one is seen as such).
+
+    Yields
+    ------
+    tuple of (bytes, address)
+        ``sock.recvfrom(size)``, until the socket has nothing more; an ICMP error of an
+        earlier send (``ConnectionRefusedError``) is skipped.
+    """
+    while True:
+        try:
+            item = sock.recvfrom(size)
+        except (BlockingIOError, InterruptedError):
+            return
+        except ConnectionRefusedError:  # an ICMP error of an earlier send
+            continue
+        yield item
+
+
+def install_stop_handlers() -> threading.Event:
+    """An event set by SIGTERM and SIGINT (installed when called from the main thread).
+
+    Returns
+    -------
+    threading.Event
+        Checked by the loops once per tick.
+    """
+    stop = threading.Event()
+    if threading.current_thread() is threading.main_thread():
+
+        def handler(signum: int, frame: object) -> None:
+            stop.set()
+
+        signal.signal(signal.SIGTERM, handler)
+        signal.signal(signal.SIGINT, handler)
+    return stop
+
+
+# --------------------------------------------------------------------------------------
+# fixed-rate loop
+# --------------------------------------------------------------------------------------
+
+
+class FixedRate:
+    """Deadline scheduler of a fixed-rate loop (absolute deadlines: no drift).
+
+    Deadline ``k`` is ``t0 + k / rate_hz`` on ``clock`` (:func:`time.perf_counter`, i.e.
+    CLOCK_MONOTONIC on Linux).  :meth:`wait` sleeps until the next deadline and returns the
+    time the tick starts.  A tick that starts after its deadline has passed (the previous
+    tick's work, or the sleep's wake-up, ran over by more than the period) counts as an
+    **overrun**; if the loop is more than ``max_lag_periods`` periods behind, the missed
+    deadlines are **skipped** (counted, not run in a burst) and the grid re-based, so the
+    loop never tries to catch up with a stall.
+
+    Parameters
+    ----------
+    rate_hz : float
+        Loop rate [Hz], finite and > 0.
+    max_lag_periods : int
+        Lag beyond which deadlines are skipped (default 10).
+    clock, sleep : callable, optional
+        Time source [s] and sleep function (injectable for tests).
+
+    Attributes
+    ----------
+    ticks : int
+        Ticks started.
+    overruns : int
+        Ticks that started more than one period after their deadline.
+    skipped : int
+        Deadlines dropped after a stall.
+    late_max_s : float
+        Largest start delay after a deadline [s].
+    """
+
+    def __init__(
+        self,
+        rate_hz: float,
+        max_lag_periods: int = 10,
+        clock: Callable[[], float] = time.perf_counter,
+        sleep: Callable[[float], None] = time.sleep,
+    ) -> None:
+        if not (math.isfinite(rate_hz) and rate_hz > 0.0):
+            raise ValueError(f"rate_hz must be finite and > 0, got {rate_hz!r}")
+        self.rate_hz = float(rate_hz)
+        self.period = 1.0 / self.rate_hz
+        self.max_lag = max(1, int(max_lag_periods)) * self.period
+        self._clock, self._sleep = clock, sleep
+        self._t0: float | None = None
+        self._k = 0
+        self.ticks = 0
+        self.overruns = 0
+        self.skipped = 0
+        self.late_max_s = 0.0
+
+    def wait(self) -> float:
+        """Sleep until the next deadline (the first call returns at once); the tick's start.
+
+        Returns
+        -------
+        float
+            ``clock()`` when the tick starts [s].
+        """
+        now = self._clock()
+        if self._t0 is None:
+            self._t0, self._k = now, 0
+            self.ticks = 1
+            return now
+        self._k += 1
+        deadline = self._t0 + self._k * self.period
+        if now < deadline:
+            self._sleep(deadline - now)
+            now = self._clock()
+        late = now - deadline
+        if late > self.period:
+            self.overruns += 1
+        if late > self.max_lag:
+            missed = int(late / self.period)
+            self.skipped += missed
+            self._k += missed
+        if late > self.late_max_s:
+            self.late_max_s = late
+        self.ticks += 1
+        return now
+
+    def stats(self) -> dict[str, float | int]:
+        """``rate_hz, ticks, overruns, skipped, late_max_ms``."""
+        return {
+            "rate_hz": self.rate_hz,
+            "ticks": self.ticks,
+            "overruns": self.overruns,
+            "skipped": self.skipped,
+            "late_max_ms": 1e3 * self.late_max_s,
+        }
+
+
+# --------------------------------------------------------------------------------------
+# crash-safe log
+# --------------------------------------------------------------------------------------
+
+
+def journal_dir(path: Path) -> Path:
+    """Directory of the journal of the log ``path`` (``<path>.journal``)."""
+    return path.with_name(path.name + ".journal")
+
+
+class Journal:
+    """Row log that survives SIGKILL, finalised to an ``.npz`` by :meth:`close`.
+
+    Rows of ``float64`` channels are written straight into memory-mapped segment files
+    (``<log>.journal/seg-NNNNNN.f64``, ``segment_rows`` rows each, created sparse) and a row
+    counter (``<log>.journal/rows``, one int64) is bumped after each row: the kernel's page
+    cache keeps what was written when the process is killed, so :func:`read_log` recovers
+    every committed row.  :meth:`set_meta` rewrites ``<log>.journal/layout.json`` atomically
+    (for rare events such as a new session).  :meth:`close` writes ``<log>`` (an ``.npz``
+    with one array per channel and ``meta`` as a JSON string) and removes the journal.
+
+    Parameters
+    ----------
+    path : path-like
+        The final ``.npz``.
+    channels : sequence of (str, int)
+        Channel names and widths (columns).
+    meta : dict
+        Metadata (configuration, rates, ...): JSON types, tuples and numpy values (numpy
+        to plain numbers, non-finite floats to ``null``); dataclasses converted by the
+        caller (:func:`dataclasses.asdict`).
+    segment_rows : int
+        Rows per segment file.
+    """
+
+    def __init__(
+        self,
+        path: str | os.PathLike[str],
+        channels: Sequence[tuple[str, int]],
+        meta: dict[str, Any],
+        segment_rows: int = 65536,
+    ) -> None:
+        self.path = Path(path)
+        if not self.path.parent.is_dir():
+            raise SetupError(f"--log: directory {str(self.path.parent)!r} does not exist")
+        self.dir = journal_dir(self.path)
+        if self.dir.exists():
+            shutil.rmtree(self.dir)
+        self.dir.mkdir()
+        self.channels = [(str(n), int(w)) for n, w in channels]
+        self.slices: dict[str, slice] = {}
+        col = 0
+        for name, width in self.channels:
+            self.slices[name] = slice(col, col + width)
+            col += width
+        self.ncols = col
+        self.segment_rows = int(segment_rows)
+        self.meta = dict(meta)
+        self._write_layout()
+        self._count = np.memmap(self.dir / "rows", dtype=np.int64, mode="w+", shape=(1,))
+        self._segments: list[np.memmap] = []
+        self._seg: np.ndarray | None = None
+        self._i = self.segment_rows
+        self.rows = 0
+        self.closed = False
+
+    def _write_layout(self) -> None:
+        layout = {
+            "channels": self.channels,
+            "ncols": self.ncols,
+            "segment_rows": self.segment_rows,
+            "meta": self.meta,
+        }
+        tmp = self.dir / "layout.json.tmp"
+        tmp.write_text(_json(layout, indent=1))
+        os.replace(tmp, self.dir / "layout.json")
+
+    def set_meta(self, **items: Any) -> None:
+        """Update metadata items (kept in the journal at once, atomically)."""
+        self.meta.update(items)
+        self._write_layout()
+
+    def next_row(self) -> np.ndarray:
+        """The writable row (``ncols`` float64) to fill; :meth:`commit` keeps it."""
+        if self._i == self.segment_rows:
+            seg = np.memmap(
+                self.dir / f"seg-{len(self._segments):06d}.f64",
+                dtype=np.float64,
+                mode="w+",
+                shape=(self.segment_rows, self.ncols),
+            )
+            self._segments.append(seg)
+            self._seg, self._i = seg, 0
+        assert self._seg is not None
+        return self._seg[self._i]
+
+    def commit(self) -> None:
+        """Count the row filled since :meth:`next_row`."""
+        self._i += 1
+        self.rows += 1
+        self._count[0] = self.rows
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The committed rows per channel (copies; width-1 channels as 1-D arrays)."""
+        return _split(self._segments, self.rows, self.channels, self.slices)
+
+    def close(self, **meta: Any) -> Path:
+        """Write the ``.npz`` (channels and ``meta`` updated with ``meta``), drop the journal.
+
+        Returns
+        -------
+        pathlib.Path
+            The ``.npz``.
+        """
+        if self.closed:
+            return self.path
+        self.meta.update(meta)
+        self.meta["complete"] = True
+        data = self.arrays()
+        tmp = self.path.with_name(self.path.name + ".tmp.npz")
+        np.savez(tmp, meta=np.array(_json(self.meta)), **data)
+        os.replace(tmp, self.path)
+        self._segments.clear()
+        self._seg = None
+        del self._count
+        shutil.rmtree(self.dir, ignore_errors=True)
+        self.closed = True
+        return self.path
+
+
+def _json(value: Any, **kw: Any) -> str:
+    """``json.dumps`` of metadata after the simulation's conversion of its reports.
+
+    :func:`quadstep.sim.claims._jsonable`: numpy arrays and scalars to plain numbers and
+    lists, non-finite floats to ``null``, mapping keys to strings.  Imported here, not at
+    module level, so that the relay and ``keygen`` do not load the simulation.
+    """
+    from quadstep.sim.claims import _jsonable
+
+    return json.dumps(_jsonable(value), **kw)
+
+
+def _split(
+    segments: Sequence[np.ndarray],
+    rows: int,
+    channels: Sequence[tuple[str, int]],
+    slices: dict[str, slice],
+) -> dict[str, np.ndarray]:
+    if segments:
+        full = np.concatenate([np.asarray(s) for s in segments], axis=0)[:rows]
+    else:
+        full = np.zeros((0, sum(w for _, w in channels)))
+    out = {}
+    for name, width in channels:
+        block = np.array(full[:, slices[name]])
+        out[name] = block[:, 0] if width == 1 else block
+    return out
+
+
+@dataclass
+class LogData:
+    """A log read back by :func:`read_log`.
+
+    Attributes
+    ----------
+    channels : dict of str to numpy.ndarray
+        One array per channel, one row per logged tick.
+    meta : dict
+        Metadata (``complete`` is False for a journal recovered after a kill).
+    """
+
+    channels: dict[str, np.ndarray]
+    meta: dict[str, Any]
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.channels[name]
+
+    @property
+    def complete(self) -> bool:
+        """Whether the process closed the log itself (not recovered from the journal)."""
+        return bool(self.meta.get("complete", False))
+
+
+def read_log(path: str | os.PathLike[str]) -> LogData:
+    """Read a master or onboard log: the ``.npz``, or the journal a killed process left.
+
+    Parameters
+    ----------
+    path : path-like
+        The ``--log`` path.
+
+    Returns
+    -------
+    LogData
+        Channels and metadata.
+
+    Raises
+    ------
+    FileNotFoundError
+        If neither the ``.npz`` nor its journal exists.
+    """
+    p = Path(path)
+    if p.exists():
+        with np.load(p) as z:
+            meta = json.loads(str(z["meta"]))
+            channels = {k: z[k] for k in z.files if k != "meta"}
+        return LogData(channels, meta)
+    d = journal_dir(p)
+    if not (d / "layout.json").exists():
+        raise FileNotFoundError(f"no log {p} and no journal {d}")
+    layout = json.loads((d / "layout.json").read_text())
+    channels = [(str(n), int(w)) for n, w in layout["channels"]]
+    ncols = int(layout["ncols"])
+    seg_rows = int(layout["segment_rows"])
+    rows = int(np.fromfile(d / "rows", dtype=np.int64, count=1)[0])
+    slices, col = {}, 0
+    for name, width in channels:
+        slices[name] = slice(col, col + width)
+        col += width
+    segs = []
+    k = 0
+    while (d / f"seg-{k:06d}.f64").exists() and k * seg_rows < rows:
+        segs.append(np.fromfile(d / f"seg-{k:06d}.f64", dtype=np.float64).reshape(-1, ncols))
+        k += 1
+    meta = dict(layout["meta"])
+    meta["complete"] = False
+    return LogData(_split(segs, rows, channels, slices), meta)
+
+
+# --------------------------------------------------------------------------------------
+# settings
+# --------------------------------------------------------------------------------------
+
+_LINK_OPTIONS = {
+    "control_rate_hz": "--rate-hz",
+    "plant_rate_hz": "--plant-rate-hz",
+    "command_rate_hz": "--command-rate-hz",
+    "feedback_rate_hz": "--feedback-rate-hz",
+    "mavlink_rate_hz": "--mavlink-rate-hz",
+    "hello_period_s": "--hello-period-s",
+    "rehandshake_after_s": "--rehandshake-after-s",
+    "command_timeout_s": "--command-timeout-s",
+    "command_ramp_s": "--command-ramp-s",
+}
+
+
+def resolve_settings(
+    args: argparse.Namespace, role: str
+) -> tuple[Config, LinkConfig, bytes, float]:
+    """Configuration, link settings (command line over ``[link]``), key and haptic rate.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        Parsed ``master`` or ``onboard`` options.
+    role : {"master", "onboard"}
+        Which process (``--rate-hz`` is the haptic rate of the master, the control rate of
+        the onboard side).
+
+    Returns
+    -------
+    tuple
+        ``(config, link, key, haptic_rate_hz)``.
+
+    Raises
+    ------
+    SetupError
+        Naming the option, key or file that is wrong.
+    """
+    try:
+        config = load(args.config)
+    except ConfigError as exc:
+        raise SetupError(f"--config: {exc}") from None
+    link = config.link
+    haptic = config.rate_hz
+    changes: dict[str, Any] = {}
+    names = {k: f"[link] {k}" for k in _LINK_OPTIONS}
+    for field, option in _LINK_OPTIONS.items():
+        attr = option[2:].replace("-", "_")
+        if role == "master" and field == "control_rate_hz":
+            continue
+        value = getattr(args, attr, None)
+        if value is not None:
+            changes[field] = value
+            names[field] = option
+    if role == "master" and args.rate_hz is not None:
+        haptic = args.rate_hz
+    if role == "onboard" and args.listen is not None:
+        changes["onboard_listen"] = format_address(args.listen)
+    if role == "master":
+        if args.listen is not None:
+            changes["master_listen"] = format_address(args.listen)
+        if args.peer is not None:
+            changes["master_peer"] = format_address(args.peer)
+    link = dataclasses.replace(link, **changes)
+    try:
+        check_link(link, haptic, names)
+    except ConfigError as exc:
+        raise SetupError(str(exc)) from None
+    key_path = args.key if args.key is not None else link.key_file
+    if key_path is None:
+        raise SetupError("no key: give --key FILE or [link] key_file (quadstep teleop keygen FILE)")
+    key = read_key(key_path, "--key" if args.key is not None else "[link] key_file")
+    return config, link, key, haptic
+
+
+# --------------------------------------------------------------------------------------
+# the link end both loops are
+# --------------------------------------------------------------------------------------
+
+
+class LinkEndpoint:
+    """A protocol endpoint on a UDP socket, with its counters and its sessions.
+
+    The base of ``MasterLoop`` and ``OnboardLoop``: what their receiving and sending have in
+    common.  Subclasses act on the packets :meth:`_accepted` yields.
+
+    Parameters
+    ----------
+    sock : socket.socket
+        Bound, non-blocking UDP socket.
+    proto : quadstep.teleop.protocol.Master or quadstep.teleop.protocol.Onboard
+        The protocol endpoint (keys, session, replay windows, per-reason counters).
+    journal : Journal, optional
+        Log; its metadata gets the list of sessions whenever one starts.
+
+    Attributes
+    ----------
+    rx : int
+        Datagrams received.
+    rejected : int
+        Datagrams the protocol refused (per reason in ``proto.counters``).
+    send_errors : int
+        Datagrams the kernel refused to send (buffer full, unreachable).
+    session_index : int
+        Sessions started (0 before the first).
+    sessions : list of dict
+        One entry per session: ``index``, ``session_id`` (16 hex digits) and where it
+        started (as given to :meth:`_session_started`).
+    """
+
+    def __init__(
+        self,
+        sock: socket.socket,
+        proto: protocol.Master | protocol.Onboard,
+        journal: Journal | None = None,
+    ) -> None:
+        self.sock, self.proto, self.journal = sock, proto, journal
+        self.rx = self.rejected = self.send_errors = 0
+        self.session_index = 0
+        self.sessions: list[dict[str, Any]] = []
+
+    def _send(self, data: bytes, address: tuple[Any, ...]) -> None:
+        try:
+            self.sock.sendto(data, address)
+        except OSError:  # buffer full, unreachable: the link is lossy anyway; counted
+            self.send_errors += 1
+
+    def _accepted(self) -> Iterator[tuple[protocol.Packet, bytes, Any]]:
+        """The packets waiting on the socket that the protocol accepts, without blocking.
+
+        Yields
+        ------
+        tuple of (Packet, bytes, address)
+            The packet, the reply to send (a HELLO's HELLO_ACK, else empty) and the
+            datagram's source.  Every datagram is counted in ``rx``, a refused one in
+            ``rejected`` and not yielded.
+        """
+        proto = self.proto
+        for data, addr in datagrams(self.sock, protocol.MAX_SIZE + 1):
+            self.rx += 1
+            rx = proto.receive(data)
+            if rx.reason != protocol.Reason.OK:
+                self.rejected += 1
+                continue
+            assert rx.packet is not None
+            yield rx.packet, rx.reply, addr
+
+    def _session_started(self, session_id: int, **where: Any) -> None:
+        """Count a new session and record it (also in the journal's metadata, at once)."""
+        self.session_index += 1
+        self.sessions.append(
+            {"index": self.session_index, "session_id": f"{session_id:016x}", **where}
+        )
+        if self.journal is not None:
+            self.journal.set_meta(sessions=self.sessions)
+
+
+# --------------------------------------------------------------------------------------
+# the process: firmware, loop, exit
+# --------------------------------------------------------------------------------------
+
+
+def load_firmware(precision: str, simulated: bool) -> tuple[Any, FirmwareLibrary]:
+    """The firmware runtime, and the simulation core when something is simulated.
+
+    Parameters
+    ----------
+    precision : {"float", "double"}
+        Build of the firmware runtime.
+    simulated : bool
+        Whether the process simulates its device or plant: then the runtime is the one the
+        simulation core links (:func:`quadstep.sim.core.load_core`), so that the process
+        runs the same C code as the closed-loop simulation.
+
+    Returns
+    -------
+    tuple
+        ``(core, firmware)``: the :class:`quadstep.sim.core.SimCore` (None unless
+        ``simulated``) and the :class:`quadstep.codegen.firmware_bindings.FirmwareLibrary`.
+    """
+    if simulated:
+        from quadstep.sim.core import load_core
+
+        core = load_core(precision)
+        return core, core.firmware
+    from quadstep.codegen import firmware_bindings as fb
+
+    return None, fb.load(precision)
+
+
+class TickLoop(Protocol):
+    """What :func:`run_loop` drives: ``MasterLoop`` and ``OnboardLoop``."""
+
+    n: int
+    journal: Journal | None
+
+    def tick(self, wall: float = 0.0) -> None:
+        """One tick; ``wall`` is its start [s] from the first tick's."""
+
+    def stats(self) -> dict[str, Any]:
+        """Counters of the run (the log's ``meta``)."""
+
+
+def run_loop(
+    loop: TickLoop,
+    role: str,
+    rate_hz: float,
+    stop: threading.Event,
+    *,
+    duration: float | None,
+    log: str | os.PathLike[str] | None,
+    quiet: bool,
+    channels: Sequence[tuple[str, int]],
+    meta: dict[str, Any],
+    ready: str,
+    summary: Callable[[FixedRate], str],
+    failures: Sequence[tuple[type[BaseException], str]] = ((OSError, "socket error"),),
+    release: Callable[[], None] | None = None,
+) -> int:
+    """Run a link process's loop from its readiness line to its exit status.
+
+    Opens the log (``log``: a :class:`Journal` with ``channels`` and ``meta``, given to
+    ``loop.journal``), prints ``ready``, then ticks ``loop`` at ``rate_hz`` on a
+    :class:`FixedRate` until ``duration`` has elapsed (``round(duration * rate_hz)`` ticks)
+    or ``stop`` is set.  A failure of a kind in ``failures`` ends the run with exit status 1
+    and the message ``"<what>: <exception>"``; then, also on any other exception,
+    ``release`` runs, the log is closed with ``loop.stats()``, the scheduler's ``loop``
+    statistics, ``failure`` and ``exit_code`` in its metadata.  The failure goes to stderr
+    (``quadstep teleop ROLE: error: ...``), the ``summary`` line to stdout unless ``quiet``
+    (always after a failure).
+
+    Parameters
+    ----------
+    loop : TickLoop
+        The process's loop, set up.
+    role : str
+        ``"master"`` or ``"onboard"`` (in the error message).
+    rate_hz : float
+        Tick rate [Hz].
+    stop : threading.Event
+        Stop request (:func:`install_stop_handlers`), checked before every tick.
+    duration : float or None
+        Run length [s]; None: until ``stop``.
+    log : path-like or None
+        ``--log``.
+    quiet : bool
+        ``--quiet``: no summary line after a clean run.
+    channels : sequence of (str, int)
+        Log channels.
+    meta : dict
+        Log metadata known before the run.
+    ready : str
+        Readiness line.
+    summary : callable
+        The final line, from the finished scheduler.
+    failures : sequence of (exception type, str)
+        Runtime failures and what they are called, first match wins (default: socket
+        errors).
+    release : callable, optional
+        Called first when the loop ends (e.g. the haptic device's ``stop``).
+
+    Returns
+    -------
+    int
+        :data:`EXIT_OK` or :data:`EXIT_RUNTIME`.
+
+    Raises
+    ------
+    SetupError
+        When the log cannot be created (before the readiness line).
+    """
+    if log is not None:
+        loop.journal = Journal(log, channels, meta)
+    journal = loop.journal
+    n_ticks = None if duration is None else int(round(duration * rate_hz))
+    print(ready, flush=True)
+    rate = FixedRate(rate_hz)
+    code, failure = EXIT_OK, ""
+    try:
+        t0: float | None = None
+        while not stop.is_set() and (n_ticks is None or loop.n < n_ticks):
+            now = rate.wait()
+            t0 = now if t0 is None else t0
+            loop.tick(now - t0)
+    except tuple(kind for kind, _ in failures) as exc:
+        what = next(name for kind, name in failures if isinstance(exc, kind))
+        code, failure = EXIT_RUNTIME, f"{what}: {exc}"
+    finally:
+        if release is not None:
+            release()
+        stats = {**loop.stats(), "loop": rate.stats(), "failure": failure, "exit_code": code}
+        if journal is not None:
+            journal.close(**stats)
+    if failure:
+        print(f"quadstep teleop {role}: error: {failure}", file=sys.stderr, flush=True)
+    if not quiet or failure:
+        print(summary(rate), flush=True)
+    return code
