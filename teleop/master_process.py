@@ -59,6 +59,7 @@ from .process_io import (
     LinkEndpoint,
     SetupError,
     bind_udp,
+    check_peer_family,
     format_address,
     install_stop_handlers,
     load_firmware,
@@ -374,6 +375,7 @@ def main(args: argparse.Namespace, stop: threading.Event | None = None) -> int:
     _, peer = resolve(parse_address(link.master_peer), "--peer")
     if parse_address(link.master_peer)[1] == 0:
         raise SetupError("--peer: port 0 is not a destination")
+    check_peer_family(listen, parse_address(link.master_peer))
     core, fw = load_firmware(args.precision, simulated=args.device == "sim")
     try:
         human = load_human(args.human) if args.device == "sim" else None

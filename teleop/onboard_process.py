@@ -73,6 +73,7 @@ from .process_io import (
     LinkEndpoint,
     SetupError,
     bind_udp,
+    check_peer_family,
     format_address,
     install_stop_handlers,
     load_firmware,
@@ -537,9 +538,9 @@ class OnboardLoop(LinkEndpoint):
                     t=t_rx,
                     step=self.n,
                 )
-            self._peer = addr
-            self._echo_ns = pkt.t_send_ns
-            if pkt.newest:
+            if pkt.newest:  # a late, reordered older COMMAND moves neither peer nor echo
+                self._peer = addr
+                self._echo_ns = pkt.t_send_ns
                 self.fw_seq += 1
                 self.cmd_newest += 1
                 self.ob.on_command(pkt.v, self.fw_seq, t_rx)
@@ -655,6 +656,8 @@ def main(args: argparse.Namespace, stop: threading.Event | None = None) -> int:
     config, link, key, _ = resolve_settings(args, "onboard")
     listen = parse_address(link.onboard_listen)
     peer = None if args.peer is None else resolve(args.peer, "--peer")[1]
+    if args.peer is not None:
+        check_peer_family(listen, args.peer)
     plant_div = int(round(link.plant_rate_hz / link.control_rate_hz))
     if args.plant == "none":
         if args.mavlink is None:

@@ -217,6 +217,25 @@ def resolve(address: tuple[str, int], what: str) -> tuple[int, tuple[Any, ...]]:
     return family, sockaddr
 
 
+def check_peer_family(listen: tuple[str, int], peer: tuple[str, int]) -> None:
+    """Refuse a ``--peer`` the ``--listen`` socket cannot send to (another address family).
+
+    Raises
+    ------
+    SetupError
+        If one is IPv4 and the other IPv6, naming both.
+    """
+    names = {socket.AF_INET: "IPv4", socket.AF_INET6: "IPv6"}
+    listen_family, _ = resolve(listen, "--listen")
+    peer_family, _ = resolve(peer, "--peer")
+    if listen_family != peer_family:
+        raise SetupError(
+            f"--peer {format_address(peer)} is {names.get(peer_family, peer_family)} but "
+            f"--listen {format_address(listen)} is {names.get(listen_family, listen_family)}: "
+            "a UDP socket sends in its own address family; give both in one family"
+        )
+
+
 def bind_udp(address: tuple[str, int], what: str = "--listen") -> socket.socket:
     """A non-blocking UDP socket bound to ``address`` (port 0: any free port).
 

@@ -773,6 +773,14 @@ def test_keygen_cli(tmp_path, capsys):
         (("master",), "no key: give --key FILE or [link] key_file"),
         (("master", "--key", "{key}", "--peer", "127.0.0.1"), "must be HOST:PORT"),
         (("master", "--key", "{key}", "--peer", "127.0.0.1:0"), "port 0 is not a destination"),
+        (
+            ("master", "--key", "{key}", "--listen", "127.0.0.1:0", "--peer", "[::1]:47600"),
+            "is IPv6 but --listen 127.0.0.1:0 is IPv4",
+        ),
+        (
+            ("onboard", "--key", "{key}", "--listen", "127.0.0.1:0", "--peer", "[::1]:47601"),
+            "is IPv6 but --listen 127.0.0.1:0 is IPv4",
+        ),
         (("master", "--key", "{key}", "--command-rate-hz", "2000"), "--command-rate-hz = 2000"),
         (("master", "--key", "{key}", "--human", "nobody.json"), "not fig1, hold or a readable"),
         (("master", "--key", "{key}", "--rate-hz", "-5"), "must be finite and > 0"),
@@ -936,3 +944,28 @@ def test_onboard_process_flies_an_autopilot_over_signed_mavlink(tmp_path):
         msg = _frames(frame)[0]
         assert msg.get_type() == "SET_ATTITUDE_TARGET" and msg.type_mask == 128
         assert msg.thrust == pytest.approx(0.45, abs=2e-3)  # hover: lambda = m g
+
+
+def test_late_older_command_moves_neither_feedback_peer_nor_echo(core, config):
+    """FEEDBACK goes to the newest accepted COMMAND's source and echoes its timestamp: an
+    older COMMAND that arrives late (accepted by the replay window) changes neither."""
+    pair = Pair(core, config, PUSH)
+    other = process_io.bind_udp(("127.0.0.1", 0))
+    try:
+        pair.run(1.0)
+        ob = pair.ob
+        assert ob.session_index == 1
+        older = pair.m.proto.command(111, 0, (0.01, 0.0, 0.0))
+        newer = pair.m.proto.command(222, 0, (0.02, 0.0, 0.0))
+        pair.sm.sendto(newer, pair.so.getsockname())
+        pair.run(0.01, master=False)
+        assert ob.peer == pair.sm.getsockname() and ob._echo_ns == 222
+        newest = ob.cmd_newest
+        other.sendto(older, pair.so.getsockname())  # from elsewhere, and out of order
+        pair.run(0.01, master=False)
+        assert ob.proto.counters[protocol.Reason.OK] > 0
+        assert ob.cmd_newest == newest  # accepted by the window, but not the newest
+        assert ob.peer == pair.sm.getsockname() and ob._echo_ns == 222
+    finally:
+        other.close()
+        pair.close()
