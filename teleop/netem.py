@@ -138,14 +138,26 @@ def netem_arguments(
     return options
 
 
-def _tools() -> tuple[str, str] | str:
-    ip = shutil.which("ip")
-    if ip is None:
-        return "`ip` (iproute2) not installed (not on PATH)"
-    tc = shutil.which("tc")
-    if tc is None:
-        return "`tc` (iproute2) not installed (not on PATH)"
-    return ip, tc
+#: Where iproute2 lives besides PATH (a non-root user's PATH often lacks the sbin dirs).
+SBIN_DIRS = ("/usr/sbin", "/sbin")
+
+
+def find_tools() -> tuple[str, str] | str:
+    """Paths of iproute2's ``ip`` and ``tc`` (on PATH or in :data:`SBIN_DIRS`), or why not.
+
+    Returns
+    -------
+    tuple of str, or str
+        ``(ip, tc)``; else a message naming the missing tool.
+    """
+    search = os.pathsep.join([os.environ.get("PATH", ""), *SBIN_DIRS])
+    found = []
+    for tool in ("ip", "tc"):
+        path = shutil.which(tool, path=search)
+        if path is None:
+            return f"`{tool}` (iproute2) not installed (not on PATH nor in {', '.join(SBIN_DIRS)})"
+        found.append(path)
+    return found[0], found[1]
 
 
 def _unique_name(prefix: str = "qs") -> str:
@@ -165,7 +177,7 @@ def probe() -> str | None:
         "`ip` (iproute2) not installed ..." or "kernel has no netem qdisc (sch_netem): ...",
         with the failing command's message.
     """
-    tools = _tools()
+    tools = find_tools()
     if isinstance(tools, str):
         return tools
     ip, tc = tools
@@ -287,7 +299,7 @@ class Namespace:
             raise NetemError(f"{what}: `{' '.join(argv)}` said: {_said(result)}")
 
     def __enter__(self) -> Namespace:
-        tools = _tools()
+        tools = find_tools()
         if isinstance(tools, str):
             raise NetemError(tools)
         ip, tc = tools
@@ -311,7 +323,7 @@ class Namespace:
     def _delete(self) -> None:
         if not self._created:
             return
-        tools = _tools()
+        tools = find_tools()
         ip = tools[0] if isinstance(tools, tuple) else "ip"
         self._created = False
         self._step([ip, "netns", "delete", self.name], f"cannot delete namespace {self.name}")

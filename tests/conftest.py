@@ -39,6 +39,28 @@ def require_executable() -> Callable[[str, str], str]:
     return find
 
 
+@pytest.fixture
+def require_netem() -> Callable[[], None]:
+    """Return ``check()``: skip unless netem works in a network namespace here.
+
+    A machine without the *tools* (``ip``, ``tc`` of iproute2) fails under ``CI=true``, as
+    for every optional tool; a kernel without ``sch_netem`` or without the privilege to
+    create namespaces skips with the reason everywhere (the issue allows that: "a netem test
+    that cannot run says why when it skips").
+    """
+    from quadstep.teleop import netem
+
+    def check() -> None:
+        reason = netem.probe()
+        if reason is None:
+            return
+        if isinstance(netem.find_tools(), str) and in_ci():
+            pytest.fail(f"iproute2 is missing (CI=true: optional tools are mandatory): {reason}")
+        pytest.skip(f"netem in a network namespace is not available here: {reason}")
+
+    return check
+
+
 @pytest.fixture(scope="session")
 def library():  # noqa: ANN201 - the bindings' Library
     """The cffi bindings over the committed generated/ (built once per session, cached)."""

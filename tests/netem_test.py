@@ -82,13 +82,9 @@ def netem_reason() -> str | None:
     return netem.probe()
 
 
-def _require_netem(reason: str | None) -> None:
-    if reason is not None:
-        pytest.skip(f"netem in a network namespace is not available here: {reason}")
-
-
 def test_probe_says_why_without_iproute2(monkeypatch, tmp_path):
     monkeypatch.setenv("PATH", str(tmp_path))  # an empty directory: no `ip`, no `tc`
+    monkeypatch.setattr(netem, "SBIN_DIRS", ())
     reason = netem.probe()
     assert reason is not None and "`ip` (iproute2) not installed" in reason
 
@@ -170,8 +166,8 @@ def test_failed_setup_deletes_the_namespace(netem_reason):
     assert ns.name not in _namespaces()
 
 
-def test_namespace_is_deleted_on_error_in_the_body(netem_reason):
-    _require_netem(netem_reason)
+def test_namespace_is_deleted_on_error_in_the_body(require_netem):
+    require_netem()
     ns = Namespace(delay_ms=1)
     with pytest.raises(RuntimeError, match="body failed"), ns:
         assert ns.name in _namespaces()
@@ -237,8 +233,8 @@ def _check_round_trips(result: dict) -> None:
     assert result["copies"] == len(rtt)  # no duplication configured
 
 
-def test_udp_echo_in_a_netem_namespace_has_the_delay_and_loss(netem_reason):
-    _require_netem(netem_reason)
+def test_udp_echo_in_a_netem_namespace_has_the_delay_and_loss(require_netem):
+    require_netem()
     assert os.access(sys.executable, os.X_OK) and shutil.which("ip")
     with Namespace(delay_ms=DELAY * 1000, loss=LOSS) as ns:
         result = _echo_experiment(ns.argv)

@@ -43,10 +43,8 @@ DELAY_MS, LOSS = 100.0, 0.1  # per one-way trip on the namespace's lo
 RUN_S = 8.0  # master's --duration
 
 
-def test_real_link_over_netem_in_a_network_namespace(tmp_path):
-    reason = netem.probe()
-    if reason is not None:
-        pytest.skip(f"netem in a network namespace is not available here: {reason}")
+def test_real_link_over_netem_in_a_network_namespace(tmp_path, require_netem):
+    require_netem()
     t_begin = time.monotonic()
     config, key = tc.prepare(tmp_path, {"human": tc.OPERATOR_NORTH_THEN_SIDEWAYS})
     logs = {n: tmp_path / f"{n}.npz" for n in ("ob", "m")}
