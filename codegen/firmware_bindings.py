@@ -19,7 +19,7 @@ and double builds are cached separately.
 The cffi declarations are *derived* from ``firmware_c/include/qs_runtime.h``: the header
 (minus its ``#include <...>`` lines) is run through the C preprocessor with the precision's
 defines and the include path of the build, which expands the array sizes (also those taken
-from the generated headers it includes, e.g. ``QS_VP_F32_SZ_W``) and selects ``typedef
+from the generated headers it includes, e.g. ``QS_CONTROLLER_F32_SZ_ARG``) and selects ``typedef
 float/double qs_real``; only the header's own lines are kept (the preprocessor's line
 markers tell them from those of the included headers); every
 object-like ``QS_*`` integer macro becomes a cffi constant (``lib.QS_FLAG_...``), whose

@@ -1,15 +1,16 @@
 /*
  * qs_runtime_onboard.c -- onboard (slave) runtime: docs/firmware.md "Init" and "Onboard step".
  *
- * One source for both precisions: QS_GEN(qs_vp) is qs_vp_f32 in the float build and qs_vp
- * with -DQS_REAL_DOUBLE=1.  The generated functions take their work arrays from the caller:
- * they are s->work (qs_onboard_work_t, sized by the generated QS_VP_*SZ_* macros in
- * qs_runtime.h; the other functions' sizes are checked to fit below), shared by the calls,
- * which run one at a time, so the stack holds none of them (no VLA, no malloc, no mutable
- * globals, no recursion).  Only qs_gain_margins, which init runs before it writes *s, has
- * its (small, no w[]) arrays on the stack.  Stack budget: <= 512 B per public function on
- * the Cortex-M4F (qs_runtime.h); the step keeps one qs_vp evaluation at a time (in s->work)
- * and writes its results to *out once no input can alias it any more.
+ * One source for both precisions: QS_GEN(qs_controller) is qs_controller_f32 in the float
+ * build and qs_controller with -DQS_REAL_DOUBLE=1.  The generated functions take their work
+ * arrays from the caller: they are s->work (qs_onboard_work_t, sized by the generated
+ * QS_CONTROLLER_*SZ_* macros in qs_runtime.h; the other functions' sizes are checked to fit
+ * below), shared by the calls, which run one at a time, so the stack holds none of them (no
+ * VLA, no malloc, no mutable globals, no recursion).  Only qs_gain_margins, which init runs
+ * before it writes *s, has its (small, no w[]) arrays on the stack.  Stack budget: <= 512 B
+ * per public function on the Cortex-M4F (qs_runtime.h); the step keeps one VP evaluation
+ * (11)-(14) at a time (in s->work) and writes its results to *out once no input can alias it
+ * any more.
  *
  * Arithmetic order matters for step-by-step comparison with tests/firmware_reference.py;
  * every formula below is written in the order it is evaluated (C evaluates a + b + c as
@@ -67,7 +68,7 @@ QS_STATIC_ASSERT(margins_gains, QS_GENM(QS_GAIN_MARGINS, ARG_GAINS_NUMEL) == 7);
 QS_STATIC_ASSERT(margins_count, QS_GENM(QS_GAIN_MARGINS, RES_MARGINS_NUMEL) == QS_GAIN_MARGIN_COUNT);
 QS_STATIC_ASSERT(vp_substeps, QS_VP_MAX_SUBSTEPS >= 1);
 
-/* The shared work arrays of s->work (sized for qs_vp in qs_runtime.h) fit every generated
+/* The shared work arrays of s->work (sized for qs_controller in qs_runtime.h) fit every generated
  * function called on them (a size of 0 still declares one element; the generated code does
  * not touch w[]/iw[] when their size is 0). */
 #define QS_WORK_FITS(P)                                                                      \
@@ -657,7 +658,6 @@ static void qs_taylor_delta(const qs_vp_eval_t* vp, qs_real h, qs_real d[3])
   }
 }
 
-/* D = min over active obstacles (gain > 0) of ||p - p_o|| - r_in; 0 if there is none. */
 /* Largest VP displacement a sub-step may make: a fraction of the clearance D to the nearest
  * active r_in, never negative (D can round to <= 0 right at r_in; a negative bound would
  * reverse the step towards the obstacle). */
@@ -667,19 +667,21 @@ static qs_real qs_allowed_step(const qs_onboard_config_t* c, qs_real D)
   return (allowed > QS_R(0)) ? allowed : QS_R(0);
 }
 
-static int qs_obstacle_clearance(const qs_onboard_config_t* c, const qs_real p[3], qs_real* D)
+/* D = min over active obstacles (gain > 0) of ||p - p_o|| - r_in; returns 0 (D untouched) if
+ * there is none.  Reads the packed s->obstacle_table, the table the potential uses. */
+static int qs_obstacle_clearance(const qs_onboard_t* s, const qs_real p[3], qs_real* D)
 {
   int any = 0;
   int j;
   for (j = 0; j < QS_MAX_OBSTACLES; ++j) {
-    const qs_obstacle_t* ob = &c->obstacles[j];
-    if (ob->gain > QS_R(0)) {
+    const qs_real* column = &s->obstacle_table[6 * j]; /* p_o (3), r_in, r_out, gain */
+    if (column[5] > QS_R(0)) {
       qs_real d[3];
       qs_real dj;
-      d[0] = p[0] - ob->position[0];
-      d[1] = p[1] - ob->position[1];
-      d[2] = p[2] - ob->position[2];
-      dj = qs_norm3(d) - ob->r_in;
+      d[0] = p[0] - column[0];
+      d[1] = p[1] - column[1];
+      d[2] = p[2] - column[2];
+      dj = qs_norm3(d) - column[3];
       if (!any || dj < *D) {
         *D = dj;
       }
@@ -772,7 +774,7 @@ static qs_status qs_step(qs_onboard_t* s, const qs_real x[3], const qs_real xdot
   const qs_onboard_config_t* c;
   uint32_t flags;
   qs_real q_used[3];
-  qs_vp_eval_t* vp;  /* s->work.vp: qs_vp at the current (sub-)step start, one at a time */
+  qs_vp_eval_t* vp;  /* s->work.vp: (11)-(14) at the current (sub-)step start, one at a time */
   qs_real* p_new;    /* s->work.p, .qbar, .qbar_dot: the state being advanced (item 5) */
   qs_real* qbar_new;
   qs_real* qbar_dot_new;
@@ -857,7 +859,7 @@ static qs_status qs_step(qs_onboard_t* s, const qs_real x[3], const qs_real xdot
   {
     qs_real D = QS_R(0);
     n = 1;
-    have_obstacle = qs_obstacle_clearance(c, p_new, &D);
+    have_obstacle = qs_obstacle_clearance(s, p_new, &D);
     if (have_obstacle) {
       allowed = qs_allowed_step(c, D);
       qs_taylor_delta(vp, dt, d_full);
@@ -874,14 +876,14 @@ static qs_status qs_step(qs_onboard_t* s, const qs_real x[3], const qs_real xdot
     const qs_real h = dt / (qs_real)n;
     for (k = 0; k < n; ++k) {
       qs_real delta[3];
-      if (k > 0) { /* qs_vp at this sub-step's start (k = 0: the evaluation of item 2) */
+      if (k > 0) { /* the VP at this sub-step's start (k = 0: the evaluation of item 2) */
         qs_real qdd[3];
         qs_real D = QS_R(0);
         qs_filter_accel(c->bp, q_used, qbar_new, qbar_dot_new, qdd);
         if (!qs_finite_n(qdd, 3) || !qs_eval_vp(s, p_new, qbar_new, qbar_dot_new, qdd, vp)) {
           goto numeric_fault;
         }
-        (void)qs_obstacle_clearance(c, p_new, &D);
+        (void)qs_obstacle_clearance(s, p_new, &D);
         allowed = qs_allowed_step(c, D);
       }
       if (have_obstacle && n == 1) { /* h = dt: the displacement and norm of the test */

@@ -239,6 +239,70 @@ static void test_init_tilted_moving_near_obstacle(void)
                 0.0, 1e-5);
 }
 
+/* The step's VP (the generated per-obstacle pieces summed over the active obstacles only) is
+ * the generated whole-table qs_vp bit for bit: three obstacles, overlapping influence
+ * regions, one unused slot, the VP at points inside none, one or two r_out. */
+static void test_vp_pieces_equal_qs_vp_bitwise(void)
+{
+  qs_onboard_config_t c = default_cfg();
+  qs_onboard_t s;
+  qs_real R[9];
+  uint32_t lcg = 12345u;
+  int within[3] = {0, 0, 0};
+  int k;
+  c.obstacles[1].position[0] = QS_R(3.0);
+  c.obstacles[1].position[1] = QS_R(1.2);
+  c.obstacles[1].position[2] = QS_R(-1.0);
+  c.obstacles[1].r_in = QS_R(0.3);
+  c.obstacles[1].r_out = QS_R(1.4);
+  c.obstacles[1].gain = QS_R(0.7);
+  c.obstacles[3].position[0] = QS_R(1.5);
+  c.obstacles[3].position[1] = QS_R(-1.0);
+  c.obstacles[3].position[2] = QS_R(-2.0);
+  c.obstacles[3].r_in = QS_R(0.4);
+  c.obstacles[3].r_out = QS_R(1.2);
+  c.obstacles[3].gain = QS_R(1.5);
+  rot_x(0.0, R);
+  for (k = 0; k < 400; ++k) {
+    qs_real x0[3];
+    qs_real pdot[3], pddot[3], pdddot[3], grad[3], phi;
+    int i, j, n_in = 0;
+    for (i = 0; i < 3; ++i) {
+      lcg = lcg * 1664525u + 1013904223u;
+      x0[i] = (i == 0 ? QS_R(1.0) : (i == 1 ? QS_R(-1.5) : QS_R(-3.0))) +
+              QS_R(3.5) * (qs_real)(lcg >> 8) / (qs_real)(1u << 24);
+    }
+    for (j = 0; j < 4; ++j) {
+      const qs_obstacle_t* ob = &c.obstacles[j];
+      double d2 = 0.0;
+      for (i = 0; i < 3; ++i) {
+        const double di = (double)x0[i] - (double)ob->position[i];
+        d2 += di * di;
+      }
+      const double r_in = (double)ob->r_in;
+      const double r_out = (double)ob->r_out;
+      if (ob->gain > 0 && d2 <= r_in * r_in * 1.02) {
+        n_in = -100; /* inside (or at) an r_in: no valid state, skip the point */
+      } else if (ob->gain > 0 && d2 < r_out * r_out) {
+        ++n_in;
+      }
+    }
+    if (n_in < 0) {
+      continue;
+    }
+    within[n_in > 2 ? 2 : n_in] += 1;
+    QS_CHECK(qs_onboard_init(&s, &c, x0, ZERO3, R) == QS_OK);
+    call_vp(&c, x0, ZERO3, ZERO3, ZERO3, pdot, pddot, pdddot, grad, &phi);
+    QS_CHECK(memcmp(s.work.vp.pdot, pdot, sizeof pdot) == 0);
+    QS_CHECK(memcmp(s.work.vp.pddot, pddot, sizeof pddot) == 0);
+    QS_CHECK(memcmp(s.work.vp.pdddot, pdddot, sizeof pdddot) == 0);
+    QS_CHECK(memcmp(s.work.vp.grad_phi, grad, sizeof grad) == 0);
+    QS_CHECK(memcmp(&s.work.vp.phi, &phi, sizeof phi) == 0);
+  }
+  /* every case occurred: outside all, inside one, inside two influence regions */
+  QS_CHECK(within[0] > 20 && within[1] > 20 && within[2] > 5);
+}
+
 static void test_init_clamps_lambda(void)
 {
   qs_onboard_config_t c = default_cfg();
@@ -1293,6 +1357,7 @@ void qs_suite_onboard(void)
 {
   QS_RUN(test_init_level_hover);
   QS_RUN(test_init_tilted_moving_near_obstacle);
+  QS_RUN(test_vp_pieces_equal_qs_vp_bitwise);
   QS_RUN(test_init_clamps_lambda);
   QS_RUN(test_init_every_config_check);
   QS_RUN(test_init_gain_refusal_names_condition);
