@@ -444,6 +444,10 @@ class Onboard(_Endpoint):
     """
 
     pending: int | None = None
+    #: nonce_m and nonce_o of the last HELLO answered: a copy of that HELLO (duplicated by the
+    #: network, or resent before its answer arrived) gets the same HELLO_ACK, so the master's
+    #: outstanding nonce and the pending session stay one handshake.
+    answered: tuple[bytes, bytes] | None = field(default=None, repr=False)
 
     def receive(self, data: bytes, nonce_o: bytes | None = None) -> Received:
         """Verdict on one datagram from the master.
@@ -453,7 +457,8 @@ class Onboard(_Endpoint):
         data : bytes
             The datagram.
         nonce_o : bytes, optional
-            Nonce for the HELLO_ACK (tests only); default a fresh random nonce.
+            Nonce for the HELLO_ACK (tests only); default a fresh random nonce.  A HELLO with
+            the nonce_m of the last one answered is answered again with that answer's nonce.
 
         Returns
         -------
@@ -464,11 +469,17 @@ class Onboard(_Endpoint):
         if packet is None:
             return self._count(reason)
         if packet.type == PacketType.HELLO:
-            nonce = secrets.token_bytes(NONCE_BYTES) if nonce_o is None else bytes(nonce_o)
+            if self.answered is not None and self.answered[0] == packet.nonce_m:
+                nonce = self.answered[1]
+            else:
+                nonce = secrets.token_bytes(NONCE_BYTES) if nonce_o is None else bytes(nonce_o)
+                self.answered = (packet.nonce_m, nonce)
             reply = encode_hello_ack(self.key, packet.nonce_m, nonce)
-            self.pending = session_id(self.key, packet.nonce_m, nonce)
+            sid = session_id(self.key, packet.nonce_m, nonce)
+            if sid != self.session:  # a copy of the HELLO that made the current session: no-op
+                self.pending = sid
             answered = Packet(
-                type=packet.type, session_id=self.pending, nonce_m=packet.nonce_m, nonce_o=nonce
+                type=packet.type, session_id=sid, nonce_m=packet.nonce_m, nonce_o=nonce
             )
             return self._count(Reason.OK, answered, reply)
         if self.session is not None and packet.session_id == self.session:

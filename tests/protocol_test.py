@@ -540,3 +540,21 @@ if __name__ == "__main__":
         print(f"wrote {VECTORS}")
     else:
         sys.exit("usage: python tests/protocol_test.py --write-vectors")
+
+
+def test_duplicated_hello_keeps_one_handshake_python():
+    """A HELLO delivered twice (network duplicate, or a resend before the answer) is answered
+    twice with the same HELLO_ACK: the master takes the first, and its COMMANDs are accepted
+    (a fresh nonce per copy would leave the onboard side pending another session)."""
+    m, o = proto.Master(KEY), proto.Onboard(KEY)
+    hello = m.hello()
+    first, second = o.receive(hello), o.receive(hello)
+    assert first.reply == second.reply and first.reason == second.reason == proto.Reason.OK
+    assert m.receive(first.reply).reason == proto.Reason.OK
+    assert m.receive(second.reply).reason == proto.Reason.UNSOLICITED
+    got = o.receive(m.command(1, 0, [0.1, 0.0, 0.0]))
+    assert got.reason == proto.Reason.OK and o.session == m.session
+    late = o.receive(hello)  # a late copy after the switch: same answer, nothing pending
+    assert late.reply == first.reply and o.pending is None and o.session == m.session
+    # a new HELLO (new nonce_m) still starts a new handshake
+    assert o.receive(m.hello()).reply != first.reply and o.pending not in (None, o.session)

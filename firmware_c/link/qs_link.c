@@ -268,17 +268,29 @@ int qs_link_onboard_receive(qs_link_endpoint_t* e, const uint8_t* pkt, size_t le
   if (r < 0) return r;
   if (r != QS_LINK_OK) return count(e, r);
   if (out->type == QS_LINK_TYPE_HELLO) {
+    uint64_t sid;
     if (!reply || reply_cap < QS_LINK_HELLO_ACK_SIZE) return QS_LINK_E_ARG;
-    if (nonce_o) {
-      memcpy(nonce, nonce_o, sizeof nonce);
+    if (e->has_answered &&
+        memcmp(e->answered_nonce_m, out->nonce_m, sizeof e->answered_nonce_m) == 0) {
+      memcpy(nonce, e->answered_nonce_o, sizeof nonce); /* a copy: the same answer */
     } else {
-      randombytes_buf(nonce, sizeof nonce);
+      if (nonce_o) {
+        memcpy(nonce, nonce_o, sizeof nonce);
+      } else {
+        randombytes_buf(nonce, sizeof nonce);
+      }
+      memcpy(e->answered_nonce_m, out->nonce_m, sizeof e->answered_nonce_m);
+      memcpy(e->answered_nonce_o, nonce, sizeof e->answered_nonce_o);
+      e->has_answered = 1;
     }
     (void)qs_link_encode_hello_ack(reply, reply_cap, e->key, out->nonce_m, nonce);
-    (void)qs_link_session_id(e->key, out->nonce_m, nonce, &e->pending_session_id);
+    (void)qs_link_session_id(e->key, out->nonce_m, nonce, &sid);
+    if (!(e->has_session && sid == e->session_id)) { /* else: a copy of the current one's */
+      e->pending_session_id = sid;
+      e->has_pending = 1;
+    }
     memcpy(out->nonce_o, nonce, sizeof nonce);
-    out->session_id = e->pending_session_id;
-    e->has_pending = 1;
+    out->session_id = sid;
     *reply_len = QS_LINK_HELLO_ACK_SIZE;
     return count(e, QS_LINK_OK);
   }

@@ -133,6 +133,9 @@ typedef struct {
                           master: HELLO sent, no HELLO_ACK yet */
   uint64_t pending_session_id;                /* onboard */
   uint8_t pending_nonce[QS_LINK_NONCE_BYTES]; /* master: nonce_m of the HELLO sent */
+  int has_answered; /* onboard: answered_* hold the last HELLO answered */
+  uint8_t answered_nonce_m[QS_LINK_NONCE_BYTES]; /* onboard: its nonce_m and the nonce_o */
+  uint8_t answered_nonce_o[QS_LINK_NONCE_BYTES]; /* of the answer (a copy gets the same) */
   uint32_t counters[QS_LINK_REASON_COUNT];    /* [QS_LINK_OK] = accepted */
 } qs_link_endpoint_t;
 
@@ -140,7 +143,9 @@ int qs_link_endpoint_init(qs_link_endpoint_t* e, const uint8_t key[QS_LINK_KEY_B
 
 /** Onboard: one received datagram (HELLO or COMMAND accepted).  HELLO: answers with a
  *  HELLO_ACK written to reply (*reply_len its size, else 0) with nonce_o (NULL: fresh
- *  randombytes_buf nonce; non-NULL for tests) and remembers the pending session.  COMMAND of
+ *  randombytes_buf nonce; non-NULL for tests) and remembers the pending session; a copy of
+ *  the last HELLO answered (same nonce_m: duplicated by the network, or resent before its
+ *  answer arrived) gets the same HELLO_ACK and changes nothing else.  COMMAND of
  *  the pending session: makes it current (fresh window, tx_seq 0), then the window check.
  *  Returns the verdict (counted) or a negative API error (not counted). */
 int qs_link_onboard_receive(qs_link_endpoint_t* e, const uint8_t* pkt, size_t len,

@@ -152,6 +152,35 @@ int main(void) {
   CHECK(o.counters[QS_LINK_E_OLD_SESSION] == 1 && o.counters[QS_LINK_E_TOO_OLD] == 1);
   CHECK(strcmp(qs_link_reason_string(QS_LINK_E_TOO_OLD), "too_old") == 0);
 
+  /* A duplicated HELLO (the network, or a resend before the answer) gets the same HELLO_ACK
+   * and leaves one handshake: the master takes the first copy, the onboard side the
+   * master's first COMMAND (not an old session). */
+  {
+    qs_link_endpoint_t m2, o2;
+    uint8_t hello[QS_LINK_MAX_SIZE], ack1[QS_LINK_MAX_SIZE], ack2[QS_LINK_MAX_SIZE];
+    size_t len1, len2;
+    int nh, nc;
+    CHECK(qs_link_endpoint_init(&m2, key) == QS_LINK_OK);
+    CHECK(qs_link_endpoint_init(&o2, key) == QS_LINK_OK);
+    nh = qs_link_master_hello(&m2, hello, sizeof hello, NULL);
+    CHECK(nh == QS_LINK_HELLO_SIZE);
+    CHECK(qs_link_onboard_receive(&o2, hello, (size_t)nh, NULL, &p, ack1, sizeof ack1, &len1) ==
+          QS_LINK_OK);
+    CHECK(qs_link_onboard_receive(&o2, hello, (size_t)nh, NULL, &p, ack2, sizeof ack2, &len2) ==
+          QS_LINK_OK);
+    CHECK(len1 == len2 && memcmp(ack1, ack2, len1) == 0);
+    CHECK(qs_link_master_receive(&m2, ack1, len1, &p) == QS_LINK_OK);
+    CHECK(qs_link_master_receive(&m2, ack2, len2, &p) == QS_LINK_E_UNSOLICITED);
+    nc = qs_link_master_command(&m2, pkt, sizeof pkt, 1, 0, q);
+    CHECK(qs_link_onboard_receive(&o2, pkt, (size_t)nc, NULL, &p, reply, sizeof reply,
+                                  &reply_len) == QS_LINK_OK);
+    CHECK(o2.has_session && o2.session_id == m2.session_id);
+    /* a late copy of that HELLO after the session started changes nothing */
+    CHECK(qs_link_onboard_receive(&o2, hello, (size_t)nh, NULL, &p, ack2, sizeof ack2, &len2) ==
+          QS_LINK_OK);
+    CHECK(memcmp(ack1, ack2, len1) == 0 && !o2.has_pending && o2.session_id == m2.session_id);
+  }
+
   if (failures) {
     fprintf(stderr, "test_link: %d failure(s)\n", failures);
     return 1;
