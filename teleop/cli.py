@@ -40,7 +40,14 @@ from typing import Any
 
 from quadstep.config import parse_address
 
-from .process_io import EXIT_BAD_INPUT, EXIT_OK, KEY_BYTES, SetupError, write_key
+from .process_io import (
+    EXIT_BAD_INPUT,
+    EXIT_OK,
+    KEY_BYTES,
+    SetupError,
+    restored_stop_handlers,
+    write_key,
+)
 
 __all__ = ["DEFAULT_CONFIG", "add_arguments", "main", "run", "vec3_arg"]
 
@@ -241,19 +248,21 @@ def _keygen(args: argparse.Namespace) -> int:
 def _onboard(args: argparse.Namespace) -> int:
     from . import onboard_process
 
-    try:
-        return onboard_process.main(args)
-    except SetupError as exc:
-        return _fail(str(exc))
+    with restored_stop_handlers():
+        try:
+            return onboard_process.main(args)
+        except SetupError as exc:
+            return _fail(str(exc))
 
 
 def _master(args: argparse.Namespace) -> int:
     from . import master_process
 
-    try:
-        return master_process.main(args)
-    except SetupError as exc:
-        return _fail(str(exc))
+    with restored_stop_handlers():
+        try:
+            return master_process.main(args)
+        except SetupError as exc:
+            return _fail(str(exc))
 
 
 def run(args: argparse.Namespace) -> int:

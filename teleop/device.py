@@ -558,7 +558,10 @@ def open_device(spec: str, config: Config, core: Any, human: Any, dt: float) -> 
     factory = getattr(module, factory_name, None)
     if not callable(factory):
         raise ValueError(f"--device {spec}: {module_name}.{factory_name} is not callable")
-    device = factory(config)
+    try:
+        device = factory(config)
+    except Exception as exc:  # the driver's own errors: the device cannot be opened
+        raise DeviceError(f"--device {spec}: {factory_name}(config) failed: {exc!r}") from exc
     if not isinstance(device, HapticDevice):
         raise ValueError(
             f"--device {spec}: the factory returned {type(device).__name__}, which lacks the "

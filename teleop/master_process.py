@@ -59,11 +59,10 @@ from .process_io import (
     LinkEndpoint,
     SetupError,
     bind_udp,
-    check_peer_family,
     format_address,
     install_stop_handlers,
     load_firmware,
-    resolve,
+    resolve_peer,
     resolve_settings,
     run_loop,
 )
@@ -372,14 +371,19 @@ def main(args: argparse.Namespace, stop: threading.Event | None = None) -> int:
     stop = stop if stop is not None else install_stop_handlers()
     config, link, key, rate_hz = resolve_settings(args, "master")
     listen = parse_address(link.master_listen)
-    _, peer = resolve(parse_address(link.master_peer), "--peer")
-    if parse_address(link.master_peer)[1] == 0:
-        raise SetupError("--peer: port 0 is not a destination")
-    check_peer_family(listen, parse_address(link.master_peer))
+    where = "--peer" if getattr(args, "peer", None) is not None else "[link] master_peer"
+    peer = resolve_peer(listen, parse_address(link.master_peer), where)
     core, fw = load_firmware(args.precision, simulated=args.device == "sim")
+
+    def device_fault(exc: DeviceError) -> int:
+        print(f"quadstep teleop master: error: device fault: {exc}", file=sys.stderr, flush=True)
+        return EXIT_RUNTIME
+
     try:
         human = load_human(args.human) if args.device == "sim" else None
         device = open_device(args.device, config, core, human, 1.0 / rate_hz)
+    except DeviceError as exc:
+        return device_fault(exc)
     except ValueError as exc:
         raise SetupError(str(exc)) from None
     sock = bind_udp(listen)
@@ -387,8 +391,7 @@ def main(args: argparse.Namespace, stop: threading.Event | None = None) -> int:
         device.start()
     except DeviceError as exc:
         sock.close()
-        print(f"quadstep teleop master: error: device fault: {exc}", file=sys.stderr, flush=True)
-        return EXIT_RUNTIME
+        return device_fault(exc)
     try:
         try:
             loop = MasterLoop(
@@ -405,6 +408,8 @@ def main(args: argparse.Namespace, stop: threading.Event | None = None) -> int:
             )
         except fb.FirmwareError as exc:
             raise SetupError(f"the master runtime refuses the configuration: {exc}") from None
+        except DeviceError as exc:  # the first read of the device (stopped below)
+            return device_fault(exc)
         return run_loop(
             loop,
             "master",

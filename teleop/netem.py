@@ -269,9 +269,12 @@ class Namespace:
         Returns
         -------
         list of str
-            ``["ip", "netns", "exec", name, *cmd]``.
+            ``[ip, "netns", "exec", name, *cmd]`` with ``ip`` the path :func:`find_tools`
+            found (also where ``/usr/sbin`` is not on PATH).
         """
-        return ["ip", "netns", "exec", self.name, *cmd]
+        tools = find_tools()
+        ip = tools[0] if isinstance(tools, tuple) else "ip"
+        return [ip, "netns", "exec", self.name, *cmd]
 
     def popen(self, cmd: Sequence[str], **kw: Any) -> subprocess.Popen[Any]:
         """Start ``cmd`` inside the namespace (``subprocess.Popen`` of :meth:`argv`).

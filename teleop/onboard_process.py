@@ -69,16 +69,16 @@ from quadstep.config import Config, parse_address
 
 from . import protocol
 from .process_io import (
+    EXIT_OK,
     Journal,
     LinkEndpoint,
     SetupError,
     bind_udp,
-    check_peer_family,
     format_address,
     install_stop_handlers,
     load_firmware,
     read_key,
-    resolve,
+    resolve_peer,
     resolve_settings,
     run_loop,
 )
@@ -655,9 +655,7 @@ def main(args: argparse.Namespace, stop: threading.Event | None = None) -> int:
     stop = stop if stop is not None else install_stop_handlers()
     config, link, key, _ = resolve_settings(args, "onboard")
     listen = parse_address(link.onboard_listen)
-    peer = None if args.peer is None else resolve(args.peer, "--peer")[1]
-    if args.peer is not None:
-        check_peer_family(listen, args.peer)
+    peer = None if args.peer is None else resolve_peer(listen, args.peer)
     plant_div = int(round(link.plant_rate_hz / link.control_rate_hz))
     if args.plant == "none":
         if args.mavlink is None:
@@ -684,7 +682,11 @@ def main(args: argparse.Namespace, stop: threading.Event | None = None) -> int:
             )
         else:
             autopilot = AutopilotState(conn, args.state_timeout_s)
-            x0 = _wait_for_state(autopilot, stop)
+            state = _wait_for_state(autopilot, stop)
+            if state is None:  # stopped (SIGTERM / SIGINT) while waiting: a clean exit
+                print("onboard stopped before the autopilot's state arrived", flush=True)
+                return EXIT_OK
+            x0 = state
             plant_div = 1
         try:
             loop = OnboardLoop(
@@ -757,9 +759,14 @@ def main(args: argparse.Namespace, stop: threading.Event | None = None) -> int:
             conn.close()
 
 
-def _wait_for_state(autopilot: AutopilotState, stop: threading.Event, limit_s: float = 10.0) -> Any:
+def _wait_for_state(
+    autopilot: AutopilotState, stop: threading.Event, limit_s: float = 10.0
+) -> Any | None:
+    """The autopilot's first position (None if ``stop`` was set while waiting)."""
     end = time.monotonic() + limit_s
-    while time.monotonic() < end and not stop.is_set():
+    while time.monotonic() < end:
+        if stop.is_set():
+            return None
         autopilot.poll()
         if autopilot.fresh():
             return autopilot.x

@@ -30,6 +30,7 @@ argument parsing that calls into the processes.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
 import math
@@ -201,39 +202,49 @@ def format_address(address: tuple[Any, ...]) -> str:
     return f"[{host}]:{port}" if ":" in str(host) else f"{host}:{port}"
 
 
-def resolve(address: tuple[str, int], what: str) -> tuple[int, tuple[Any, ...]]:
-    """Address family and socket address of ``(host, port)``.
+def resolve(address: tuple[str, int], what: str, family: int = 0) -> tuple[int, tuple[Any, ...]]:
+    """Address family and socket address of ``(host, port)`` (the first of ``family``, if
+    given, else the first the resolver returns).
 
     Raises
     ------
     SetupError
-        If the host does not resolve.
+        If the host does not resolve (in ``family``).
     """
     try:
-        infos = socket.getaddrinfo(address[0], address[1], type=socket.SOCK_DGRAM)
+        infos = socket.getaddrinfo(address[0], address[1], family=family, type=socket.SOCK_DGRAM)
     except socket.gaierror as exc:
         raise SetupError(f"{what} host {address[0]!r} does not resolve: {exc}") from None
     family, _, _, _, sockaddr = infos[0]
     return family, sockaddr
 
 
-def check_peer_family(listen: tuple[str, int], peer: tuple[str, int]) -> None:
-    """Refuse a ``--peer`` the ``--listen`` socket cannot send to (another address family).
+def resolve_peer(
+    listen: tuple[str, int], peer: tuple[str, int], what: str = "--peer"
+) -> tuple[Any, ...]:
+    """Socket address of the destination ``peer`` in the family of the ``listen`` socket.
+
+    A name with both A and AAAA records resolves in the listen socket's family; a literal
+    address of the other family is refused (a UDP socket sends only in its own family).
 
     Raises
     ------
     SetupError
-        If one is IPv4 and the other IPv6, naming both.
+        Port 0 (not a destination), or no address of the listen socket's family, naming both.
     """
+    if peer[1] == 0:
+        raise SetupError(f"{what}: port 0 is not a destination")
     names = {socket.AF_INET: "IPv4", socket.AF_INET6: "IPv6"}
     listen_family, _ = resolve(listen, "--listen")
-    peer_family, _ = resolve(peer, "--peer")
-    if listen_family != peer_family:
+    try:
+        return resolve(peer, what, family=listen_family)[1]
+    except SetupError:
+        peer_family, _ = resolve(peer, what)  # resolves at all? (else that error)
         raise SetupError(
-            f"--peer {format_address(peer)} is {names.get(peer_family, peer_family)} but "
+            f"{what} {format_address(peer)} is {names.get(peer_family, peer_family)} but "
             f"--listen {format_address(listen)} is {names.get(listen_family, listen_family)}: "
             "a UDP socket sends in its own address family; give both in one family"
-        )
+        ) from None
 
 
 def bind_udp(address: tuple[str, int], what: str = "--listen") -> socket.socket:
@@ -313,6 +324,21 @@ def install_stop_handlers() -> threading.Event:
         signal.signal(signal.SIGTERM, handler)
         signal.signal(signal.SIGINT, handler)
     return stop
+
+
+@contextlib.contextmanager
+def restored_stop_handlers() -> Iterator[None]:
+    """Restore the SIGTERM / SIGINT handlers on exit (a process run in-process, e.g. by
+    ``quadstep.cli.main`` from a test, must not leave its handlers behind)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    saved = {sig: signal.getsignal(sig) for sig in (signal.SIGTERM, signal.SIGINT)}
+    try:
+        yield
+    finally:
+        for sig, handler in saved.items():
+            signal.signal(sig, handler)
 
 
 # --------------------------------------------------------------------------------------
@@ -459,8 +485,17 @@ class Journal:
         if not self.path.parent.is_dir():
             raise SetupError(f"--log: directory {str(self.path.parent)!r} does not exist")
         self.dir = journal_dir(self.path)
-        if self.dir.exists():
-            shutil.rmtree(self.dir)
+        self.kept: Path | None = None
+        if self.dir.exists():  # an earlier run ended without closing it (killed): keep it
+            self.kept = _free_name(self.dir)
+            self.dir.rename(self.kept)
+            print(
+                f"--log: the unfinished journal of an earlier run was kept as {self.kept} "
+                "(read it with quadstep.teleop.process_io.read_log on that path minus "
+                "'.journal')",
+                file=sys.stderr,
+                flush=True,
+            )
         self.dir.mkdir()
         self.channels = [(str(n), int(w)) for n, w in channels]
         self.slices: dict[str, slice] = {}
@@ -541,6 +576,16 @@ class Journal:
         shutil.rmtree(self.dir, ignore_errors=True)
         self.closed = True
         return self.path
+
+
+def _free_name(path: Path) -> Path:
+    """``path`` with ``.1``, ``.2``, ... inserted before its last suffix, the first unused."""
+    k = 1
+    while True:
+        candidate = path.with_name(f"{path.stem}.{k}{path.suffix}")
+        if not candidate.exists():
+            return candidate
+        k += 1
 
 
 def _json(value: Any, **kw: Any) -> str:
@@ -931,6 +976,9 @@ def run_loop(
     except tuple(kind for kind, _ in failures) as exc:
         what = next(name for kind, name in failures if isinstance(exc, kind))
         code, failure = EXIT_RUNTIME, f"{what}: {exc}"
+    except BaseException as exc:  # not a known failure: the log says so, then it propagates
+        code, failure = EXIT_RUNTIME, f"unexpected {type(exc).__name__}: {exc!r}"
+        raise
     finally:
         if release is not None:
             release()

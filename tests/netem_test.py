@@ -137,8 +137,10 @@ def test_namespace_validation_names_the_parameter(kwargs, match):
 
 def test_namespace_argv_creates_nothing_until_entered():
     ns = Namespace(name="qs-argv-test", delay_ms=5)
+    tools = netem.find_tools()
+    ip = tools[0] if isinstance(tools, tuple) else "ip"
     assert ns.argv(["python3", "-c", "pass"]) == [
-        "ip",
+        ip,
         "netns",
         "exec",
         "qs-argv-test",

@@ -95,13 +95,14 @@ def start(
     network namespace).
     """
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    return subprocess.Popen(
-        wrap([sys.executable, "-m", "quadstep.cli", "teleop", *args]),
-        stdout=subprocess.PIPE,
-        stderr=(tmp / f"{name}.err").open("w"),
-        text=True,
-        env=env,
-    )
+    with (tmp / f"{name}.err").open("w") as err:  # the child keeps its own descriptor
+        return subprocess.Popen(
+            wrap([sys.executable, "-m", "quadstep.cli", "teleop", *args]),
+            stdout=subprocess.PIPE,
+            stderr=err,
+            text=True,
+            env=env,
+        )
 
 
 def ready(proc: subprocess.Popen[str], marker: str, tmp: Path, name: str) -> str:

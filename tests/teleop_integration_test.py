@@ -16,11 +16,11 @@ Every claim is computed from the logs, with its own formula (not the processes' 
   ``teleop_claims.py`` (shared with ``teleop_netem_test.py``); run A's log is the journal
   recovered after the SIGKILL.
 * **Kill and timeout**: from the last command of session 1 on (its time taken from the
-  command counter, not from the runtime), ``QS_FLAG_LINK_TIMEOUT`` is up exactly when the
-  silence exceeds ``command_timeout``; ``q_used = 0`` once it exceeds ``command_timeout +
-  command_ramp``; at the end of the silence the VP is stationary (``|p_dot| < 5 mm/s``, moved
-  < 5 mm in the last second), the UAV hovers at it (``|x_dot| < 0.1 m/s``), no fault flag,
-  ``lambda`` near ``m g``.
+  command counter, not from the runtime), ``QS_FLAG_LINK_TIMEOUT`` is up once the silence
+  exceeds ``command_timeout`` (within one control step) and never before; ``q_used = 0``
+  once it exceeds ``command_timeout + command_ramp``; at the end of the silence the VP is
+  stationary (``|p_dot| < 5 mm/s``, moved < 5 mm in the last second), the UAV hovers at it
+  (``|x_dot| < 0.1 m/s``), no fault flag, ``lambda`` near ``m g``.
 * **Restart**: the onboard side accepts master B's session (the session ids in the three
   logs agree), the timeout flag clears and stays clear, the firmware mailbox never refused a
   command (B's seq 1 was not stale), ``q_used`` equals B's device position and the VP moves

@@ -686,6 +686,8 @@ def test_run_loop_duration_failures_and_the_log(tmp_path, capsys):
         _run_fake(tmp_path, _FakeLoop(ValueError("a bug"), fail_at=2))
     log = process_io.read_log(tmp_path / "f.npz")
     assert log.complete and len(log["n"]) == 2
+    # ... and the log does not call that a clean exit
+    assert log.meta["exit_code"] == 1 and "unexpected ValueError" in log.meta["failure"]
 
 
 def test_journal_roundtrip_and_recovery(tmp_path):
@@ -709,6 +711,66 @@ def test_journal_roundtrip_and_recovery(tmp_path):
         process_io.Journal(tmp_path / "no" / "b.npz", chans, {})
     with pytest.raises(FileNotFoundError):
         process_io.read_log(tmp_path / "c.npz")
+
+
+def test_journal_of_a_killed_run_is_kept_when_the_log_is_reused(tmp_path, capsys):
+    first = process_io.Journal(tmp_path / "r.npz", [("t", 1)], {"run": 1})
+    for k in range(5):
+        first.next_row()[:] = (k,)
+        first.commit()
+    del first  # never closed: as after a SIGKILL
+    second = process_io.Journal(tmp_path / "r.npz", [("t", 1)], {"run": 2})
+    assert second.kept == tmp_path / "r.npz.1.journal"
+    assert "kept as" in capsys.readouterr().err
+    old = process_io.read_log(tmp_path / "r.npz.1")
+    assert old.meta["run"] == 1 and not old.complete
+    np.testing.assert_array_equal(old["t"], np.arange(5))
+    second.close()
+    assert process_io.read_log(tmp_path / "r.npz").meta["run"] == 2
+
+
+def test_resolve_peer_in_the_listen_family(monkeypatch):
+    real = socket.getaddrinfo
+
+    def dual_stack(host, port, family=0, type=0, *args):  # noqa: A002 - socket's name
+        if host != "vehicle.example":
+            return real(host, port, family, type, *args)
+        v6 = (socket.AF_INET6, socket.SOCK_DGRAM, 17, "", ("2001:db8::7", port, 0, 0))
+        v4 = (socket.AF_INET, socket.SOCK_DGRAM, 17, "", ("192.0.2.7", port))
+        return [r for r in (v6, v4) if family in (0, r[0])]
+
+    monkeypatch.setattr(socket, "getaddrinfo", dual_stack)
+    assert process_io.resolve_peer(("0.0.0.0", 0), ("vehicle.example", 47600)) == (
+        "192.0.2.7",
+        47600,
+    )
+    assert process_io.resolve_peer(("::", 0), ("vehicle.example", 47600))[0] == "2001:db8::7"
+    with pytest.raises(process_io.SetupError, match="is IPv6 but --listen 0.0.0.0:0 is IPv4"):
+        process_io.resolve_peer(("0.0.0.0", 0), ("::1", 47600))
+    with pytest.raises(process_io.SetupError, match="port 0 is not a destination"):
+        process_io.resolve_peer(("0.0.0.0", 0), ("127.0.0.1", 0))
+
+
+def make_broken(config):  # a --device factory whose driver cannot open the device
+    raise OSError("no device on /dev/ttyACM0")
+
+
+def test_device_that_cannot_be_opened_is_a_device_fault(tmp_path, capsys, config):
+    with pytest.raises(device.DeviceError, match="ttyACM0"):
+        device.open_device(f"{__name__}:make_broken", config, None, None, 1e-3)
+    key = process_io.write_key(tmp_path / "k")
+    code, err = _cli(capsys, "master", "--key", str(key), "--device", f"{__name__}:make_broken")
+    assert code == 1 and "device fault" in err and "ttyACM0" in err
+
+
+def test_in_process_cli_restores_the_signal_handlers(tmp_path, capsys):
+    before = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
+    key = process_io.write_key(tmp_path / "k")
+    code, _ = _cli(capsys, "master", "--key", str(key), "--peer", "127.0.0.1:0")
+    assert code == 2
+    code, _ = _cli(capsys, "onboard", "--key", str(key), "--peer", "127.0.0.1:0")
+    assert code == 2
+    assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == before
 
 
 def test_journal_survives_sigkill(tmp_path):
