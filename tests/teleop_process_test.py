@@ -370,6 +370,40 @@ def test_lockstep_link_timeout_ramp_and_restarted_master(core, config, tmp_path)
     np.testing.assert_allclose(log["q_used"][ramp], expect, atol=2e-4)
 
 
+def test_rebooted_onboard_side_gets_a_new_handshake_from_the_running_master(core, config):
+    """The onboard computer reboots (a fresh endpoint: no session, every COMMAND no_session,
+    no FEEDBACK): after rehandshake_after_s (1 s) without accepted feedback the master sends
+    HELLO again, and the link resumes in a new session."""
+    pair = Pair(core, config, PUSH)
+    try:
+        pair.run(1.0)
+        assert pair.m.session_index == 1 and pair.ob.session_index == 1
+        hellos, applied = pair.m.hello_sent, pair.m.fb_applied
+        pair.ob = op.OnboardLoop(  # the reboot, on the same address
+            core.firmware,
+            config,
+            KEY,
+            pair.so,
+            control_rate_hz=200.0,
+            feedback_rate_hz=200.0,
+            x0=X0,
+            plant=pair.plant,
+            plant_div=5,
+            clock=pair.clock,
+        )
+        pair.run(0.9)
+        assert pair.m.hello_sent == hellos  # not yet: feedback stopped < 1 s ago
+        assert pair.ob.proto.counters[protocol.Reason.NO_SESSION] > 0
+        pair.run(1.0)
+        assert pair.m.hello_sent > hellos and pair.m.session_index == 2
+        assert pair.ob.session_index == 1
+        assert pair.ob.sessions[0]["session_id"] == pair.m.sessions[1]["session_id"]
+        assert pair.ob.cmd_newest > 0 and pair.m.fb_applied > applied
+        np.testing.assert_allclose(pair.ob.ob.q_used, pair.dev.q, atol=2e-5)
+    finally:
+        pair.close()
+
+
 def test_master_resends_hello_at_its_period_until_answered(core, config):
     """No onboard listening: one HELLO per hello_period (fresh nonce each time)."""
     clock = Clock()
