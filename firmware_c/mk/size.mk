@@ -8,7 +8,9 @@
 #          the worst-case stack of every public runtime function and generated qs_*_f32
 #          function from the objects' .su and .ci files (-fstack-usage,
 #          -fcallgraph-info=su; tools/stack_report.py); fails over budget.json or on
-#          dynamic stack, recursion, indirect calls or unknown callees
+#          dynamic stack, recursion, indirect calls or unknown callees; also the flash of each
+#          side's image alone (size_onboard.elf, size_master.elf: only that side's public
+#          functions kept), reported against the goal
 
 ifeq ($(QS_IMPL),1)
 
@@ -25,11 +27,26 @@ $(QS_SIZE_ELF): $(call qs_obj,$(QS_ARM_OBJ),$(QS_SIZE_SRCS)) pil/mps2_an386.ld |
 	  $(addprefix -Wl$(qs_comma)-u$(qs_comma),$(QS_PUBLIC_FUNCS)) \
 	  $(call qs_obj,$(QS_ARM_OBJ),$(QS_SIZE_SRCS)) -o $@
 
+# One image per side, as each is deployed: the onboard computer links only the onboard
+# functions, the master (haptic) side only the master functions; both keep the status strings.
+QS_STATUS_FUNCS = $(filter qs_status_% qs_gain_condition_label,$(QS_PUBLIC_FUNCS))
+QS_SIDE_FUNCS_onboard = $(filter qs_onboard_%,$(QS_PUBLIC_FUNCS)) $(QS_STATUS_FUNCS)
+QS_SIDE_FUNCS_master = $(filter qs_master_%,$(QS_PUBLIC_FUNCS)) $(QS_STATUS_FUNCS)
+
+$(QS_SIZE_DIR)/size_%.elf: $(call qs_obj,$(QS_ARM_OBJ),$(QS_SIZE_SRCS)) pil/mps2_an386.ld | $(QS_SIZE_DIR)/.dir
+	$(ARM_CC) $(QS_ARM_LDFLAGS) -Wl,-Map=$(QS_SIZE_DIR)/size_$*.map \
+	  $(addprefix -Wl$(qs_comma)-u$(qs_comma),$(QS_SIDE_FUNCS_$*)) \
+	  $(call qs_obj,$(QS_ARM_OBJ),$(QS_SIZE_SRCS)) -o $@
+
 .PHONY: size
-size: $(QS_SIZE_ELF)
+size: $(QS_SIZE_ELF) $(QS_SIZE_DIR)/size_onboard.elf $(QS_SIZE_DIR)/size_master.elf
 	@rc=0; \
 	QS_UPDATE_BUDGET=$(QS_UPDATE_BUDGET) $(PYTHON) tools/size_report.py $(QS_SIZE_DIR)/size.map --objects "$(notdir $(QS_FW_OBJS))" \
 	  --budget budget.json || rc=1; \
+	for side in onboard master; do \
+	  $(PYTHON) tools/size_report.py $(QS_SIZE_DIR)/size_$$side.map --objects "$(notdir $(QS_FW_OBJS))" \
+	    --budget budget.json --image $$side || rc=1; \
+	done; \
 	echo; \
 	QS_UPDATE_BUDGET=$(QS_UPDATE_BUDGET) $(PYTHON) tools/stack_report.py --objdir $(QS_ARM_OBJ) --objects "$(notdir $(QS_FW_OBJS))" \
 	  --header include/qs_runtime.h --generated "$(QS_GEN_ENTRY_POINTS)" --budget budget.json \

@@ -2,6 +2,7 @@
 """Flash and RAM per module of the ARM float build, from the GNU ld map file.
 
 Usage: size_report.py MAP --objects A.o,B.o,... [--budget budget.json]
+       size_report.py MAP --objects A.o,B.o,... --image NAME [--budget budget.json]
 
 MAP is the map (-Wl,-Map) of an image linked with --gc-sections (tools/size_main.c keeps
 every public runtime function alive), so only the input sections that survived garbage
@@ -16,6 +17,9 @@ library members they pull in (e.g. memset) are listed separately, and the rest o
 Fails (exit 1) when the firmware's flash or RAM exceeds "flash_bytes" / "ram_bytes"
 {"firmware": N} in the budget file; "goals" are reported, not enforced.  With
 QS_UPDATE_BUDGET=1 in the environment the measured figures are written there instead.
+With --image NAME the map is of one deployable image (e.g. the onboard side alone: only
+its public functions kept) and one line with that image's firmware total is printed, against
+the same goal, without enforcing a budget.
 Python 3 standard library only.
 """
 
@@ -107,6 +111,7 @@ def main(argv: list[str]) -> int:
     ap.add_argument("map", type=Path)
     ap.add_argument("--objects", required=True)
     ap.add_argument("--budget", type=Path)
+    ap.add_argument("--image", help="one line for this image (no table, no budget)")
     args = ap.parse_args(argv[1:])
     fw = [o for o in re.split(r"[,\s]+", args.objects) if o]
     fw_names = {Path(o).name for o in fw}
@@ -133,6 +138,20 @@ def main(argv: list[str]) -> int:
 
     def ram(v: dict[str, int]) -> int:
         return v["data"] + v["bss"]
+
+    if args.image:
+        image = dict.fromkeys(KINDS, 0)
+        for v in rows.values():
+            for kd in KINDS:
+                image[kd] += v[kd]
+        goal = budget.get("goals", {}).get("flash_bytes")
+        kept = ", ".join(sorted(n.removesuffix(".o") for n, v in rows.items() if flash(v)))
+        verdict = "" if goal is None else (" (met)" if flash(image) <= goal else " (not met)")
+        print(
+            f"size: {args.image} image alone: flash {flash(image)} B, RAM {ram(image)} B, goal "
+            f"{goal} B{verdict}; modules: {kept}"
+        )
+        return 0
 
     print("size: flash and RAM per module (ARM float build, -ffunction-sections, --gc-sections)")
     header = (
