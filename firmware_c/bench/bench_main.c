@@ -17,7 +17,8 @@
  * Labels: the function name, and for qs_onboard_step a path suffix (":nominal" with the VP
  * outside every obstacle's influence (phi = 0: no per-obstacle terms are evaluated),
  * ":near_obstacle" inside an r_out (phi > 0), ":substepped" when the VP step was split,
- * ":fault" for the safe-command path) and for
+ * ":fault" for the safe-command path; after the stream, ":four_obstacles" and
+ * ":four_obstacles_substepped" for the synthetic worst case below) and for
  * qs_master_on_feedback ":projected" when the PSPM constraint was active.
  */
 #include <stdio.h>
@@ -92,6 +93,42 @@ static void call_generated(int g, const uint32_t* p) {
   label(pil_gen[g].name, 0);
 }
 
+/* The worst case the recorded stream does not reach: four overlapping influence regions,
+ * the VP a few cm from every r_in, vp_max_substeps = QS_VP_MAX_SUBSTEPS, a command pushing
+ * towards one obstacle.  The configuration is the stream's last accepted one otherwise. */
+static void bench_four_obstacles(const qs_onboard_config_t* base)
+{
+  static qs_onboard_t s;
+  qs_onboard_config_t c = *base;
+  const qs_real P[3] = {0, 0, (qs_real)-1.0};
+  const qs_real dir[4][3] = {{1, 0, 0}, {-1, 0, 0}, {0, 1, 0}, {0, -1, 0}};
+  qs_real R[9] = {1, 0, 0, 0, 1, 0, 0, 0, 1};
+  const qs_real zero[3] = {0, 0, 0};
+  const qs_real q[3] = {(qs_real)0.1, (qs_real)0.02, 0};
+  qs_onboard_output_t out;
+  qs_status st;
+  for (int j = 0; j < 4; j++) {
+    const qs_real dist = (qs_real)0.6 + (qs_real)0.02 * (qs_real)j;
+    for (int i = 0; i < 3; i++) c.obstacles[j].position[i] = P[i] + dist * dir[j][i];
+    c.obstacles[j].r_in = (qs_real)0.55;
+    c.obstacles[j].r_out = (qs_real)2.0;
+    c.obstacles[j].gain = (qs_real)1.0;
+  }
+  c.vp_max_substeps = QS_VP_MAX_SUBSTEPS;
+  if (qs_onboard_init(&s, &c, P, zero, R) != QS_OK) {
+    fputs("error: the four-obstacle bench configuration was refused\n", stdout);
+    return;
+  }
+  (void)qs_onboard_on_command(&s, q, 1u, 0);
+  for (int k = 0; k < 40; k++) {
+    BRACKET(st = qs_onboard_step(&s, P, zero, R, (qs_real)0.005, &out));
+    sink = st;
+    label("qs_onboard_step", (out.flags & QS_FLAG_FAULT)           ? ":fault"
+                             : (out.flags & QS_FLAG_VP_SUBSTEPPED) ? ":four_obstacles_substepped"
+                                                                   : ":four_obstacles");
+  }
+}
+
 int main(void) {
   static char obuf[4096];
   setvbuf(stdout, obuf, _IOFBF, sizeof obuf);
@@ -113,6 +150,8 @@ int main(void) {
   const uint32_t* v = pil_vectors;
   const uint32_t* end = pil_vectors + pil_vectors_words;
   qs_onboard_config_t cfg;
+  qs_onboard_config_t accepted_cfg;
+  int have_accepted = 0;
   qs_master_config_t mcfg;
   while (v < end) {
     uint32_t kind = v[0], n = v[1];
@@ -133,6 +172,10 @@ int main(void) {
         reals_from(p + PIL_ONBOARD_CFG_WORDS + 6, R0, 9);
         BRACKET(st = qs_onboard_init(&onboard, &cfg, x0, xdot0, R0));
         label("qs_onboard_init", st == QS_OK ? 0 : ":refused");
+        if (st == QS_OK) {
+          accepted_cfg = cfg;
+          have_accepted = 1;
+        }
         break;
       }
       case PIL_EV_INIT_MASTER: {
@@ -195,6 +238,7 @@ int main(void) {
     sink = st;
     v = p + n;
   }
+  if (have_accepted) bench_four_obstacles(&accepted_cfg);
   fputs("END\n", stdout);
   fflush(stdout);
   return 0;
