@@ -143,13 +143,20 @@ def _build_filter() -> casadi.Function:
 # --- qs_vp: (11), (13), (14) --------------------------------------------------------------
 
 
+_VP_P = Arg("p", 3, 1, "m", "(11)", "virtual point position")
+_VP_QBAR = Arg("qbar", 3, 1, "q units", "(11)", "filter output (12)")
+_VP_QBAR_DOT = Arg("qbar_dot", 3, 1, "q units/s", "(13)", "its first derivative")
+_VP_QBAR_DDOT = Arg("qbar_ddot", 3, 1, "q units/s^2", "(14)", "its second derivative")
+_VP_ETA = Arg("eta", 1, 1, "m/s per q unit", "(11)", "velocity scale eta > 0")
+
+
 def _vp_inputs(n_obstacles: int) -> tuple[Arg, ...]:
     return (
-        Arg("p", 3, 1, "m", "(11)", "virtual point position"),
-        Arg("qbar", 3, 1, "q units", "(11)", "filter output (12)"),
-        Arg("qbar_dot", 3, 1, "q units/s", "(13)", "its first derivative"),
-        Arg("qbar_ddot", 3, 1, "q units/s^2", "(14)", "its second derivative"),
-        Arg("eta", 1, 1, "m/s per q unit", "(11)", "velocity scale eta > 0"),
+        _VP_P,
+        _VP_QBAR,
+        _VP_QBAR_DOT,
+        _VP_QBAR_DDOT,
+        _VP_ETA,
         Arg(
             "obstacles",
             6,
@@ -175,8 +182,6 @@ _VP_OUT = (
 _OBSTACLE_COLUMN = Arg(
     "obstacle", 6, 1, "m, m, m, m, m, m^2/s", "(11)", "p_o (3), r_in, r_out, gain (as qs_vp)"
 )
-_VP_P = Arg("p", 3, 1, "m", "(11)", "virtual point position")
-_VP_OBSTACLE_ACTIVE_IN = (_VP_P, _OBSTACLE_COLUMN)
 _VP_OBSTACLE_ACTIVE_OUT = (
     Arg("active", 1, 1, "-", "(11)", "1 unless gain <= 0 or ||p - p_o|| >= r_out, else 0"),
 )
@@ -193,17 +198,13 @@ _VP_OBSTACLE_RATE_IN = (
 )
 _VP_OBSTACLE_RATE_OUT = (Arg("hess_dot", 3, 3, "1/s^2", "(14)", "dH/dt of phi_o along pdot"),)
 _VP_SUMMED_GRAD = Arg("grad_phi", 3, 1, "m/s", "(11)", "sum over obstacles of grad phi_o")
-_VP_VELOCITY_IN = (
-    Arg("qbar", 3, 1, "q units", "(11)", "filter output (12)"),
-    Arg("eta", 1, 1, "m/s per q unit", "(11)", "velocity scale eta > 0"),
-    _VP_SUMMED_GRAD,
-)
+_VP_VELOCITY_IN = (_VP_QBAR, _VP_ETA, _VP_SUMMED_GRAD)
 _VP_VELOCITY_OUT = (Arg("pdot", 3, 1, "m/s", "(11)", "eta qbar - grad phi"),)
 _VP_DERIVATIVES_IN = (
-    Arg("qbar", 3, 1, "q units", "(11)", "filter output (12)"),
-    Arg("qbar_dot", 3, 1, "q units/s", "(13)", "its first derivative"),
-    Arg("qbar_ddot", 3, 1, "q units/s^2", "(14)", "its second derivative"),
-    Arg("eta", 1, 1, "m/s per q unit", "(11)", "velocity scale eta > 0"),
+    _VP_QBAR,
+    _VP_QBAR_DOT,
+    _VP_QBAR_DDOT,
+    _VP_ETA,
     _VP_SUMMED_GRAD,
     Arg("hess", 3, 3, "1/s", "(13)", "sum over obstacles of the Hessians"),
     Arg("hess_dot", 3, 3, "1/s^2", "(14)", "sum over obstacles of dH/dt along pdot"),
@@ -232,11 +233,11 @@ def _obstacle_mapping(
 
 def _build_vp_obstacle_active() -> casadi.Function:
     """Support of phi_o: the complement of the potential's ``inactive`` region."""
-    sx = [_sym(a) for a in _VP_OBSTACLE_ACTIVE_IN]
+    sx = [_sym(a) for a in _VP_OBSTACLE_IN]
     pot, mapping = _obstacle_mapping(*sx)
     active = to_casadi([sp.Piecewise((0, pot.inactive), (1, True))], mapping)[0]
     return _function(
-        "qs_vp_obstacle_active", _VP_OBSTACLE_ACTIVE_IN, _VP_OBSTACLE_ACTIVE_OUT, sx, [active]
+        "qs_vp_obstacle_active", _VP_OBSTACLE_IN, _VP_OBSTACLE_ACTIVE_OUT, sx, [active]
     )
 
 
@@ -587,7 +588,7 @@ def catalogue(n_obstacles: int = DEFAULT_OBSTACLES) -> list[FunctionSpec]:
             "qs_vp_obstacle_active",
             "Whether one obstacle's potential can be non-zero at p (its support).",
             "(11)",
-            _VP_OBSTACLE_ACTIVE_IN,
+            _VP_OBSTACLE_IN,
             _VP_OBSTACLE_ACTIVE_OUT,
             _build_vp_obstacle_active,
             (sym + "potential.py",),
