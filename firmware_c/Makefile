@@ -105,8 +105,8 @@ host-test: $(HOST_F32)/qs_tests $(HOST_F64)/qs_tests
 	@echo "== double build (QS_REAL_DOUBLE=1, qs_*) =="
 	./$(HOST_F64)/qs_tests
 
-$(BUILD)/host/expf_exhaustive: tests/expf_exhaustive.c src/qs_math_f32.c include/qs_math_f32.h | $(BUILD)/host
-	$(HOST_CC) -O2 $(FP_FLAGS) $(WARN) -Wno-double-promotion -Wno-float-conversion $(INCLUDES) \
+$(BUILD)/host/expf_exhaustive: tests/expf_exhaustive.c tests/qs_float_bits.h src/qs_math_f32.c include/qs_math_f32.h | $(BUILD)/host
+	$(HOST_CC) -O2 $(FP_FLAGS) $(WARN) -Wno-double-promotion -Wno-float-conversion $(INCLUDES) -Itests \
 	  tests/expf_exhaustive.c src/qs_math_f32.c $(HOST_LDLIBS) -o $@
 
 expf-exhaustive: $(BUILD)/host/expf_exhaustive

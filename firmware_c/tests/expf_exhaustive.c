@@ -15,31 +15,7 @@
 #include <string.h>
 
 #include "qs_math_f32.h"
-
-static float u2f(uint32_t u)
-{
-  float x;
-  memcpy(&x, &u, sizeof x);
-  return x;
-}
-
-static uint32_t f2u(float x)
-{
-  uint32_t u;
-  memcpy(&u, &x, sizeof u);
-  return u;
-}
-
-/* ulp of the float nearest to the positive double v (subnormal spacing below FLT_MIN). */
-static double ulp_at(double v)
-{
-  int e;
-  if (v < 0x1p-126) {
-    return 0x1p-149;
-  }
-  (void)frexp(v, &e); /* v = m 2^e, m in [0.5, 1) */
-  return ldexp(1.0, e - 24);
-}
+#include "qs_float_bits.h"
 
 int main(int argc, char** argv)
 {

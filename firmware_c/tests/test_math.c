@@ -1,33 +1,9 @@
 /* test_math.c -- qs_expf accuracy and special values, qs_sqrtf, qs_fminf / qs_fmaxf. */
 #include "qs_math_f32.h"
 #include "qs_test.h"
+#include "qs_float_bits.h"
 
 #include <stdint.h>
-
-static float u2f(uint32_t u)
-{
-  float x;
-  memcpy(&x, &u, sizeof x);
-  return x;
-}
-
-static uint32_t f2u(float x)
-{
-  uint32_t u;
-  memcpy(&u, &x, sizeof u);
-  return u;
-}
-
-/* ulp of the float nearest to the positive double v (the subnormal spacing below FLT_MIN). */
-static double ulp_at(double v)
-{
-  int e;
-  if (v < 0x1p-126) {
-    return 0x1p-149;
-  }
-  (void)frexp(v, &e);
-  return ldexp(1.0, e - 24);
-}
 
 static uint64_t lcg(uint64_t* s)
 {
