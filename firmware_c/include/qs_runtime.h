@@ -29,7 +29,8 @@
  * 760 B of qs_onboard_t on the Cortex-M4F).
  *
  * Include path: this header includes the generated qs_controller.h / qs_controller_f32.h
- * (the sizes of the work arrays), so the generated/ directory must be on the include path with include/.
+ * (the sizes of the work arrays), so the generated/ directory must be on the include path
+ * with include/.
  */
 #ifndef QS_RUNTIME_H
 #define QS_RUNTIME_H

@@ -68,8 +68,8 @@ QS_STATIC_ASSERT(margins_gains, QS_GENM(QS_GAIN_MARGINS, ARG_GAINS_NUMEL) == 7);
 QS_STATIC_ASSERT(margins_count, QS_GENM(QS_GAIN_MARGINS, RES_MARGINS_NUMEL) == QS_GAIN_MARGIN_COUNT);
 QS_STATIC_ASSERT(vp_substeps, QS_VP_MAX_SUBSTEPS >= 1);
 
-/* The shared work arrays of s->work (sized for qs_controller in qs_runtime.h) fit every generated
- * function called on them (a size of 0 still declares one element; the generated code does
+/* The shared work arrays of s->work (sized for qs_controller in qs_runtime.h) fit every
+ * generated function called on them (a size of 0 still declares one element; the generated code does
  * not touch w[]/iw[] when their size is 0). */
 #define QS_WORK_FITS(P)                                                                      \
   (QS_GENM(P, SZ_ARG) <= QS_ONBOARD_WORK_ARG && QS_GENM(P, SZ_RES) <= QS_ONBOARD_WORK_RES &&    \
