@@ -184,16 +184,25 @@ _OBSTACLE_COLUMN = Arg(
 )
 _VP_OBSTACLE_ACTIVE_OUT = (
     Arg("active", 1, 1, "-", "(11)", "1 unless gain <= 0 or ||p - p_o|| >= r_out, else 0"),
+    Arg("gap", 1, 1, "m", "(11)", "||p - p_o|| - r_in: clearance to the obstacle's r_in"),
 )
 _VP_OBSTACLE_IN = (_VP_P, _OBSTACLE_COLUMN)
+_RATE_RADIAL = Arg(
+    "rate_radial",
+    potential_.RATE_RADIAL_SIZE,
+    1,
+    "-, -, -, 1/(m s), 1/(m s)",
+    "(14)",
+    "n = (p - p_o)/d (3), k_nn, k of dH/dt (0 when inactive, NaN inside r_in)",
+)
 _VP_OBSTACLE_OUT = (
     Arg("phi", 1, 1, "m^2/s", "(11)", "phi_o (+inf inside r_in, 0 when inactive)"),
     Arg("grad_phi", 3, 1, "m/s", "(11)", "grad phi_o (NaN inside r_in)"),
     Arg("hess", 3, 3, "1/s", "(13)", "Hessian of phi_o"),
+    _RATE_RADIAL,
 )
 _VP_OBSTACLE_RATE_IN = (
-    _VP_P,
-    _OBSTACLE_COLUMN,
+    _RATE_RADIAL,
     Arg("pdot", 3, 1, "m/s", "(14)", "VP velocity (qs_vp_velocity)"),
 )
 _VP_OBSTACLE_RATE_OUT = (Arg("hess_dot", 3, 3, "1/s^2", "(14)", "dH/dt of phi_o along pdot"),)
@@ -228,37 +237,57 @@ def _obstacle_mapping(
         pot.gain: column[5],
     }
     mapping[pot.d] = casadi.norm_2(p - column[0:3])
+    mapping[pot.sigma] = to_casadi([pot.sigma_value], mapping)[0]
     return pot, mapping
 
 
 def _build_vp_obstacle_active() -> casadi.Function:
-    """Support of phi_o: the complement of the potential's ``inactive`` region."""
+    """Support of phi_o (the complement of the potential's ``inactive`` region) and d - r_in."""
     sx = [_sym(a) for a in _VP_OBSTACLE_IN]
     pot, mapping = _obstacle_mapping(*sx)
-    active = to_casadi([sp.Piecewise((0, pot.inactive), (1, True))], mapping)[0]
+    active, gap = to_casadi([sp.Piecewise((0, pot.inactive), (1, True)), pot.d - pot.r_in], mapping)
     return _function(
-        "qs_vp_obstacle_active", _VP_OBSTACLE_IN, _VP_OBSTACLE_ACTIVE_OUT, sx, [active]
+        "qs_vp_obstacle_active", _VP_OBSTACLE_IN, _VP_OBSTACLE_ACTIVE_OUT, sx, [active, gap]
     )
 
 
 def _build_vp_obstacle() -> casadi.Function:
-    """phi_o, its gradient and Hessian of one obstacle (13)."""
+    """phi_o, its gradient and Hessian of one obstacle (13), and its ``rate_radial`` (14).
+
+    The radial scalars are translated once from their formula branch and each wrapped in the
+    potential's regions (:meth:`ObstaclePotential.region`); the gradient and Hessian are then
+    assembled from them (:func:`radial_assembly`), so the region selects run per scalar, not
+    per output entry.
+    """
     sx = [_sym(a) for a in _VP_OBSTACLE_IN]
     pot, mapping = _obstacle_mapping(*sx)
-    phi = to_casadi([pot.phi], mapping)[0]
-    grad = to_casadi_matrix(pot.grad_radial, mapping)
-    hess = to_casadi_matrix(pot.hess_radial, mapping)
-    return _function("qs_vp_obstacle", _VP_OBSTACLE_IN, _VP_OBSTACLE_OUT, sx, [phi, grad, hess])
+    value = sp.Symbol("value")
+    regioned = [
+        to_casadi([pot.region(value)], {**mapping, value: scalar})[0]
+        for scalar in to_casadi(list(pot.radial_scalars), mapping)
+    ]
+    names = sp.Matrix(sp.symbols(f"scalar_0:{len(regioned)}"))
+    by_name = dict(zip(names, regioned, strict=True))
+    n, (slope, a, b, k_nn, k) = names[0:3, 0], names[3:8]
+    grad, hess = potential_.radial_assembly(n, slope, a, b)
+    phi = to_casadi([pot.phi_radial], mapping)[0]
+    outs = [to_casadi_matrix(m, by_name) for m in (grad, hess, sp.Matrix([*n, k_nn, k]))]
+    return _function("qs_vp_obstacle", _VP_OBSTACLE_IN, _VP_OBSTACLE_OUT, sx, [phi, *outs])
 
 
 def _build_vp_obstacle_rate() -> casadi.Function:
-    """dH/dt of one obstacle along pdot (14)."""
+    """dH/dt of one obstacle along pdot (14), assembled from its ``rate_radial``."""
     sx = [_sym(a) for a in _VP_OBSTACLE_RATE_IN]
-    p, column, pdot = sx
-    pot, mapping = _obstacle_mapping(p, column)
-    hess_dot = to_casadi_matrix(pot.hess_dot_radial, {**mapping, **_bind(pot.pdot, pdot)})
+    radial_sym = sp.Matrix(sp.symbols(f"rate_radial_0:{potential_.RATE_RADIAL_SIZE}"))
+    pdot_sym = sp.Matrix(sp.symbols("pdot_0:3"))
+    hess_dot = potential_.hess_dot_from_radial(radial_sym, pdot_sym)
+    mapping = {**_bind(radial_sym, sx[0]), **_bind(pdot_sym, sx[1])}
     return _function(
-        "qs_vp_obstacle_rate", _VP_OBSTACLE_RATE_IN, _VP_OBSTACLE_RATE_OUT, sx, [hess_dot]
+        "qs_vp_obstacle_rate",
+        _VP_OBSTACLE_RATE_IN,
+        _VP_OBSTACLE_RATE_OUT,
+        sx,
+        [to_casadi_matrix(hess_dot, mapping)],
     )
 
 
@@ -307,15 +336,15 @@ def _build_vp(n_obstacles: int) -> casadi.Function:
     inputs = _vp_inputs(n_obstacles)
     terms, rate = _build_vp_obstacle(), _build_vp_obstacle_rate()
     summed_terms = terms.map("qs_vp_obstacles", "serial", n_obstacles, [0], [0, 1, 2])
-    summed_rate = rate.map("qs_vp_obstacles_rate", "serial", n_obstacles, [0, 2], [0])
+    summed_rate = rate.map("qs_vp_obstacles_rate", "serial", n_obstacles, [1], [0])
     f_pdot, f_tail = _build_vp_velocity(), _build_vp_derivatives()
 
     mx = [casadi.MX.sym(a.name, a.rows, a.cols) for a in inputs]
     p, qb, qbd, qbdd, et, obstacles = mx
-    phi, grad, hess = summed_terms(p, obstacles)
+    phi, grad, hess, radial = summed_terms(p, obstacles)
     hess = casadi.reshape(hess, 3, 3)
     pdot = f_pdot(qb, et, grad)
-    hess_dot = casadi.reshape(summed_rate(p, obstacles, pdot), 3, 3)
+    hess_dot = casadi.reshape(summed_rate(radial, pdot), 3, 3)
     pddot, pdddot = f_tail(qb, qbd, qbdd, et, grad, hess, hess_dot)
     return casadi.Function(
         "qs_vp",
@@ -586,7 +615,7 @@ def catalogue(n_obstacles: int = DEFAULT_OBSTACLES) -> list[FunctionSpec]:
         # non-zero at p (the firmware_c onboard step): same derivation, same arithmetic.
         FunctionSpec(
             "qs_vp_obstacle_active",
-            "Whether one obstacle's potential can be non-zero at p (its support).",
+            "Whether one obstacle's potential can be non-zero at p (its support); d - r_in.",
             "(11)",
             _VP_OBSTACLE_IN,
             _VP_OBSTACLE_ACTIVE_OUT,
@@ -595,7 +624,7 @@ def catalogue(n_obstacles: int = DEFAULT_OBSTACLES) -> list[FunctionSpec]:
         ),
         FunctionSpec(
             "qs_vp_obstacle",
-            "One obstacle's potential, gradient and Hessian.",
+            "One obstacle's potential, gradient, Hessian and Hessian-rate coefficients.",
             "(11), (13)",
             _VP_OBSTACLE_IN,
             _VP_OBSTACLE_OUT,
@@ -604,7 +633,7 @@ def catalogue(n_obstacles: int = DEFAULT_OBSTACLES) -> list[FunctionSpec]:
         ),
         FunctionSpec(
             "qs_vp_obstacle_rate",
-            "One obstacle's Hessian rate along the VP velocity.",
+            "One obstacle's Hessian rate along the VP velocity, from its coefficients.",
             "(14)",
             _VP_OBSTACLE_RATE_IN,
             _VP_OBSTACLE_RATE_OUT,

@@ -97,7 +97,7 @@ static const casadi_int casadi_s3[3] = {3, 3, 1};
 static const casadi_real casadi_zeros[24] =
   {0.};
 
-/* qs_vp_obstacle:(p[3],obstacle[6])->(phi,grad_phi[3],hess[3x3]) */
+/* qs_vp_obstacle:(p[3],obstacle[6])->(phi,grad_phi[3],hess[3x3],rate_radial[5]) */
 static const casadi_real qs_zeros_casadi_f3[6] = {0};
 
 static int casadi_f3(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
@@ -112,9 +112,9 @@ static int casadi_f3(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   casadi_real* qs_out0 = res[0] ? res[0] : qs_sink;
   casadi_real* qs_out1 = res[1] ? res[1] : qs_sink;
   casadi_real* qs_out2 = res[2] ? res[2] : qs_sink;
+  casadi_real* qs_out3 = res[3] ? res[3] : qs_sink;
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
-  casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
-  casadi_real a24;
+  casadi_real a12, a13, a14, a15, a16, a17, a18, a19;
   a00=qs_in1[4];
   a01=qs_in0[0];
   a02=qs_in1[0];
@@ -124,131 +124,169 @@ static int casadi_f3(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a04=qs_in1[1];
   a03=(a03-a04);
   a04=casadi_sq(a03);
-  a05=(a02+a04);
-  a06=qs_in0[2];
-  a07=qs_in1[2];
-  a06=(a06-a07);
-  a07=casadi_sq(a06);
-  a05=(a05+a07);
-  a08=sqrt(a05);
-  a09=(a00<=a08);
-  a10=qs_in1[5];
-  a11=0.;
-  a11=(a10<=a11);
-  a09=(a09||a11);
-  a09=(!a09);
-  a11=qs_in1[3];
-  a12=(a08<=a11);
-  a13=casadi_inf;
-  a13=(a12?a13:0);
-  a14=(!a12);
-  a15=(a00-a08);
-  a16=casadi_sq(a15);
-  a17=casadi_sq(a16);
-  a17=(a10*a17);
-  a00=(a00-a11);
-  a11=casadi_sq(a00);
-  a18=casadi_sq(a11);
-  a19=1.;
-  a20=(a15/a00);
-  a19=(a19-a20);
-  a20=(a18*a19);
-  a21=(a17/a20);
-  a21=(a14?a21:0);
-  a13=(a13+a21);
-  a13=(a09?a13:0);
-  qs_out0[0]=a13;
-  a13=casadi_nan;
-  a12=(a12?a13:0);
-  a13=-4.;
-  a21=(a13*a10);
-  a15=(a15*a16);
-  a21=(a21*a15);
-  a21=(a21/a20);
-  a00=(a00*a18);
-  a22=casadi_sq(a19);
-  a00=(a00*a22);
-  a23=(a17/a00);
-  a21=(a21-a23);
-  a21=(a21/a08);
-  a24=(a21*a01);
-  a24=(a14?a24:0);
-  a24=(a12+a24);
-  a24=(a09?a24:0);
-  qs_out1[0]=a24;
-  a24=(a21*a03);
-  a24=(a14?a24:0);
-  a24=(a12+a24);
-  a24=(a09?a24:0);
-  qs_out1[1]=a24;
-  a21=(a21*a06);
-  a21=(a14?a21:0);
-  a21=(a12+a21);
-  a21=(a09?a21:0);
-  qs_out1[2]=a21;
-  a15=(a10*a15);
-  a13=(a13*a15);
-  a13=(a13/a20);
-  a13=(a13-a23);
-  a13=(a13/a08);
-  a08=8.;
-  a08=(a08/a00);
-  a08=(a08*a15);
-  a08=(a08-a13);
-  a17=(2.*a17);
-  a11=(a11*a18);
-  a19=(a19*a22);
-  a11=(a11*a19);
-  a17=(a17/a11);
-  a08=(a08+a17);
-  a17=12.;
-  a17=(a17/a20);
-  a17=(a17*a10);
-  a17=(a17*a16);
-  a08=(a08+a17);
-  a08=(a08/a05);
-  a02=(a08*a02);
-  a02=(a13+a02);
-  a02=(a14?a02:0);
-  a02=(a12+a02);
-  a02=(a09?a02:0);
-  qs_out2[0]=a02;
-  a01=(a01*a08);
-  a02=(a03*a01);
-  a02=(a14?a02:0);
-  a02=(a12+a02);
-  a02=(a09?a02:0);
-  qs_out2[1]=a02;
-  a01=(a01*a06);
-  a01=(a14?a01:0);
-  a01=(a12+a01);
-  a01=(a09?a01:0);
-  qs_out2[2]=a01;
-  qs_out2[3]=a02;
-  a04=(a08*a04);
-  a04=(a13+a04);
-  a04=(a14?a04:0);
-  a04=(a12+a04);
-  a04=(a09?a04:0);
-  qs_out2[4]=a04;
-  a03=(a08*a03);
-  a03=(a03*a06);
-  a03=(a14?a03:0);
-  a03=(a12+a03);
-  a03=(a09?a03:0);
-  qs_out2[5]=a03;
-  qs_out2[6]=a01;
-  qs_out2[7]=a03;
-  a08=(a08*a07);
-  a13=(a13+a08);
-  a14=(a14?a13:0);
-  a12=(a12+a14);
-  a09=(a09?a12:0);
-  qs_out2[8]=a09;
+  a02=(a02+a04);
+  a04=qs_in0[2];
+  a05=qs_in1[2];
+  a04=(a04-a05);
+  a05=casadi_sq(a04);
+  a02=(a02+a05);
+  a02=sqrt(a02);
+  a05=(a00<=a02);
+  a06=qs_in1[5];
+  a07=0.;
+  a07=(a06<=a07);
+  a05=(a05||a07);
+  a05=(!a05);
+  a07=qs_in1[3];
+  a08=(a02<=a07);
+  a09=casadi_inf;
+  a09=(a08?a09:0);
+  a10=(!a08);
+  a11=(a00-a02);
+  a00=(a00-a07);
+  a11=(a11/a00);
+  a07=casadi_sq(a11);
+  a12=casadi_sq(a07);
+  a12=(a06*a12);
+  a13=-1.;
+  a13=(a13+a11);
+  a12=(a12/a13);
+  a12=(-a12);
+  a12=(a10?a12:0);
+  a09=(a09+a12);
+  a09=(a05?a09:0);
+  qs_out0[0]=a09;
+  a09=casadi_nan;
+  a08=(a08?a09:0);
+  a01=(a01/a02);
+  a01=(a10?a01:0);
+  a01=(a08+a01);
+  a09=(a11*a07);
+  a09=(a06*a09);
+  a12=-4.;
+  a14=3.;
+  a15=(a14*a11);
+  a12=(a12+a15);
+  a09=(a09*a12);
+  a12=casadi_sq(a13);
+  a15=(a12*a00);
+  a09=(a09/a15);
+  a15=(a10?a09:0);
+  a15=(a08+a15);
+  a16=(a01*a15);
+  a16=(a05?a16:0);
+  a16=(a05?a16:0);
+  qs_out1[0]=a16;
+  a03=(a03/a02);
+  a03=(a10?a03:0);
+  a03=(a08+a03);
+  a16=(a03*a15);
+  a16=(a05?a16:0);
+  a16=(a05?a16:0);
+  qs_out1[1]=a16;
+  a04=(a04/a02);
+  a04=(a10?a04:0);
+  a04=(a08+a04);
+  a15=(a04*a15);
+  a15=(a05?a15:0);
+  a15=(a05?a15:0);
+  qs_out1[2]=a15;
+  a09=(a09/a02);
+  a15=(a10?a09:0);
+  a15=(a08+a15);
+  a16=-2.;
+  a17=(a16*a07);
+  a17=(a17*a06);
+  a18=6.;
+  a19=-8.;
+  a19=(a19*a11);
+  a19=(a18+a19);
+  a14=(a14*a07);
+  a19=(a19+a14);
+  a17=(a17*a19);
+  a13=(a13*a12);
+  a19=casadi_sq(a00);
+  a13=(a13*a19);
+  a17=(a17/a13);
+  a17=(a17-a09);
+  a09=(a10?a17:0);
+  a09=(a08+a09);
+  a13=casadi_sq(a01);
+  a13=(a09*a13);
+  a13=(a05?a13:0);
+  a13=(a05?a13:0);
+  a13=(a15+a13);
+  a13=(a05?a13:0);
+  qs_out2[0]=a13;
+  a13=(a01*a09);
+  a14=(a03*a13);
+  a14=(a05?a14:0);
+  a14=(a05?a14:0);
+  a14=(a05?a14:0);
+  qs_out2[1]=a14;
+  a13=(a04*a13);
+  a13=(a05?a13:0);
+  a13=(a05?a13:0);
+  a13=(a05?a13:0);
+  qs_out2[2]=a13;
+  qs_out2[3]=a14;
+  a14=casadi_sq(a03);
+  a14=(a09*a14);
+  a14=(a05?a14:0);
+  a14=(a05?a14:0);
+  a14=(a15+a14);
+  a14=(a05?a14:0);
+  qs_out2[4]=a14;
+  a14=(a03*a04);
+  a14=(a14*a09);
+  a14=(a05?a14:0);
+  a14=(a05?a14:0);
+  a14=(a05?a14:0);
+  qs_out2[5]=a14;
+  qs_out2[6]=a13;
+  qs_out2[7]=a14;
+  a14=casadi_sq(a04);
+  a09=(a09*a14);
+  a09=(a05?a09:0);
+  a09=(a05?a09:0);
+  a15=(a15+a09);
+  a15=(a05?a15:0);
+  qs_out2[8]=a15;
+  a01=(a05?a01:0);
+  qs_out3[0]=a01;
+  a03=(a05?a03:0);
+  qs_out3[1]=a03;
+  a04=(a05?a04:0);
+  qs_out3[2]=a04;
+  a04=-3.;
+  a17=(a17/a02);
+  a04=(a04*a17);
+  a18=(a18*a06);
+  a18=(a18*a11);
+  a06=(a16+a11);
+  a18=(a18*a06);
+  a06=2.;
+  a06=(a06+a07);
+  a16=(a16*a11);
+  a06=(a06+a16);
+  a18=(a18*a06);
+  a12=casadi_sq(a12);
+  a00=(a00*a19);
+  a12=(a12*a00);
+  a18=(a18/a12);
+  a04=(a04+a18);
+  a04=(a10?a04:0);
+  a04=(a08+a04);
+  a04=(a05?a04:0);
+  qs_out3[3]=a04;
+  a10=(a10?a17:0);
+  a08=(a08+a10);
+  a05=(a05?a08:0);
+  qs_out3[4]=a05;
   return 0;
 }
 
-/* map4_qs_vp_obstacle:(p[3x4],obstacle[6x4])->(phi[1x4],grad_phi[3x4],hess[3x12]) */
+/* map4_qs_vp_obstacle:(p[3x4],obstacle[6x4])->(phi[1x4],grad_phi[3x4],hess[3x12],rate_radial[5x4]) */
 static int casadi_f2(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   (void)mem;
   casadi_int i;
@@ -256,8 +294,8 @@ static int casadi_f2(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   const casadi_real* *arg1;
   arg1 = arg+2;
   for (i=0; i<2; ++i) arg1[i]=arg[i];
-  res1 = res+3;
-  for (i=0; i<3; ++i) res1[i]=res[i];
+  res1 = res+4;
+  for (i=0; i<4; ++i) res1[i]=res[i];
   for (i=0; i<4; ++i) {
     if (casadi_f3(arg1, res1, iw, w, 0)) return 1;
     if (arg1[0]) arg1[0]+=3;
@@ -265,15 +303,16 @@ static int casadi_f2(const casadi_real** arg, casadi_real** res, casadi_int* iw,
     if (res1[0]) res1[0]+=1;
     if (res1[1]) res1[1]+=3;
     if (res1[2]) res1[2]+=9;
+    if (res1[3]) res1[3]+=5;
   }
   return 0;
 }
 
-/* qs_vp_obstacles:(p[3],obstacle[6x4])->(phi,grad_phi[3],hess[3x3]) */
+/* qs_vp_obstacles:(p[3],obstacle[6x4])->(phi,grad_phi[3],hess[3x3],rate_radial[5x4]) */
 static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   (void)mem;
   casadi_int i, j;
-  casadi_real **res1=res+3, *w0=w+25, *w1=w+28, *w3=w+40, *w4=w+44, *w5=w+56, w6, *w7=w+92;
+  casadi_real **res1=res+4, *w0=w+20, *w1=w+23, *w3=w+35, *w4=w+39, *w5=w+51, *w6=w+87, w7, *w8=w+107;
   const casadi_real **arg1=arg+2, *wr2;
   casadi_copy(arg[0], 3, w0);
   for (i=0;i<4;++i) {
@@ -285,14 +324,15 @@ static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   res1[0]=w3;
   res1[1]=w4;
   res1[2]=w5;
+  res1[3]=w6;
   if (casadi_f2(arg1, res1, iw, w, 0)) return 1;
-  casadi_clear((&w6), 1);
+  casadi_clear((&w7), 1);
     for (i=0;i<4;++i) {
         for (j=0;j<1;++j) {
-            (&w6)[j] += w3[j+i*1];
+            (&w7)[j] += w3[j+i*1];
           }
       }
-  if (res[0]) res[0][0] = w6;
+  if (res[0]) res[0][0] = w7;
   casadi_clear(w0, 3);
     for (i=0;i<4;++i) {
         for (j=0;j<3;++j) {
@@ -300,13 +340,14 @@ static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw,
           }
       }
   casadi_copy(w0, 3, res[1]);
-  casadi_clear(w7, 9);
+  casadi_clear(w8, 9);
     for (i=0;i<4;++i) {
         for (j=0;j<9;++j) {
-            w7[j] += w5[j+i*9];
+            w8[j] += w5[j+i*9];
           }
       }
-  casadi_copy(w7, 9, res[2]);
+  casadi_copy(w8, 9, res[2]);
+  casadi_copy(w6, 20, res[3]);
   return 0;
 }
 
@@ -344,8 +385,8 @@ static int casadi_f4(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   return 0;
 }
 
-/* qs_vp_obstacle_rate:(p[3],obstacle[6],pdot[3])->(hess_dot[3x3]) */
-static const casadi_real qs_zeros_casadi_f7[6] = {0};
+/* qs_vp_obstacle_rate:(rate_radial[5],pdot[3])->(hess_dot[3x3]) */
+static const casadi_real qs_zeros_casadi_f7[5] = {0};
 
 static int casadi_f7(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   (void)iw;
@@ -355,248 +396,118 @@ static int casadi_f7(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   /* resolved once per argument. */
   const casadi_real* qs_in0 = arg[0] ? arg[0] : qs_zeros_casadi_f7;
   const casadi_real* qs_in1 = arg[1] ? arg[1] : qs_zeros_casadi_f7;
-  const casadi_real* qs_in2 = arg[2] ? arg[2] : qs_zeros_casadi_f7;
   casadi_real qs_sink[9];
   casadi_real* qs_out0 = res[0] ? res[0] : qs_sink;
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
-  casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
-  casadi_real a24, a25, a26, a27, a28, a29, a30, a31, a32, a33, a34, a35;
-  casadi_real a36, a37, a38, a39;
-  a00=qs_in1[4];
-  a01=qs_in0[0];
-  a02=qs_in1[0];
-  a01=(a01-a02);
-  a02=casadi_sq(a01);
-  a03=qs_in0[1];
-  a04=qs_in1[1];
-  a03=(a03-a04);
-  a04=casadi_sq(a03);
-  a05=(a02+a04);
-  a06=qs_in0[2];
-  a07=qs_in1[2];
-  a06=(a06-a07);
-  a07=casadi_sq(a06);
-  a05=(a05+a07);
-  a08=sqrt(a05);
-  a09=(a00<=a08);
-  a10=qs_in1[5];
-  a11=0.;
-  a11=(a10<=a11);
-  a09=(a09||a11);
-  a09=(!a09);
-  a11=qs_in1[3];
-  a12=(a08<=a11);
-  a13=casadi_nan;
-  a13=(a12?a13:0);
-  a12=(!a12);
-  a14=(a00-a08);
-  a15=casadi_sq(a14);
-  a16=casadi_sq(a15);
-  a16=(a10*a16);
-  a11=(a00-a11);
-  a17=casadi_sq(a11);
-  a18=casadi_sq(a17);
-  a19=(a17*a18);
-  a20=1.;
-  a21=(a14/a11);
-  a20=(a20-a21);
-  a21=casadi_sq(a20);
-  a22=(a20*a21);
-  a19=(a19*a22);
-  a22=(a16/a19);
-  a23=(2.*a22);
-  a24=8.;
-  a14=(a14*a15);
-  a14=(a10*a14);
-  a25=(a11*a18);
-  a25=(a25*a21);
-  a26=(a14/a25);
-  a24=(a24*a26);
-  a23=(a23+a24);
-  a24=12.;
-  a27=(1./a20);
-  a27=(a27/a18);
-  a15=(a10*a15);
-  a28=(a27*a15);
-  a29=(a24*a28);
-  a23=(a23+a29);
-  a29=(a23/a08);
-  a30=-4.;
-  a30=(a30*a14);
-  a30=(a30*a27);
-  a27=(a16/a25);
-  a30=(a30-a27);
-  a27=(a30/a05);
-  a29=(a29-a27);
-  a27=qs_in2[0];
-  a31=(a27/a08);
-  a32=(a01*a31);
-  a33=qs_in2[1];
-  a34=(a33/a08);
-  a35=(a03*a34);
-  a32=(a32+a35);
-  a35=qs_in2[2];
-  a36=(a35/a08);
-  a37=(a06*a36);
-  a32=(a32+a37);
-  a37=(a29*a32);
-  a32=(a32/a05);
-  a38=-36.;
-  a38=(a38/a25);
-  a38=(a38*a15);
-  a15=-2.;
-  a30=(a30/a08);
-  a25=(a15*a30);
-  a39=4.;
-  a39=(a39*a22);
-  a25=(a25+a39);
-  a39=16.;
-  a39=(a39*a26);
-  a25=(a25+a39);
-  a39=24.;
-  a39=(a39*a28);
-  a25=(a25+a39);
-  a25=(a25/a08);
-  a29=(a29+a25);
-  a38=(a38-a29);
-  a29=-24.;
-  a29=(a29*a14);
-  a29=(a29/a19);
-  a38=(a38+a29);
-  a29=-6.;
-  a29=(a29*a16);
-  a11=(a11*a17);
-  a11=(a11*a18);
-  a21=casadi_sq(a21);
-  a11=(a11*a21);
-  a29=(a29/a11);
-  a38=(a38+a29);
-  a24=(a24/a20);
-  a24=(a24/a18);
-  a24=(a24*a10);
-  a15=(a15*a00);
-  a00=(2.*a08);
-  a15=(a15+a00);
-  a24=(a24*a15);
-  a38=(a38+a24);
-  a32=(a32*a38);
-  a02=(a32*a02);
-  a02=(a37+a02);
-  a38=2.;
-  a38=(a38/a05);
-  a23=(a23-a30);
-  a38=(a38*a23);
-  a30=(a01*a38);
-  a30=(a30*a27);
-  a02=(a02+a30);
-  a02=(a12?a02:0);
-  a02=(a13+a02);
-  a02=(a09?a02:0);
-  qs_out0[0]=a02;
-  a02=(a01*a32);
-  a30=(a03*a02);
-  a23=(a23/a08);
-  a08=(a01*a34);
-  a27=(a31*a03);
-  a08=(a08+a27);
-  a08=(a23*a08);
-  a30=(a30+a08);
-  a30=(a12?a30:0);
-  a30=(a13+a30);
-  a30=(a09?a30:0);
-  qs_out0[1]=a30;
-  a02=(a06*a02);
-  a01=(a01*a36);
-  a31=(a31*a06);
-  a01=(a01+a31);
-  a01=(a23*a01);
-  a02=(a02+a01);
-  a02=(a12?a02:0);
-  a02=(a13+a02);
-  a02=(a09?a02:0);
-  qs_out0[2]=a02;
-  qs_out0[3]=a30;
-  a04=(a32*a04);
-  a04=(a37+a04);
-  a30=(a03*a38);
-  a30=(a30*a33);
-  a04=(a04+a30);
-  a04=(a12?a04:0);
-  a04=(a13+a04);
-  a04=(a09?a04:0);
-  qs_out0[4]=a04;
-  a36=(a03*a36);
-  a34=(a34*a06);
-  a36=(a36+a34);
-  a23=(a23*a36);
-  a03=(a03*a06);
-  a03=(a03*a32);
-  a23=(a23+a03);
-  a23=(a12?a23:0);
-  a23=(a13+a23);
-  a23=(a09?a23:0);
-  qs_out0[5]=a23;
-  qs_out0[6]=a02;
-  qs_out0[7]=a23;
-  a32=(a32*a07);
-  a37=(a37+a32);
-  a06=(a06*a38);
-  a06=(a06*a35);
-  a37=(a37+a06);
-  a12=(a12?a37:0);
-  a13=(a13+a12);
-  a09=(a09?a13:0);
-  qs_out0[8]=a09;
+  casadi_real a12, a13, a14, a15;
+  a00=qs_in0[4];
+  a01=qs_in1[1];
+  a02=qs_in0[1];
+  a03=(a01*a02);
+  a04=qs_in1[2];
+  a05=qs_in0[2];
+  a06=(a04*a05);
+  a07=(a03+a06);
+  a08=3.;
+  a09=qs_in1[0];
+  a10=qs_in0[0];
+  a11=(a09*a10);
+  a12=(a08*a11);
+  a12=(a07+a12);
+  a12=(a00*a12);
+  a13=qs_in0[3];
+  a07=(a11+a07);
+  a13=(a13*a07);
+  a07=casadi_sq(a10);
+  a07=(a13*a07);
+  a12=(a12+a07);
+  qs_out0[0]=a12;
+  a12=(a10*a13);
+  a07=(a02*a12);
+  a14=(a09*a02);
+  a15=(a01*a10);
+  a14=(a14+a15);
+  a14=(a00*a14);
+  a07=(a07+a14);
+  qs_out0[1]=a07;
+  a12=(a05*a12);
+  a09=(a09*a05);
+  a10=(a04*a10);
+  a09=(a09+a10);
+  a09=(a00*a09);
+  a12=(a12+a09);
+  qs_out0[2]=a12;
+  qs_out0[3]=a07;
+  a07=(a11+a06);
+  a09=(a08*a03);
+  a07=(a07+a09);
+  a07=(a00*a07);
+  a09=casadi_sq(a02);
+  a09=(a13*a09);
+  a07=(a07+a09);
+  qs_out0[4]=a07;
+  a01=(a01*a05);
+  a04=(a04*a02);
+  a01=(a01+a04);
+  a01=(a00*a01);
+  a02=(a02*a05);
+  a02=(a02*a13);
+  a01=(a01+a02);
+  qs_out0[5]=a01;
+  qs_out0[6]=a12;
+  qs_out0[7]=a01;
+  a11=(a11+a03);
+  a08=(a08*a06);
+  a11=(a11+a08);
+  a00=(a00*a11);
+  a05=casadi_sq(a05);
+  a13=(a13*a05);
+  a00=(a00+a13);
+  qs_out0[8]=a00;
   return 0;
 }
 
-/* map4_qs_vp_obstacle_rate:(p[3x4],obstacle[6x4],pdot[3x4])->(hess_dot[3x12]) */
+/* map4_qs_vp_obstacle_rate:(rate_radial[5x4],pdot[3x4])->(hess_dot[3x12]) */
 static int casadi_f6(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   (void)mem;
   casadi_int i;
   casadi_real* *res1;
   const casadi_real* *arg1;
-  arg1 = arg+3;
-  for (i=0; i<3; ++i) arg1[i]=arg[i];
+  arg1 = arg+2;
+  for (i=0; i<2; ++i) arg1[i]=arg[i];
   res1 = res+1;
   for (i=0; i<1; ++i) res1[i]=res[i];
   for (i=0; i<4; ++i) {
     if (casadi_f7(arg1, res1, iw, w, 0)) return 1;
-    if (arg1[0]) arg1[0]+=3;
-    if (arg1[1]) arg1[1]+=6;
-    if (arg1[2]) arg1[2]+=3;
+    if (arg1[0]) arg1[0]+=5;
+    if (arg1[1]) arg1[1]+=3;
     if (res1[0]) res1[0]+=9;
   }
   return 0;
 }
 
-/* qs_vp_obstacles_rate:(p[3],obstacle[6x4],pdot[3])->(hess_dot[3x3]) */
+/* qs_vp_obstacles_rate:(rate_radial[5x4],pdot[3])->(hess_dot[3x3]) */
 static int casadi_f5(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   (void)mem;
   casadi_int i, j;
-  casadi_real **res1=res+1, *w0=w+40, *w1=w+43, *w3=w+55, *w4=w+67, *w5=w+103;
-  const casadi_real **arg1=arg+3, *wr2;
-  casadi_copy(arg[0], 3, w0);
+  casadi_real **res1=res+1, *w1=w+16, *w2=w+19, *w3=w+31, *w4=w+67;
+  const casadi_real **arg1=arg+2, *wr0;
+  wr0 = arg[0] ? arg[0] : casadi_zeros;
+  casadi_copy(arg[1], 3, w1);
   for (i=0;i<4;++i) {
-    casadi_copy(w0, 3, w1+ i*3);
+    casadi_copy(w1, 3, w2+ i*3);
   }
-  wr2 = arg[1] ? arg[1] : casadi_zeros;
-  casadi_copy(arg[2], 3, w0);
-  for (i=0;i<4;++i) {
-    casadi_copy(w0, 3, w3+ i*3);
-  }
-  arg1[0]=w1;
-  arg1[1]=wr2;
-  arg1[2]=w3;
-  res1[0]=w4;
+  arg1[0]=wr0;
+  arg1[1]=w2;
+  res1[0]=w3;
   if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
-  casadi_clear(w5, 9);
+  casadi_clear(w4, 9);
     for (i=0;i<4;++i) {
         for (j=0;j<9;++j) {
-            w5[j] += w4[j+i*9];
+            w4[j] += w3[j+i*9];
           }
       }
-  casadi_copy(w5, 9, res[0]);
+  casadi_copy(w4, 9, res[0]);
   return 0;
 }
 
@@ -730,7 +641,7 @@ static int casadi_f8(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 /* qs_vp:(p[3],qbar[3],qbar_dot[3],qbar_ddot[3],eta,obstacles[6x4])->(pdot[3],pddot[3],pdddot[3],grad_phi[3],phi,hess[3x3],hess_dot[3x3]) */
 static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   (void)mem;
-  casadi_real **res1=res+7, *w00=w+136, w01, *w02=w+139, w04, *w05=w+142, *w06=w+145, *w07=w+154, *w08=w+157, *w09=w+160, *w10=w+163;
+  casadi_real **res1=res+7, *w00=w+141, w01, *w02=w+144, w04, *w05=w+147, *w06=w+150, *w07=w+159, *w08=w+179, *w09=w+182, *w10=w+185, *w11=w+194;
   const casadi_real **arg1=arg+6, *wr03;
   casadi_copy(arg[1], 3, w00);
   w01 = arg[4] ? arg[4][0] : 0;
@@ -741,18 +652,18 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   res1[0]=(&w04);
   res1[1]=w05;
   res1[2]=w06;
+  res1[3]=w07;
   if (casadi_f1(arg1, res1, iw, w, 0)) return 1;
   arg1[0]=w00;
   arg1[1]=(&w01);
   arg1[2]=w05;
-  res1[0]=w07;
+  res1[0]=w02;
   if (casadi_f4(arg1, res1, iw, w, 0)) return 1;
-  casadi_copy(w07, 3, res[0]);
+  casadi_copy(w02, 3, res[0]);
   casadi_copy(arg[2], 3, w08);
   casadi_copy(arg[3], 3, w09);
-  arg1[0]=w02;
-  arg1[1]=wr03;
-  arg1[2]=w07;
+  arg1[0]=w07;
+  arg1[1]=w02;
   res1[0]=w10;
   if (casadi_f5(arg1, res1, iw, w, 0)) return 1;
   arg1[0]=w00;
@@ -763,10 +674,10 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   arg1[5]=w06;
   arg1[6]=w10;
   res1[0]=w02;
-  res1[1]=w07;
+  res1[1]=w11;
   if (casadi_f8(arg1, res1, iw, w, 0)) return 1;
   casadi_copy(w02, 3, res[1]);
-  casadi_copy(w07, 3, res[2]);
+  casadi_copy(w11, 3, res[2]);
   casadi_copy(w05, 3, res[3]);
   if (res[4]) res[4][0] = w04;
   casadi_copy(w06, 9, res[5]);
@@ -853,18 +764,18 @@ const casadi_int* qs_vp_sparsity_out(casadi_int i) {
 }
 
 int qs_vp_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  if (sz_arg) *sz_arg = 15;
-  if (sz_res) *sz_res = 16;
+  if (sz_arg) *sz_arg = 13;
+  if (sz_res) *sz_res = 19;
   if (sz_iw) *sz_iw = 0;
-  if (sz_w) *sz_w = 172;
+  if (sz_w) *sz_w = 197;
   return 0;
 }
 
 int qs_vp_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  if (sz_arg) *sz_arg = 15*sizeof(const casadi_real*);
-  if (sz_res) *sz_res = 16*sizeof(casadi_real*);
+  if (sz_arg) *sz_arg = 13*sizeof(const casadi_real*);
+  if (sz_res) *sz_res = 19*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
-  if (sz_w) *sz_w = 172*sizeof(casadi_real);
+  if (sz_w) *sz_w = 197*sizeof(casadi_real);
   return 0;
 }
 

@@ -39,6 +39,7 @@ extern "C" {
 #define casadi_s1 CASADI_PREFIX(s1)
 #define casadi_s2 CASADI_PREFIX(s2)
 #define casadi_s3 CASADI_PREFIX(s3)
+#define casadi_s4 CASADI_PREFIX(s4)
 #define casadi_sq CASADI_PREFIX(sq)
 
 static casadi_real casadi_sq(casadi_real x) { return x*x;}
@@ -64,8 +65,9 @@ static const casadi_int casadi_s0[3] = {3, 1, 1};
 static const casadi_int casadi_s1[3] = {6, 1, 1};
 static const casadi_int casadi_s2[3] = {1, 1, 1};
 static const casadi_int casadi_s3[3] = {3, 3, 1};
+static const casadi_int casadi_s4[3] = {5, 1, 1};
 
-/* qs_vp_obstacle:(p[3],obstacle[6])->(phi,grad_phi[3],hess[3x3]) */
+/* qs_vp_obstacle:(p[3],obstacle[6])->(phi,grad_phi[3],hess[3x3],rate_radial[5]) */
 static const casadi_real qs_zeros_casadi_f0[6] = {0};
 
 static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
@@ -80,9 +82,9 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   casadi_real* qs_out0 = res[0] ? res[0] : qs_sink;
   casadi_real* qs_out1 = res[1] ? res[1] : qs_sink;
   casadi_real* qs_out2 = res[2] ? res[2] : qs_sink;
+  casadi_real* qs_out3 = res[3] ? res[3] : qs_sink;
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
-  casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
-  casadi_real a24;
+  casadi_real a12, a13, a14, a15, a16, a17, a18, a19;
   a00=qs_in1[4];
   a01=qs_in0[0];
   a02=qs_in1[0];
@@ -92,127 +94,165 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a04=qs_in1[1];
   a03=(a03-a04);
   a04=casadi_sq(a03);
-  a05=(a02+a04);
-  a06=qs_in0[2];
-  a07=qs_in1[2];
-  a06=(a06-a07);
-  a07=casadi_sq(a06);
-  a05=(a05+a07);
-  a08=sqrt(a05);
-  a09=(a00<=a08);
-  a10=qs_in1[5];
-  a11=0.;
-  a11=(a10<=a11);
-  a09=(a09||a11);
-  a09=(!a09);
-  a11=qs_in1[3];
-  a12=(a08<=a11);
-  a13=casadi_inf;
-  a13=(a12?a13:0);
-  a14=(!a12);
-  a15=(a00-a08);
-  a16=casadi_sq(a15);
-  a17=casadi_sq(a16);
-  a17=(a10*a17);
-  a00=(a00-a11);
-  a11=casadi_sq(a00);
-  a18=casadi_sq(a11);
-  a19=1.;
-  a20=(a15/a00);
-  a19=(a19-a20);
-  a20=(a18*a19);
-  a21=(a17/a20);
-  a21=(a14?a21:0);
-  a13=(a13+a21);
-  a13=(a09?a13:0);
-  qs_out0[0]=a13;
-  a13=casadi_nan;
-  a12=(a12?a13:0);
-  a13=-4.;
-  a21=(a13*a10);
-  a15=(a15*a16);
-  a21=(a21*a15);
-  a21=(a21/a20);
-  a00=(a00*a18);
-  a22=casadi_sq(a19);
-  a00=(a00*a22);
-  a23=(a17/a00);
-  a21=(a21-a23);
-  a21=(a21/a08);
-  a24=(a21*a01);
-  a24=(a14?a24:0);
-  a24=(a12+a24);
-  a24=(a09?a24:0);
-  qs_out1[0]=a24;
-  a24=(a21*a03);
-  a24=(a14?a24:0);
-  a24=(a12+a24);
-  a24=(a09?a24:0);
-  qs_out1[1]=a24;
-  a21=(a21*a06);
-  a21=(a14?a21:0);
-  a21=(a12+a21);
-  a21=(a09?a21:0);
-  qs_out1[2]=a21;
-  a15=(a10*a15);
-  a13=(a13*a15);
-  a13=(a13/a20);
-  a13=(a13-a23);
-  a13=(a13/a08);
-  a08=8.;
-  a08=(a08/a00);
-  a08=(a08*a15);
-  a08=(a08-a13);
-  a17=(2.*a17);
-  a11=(a11*a18);
-  a19=(a19*a22);
-  a11=(a11*a19);
-  a17=(a17/a11);
-  a08=(a08+a17);
-  a17=12.;
-  a17=(a17/a20);
-  a17=(a17*a10);
-  a17=(a17*a16);
-  a08=(a08+a17);
-  a08=(a08/a05);
-  a02=(a08*a02);
-  a02=(a13+a02);
-  a02=(a14?a02:0);
-  a02=(a12+a02);
-  a02=(a09?a02:0);
-  qs_out2[0]=a02;
-  a01=(a01*a08);
-  a02=(a03*a01);
-  a02=(a14?a02:0);
-  a02=(a12+a02);
-  a02=(a09?a02:0);
-  qs_out2[1]=a02;
-  a01=(a01*a06);
-  a01=(a14?a01:0);
-  a01=(a12+a01);
-  a01=(a09?a01:0);
-  qs_out2[2]=a01;
-  qs_out2[3]=a02;
-  a04=(a08*a04);
-  a04=(a13+a04);
-  a04=(a14?a04:0);
-  a04=(a12+a04);
-  a04=(a09?a04:0);
-  qs_out2[4]=a04;
-  a03=(a08*a03);
-  a03=(a03*a06);
-  a03=(a14?a03:0);
-  a03=(a12+a03);
-  a03=(a09?a03:0);
-  qs_out2[5]=a03;
-  qs_out2[6]=a01;
-  qs_out2[7]=a03;
-  a08=(a08*a07);
-  a13=(a13+a08);
-  a14=(a14?a13:0);
-  a12=(a12+a14);
-  a09=(a09?a12:0);
-  qs_out2[8]=a09;
+  a02=(a02+a04);
+  a04=qs_in0[2];
+  a05=qs_in1[2];
+  a04=(a04-a05);
+  a05=casadi_sq(a04);
+  a02=(a02+a05);
+  a02=sqrt(a02);
+  a05=(a00<=a02);
+  a06=qs_in1[5];
+  a07=0.;
+  a07=(a06<=a07);
+  a05=(a05||a07);
+  a05=(!a05);
+  a07=qs_in1[3];
+  a08=(a02<=a07);
+  a09=casadi_inf;
+  a09=(a08?a09:0);
+  a10=(!a08);
+  a11=(a00-a02);
+  a00=(a00-a07);
+  a11=(a11/a00);
+  a07=casadi_sq(a11);
+  a12=casadi_sq(a07);
+  a12=(a06*a12);
+  a13=-1.;
+  a13=(a13+a11);
+  a12=(a12/a13);
+  a12=(-a12);
+  a12=(a10?a12:0);
+  a09=(a09+a12);
+  a09=(a05?a09:0);
+  qs_out0[0]=a09;
+  a09=casadi_nan;
+  a08=(a08?a09:0);
+  a01=(a01/a02);
+  a01=(a10?a01:0);
+  a01=(a08+a01);
+  a09=(a11*a07);
+  a09=(a06*a09);
+  a12=-4.;
+  a14=3.;
+  a15=(a14*a11);
+  a12=(a12+a15);
+  a09=(a09*a12);
+  a12=casadi_sq(a13);
+  a15=(a12*a00);
+  a09=(a09/a15);
+  a15=(a10?a09:0);
+  a15=(a08+a15);
+  a16=(a01*a15);
+  a16=(a05?a16:0);
+  a16=(a05?a16:0);
+  qs_out1[0]=a16;
+  a03=(a03/a02);
+  a03=(a10?a03:0);
+  a03=(a08+a03);
+  a16=(a03*a15);
+  a16=(a05?a16:0);
+  a16=(a05?a16:0);
+  qs_out1[1]=a16;
+  a04=(a04/a02);
+  a04=(a10?a04:0);
+  a04=(a08+a04);
+  a15=(a04*a15);
+  a15=(a05?a15:0);
+  a15=(a05?a15:0);
+  qs_out1[2]=a15;
+  a09=(a09/a02);
+  a15=(a10?a09:0);
+  a15=(a08+a15);
+  a16=-2.;
+  a17=(a16*a07);
+  a17=(a17*a06);
+  a18=6.;
+  a19=-8.;
+  a19=(a19*a11);
+  a19=(a18+a19);
+  a14=(a14*a07);
+  a19=(a19+a14);
+  a17=(a17*a19);
+  a13=(a13*a12);
+  a19=casadi_sq(a00);
+  a13=(a13*a19);
+  a17=(a17/a13);
+  a17=(a17-a09);
+  a09=(a10?a17:0);
+  a09=(a08+a09);
+  a13=casadi_sq(a01);
+  a13=(a09*a13);
+  a13=(a05?a13:0);
+  a13=(a05?a13:0);
+  a13=(a15+a13);
+  a13=(a05?a13:0);
+  qs_out2[0]=a13;
+  a13=(a01*a09);
+  a14=(a03*a13);
+  a14=(a05?a14:0);
+  a14=(a05?a14:0);
+  a14=(a05?a14:0);
+  qs_out2[1]=a14;
+  a13=(a04*a13);
+  a13=(a05?a13:0);
+  a13=(a05?a13:0);
+  a13=(a05?a13:0);
+  qs_out2[2]=a13;
+  qs_out2[3]=a14;
+  a14=casadi_sq(a03);
+  a14=(a09*a14);
+  a14=(a05?a14:0);
+  a14=(a05?a14:0);
+  a14=(a15+a14);
+  a14=(a05?a14:0);
+  qs_out2[4]=a14;
+  a14=(a03*a04);
+  a14=(a14*a09);
+  a14=(a05?a14:0);
+  a14=(a05?a14:0);
+  a14=(a05?a14:0);
+  qs_out2[5]=a14;
+  qs_out2[6]=a13;
+  qs_out2[7]=a14;
+  a14=casadi_sq(a04);
+  a09=(a09*a14);
+  a09=(a05?a09:0);
+  a09=(a05?a09:0);
+  a15=(a15+a09);
+  a15=(a05?a15:0);
+  qs_out2[8]=a15;
+  a01=(a05?a01:0);
+  qs_out3[0]=a01;
+  a03=(a05?a03:0);
+  qs_out3[1]=a03;
+  a04=(a05?a04:0);
+  qs_out3[2]=a04;
+  a04=-3.;
+  a17=(a17/a02);
+  a04=(a04*a17);
+  a18=(a18*a06);
+  a18=(a18*a11);
+  a06=(a16+a11);
+  a18=(a18*a06);
+  a06=2.;
+  a06=(a06+a07);
+  a16=(a16*a11);
+  a06=(a06+a16);
+  a18=(a18*a06);
+  a12=casadi_sq(a12);
+  a00=(a00*a19);
+  a12=(a12*a00);
+  a18=(a18/a12);
+  a04=(a04+a18);
+  a04=(a10?a04:0);
+  a04=(a08+a04);
+  a04=(a05?a04:0);
+  qs_out3[3]=a04;
+  a10=(a10?a17:0);
+  a08=(a08+a10);
+  a05=(a05?a08:0);
+  qs_out3[4]=a05;
   return 0;
 }
 
@@ -236,7 +276,7 @@ void qs_vp_obstacle_decref(void) {
 
 casadi_int qs_vp_obstacle_n_in(void) { return 2;}
 
-casadi_int qs_vp_obstacle_n_out(void) { return 3;}
+casadi_int qs_vp_obstacle_n_out(void) { return 4;}
 
 casadi_real qs_vp_obstacle_default_in(casadi_int i) {
   switch (i) {
@@ -257,6 +297,7 @@ const char* qs_vp_obstacle_name_out(casadi_int i) {
     case 0: return "phi";
     case 1: return "grad_phi";
     case 2: return "hess";
+    case 3: return "rate_radial";
     default: return 0;
   }
 }
@@ -274,13 +315,14 @@ const casadi_int* qs_vp_obstacle_sparsity_out(casadi_int i) {
     case 0: return casadi_s2;
     case 1: return casadi_s0;
     case 2: return casadi_s3;
+    case 3: return casadi_s4;
     default: return 0;
   }
 }
 
 int qs_vp_obstacle_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
   if (sz_arg) *sz_arg = 2;
-  if (sz_res) *sz_res = 3;
+  if (sz_res) *sz_res = 4;
   if (sz_iw) *sz_iw = 0;
   if (sz_w) *sz_w = 0;
   return 0;
@@ -288,7 +330,7 @@ int qs_vp_obstacle_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_i
 
 int qs_vp_obstacle_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
   if (sz_arg) *sz_arg = 2*sizeof(const casadi_real*);
-  if (sz_res) *sz_res = 3*sizeof(casadi_real*);
+  if (sz_res) *sz_res = 4*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
   if (sz_w) *sz_w = 0*sizeof(casadi_real);
   return 0;

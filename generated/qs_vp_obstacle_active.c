@@ -55,7 +55,7 @@ static const casadi_int casadi_s0[3] = {3, 1, 1};
 static const casadi_int casadi_s1[3] = {6, 1, 1};
 static const casadi_int casadi_s2[3] = {1, 1, 1};
 
-/* qs_vp_obstacle_active:(p[3],obstacle[6])->(active) */
+/* qs_vp_obstacle_active:(p[3],obstacle[6])->(active,gap) */
 static const casadi_real qs_zeros_casadi_f0[6] = {0};
 
 static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
@@ -68,6 +68,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   const casadi_real* qs_in1 = arg[1] ? arg[1] : qs_zeros_casadi_f0;
   casadi_real qs_sink[1];
   casadi_real* qs_out0 = res[0] ? res[0] : qs_sink;
+  casadi_real* qs_out1 = res[1] ? res[1] : qs_sink;
   casadi_real a0, a1, a2, a3;
   a0=qs_in1[4];
   a1=qs_in0[0];
@@ -86,14 +87,17 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a1=(a1+a2);
   a1=sqrt(a1);
   a0=(a0<=a1);
-  a1=qs_in1[5];
-  a2=0.;
-  a1=(a1<=a2);
-  a0=(a0||a1);
+  a2=qs_in1[5];
+  a3=0.;
+  a2=(a2<=a3);
+  a0=(a0||a2);
   a0=(!a0);
-  a1=1.;
-  a0=(a0?a1:0);
+  a2=1.;
+  a0=(a0?a2:0);
   qs_out0[0]=a0;
+  a0=qs_in1[3];
+  a1=(a1-a0);
+  qs_out1[0]=a1;
   return 0;
 }
 
@@ -117,7 +121,7 @@ void qs_vp_obstacle_active_decref(void) {
 
 casadi_int qs_vp_obstacle_active_n_in(void) { return 2;}
 
-casadi_int qs_vp_obstacle_active_n_out(void) { return 1;}
+casadi_int qs_vp_obstacle_active_n_out(void) { return 2;}
 
 casadi_real qs_vp_obstacle_active_default_in(casadi_int i) {
   switch (i) {
@@ -136,6 +140,7 @@ const char* qs_vp_obstacle_active_name_in(casadi_int i) {
 const char* qs_vp_obstacle_active_name_out(casadi_int i) {
   switch (i) {
     case 0: return "active";
+    case 1: return "gap";
     default: return 0;
   }
 }
@@ -151,13 +156,14 @@ const casadi_int* qs_vp_obstacle_active_sparsity_in(casadi_int i) {
 const casadi_int* qs_vp_obstacle_active_sparsity_out(casadi_int i) {
   switch (i) {
     case 0: return casadi_s2;
+    case 1: return casadi_s2;
     default: return 0;
   }
 }
 
 int qs_vp_obstacle_active_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
   if (sz_arg) *sz_arg = 2;
-  if (sz_res) *sz_res = 1;
+  if (sz_res) *sz_res = 2;
   if (sz_iw) *sz_iw = 0;
   if (sz_w) *sz_w = 0;
   return 0;
@@ -165,7 +171,7 @@ int qs_vp_obstacle_active_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_in
 
 int qs_vp_obstacle_active_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
   if (sz_arg) *sz_arg = 2*sizeof(const casadi_real*);
-  if (sz_res) *sz_res = 1*sizeof(casadi_real*);
+  if (sz_res) *sz_res = 2*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
   if (sz_w) *sz_w = 0*sizeof(casadi_real);
   return 0;

@@ -27,7 +27,7 @@ extern "C" {
 
 /*
  * qs_vp_obstacle_active -- Whether one obstacle's potential can be non-zero at p (its
- * support).
+ * support); d - r_in.
  *
  * Paper equations: (11).
  * Precision: casadi_real = double.
@@ -44,6 +44,7 @@ extern "C" {
  * is written, structural zeros included); a NULL res[i] is skipped.
  *           name    size  numel  units  eq.   meaning
  *   res[0]  active  1x1   1      -      (11)  1 unless gain <= 0 or ||p - p_o|| >= r_out, else 0
+ *   res[1]  gap     1x1   1      m      (11)  ||p - p_o|| - r_in: clearance to the obstacle's r_in
  *
  * Work arrays: arg[] and res[] need QS_VP_OBSTACLE_ACTIVE_SZ_ARG and QS_VP_OBSTACLE_ACTIVE_SZ_RES pointers,
  * iw[] QS_VP_OBSTACLE_ACTIVE_SZ_IW casadi_ints and w[] QS_VP_OBSTACLE_ACTIVE_SZ_W reals; a size of 0 allows NULL.
@@ -58,9 +59,9 @@ extern "C" {
  */
 
 #define QS_VP_OBSTACLE_ACTIVE_N_IN               2  /* number of inputs */
-#define QS_VP_OBSTACLE_ACTIVE_N_OUT              1  /* number of outputs */
+#define QS_VP_OBSTACLE_ACTIVE_N_OUT              2  /* number of outputs */
 #define QS_VP_OBSTACLE_ACTIVE_SZ_ARG             2  /* length of arg[] */
-#define QS_VP_OBSTACLE_ACTIVE_SZ_RES             1  /* length of res[] */
+#define QS_VP_OBSTACLE_ACTIVE_SZ_RES             2  /* length of res[] */
 #define QS_VP_OBSTACLE_ACTIVE_SZ_IW              0  /* length of iw[] */
 #define QS_VP_OBSTACLE_ACTIVE_SZ_W               0  /* length of w[] */
 #define QS_VP_OBSTACLE_ACTIVE_ARG_P              0  /* index of p in arg[] */
@@ -69,6 +70,8 @@ extern "C" {
 #define QS_VP_OBSTACLE_ACTIVE_ARG_OBSTACLE_NUMEL 6  /* 6x1 obstacle */
 #define QS_VP_OBSTACLE_ACTIVE_RES_ACTIVE         0  /* index of active in res[] */
 #define QS_VP_OBSTACLE_ACTIVE_RES_ACTIVE_NUMEL   1  /* 1x1 active */
+#define QS_VP_OBSTACLE_ACTIVE_RES_GAP            1  /* index of gap in res[] */
+#define QS_VP_OBSTACLE_ACTIVE_RES_GAP_NUMEL      1  /* 1x1 gap */
 
 /* CasADi entry points */
 int qs_vp_obstacle_active(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);

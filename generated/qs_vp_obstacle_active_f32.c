@@ -58,7 +58,7 @@ static const casadi_int casadi_s0[3] = {3, 1, 1};
 static const casadi_int casadi_s1[3] = {6, 1, 1};
 static const casadi_int casadi_s2[3] = {1, 1, 1};
 
-/* qs_vp_obstacle_active_f32:(p[3],obstacle[6])->(active) */
+/* qs_vp_obstacle_active_f32:(p[3],obstacle[6])->(active,gap) */
 static const float qs_zeros_casadi_f0[6] = {0};
 
 static int casadi_f0(const float** arg, float** res, casadi_int* iw, float* w, int mem) {
@@ -71,6 +71,7 @@ static int casadi_f0(const float** arg, float** res, casadi_int* iw, float* w, i
   const float* qs_in1 = arg[1] ? arg[1] : qs_zeros_casadi_f0;
   float qs_sink[1];
   float* qs_out0 = res[0] ? res[0] : qs_sink;
+  float* qs_out1 = res[1] ? res[1] : qs_sink;
   float a0, a1, a2, a3;
   a0=qs_in1[4];
   a1=qs_in0[0];
@@ -89,14 +90,17 @@ static int casadi_f0(const float** arg, float** res, casadi_int* iw, float* w, i
   a1=(a1+a2);
   a1=QS_SQRTF(a1);
   a0=(a0<=a1);
-  a1=qs_in1[5];
-  a2=0.0f;
-  a1=(a1<=a2);
-  a0=(a0||a1);
+  a2=qs_in1[5];
+  a3=0.0f;
+  a2=(a2<=a3);
+  a0=(a0||a2);
   a0=(!a0);
-  a1=1.0f;
-  a0=(a0?a1:0);
+  a2=1.0f;
+  a0=(a0?a2:0);
   qs_out0[0]=a0;
+  a0=qs_in1[3];
+  a1=(a1-a0);
+  qs_out1[0]=a1;
   return 0;
 }
 
@@ -120,7 +124,7 @@ void qs_vp_obstacle_active_f32_decref(void) {
 
 casadi_int qs_vp_obstacle_active_f32_n_in(void) { return 2;}
 
-casadi_int qs_vp_obstacle_active_f32_n_out(void) { return 1;}
+casadi_int qs_vp_obstacle_active_f32_n_out(void) { return 2;}
 
 float qs_vp_obstacle_active_f32_default_in(casadi_int i) {
   switch (i) {
@@ -139,6 +143,7 @@ const char* qs_vp_obstacle_active_f32_name_in(casadi_int i) {
 const char* qs_vp_obstacle_active_f32_name_out(casadi_int i) {
   switch (i) {
     case 0: return "active";
+    case 1: return "gap";
     default: return 0;
   }
 }
@@ -154,13 +159,14 @@ const casadi_int* qs_vp_obstacle_active_f32_sparsity_in(casadi_int i) {
 const casadi_int* qs_vp_obstacle_active_f32_sparsity_out(casadi_int i) {
   switch (i) {
     case 0: return casadi_s2;
+    case 1: return casadi_s2;
     default: return 0;
   }
 }
 
 int qs_vp_obstacle_active_f32_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
   if (sz_arg) *sz_arg = 2;
-  if (sz_res) *sz_res = 1;
+  if (sz_res) *sz_res = 2;
   if (sz_iw) *sz_iw = 0;
   if (sz_w) *sz_w = 0;
   return 0;
@@ -168,7 +174,7 @@ int qs_vp_obstacle_active_f32_work(casadi_int *sz_arg, casadi_int* sz_res, casad
 
 int qs_vp_obstacle_active_f32_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
   if (sz_arg) *sz_arg = 2*sizeof(const float*);
-  if (sz_res) *sz_res = 1*sizeof(float*);
+  if (sz_res) *sz_res = 2*sizeof(float*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
   if (sz_w) *sz_w = 0*sizeof(float);
   return 0;

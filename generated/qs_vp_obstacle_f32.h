@@ -23,7 +23,8 @@ extern "C" {
 #endif
 
 /*
- * qs_vp_obstacle_f32 -- One obstacle's potential, gradient and Hessian.
+ * qs_vp_obstacle_f32 -- One obstacle's potential, gradient, Hessian and Hessian-rate
+ * coefficients.
  *
  * Paper equations: (11), (13).
  * Precision: float (single precision: float literals and float libm calls only).
@@ -38,14 +39,15 @@ extern "C" {
  *
  * Outputs: res[i] receives a dense, column-major array of numel reals (every entry
  * is written, structural zeros included); a NULL res[i] is skipped.
- *           name      size  numel  units  eq.   meaning
- *   res[0]  phi       1x1   1      m^2/s  (11)  phi_o (+inf inside r_in, 0 when inactive)
- *   res[1]  grad_phi  3x1   3      m/s    (11)  grad phi_o (NaN inside r_in)
- *   res[2]  hess      3x3   9      1/s    (13)  Hessian of phi_o
+ *           name         size  numel  units                      eq.   meaning
+ *   res[0]  phi          1x1   1      m^2/s                      (11)  phi_o (+inf inside r_in, 0 when inactive)
+ *   res[1]  grad_phi     3x1   3      m/s                        (11)  grad phi_o (NaN inside r_in)
+ *   res[2]  hess         3x3   9      1/s                        (13)  Hessian of phi_o
+ *   res[3]  rate_radial  5x1   5      -, -, -, 1/(m s), 1/(m s)  (14)  n = (p - p_o)/d (3), k_nn, k of dH/dt (0 when inactive, NaN inside r_in)
  *
  * Work arrays: arg[] and res[] need QS_VP_OBSTACLE_F32_SZ_ARG and QS_VP_OBSTACLE_F32_SZ_RES pointers,
  * iw[] QS_VP_OBSTACLE_F32_SZ_IW casadi_ints and w[] QS_VP_OBSTACLE_F32_SZ_W reals; a size of 0 allows NULL.
- * Stack: 26 local float temporaries in the function body; w[] is unused.
+ * Stack: 21 local float temporaries in the function body; w[] is unused.
  * Memory: no dynamic allocation, no static mutable state; needs only libm.
  * Thread-safety: re-entrant; mem is ignored (pass 0); checkout/release/incref/decref
  * are no-ops kept for CasADi compatibility.
@@ -55,22 +57,24 @@ extern "C" {
  * {nrow, ncol, 1}.
  */
 
-#define QS_VP_OBSTACLE_F32_N_IN               2  /* number of inputs */
-#define QS_VP_OBSTACLE_F32_N_OUT              3  /* number of outputs */
-#define QS_VP_OBSTACLE_F32_SZ_ARG             2  /* length of arg[] */
-#define QS_VP_OBSTACLE_F32_SZ_RES             3  /* length of res[] */
-#define QS_VP_OBSTACLE_F32_SZ_IW              0  /* length of iw[] */
-#define QS_VP_OBSTACLE_F32_SZ_W               0  /* length of w[] */
-#define QS_VP_OBSTACLE_F32_ARG_P              0  /* index of p in arg[] */
-#define QS_VP_OBSTACLE_F32_ARG_P_NUMEL        3  /* 3x1 p */
-#define QS_VP_OBSTACLE_F32_ARG_OBSTACLE       1  /* index of obstacle in arg[] */
-#define QS_VP_OBSTACLE_F32_ARG_OBSTACLE_NUMEL 6  /* 6x1 obstacle */
-#define QS_VP_OBSTACLE_F32_RES_PHI            0  /* index of phi in res[] */
-#define QS_VP_OBSTACLE_F32_RES_PHI_NUMEL      1  /* 1x1 phi */
-#define QS_VP_OBSTACLE_F32_RES_GRAD_PHI       1  /* index of grad_phi in res[] */
-#define QS_VP_OBSTACLE_F32_RES_GRAD_PHI_NUMEL 3  /* 3x1 grad_phi */
-#define QS_VP_OBSTACLE_F32_RES_HESS           2  /* index of hess in res[] */
-#define QS_VP_OBSTACLE_F32_RES_HESS_NUMEL     9  /* 3x3 hess */
+#define QS_VP_OBSTACLE_F32_N_IN                  2  /* number of inputs */
+#define QS_VP_OBSTACLE_F32_N_OUT                 4  /* number of outputs */
+#define QS_VP_OBSTACLE_F32_SZ_ARG                2  /* length of arg[] */
+#define QS_VP_OBSTACLE_F32_SZ_RES                4  /* length of res[] */
+#define QS_VP_OBSTACLE_F32_SZ_IW                 0  /* length of iw[] */
+#define QS_VP_OBSTACLE_F32_SZ_W                  0  /* length of w[] */
+#define QS_VP_OBSTACLE_F32_ARG_P                 0  /* index of p in arg[] */
+#define QS_VP_OBSTACLE_F32_ARG_P_NUMEL           3  /* 3x1 p */
+#define QS_VP_OBSTACLE_F32_ARG_OBSTACLE          1  /* index of obstacle in arg[] */
+#define QS_VP_OBSTACLE_F32_ARG_OBSTACLE_NUMEL    6  /* 6x1 obstacle */
+#define QS_VP_OBSTACLE_F32_RES_PHI               0  /* index of phi in res[] */
+#define QS_VP_OBSTACLE_F32_RES_PHI_NUMEL         1  /* 1x1 phi */
+#define QS_VP_OBSTACLE_F32_RES_GRAD_PHI          1  /* index of grad_phi in res[] */
+#define QS_VP_OBSTACLE_F32_RES_GRAD_PHI_NUMEL    3  /* 3x1 grad_phi */
+#define QS_VP_OBSTACLE_F32_RES_HESS              2  /* index of hess in res[] */
+#define QS_VP_OBSTACLE_F32_RES_HESS_NUMEL        9  /* 3x3 hess */
+#define QS_VP_OBSTACLE_F32_RES_RATE_RADIAL       3  /* index of rate_radial in res[] */
+#define QS_VP_OBSTACLE_F32_RES_RATE_RADIAL_NUMEL 5  /* 5x1 rate_radial */
 
 /* CasADi entry points */
 int qs_vp_obstacle_f32(const float** arg, float** res, casadi_int* iw, float* w, int mem);

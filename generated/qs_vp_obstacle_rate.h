@@ -26,7 +26,8 @@ extern "C" {
 #endif
 
 /*
- * qs_vp_obstacle_rate -- One obstacle's Hessian rate along the VP velocity.
+ * qs_vp_obstacle_rate -- One obstacle's Hessian rate along the VP velocity, from its
+ * coefficients.
  *
  * Paper equations: (14).
  * Precision: casadi_real = double.
@@ -35,10 +36,9 @@ extern "C" {
  *
  * Inputs: arg[i] points to a dense, column-major array of numel reals; a NULL
  * arg[i] reads as all zeros.
- *           name      size  numel  units                 eq.   meaning
- *   arg[0]  p         3x1   3      m                     (11)  virtual point position
- *   arg[1]  obstacle  6x1   6      m, m, m, m, m, m^2/s  (11)  p_o (3), r_in, r_out, gain (as qs_vp)
- *   arg[2]  pdot      3x1   3      m/s                   (14)  VP velocity (qs_vp_velocity)
+ *           name         size  numel  units                      eq.   meaning
+ *   arg[0]  rate_radial  5x1   5      -, -, -, 1/(m s), 1/(m s)  (14)  n = (p - p_o)/d (3), k_nn, k of dH/dt (0 when inactive, NaN inside r_in)
+ *   arg[1]  pdot         3x1   3      m/s                        (14)  VP velocity (qs_vp_velocity)
  *
  * Outputs: res[i] receives a dense, column-major array of numel reals (every entry
  * is written, structural zeros included); a NULL res[i] is skipped.
@@ -47,7 +47,7 @@ extern "C" {
  *
  * Work arrays: arg[] and res[] need QS_VP_OBSTACLE_RATE_SZ_ARG and QS_VP_OBSTACLE_RATE_SZ_RES pointers,
  * iw[] QS_VP_OBSTACLE_RATE_SZ_IW casadi_ints and w[] QS_VP_OBSTACLE_RATE_SZ_W reals; a size of 0 allows NULL.
- * Stack: 41 local double temporaries in the function body; w[] is unused.
+ * Stack: 17 local double temporaries in the function body; w[] is unused.
  * Memory: no dynamic allocation, no static mutable state; needs only libm.
  * Thread-safety: re-entrant; mem is ignored (pass 0); checkout/release/incref/decref
  * are no-ops kept for CasADi compatibility.
@@ -57,20 +57,18 @@ extern "C" {
  * {nrow, ncol, 1}.
  */
 
-#define QS_VP_OBSTACLE_RATE_N_IN               3  /* number of inputs */
-#define QS_VP_OBSTACLE_RATE_N_OUT              1  /* number of outputs */
-#define QS_VP_OBSTACLE_RATE_SZ_ARG             3  /* length of arg[] */
-#define QS_VP_OBSTACLE_RATE_SZ_RES             1  /* length of res[] */
-#define QS_VP_OBSTACLE_RATE_SZ_IW              0  /* length of iw[] */
-#define QS_VP_OBSTACLE_RATE_SZ_W               0  /* length of w[] */
-#define QS_VP_OBSTACLE_RATE_ARG_P              0  /* index of p in arg[] */
-#define QS_VP_OBSTACLE_RATE_ARG_P_NUMEL        3  /* 3x1 p */
-#define QS_VP_OBSTACLE_RATE_ARG_OBSTACLE       1  /* index of obstacle in arg[] */
-#define QS_VP_OBSTACLE_RATE_ARG_OBSTACLE_NUMEL 6  /* 6x1 obstacle */
-#define QS_VP_OBSTACLE_RATE_ARG_PDOT           2  /* index of pdot in arg[] */
-#define QS_VP_OBSTACLE_RATE_ARG_PDOT_NUMEL     3  /* 3x1 pdot */
-#define QS_VP_OBSTACLE_RATE_RES_HESS_DOT       0  /* index of hess_dot in res[] */
-#define QS_VP_OBSTACLE_RATE_RES_HESS_DOT_NUMEL 9  /* 3x3 hess_dot */
+#define QS_VP_OBSTACLE_RATE_N_IN                  2  /* number of inputs */
+#define QS_VP_OBSTACLE_RATE_N_OUT                 1  /* number of outputs */
+#define QS_VP_OBSTACLE_RATE_SZ_ARG                2  /* length of arg[] */
+#define QS_VP_OBSTACLE_RATE_SZ_RES                1  /* length of res[] */
+#define QS_VP_OBSTACLE_RATE_SZ_IW                 0  /* length of iw[] */
+#define QS_VP_OBSTACLE_RATE_SZ_W                  0  /* length of w[] */
+#define QS_VP_OBSTACLE_RATE_ARG_RATE_RADIAL       0  /* index of rate_radial in arg[] */
+#define QS_VP_OBSTACLE_RATE_ARG_RATE_RADIAL_NUMEL 5  /* 5x1 rate_radial */
+#define QS_VP_OBSTACLE_RATE_ARG_PDOT              1  /* index of pdot in arg[] */
+#define QS_VP_OBSTACLE_RATE_ARG_PDOT_NUMEL        3  /* 3x1 pdot */
+#define QS_VP_OBSTACLE_RATE_RES_HESS_DOT          0  /* index of hess_dot in res[] */
+#define QS_VP_OBSTACLE_RATE_RES_HESS_DOT_NUMEL    9  /* 3x3 hess_dot */
 
 /* CasADi entry points */
 int qs_vp_obstacle_rate(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);

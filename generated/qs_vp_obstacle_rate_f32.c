@@ -24,13 +24,6 @@ extern "C" {
 
 #include <math.h>
 #include "qs_vp_obstacle_rate_f32.h"
-/* Float math: libm by default; define QS_MATH_F32_HEADER to supply replacements */
-#ifdef QS_MATH_F32_HEADER
-#include QS_MATH_F32_HEADER
-#endif
-#ifndef QS_SQRTF
-#define QS_SQRTF sqrtf
-#endif
 
 #ifndef casadi_int
 #define casadi_int long long int
@@ -45,10 +38,6 @@ extern "C" {
 
 static float casadi_sq(float x) { return x*x;}
 
-#ifndef casadi_nan
-  #define casadi_nan NAN
-#endif
-
 /* Configuration this file was compiled with */
 void qs_vp_obstacle_rate_f32_casadi_version(int* major, int* minor, int* patch) {
   *major = 3;
@@ -58,12 +47,12 @@ void qs_vp_obstacle_rate_f32_casadi_version(int* major, int* minor, int* patch) 
 int qs_vp_obstacle_rate_f32_casadi_int_size(void) { return (int) sizeof(casadi_int); }
 int qs_vp_obstacle_rate_f32_casadi_real_size(void) { return (int) sizeof(float); }
 
-static const casadi_int casadi_s0[3] = {3, 1, 1};
-static const casadi_int casadi_s1[3] = {6, 1, 1};
+static const casadi_int casadi_s0[3] = {5, 1, 1};
+static const casadi_int casadi_s1[3] = {3, 1, 1};
 static const casadi_int casadi_s2[3] = {3, 3, 1};
 
-/* qs_vp_obstacle_rate_f32:(p[3],obstacle[6],pdot[3])->(hess_dot[3x3]) */
-static const float qs_zeros_casadi_f0[6] = {0};
+/* qs_vp_obstacle_rate_f32:(rate_radial[5],pdot[3])->(hess_dot[3x3]) */
+static const float qs_zeros_casadi_f0[5] = {0};
 
 static int casadi_f0(const float** arg, float** res, casadi_int* iw, float* w, int mem) {
   (void)iw;
@@ -73,198 +62,74 @@ static int casadi_f0(const float** arg, float** res, casadi_int* iw, float* w, i
   /* resolved once per argument. */
   const float* qs_in0 = arg[0] ? arg[0] : qs_zeros_casadi_f0;
   const float* qs_in1 = arg[1] ? arg[1] : qs_zeros_casadi_f0;
-  const float* qs_in2 = arg[2] ? arg[2] : qs_zeros_casadi_f0;
   float qs_sink[9];
   float* qs_out0 = res[0] ? res[0] : qs_sink;
   float a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
-  float a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
-  float a24, a25, a26, a27, a28, a29, a30, a31, a32, a33, a34, a35;
-  float a36, a37, a38, a39;
-  a00=qs_in1[4];
-  a01=qs_in0[0];
-  a02=qs_in1[0];
-  a01=(a01-a02);
-  a02=casadi_sq(a01);
-  a03=qs_in0[1];
-  a04=qs_in1[1];
-  a03=(a03-a04);
-  a04=casadi_sq(a03);
-  a05=(a02+a04);
-  a06=qs_in0[2];
-  a07=qs_in1[2];
-  a06=(a06-a07);
-  a07=casadi_sq(a06);
-  a05=(a05+a07);
-  a08=QS_SQRTF(a05);
-  a09=(a00<=a08);
-  a10=qs_in1[5];
-  a11=0.0f;
-  a11=(a10<=a11);
-  a09=(a09||a11);
-  a09=(!a09);
-  a11=qs_in1[3];
-  a12=(a08<=a11);
-  a13=casadi_nan;
-  a13=(a12?a13:0);
-  a12=(!a12);
-  a14=(a00-a08);
-  a15=casadi_sq(a14);
-  a16=casadi_sq(a15);
-  a16=(a10*a16);
-  a11=(a00-a11);
-  a17=casadi_sq(a11);
-  a18=casadi_sq(a17);
-  a19=(a17*a18);
-  a20=1.0f;
-  a21=(a14/a11);
-  a20=(a20-a21);
-  a21=casadi_sq(a20);
-  a22=(a20*a21);
-  a19=(a19*a22);
-  a22=(a16/a19);
-  a23=(2.0f*a22);
-  a24=8.0f;
-  a14=(a14*a15);
-  a14=(a10*a14);
-  a25=(a11*a18);
-  a25=(a25*a21);
-  a26=(a14/a25);
-  a24=(a24*a26);
-  a23=(a23+a24);
-  a24=12.0f;
-  a27=(1.0f/a20);
-  a27=(a27/a18);
-  a15=(a10*a15);
-  a28=(a27*a15);
-  a29=(a24*a28);
-  a23=(a23+a29);
-  a29=(a23/a08);
-  a30=-4.0f;
-  a30=(a30*a14);
-  a30=(a30*a27);
-  a27=(a16/a25);
-  a30=(a30-a27);
-  a27=(a30/a05);
-  a29=(a29-a27);
-  a27=qs_in2[0];
-  a31=(a27/a08);
-  a32=(a01*a31);
-  a33=qs_in2[1];
-  a34=(a33/a08);
-  a35=(a03*a34);
-  a32=(a32+a35);
-  a35=qs_in2[2];
-  a36=(a35/a08);
-  a37=(a06*a36);
-  a32=(a32+a37);
-  a37=(a29*a32);
-  a32=(a32/a05);
-  a38=-36.0f;
-  a38=(a38/a25);
-  a38=(a38*a15);
-  a15=-2.0f;
-  a30=(a30/a08);
-  a25=(a15*a30);
-  a39=4.0f;
-  a39=(a39*a22);
-  a25=(a25+a39);
-  a39=16.0f;
-  a39=(a39*a26);
-  a25=(a25+a39);
-  a39=24.0f;
-  a39=(a39*a28);
-  a25=(a25+a39);
-  a25=(a25/a08);
-  a29=(a29+a25);
-  a38=(a38-a29);
-  a29=-24.0f;
-  a29=(a29*a14);
-  a29=(a29/a19);
-  a38=(a38+a29);
-  a29=-6.0f;
-  a29=(a29*a16);
-  a11=(a11*a17);
-  a11=(a11*a18);
-  a21=casadi_sq(a21);
-  a11=(a11*a21);
-  a29=(a29/a11);
-  a38=(a38+a29);
-  a24=(a24/a20);
-  a24=(a24/a18);
-  a24=(a24*a10);
-  a15=(a15*a00);
-  a00=(2.0f*a08);
-  a15=(a15+a00);
-  a24=(a24*a15);
-  a38=(a38+a24);
-  a32=(a32*a38);
-  a02=(a32*a02);
-  a02=(a37+a02);
-  a38=2.0f;
-  a38=(a38/a05);
-  a23=(a23-a30);
-  a38=(a38*a23);
-  a30=(a01*a38);
-  a30=(a30*a27);
-  a02=(a02+a30);
-  a02=(a12?a02:0);
-  a02=(a13+a02);
-  a02=(a09?a02:0);
-  qs_out0[0]=a02;
-  a02=(a01*a32);
-  a30=(a03*a02);
-  a23=(a23/a08);
-  a08=(a01*a34);
-  a27=(a31*a03);
-  a08=(a08+a27);
-  a08=(a23*a08);
-  a30=(a30+a08);
-  a30=(a12?a30:0);
-  a30=(a13+a30);
-  a30=(a09?a30:0);
-  qs_out0[1]=a30;
-  a02=(a06*a02);
-  a01=(a01*a36);
-  a31=(a31*a06);
-  a01=(a01+a31);
-  a01=(a23*a01);
-  a02=(a02+a01);
-  a02=(a12?a02:0);
-  a02=(a13+a02);
-  a02=(a09?a02:0);
-  qs_out0[2]=a02;
-  qs_out0[3]=a30;
-  a04=(a32*a04);
-  a04=(a37+a04);
-  a30=(a03*a38);
-  a30=(a30*a33);
-  a04=(a04+a30);
-  a04=(a12?a04:0);
-  a04=(a13+a04);
-  a04=(a09?a04:0);
-  qs_out0[4]=a04;
-  a36=(a03*a36);
-  a34=(a34*a06);
-  a36=(a36+a34);
-  a23=(a23*a36);
-  a03=(a03*a06);
-  a03=(a03*a32);
-  a23=(a23+a03);
-  a23=(a12?a23:0);
-  a23=(a13+a23);
-  a23=(a09?a23:0);
-  qs_out0[5]=a23;
-  qs_out0[6]=a02;
-  qs_out0[7]=a23;
-  a32=(a32*a07);
-  a37=(a37+a32);
-  a06=(a06*a38);
-  a06=(a06*a35);
-  a37=(a37+a06);
-  a12=(a12?a37:0);
-  a13=(a13+a12);
-  a09=(a09?a13:0);
-  qs_out0[8]=a09;
+  float a12, a13, a14, a15;
+  a00=qs_in0[4];
+  a01=qs_in1[1];
+  a02=qs_in0[1];
+  a03=(a01*a02);
+  a04=qs_in1[2];
+  a05=qs_in0[2];
+  a06=(a04*a05);
+  a07=(a03+a06);
+  a08=3.0f;
+  a09=qs_in1[0];
+  a10=qs_in0[0];
+  a11=(a09*a10);
+  a12=(a08*a11);
+  a12=(a07+a12);
+  a12=(a00*a12);
+  a13=qs_in0[3];
+  a07=(a11+a07);
+  a13=(a13*a07);
+  a07=casadi_sq(a10);
+  a07=(a13*a07);
+  a12=(a12+a07);
+  qs_out0[0]=a12;
+  a12=(a10*a13);
+  a07=(a02*a12);
+  a14=(a09*a02);
+  a15=(a01*a10);
+  a14=(a14+a15);
+  a14=(a00*a14);
+  a07=(a07+a14);
+  qs_out0[1]=a07;
+  a12=(a05*a12);
+  a09=(a09*a05);
+  a10=(a04*a10);
+  a09=(a09+a10);
+  a09=(a00*a09);
+  a12=(a12+a09);
+  qs_out0[2]=a12;
+  qs_out0[3]=a07;
+  a07=(a11+a06);
+  a09=(a08*a03);
+  a07=(a07+a09);
+  a07=(a00*a07);
+  a09=casadi_sq(a02);
+  a09=(a13*a09);
+  a07=(a07+a09);
+  qs_out0[4]=a07;
+  a01=(a01*a05);
+  a04=(a04*a02);
+  a01=(a01+a04);
+  a01=(a00*a01);
+  a02=(a02*a05);
+  a02=(a02*a13);
+  a01=(a01+a02);
+  qs_out0[5]=a01;
+  qs_out0[6]=a12;
+  qs_out0[7]=a01;
+  a11=(a11+a03);
+  a08=(a08*a06);
+  a11=(a11+a08);
+  a00=(a00*a11);
+  a05=casadi_sq(a05);
+  a13=(a13*a05);
+  a00=(a00+a13);
+  qs_out0[8]=a00;
   return 0;
 }
 
@@ -286,7 +151,7 @@ void qs_vp_obstacle_rate_f32_incref(void) {
 void qs_vp_obstacle_rate_f32_decref(void) {
 }
 
-casadi_int qs_vp_obstacle_rate_f32_n_in(void) { return 3;}
+casadi_int qs_vp_obstacle_rate_f32_n_in(void) { return 2;}
 
 casadi_int qs_vp_obstacle_rate_f32_n_out(void) { return 1;}
 
@@ -298,9 +163,8 @@ float qs_vp_obstacle_rate_f32_default_in(casadi_int i) {
 
 const char* qs_vp_obstacle_rate_f32_name_in(casadi_int i) {
   switch (i) {
-    case 0: return "p";
-    case 1: return "obstacle";
-    case 2: return "pdot";
+    case 0: return "rate_radial";
+    case 1: return "pdot";
     default: return 0;
   }
 }
@@ -316,7 +180,6 @@ const casadi_int* qs_vp_obstacle_rate_f32_sparsity_in(casadi_int i) {
   switch (i) {
     case 0: return casadi_s0;
     case 1: return casadi_s1;
-    case 2: return casadi_s0;
     default: return 0;
   }
 }
@@ -329,7 +192,7 @@ const casadi_int* qs_vp_obstacle_rate_f32_sparsity_out(casadi_int i) {
 }
 
 int qs_vp_obstacle_rate_f32_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  if (sz_arg) *sz_arg = 3;
+  if (sz_arg) *sz_arg = 2;
   if (sz_res) *sz_res = 1;
   if (sz_iw) *sz_iw = 0;
   if (sz_w) *sz_w = 0;
@@ -337,7 +200,7 @@ int qs_vp_obstacle_rate_f32_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_
 }
 
 int qs_vp_obstacle_rate_f32_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  if (sz_arg) *sz_arg = 3*sizeof(const float*);
+  if (sz_arg) *sz_arg = 2*sizeof(const float*);
   if (sz_res) *sz_res = 1*sizeof(float*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
   if (sz_w) *sz_w = 0*sizeof(float);

@@ -21,13 +21,24 @@ contracted with ``p_dot``) are derived by SymPy with the chain rule through ``d`
 (``d d / d p = (p - p_o)/d``), keeping ``d`` one symbol so it is computed once.
 
 The generated C uses the same derivatives assembled in radial form (``*_radial``): with
-``n = (p - p_o)/d``, ``s = n' p_dot`` and the profile's derivatives ``phi'``, ``phi''`` taken
-by SymPy in ``d``, the chain rule for a function of ``d`` alone gives ``grad = phi' n``,
+``n = (p - p_o)/d``, ``s = n' p_dot`` and the profile's derivatives ``phi'``, ``phi''``,
+``phi'''`` in ``d``, the chain rule for a function of ``d`` alone gives ``grad = phi' n``,
 ``H = a n n' + b I`` with ``a = phi'' - phi'/d``, ``b = phi'/d``, and ``dH/dt = (a' - 2a/d)
-s n n' + (a/d)(p_dot n' + n p_dot') + b' s I``.  That form needs about a third of the
-operations of the component-wise chain rule (the rank-one structure is explicit); that it
-equals the component-wise derivation is checked in tests/symbolic_test.py, and the
-component-wise form stays the reference of the equivalence tests.
+s n n' + (a/d)(p_dot n' + n p_dot') + b' s I``.  :func:`derive_potential` proves (SymPy, for
+any profile) that ``b' = a/d`` and ``a' - 2a/d = phi''' - 3a/d``, so with ``k = a/d`` and
+``k_nn = phi''' - 3k``::
+
+    dH/dt = k_nn s n n' + k (p_dot n' + n p_dot' + s I)          (hess_dot_from_radial)
+
+The C evaluates ``n``, ``k_nn`` and ``k`` (the ``rate_radial`` column, 0 where the obstacle
+is inactive, NaN inside ``r_in``) once per obstacle together with its gradient and Hessian,
+and assembles ``dH/dt`` from them once ``p_dot`` is known, so the distance and the profile are
+evaluated once.  The profile's derivatives are taken by SymPy in ``sigma`` and factored (few
+operations, no cancellation for small ``sigma``); :func:`derive_potential` proves that they
+equal the derivatives in ``d``.  The radial form needs about a third of the operations of the
+component-wise chain rule; that it equals the component-wise derivation is checked in exact
+arithmetic in tests/symbolic_test.py, and the component-wise form stays the reference of the
+equivalence tests.
 """
 
 from __future__ import annotations
@@ -39,7 +50,17 @@ import sympy as sp
 
 from .calculus import vector
 
-__all__ = ["ObstaclePotential", "derive_potential", "radial_profile"]
+__all__ = [
+    "RATE_RADIAL_SIZE",
+    "ObstaclePotential",
+    "derive_potential",
+    "hess_dot_from_radial",
+    "radial_assembly",
+    "radial_profile",
+]
+
+RATE_RADIAL_SIZE = 5
+"""Length of the ``rate_radial`` column of one obstacle: ``n`` (3), ``k_nn``, ``k``."""
 
 
 def radial_profile(d: sp.Expr, r_in: sp.Expr, r_out: sp.Expr, gain: sp.Expr) -> sp.Expr:
@@ -77,6 +98,10 @@ class ObstaclePotential:
         Stands for ``||p - p_o||`` (substitute :attr:`d_value`).
     d_value : sympy.Expr
         ``sqrt((p - p_o)^T (p - p_o))``.
+    sigma : sympy.Symbol
+        Stands for :attr:`sigma_value` in the ``*_radial`` fields.
+    sigma_value : sympy.Expr
+        ``(r_out - d)/(r_out - r_in)``.
     phi_d : sympy.Expr
         Formula branch as a function of ``d``.
     phi, grad, hess, hess_dot : sympy.Expr / sympy.Matrix
@@ -85,9 +110,19 @@ class ObstaclePotential:
         The formula branches (valid for ``r_in < d < r_out``).
     inactive, inside : sympy.Boolean
         Region conditions.
+    phi_radial : sympy.Expr
+        phi_o (piecewise) from the factored profile (equal to :attr:`phi_d`, proved).
     grad_radial, hess_radial, hess_dot_radial : sympy.Matrix
-        The same outputs (piecewise) from the radial form of the module docstring, in ``p``,
-        ``p_o``, ``pdot`` and ``d``; ``*_radial_formula`` their formula branches.
+        The same outputs from the radial form of the module docstring, in ``p``, ``p_o``,
+        ``pdot`` and ``d``: products of piecewise scalars (0 when inactive, NaN inside);
+        ``*_radial_formula`` their formula branches.
+    rate_radial : sympy.Matrix
+        ``[n (3), k_nn, k]`` (piecewise), from which :func:`hess_dot_from_radial` assembles
+        ``hess_dot_radial``.
+    radial_scalars : sympy.Matrix
+        Formula branch of ``[n (3), phi', a, b, k_nn, k]``: the scalars that
+        :func:`radial_assembly` and :func:`hess_dot_from_radial` combine (each wrapped in the
+        regions by :meth:`region`).
     """
 
     p: sp.Matrix
@@ -98,6 +133,8 @@ class ObstaclePotential:
     gain: sp.Symbol
     d: sp.Symbol
     d_value: sp.Expr
+    sigma: sp.Symbol
+    sigma_value: sp.Expr
     phi_d: sp.Expr
     phi: sp.Expr
     grad: sp.Matrix
@@ -108,12 +145,19 @@ class ObstaclePotential:
     hess_dot_formula: sp.Matrix
     inactive: sp.Boolean
     inside: sp.Boolean
+    phi_radial: sp.Expr
     grad_radial: sp.Matrix
     hess_radial: sp.Matrix
     hess_dot_radial: sp.Matrix
+    rate_radial: sp.Matrix
+    radial_scalars: sp.Matrix
     grad_radial_formula: sp.Matrix
     hess_radial_formula: sp.Matrix
     hess_dot_radial_formula: sp.Matrix
+
+    def region(self, value: sp.Expr) -> sp.Expr:
+        """``value`` where ``r_in < d < r_out`` and gain > 0; 0 where inactive, NaN inside."""
+        return _piecewise(value, self.inactive, self.inside, sp.nan)
 
     def lambdify_profile(self) -> Callable[..., float]:
         """Numeric ``phi(d, r_in, r_out, gain)`` of the formula branch."""
@@ -131,25 +175,100 @@ def _radial_gradient(expr: sp.Expr, r: sp.Matrix, d: sp.Symbol) -> sp.Matrix:
     return sp.Matrix([sp.diff(expr, r_i) + sp.diff(expr, d) * r_i / d for r_i in r])
 
 
-def _radial_forms(
-    phi_d: sp.Expr, d: sp.Symbol, r: sp.Matrix, pdot: sp.Matrix
-) -> tuple[sp.Matrix, sp.Matrix, sp.Matrix]:
-    """Gradient, Hessian and Hessian rate of ``phi_d(d)``, ``d = ||r||``, in radial form."""
-    slope = sp.diff(phi_d, d)
-    curvature = sp.diff(slope, d)
-    n = r / d
+def hess_dot_from_radial(radial: sp.Matrix, pdot: sp.Matrix) -> sp.Matrix:
+    """dH/dt of one obstacle along ``pdot`` from its ``rate_radial`` column, for (14).
+
+    Parameters
+    ----------
+    radial : sympy.Matrix
+        ``[n (3), k_nn, k]`` (:attr:`ObstaclePotential.rate_radial`).
+    pdot : sympy.Matrix
+        Direction of the rate, the VP velocity of (11) [m/s].
+
+    Returns
+    -------
+    sympy.Matrix
+        ``k_nn s n n' + k (pdot n' + n pdot' + s I)`` with ``s = n' pdot`` [1/s^2].
+    """
+    n = radial[0:3, 0]
+    k_nn, k = radial[3], radial[4]
     s = (n.T * pdot)[0, 0]
-    a = curvature - slope / d  # H = a n n' + b I
+    return (k_nn * s) * (n * n.T) + k * (pdot * n.T + n * pdot.T + s * sp.eye(3))
+
+
+def _profile_derivatives(
+    phi_d: sp.Expr, d: sp.Symbol, r_in: sp.Expr, r_out: sp.Expr, sigma: sp.Symbol
+) -> list[sp.Expr]:
+    """The profile and its first three derivatives in ``d``, in ``sigma`` and factored.
+
+    With ``d = r_out - sigma (r_out - r_in)``, ``d/dd = -(r_out - r_in)^-1 d/dsigma``.  The
+    results are in the symbol ``sigma`` (bound to ``(r_out - d)/(r_out - r_in)`` by the code
+    generator, so it is computed once); each is proved equal to SymPy's derivative of
+    ``phi_d`` in ``d`` (ArithmeticError if not).
+    """
+    width = r_out - r_in
+    f = sp.factor(sp.simplify(phi_d.subs(d, r_out - sigma * width)))
+    out = []
+    for order in range(4):
+        factored = sp.factor(sp.diff(f, sigma, order)) * (-1 / width) ** order
+        in_d = factored.subs(sigma, (r_out - d) / width)
+        if sp.simplify(in_d - sp.diff(phi_d, d, order)) != 0:
+            raise ArithmeticError(f"factored derivative {order} of phi_o differs in d")
+        out.append(factored)
+    return out
+
+
+def _prove_rate_coefficients(d: sp.Symbol) -> None:
+    """Prove ``b' = a/d`` and ``a' - 2a/d = phi''' - 3a/d`` for any profile ``phi(d)``."""
+    profile = sp.Function("profile")(d)
+    slope, curvature, third = (sp.diff(profile, d, k) for k in (1, 2, 3))
     b = slope / d
-    eye = sp.eye(3)
-    grad = slope * n
-    hess = a * (n * n.T) + b * eye
-    hess_dot = (
-        (sp.diff(a, d) - 2 * a / d) * s * (n * n.T)
-        + (a / d) * (pdot * n.T + n * pdot.T)
-        + sp.diff(b, d) * s * eye
-    )
-    return grad, hess, hess_dot
+    a = curvature - b
+    if sp.simplify(sp.diff(b, d) - a / d) != 0:
+        raise ArithmeticError("b' != a/d in the radial Hessian rate")
+    if sp.simplify((sp.diff(a, d) - 2 * a / d) - (third - 3 * a / d)) != 0:
+        raise ArithmeticError("a' - 2a/d != phi''' - 3a/d in the radial Hessian rate")
+
+
+def radial_assembly(
+    n: sp.Matrix, slope: sp.Expr, a: sp.Expr, b: sp.Expr
+) -> tuple[sp.Matrix, sp.Matrix]:
+    """Gradient and Hessian of one radial potential from its scalars, for (11) and (13).
+
+    Parameters
+    ----------
+    n : sympy.Matrix
+        Unit vector ``(p - p_o)/d``.
+    slope, a, b : sympy.Expr
+        ``phi'``, ``a = phi'' - phi'/d`` and ``b = phi'/d`` (module docstring).
+
+    Returns
+    -------
+    grad, hess : sympy.Matrix
+        ``phi' n`` and ``a n n' + b I``.
+    """
+    return slope * n, a * (n * n.T) + b * sp.eye(3)
+
+
+def _radial_scalars(profile: list[sp.Expr], d: sp.Symbol, r: sp.Matrix) -> sp.Matrix:
+    """``[n (3), phi', a, b, k_nn, k]`` of ``phi(d)``, ``d = ||r||`` (formula branch)."""
+    _, slope, curvature, third = profile
+    _prove_rate_coefficients(d)
+    b = slope / d
+    a = curvature - b
+    k = a / d
+    return sp.Matrix([*(r / d), slope, a, b, third - 3 * k, k])
+
+
+def _radial_forms(
+    scalars: sp.Matrix, pdot: sp.Matrix
+) -> tuple[sp.Matrix, sp.Matrix, sp.Matrix, sp.Matrix]:
+    """Gradient, Hessian, Hessian rate and ``rate_radial`` from :func:`_radial_scalars`."""
+    n = scalars[0:3, 0]
+    slope, a, b, k_nn, k = scalars[3:8, 0]
+    grad, hess = radial_assembly(n, slope, a, b)
+    radial = sp.Matrix([*n, k_nn, k])
+    return grad, hess, hess_dot_from_radial(radial, pdot), radial
 
 
 def _piecewise(
@@ -189,10 +308,15 @@ def derive_potential() -> ObstaclePotential:
 
     inactive = sp.Or(gain <= 0, d >= r_out)
     inside = d <= r_in
-    grad_rad, hess_rad, hess_dot_rad = _radial_forms(phi_d, d, r, pdot)
+    sigma = sp.Symbol("sigma", positive=True)
+    profile = _profile_derivatives(phi_d, d, r_in, r_out, sigma)
 
     def branches(m: sp.Matrix) -> sp.Matrix:
         return m.applyfunc(lambda f: _piecewise(f, inactive, inside, sp.nan))
+
+    scalars = _radial_scalars(profile, d, r)
+    grad_rad, hess_rad, hess_dot_rad, radial = _radial_forms(branches(scalars), pdot)
+    grad_rad_f, hess_rad_f, hess_dot_rad_f, _ = _radial_forms(scalars, pdot)
 
     return ObstaclePotential(
         p=p,
@@ -203,6 +327,8 @@ def derive_potential() -> ObstaclePotential:
         gain=gain,
         d=d,
         d_value=sp.sqrt((r.T * r)[0, 0]),
+        sigma=sigma,
+        sigma_value=(r_out - d) / (r_out - r_in),
         phi_d=phi_d,
         phi=_piecewise(phi_d, inactive, inside, sp.oo),
         grad=branches(grad_f),
@@ -213,10 +339,13 @@ def derive_potential() -> ObstaclePotential:
         hess_dot_formula=hess_dot_f,
         inactive=inactive,
         inside=inside,
-        grad_radial=branches(grad_rad),
-        hess_radial=branches(hess_rad),
-        hess_dot_radial=branches(hess_dot_rad),
-        grad_radial_formula=grad_rad,
-        hess_radial_formula=hess_rad,
-        hess_dot_radial_formula=hess_dot_rad,
+        phi_radial=_piecewise(profile[0], inactive, inside, sp.oo),
+        grad_radial=grad_rad,
+        hess_radial=hess_rad,
+        hess_dot_radial=hess_dot_rad,
+        rate_radial=radial,
+        radial_scalars=scalars,
+        grad_radial_formula=grad_rad_f,
+        hess_radial_formula=hess_rad_f,
+        hess_dot_radial_formula=hess_dot_rad_f,
     )

@@ -581,7 +581,8 @@ def test_constant_disturbance_offset_matches_derivation(library):
 def _vp_by_pieces(library, inp, suffix=""):
     """(11), (13), (14) as firmware_c's step computes them: qs_vp_obstacle_active selects the
     columns, qs_vp_obstacle / qs_vp_obstacle_rate are summed over those only (in column order,
-    from zero), qs_vp_velocity and qs_vp_derivatives combine.  Returns qs_vp's output layout."""
+    from zero; the rate from the rate_radial coefficients of qs_vp_obstacle), qs_vp_velocity
+    and qs_vp_derivatives combine.  Returns qs_vp's output layout."""
     p, obs = inp["p"], inp["obstacles"]
     n, n_obs = len(p), obs.shape[2]
     active = [
@@ -597,15 +598,17 @@ def _vp_by_pieces(library, inp, suffix=""):
     dt = np.float32 if suffix else np.float64
     phi, grad = np.zeros(n, dt), np.zeros((n, 3), dt)
     hess, hdot = np.zeros((n, 3, 3), dt), np.zeros((n, 3, 3), dt)
+    radial: dict[int, np.ndarray] = {}
     with np.errstate(all="ignore"):
         for j in range(n_obs):
             a = active[j]
-            t_phi, t_grad, t_hess = _c_batch(
+            t_phi, t_grad, t_hess, t_radial = _c_batch(
                 library, "qs_vp_obstacle" + suffix, {"p": p[a], "obstacle": obs[a, :, j]}
             )
             phi[a] += np.asarray(t_phi).reshape(-1)
             grad[a] += t_grad
             hess[a] += t_hess
+            radial[j] = t_radial
         (pdot,) = _c_batch(
             library,
             "qs_vp_velocity" + suffix,
@@ -616,7 +619,7 @@ def _vp_by_pieces(library, inp, suffix=""):
             (t_hdot,) = _c_batch(
                 library,
                 "qs_vp_obstacle_rate" + suffix,
-                {"p": p[a], "obstacle": obs[a, :, j], "pdot": pdot[a]},
+                {"rate_radial": radial[j], "pdot": pdot[a]},
             )
             hdot[a] += t_hdot
         pddot, pdddot = _c_batch(
@@ -685,15 +688,18 @@ def test_vp_obstacle_terms_vanish_exactly_where_inactive(library, suffix):
     p = obstacle[:, 0:3] + radius[:, None] * direction
     obstacle, p = obstacle.astype(dtype).astype(float), p.astype(dtype).astype(float)
     args = {"p": p, "obstacle": obstacle}
-    active = np.asarray(_c_batch(library, "qs_vp_obstacle_active" + suffix, args)[0]).reshape(n)
+    active_out, gap = _c_batch(library, "qs_vp_obstacle_active" + suffix, args)
+    active = np.asarray(active_out).reshape(n)
     assert set(np.unique(active)) <= {0.0, 1.0}
     inactive = active == 0
     assert 0.2 < inactive.mean() < 0.9  # both sides are exercised
-    phi, grad, hess = _c_batch(library, "qs_vp_obstacle" + suffix, args)
+    phi, grad, hess, radial = _c_batch(library, "qs_vp_obstacle" + suffix, args)
     (hdot,) = _c_batch(
-        library, "qs_vp_obstacle_rate" + suffix, {**args, "pdot": rng.normal(size=(n, 3))}
+        library,
+        "qs_vp_obstacle_rate" + suffix,
+        {"rate_radial": radial, "pdot": rng.normal(size=(n, 3))},
     )
-    for out in (phi, grad, hess, hdot):
+    for out in (phi, grad, hess, radial, hdot):
         flat = np.asarray(out).reshape(n, -1)
         assert np.all(flat[inactive] == 0.0)
     # Independent predicate (numpy's norm may differ by an ulp right at r_out: skip those).
@@ -701,3 +707,6 @@ def test_vp_obstacle_terms_vanish_exactly_where_inactive(library, suffix):
     clear = np.abs(d - obstacle[:, 4]) > 8 * np.finfo(dtype).eps * obstacle[:, 4]
     expected = (obstacle[:, 5] > 0) & (d < obstacle[:, 4])
     assert np.array_equal((active == 1)[clear], expected[clear])
+    # The clearance d - r_in (the runtime's VP step limit), to a few roundings of d.
+    gap_err = np.abs(np.asarray(gap).reshape(n) - (d - obstacle[:, 3]))
+    assert np.all(gap_err <= 4 * np.finfo(dtype).eps * (d + obstacle[:, 3]))

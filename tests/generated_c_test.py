@@ -68,9 +68,9 @@ def test_argument_order_is_the_contract():
         ),
         "qs_dmin": (["B", "q_hi", "q_lo", "T"], ["Dmin"]),
         "qs_gain_margins": (["gains", "eta", "bp", "epsbar"], ["margins"]),
-        "qs_vp_obstacle_active": (["p", "obstacle"], ["active"]),
-        "qs_vp_obstacle": (["p", "obstacle"], ["phi", "grad_phi", "hess"]),
-        "qs_vp_obstacle_rate": (["p", "obstacle", "pdot"], ["hess_dot"]),
+        "qs_vp_obstacle_active": (["p", "obstacle"], ["active", "gap"]),
+        "qs_vp_obstacle": (["p", "obstacle"], ["phi", "grad_phi", "hess", "rate_radial"]),
+        "qs_vp_obstacle_rate": (["rate_radial", "pdot"], ["hess_dot"]),
         "qs_vp_velocity": (["qbar", "eta", "grad_phi"], ["pdot"]),
         "qs_vp_derivatives": (
             ["qbar", "qbar_dot", "qbar_ddot", "eta", "grad_phi", "hess", "hess_dot"],

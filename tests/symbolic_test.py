@@ -279,13 +279,16 @@ def test_potential_radial_form_equals_componentwise_chain_rule():
     def rational(lo: float, hi: float) -> sp.Rational:
         return sp.Rational(int(rng.integers(int(lo * 64), int(hi * 64))), 64)
 
+    def radial(m: sp.Matrix) -> sp.Matrix:  # the radial form is in sigma: bind it
+        return m.subs(pot.sigma, pot.sigma_value)
+
     args = (pot.d, pot.r_in, pot.r_out, pot.gain, *pot.p, *pot.p_o, *pot.pdot)
     differences = sp.lambdify(  # exact: sympy Rationals in, sympy arithmetic throughout
         args,
         [
-            list(pot.grad_radial_formula - pot.grad_formula),
-            list(pot.hess_radial_formula - pot.hess_formula),
-            list(pot.hess_dot_radial_formula - pot.hess_dot_formula),
+            list(radial(pot.grad_radial_formula) - pot.grad_formula),
+            list(radial(pot.hess_radial_formula) - pot.hess_formula),
+            list(radial(pot.hess_dot_radial_formula) - pot.hess_dot_formula),
         ],
         modules="sympy",
     )

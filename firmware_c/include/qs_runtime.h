@@ -47,23 +47,34 @@ extern "C" {
  * qs_controller of the build's precision asks for (QS_CONTROLLER_SZ_* /
  * QS_CONTROLLER_F32_SZ_*, at least 1): it has the most arguments of the generated functions
  * that the onboard side calls on them, all of which are straight-line code without w[] or
- * iw[], and qs_runtime_onboard.c checks at build time that qs_filter_step, qs_haptic and the
- * qs_vp_* pieces fit (qs_gain_margins, run by init before *s is written, keeps its small
- * arrays on the stack). */
+ * iw[]; res[] is the longer of qs_controller's and qs_vp_obstacle's (four outputs).
+ * qs_runtime_onboard.c checks at build time that qs_filter_step, qs_haptic and the qs_vp_*
+ * pieces fit (qs_gain_margins, run by init before *s is written, keeps its small arrays on
+ * the stack). */
 #if defined(QS_REAL_DOUBLE) && QS_REAL_DOUBLE
 typedef double qs_real;
 #define QS_REAL_IS_DOUBLE 1 /* 1 in the double build, 0 in the float (flight) build */
 #include "qs_controller.h"
+#include "qs_vp_obstacle.h"
 #define QS_ONBOARD_WORK_ARG QS_NZ(QS_CONTROLLER_SZ_ARG)
+#if QS_CONTROLLER_SZ_RES >= QS_VP_OBSTACLE_SZ_RES
 #define QS_ONBOARD_WORK_RES QS_NZ(QS_CONTROLLER_SZ_RES)
+#else
+#define QS_ONBOARD_WORK_RES QS_NZ(QS_VP_OBSTACLE_SZ_RES)
+#endif
 #define QS_ONBOARD_WORK_IW QS_NZ(QS_CONTROLLER_SZ_IW)
 #define QS_ONBOARD_WORK_W QS_NZ(QS_CONTROLLER_SZ_W)
 #else
 typedef float qs_real;
 #define QS_REAL_IS_DOUBLE 0
 #include "qs_controller_f32.h"
+#include "qs_vp_obstacle_f32.h"
 #define QS_ONBOARD_WORK_ARG QS_NZ(QS_CONTROLLER_F32_SZ_ARG)
+#if QS_CONTROLLER_F32_SZ_RES >= QS_VP_OBSTACLE_F32_SZ_RES
 #define QS_ONBOARD_WORK_RES QS_NZ(QS_CONTROLLER_F32_SZ_RES)
+#else
+#define QS_ONBOARD_WORK_RES QS_NZ(QS_VP_OBSTACLE_F32_SZ_RES)
+#endif
 #define QS_ONBOARD_WORK_IW QS_NZ(QS_CONTROLLER_F32_SZ_IW)
 #define QS_ONBOARD_WORK_W QS_NZ(QS_CONTROLLER_F32_SZ_W)
 #endif
@@ -180,16 +191,23 @@ typedef struct {
   volatile int has_command;
 } qs_command_mailbox_t;
 
-/** The outputs of one qs_vp evaluation that the onboard loop uses (docs/firmware.md item 2). */
+/** The outputs of one qs_vp evaluation that the onboard loop uses (docs/firmware.md item 2),
+ *  and the clearance to the nearest obstacle that the VP step limit uses (item 5). */
 typedef struct {
   qs_real pdot[3];     /* m/s (11) */
   qs_real pddot[3];    /* m/s^2 (13) */
   qs_real pdddot[3];   /* m/s^3 (14) */
   qs_real grad_phi[3]; /* m/s */
   qs_real phi;         /* m^2/s */
+  qs_real clearance;   /* m, min over obstacles with gain > 0 of ||p - p_o|| - r_in */
+  int has_obstacle;    /* 1 if any obstacle has gain > 0 (else clearance is 0, unused) */
 } qs_vp_eval_t;
 
-/** Sums over the active obstacles of one VP evaluation and the last obstacle's terms. */
+/** Length of one obstacle's Hessian-rate coefficients (n, k_nn, k): qs_vp_obstacle's
+ *  rate_radial output (checked against the generated header). */
+#define QS_RATE_RADIAL_NUMEL 5
+
+/** Sums over the active obstacles of one VP evaluation and the per-obstacle terms. */
 typedef struct {
   qs_real phi;          /* m^2/s */
   qs_real grad_phi[3];  /* m/s */
@@ -198,6 +216,7 @@ typedef struct {
   qs_real term_phi;     /* one obstacle's phi_o */
   qs_real term_grad[3]; /* one obstacle's grad phi_o */
   qs_real term_mat[9];  /* one obstacle's Hessian, then its Hessian rate */
+  qs_real rate_radial[QS_RATE_RADIAL_NUMEL * QS_MAX_OBSTACLES]; /* of the active ones */
 } qs_vp_sums_t;
 
 /** Scratch of qs_onboard_init and qs_onboard_step (kept out of the stack): the work arrays

@@ -62,7 +62,9 @@
 /* ---- compile-time checks against the generated interface ----------------------------- */
 #define QS_STATIC_ASSERT(name, cond) typedef char qs_static_assert_##name[(cond) ? 1 : -1]
 QS_STATIC_ASSERT(vp_obstacle_column, QS_GENM(QS_VP_OBSTACLE, ARG_OBSTACLE_NUMEL) == 6);
-QS_STATIC_ASSERT(vp_obstacle_mask, QS_MAX_OBSTACLES <= 16); /* bits of qs_eval_vp's mask */
+QS_STATIC_ASSERT(vp_rate_radial, QS_GENM(QS_VP_OBSTACLE, RES_RATE_RADIAL_NUMEL) == QS_RATE_RADIAL_NUMEL &&
+                                      QS_GENM(QS_VP_OBSTACLE_RATE, ARG_RATE_RADIAL_NUMEL) ==
+                                          QS_RATE_RADIAL_NUMEL);
 QS_STATIC_ASSERT(controller_gains, QS_GENM(QS_CONTROLLER, ARG_GAINS_NUMEL) == 7);
 QS_STATIC_ASSERT(margins_gains, QS_GENM(QS_GAIN_MARGINS, ARG_GAINS_NUMEL) == 7);
 QS_STATIC_ASSERT(margins_count, QS_GENM(QS_GAIN_MARGINS, RES_MARGINS_NUMEL) == QS_GAIN_MARGIN_COUNT);
@@ -84,36 +86,33 @@ QS_STATIC_ASSERT(work_controller, QS_WORK_FITS(QS_CONTROLLER));
 QS_STATIC_ASSERT(work_haptic, QS_WORK_FITS(QS_HAPTIC));
 QS_STATIC_ASSERT(work_filter_step, QS_WORK_FITS(QS_FILTER_STEP));
 
-/* Prepares s->work for one call of a function with n_in inputs and n_out outputs: those
- * arg[] / res[] pointers NULL (a NULL input reads as zeros, a NULL output is skipped; the
- * caller then sets those it uses).  The entries beyond them are the function's own
- * workspace (CasADi writes arg[n_in..], res[n_out..] before reading them). */
-static qs_onboard_work_t* qs_work(qs_onboard_t* s, int n_in, int n_out)
-{
-  qs_onboard_work_t* wk = &s->work;
-  int i;
-  for (i = 0; i < n_in; ++i) {
-    wk->arg[i] = NULL;
-  }
-  for (i = 0; i < n_out; ++i) {
-    wk->res[i] = NULL;
-  }
-  return wk;
-}
-#define QS_WORK(s, PREFIX) qs_work((s), QS_GENM(PREFIX, N_IN), QS_GENM(PREFIX, N_OUT))
+/* Every call below sets each argument and result pointer of the function it calls (no NULL
+ * defaults: CasADi's NULL-input-is-zero convention is not used), so a generated function
+ * whose arity changes must fail to compile here until its caller is updated. */
+#define QS_ARITY(P, n_in, n_out) (QS_GENM(P, N_IN) == (n_in) && QS_GENM(P, N_OUT) == (n_out))
+QS_STATIC_ASSERT(arity_vp_obstacle_active, QS_ARITY(QS_VP_OBSTACLE_ACTIVE, 2, 2));
+QS_STATIC_ASSERT(arity_vp_obstacle, QS_ARITY(QS_VP_OBSTACLE, 2, 4));
+QS_STATIC_ASSERT(arity_vp_obstacle_rate, QS_ARITY(QS_VP_OBSTACLE_RATE, 2, 1));
+QS_STATIC_ASSERT(arity_vp_velocity, QS_ARITY(QS_VP_VELOCITY, 3, 1));
+QS_STATIC_ASSERT(arity_vp_derivatives, QS_ARITY(QS_VP_DERIVATIVES, 7, 2));
+QS_STATIC_ASSERT(arity_controller, QS_ARITY(QS_CONTROLLER, 10, 3));
+QS_STATIC_ASSERT(arity_haptic, QS_ARITY(QS_HAPTIC, 3, 1));
+QS_STATIC_ASSERT(arity_filter_step, QS_ARITY(QS_FILTER_STEP, 5, 3));
 
 /* ---- small helpers ------------------------------------------------------------------- */
 
 
+/* All of v[0..n) finite: v[i] - v[i] is exactly +0 for a finite v[i] and NaN otherwise, and
+ * a sum of them stays +0 unless one is NaN; one test at the end instead of a branch per
+ * element (it runs on some 40 values per step). */
 static int qs_finite_n(const qs_real* v, int n)
 {
+  qs_real acc = QS_R(0);
   int i;
   for (i = 0; i < n; ++i) {
-    if (!qs_finite(v[i])) {
-      return 0;
-    }
+    acc = acc + (v[i] - v[i]);
   }
-  return 1;
+  return acc == QS_R(0);
 }
 
 static qs_real qs_abs(qs_real x)
@@ -186,14 +185,19 @@ static void qs_pack_obstacles(const qs_onboard_config_t* c, qs_real o[6 * QS_MAX
  * as much as an active one there; here the generated support test qs_vp_obstacle_active
  * (the complement of the potential's own "inactive" condition, the same arithmetic as the
  * distance inside qs_vp_obstacle) selects the columns, whose terms are exactly zero
- * otherwise, and the sums run in column order from zero as in qs_vp.  Returns 0 on a failed
- * call or a non-finite output. */
+ * otherwise, and the sums run in column order from zero as in qs_vp.  The Hessian rate of
+ * each active obstacle is assembled from the coefficients qs_vp_obstacle left in
+ * sum->rate_radial once pdot is known.  The support test also gives the clearance
+ * ||p - p_o|| - r_in of every used slot, whose minimum is o->clearance.  Returns 0 on a
+ * failed call or a non-finite output. */
 static int qs_eval_vp(qs_onboard_t* s, const qs_real p[3], const qs_real qbar[3],
                       const qs_real qbar_dot[3], const qs_real qbar_ddot[3], qs_vp_eval_t* o)
 {
   qs_onboard_work_t* wk = &s->work;
   qs_vp_sums_t* sum = &wk->vp_sums;
-  unsigned active_mask = 0u;
+  qs_real clearance = QS_R(0);
+  int has_obstacle = 0;
+  int n_active = 0;
   int j;
   int i;
 
@@ -205,29 +209,37 @@ static int qs_eval_vp(qs_onboard_t* s, const qs_real p[3], const qs_real qbar[3]
     sum->hess[i] = QS_R(0);
     sum->hess_dot[i] = QS_R(0);
   }
-  /* Every argument and result pointer of the qs_vp_* pieces is set below, so the NULL
-   * defaults of QS_WORK are not needed. */
+  /* Every argument and result pointer of the qs_vp_* pieces is set below (their arities are
+   * checked at the top of this file). */
   for (j = 0; j < QS_MAX_OBSTACLES; ++j) {
     const qs_real* column = &s->obstacle_table[6 * j];
+    qs_real* radial = &sum->rate_radial[QS_RATE_RADIAL_NUMEL * n_active];
     qs_real active = QS_R(0);
+    qs_real gap = QS_R(0);
     if (!(column[5] > QS_R(0))) {
       continue; /* gain <= 0: an unused slot, inactive by the table's definition */
     }
     wk->arg[QS_GENM(QS_VP_OBSTACLE_ACTIVE, ARG_P)] = p;
     wk->arg[QS_GENM(QS_VP_OBSTACLE_ACTIVE, ARG_OBSTACLE)] = column;
     wk->res[QS_GENM(QS_VP_OBSTACLE_ACTIVE, RES_ACTIVE)] = &active;
+    wk->res[QS_GENM(QS_VP_OBSTACLE_ACTIVE, RES_GAP)] = &gap;
     if (QS_GEN(qs_vp_obstacle_active)(wk->arg, wk->res, wk->iw, wk->w, 0) != 0) {
       return 0;
     }
+    if (!has_obstacle || gap < clearance) {
+      clearance = gap;
+    }
+    has_obstacle = 1;
     if (!(active != QS_R(0))) {
       continue;
     }
-    active_mask |= 1u << j;
+    ++n_active;
     wk->arg[QS_GENM(QS_VP_OBSTACLE, ARG_P)] = p;
     wk->arg[QS_GENM(QS_VP_OBSTACLE, ARG_OBSTACLE)] = column;
     wk->res[QS_GENM(QS_VP_OBSTACLE, RES_PHI)] = &sum->term_phi;
     wk->res[QS_GENM(QS_VP_OBSTACLE, RES_GRAD_PHI)] = sum->term_grad;
     wk->res[QS_GENM(QS_VP_OBSTACLE, RES_HESS)] = sum->term_mat;
+    wk->res[QS_GENM(QS_VP_OBSTACLE, RES_RATE_RADIAL)] = radial;
     if (QS_GEN(qs_vp_obstacle)(wk->arg, wk->res, wk->iw, wk->w, 0) != 0) {
       return 0;
     }
@@ -248,12 +260,9 @@ static int qs_eval_vp(qs_onboard_t* s, const qs_real p[3], const qs_real qbar[3]
     return 0;
   }
 
-  for (j = 0; j < QS_MAX_OBSTACLES; ++j) {
-    if ((active_mask & (1u << j)) == 0u) {
-      continue;
-    }
-    wk->arg[QS_GENM(QS_VP_OBSTACLE_RATE, ARG_P)] = p;
-    wk->arg[QS_GENM(QS_VP_OBSTACLE_RATE, ARG_OBSTACLE)] = &s->obstacle_table[6 * j];
+  for (j = 0; j < n_active; ++j) {
+    wk->arg[QS_GENM(QS_VP_OBSTACLE_RATE, ARG_RATE_RADIAL)] =
+        &sum->rate_radial[QS_RATE_RADIAL_NUMEL * j];
     wk->arg[QS_GENM(QS_VP_OBSTACLE_RATE, ARG_PDOT)] = o->pdot;
     wk->res[QS_GENM(QS_VP_OBSTACLE_RATE, RES_HESS_DOT)] = sum->term_mat;
     if (QS_GEN(qs_vp_obstacle_rate)(wk->arg, wk->res, wk->iw, wk->w, 0) != 0) {
@@ -280,6 +289,8 @@ static int qs_eval_vp(qs_onboard_t* s, const qs_real p[3], const qs_real qbar[3]
     o->grad_phi[i] = sum->grad_phi[i];
   }
   o->phi = sum->phi;
+  o->clearance = clearance;
+  o->has_obstacle = has_obstacle;
   return qs_finite_n(o->pdot, 3) && qs_finite_n(o->pddot, 3) && qs_finite_n(o->pdddot, 3) &&
          qs_finite_n(o->grad_phi, 3) && qs_finite(o->phi);
 }
@@ -296,7 +307,7 @@ static int qs_eval_controller(qs_onboard_t* s, const qs_real x[3], const qs_real
                               const qs_real R[9], const qs_vp_eval_t* vp, qs_real w3,
                               qs_ctrl_eval_t* o)
 {
-  qs_onboard_work_t* wk = QS_WORK(s, QS_CONTROLLER);
+  qs_onboard_work_t* wk = &s->work;
   wk->arg[QS_GENM(QS_CONTROLLER, ARG_X)] = x;
   wk->arg[QS_GENM(QS_CONTROLLER, ARG_XDOT)] = xdot;
   wk->arg[QS_GENM(QS_CONTROLLER, ARG_R)] = R;
@@ -319,7 +330,7 @@ static int qs_eval_controller(qs_onboard_t* s, const qs_real x[3], const qs_real
 static int qs_eval_haptic(qs_onboard_t* s, const qs_real xdot[3], const qs_real grad_phi[3],
                           qs_real y[3])
 {
-  qs_onboard_work_t* wk = QS_WORK(s, QS_HAPTIC);
+  qs_onboard_work_t* wk = &s->work;
   wk->arg[QS_GENM(QS_HAPTIC, ARG_XDOT)] = xdot;
   wk->arg[QS_GENM(QS_HAPTIC, ARG_GRAD_PHI)] = grad_phi;
   wk->arg[QS_GENM(QS_HAPTIC, ARG_ETA)] = &s->cfg.eta;
@@ -335,7 +346,8 @@ static int qs_eval_filter(qs_onboard_t* s, qs_real qbar[3], qs_real qbar_dot[3],
                           const qs_real q[3], qs_real h)
 {
   qs_real in[6]; /* qbar, qbar_dot before the step (the outputs overwrite them) */
-  qs_onboard_work_t* wk = QS_WORK(s, QS_FILTER_STEP);
+  qs_real qbar_ddot_unused[3]; /* item 2 recomputes it from the command of its step */
+  qs_onboard_work_t* wk = &s->work;
   memcpy(in, qbar, 3 * sizeof in[0]);
   memcpy(in + 3, qbar_dot, 3 * sizeof in[0]);
   wk->arg[QS_GENM(QS_FILTER_STEP, ARG_QBAR)] = in;
@@ -345,6 +357,7 @@ static int qs_eval_filter(qs_onboard_t* s, qs_real qbar[3], qs_real qbar_dot[3],
   wk->arg[QS_GENM(QS_FILTER_STEP, ARG_DT)] = &h;
   wk->res[QS_GENM(QS_FILTER_STEP, RES_QBAR)] = qbar;
   wk->res[QS_GENM(QS_FILTER_STEP, RES_QBAR_DOT)] = qbar_dot;
+  wk->res[QS_GENM(QS_FILTER_STEP, RES_QBAR_DDOT)] = qbar_ddot_unused;
   if (QS_GEN(qs_filter_step)(wk->arg, wk->res, wk->iw, wk->w, 0) != 0) {
     return 0;
   }
@@ -667,30 +680,6 @@ static qs_real qs_allowed_step(const qs_onboard_config_t* c, qs_real D)
   return (allowed > QS_R(0)) ? allowed : QS_R(0);
 }
 
-/* D = min over active obstacles (gain > 0) of ||p - p_o|| - r_in; returns 0 (D untouched) if
- * there is none.  Reads the packed s->obstacle_table, the table the potential uses. */
-static int qs_obstacle_clearance(const qs_onboard_t* s, const qs_real p[3], qs_real* D)
-{
-  int any = 0;
-  int j;
-  for (j = 0; j < QS_MAX_OBSTACLES; ++j) {
-    const qs_real* column = &s->obstacle_table[6 * j]; /* p_o (3), r_in, r_out, gain */
-    if (column[5] > QS_R(0)) {
-      qs_real d[3];
-      qs_real dj;
-      d[0] = p[0] - column[0];
-      d[1] = p[1] - column[1];
-      d[2] = p[2] - column[2];
-      dj = qs_norm3(d) - column[3];
-      if (!any || dj < *D) {
-        *D = dj;
-      }
-      any = 1;
-    }
-  }
-  return any;
-}
-
 /* qbar_ddot = k' (q - qbar) - 2 b' qbar_dot with k' = b'^2, per component as
  * kp * (q_i - qbar_i) - (2 * bp) * qbar_dot_i, kp = bp * bp. */
 static void qs_filter_accel(qs_real bp, const qs_real q[3], const qs_real qbar[3],
@@ -857,11 +846,10 @@ static qs_status qs_step(qs_onboard_t* s, const qs_real x[3], const qs_real xdot
     qbar_dot_new[i] = s->qbar_dot[i];
   }
   {
-    qs_real D = QS_R(0);
     n = 1;
-    have_obstacle = qs_obstacle_clearance(s, p_new, &D);
+    have_obstacle = vp->has_obstacle; /* the clearance at p_new = s->p, from item 2 */
     if (have_obstacle) {
-      allowed = qs_allowed_step(c, D);
+      allowed = qs_allowed_step(c, vp->clearance);
       qs_taylor_delta(vp, dt, d_full);
       norm_full = qs_norm3(d_full);
       while (n < c->vp_max_substeps && !(norm_full / (qs_real)n <= allowed)) {
@@ -878,13 +866,11 @@ static qs_status qs_step(qs_onboard_t* s, const qs_real x[3], const qs_real xdot
       qs_real delta[3];
       if (k > 0) { /* the VP at this sub-step's start (k = 0: the evaluation of item 2) */
         qs_real qdd[3];
-        qs_real D = QS_R(0);
         qs_filter_accel(c->bp, q_used, qbar_new, qbar_dot_new, qdd);
         if (!qs_finite_n(qdd, 3) || !qs_eval_vp(s, p_new, qbar_new, qbar_dot_new, qdd, vp)) {
           goto numeric_fault;
         }
-        (void)qs_obstacle_clearance(s, p_new, &D);
-        allowed = qs_allowed_step(c, D);
+        allowed = qs_allowed_step(c, vp->clearance);
       }
       if (have_obstacle && n == 1) { /* h = dt: the displacement and norm of the test */
         for (i = 0; i < 3; ++i) {
