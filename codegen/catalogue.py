@@ -7,6 +7,7 @@ outputs are in exactly the order of the public C contract (matrices column-major
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from functools import cache
 
 import casadi
@@ -127,17 +128,61 @@ _FILTER_OUT = (
 )
 
 
-def _build_filter() -> casadi.Function:
+def _filter_step_exprs(
+    qbar: casadi.SX, qbar_dot: casadi.SX, q: casadi.SX, bp: casadi.SX, transition: casadi.SX
+) -> list[casadi.SX]:
+    """qbar, qbar_dot, qbar_ddot after the exact step (12), per axis, from exp(A dt)."""
     f = filter_.derive_filter()
-    sx = [_sym(a) for a in _FILTER_IN]
-    qbar, qbar_dot, q, bp, dt = sx
+    t_map = {f.transition_symbols[i, j]: transition[i, j] for i in range(2) for j in range(2)}
     outs: list[list[casadi.SX]] = [[], [], []]
     for i in range(3):
-        mapping = {f.qbar: qbar[i], f.qbar_dot: qbar_dot[i], f.q: q[i], f.bp: bp, f.dt: dt}
-        values = to_casadi([f.qbar_next, f.qbar_dot_next, f.qbar_ddot_next], mapping)
+        mapping = {f.qbar: qbar[i], f.qbar_dot: qbar_dot[i], f.q: q[i], f.bp: bp, **t_map}
+        values = to_casadi([f.qbar_next_t, f.qbar_dot_next_t, f.qbar_ddot_next_t], mapping)
         for o, v in zip(outs, values, strict=True):
             o.append(v)
-    return _function("qs_filter_step", _FILTER_IN, _FILTER_OUT, sx, [_vec(o) for o in outs])
+    return [_vec(o) for o in outs]
+
+
+def _filter_transition_expr(bp: casadi.SX, dt: casadi.SX) -> casadi.SX:
+    f = filter_.derive_filter()
+    return to_casadi_matrix(f.transition, {f.bp: bp, f.dt: dt})
+
+
+def _build_filter() -> casadi.Function:
+    """Exact step of (12), built from the same expressions as qs_filter_transition and
+    qs_filter_apply (so a runtime that keeps the transition of a fixed dt and applies it
+    computes exactly what this function does)."""
+    sx = [_sym(a) for a in _FILTER_IN]
+    qbar, qbar_dot, q, bp, dt = sx
+    outs = _filter_step_exprs(qbar, qbar_dot, q, bp, _filter_transition_expr(bp, dt))
+    return _function("qs_filter_step", _FILTER_IN, _FILTER_OUT, sx, outs)
+
+
+_FILTER_TRANSITION = Arg(
+    "transition", 2, 2, "-, s, 1/s, -", "(12)", "exp(A dt) of one axis (column-major)"
+)
+_FILTER_TRANSITION_IN = (_FILTER_IN[3], _FILTER_IN[4])
+_FILTER_APPLY_IN = (*_FILTER_IN[0:4], _FILTER_TRANSITION)
+_FILTER_APPLY_OUT = _FILTER_OUT[0:2]
+
+
+def _build_filter_transition() -> casadi.Function:
+    """exp(A dt) of (12): the transcendental part of the exact step, for a fixed dt."""
+    sx = [_sym(a) for a in _FILTER_TRANSITION_IN]
+    return _function(
+        "qs_filter_transition",
+        _FILTER_TRANSITION_IN,
+        (_FILTER_TRANSITION,),
+        sx,
+        [_filter_transition_expr(*sx)],
+    )
+
+
+def _build_filter_apply() -> casadi.Function:
+    """The exact step of (12) (qbar, qbar_dot) from a transition of qs_filter_transition."""
+    sx = [_sym(a) for a in _FILTER_APPLY_IN]
+    outs = _filter_step_exprs(*sx)[0:2]
+    return _function("qs_filter_apply", _FILTER_APPLY_IN, _FILTER_APPLY_OUT, sx, outs)
 
 
 # --- qs_vp: (11), (13), (14) --------------------------------------------------------------
@@ -195,17 +240,36 @@ _RATE_RADIAL = Arg(
     "(14)",
     "n = (p - p_o)/d (3), k_nn, k of dH/dt (0 when inactive, NaN inside r_in)",
 )
+_PHI_SUM = Arg("phi_sum", 1, 1, "m^2/s", "(11)", "sum of phi_o over the obstacles so far")
+_GRAD_SUM = Arg("grad_phi_sum", 3, 1, "m/s", "(11)", "sum of grad phi_o so far")
+_HESS_SUM = Arg("hess_sum", 3, 3, "1/s", "(13)", "sum of the Hessians so far")
+_HESS_DOT_SUM = Arg("hess_dot_sum", 3, 3, "1/s^2", "(14)", "sum of dH/dt along pdot so far")
+_VP_OBSTACLE_ACC_IN = (_VP_P, _OBSTACLE_COLUMN, _PHI_SUM, _GRAD_SUM, _HESS_SUM)
 _VP_OBSTACLE_OUT = (
-    Arg("phi", 1, 1, "m^2/s", "(11)", "phi_o (+inf inside r_in, 0 when inactive)"),
-    Arg("grad_phi", 3, 1, "m/s", "(11)", "grad phi_o (NaN inside r_in)"),
-    Arg("hess", 3, 3, "1/s", "(13)", "Hessian of phi_o"),
+    Arg("phi_sum", 1, 1, "m^2/s", "(11)", "phi_sum + phi_o (+inf inside r_in)"),
+    Arg("grad_phi_sum", 3, 1, "m/s", "(11)", "grad_phi_sum + grad phi_o (NaN inside r_in)"),
+    Arg("hess_sum", 3, 3, "1/s", "(13)", "hess_sum + the Hessian of phi_o"),
     _RATE_RADIAL,
 )
-_VP_OBSTACLE_RATE_IN = (
-    _RATE_RADIAL,
-    Arg("pdot", 3, 1, "m/s", "(14)", "VP velocity (qs_vp_velocity)"),
+_VP_PDOT = Arg("pdot", 3, 1, "m/s", "(14)", "VP velocity (qs_vp_velocity)")
+_HESS_DOT_PDOT_SUM = Arg(
+    "hess_dot_pdot_sum", 3, 1, "m/s^3", "(14)", "sum of (dH/dt) pdot over the obstacles so far"
 )
-_VP_OBSTACLE_RATE_OUT = (Arg("hess_dot", 3, 3, "1/s^2", "(14)", "dH/dt of phi_o along pdot"),)
+_VP_OBSTACLE_RATE_IN = (_HESS_DOT_PDOT_SUM, _RATE_RADIAL, _VP_PDOT)
+_VP_OBSTACLE_RATE_OUT = (
+    Arg(
+        "hess_dot_pdot_sum",
+        3,
+        1,
+        "m/s^3",
+        "(14)",
+        "hess_dot_pdot_sum + (dH/dt) pdot of phi_o",
+    ),
+)
+_VP_OBSTACLE_HESS_DOT_IN = (_HESS_DOT_SUM, _RATE_RADIAL, _VP_PDOT)
+_VP_OBSTACLE_HESS_DOT_OUT = (
+    Arg("hess_dot_sum", 3, 3, "1/s^2", "(14)", "hess_dot_sum + dH/dt of phi_o along pdot"),
+)
 _VP_SUMMED_GRAD = Arg("grad_phi", 3, 1, "m/s", "(11)", "sum over obstacles of grad phi_o")
 _VP_VELOCITY_IN = (_VP_QBAR, _VP_ETA, _VP_SUMMED_GRAD)
 _VP_VELOCITY_OUT = (Arg("pdot", 3, 1, "m/s", "(11)", "eta qbar - grad phi"),)
@@ -216,7 +280,7 @@ _VP_DERIVATIVES_IN = (
     _VP_ETA,
     _VP_SUMMED_GRAD,
     Arg("hess", 3, 3, "1/s", "(13)", "sum over obstacles of the Hessians"),
-    Arg("hess_dot", 3, 3, "1/s^2", "(14)", "sum over obstacles of dH/dt along pdot"),
+    Arg("hess_dot_pdot", 3, 1, "m/s^3", "(14)", "sum over obstacles of (dH/dt) pdot"),
 )
 _VP_DERIVATIVES_OUT = (
     Arg("pddot", 3, 1, "m/s^2", "(13)", "eta qbar_dot - H pdot"),
@@ -252,15 +316,18 @@ def _build_vp_obstacle_active() -> casadi.Function:
 
 
 def _build_vp_obstacle() -> casadi.Function:
-    """phi_o, its gradient and Hessian of one obstacle (13), and its ``rate_radial`` (14).
+    """phi_o, its gradient and Hessian of one obstacle (13) added to the sums so far, and its
+    ``rate_radial`` (14).
 
     The radial scalars are translated once from their formula branch and each wrapped in the
     potential's regions (:meth:`ObstaclePotential.region`); the gradient and Hessian are then
     assembled from them (:func:`radial_assembly`), so the region selects run per scalar, not
-    per output entry.
+    per output entry.  Accumulating inside the function (a NULL sum reads as zero) keeps
+    the per-obstacle terms in registers instead of a caller's loop over stored terms.
     """
-    sx = [_sym(a) for a in _VP_OBSTACLE_IN]
-    pot, mapping = _obstacle_mapping(*sx)
+    sx = [_sym(a) for a in _VP_OBSTACLE_ACC_IN]
+    p, column, phi_sum, grad_sum, hess_sum = sx
+    pot, mapping = _obstacle_mapping(p, column)
     value = sp.Symbol("value")
     regioned = [
         to_casadi([pot.region(value)], {**mapping, value: scalar})[0]
@@ -271,23 +338,52 @@ def _build_vp_obstacle() -> casadi.Function:
     n, (slope, a, b, k_nn, k) = names[0:3, 0], names[3:8]
     grad, hess = potential_.radial_assembly(n, slope, a, b)
     phi = to_casadi([pot.phi_radial], mapping)[0]
-    outs = [to_casadi_matrix(m, by_name) for m in (grad, hess, sp.Matrix([*n, k_nn, k]))]
-    return _function("qs_vp_obstacle", _VP_OBSTACLE_IN, _VP_OBSTACLE_OUT, sx, [phi, *outs])
+    grad_sx, hess_sx, radial_sx = (
+        to_casadi_matrix(m, by_name) for m in (grad, hess, sp.Matrix([*n, k_nn, k]))
+    )
+    return _function(
+        "qs_vp_obstacle",
+        _VP_OBSTACLE_ACC_IN,
+        _VP_OBSTACLE_OUT,
+        sx,
+        [phi_sum + phi, grad_sum + grad_sx, hess_sum + hess_sx, radial_sx],
+    )
+
+
+def _radial_rate_function(
+    name: str,
+    inputs: tuple[Arg, ...],
+    outputs: tuple[Arg, ...],
+    assembly: Callable[[sp.Matrix, sp.Matrix], sp.Matrix],
+) -> casadi.Function:
+    """``sum + assembly(rate_radial, pdot)`` for one obstacle, as an SX function."""
+    sx = [_sym(a) for a in inputs]
+    acc, radial, pdot = sx
+    radial_sym = sp.Matrix(sp.symbols(f"rate_radial_0:{potential_.RATE_RADIAL_SIZE}"))
+    pdot_sym = sp.Matrix(sp.symbols("pdot_0:3"))
+    mapping = {**_bind(radial_sym, radial), **_bind(pdot_sym, pdot)}
+    term = to_casadi_matrix(assembly(radial_sym, pdot_sym), mapping)
+    return _function(name, inputs, outputs, sx, [acc + term])
 
 
 def _build_vp_obstacle_rate() -> casadi.Function:
-    """dH/dt of one obstacle along pdot (14), assembled from its ``rate_radial``."""
-    sx = [_sym(a) for a in _VP_OBSTACLE_RATE_IN]
-    radial_sym = sp.Matrix(sp.symbols(f"rate_radial_0:{potential_.RATE_RADIAL_SIZE}"))
-    pdot_sym = sp.Matrix(sp.symbols("pdot_0:3"))
-    hess_dot = potential_.hess_dot_from_radial(radial_sym, pdot_sym)
-    mapping = {**_bind(radial_sym, sx[0]), **_bind(pdot_sym, sx[1])}
-    return _function(
+    """(dH/dt) pdot of one obstacle (the term of (14)), from its ``rate_radial``, added to
+    the sum so far."""
+    return _radial_rate_function(
         "qs_vp_obstacle_rate",
         _VP_OBSTACLE_RATE_IN,
         _VP_OBSTACLE_RATE_OUT,
-        sx,
-        [to_casadi_matrix(hess_dot, mapping)],
+        potential_.hess_dot_pdot_from_radial,
+    )
+
+
+def _build_vp_obstacle_hess_dot() -> casadi.Function:
+    """dH/dt of one obstacle along pdot (the matrix qs_vp reports), added to the sum."""
+    return _radial_rate_function(
+        "qs_vp_obstacle_hess_dot",
+        _VP_OBSTACLE_HESS_DOT_IN,
+        _VP_OBSTACLE_HESS_DOT_OUT,
+        potential_.hess_dot_from_radial,
     )
 
 
@@ -299,6 +395,7 @@ def _vp_bindings(vp: virtual_point.VirtualPoint, sx: dict[str, casadi.SX]) -> di
         "grad_phi": vp.grad,
         "hess": vp.hess,
         "hess_dot": vp.hess_dot,
+        "hess_dot_pdot": vp.hess_dot_pdot,
     }
     out: dict[sp.Symbol, casadi.SX] = {vp.eta: sx["eta"]}
     for name, value in sx.items():
@@ -316,36 +413,73 @@ def _build_vp_velocity() -> casadi.Function:
     return _function("qs_vp_velocity", _VP_VELOCITY_IN, _VP_VELOCITY_OUT, sx, [pdot])
 
 
+_VP_FREE_IN = (_VP_QBAR, _VP_QBAR_DOT, _VP_QBAR_DDOT, _VP_ETA)
+_VP_FREE_OUT = _VP_OUT[0:3]
+
+
+def _build_vp_free() -> casadi.Function:
+    """(11), (13), (14) where no obstacle's potential is non-zero (grad, H, dH/dt = 0)."""
+    vp = virtual_point.build_virtual_point()
+    sx = [_sym(a) for a in _VP_FREE_IN]
+    base = _vp_bindings(vp, {a.name: v for a, v in zip(_VP_FREE_IN, sx, strict=True)})
+    zero = {s: 0 for m in (vp.grad, vp.hess, vp.hess_dot) for s in m}
+    outs = [to_casadi_matrix(m.subs(zero), base) for m in (vp.pdot, vp.pddot, vp.pdddot)]
+    return _function("qs_vp_free", _VP_FREE_IN, _VP_FREE_OUT, sx, outs)
+
+
 def _build_vp_derivatives() -> casadi.Function:
     """(13), (14): pddot and pdddot from the summed potential derivatives."""
     vp = virtual_point.build_virtual_point()
     sx = [_sym(a) for a in _VP_DERIVATIVES_IN]
     base = _vp_bindings(vp, {a.name: v for a, v in zip(_VP_DERIVATIVES_IN, sx, strict=True)})
-    outs = [to_casadi_matrix(vp.pddot, base), to_casadi_matrix(vp.pdddot, base)]
+    outs = [to_casadi_matrix(vp.pddot, base), to_casadi_matrix(vp.pdddot_rate, base)]
     return _function("qs_vp_derivatives", _VP_DERIVATIVES_IN, _VP_DERIVATIVES_OUT, sx, outs)
+
+
+def _chainable(f: casadi.Function) -> casadi.Function:
+    """The same SX as ``f`` with its outputs renamed ``*_next`` (mapaccum needs distinct IO
+    names; the accumulated inputs and outputs share theirs)."""
+    sx = [casadi.SX.sym(f.name_in(i), f.sparsity_in(i)) for i in range(f.n_in())]
+    return casadi.Function(
+        f.name(),
+        sx,
+        f(*sx) if f.n_out() > 1 else [f(*sx)],
+        [f.name_in(i) for i in range(f.n_in())],
+        [f.name_out(i) + "_next" for i in range(f.n_out())],
+    )
 
 
 def _build_vp(n_obstacles: int) -> casadi.Function:
     """(11), (13), (14) with the potential summed over the obstacle table.
 
     The per-obstacle terms are the SX functions of ``qs_vp_obstacle`` and
-    ``qs_vp_obstacle_rate``, evaluated in a C loop over the table's columns (CasADi ``map``
-    with the position broadcast and the outputs summed), so code size and stack do not grow
-    with the number of obstacles.
+    ``qs_vp_obstacle_rate``, chained over the table's columns in a C loop (CasADi
+    ``mapaccum``: the sums start at zero and each column adds its terms, as the firmware
+    runtime does over the active columns), so code size and stack do not grow with the
+    number of obstacles.
     """
     inputs = _vp_inputs(n_obstacles)
-    terms, rate = _build_vp_obstacle(), _build_vp_obstacle_rate()
-    summed_terms = terms.map("qs_vp_obstacles", "serial", n_obstacles, [0], [0, 1, 2])
-    summed_rate = rate.map("qs_vp_obstacles_rate", "serial", n_obstacles, [1], [0])
+    terms, rate = _chainable(_build_vp_obstacle()), _chainable(_build_vp_obstacle_rate())
+    hess_rate = _chainable(_build_vp_obstacle_hess_dot())
+    chained_terms = terms.mapaccum("qs_vp_obstacles", n_obstacles, [2, 3, 4], [0, 1, 2])
+    chained_rate = rate.mapaccum("qs_vp_obstacles_rate", n_obstacles, [0], [0])
+    chained_hess_dot = hess_rate.mapaccum("qs_vp_obstacles_hess_dot", n_obstacles, [0], [0])
     f_pdot, f_tail = _build_vp_velocity(), _build_vp_derivatives()
 
     mx = [casadi.MX.sym(a.name, a.rows, a.cols) for a in inputs]
     p, qb, qbd, qbdd, et, obstacles = mx
-    phi, grad, hess, radial = summed_terms(p, obstacles)
-    hess = casadi.reshape(hess, 3, 3)
+    phis, grads, hesses, radial = chained_terms(
+        casadi.repmat(p, 1, n_obstacles), obstacles, 0, casadi.MX.zeros(3, 1), casadi.MX.zeros(3, 3)
+    )
+    last = n_obstacles - 1
+    phi, grad = phis[:, last], grads[:, last]
+    hess = hesses[:, 3 * last : 3 * n_obstacles]
     pdot = f_pdot(qb, et, grad)
-    hess_dot = casadi.reshape(summed_rate(radial, pdot), 3, 3)
-    pddot, pdddot = f_tail(qb, qbd, qbdd, et, grad, hess, hess_dot)
+    pdots = casadi.repmat(pdot, 1, n_obstacles)
+    hess_dot_pdot = chained_rate(casadi.MX.zeros(3, 1), radial, pdots)[:, last]
+    hess_dots = chained_hess_dot(casadi.MX.zeros(3, 3), radial, pdots)
+    hess_dot = hess_dots[:, 3 * last : 3 * n_obstacles]
+    pddot, pdddot = f_tail(qb, qbd, qbdd, et, grad, hess, hess_dot_pdot)
     return casadi.Function(
         "qs_vp",
         mx,
@@ -545,6 +679,26 @@ def catalogue(n_obstacles: int = DEFAULT_OBSTACLES) -> list[FunctionSpec]:
             _build_filter,
             (sym + "filter.py",),
         ),
+        # qs_filter_step in two parts, for a runtime that steps with a fixed dt: the
+        # transition (exp) once per dt, the application every step.
+        FunctionSpec(
+            "qs_filter_transition",
+            "Transition matrix exp(A dt) of the filter (12), one axis.",
+            "(12)",
+            _FILTER_TRANSITION_IN,
+            (_FILTER_TRANSITION,),
+            _build_filter_transition,
+            (sym + "filter.py",),
+        ),
+        FunctionSpec(
+            "qs_filter_apply",
+            "Exact step of the filter (12) from its transition matrix.",
+            "(12)",
+            _FILTER_APPLY_IN,
+            _FILTER_APPLY_OUT,
+            _build_filter_apply,
+            (sym + "filter.py",),
+        ),
         FunctionSpec(
             "qs_vp",
             "Virtual point velocity and its derivatives with the obstacle "
@@ -624,16 +778,18 @@ def catalogue(n_obstacles: int = DEFAULT_OBSTACLES) -> list[FunctionSpec]:
         ),
         FunctionSpec(
             "qs_vp_obstacle",
-            "One obstacle's potential, gradient, Hessian and Hessian-rate coefficients.",
+            "One obstacle's potential, gradient and Hessian added to the sums so far; its "
+            "Hessian-rate coefficients.",
             "(11), (13)",
-            _VP_OBSTACLE_IN,
+            _VP_OBSTACLE_ACC_IN,
             _VP_OBSTACLE_OUT,
             _build_vp_obstacle,
             (sym + "potential.py",),
         ),
         FunctionSpec(
             "qs_vp_obstacle_rate",
-            "One obstacle's Hessian rate along the VP velocity, from its coefficients.",
+            "One obstacle's Hessian rate applied to the VP velocity, (dH/dt) pdot, from its "
+            "coefficients, added to the sum so far.",
             "(14)",
             _VP_OBSTACLE_RATE_IN,
             _VP_OBSTACLE_RATE_OUT,
@@ -647,6 +803,15 @@ def catalogue(n_obstacles: int = DEFAULT_OBSTACLES) -> list[FunctionSpec]:
             _VP_VELOCITY_IN,
             _VP_VELOCITY_OUT,
             _build_vp_velocity,
+            (sym + "virtual_point.py",),
+        ),
+        FunctionSpec(
+            "qs_vp_free",
+            "Virtual point velocity and its derivatives where no obstacle is active.",
+            "(11), (13), (14)",
+            _VP_FREE_IN,
+            _VP_FREE_OUT,
+            _build_vp_free,
             (sym + "virtual_point.py",),
         ),
         FunctionSpec(

@@ -567,7 +567,42 @@ _BODY_START = re.compile(
 )
 
 
-def resolve_null_arguments(code: str) -> str:
+_NOT_DIRECT = re.compile(r"\b(arg|res|w|iw|mem)\b")
+
+
+def _direct_split(fname: str, body: str, direct: tuple[str, int, int], sink: int) -> str | None:
+    """``body`` as a pointer-per-argument function ``NAME_direct`` plus a ``fname`` wrapper
+    that resolves the NULL convention and calls it, or None if the body needs more than its
+    arguments (w[], iw[], calls into arg[]/res[])."""
+    name, n_in, n_out = direct
+    statements = body
+    if _NOT_DIRECT.search(statements):
+        return None
+    params = [f"const casadi_real* qs_in{i}" for i in range(n_in)]
+    params += [f"casadi_real* qs_out{i}" for i in range(n_out)]
+    names = [f"qs_in{i}" for i in range(n_in)] + [f"qs_out{i}" for i in range(n_out)]
+    zeros = f"qs_zeros_{fname}"
+    call = [f"arg[{i}] ? arg[{i}] : {zeros}" for i in range(n_in)]
+    call += [f"res[{i}] ? res[{i}] : qs_sink" for i in range(n_out)]
+    body_fn = f"qs_body_{fname}"
+    # The statements once, inlined into both entry points (each keeps the cost of a single
+    # call; an image that links one of them gets one copy, with -ffunction-sections).
+    return (
+        "#if defined(__GNUC__)\n"
+        f"static inline __attribute__((always_inline)) int {body_fn}({', '.join(params)});\n"
+        "#endif\n"
+        f"static inline int {body_fn}({', '.join(params)}) {{\n{statements}\n}}\n\n"
+        f"int {name}_direct({', '.join(params)}) {{\n"
+        f"  return {body_fn}({', '.join(names)});\n}}\n\n"
+        f"static int {fname}(const casadi_real** arg, casadi_real** res, casadi_int* iw, "
+        "casadi_real* w, int mem) {\n"
+        "  /* NULL input = zeros, NULL output = not written (CasADi's convention). */\n"
+        f"  casadi_real qs_sink[{sink}];\n"
+        f"  return {body_fn}({', '.join(call)});"
+    )
+
+
+def resolve_null_arguments(code: str, direct: tuple[str, int, int] | None = None) -> str:
     """Resolve CasADi's NULL-argument convention once per argument instead of per element.
 
     CasADi reads every input element as ``arg[i]? arg[i][j] : 0`` and guards every output
@@ -577,10 +612,18 @@ def resolve_null_arguments(code: str) -> str:
     and ``qs_out_i = res[i] ? res[i] : sink`` (a local scratch array), then reads and writes
     plain ``qs_in_i[j]``, ``qs_out_i[j]``.  Only straight-line SX bodies are rewritten.
 
+    With ``direct = (name, n_in, n_out)``, the body of ``casadi_f0`` (when it uses nothing but
+    its arguments) becomes ``int name_direct(in_0, ..., in_{n_in-1}, out_0, ...)``, one
+    pointer per argument and no NULL convention, and ``casadi_f0`` resolves the convention
+    and calls it: same statements, so bit for bit the same results, without the pointer
+    arrays for a caller that has every argument.
+
     Parameters
     ----------
     code : str
         C source from CasADi (before the float conversion).
+    direct : tuple of (str, int, int), optional
+        Name, number of inputs and outputs of the function, to split out ``name_direct``.
 
     Returns
     -------
@@ -612,19 +655,33 @@ def resolve_null_arguments(code: str) -> str:
             prologue.append(f"  casadi_real qs_sink[{sink}];")
             for i in sorted({i for i, _ in writes}):
                 prologue.append(f"  casadi_real* qs_out{i} = res[{i}] ? res[{i}] : qs_sink;")
+        split = None
+        if direct is not None and fname == "casadi_f0":
+            sink = max((j for _, j in writes), default=0) + 1
+            split = _direct_split(fname, body, direct, sink)
         out.append(code[pos : match.start()])
-        if reads:
-            size = max(j for _, j in reads) + 1
+        if reads or split is not None:
+            size = max((j for _, j in reads), default=0) + 1
             out.append(f"static const casadi_real {zeros}[{size}] = {{0}};\n\n")
-        out.append(code[match.start() : match.end()])
-        out.append("\n".join(prologue) + "\n")
-        out.append(body)
+        if split is not None:
+            out.append(split)
+        else:
+            out.append(code[match.start() : match.end()])
+            out.append("\n".join(prologue) + "\n")
+            out.append(body)
         pos = end
     out.append(code[pos:])
     return "".join(out)
 
 
-def postprocess(code: str, *, variant: Variant, header: str, banner: str) -> str:
+def postprocess(
+    code: str,
+    *,
+    variant: Variant,
+    header: str,
+    banner: str,
+    direct: tuple[str, int, int] | None = None,
+) -> str:
     """Deterministic post-pass over one CasADi-generated C source.
 
     Parameters
@@ -638,6 +695,8 @@ def postprocess(code: str, *, variant: Variant, header: str, banner: str) -> str
         the compiler checks the definitions against the documented prototypes.
     banner : str
         C comment that replaces CasADi's leading comment.
+    direct : tuple of (str, int, int), optional
+        Passed to :func:`resolve_null_arguments` (the ``name_direct`` entry point).
 
     Returns
     -------
@@ -656,7 +715,7 @@ def postprocess(code: str, *, variant: Variant, header: str, banner: str) -> str
     if variant.is_float:
         code = _remove_real_define(code, variant.real)
     code = _add_own_include(code, header)
-    code = resolve_null_arguments(code)
+    code = resolve_null_arguments(code, direct)
     tokens = tokenize(code)
     if variant.is_float:
         tokens = _float_tokens(tokens, header)
@@ -689,6 +748,7 @@ class _Generated:
     sz_iw: int
     sz_w: int
     n_locals: int
+    direct: bool = False
 
 
 _WORK_RE = re.compile(r"if \((sz_arg|sz_res|sz_iw|sz_w)\) \*\1 = (\d+);")
@@ -800,7 +860,14 @@ def _generate_one(
         variant=variant,
         header=f"{name}.h",
         banner=_banner(spec, name, variant, f"{name}.c"),
+        direct=(name, fun.n_in(), fun.n_out()),
     )
+    prototypes = _prototypes(raw_header, name, variant)
+    if f"int {name}_direct(" in source:
+        real = "float" if variant.is_float else "casadi_real"
+        params = [f"const {real}* {a.name}" for a in spec.inputs]
+        params += [f"{real}* {a.name}_out" for a in spec.outputs]
+        prototypes = (*prototypes, f"int {name}_direct({', '.join(params)});")
     sizes = {k: int(v) for k, v in _WORK_RE.findall(source)}
     if set(sizes) != {"sz_arg", "sz_res", "sz_iw", "sz_w"}:
         raise EmitError(f"{name}: could not read the work sizes from {name}_work()")
@@ -818,7 +885,8 @@ def _generate_one(
         name=name,
         variant=variant,
         source=source,
-        prototypes=_prototypes(raw_header, name, variant),
+        prototypes=prototypes,
+        direct=f"int {name}_direct(" in source,
         n_locals=_count_locals(source),
         **sizes,
     )
@@ -956,6 +1024,15 @@ def _render_header(spec: FunctionSpec, gen: _Generated, config: EmitConfig) -> s
         f"Sparsity: {name}_sparsity_in/out return CasADi's compact dense pattern",
         "{nrow, ncol, 1}.",
     ]
+    if gen.direct:
+        doc += [
+            "",
+            f"{name}_direct(in..., out...): the same statements with one pointer per",
+            "argument, the inputs then the outputs in the order of the tables above (output",
+            "names end in _out); none may be NULL, and an output must not overlap an input",
+            "or another output.  For a caller that has every argument: no pointer arrays, no",
+            "NULL tests.  Returns 0.",
+        ]
     defines = [
         ("N_IN", len(spec.inputs), "number of inputs"),
         ("N_OUT", len(spec.outputs), "number of outputs"),

@@ -56,7 +56,7 @@ extern "C" {
  *
  * Work arrays: arg[] and res[] need QS_CONTROLLER_SZ_ARG and QS_CONTROLLER_SZ_RES pointers,
  * iw[] QS_CONTROLLER_SZ_IW casadi_ints and w[] QS_CONTROLLER_SZ_W reals; a size of 0 allows NULL.
- * Stack: 23 local double temporaries in the function body; w[] is unused.
+ * Stack: 1 local double temporaries in the function body; w[] is unused.
  * Memory: no dynamic allocation, no static mutable state; needs only libm.
  * Thread-safety: re-entrant; mem is ignored (pass 0); checkout/release/incref/decref
  * are no-ops kept for CasADi compatibility.
@@ -64,6 +64,12 @@ extern "C" {
  * failure, which this straight-line code never reports.
  * Sparsity: qs_controller_sparsity_in/out return CasADi's compact dense pattern
  * {nrow, ncol, 1}.
+ *
+ * qs_controller_direct(in..., out...): the same statements with one pointer per
+ * argument, the inputs then the outputs in the order of the tables above (output
+ * names end in _out); none may be NULL, and an output must not overlap an input
+ * or another output.  For a caller that has every argument: no pointer arrays, no
+ * NULL tests.  Returns 0.
  */
 
 #define QS_CONTROLLER_N_IN               10  /* number of inputs */
@@ -117,6 +123,7 @@ int qs_controller_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int 
 void qs_controller_casadi_version(int* major, int* minor, int* patch);
 int qs_controller_casadi_int_size(void);
 int qs_controller_casadi_real_size(void);
+int qs_controller_direct(const casadi_real* x, const casadi_real* xdot, const casadi_real* R, const casadi_real* lam, const casadi_real* xd, const casadi_real* xd_dot, const casadi_real* xd_ddot, const casadi_real* xd_dddot, const casadi_real* w3, const casadi_real* gains, casadi_real* lamdot_out, casadi_real* w_out, casadi_real* v_e_out);
 
 #ifdef __cplusplus
 } /* extern "C" */

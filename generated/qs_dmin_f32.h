@@ -45,7 +45,7 @@ extern "C" {
  *
  * Work arrays: arg[] and res[] need QS_DMIN_F32_SZ_ARG and QS_DMIN_F32_SZ_RES pointers,
  * iw[] QS_DMIN_F32_SZ_IW casadi_ints and w[] QS_DMIN_F32_SZ_W reals; a size of 0 allows NULL.
- * Stack: 7 local float temporaries in the function body; w[] is unused.
+ * Stack: 1 local float temporaries in the function body; w[] is unused.
  * Memory: no dynamic allocation, no static mutable state; needs only libm.
  * Thread-safety: re-entrant; mem is ignored (pass 0); checkout/release/incref/decref
  * are no-ops kept for CasADi compatibility.
@@ -53,6 +53,12 @@ extern "C" {
  * failure, which this straight-line code never reports.
  * Sparsity: qs_dmin_f32_sparsity_in/out return CasADi's compact dense pattern
  * {nrow, ncol, 1}.
+ *
+ * qs_dmin_f32_direct(in..., out...): the same statements with one pointer per
+ * argument, the inputs then the outputs in the order of the tables above (output
+ * names end in _out); none may be NULL, and an output must not overlap an input
+ * or another output.  For a caller that has every argument: no pointer arrays, no
+ * NULL tests.  Returns 0.
  */
 
 #define QS_DMIN_F32_N_IN           4  /* number of inputs */
@@ -90,6 +96,7 @@ int qs_dmin_f32_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *s
 void qs_dmin_f32_casadi_version(int* major, int* minor, int* patch);
 int qs_dmin_f32_casadi_int_size(void);
 int qs_dmin_f32_casadi_real_size(void);
+int qs_dmin_f32_direct(const float* B, const float* q_hi, const float* q_lo, const float* T, float* Dmin_out);
 
 #ifdef __cplusplus
 } /* extern "C" */

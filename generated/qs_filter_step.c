@@ -56,97 +56,94 @@ static const casadi_int casadi_s1[3] = {1, 1, 1};
 /* qs_filter_step:(qbar[3],qbar_dot[3],q[3],bp,dt)->(qbar[3],qbar_dot[3],qbar_ddot[3]) */
 static const casadi_real qs_zeros_casadi_f0[3] = {0};
 
-static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  (void)iw;
-  (void)w;
-  (void)mem;
-  /* NULL input = zeros, NULL output = not written (CasADi's convention), */
-  /* resolved once per argument. */
-  const casadi_real* qs_in0 = arg[0] ? arg[0] : qs_zeros_casadi_f0;
-  const casadi_real* qs_in1 = arg[1] ? arg[1] : qs_zeros_casadi_f0;
-  const casadi_real* qs_in2 = arg[2] ? arg[2] : qs_zeros_casadi_f0;
-  const casadi_real* qs_in3 = arg[3] ? arg[3] : qs_zeros_casadi_f0;
-  const casadi_real* qs_in4 = arg[4] ? arg[4] : qs_zeros_casadi_f0;
-  casadi_real qs_sink[3];
-  casadi_real* qs_out0 = res[0] ? res[0] : qs_sink;
-  casadi_real* qs_out1 = res[1] ? res[1] : qs_sink;
-  casadi_real* qs_out2 = res[2] ? res[2] : qs_sink;
+#if defined(__GNUC__)
+static inline __attribute__((always_inline)) int qs_body_casadi_f0(const casadi_real* qs_in0, const casadi_real* qs_in1, const casadi_real* qs_in2, const casadi_real* qs_in3, const casadi_real* qs_in4, casadi_real* qs_out0, casadi_real* qs_out1, casadi_real* qs_out2);
+#endif
+static inline int qs_body_casadi_f0(const casadi_real* qs_in0, const casadi_real* qs_in1, const casadi_real* qs_in2, const casadi_real* qs_in3, const casadi_real* qs_in4, casadi_real* qs_out0, casadi_real* qs_out1, casadi_real* qs_out2) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
-  casadi_real a12, a13, a14;
-  a00=qs_in4[0];
-  a01=qs_in3[0];
-  a02=(a00*a01);
-  a03=(-a02);
-  a03=exp(a03);
-  a04=qs_in0[0];
-  a05=qs_in2[0];
-  a04=(a04-a05);
-  a04=(a03*a04);
+  casadi_real a12, a13, a14, a15;
+  a00=qs_in0[0];
+  a01=qs_in2[0];
+  a00=(a00-a01);
+  a02=qs_in4[0];
+  a03=qs_in3[0];
+  a04=(a02*a03);
+  a05=(-a04);
+  a05=exp(a05);
   a06=1.;
-  a07=(a06+a02);
-  a08=(a04*a07);
+  a07=(a06+a04);
+  a07=(a05*a07);
+  a08=(a00*a07);
+  a02=(a05*a02);
   a09=qs_in1[0];
-  a09=(a03*a09);
-  a10=(a09*a00);
+  a10=(a02*a09);
   a08=(a08+a10);
-  a05=(a08+a05);
-  qs_out0[0]=a05;
-  a05=qs_in0[1];
+  a01=(a08+a01);
+  qs_out0[0]=a01;
+  a01=qs_in0[1];
   a10=qs_in2[1];
-  a05=(a05-a10);
-  a05=(a03*a05);
-  a11=(a05*a07);
+  a01=(a01-a10);
+  a11=(a01*a07);
   a12=qs_in1[1];
-  a12=(a03*a12);
-  a13=(a12*a00);
+  a13=(a02*a12);
   a11=(a11+a13);
   a10=(a11+a10);
   qs_out0[1]=a10;
   a10=qs_in0[2];
   a13=qs_in2[2];
   a10=(a10-a13);
-  a10=(a03*a10);
   a07=(a10*a07);
   a14=qs_in1[2];
-  a03=(a03*a14);
-  a14=(a03*a00);
-  a07=(a07+a14);
+  a15=(a02*a14);
+  a07=(a07+a15);
   a13=(a07+a13);
   qs_out0[2]=a13;
-  a06=(a06-a02);
-  a09=(a09*a06);
-  a02=casadi_sq(a01);
-  a04=(a04*a02);
-  a04=(a04*a00);
-  a09=(a09-a04);
+  a06=(a06-a04);
+  a05=(a05*a06);
+  a09=(a05*a09);
+  a06=casadi_sq(a03);
+  a02=(a02*a06);
+  a00=(a00*a02);
+  a09=(a09-a00);
   qs_out1[0]=a09;
-  a12=(a12*a06);
-  a05=(a05*a02);
-  a05=(a05*a00);
-  a12=(a12-a05);
+  a12=(a05*a12);
+  a01=(a01*a02);
+  a12=(a12-a01);
   qs_out1[1]=a12;
-  a03=(a03*a06);
+  a05=(a05*a14);
   a10=(a10*a02);
-  a10=(a10*a00);
-  a03=(a03-a10);
-  qs_out1[2]=a03;
+  a05=(a05-a10);
+  qs_out1[2]=a05;
   a10=-2.;
   a09=(a10*a09);
-  a09=(a09*a01);
-  a08=(a08*a02);
+  a09=(a09*a03);
+  a08=(a08*a06);
   a09=(a09-a08);
   qs_out2[0]=a09;
   a12=(a10*a12);
-  a12=(a12*a01);
-  a11=(a11*a02);
+  a12=(a12*a03);
+  a11=(a11*a06);
   a12=(a12-a11);
   qs_out2[1]=a12;
+  a10=(a10*a05);
   a10=(a10*a03);
-  a10=(a10*a01);
-  a07=(a07*a02);
+  a07=(a07*a06);
   a10=(a10-a07);
   qs_out2[2]=a10;
   return 0;
+}
+
+int qs_filter_step_direct(const casadi_real* qs_in0, const casadi_real* qs_in1, const casadi_real* qs_in2, const casadi_real* qs_in3, const casadi_real* qs_in4, casadi_real* qs_out0, casadi_real* qs_out1, casadi_real* qs_out2) {
+  return qs_body_casadi_f0(qs_in0, qs_in1, qs_in2, qs_in3, qs_in4, qs_out0, qs_out1, qs_out2);
+}
+
+static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+  (void)iw;
+  (void)w;
+  (void)mem;
+  /* NULL input = zeros, NULL output = not written (CasADi's convention). */
+  casadi_real qs_sink[3];
+  return qs_body_casadi_f0(arg[0] ? arg[0] : qs_zeros_casadi_f0, arg[1] ? arg[1] : qs_zeros_casadi_f0, arg[2] ? arg[2] : qs_zeros_casadi_f0, arg[3] ? arg[3] : qs_zeros_casadi_f0, arg[4] ? arg[4] : qs_zeros_casadi_f0, res[0] ? res[0] : qs_sink, res[1] ? res[1] : qs_sink, res[2] ? res[2] : qs_sink);
 }
 
 int qs_filter_step(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){

@@ -51,7 +51,7 @@ extern "C" {
  *
  * Work arrays: arg[] and res[] need QS_FILTER_STEP_SZ_ARG and QS_FILTER_STEP_SZ_RES pointers,
  * iw[] QS_FILTER_STEP_SZ_IW casadi_ints and w[] QS_FILTER_STEP_SZ_W reals; a size of 0 allows NULL.
- * Stack: 16 local double temporaries in the function body; w[] is unused.
+ * Stack: 1 local double temporaries in the function body; w[] is unused.
  * Memory: no dynamic allocation, no static mutable state; needs only libm.
  * Thread-safety: re-entrant; mem is ignored (pass 0); checkout/release/incref/decref
  * are no-ops kept for CasADi compatibility.
@@ -59,6 +59,12 @@ extern "C" {
  * failure, which this straight-line code never reports.
  * Sparsity: qs_filter_step_sparsity_in/out return CasADi's compact dense pattern
  * {nrow, ncol, 1}.
+ *
+ * qs_filter_step_direct(in..., out...): the same statements with one pointer per
+ * argument, the inputs then the outputs in the order of the tables above (output
+ * names end in _out); none may be NULL, and an output must not overlap an input
+ * or another output.  For a caller that has every argument: no pointer arrays, no
+ * NULL tests.  Returns 0.
  */
 
 #define QS_FILTER_STEP_N_IN                5  /* number of inputs */
@@ -102,6 +108,7 @@ int qs_filter_step_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int
 void qs_filter_step_casadi_version(int* major, int* minor, int* patch);
 int qs_filter_step_casadi_int_size(void);
 int qs_filter_step_casadi_real_size(void);
+int qs_filter_step_direct(const casadi_real* qbar, const casadi_real* qbar_dot, const casadi_real* q, const casadi_real* bp, const casadi_real* dt, casadi_real* qbar_out, casadi_real* qbar_dot_out, casadi_real* qbar_ddot_out);
 
 #ifdef __cplusplus
 } /* extern "C" */

@@ -49,7 +49,7 @@ extern "C" {
  *
  * Work arrays: arg[] and res[] need QS_FILTER_STEP_F32_SZ_ARG and QS_FILTER_STEP_F32_SZ_RES pointers,
  * iw[] QS_FILTER_STEP_F32_SZ_IW casadi_ints and w[] QS_FILTER_STEP_F32_SZ_W reals; a size of 0 allows NULL.
- * Stack: 16 local float temporaries in the function body; w[] is unused.
+ * Stack: 1 local float temporaries in the function body; w[] is unused.
  * Memory: no dynamic allocation, no static mutable state; needs only libm.
  * Thread-safety: re-entrant; mem is ignored (pass 0); checkout/release/incref/decref
  * are no-ops kept for CasADi compatibility.
@@ -57,6 +57,12 @@ extern "C" {
  * failure, which this straight-line code never reports.
  * Sparsity: qs_filter_step_f32_sparsity_in/out return CasADi's compact dense pattern
  * {nrow, ncol, 1}.
+ *
+ * qs_filter_step_f32_direct(in..., out...): the same statements with one pointer per
+ * argument, the inputs then the outputs in the order of the tables above (output
+ * names end in _out); none may be NULL, and an output must not overlap an input
+ * or another output.  For a caller that has every argument: no pointer arrays, no
+ * NULL tests.  Returns 0.
  */
 
 #define QS_FILTER_STEP_F32_N_IN                5  /* number of inputs */
@@ -100,6 +106,7 @@ int qs_filter_step_f32_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi
 void qs_filter_step_f32_casadi_version(int* major, int* minor, int* patch);
 int qs_filter_step_f32_casadi_int_size(void);
 int qs_filter_step_f32_casadi_real_size(void);
+int qs_filter_step_f32_direct(const float* qbar, const float* qbar_dot, const float* q, const float* bp, const float* dt, float* qbar_out, float* qbar_dot_out, float* qbar_ddot_out);
 
 #ifdef __cplusplus
 } /* extern "C" */

@@ -58,18 +58,10 @@ static const casadi_int casadi_s2[3] = {15, 1, 1};
 /* qs_gain_margins:(gains[7],eta,bp,epsbar)->(margins[15]) */
 static const casadi_real qs_zeros_casadi_f0[7] = {0};
 
-static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  (void)iw;
-  (void)w;
-  (void)mem;
-  /* NULL input = zeros, NULL output = not written (CasADi's convention), */
-  /* resolved once per argument. */
-  const casadi_real* qs_in0 = arg[0] ? arg[0] : qs_zeros_casadi_f0;
-  const casadi_real* qs_in1 = arg[1] ? arg[1] : qs_zeros_casadi_f0;
-  const casadi_real* qs_in2 = arg[2] ? arg[2] : qs_zeros_casadi_f0;
-  const casadi_real* qs_in3 = arg[3] ? arg[3] : qs_zeros_casadi_f0;
-  casadi_real qs_sink[15];
-  casadi_real* qs_out0 = res[0] ? res[0] : qs_sink;
+#if defined(__GNUC__)
+static inline __attribute__((always_inline)) int qs_body_casadi_f0(const casadi_real* qs_in0, const casadi_real* qs_in1, const casadi_real* qs_in2, const casadi_real* qs_in3, casadi_real* qs_out0);
+#endif
+static inline int qs_body_casadi_f0(const casadi_real* qs_in0, const casadi_real* qs_in1, const casadi_real* qs_in2, const casadi_real* qs_in3, casadi_real* qs_out0) {
   casadi_real a0, a1, a2, a3, a4, a5, a6, a7;
   a0=qs_in0[0];
   qs_out0[0]=a0;
@@ -116,6 +108,19 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a5=(a5-a6);
   qs_out0[14]=a5;
   return 0;
+}
+
+int qs_gain_margins_direct(const casadi_real* qs_in0, const casadi_real* qs_in1, const casadi_real* qs_in2, const casadi_real* qs_in3, casadi_real* qs_out0) {
+  return qs_body_casadi_f0(qs_in0, qs_in1, qs_in2, qs_in3, qs_out0);
+}
+
+static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+  (void)iw;
+  (void)w;
+  (void)mem;
+  /* NULL input = zeros, NULL output = not written (CasADi's convention). */
+  casadi_real qs_sink[15];
+  return qs_body_casadi_f0(arg[0] ? arg[0] : qs_zeros_casadi_f0, arg[1] ? arg[1] : qs_zeros_casadi_f0, arg[2] ? arg[2] : qs_zeros_casadi_f0, arg[3] ? arg[3] : qs_zeros_casadi_f0, res[0] ? res[0] : qs_sink);
 }
 
 int qs_gain_margins(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){

@@ -49,17 +49,10 @@ static const casadi_int casadi_s1[3] = {1, 1, 1};
 /* qs_haptic_f32:(xdot[3],grad_phi[3],eta)->(y[3]) */
 static const float qs_zeros_casadi_f0[3] = {0};
 
-static int casadi_f0(const float** arg, float** res, casadi_int* iw, float* w, int mem) {
-  (void)iw;
-  (void)w;
-  (void)mem;
-  /* NULL input = zeros, NULL output = not written (CasADi's convention), */
-  /* resolved once per argument. */
-  const float* qs_in0 = arg[0] ? arg[0] : qs_zeros_casadi_f0;
-  const float* qs_in1 = arg[1] ? arg[1] : qs_zeros_casadi_f0;
-  const float* qs_in2 = arg[2] ? arg[2] : qs_zeros_casadi_f0;
-  float qs_sink[3];
-  float* qs_out0 = res[0] ? res[0] : qs_sink;
+#if defined(__GNUC__)
+static inline __attribute__((always_inline)) int qs_body_casadi_f0(const float* qs_in0, const float* qs_in1, const float* qs_in2, float* qs_out0);
+#endif
+static inline int qs_body_casadi_f0(const float* qs_in0, const float* qs_in1, const float* qs_in2, float* qs_out0) {
   float a0, a1, a2;
   a0=qs_in1[0];
   a1=qs_in0[0];
@@ -78,6 +71,19 @@ static int casadi_f0(const float** arg, float** res, casadi_int* iw, float* w, i
   a0=(a0/a1);
   qs_out0[2]=a0;
   return 0;
+}
+
+int qs_haptic_f32_direct(const float* qs_in0, const float* qs_in1, const float* qs_in2, float* qs_out0) {
+  return qs_body_casadi_f0(qs_in0, qs_in1, qs_in2, qs_out0);
+}
+
+static int casadi_f0(const float** arg, float** res, casadi_int* iw, float* w, int mem) {
+  (void)iw;
+  (void)w;
+  (void)mem;
+  /* NULL input = zeros, NULL output = not written (CasADi's convention). */
+  float qs_sink[3];
+  return qs_body_casadi_f0(arg[0] ? arg[0] : qs_zeros_casadi_f0, arg[1] ? arg[1] : qs_zeros_casadi_f0, arg[2] ? arg[2] : qs_zeros_casadi_f0, res[0] ? res[0] : qs_sink);
 }
 
 int qs_haptic_f32(const float** arg, float** res, casadi_int* iw, float* w, int mem){

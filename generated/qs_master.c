@@ -51,20 +51,10 @@ static const casadi_int casadi_s0[3] = {3, 1, 1};
 /* qs_master:(q[3],qdot[3],ybar[3],B[3],K1[3],K[3])->(tau[3]) */
 static const casadi_real qs_zeros_casadi_f0[3] = {0};
 
-static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  (void)iw;
-  (void)w;
-  (void)mem;
-  /* NULL input = zeros, NULL output = not written (CasADi's convention), */
-  /* resolved once per argument. */
-  const casadi_real* qs_in0 = arg[0] ? arg[0] : qs_zeros_casadi_f0;
-  const casadi_real* qs_in1 = arg[1] ? arg[1] : qs_zeros_casadi_f0;
-  const casadi_real* qs_in2 = arg[2] ? arg[2] : qs_zeros_casadi_f0;
-  const casadi_real* qs_in3 = arg[3] ? arg[3] : qs_zeros_casadi_f0;
-  const casadi_real* qs_in4 = arg[4] ? arg[4] : qs_zeros_casadi_f0;
-  const casadi_real* qs_in5 = arg[5] ? arg[5] : qs_zeros_casadi_f0;
-  casadi_real qs_sink[3];
-  casadi_real* qs_out0 = res[0] ? res[0] : qs_sink;
+#if defined(__GNUC__)
+static inline __attribute__((always_inline)) int qs_body_casadi_f0(const casadi_real* qs_in0, const casadi_real* qs_in1, const casadi_real* qs_in2, const casadi_real* qs_in3, const casadi_real* qs_in4, const casadi_real* qs_in5, casadi_real* qs_out0);
+#endif
+static inline int qs_body_casadi_f0(const casadi_real* qs_in0, const casadi_real* qs_in1, const casadi_real* qs_in2, const casadi_real* qs_in3, const casadi_real* qs_in4, const casadi_real* qs_in5, casadi_real* qs_out0) {
   casadi_real a0, a1, a2, a3;
   a0=qs_in3[0];
   a1=qs_in1[0];
@@ -109,6 +99,19 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a0=(-a0);
   qs_out0[2]=a0;
   return 0;
+}
+
+int qs_master_direct(const casadi_real* qs_in0, const casadi_real* qs_in1, const casadi_real* qs_in2, const casadi_real* qs_in3, const casadi_real* qs_in4, const casadi_real* qs_in5, casadi_real* qs_out0) {
+  return qs_body_casadi_f0(qs_in0, qs_in1, qs_in2, qs_in3, qs_in4, qs_in5, qs_out0);
+}
+
+static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+  (void)iw;
+  (void)w;
+  (void)mem;
+  /* NULL input = zeros, NULL output = not written (CasADi's convention). */
+  casadi_real qs_sink[3];
+  return qs_body_casadi_f0(arg[0] ? arg[0] : qs_zeros_casadi_f0, arg[1] ? arg[1] : qs_zeros_casadi_f0, arg[2] ? arg[2] : qs_zeros_casadi_f0, arg[3] ? arg[3] : qs_zeros_casadi_f0, arg[4] ? arg[4] : qs_zeros_casadi_f0, arg[5] ? arg[5] : qs_zeros_casadi_f0, res[0] ? res[0] : qs_sink);
 }
 
 int qs_master(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){

@@ -50,7 +50,7 @@ extern "C" {
  *
  * Work arrays: arg[] and res[] need QS_MASTER_SZ_ARG and QS_MASTER_SZ_RES pointers,
  * iw[] QS_MASTER_SZ_IW casadi_ints and w[] QS_MASTER_SZ_W reals; a size of 0 allows NULL.
- * Stack: 5 local double temporaries in the function body; w[] is unused.
+ * Stack: 1 local double temporaries in the function body; w[] is unused.
  * Memory: no dynamic allocation, no static mutable state; needs only libm.
  * Thread-safety: re-entrant; mem is ignored (pass 0); checkout/release/incref/decref
  * are no-ops kept for CasADi compatibility.
@@ -58,6 +58,12 @@ extern "C" {
  * failure, which this straight-line code never reports.
  * Sparsity: qs_master_sparsity_in/out return CasADi's compact dense pattern
  * {nrow, ncol, 1}.
+ *
+ * qs_master_direct(in..., out...): the same statements with one pointer per
+ * argument, the inputs then the outputs in the order of the tables above (output
+ * names end in _out); none may be NULL, and an output must not overlap an input
+ * or another output.  For a caller that has every argument: no pointer arrays, no
+ * NULL tests.  Returns 0.
  */
 
 #define QS_MASTER_N_IN           6  /* number of inputs */
@@ -99,6 +105,7 @@ int qs_master_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_
 void qs_master_casadi_version(int* major, int* minor, int* patch);
 int qs_master_casadi_int_size(void);
 int qs_master_casadi_real_size(void);
+int qs_master_direct(const casadi_real* q, const casadi_real* qdot, const casadi_real* ybar, const casadi_real* B, const casadi_real* K1, const casadi_real* K, casadi_real* tau_out);
 
 #ifdef __cplusplus
 } /* extern "C" */

@@ -47,7 +47,7 @@ extern "C" {
  *
  * Work arrays: arg[] and res[] need QS_MASTER_F32_SZ_ARG and QS_MASTER_F32_SZ_RES pointers,
  * iw[] QS_MASTER_F32_SZ_IW casadi_ints and w[] QS_MASTER_F32_SZ_W reals; a size of 0 allows NULL.
- * Stack: 5 local float temporaries in the function body; w[] is unused.
+ * Stack: 1 local float temporaries in the function body; w[] is unused.
  * Memory: no dynamic allocation, no static mutable state; needs only libm.
  * Thread-safety: re-entrant; mem is ignored (pass 0); checkout/release/incref/decref
  * are no-ops kept for CasADi compatibility.
@@ -55,6 +55,12 @@ extern "C" {
  * failure, which this straight-line code never reports.
  * Sparsity: qs_master_f32_sparsity_in/out return CasADi's compact dense pattern
  * {nrow, ncol, 1}.
+ *
+ * qs_master_f32_direct(in..., out...): the same statements with one pointer per
+ * argument, the inputs then the outputs in the order of the tables above (output
+ * names end in _out); none may be NULL, and an output must not overlap an input
+ * or another output.  For a caller that has every argument: no pointer arrays, no
+ * NULL tests.  Returns 0.
  */
 
 #define QS_MASTER_F32_N_IN           6  /* number of inputs */
@@ -96,6 +102,7 @@ int qs_master_f32_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int 
 void qs_master_f32_casadi_version(int* major, int* minor, int* patch);
 int qs_master_f32_casadi_int_size(void);
 int qs_master_f32_casadi_real_size(void);
+int qs_master_f32_direct(const float* q, const float* qdot, const float* ybar, const float* B, const float* K1, const float* K, float* tau_out);
 
 #ifdef __cplusplus
 } /* extern "C" */

@@ -66,24 +66,10 @@ static const casadi_int casadi_s1[3] = {3, 1, 1};
 /* qs_pspm:(E_prev,Dmin_prev,q_tk[3],y_k[3],ybar_prev[3],K[3],E_max)->(ybar[3],E,projected,discarded) */
 static const casadi_real qs_zeros_casadi_f0[3] = {0};
 
-static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  (void)iw;
-  (void)w;
-  (void)mem;
-  /* NULL input = zeros, NULL output = not written (CasADi's convention), */
-  /* resolved once per argument. */
-  const casadi_real* qs_in0 = arg[0] ? arg[0] : qs_zeros_casadi_f0;
-  const casadi_real* qs_in1 = arg[1] ? arg[1] : qs_zeros_casadi_f0;
-  const casadi_real* qs_in2 = arg[2] ? arg[2] : qs_zeros_casadi_f0;
-  const casadi_real* qs_in3 = arg[3] ? arg[3] : qs_zeros_casadi_f0;
-  const casadi_real* qs_in4 = arg[4] ? arg[4] : qs_zeros_casadi_f0;
-  const casadi_real* qs_in5 = arg[5] ? arg[5] : qs_zeros_casadi_f0;
-  const casadi_real* qs_in6 = arg[6] ? arg[6] : qs_zeros_casadi_f0;
-  casadi_real qs_sink[3];
-  casadi_real* qs_out0 = res[0] ? res[0] : qs_sink;
-  casadi_real* qs_out1 = res[1] ? res[1] : qs_sink;
-  casadi_real* qs_out2 = res[2] ? res[2] : qs_sink;
-  casadi_real* qs_out3 = res[3] ? res[3] : qs_sink;
+#if defined(__GNUC__)
+static inline __attribute__((always_inline)) int qs_body_casadi_f0(const casadi_real* qs_in0, const casadi_real* qs_in1, const casadi_real* qs_in2, const casadi_real* qs_in3, const casadi_real* qs_in4, const casadi_real* qs_in5, const casadi_real* qs_in6, casadi_real* qs_out0, casadi_real* qs_out1, casadi_real* qs_out2, casadi_real* qs_out3);
+#endif
+static inline int qs_body_casadi_f0(const casadi_real* qs_in0, const casadi_real* qs_in1, const casadi_real* qs_in2, const casadi_real* qs_in3, const casadi_real* qs_in4, const casadi_real* qs_in5, const casadi_real* qs_in6, casadi_real* qs_out0, casadi_real* qs_out1, casadi_real* qs_out2, casadi_real* qs_out3) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
   casadi_real a24, a25, a26, a27, a28, a29, a30, a31, a32, a33, a34, a35;
@@ -548,6 +534,19 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a24=casadi_fmax(a24,a16);
   qs_out3[0]=a24;
   return 0;
+}
+
+int qs_pspm_direct(const casadi_real* qs_in0, const casadi_real* qs_in1, const casadi_real* qs_in2, const casadi_real* qs_in3, const casadi_real* qs_in4, const casadi_real* qs_in5, const casadi_real* qs_in6, casadi_real* qs_out0, casadi_real* qs_out1, casadi_real* qs_out2, casadi_real* qs_out3) {
+  return qs_body_casadi_f0(qs_in0, qs_in1, qs_in2, qs_in3, qs_in4, qs_in5, qs_in6, qs_out0, qs_out1, qs_out2, qs_out3);
+}
+
+static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+  (void)iw;
+  (void)w;
+  (void)mem;
+  /* NULL input = zeros, NULL output = not written (CasADi's convention). */
+  casadi_real qs_sink[3];
+  return qs_body_casadi_f0(arg[0] ? arg[0] : qs_zeros_casadi_f0, arg[1] ? arg[1] : qs_zeros_casadi_f0, arg[2] ? arg[2] : qs_zeros_casadi_f0, arg[3] ? arg[3] : qs_zeros_casadi_f0, arg[4] ? arg[4] : qs_zeros_casadi_f0, arg[5] ? arg[5] : qs_zeros_casadi_f0, arg[6] ? arg[6] : qs_zeros_casadi_f0, res[0] ? res[0] : qs_sink, res[1] ? res[1] : qs_sink, res[2] ? res[2] : qs_sink, res[3] ? res[3] : qs_sink);
 }
 
 int qs_pspm(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){

@@ -55,7 +55,7 @@ extern "C" {
  *
  * Work arrays: arg[] and res[] need QS_PSPM_SZ_ARG and QS_PSPM_SZ_RES pointers,
  * iw[] QS_PSPM_SZ_IW casadi_ints and w[] QS_PSPM_SZ_W reals; a size of 0 allows NULL.
- * Stack: 43 local double temporaries in the function body; w[] is unused.
+ * Stack: 1 local double temporaries in the function body; w[] is unused.
  * Memory: no dynamic allocation, no static mutable state; needs only libm.
  * Thread-safety: re-entrant; mem is ignored (pass 0); checkout/release/incref/decref
  * are no-ops kept for CasADi compatibility.
@@ -63,6 +63,12 @@ extern "C" {
  * failure, which this straight-line code never reports.
  * Sparsity: qs_pspm_sparsity_in/out return CasADi's compact dense pattern
  * {nrow, ncol, 1}.
+ *
+ * qs_pspm_direct(in..., out...): the same statements with one pointer per
+ * argument, the inputs then the outputs in the order of the tables above (output
+ * names end in _out); none may be NULL, and an output must not overlap an input
+ * or another output.  For a caller that has every argument: no pointer arrays, no
+ * NULL tests.  Returns 0.
  */
 
 #define QS_PSPM_N_IN                7  /* number of inputs */
@@ -112,6 +118,7 @@ int qs_pspm_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw
 void qs_pspm_casadi_version(int* major, int* minor, int* patch);
 int qs_pspm_casadi_int_size(void);
 int qs_pspm_casadi_real_size(void);
+int qs_pspm_direct(const casadi_real* E_prev, const casadi_real* Dmin_prev, const casadi_real* q_tk, const casadi_real* y_k, const casadi_real* ybar_prev, const casadi_real* K, const casadi_real* E_max, casadi_real* ybar_out, casadi_real* E_out, casadi_real* projected_out, casadi_real* discarded_out);
 
 #ifdef __cplusplus
 } /* extern "C" */

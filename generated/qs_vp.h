@@ -69,10 +69,10 @@ extern "C" {
 
 #define QS_VP_N_IN                6  /* number of inputs */
 #define QS_VP_N_OUT               7  /* number of outputs */
-#define QS_VP_SZ_ARG              13  /* length of arg[] */
-#define QS_VP_SZ_RES              19  /* length of res[] */
+#define QS_VP_SZ_ARG              16  /* length of arg[] */
+#define QS_VP_SZ_RES              15  /* length of res[] */
 #define QS_VP_SZ_IW               0  /* length of iw[] */
-#define QS_VP_SZ_W                197  /* length of w[] */
+#define QS_VP_SZ_W                223  /* length of w[] */
 #define QS_VP_ARG_P               0  /* index of p in arg[] */
 #define QS_VP_ARG_P_NUMEL         3  /* 3x1 p */
 #define QS_VP_ARG_QBAR            1  /* index of qbar in arg[] */

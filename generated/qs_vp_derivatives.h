@@ -36,14 +36,14 @@ extern "C" {
  *
  * Inputs: arg[i] points to a dense, column-major array of numel reals; a NULL
  * arg[i] reads as all zeros.
- *           name       size  numel  units           eq.   meaning
- *   arg[0]  qbar       3x1   3      q units         (11)  filter output (12)
- *   arg[1]  qbar_dot   3x1   3      q units/s       (13)  its first derivative
- *   arg[2]  qbar_ddot  3x1   3      q units/s^2     (14)  its second derivative
- *   arg[3]  eta        1x1   1      m/s per q unit  (11)  velocity scale eta > 0
- *   arg[4]  grad_phi   3x1   3      m/s             (11)  sum over obstacles of grad phi_o
- *   arg[5]  hess       3x3   9      1/s             (13)  sum over obstacles of the Hessians
- *   arg[6]  hess_dot   3x3   9      1/s^2           (14)  sum over obstacles of dH/dt along pdot
+ *           name           size  numel  units           eq.   meaning
+ *   arg[0]  qbar           3x1   3      q units         (11)  filter output (12)
+ *   arg[1]  qbar_dot       3x1   3      q units/s       (13)  its first derivative
+ *   arg[2]  qbar_ddot      3x1   3      q units/s^2     (14)  its second derivative
+ *   arg[3]  eta            1x1   1      m/s per q unit  (11)  velocity scale eta > 0
+ *   arg[4]  grad_phi       3x1   3      m/s             (11)  sum over obstacles of grad phi_o
+ *   arg[5]  hess           3x3   9      1/s             (13)  sum over obstacles of the Hessians
+ *   arg[6]  hess_dot_pdot  3x1   3      m/s^3           (14)  sum over obstacles of (dH/dt) pdot
  *
  * Outputs: res[i] receives a dense, column-major array of numel reals (every entry
  * is written, structural zeros included); a NULL res[i] is skipped.
@@ -53,7 +53,7 @@ extern "C" {
  *
  * Work arrays: arg[] and res[] need QS_VP_DERIVATIVES_SZ_ARG and QS_VP_DERIVATIVES_SZ_RES pointers,
  * iw[] QS_VP_DERIVATIVES_SZ_IW casadi_ints and w[] QS_VP_DERIVATIVES_SZ_W reals; a size of 0 allows NULL.
- * Stack: 19 local double temporaries in the function body; w[] is unused.
+ * Stack: 1 local double temporaries in the function body; w[] is unused.
  * Memory: no dynamic allocation, no static mutable state; needs only libm.
  * Thread-safety: re-entrant; mem is ignored (pass 0); checkout/release/incref/decref
  * are no-ops kept for CasADi compatibility.
@@ -61,32 +61,38 @@ extern "C" {
  * failure, which this straight-line code never reports.
  * Sparsity: qs_vp_derivatives_sparsity_in/out return CasADi's compact dense pattern
  * {nrow, ncol, 1}.
+ *
+ * qs_vp_derivatives_direct(in..., out...): the same statements with one pointer per
+ * argument, the inputs then the outputs in the order of the tables above (output
+ * names end in _out); none may be NULL, and an output must not overlap an input
+ * or another output.  For a caller that has every argument: no pointer arrays, no
+ * NULL tests.  Returns 0.
  */
 
-#define QS_VP_DERIVATIVES_N_IN                7  /* number of inputs */
-#define QS_VP_DERIVATIVES_N_OUT               2  /* number of outputs */
-#define QS_VP_DERIVATIVES_SZ_ARG              7  /* length of arg[] */
-#define QS_VP_DERIVATIVES_SZ_RES              2  /* length of res[] */
-#define QS_VP_DERIVATIVES_SZ_IW               0  /* length of iw[] */
-#define QS_VP_DERIVATIVES_SZ_W                0  /* length of w[] */
-#define QS_VP_DERIVATIVES_ARG_QBAR            0  /* index of qbar in arg[] */
-#define QS_VP_DERIVATIVES_ARG_QBAR_NUMEL      3  /* 3x1 qbar */
-#define QS_VP_DERIVATIVES_ARG_QBAR_DOT        1  /* index of qbar_dot in arg[] */
-#define QS_VP_DERIVATIVES_ARG_QBAR_DOT_NUMEL  3  /* 3x1 qbar_dot */
-#define QS_VP_DERIVATIVES_ARG_QBAR_DDOT       2  /* index of qbar_ddot in arg[] */
-#define QS_VP_DERIVATIVES_ARG_QBAR_DDOT_NUMEL 3  /* 3x1 qbar_ddot */
-#define QS_VP_DERIVATIVES_ARG_ETA             3  /* index of eta in arg[] */
-#define QS_VP_DERIVATIVES_ARG_ETA_NUMEL       1  /* 1x1 eta */
-#define QS_VP_DERIVATIVES_ARG_GRAD_PHI        4  /* index of grad_phi in arg[] */
-#define QS_VP_DERIVATIVES_ARG_GRAD_PHI_NUMEL  3  /* 3x1 grad_phi */
-#define QS_VP_DERIVATIVES_ARG_HESS            5  /* index of hess in arg[] */
-#define QS_VP_DERIVATIVES_ARG_HESS_NUMEL      9  /* 3x3 hess */
-#define QS_VP_DERIVATIVES_ARG_HESS_DOT        6  /* index of hess_dot in arg[] */
-#define QS_VP_DERIVATIVES_ARG_HESS_DOT_NUMEL  9  /* 3x3 hess_dot */
-#define QS_VP_DERIVATIVES_RES_PDDOT           0  /* index of pddot in res[] */
-#define QS_VP_DERIVATIVES_RES_PDDOT_NUMEL     3  /* 3x1 pddot */
-#define QS_VP_DERIVATIVES_RES_PDDDOT          1  /* index of pdddot in res[] */
-#define QS_VP_DERIVATIVES_RES_PDDDOT_NUMEL    3  /* 3x1 pdddot */
+#define QS_VP_DERIVATIVES_N_IN                    7  /* number of inputs */
+#define QS_VP_DERIVATIVES_N_OUT                   2  /* number of outputs */
+#define QS_VP_DERIVATIVES_SZ_ARG                  7  /* length of arg[] */
+#define QS_VP_DERIVATIVES_SZ_RES                  2  /* length of res[] */
+#define QS_VP_DERIVATIVES_SZ_IW                   0  /* length of iw[] */
+#define QS_VP_DERIVATIVES_SZ_W                    0  /* length of w[] */
+#define QS_VP_DERIVATIVES_ARG_QBAR                0  /* index of qbar in arg[] */
+#define QS_VP_DERIVATIVES_ARG_QBAR_NUMEL          3  /* 3x1 qbar */
+#define QS_VP_DERIVATIVES_ARG_QBAR_DOT            1  /* index of qbar_dot in arg[] */
+#define QS_VP_DERIVATIVES_ARG_QBAR_DOT_NUMEL      3  /* 3x1 qbar_dot */
+#define QS_VP_DERIVATIVES_ARG_QBAR_DDOT           2  /* index of qbar_ddot in arg[] */
+#define QS_VP_DERIVATIVES_ARG_QBAR_DDOT_NUMEL     3  /* 3x1 qbar_ddot */
+#define QS_VP_DERIVATIVES_ARG_ETA                 3  /* index of eta in arg[] */
+#define QS_VP_DERIVATIVES_ARG_ETA_NUMEL           1  /* 1x1 eta */
+#define QS_VP_DERIVATIVES_ARG_GRAD_PHI            4  /* index of grad_phi in arg[] */
+#define QS_VP_DERIVATIVES_ARG_GRAD_PHI_NUMEL      3  /* 3x1 grad_phi */
+#define QS_VP_DERIVATIVES_ARG_HESS                5  /* index of hess in arg[] */
+#define QS_VP_DERIVATIVES_ARG_HESS_NUMEL          9  /* 3x3 hess */
+#define QS_VP_DERIVATIVES_ARG_HESS_DOT_PDOT       6  /* index of hess_dot_pdot in arg[] */
+#define QS_VP_DERIVATIVES_ARG_HESS_DOT_PDOT_NUMEL 3  /* 3x1 hess_dot_pdot */
+#define QS_VP_DERIVATIVES_RES_PDDOT               0  /* index of pddot in res[] */
+#define QS_VP_DERIVATIVES_RES_PDDOT_NUMEL         3  /* 3x1 pddot */
+#define QS_VP_DERIVATIVES_RES_PDDDOT              1  /* index of pdddot in res[] */
+#define QS_VP_DERIVATIVES_RES_PDDDOT_NUMEL        3  /* 3x1 pdddot */
 
 /* CasADi entry points */
 int qs_vp_derivatives(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
@@ -106,6 +112,7 @@ int qs_vp_derivatives_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_
 void qs_vp_derivatives_casadi_version(int* major, int* minor, int* patch);
 int qs_vp_derivatives_casadi_int_size(void);
 int qs_vp_derivatives_casadi_real_size(void);
+int qs_vp_derivatives_direct(const casadi_real* qbar, const casadi_real* qbar_dot, const casadi_real* qbar_ddot, const casadi_real* eta, const casadi_real* grad_phi, const casadi_real* hess, const casadi_real* hess_dot_pdot, casadi_real* pddot_out, casadi_real* pdddot_out);
 
 #ifdef __cplusplus
 } /* extern "C" */

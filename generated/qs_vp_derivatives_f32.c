@@ -48,27 +48,15 @@ static const casadi_int casadi_s0[3] = {3, 1, 1};
 static const casadi_int casadi_s1[3] = {1, 1, 1};
 static const casadi_int casadi_s2[3] = {3, 3, 1};
 
-/* qs_vp_derivatives_f32:(qbar[3],qbar_dot[3],qbar_ddot[3],eta,grad_phi[3],hess[3x3],hess_dot[3x3])->(pddot[3],pdddot[3]) */
+/* qs_vp_derivatives_f32:(qbar[3],qbar_dot[3],qbar_ddot[3],eta,grad_phi[3],hess[3x3],hess_dot_pdot[3])->(pddot[3],pdddot[3]) */
 static const float qs_zeros_casadi_f0[9] = {0};
 
-static int casadi_f0(const float** arg, float** res, casadi_int* iw, float* w, int mem) {
-  (void)iw;
-  (void)w;
-  (void)mem;
-  /* NULL input = zeros, NULL output = not written (CasADi's convention), */
-  /* resolved once per argument. */
-  const float* qs_in0 = arg[0] ? arg[0] : qs_zeros_casadi_f0;
-  const float* qs_in1 = arg[1] ? arg[1] : qs_zeros_casadi_f0;
-  const float* qs_in2 = arg[2] ? arg[2] : qs_zeros_casadi_f0;
-  const float* qs_in3 = arg[3] ? arg[3] : qs_zeros_casadi_f0;
-  const float* qs_in4 = arg[4] ? arg[4] : qs_zeros_casadi_f0;
-  const float* qs_in5 = arg[5] ? arg[5] : qs_zeros_casadi_f0;
-  const float* qs_in6 = arg[6] ? arg[6] : qs_zeros_casadi_f0;
-  float qs_sink[3];
-  float* qs_out0 = res[0] ? res[0] : qs_sink;
-  float* qs_out1 = res[1] ? res[1] : qs_sink;
+#if defined(__GNUC__)
+static inline __attribute__((always_inline)) int qs_body_casadi_f0(const float* qs_in0, const float* qs_in1, const float* qs_in2, const float* qs_in3, const float* qs_in4, const float* qs_in5, const float* qs_in6, float* qs_out0, float* qs_out1);
+#endif
+static inline int qs_body_casadi_f0(const float* qs_in0, const float* qs_in1, const float* qs_in2, const float* qs_in3, const float* qs_in4, const float* qs_in5, const float* qs_in6, float* qs_out0, float* qs_out1) {
   float a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
-  float a12, a13, a14, a15, a16, a17;
+  float a12, a13, a14;
   a00=qs_in1[0];
   a01=qs_in3[0];
   a00=(a00*a01);
@@ -109,70 +97,62 @@ static int casadi_f0(const float** arg, float** res, casadi_int* iw, float* w, i
   a12=qs_in1[2];
   a12=(a12*a01);
   a13=qs_in5[2];
-  a14=(a02*a13);
-  a12=(a12-a14);
-  a14=qs_in5[5];
-  a15=(a04*a14);
-  a12=(a12-a15);
-  a15=qs_in5[8];
-  a16=(a06*a15);
-  a12=(a12-a16);
-  qs_out0[2]=a12;
-  a16=qs_in2[0];
-  a16=(a16*a01);
-  a17=qs_in6[0];
-  a17=(a02*a17);
-  a16=(a16-a17);
-  a17=qs_in6[3];
-  a17=(a04*a17);
-  a16=(a16-a17);
-  a17=qs_in6[6];
-  a17=(a06*a17);
-  a16=(a16-a17);
-  a03=(a00*a03);
-  a16=(a16-a03);
-  a05=(a08*a05);
-  a16=(a16-a05);
-  a07=(a12*a07);
-  a16=(a16-a07);
-  qs_out1[0]=a16;
-  a16=qs_in2[1];
-  a16=(a16*a01);
-  a07=qs_in6[1];
-  a07=(a02*a07);
-  a16=(a16-a07);
-  a07=qs_in6[4];
-  a07=(a04*a07);
-  a16=(a16-a07);
-  a07=qs_in6[7];
-  a07=(a06*a07);
-  a16=(a16-a07);
-  a09=(a00*a09);
-  a16=(a16-a09);
-  a10=(a08*a10);
-  a16=(a16-a10);
-  a11=(a12*a11);
-  a16=(a16-a11);
-  qs_out1[1]=a16;
-  a16=qs_in2[2];
-  a16=(a16*a01);
-  a01=qs_in6[2];
-  a02=(a02*a01);
-  a16=(a16-a02);
-  a02=qs_in6[5];
+  a02=(a02*a13);
+  a12=(a12-a02);
+  a02=qs_in5[5];
   a04=(a04*a02);
-  a16=(a16-a04);
-  a04=qs_in6[8];
+  a12=(a12-a04);
+  a04=qs_in5[8];
   a06=(a06*a04);
-  a16=(a16-a06);
+  a12=(a12-a06);
+  qs_out0[2]=a12;
+  a06=qs_in2[0];
+  a06=(a06*a01);
+  a14=qs_in6[0];
+  a06=(a06-a14);
+  a03=(a00*a03);
+  a06=(a06-a03);
+  a05=(a08*a05);
+  a06=(a06-a05);
+  a07=(a12*a07);
+  a06=(a06-a07);
+  qs_out1[0]=a06;
+  a06=qs_in2[1];
+  a06=(a06*a01);
+  a07=qs_in6[1];
+  a06=(a06-a07);
+  a09=(a00*a09);
+  a06=(a06-a09);
+  a10=(a08*a10);
+  a06=(a06-a10);
+  a11=(a12*a11);
+  a06=(a06-a11);
+  qs_out1[1]=a06;
+  a06=qs_in2[2];
+  a06=(a06*a01);
+  a01=qs_in6[2];
+  a06=(a06-a01);
   a00=(a00*a13);
-  a16=(a16-a00);
-  a08=(a08*a14);
-  a16=(a16-a08);
-  a12=(a12*a15);
-  a16=(a16-a12);
-  qs_out1[2]=a16;
+  a06=(a06-a00);
+  a08=(a08*a02);
+  a06=(a06-a08);
+  a12=(a12*a04);
+  a06=(a06-a12);
+  qs_out1[2]=a06;
   return 0;
+}
+
+int qs_vp_derivatives_f32_direct(const float* qs_in0, const float* qs_in1, const float* qs_in2, const float* qs_in3, const float* qs_in4, const float* qs_in5, const float* qs_in6, float* qs_out0, float* qs_out1) {
+  return qs_body_casadi_f0(qs_in0, qs_in1, qs_in2, qs_in3, qs_in4, qs_in5, qs_in6, qs_out0, qs_out1);
+}
+
+static int casadi_f0(const float** arg, float** res, casadi_int* iw, float* w, int mem) {
+  (void)iw;
+  (void)w;
+  (void)mem;
+  /* NULL input = zeros, NULL output = not written (CasADi's convention). */
+  float qs_sink[3];
+  return qs_body_casadi_f0(arg[0] ? arg[0] : qs_zeros_casadi_f0, arg[1] ? arg[1] : qs_zeros_casadi_f0, arg[2] ? arg[2] : qs_zeros_casadi_f0, arg[3] ? arg[3] : qs_zeros_casadi_f0, arg[4] ? arg[4] : qs_zeros_casadi_f0, arg[5] ? arg[5] : qs_zeros_casadi_f0, arg[6] ? arg[6] : qs_zeros_casadi_f0, res[0] ? res[0] : qs_sink, res[1] ? res[1] : qs_sink);
 }
 
 int qs_vp_derivatives_f32(const float** arg, float** res, casadi_int* iw, float* w, int mem){
@@ -211,7 +191,7 @@ const char* qs_vp_derivatives_f32_name_in(casadi_int i) {
     case 3: return "eta";
     case 4: return "grad_phi";
     case 5: return "hess";
-    case 6: return "hess_dot";
+    case 6: return "hess_dot_pdot";
     default: return 0;
   }
 }
@@ -232,7 +212,7 @@ const casadi_int* qs_vp_derivatives_f32_sparsity_in(casadi_int i) {
     case 3: return casadi_s1;
     case 4: return casadi_s0;
     case 5: return casadi_s2;
-    case 6: return casadi_s2;
+    case 6: return casadi_s0;
     default: return 0;
   }
 }

@@ -67,193 +67,223 @@ static const casadi_int casadi_s2[3] = {1, 1, 1};
 static const casadi_int casadi_s3[3] = {3, 3, 1};
 static const casadi_int casadi_s4[3] = {5, 1, 1};
 
-/* qs_vp_obstacle:(p[3],obstacle[6])->(phi,grad_phi[3],hess[3x3],rate_radial[5]) */
-static const casadi_real qs_zeros_casadi_f0[6] = {0};
+/* qs_vp_obstacle:(p[3],obstacle[6],phi_sum,grad_phi_sum[3],hess_sum[3x3])->(phi_sum,grad_phi_sum[3],hess_sum[3x3],rate_radial[5]) */
+static const casadi_real qs_zeros_casadi_f0[9] = {0};
+
+#if defined(__GNUC__)
+static inline __attribute__((always_inline)) int qs_body_casadi_f0(const casadi_real* qs_in0, const casadi_real* qs_in1, const casadi_real* qs_in2, const casadi_real* qs_in3, const casadi_real* qs_in4, casadi_real* qs_out0, casadi_real* qs_out1, casadi_real* qs_out2, casadi_real* qs_out3);
+#endif
+static inline int qs_body_casadi_f0(const casadi_real* qs_in0, const casadi_real* qs_in1, const casadi_real* qs_in2, const casadi_real* qs_in3, const casadi_real* qs_in4, casadi_real* qs_out0, casadi_real* qs_out1, casadi_real* qs_out2, casadi_real* qs_out3) {
+  casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
+  casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20;
+  a00=qs_in2[0];
+  a01=qs_in1[4];
+  a02=qs_in0[0];
+  a03=qs_in1[0];
+  a02=(a02-a03);
+  a03=casadi_sq(a02);
+  a04=qs_in0[1];
+  a05=qs_in1[1];
+  a04=(a04-a05);
+  a05=casadi_sq(a04);
+  a03=(a03+a05);
+  a05=qs_in0[2];
+  a06=qs_in1[2];
+  a05=(a05-a06);
+  a06=casadi_sq(a05);
+  a03=(a03+a06);
+  a03=sqrt(a03);
+  a06=(a01<=a03);
+  a07=qs_in1[5];
+  a08=0.;
+  a08=(a07<=a08);
+  a06=(a06||a08);
+  a06=(!a06);
+  a08=qs_in1[3];
+  a09=(a03<=a08);
+  a10=casadi_inf;
+  a10=(a09?a10:0);
+  a11=(!a09);
+  a12=(a01-a03);
+  a01=(a01-a08);
+  a12=(a12/a01);
+  a08=casadi_sq(a12);
+  a13=casadi_sq(a08);
+  a13=(a07*a13);
+  a14=-1.;
+  a14=(a14+a12);
+  a13=(a13/a14);
+  a13=(-a13);
+  a13=(a11?a13:0);
+  a10=(a10+a13);
+  a10=(a06?a10:0);
+  a00=(a00+a10);
+  qs_out0[0]=a00;
+  a00=qs_in3[0];
+  a10=casadi_nan;
+  a09=(a09?a10:0);
+  a02=(a02/a03);
+  a02=(a11?a02:0);
+  a02=(a09+a02);
+  a10=(a12*a08);
+  a10=(a07*a10);
+  a13=-4.;
+  a15=3.;
+  a16=(a15*a12);
+  a13=(a13+a16);
+  a10=(a10*a13);
+  a13=casadi_sq(a14);
+  a16=(a13*a01);
+  a10=(a10/a16);
+  a16=(a11?a10:0);
+  a16=(a09+a16);
+  a17=(a02*a16);
+  a17=(a06?a17:0);
+  a17=(a06?a17:0);
+  a00=(a00+a17);
+  qs_out1[0]=a00;
+  a00=qs_in3[1];
+  a04=(a04/a03);
+  a04=(a11?a04:0);
+  a04=(a09+a04);
+  a17=(a04*a16);
+  a17=(a06?a17:0);
+  a17=(a06?a17:0);
+  a00=(a00+a17);
+  qs_out1[1]=a00;
+  a00=qs_in3[2];
+  a05=(a05/a03);
+  a05=(a11?a05:0);
+  a05=(a09+a05);
+  a16=(a05*a16);
+  a16=(a06?a16:0);
+  a16=(a06?a16:0);
+  a00=(a00+a16);
+  qs_out1[2]=a00;
+  a00=qs_in4[0];
+  a10=(a10/a03);
+  a16=(a11?a10:0);
+  a16=(a09+a16);
+  a17=-2.;
+  a18=(a17*a08);
+  a18=(a18*a07);
+  a19=6.;
+  a20=-8.;
+  a20=(a20*a12);
+  a20=(a19+a20);
+  a15=(a15*a08);
+  a20=(a20+a15);
+  a18=(a18*a20);
+  a14=(a14*a13);
+  a20=casadi_sq(a01);
+  a14=(a14*a20);
+  a18=(a18/a14);
+  a18=(a18-a10);
+  a10=(a11?a18:0);
+  a10=(a09+a10);
+  a14=casadi_sq(a02);
+  a14=(a10*a14);
+  a14=(a06?a14:0);
+  a14=(a06?a14:0);
+  a14=(a16+a14);
+  a14=(a06?a14:0);
+  a00=(a00+a14);
+  qs_out2[0]=a00;
+  a00=qs_in4[1];
+  a14=(a02*a10);
+  a15=(a04*a14);
+  a15=(a06?a15:0);
+  a15=(a06?a15:0);
+  a15=(a06?a15:0);
+  a00=(a00+a15);
+  qs_out2[1]=a00;
+  a00=qs_in4[2];
+  a14=(a05*a14);
+  a14=(a06?a14:0);
+  a14=(a06?a14:0);
+  a14=(a06?a14:0);
+  a00=(a00+a14);
+  qs_out2[2]=a00;
+  a00=qs_in4[3];
+  a00=(a00+a15);
+  qs_out2[3]=a00;
+  a00=qs_in4[4];
+  a15=casadi_sq(a04);
+  a15=(a10*a15);
+  a15=(a06?a15:0);
+  a15=(a06?a15:0);
+  a15=(a16+a15);
+  a15=(a06?a15:0);
+  a00=(a00+a15);
+  qs_out2[4]=a00;
+  a00=qs_in4[5];
+  a15=(a04*a05);
+  a15=(a15*a10);
+  a15=(a06?a15:0);
+  a15=(a06?a15:0);
+  a15=(a06?a15:0);
+  a00=(a00+a15);
+  qs_out2[5]=a00;
+  a00=qs_in4[6];
+  a00=(a00+a14);
+  qs_out2[6]=a00;
+  a00=qs_in4[7];
+  a00=(a00+a15);
+  qs_out2[7]=a00;
+  a00=qs_in4[8];
+  a15=casadi_sq(a05);
+  a10=(a10*a15);
+  a10=(a06?a10:0);
+  a10=(a06?a10:0);
+  a16=(a16+a10);
+  a16=(a06?a16:0);
+  a00=(a00+a16);
+  qs_out2[8]=a00;
+  a02=(a06?a02:0);
+  qs_out3[0]=a02;
+  a04=(a06?a04:0);
+  qs_out3[1]=a04;
+  a05=(a06?a05:0);
+  qs_out3[2]=a05;
+  a05=-3.;
+  a18=(a18/a03);
+  a05=(a05*a18);
+  a19=(a19*a07);
+  a19=(a19*a12);
+  a07=(a17+a12);
+  a19=(a19*a07);
+  a07=2.;
+  a07=(a07+a08);
+  a17=(a17*a12);
+  a07=(a07+a17);
+  a19=(a19*a07);
+  a13=casadi_sq(a13);
+  a01=(a01*a20);
+  a13=(a13*a01);
+  a19=(a19/a13);
+  a05=(a05+a19);
+  a05=(a11?a05:0);
+  a05=(a09+a05);
+  a05=(a06?a05:0);
+  qs_out3[3]=a05;
+  a11=(a11?a18:0);
+  a09=(a09+a11);
+  a06=(a06?a09:0);
+  qs_out3[4]=a06;
+  return 0;
+}
+
+int qs_vp_obstacle_direct(const casadi_real* qs_in0, const casadi_real* qs_in1, const casadi_real* qs_in2, const casadi_real* qs_in3, const casadi_real* qs_in4, casadi_real* qs_out0, casadi_real* qs_out1, casadi_real* qs_out2, casadi_real* qs_out3) {
+  return qs_body_casadi_f0(qs_in0, qs_in1, qs_in2, qs_in3, qs_in4, qs_out0, qs_out1, qs_out2, qs_out3);
+}
 
 static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   (void)iw;
   (void)w;
   (void)mem;
-  /* NULL input = zeros, NULL output = not written (CasADi's convention), */
-  /* resolved once per argument. */
-  const casadi_real* qs_in0 = arg[0] ? arg[0] : qs_zeros_casadi_f0;
-  const casadi_real* qs_in1 = arg[1] ? arg[1] : qs_zeros_casadi_f0;
+  /* NULL input = zeros, NULL output = not written (CasADi's convention). */
   casadi_real qs_sink[9];
-  casadi_real* qs_out0 = res[0] ? res[0] : qs_sink;
-  casadi_real* qs_out1 = res[1] ? res[1] : qs_sink;
-  casadi_real* qs_out2 = res[2] ? res[2] : qs_sink;
-  casadi_real* qs_out3 = res[3] ? res[3] : qs_sink;
-  casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
-  casadi_real a12, a13, a14, a15, a16, a17, a18, a19;
-  a00=qs_in1[4];
-  a01=qs_in0[0];
-  a02=qs_in1[0];
-  a01=(a01-a02);
-  a02=casadi_sq(a01);
-  a03=qs_in0[1];
-  a04=qs_in1[1];
-  a03=(a03-a04);
-  a04=casadi_sq(a03);
-  a02=(a02+a04);
-  a04=qs_in0[2];
-  a05=qs_in1[2];
-  a04=(a04-a05);
-  a05=casadi_sq(a04);
-  a02=(a02+a05);
-  a02=sqrt(a02);
-  a05=(a00<=a02);
-  a06=qs_in1[5];
-  a07=0.;
-  a07=(a06<=a07);
-  a05=(a05||a07);
-  a05=(!a05);
-  a07=qs_in1[3];
-  a08=(a02<=a07);
-  a09=casadi_inf;
-  a09=(a08?a09:0);
-  a10=(!a08);
-  a11=(a00-a02);
-  a00=(a00-a07);
-  a11=(a11/a00);
-  a07=casadi_sq(a11);
-  a12=casadi_sq(a07);
-  a12=(a06*a12);
-  a13=-1.;
-  a13=(a13+a11);
-  a12=(a12/a13);
-  a12=(-a12);
-  a12=(a10?a12:0);
-  a09=(a09+a12);
-  a09=(a05?a09:0);
-  qs_out0[0]=a09;
-  a09=casadi_nan;
-  a08=(a08?a09:0);
-  a01=(a01/a02);
-  a01=(a10?a01:0);
-  a01=(a08+a01);
-  a09=(a11*a07);
-  a09=(a06*a09);
-  a12=-4.;
-  a14=3.;
-  a15=(a14*a11);
-  a12=(a12+a15);
-  a09=(a09*a12);
-  a12=casadi_sq(a13);
-  a15=(a12*a00);
-  a09=(a09/a15);
-  a15=(a10?a09:0);
-  a15=(a08+a15);
-  a16=(a01*a15);
-  a16=(a05?a16:0);
-  a16=(a05?a16:0);
-  qs_out1[0]=a16;
-  a03=(a03/a02);
-  a03=(a10?a03:0);
-  a03=(a08+a03);
-  a16=(a03*a15);
-  a16=(a05?a16:0);
-  a16=(a05?a16:0);
-  qs_out1[1]=a16;
-  a04=(a04/a02);
-  a04=(a10?a04:0);
-  a04=(a08+a04);
-  a15=(a04*a15);
-  a15=(a05?a15:0);
-  a15=(a05?a15:0);
-  qs_out1[2]=a15;
-  a09=(a09/a02);
-  a15=(a10?a09:0);
-  a15=(a08+a15);
-  a16=-2.;
-  a17=(a16*a07);
-  a17=(a17*a06);
-  a18=6.;
-  a19=-8.;
-  a19=(a19*a11);
-  a19=(a18+a19);
-  a14=(a14*a07);
-  a19=(a19+a14);
-  a17=(a17*a19);
-  a13=(a13*a12);
-  a19=casadi_sq(a00);
-  a13=(a13*a19);
-  a17=(a17/a13);
-  a17=(a17-a09);
-  a09=(a10?a17:0);
-  a09=(a08+a09);
-  a13=casadi_sq(a01);
-  a13=(a09*a13);
-  a13=(a05?a13:0);
-  a13=(a05?a13:0);
-  a13=(a15+a13);
-  a13=(a05?a13:0);
-  qs_out2[0]=a13;
-  a13=(a01*a09);
-  a14=(a03*a13);
-  a14=(a05?a14:0);
-  a14=(a05?a14:0);
-  a14=(a05?a14:0);
-  qs_out2[1]=a14;
-  a13=(a04*a13);
-  a13=(a05?a13:0);
-  a13=(a05?a13:0);
-  a13=(a05?a13:0);
-  qs_out2[2]=a13;
-  qs_out2[3]=a14;
-  a14=casadi_sq(a03);
-  a14=(a09*a14);
-  a14=(a05?a14:0);
-  a14=(a05?a14:0);
-  a14=(a15+a14);
-  a14=(a05?a14:0);
-  qs_out2[4]=a14;
-  a14=(a03*a04);
-  a14=(a14*a09);
-  a14=(a05?a14:0);
-  a14=(a05?a14:0);
-  a14=(a05?a14:0);
-  qs_out2[5]=a14;
-  qs_out2[6]=a13;
-  qs_out2[7]=a14;
-  a14=casadi_sq(a04);
-  a09=(a09*a14);
-  a09=(a05?a09:0);
-  a09=(a05?a09:0);
-  a15=(a15+a09);
-  a15=(a05?a15:0);
-  qs_out2[8]=a15;
-  a01=(a05?a01:0);
-  qs_out3[0]=a01;
-  a03=(a05?a03:0);
-  qs_out3[1]=a03;
-  a04=(a05?a04:0);
-  qs_out3[2]=a04;
-  a04=-3.;
-  a17=(a17/a02);
-  a04=(a04*a17);
-  a18=(a18*a06);
-  a18=(a18*a11);
-  a06=(a16+a11);
-  a18=(a18*a06);
-  a06=2.;
-  a06=(a06+a07);
-  a16=(a16*a11);
-  a06=(a06+a16);
-  a18=(a18*a06);
-  a12=casadi_sq(a12);
-  a00=(a00*a19);
-  a12=(a12*a00);
-  a18=(a18/a12);
-  a04=(a04+a18);
-  a04=(a10?a04:0);
-  a04=(a08+a04);
-  a04=(a05?a04:0);
-  qs_out3[3]=a04;
-  a10=(a10?a17:0);
-  a08=(a08+a10);
-  a05=(a05?a08:0);
-  qs_out3[4]=a05;
-  return 0;
+  return qs_body_casadi_f0(arg[0] ? arg[0] : qs_zeros_casadi_f0, arg[1] ? arg[1] : qs_zeros_casadi_f0, arg[2] ? arg[2] : qs_zeros_casadi_f0, arg[3] ? arg[3] : qs_zeros_casadi_f0, arg[4] ? arg[4] : qs_zeros_casadi_f0, res[0] ? res[0] : qs_sink, res[1] ? res[1] : qs_sink, res[2] ? res[2] : qs_sink, res[3] ? res[3] : qs_sink);
 }
 
 int qs_vp_obstacle(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
@@ -274,7 +304,7 @@ void qs_vp_obstacle_incref(void) {
 void qs_vp_obstacle_decref(void) {
 }
 
-casadi_int qs_vp_obstacle_n_in(void) { return 2;}
+casadi_int qs_vp_obstacle_n_in(void) { return 5;}
 
 casadi_int qs_vp_obstacle_n_out(void) { return 4;}
 
@@ -288,15 +318,18 @@ const char* qs_vp_obstacle_name_in(casadi_int i) {
   switch (i) {
     case 0: return "p";
     case 1: return "obstacle";
+    case 2: return "phi_sum";
+    case 3: return "grad_phi_sum";
+    case 4: return "hess_sum";
     default: return 0;
   }
 }
 
 const char* qs_vp_obstacle_name_out(casadi_int i) {
   switch (i) {
-    case 0: return "phi";
-    case 1: return "grad_phi";
-    case 2: return "hess";
+    case 0: return "phi_sum";
+    case 1: return "grad_phi_sum";
+    case 2: return "hess_sum";
     case 3: return "rate_radial";
     default: return 0;
   }
@@ -306,6 +339,9 @@ const casadi_int* qs_vp_obstacle_sparsity_in(casadi_int i) {
   switch (i) {
     case 0: return casadi_s0;
     case 1: return casadi_s1;
+    case 2: return casadi_s2;
+    case 3: return casadi_s0;
+    case 4: return casadi_s3;
     default: return 0;
   }
 }
@@ -321,7 +357,7 @@ const casadi_int* qs_vp_obstacle_sparsity_out(casadi_int i) {
 }
 
 int qs_vp_obstacle_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  if (sz_arg) *sz_arg = 2;
+  if (sz_arg) *sz_arg = 5;
   if (sz_res) *sz_res = 4;
   if (sz_iw) *sz_iw = 0;
   if (sz_w) *sz_w = 0;
@@ -329,7 +365,7 @@ int qs_vp_obstacle_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_i
 }
 
 int qs_vp_obstacle_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  if (sz_arg) *sz_arg = 2*sizeof(const casadi_real*);
+  if (sz_arg) *sz_arg = 5*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 4*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
   if (sz_w) *sz_w = 0*sizeof(casadi_real);

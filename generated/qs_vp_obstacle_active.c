@@ -58,17 +58,10 @@ static const casadi_int casadi_s2[3] = {1, 1, 1};
 /* qs_vp_obstacle_active:(p[3],obstacle[6])->(active,gap) */
 static const casadi_real qs_zeros_casadi_f0[6] = {0};
 
-static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  (void)iw;
-  (void)w;
-  (void)mem;
-  /* NULL input = zeros, NULL output = not written (CasADi's convention), */
-  /* resolved once per argument. */
-  const casadi_real* qs_in0 = arg[0] ? arg[0] : qs_zeros_casadi_f0;
-  const casadi_real* qs_in1 = arg[1] ? arg[1] : qs_zeros_casadi_f0;
-  casadi_real qs_sink[1];
-  casadi_real* qs_out0 = res[0] ? res[0] : qs_sink;
-  casadi_real* qs_out1 = res[1] ? res[1] : qs_sink;
+#if defined(__GNUC__)
+static inline __attribute__((always_inline)) int qs_body_casadi_f0(const casadi_real* qs_in0, const casadi_real* qs_in1, casadi_real* qs_out0, casadi_real* qs_out1);
+#endif
+static inline int qs_body_casadi_f0(const casadi_real* qs_in0, const casadi_real* qs_in1, casadi_real* qs_out0, casadi_real* qs_out1) {
   casadi_real a0, a1, a2, a3;
   a0=qs_in1[4];
   a1=qs_in0[0];
@@ -99,6 +92,19 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a1=(a1-a0);
   qs_out1[0]=a1;
   return 0;
+}
+
+int qs_vp_obstacle_active_direct(const casadi_real* qs_in0, const casadi_real* qs_in1, casadi_real* qs_out0, casadi_real* qs_out1) {
+  return qs_body_casadi_f0(qs_in0, qs_in1, qs_out0, qs_out1);
+}
+
+static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+  (void)iw;
+  (void)w;
+  (void)mem;
+  /* NULL input = zeros, NULL output = not written (CasADi's convention). */
+  casadi_real qs_sink[1];
+  return qs_body_casadi_f0(arg[0] ? arg[0] : qs_zeros_casadi_f0, arg[1] ? arg[1] : qs_zeros_casadi_f0, res[0] ? res[0] : qs_sink, res[1] ? res[1] : qs_sink);
 }
 
 int qs_vp_obstacle_active(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){

@@ -23,8 +23,8 @@ extern "C" {
 #endif
 
 /*
- * qs_vp_obstacle_f32 -- One obstacle's potential, gradient, Hessian and Hessian-rate
- * coefficients.
+ * qs_vp_obstacle_f32 -- One obstacle's potential, gradient and Hessian added to the sums so
+ * far; its Hessian-rate coefficients.
  *
  * Paper equations: (11), (13).
  * Precision: float (single precision: float literals and float libm calls only).
@@ -33,21 +33,24 @@ extern "C" {
  *
  * Inputs: arg[i] points to a dense, column-major array of numel reals; a NULL
  * arg[i] reads as all zeros.
- *           name      size  numel  units                 eq.   meaning
- *   arg[0]  p         3x1   3      m                     (11)  virtual point position
- *   arg[1]  obstacle  6x1   6      m, m, m, m, m, m^2/s  (11)  p_o (3), r_in, r_out, gain (as qs_vp)
+ *           name          size  numel  units                 eq.   meaning
+ *   arg[0]  p             3x1   3      m                     (11)  virtual point position
+ *   arg[1]  obstacle      6x1   6      m, m, m, m, m, m^2/s  (11)  p_o (3), r_in, r_out, gain (as qs_vp)
+ *   arg[2]  phi_sum       1x1   1      m^2/s                 (11)  sum of phi_o over the obstacles so far
+ *   arg[3]  grad_phi_sum  3x1   3      m/s                   (11)  sum of grad phi_o so far
+ *   arg[4]  hess_sum      3x3   9      1/s                   (13)  sum of the Hessians so far
  *
  * Outputs: res[i] receives a dense, column-major array of numel reals (every entry
  * is written, structural zeros included); a NULL res[i] is skipped.
- *           name         size  numel  units                      eq.   meaning
- *   res[0]  phi          1x1   1      m^2/s                      (11)  phi_o (+inf inside r_in, 0 when inactive)
- *   res[1]  grad_phi     3x1   3      m/s                        (11)  grad phi_o (NaN inside r_in)
- *   res[2]  hess         3x3   9      1/s                        (13)  Hessian of phi_o
- *   res[3]  rate_radial  5x1   5      -, -, -, 1/(m s), 1/(m s)  (14)  n = (p - p_o)/d (3), k_nn, k of dH/dt (0 when inactive, NaN inside r_in)
+ *           name          size  numel  units                      eq.   meaning
+ *   res[0]  phi_sum       1x1   1      m^2/s                      (11)  phi_sum + phi_o (+inf inside r_in)
+ *   res[1]  grad_phi_sum  3x1   3      m/s                        (11)  grad_phi_sum + grad phi_o (NaN inside r_in)
+ *   res[2]  hess_sum      3x3   9      1/s                        (13)  hess_sum + the Hessian of phi_o
+ *   res[3]  rate_radial   5x1   5      -, -, -, 1/(m s), 1/(m s)  (14)  n = (p - p_o)/d (3), k_nn, k of dH/dt (0 when inactive, NaN inside r_in)
  *
  * Work arrays: arg[] and res[] need QS_VP_OBSTACLE_F32_SZ_ARG and QS_VP_OBSTACLE_F32_SZ_RES pointers,
  * iw[] QS_VP_OBSTACLE_F32_SZ_IW casadi_ints and w[] QS_VP_OBSTACLE_F32_SZ_W reals; a size of 0 allows NULL.
- * Stack: 21 local float temporaries in the function body; w[] is unused.
+ * Stack: 1 local float temporaries in the function body; w[] is unused.
  * Memory: no dynamic allocation, no static mutable state; needs only libm.
  * Thread-safety: re-entrant; mem is ignored (pass 0); checkout/release/incref/decref
  * are no-ops kept for CasADi compatibility.
@@ -55,26 +58,38 @@ extern "C" {
  * failure, which this straight-line code never reports.
  * Sparsity: qs_vp_obstacle_f32_sparsity_in/out return CasADi's compact dense pattern
  * {nrow, ncol, 1}.
+ *
+ * qs_vp_obstacle_f32_direct(in..., out...): the same statements with one pointer per
+ * argument, the inputs then the outputs in the order of the tables above (output
+ * names end in _out); none may be NULL, and an output must not overlap an input
+ * or another output.  For a caller that has every argument: no pointer arrays, no
+ * NULL tests.  Returns 0.
  */
 
-#define QS_VP_OBSTACLE_F32_N_IN                  2  /* number of inputs */
-#define QS_VP_OBSTACLE_F32_N_OUT                 4  /* number of outputs */
-#define QS_VP_OBSTACLE_F32_SZ_ARG                2  /* length of arg[] */
-#define QS_VP_OBSTACLE_F32_SZ_RES                4  /* length of res[] */
-#define QS_VP_OBSTACLE_F32_SZ_IW                 0  /* length of iw[] */
-#define QS_VP_OBSTACLE_F32_SZ_W                  0  /* length of w[] */
-#define QS_VP_OBSTACLE_F32_ARG_P                 0  /* index of p in arg[] */
-#define QS_VP_OBSTACLE_F32_ARG_P_NUMEL           3  /* 3x1 p */
-#define QS_VP_OBSTACLE_F32_ARG_OBSTACLE          1  /* index of obstacle in arg[] */
-#define QS_VP_OBSTACLE_F32_ARG_OBSTACLE_NUMEL    6  /* 6x1 obstacle */
-#define QS_VP_OBSTACLE_F32_RES_PHI               0  /* index of phi in res[] */
-#define QS_VP_OBSTACLE_F32_RES_PHI_NUMEL         1  /* 1x1 phi */
-#define QS_VP_OBSTACLE_F32_RES_GRAD_PHI          1  /* index of grad_phi in res[] */
-#define QS_VP_OBSTACLE_F32_RES_GRAD_PHI_NUMEL    3  /* 3x1 grad_phi */
-#define QS_VP_OBSTACLE_F32_RES_HESS              2  /* index of hess in res[] */
-#define QS_VP_OBSTACLE_F32_RES_HESS_NUMEL        9  /* 3x3 hess */
-#define QS_VP_OBSTACLE_F32_RES_RATE_RADIAL       3  /* index of rate_radial in res[] */
-#define QS_VP_OBSTACLE_F32_RES_RATE_RADIAL_NUMEL 5  /* 5x1 rate_radial */
+#define QS_VP_OBSTACLE_F32_N_IN                   5  /* number of inputs */
+#define QS_VP_OBSTACLE_F32_N_OUT                  4  /* number of outputs */
+#define QS_VP_OBSTACLE_F32_SZ_ARG                 5  /* length of arg[] */
+#define QS_VP_OBSTACLE_F32_SZ_RES                 4  /* length of res[] */
+#define QS_VP_OBSTACLE_F32_SZ_IW                  0  /* length of iw[] */
+#define QS_VP_OBSTACLE_F32_SZ_W                   0  /* length of w[] */
+#define QS_VP_OBSTACLE_F32_ARG_P                  0  /* index of p in arg[] */
+#define QS_VP_OBSTACLE_F32_ARG_P_NUMEL            3  /* 3x1 p */
+#define QS_VP_OBSTACLE_F32_ARG_OBSTACLE           1  /* index of obstacle in arg[] */
+#define QS_VP_OBSTACLE_F32_ARG_OBSTACLE_NUMEL     6  /* 6x1 obstacle */
+#define QS_VP_OBSTACLE_F32_ARG_PHI_SUM            2  /* index of phi_sum in arg[] */
+#define QS_VP_OBSTACLE_F32_ARG_PHI_SUM_NUMEL      1  /* 1x1 phi_sum */
+#define QS_VP_OBSTACLE_F32_ARG_GRAD_PHI_SUM       3  /* index of grad_phi_sum in arg[] */
+#define QS_VP_OBSTACLE_F32_ARG_GRAD_PHI_SUM_NUMEL 3  /* 3x1 grad_phi_sum */
+#define QS_VP_OBSTACLE_F32_ARG_HESS_SUM           4  /* index of hess_sum in arg[] */
+#define QS_VP_OBSTACLE_F32_ARG_HESS_SUM_NUMEL     9  /* 3x3 hess_sum */
+#define QS_VP_OBSTACLE_F32_RES_PHI_SUM            0  /* index of phi_sum in res[] */
+#define QS_VP_OBSTACLE_F32_RES_PHI_SUM_NUMEL      1  /* 1x1 phi_sum */
+#define QS_VP_OBSTACLE_F32_RES_GRAD_PHI_SUM       1  /* index of grad_phi_sum in res[] */
+#define QS_VP_OBSTACLE_F32_RES_GRAD_PHI_SUM_NUMEL 3  /* 3x1 grad_phi_sum */
+#define QS_VP_OBSTACLE_F32_RES_HESS_SUM           2  /* index of hess_sum in res[] */
+#define QS_VP_OBSTACLE_F32_RES_HESS_SUM_NUMEL     9  /* 3x3 hess_sum */
+#define QS_VP_OBSTACLE_F32_RES_RATE_RADIAL        3  /* index of rate_radial in res[] */
+#define QS_VP_OBSTACLE_F32_RES_RATE_RADIAL_NUMEL  5  /* 5x1 rate_radial */
 
 /* CasADi entry points */
 int qs_vp_obstacle_f32(const float** arg, float** res, casadi_int* iw, float* w, int mem);
@@ -94,6 +109,7 @@ int qs_vp_obstacle_f32_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi
 void qs_vp_obstacle_f32_casadi_version(int* major, int* minor, int* patch);
 int qs_vp_obstacle_f32_casadi_int_size(void);
 int qs_vp_obstacle_f32_casadi_real_size(void);
+int qs_vp_obstacle_f32_direct(const float* p, const float* obstacle, const float* phi_sum, const float* grad_phi_sum, const float* hess_sum, float* phi_sum_out, float* grad_phi_sum_out, float* hess_sum_out, float* rate_radial_out);
 
 #ifdef __cplusplus
 } /* extern "C" */

@@ -26,8 +26,8 @@ extern "C" {
 #endif
 
 /*
- * qs_vp_obstacle_rate -- One obstacle's Hessian rate along the VP velocity, from its
- * coefficients.
+ * qs_vp_obstacle_rate -- One obstacle's Hessian rate applied to the VP velocity, (dH/dt)
+ * pdot, from its coefficients, added to the sum so far.
  *
  * Paper equations: (14).
  * Precision: casadi_real = double.
@@ -36,18 +36,19 @@ extern "C" {
  *
  * Inputs: arg[i] points to a dense, column-major array of numel reals; a NULL
  * arg[i] reads as all zeros.
- *           name         size  numel  units                      eq.   meaning
- *   arg[0]  rate_radial  5x1   5      -, -, -, 1/(m s), 1/(m s)  (14)  n = (p - p_o)/d (3), k_nn, k of dH/dt (0 when inactive, NaN inside r_in)
- *   arg[1]  pdot         3x1   3      m/s                        (14)  VP velocity (qs_vp_velocity)
+ *           name               size  numel  units                      eq.   meaning
+ *   arg[0]  hess_dot_pdot_sum  3x1   3      m/s^3                      (14)  sum of (dH/dt) pdot over the obstacles so far
+ *   arg[1]  rate_radial        5x1   5      -, -, -, 1/(m s), 1/(m s)  (14)  n = (p - p_o)/d (3), k_nn, k of dH/dt (0 when inactive, NaN inside r_in)
+ *   arg[2]  pdot               3x1   3      m/s                        (14)  VP velocity (qs_vp_velocity)
  *
  * Outputs: res[i] receives a dense, column-major array of numel reals (every entry
  * is written, structural zeros included); a NULL res[i] is skipped.
- *           name      size  numel  units  eq.   meaning
- *   res[0]  hess_dot  3x3   9      1/s^2  (14)  dH/dt of phi_o along pdot
+ *           name               size  numel  units  eq.   meaning
+ *   res[0]  hess_dot_pdot_sum  3x1   3      m/s^3  (14)  hess_dot_pdot_sum + (dH/dt) pdot of phi_o
  *
  * Work arrays: arg[] and res[] need QS_VP_OBSTACLE_RATE_SZ_ARG and QS_VP_OBSTACLE_RATE_SZ_RES pointers,
  * iw[] QS_VP_OBSTACLE_RATE_SZ_IW casadi_ints and w[] QS_VP_OBSTACLE_RATE_SZ_W reals; a size of 0 allows NULL.
- * Stack: 17 local double temporaries in the function body; w[] is unused.
+ * Stack: 1 local double temporaries in the function body; w[] is unused.
  * Memory: no dynamic allocation, no static mutable state; needs only libm.
  * Thread-safety: re-entrant; mem is ignored (pass 0); checkout/release/incref/decref
  * are no-ops kept for CasADi compatibility.
@@ -55,20 +56,28 @@ extern "C" {
  * failure, which this straight-line code never reports.
  * Sparsity: qs_vp_obstacle_rate_sparsity_in/out return CasADi's compact dense pattern
  * {nrow, ncol, 1}.
+ *
+ * qs_vp_obstacle_rate_direct(in..., out...): the same statements with one pointer per
+ * argument, the inputs then the outputs in the order of the tables above (output
+ * names end in _out); none may be NULL, and an output must not overlap an input
+ * or another output.  For a caller that has every argument: no pointer arrays, no
+ * NULL tests.  Returns 0.
  */
 
-#define QS_VP_OBSTACLE_RATE_N_IN                  2  /* number of inputs */
-#define QS_VP_OBSTACLE_RATE_N_OUT                 1  /* number of outputs */
-#define QS_VP_OBSTACLE_RATE_SZ_ARG                2  /* length of arg[] */
-#define QS_VP_OBSTACLE_RATE_SZ_RES                1  /* length of res[] */
-#define QS_VP_OBSTACLE_RATE_SZ_IW                 0  /* length of iw[] */
-#define QS_VP_OBSTACLE_RATE_SZ_W                  0  /* length of w[] */
-#define QS_VP_OBSTACLE_RATE_ARG_RATE_RADIAL       0  /* index of rate_radial in arg[] */
-#define QS_VP_OBSTACLE_RATE_ARG_RATE_RADIAL_NUMEL 5  /* 5x1 rate_radial */
-#define QS_VP_OBSTACLE_RATE_ARG_PDOT              1  /* index of pdot in arg[] */
-#define QS_VP_OBSTACLE_RATE_ARG_PDOT_NUMEL        3  /* 3x1 pdot */
-#define QS_VP_OBSTACLE_RATE_RES_HESS_DOT          0  /* index of hess_dot in res[] */
-#define QS_VP_OBSTACLE_RATE_RES_HESS_DOT_NUMEL    9  /* 3x3 hess_dot */
+#define QS_VP_OBSTACLE_RATE_N_IN                        3  /* number of inputs */
+#define QS_VP_OBSTACLE_RATE_N_OUT                       1  /* number of outputs */
+#define QS_VP_OBSTACLE_RATE_SZ_ARG                      3  /* length of arg[] */
+#define QS_VP_OBSTACLE_RATE_SZ_RES                      1  /* length of res[] */
+#define QS_VP_OBSTACLE_RATE_SZ_IW                       0  /* length of iw[] */
+#define QS_VP_OBSTACLE_RATE_SZ_W                        0  /* length of w[] */
+#define QS_VP_OBSTACLE_RATE_ARG_HESS_DOT_PDOT_SUM       0  /* index of hess_dot_pdot_sum in arg[] */
+#define QS_VP_OBSTACLE_RATE_ARG_HESS_DOT_PDOT_SUM_NUMEL 3  /* 3x1 hess_dot_pdot_sum */
+#define QS_VP_OBSTACLE_RATE_ARG_RATE_RADIAL             1  /* index of rate_radial in arg[] */
+#define QS_VP_OBSTACLE_RATE_ARG_RATE_RADIAL_NUMEL       5  /* 5x1 rate_radial */
+#define QS_VP_OBSTACLE_RATE_ARG_PDOT                    2  /* index of pdot in arg[] */
+#define QS_VP_OBSTACLE_RATE_ARG_PDOT_NUMEL              3  /* 3x1 pdot */
+#define QS_VP_OBSTACLE_RATE_RES_HESS_DOT_PDOT_SUM       0  /* index of hess_dot_pdot_sum in res[] */
+#define QS_VP_OBSTACLE_RATE_RES_HESS_DOT_PDOT_SUM_NUMEL 3  /* 3x1 hess_dot_pdot_sum */
 
 /* CasADi entry points */
 int qs_vp_obstacle_rate(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
@@ -88,6 +97,7 @@ int qs_vp_obstacle_rate_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casad
 void qs_vp_obstacle_rate_casadi_version(int* major, int* minor, int* patch);
 int qs_vp_obstacle_rate_casadi_int_size(void);
 int qs_vp_obstacle_rate_casadi_real_size(void);
+int qs_vp_obstacle_rate_direct(const casadi_real* hess_dot_pdot_sum, const casadi_real* rate_radial, const casadi_real* pdot, casadi_real* hess_dot_pdot_sum_out);
 
 #ifdef __cplusplus
 } /* extern "C" */

@@ -33,7 +33,6 @@ extern "C" {
 #define casadi_f0 CASADI_PREFIX(f0)
 #define casadi_s0 CASADI_PREFIX(s0)
 #define casadi_s1 CASADI_PREFIX(s1)
-#define casadi_s2 CASADI_PREFIX(s2)
 #define casadi_sq CASADI_PREFIX(sq)
 
 static float casadi_sq(float x) { return x*x;}
@@ -47,90 +46,84 @@ void qs_vp_obstacle_rate_f32_casadi_version(int* major, int* minor, int* patch) 
 int qs_vp_obstacle_rate_f32_casadi_int_size(void) { return (int) sizeof(casadi_int); }
 int qs_vp_obstacle_rate_f32_casadi_real_size(void) { return (int) sizeof(float); }
 
-static const casadi_int casadi_s0[3] = {5, 1, 1};
-static const casadi_int casadi_s1[3] = {3, 1, 1};
-static const casadi_int casadi_s2[3] = {3, 3, 1};
+static const casadi_int casadi_s0[3] = {3, 1, 1};
+static const casadi_int casadi_s1[3] = {5, 1, 1};
 
-/* qs_vp_obstacle_rate_f32:(rate_radial[5],pdot[3])->(hess_dot[3x3]) */
+/* qs_vp_obstacle_rate_f32:(hess_dot_pdot_sum[3],rate_radial[5],pdot[3])->(hess_dot_pdot_sum[3]) */
 static const float qs_zeros_casadi_f0[5] = {0};
+
+#if defined(__GNUC__)
+static inline __attribute__((always_inline)) int qs_body_casadi_f0(const float* qs_in0, const float* qs_in1, const float* qs_in2, float* qs_out0);
+#endif
+static inline int qs_body_casadi_f0(const float* qs_in0, const float* qs_in1, const float* qs_in2, float* qs_out0) {
+  float a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
+  float a12;
+  a00=qs_in0[0];
+  a01=qs_in1[0];
+  a02=qs_in1[3];
+  a03=qs_in2[0];
+  a04=(a03*a01);
+  a05=qs_in2[1];
+  a06=qs_in1[1];
+  a07=(a05*a06);
+  a08=(a04+a07);
+  a09=qs_in2[2];
+  a10=qs_in1[2];
+  a11=(a09*a10);
+  a08=(a08+a11);
+  a08=casadi_sq(a08);
+  a02=(a02*a08);
+  a08=(a01*a02);
+  a12=qs_in1[4];
+  a04=(2.0f*a04);
+  a07=(2.0f*a07);
+  a04=(a04+a07);
+  a11=(2.0f*a11);
+  a04=(a04+a11);
+  a11=(a03*a04);
+  a03=casadi_sq(a03);
+  a07=casadi_sq(a05);
+  a03=(a03+a07);
+  a07=casadi_sq(a09);
+  a03=(a03+a07);
+  a01=(a01*a03);
+  a11=(a11+a01);
+  a11=(a12*a11);
+  a08=(a08+a11);
+  a00=(a00+a08);
+  qs_out0[0]=a00;
+  a00=qs_in0[1];
+  a08=(a06*a02);
+  a05=(a05*a04);
+  a06=(a06*a03);
+  a05=(a05+a06);
+  a05=(a12*a05);
+  a08=(a08+a05);
+  a00=(a00+a08);
+  qs_out0[1]=a00;
+  a00=qs_in0[2];
+  a02=(a10*a02);
+  a09=(a09*a04);
+  a10=(a10*a03);
+  a09=(a09+a10);
+  a12=(a12*a09);
+  a02=(a02+a12);
+  a00=(a00+a02);
+  qs_out0[2]=a00;
+  return 0;
+}
+
+int qs_vp_obstacle_rate_f32_direct(const float* qs_in0, const float* qs_in1, const float* qs_in2, float* qs_out0) {
+  return qs_body_casadi_f0(qs_in0, qs_in1, qs_in2, qs_out0);
+}
 
 static int casadi_f0(const float** arg, float** res, casadi_int* iw, float* w, int mem) {
   (void)iw;
   (void)w;
   (void)mem;
-  /* NULL input = zeros, NULL output = not written (CasADi's convention), */
-  /* resolved once per argument. */
-  const float* qs_in0 = arg[0] ? arg[0] : qs_zeros_casadi_f0;
-  const float* qs_in1 = arg[1] ? arg[1] : qs_zeros_casadi_f0;
-  float qs_sink[9];
-  float* qs_out0 = res[0] ? res[0] : qs_sink;
-  float a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
-  float a12, a13, a14, a15;
-  a00=qs_in0[4];
-  a01=qs_in1[1];
-  a02=qs_in0[1];
-  a03=(a01*a02);
-  a04=qs_in1[2];
-  a05=qs_in0[2];
-  a06=(a04*a05);
-  a07=(a03+a06);
-  a08=3.0f;
-  a09=qs_in1[0];
-  a10=qs_in0[0];
-  a11=(a09*a10);
-  a12=(a08*a11);
-  a12=(a07+a12);
-  a12=(a00*a12);
-  a13=qs_in0[3];
-  a07=(a11+a07);
-  a13=(a13*a07);
-  a07=casadi_sq(a10);
-  a07=(a13*a07);
-  a12=(a12+a07);
-  qs_out0[0]=a12;
-  a12=(a10*a13);
-  a07=(a02*a12);
-  a14=(a09*a02);
-  a15=(a01*a10);
-  a14=(a14+a15);
-  a14=(a00*a14);
-  a07=(a07+a14);
-  qs_out0[1]=a07;
-  a12=(a05*a12);
-  a09=(a09*a05);
-  a10=(a04*a10);
-  a09=(a09+a10);
-  a09=(a00*a09);
-  a12=(a12+a09);
-  qs_out0[2]=a12;
-  qs_out0[3]=a07;
-  a07=(a11+a06);
-  a09=(a08*a03);
-  a07=(a07+a09);
-  a07=(a00*a07);
-  a09=casadi_sq(a02);
-  a09=(a13*a09);
-  a07=(a07+a09);
-  qs_out0[4]=a07;
-  a01=(a01*a05);
-  a04=(a04*a02);
-  a01=(a01+a04);
-  a01=(a00*a01);
-  a02=(a02*a05);
-  a02=(a02*a13);
-  a01=(a01+a02);
-  qs_out0[5]=a01;
-  qs_out0[6]=a12;
-  qs_out0[7]=a01;
-  a11=(a11+a03);
-  a08=(a08*a06);
-  a11=(a11+a08);
-  a00=(a00*a11);
-  a05=casadi_sq(a05);
-  a13=(a13*a05);
-  a00=(a00+a13);
-  qs_out0[8]=a00;
-  return 0;
+  /* NULL input = zeros, NULL output = not written (CasADi's convention). */
+  float qs_sink[3];
+  return qs_body_casadi_f0(arg[0] ? arg[0] : qs_zeros_casadi_f0, arg[1] ? arg[1] : qs_zeros_casadi_f0, arg[2] ? arg[2] : qs_zeros_casadi_f0, res[0] ? res[0] : qs_sink);
 }
 
 int qs_vp_obstacle_rate_f32(const float** arg, float** res, casadi_int* iw, float* w, int mem){
@@ -151,7 +144,7 @@ void qs_vp_obstacle_rate_f32_incref(void) {
 void qs_vp_obstacle_rate_f32_decref(void) {
 }
 
-casadi_int qs_vp_obstacle_rate_f32_n_in(void) { return 2;}
+casadi_int qs_vp_obstacle_rate_f32_n_in(void) { return 3;}
 
 casadi_int qs_vp_obstacle_rate_f32_n_out(void) { return 1;}
 
@@ -163,15 +156,16 @@ float qs_vp_obstacle_rate_f32_default_in(casadi_int i) {
 
 const char* qs_vp_obstacle_rate_f32_name_in(casadi_int i) {
   switch (i) {
-    case 0: return "rate_radial";
-    case 1: return "pdot";
+    case 0: return "hess_dot_pdot_sum";
+    case 1: return "rate_radial";
+    case 2: return "pdot";
     default: return 0;
   }
 }
 
 const char* qs_vp_obstacle_rate_f32_name_out(casadi_int i) {
   switch (i) {
-    case 0: return "hess_dot";
+    case 0: return "hess_dot_pdot_sum";
     default: return 0;
   }
 }
@@ -180,19 +174,20 @@ const casadi_int* qs_vp_obstacle_rate_f32_sparsity_in(casadi_int i) {
   switch (i) {
     case 0: return casadi_s0;
     case 1: return casadi_s1;
+    case 2: return casadi_s0;
     default: return 0;
   }
 }
 
 const casadi_int* qs_vp_obstacle_rate_f32_sparsity_out(casadi_int i) {
   switch (i) {
-    case 0: return casadi_s2;
+    case 0: return casadi_s0;
     default: return 0;
   }
 }
 
 int qs_vp_obstacle_rate_f32_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  if (sz_arg) *sz_arg = 2;
+  if (sz_arg) *sz_arg = 3;
   if (sz_res) *sz_res = 1;
   if (sz_iw) *sz_iw = 0;
   if (sz_w) *sz_w = 0;
@@ -200,7 +195,7 @@ int qs_vp_obstacle_rate_f32_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_
 }
 
 int qs_vp_obstacle_rate_f32_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  if (sz_arg) *sz_arg = 2*sizeof(const float*);
+  if (sz_arg) *sz_arg = 3*sizeof(const float*);
   if (sz_res) *sz_res = 1*sizeof(float*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
   if (sz_w) *sz_w = 0*sizeof(float);

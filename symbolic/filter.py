@@ -36,6 +36,12 @@ class FilterDerivation:
         Step inputs.
     qbar_next, qbar_dot_next, qbar_ddot_next : sympy.Expr
         Exact state after ``dt`` and (12)'s acceleration at that state.
+    transition_symbols : sympy.Matrix
+        2 x 2 symbols ``T_ij`` (row i, column j) standing for :attr:`transition`.
+    qbar_next_t, qbar_dot_next_t, qbar_ddot_next_t : sympy.Expr
+        The same step in ``transition_symbols`` instead of ``exp(A dt)``: a runtime with a
+        fixed ``dt`` evaluates the transition (the only transcendental) once and applies it
+        every step.
     """
 
     bp: sp.Symbol
@@ -51,6 +57,10 @@ class FilterDerivation:
     qbar_next: sp.Expr
     qbar_dot_next: sp.Expr
     qbar_ddot_next: sp.Expr
+    transition_symbols: sp.Matrix
+    qbar_next_t: sp.Expr
+    qbar_dot_next_t: sp.Expr
+    qbar_ddot_next_t: sp.Expr
 
 
 def companion(bp: sp.Expr, kp: sp.Expr) -> sp.Matrix:
@@ -90,12 +100,17 @@ def derive_filter() -> FilterDerivation:
     qbar, qbar_dot, q = sp.symbols("qbar qbar_dot q", real=True)
     dt = sp.Symbol("dt", nonnegative=True)
     transition = sp.simplify((companion(bp, critical_kp) * dt).exp())
-    state = transition * sp.Matrix([qbar - q, qbar_dot])
-    # Kept as q + z(dt) (not simplified) so that exp(-b' dt) is the only transcendental and
-    # q is not multiplied by exp(b' dt) exp(-b' dt) in floating point.
-    qbar_next = q + state[0]
-    qbar_dot_next = state[1]
-    qbar_ddot_next = critical_kp * (q - qbar_next) - 2 * bp * qbar_dot_next  # (12)
+    transition_symbols = sp.Matrix(2, 2, sp.symbols("T00 T01 T10 T11", real=True))
+
+    def step(t: sp.Matrix) -> tuple[sp.Expr, sp.Expr, sp.Expr]:
+        state = t * sp.Matrix([qbar - q, qbar_dot])
+        # Kept as q + z(dt) (not simplified) so that exp(-b' dt) is the only transcendental
+        # and q is not multiplied by exp(b' dt) exp(-b' dt) in floating point.
+        nxt = q + state[0]
+        return nxt, state[1], critical_kp * (q - nxt) - 2 * bp * state[1]  # (12)
+
+    qbar_next, qbar_dot_next, qbar_ddot_next = step(transition)
+    qbar_next_t, qbar_dot_next_t, qbar_ddot_next_t = step(transition_symbols)
     return FilterDerivation(
         bp=bp,
         kp=kp,
@@ -110,6 +125,10 @@ def derive_filter() -> FilterDerivation:
         qbar_next=qbar_next,
         qbar_dot_next=qbar_dot_next,
         qbar_ddot_next=qbar_ddot_next,
+        transition_symbols=transition_symbols,
+        qbar_next_t=qbar_next_t,
+        qbar_dot_next_t=qbar_dot_next_t,
+        qbar_ddot_next_t=qbar_ddot_next_t,
     )
 
 

@@ -55,6 +55,7 @@ __all__ = [
     "ObstaclePotential",
     "derive_potential",
     "hess_dot_from_radial",
+    "hess_dot_pdot_from_radial",
     "radial_assembly",
     "radial_profile",
 ]
@@ -196,6 +197,42 @@ def hess_dot_from_radial(radial: sp.Matrix, pdot: sp.Matrix) -> sp.Matrix:
     return (k_nn * s) * (n * n.T) + k * (pdot * n.T + n * pdot.T + s * sp.eye(3))
 
 
+def hess_dot_pdot_from_radial(radial: sp.Matrix, pdot: sp.Matrix) -> sp.Matrix:
+    """``(dH/dt) pdot`` of one obstacle from its ``rate_radial`` column: the term of (14).
+
+    (14) needs the Hessian rate only applied to ``pdot``; with ``s = n' pdot`` that is
+    ``k_nn s^2 n + k (2 s pdot + (pdot' pdot) n)``, 3 entries instead of 9 and a fraction of
+    the operations.  :func:`derive_potential` proves it equal to
+    ``hess_dot_from_radial(radial, pdot) * pdot``.
+
+    Parameters
+    ----------
+    radial : sympy.Matrix
+        ``[n (3), k_nn, k]`` (:attr:`ObstaclePotential.rate_radial`).
+    pdot : sympy.Matrix
+        The VP velocity of (11) [m/s].
+
+    Returns
+    -------
+    sympy.Matrix
+        ``(dH/dt) pdot`` [m/s^3].
+    """
+    n = radial[0:3, 0]
+    k_nn, k = radial[3], radial[4]
+    s = (n.T * pdot)[0, 0]
+    speed2 = (pdot.T * pdot)[0, 0]
+    return (k_nn * s**2) * n + k * (2 * s * pdot + speed2 * n)
+
+
+def _prove_rate_product() -> None:
+    """Prove :func:`hess_dot_pdot_from_radial` = :func:`hess_dot_from_radial` times pdot."""
+    radial = sp.Matrix(sp.symbols(f"radial_0:{RATE_RADIAL_SIZE}", real=True))
+    pdot = vector("v")
+    difference = hess_dot_from_radial(radial, pdot) * pdot - hess_dot_pdot_from_radial(radial, pdot)
+    if any(sp.expand(e) != 0 for e in difference):
+        raise ArithmeticError("(dH/dt) pdot of the radial form differs from its product form")
+
+
 def _profile_derivatives(
     phi_d: sp.Expr, d: sp.Symbol, r_in: sp.Expr, r_out: sp.Expr, sigma: sp.Symbol
 ) -> list[sp.Expr]:
@@ -254,6 +291,7 @@ def _radial_scalars(profile: list[sp.Expr], d: sp.Symbol, r: sp.Matrix) -> sp.Ma
     """``[n (3), phi', a, b, k_nn, k]`` of ``phi(d)``, ``d = ||r||`` (formula branch)."""
     _, slope, curvature, third = profile
     _prove_rate_coefficients(d)
+    _prove_rate_product()
     b = slope / d
     a = curvature - b
     k = a / d

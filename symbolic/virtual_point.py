@@ -32,6 +32,11 @@ class VirtualPoint:
         Sum over obstacles of grad phi, H and dH/dt along p_dot.
     pdot, pddot, pdddot : sympy.Matrix
         (11), (13), (14).
+    hess_dot_pdot : sympy.Matrix
+        Sum over obstacles of ``(dH/dt) p_dot`` (the last term of (14), 3 entries).
+    pdddot_rate : sympy.Matrix
+        (14) with that term as :attr:`hess_dot_pdot`: ``eta qbar_ddot - H p_ddot -
+        hess_dot_pdot`` (what a runtime that forms ``(dH/dt) p_dot`` directly evaluates).
     """
 
     qbar: sp.Matrix
@@ -44,6 +49,8 @@ class VirtualPoint:
     pdot: sp.Matrix
     pddot: sp.Matrix
     pdddot: sp.Matrix
+    hess_dot_pdot: sp.Matrix
+    pdddot_rate: sp.Matrix
 
 
 def build_virtual_point() -> VirtualPoint:
@@ -61,7 +68,22 @@ def build_virtual_point() -> VirtualPoint:
     pdot = eta * qbar - grad  # (11)
     pddot = eta * qbar_dot - hess * pdot  # (13)
     pdddot = eta * qbar_ddot - hess * pddot - hess_dot * pdot  # (14)
-    return VirtualPoint(qbar, qbar_dot, qbar_ddot, eta, grad, hess, hess_dot, pdot, pddot, pdddot)
+    hess_dot_pdot = vector("hess_dot_pdot")
+    pdddot_rate = eta * qbar_ddot - hess * pddot - hess_dot_pdot  # (14), (dH/dt) pdot given
+    return VirtualPoint(
+        qbar,
+        qbar_dot,
+        qbar_ddot,
+        eta,
+        grad,
+        hess,
+        hess_dot,
+        pdot,
+        pddot,
+        pdddot,
+        hess_dot_pdot,
+        pdddot_rate,
+    )
 
 
 def verify_derivatives() -> tuple[sp.Matrix, sp.Matrix]:

@@ -52,7 +52,11 @@ FLOAT_BOUNDS = {
 #: sums of terms up to ~1e4 times larger than themselves (e.g. H_ii = phi'' n_i^2 +
 #: (phi'/d)(1 - n_i^2) near r_in), so *any* two correct double implementations differ there by
 #: that factor times the unit roundoff; every other output is compared entry by entry.
-NORMWISE_BLOCKS = {"qs_vp": [(6, 9), (13, 22), (22, 31)]}
+NORMWISE_BLOCKS = {
+    "qs_vp": [(6, 9), (13, 22), (22, 31)],
+    # qs_vp's layout without hess_dot: what the onboard runtime's pieces compute
+    "qs_vp_pieces": [(6, 9), (13, 22)],
+}
 
 
 def _rel_err(got: np.ndarray, ref: np.ndarray, name: str = "") -> float:
@@ -580,9 +584,10 @@ def test_constant_disturbance_offset_matches_derivation(library):
 
 def _vp_by_pieces(library, inp, suffix=""):
     """(11), (13), (14) as firmware_c's step computes them: qs_vp_obstacle_active selects the
-    columns, qs_vp_obstacle / qs_vp_obstacle_rate are summed over those only (in column order,
-    from zero; the rate from the rate_radial coefficients of qs_vp_obstacle), qs_vp_velocity
-    and qs_vp_derivatives combine.  Returns qs_vp's output layout."""
+    columns, qs_vp_obstacle / qs_vp_obstacle_rate chain the sums over those only (in column
+    order, from zero; the rate from the rate_radial coefficients of qs_vp_obstacle),
+    qs_vp_velocity and qs_vp_derivatives combine -- or, where no column is active,
+    qs_vp_free.  Returns qs_vp's output layout."""
     p, obs = inp["p"], inp["obstacles"]
     n, n_obs = len(p), obs.shape[2]
     active = [
@@ -597,17 +602,18 @@ def _vp_by_pieces(library, inp, suffix=""):
     # Sums in the precision of the C code (the runtime's qs_real).
     dt = np.float32 if suffix else np.float64
     phi, grad = np.zeros(n, dt), np.zeros((n, 3), dt)
-    hess, hdot = np.zeros((n, 3, 3), dt), np.zeros((n, 3, 3), dt)
+    hess, hdp = np.zeros((n, 3, 3), dt), np.zeros((n, 3), dt)
     radial: dict[int, np.ndarray] = {}
     with np.errstate(all="ignore"):
         for j in range(n_obs):
             a = active[j]
+            sums = {"phi_sum": phi[a], "grad_phi_sum": grad[a], "hess_sum": hess[a]}
             t_phi, t_grad, t_hess, t_radial = _c_batch(
-                library, "qs_vp_obstacle" + suffix, {"p": p[a], "obstacle": obs[a, :, j]}
+                library, "qs_vp_obstacle" + suffix, {"p": p[a], "obstacle": obs[a, :, j], **sums}
             )
-            phi[a] += np.asarray(t_phi).reshape(-1)
-            grad[a] += t_grad
-            hess[a] += t_hess
+            phi[a] = np.asarray(t_phi).reshape(-1)
+            grad[a] = t_grad
+            hess[a] = t_hess
             radial[j] = t_radial
         (pdot,) = _c_batch(
             library,
@@ -616,12 +622,11 @@ def _vp_by_pieces(library, inp, suffix=""):
         )
         for j in range(n_obs):
             a = active[j]
-            (t_hdot,) = _c_batch(
+            (hdp[a],) = _c_batch(
                 library,
                 "qs_vp_obstacle_rate" + suffix,
-                {"rate_radial": radial[j], "pdot": pdot[a]},
+                {"hess_dot_pdot_sum": hdp[a], "rate_radial": radial[j], "pdot": pdot[a]},
             )
-            hdot[a] += t_hdot
         pddot, pdddot = _c_batch(
             library,
             "qs_vp_derivatives" + suffix,
@@ -632,16 +637,26 @@ def _vp_by_pieces(library, inp, suffix=""):
                 "eta": inp["eta"],
                 "grad_phi": grad,
                 "hess": hess,
-                "hess_dot": hdot,
+                "hess_dot_pdot": hdp,
             },
         )
-    return _flat([pdot, pddot, pdddot, grad, phi[:, None], hess, hdot])
+        free = ~np.any(active, axis=0)
+        assert 0 < free.mean() < 1  # both paths are exercised
+        free_out = _c_batch(
+            library,
+            "qs_vp_free" + suffix,
+            {k: inp[k][free] for k in ("qbar", "qbar_dot", "qbar_ddot", "eta")},
+        )
+        for full, part in zip((pdot, pddot, pdddot), free_out, strict=True):
+            full[free] = part
+    return _flat([pdot, pddot, pdddot, grad, phi[:, None], hess])
 
 
 def test_vp_pieces_match_independent_numpy(library):
     inp = _inputs("qs_vp", 210)
     got = _vp_by_pieces(library, inp)
-    assert _rel_err(got, numpy_reference("qs_vp", inp), "qs_vp") <= DOUBLE_TOLERANCE
+    want = numpy_reference("qs_vp", inp)[:, : got.shape[1]]  # all but hess_dot (last)
+    assert _rel_err(got, want, "qs_vp_pieces") <= DOUBLE_TOLERANCE
 
 
 def test_vp_pieces_reproduce_qs_vp_exactly(library):
@@ -649,7 +664,7 @@ def test_vp_pieces_reproduce_qs_vp_exactly(library):
     for suffix in ("", "_f32"):
         inp = _inputs("qs_vp", 220)
         got = _vp_by_pieces(library, inp, suffix)
-        whole = _flat(_c_batch(library, "qs_vp" + suffix, inp))
+        whole = _flat(_c_batch(library, "qs_vp" + suffix, inp)[:-1])  # all but hess_dot
         same = (got == whole) | (np.isnan(got) & np.isnan(whole))
         assert same.all(), f"qs_vp{suffix}: {np.count_nonzero(~same)} entries differ"
 
@@ -657,7 +672,7 @@ def test_vp_pieces_reproduce_qs_vp_exactly(library):
 def test_vp_pieces_float_within_stated_bound(library):
     inp = _inputs("qs_vp", 12346)
     single, double = _vp_by_pieces(library, inp, "_f32"), _vp_by_pieces(library, inp)
-    assert _rel_err(single, double, "qs_vp") <= FLOAT_BOUNDS["qs_vp"]
+    assert _rel_err(single, double, "qs_vp_pieces") <= FLOAT_BOUNDS["qs_vp"]
 
 
 @pytest.mark.parametrize("suffix", ["", "_f32"])
@@ -693,11 +708,17 @@ def test_vp_obstacle_terms_vanish_exactly_where_inactive(library, suffix):
     assert set(np.unique(active)) <= {0.0, 1.0}
     inactive = active == 0
     assert 0.2 < inactive.mean() < 0.9  # both sides are exercised
-    phi, grad, hess, radial = _c_batch(library, "qs_vp_obstacle" + suffix, args)
+    zero_sums = {"phi_sum": np.zeros(n), "grad_phi_sum": np.zeros((n, 3))}
+    zero_sums["hess_sum"] = np.zeros((n, 3, 3))
+    phi, grad, hess, radial = _c_batch(library, "qs_vp_obstacle" + suffix, {**args, **zero_sums})
     (hdot,) = _c_batch(
         library,
         "qs_vp_obstacle_rate" + suffix,
-        {"rate_radial": radial, "pdot": rng.normal(size=(n, 3))},
+        {
+            "hess_dot_pdot_sum": np.zeros((n, 3)),
+            "rate_radial": radial,
+            "pdot": rng.normal(size=(n, 3)),
+        },
     )
     for out in (phi, grad, hess, radial, hdot):
         flat = np.asarray(out).reshape(n, -1)
@@ -710,3 +731,31 @@ def test_vp_obstacle_terms_vanish_exactly_where_inactive(library, suffix):
     # The clearance d - r_in (the runtime's VP step limit), to a few roundings of d.
     gap_err = np.abs(np.asarray(gap).reshape(n) - (d - obstacle[:, 3]))
     assert np.all(gap_err <= 4 * np.finfo(dtype).eps * (d + obstacle[:, 3]))
+
+
+@pytest.mark.parametrize("suffix", ["", "_f32"])
+def test_filter_transition_then_apply_is_filter_step_exactly(library, suffix):
+    """The runtime keeps qs_filter_transition's exp(A dt) for a fixed dt and applies it with
+    qs_filter_apply: bit for bit what qs_filter_step computes (same SX)."""
+    inp = _inputs("qs_filter_step", 240)
+    (transition,) = _c_batch(
+        library, "qs_filter_transition" + suffix, {"bp": inp["bp"], "dt": inp["dt"]}
+    )
+    applied = _c_batch(
+        library,
+        "qs_filter_apply" + suffix,
+        {**{k: inp[k] for k in ("qbar", "qbar_dot", "q", "bp")}, "transition": transition},
+    )
+    whole = _c_batch(library, "qs_filter_step" + suffix, inp)[0:2]
+    for got, want in zip(applied, whole, strict=True):
+        assert np.array_equal(np.asarray(got), np.asarray(want))
+    # exp(A dt) against the closed form of the critically damped companion matrix
+    bp, h = np.asarray(inp["bp"]).reshape(-1), np.asarray(inp["dt"]).reshape(-1)
+    e = np.exp(-bp * h)
+    closed = np.stack(
+        [e * (1 + bp * h), -(bp**2) * h * e, h * e, e * (1 - bp * h)], axis=1
+    )  # column-major [[T00, T01], [T10, T11]]
+    got_t = np.asarray(transition).transpose(0, 2, 1).reshape(len(bp), 4)
+    eps = np.finfo(np.float32 if suffix else np.float64).eps
+    # a few roundings (of bp and dt too, in float) relative to max(1, |T_ij|)
+    assert np.all(np.abs(got_t - closed) <= 32 * eps * np.maximum(1.0, np.abs(closed)))

@@ -7,6 +7,7 @@ users compile into flight code.
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import pytest
@@ -38,6 +39,9 @@ CONTRACT = [
     "qs_vp_obstacle_rate",
     "qs_vp_velocity",
     "qs_vp_derivatives",
+    "qs_vp_free",
+    "qs_filter_transition",
+    "qs_filter_apply",
 ]
 
 
@@ -69,11 +73,23 @@ def test_argument_order_is_the_contract():
         "qs_dmin": (["B", "q_hi", "q_lo", "T"], ["Dmin"]),
         "qs_gain_margins": (["gains", "eta", "bp", "epsbar"], ["margins"]),
         "qs_vp_obstacle_active": (["p", "obstacle"], ["active", "gap"]),
-        "qs_vp_obstacle": (["p", "obstacle"], ["phi", "grad_phi", "hess", "rate_radial"]),
-        "qs_vp_obstacle_rate": (["rate_radial", "pdot"], ["hess_dot"]),
+        "qs_vp_obstacle": (
+            ["p", "obstacle", "phi_sum", "grad_phi_sum", "hess_sum"],
+            ["phi_sum", "grad_phi_sum", "hess_sum", "rate_radial"],
+        ),
+        "qs_vp_obstacle_rate": (
+            ["hess_dot_pdot_sum", "rate_radial", "pdot"],
+            ["hess_dot_pdot_sum"],
+        ),
+        "qs_vp_free": (
+            ["qbar", "qbar_dot", "qbar_ddot", "eta"],
+            ["pdot", "pddot", "pdddot"],
+        ),
+        "qs_filter_transition": (["bp", "dt"], ["transition"]),
+        "qs_filter_apply": (["qbar", "qbar_dot", "q", "bp", "transition"], ["qbar", "qbar_dot"]),
         "qs_vp_velocity": (["qbar", "eta", "grad_phi"], ["pdot"]),
         "qs_vp_derivatives": (
-            ["qbar", "qbar_dot", "qbar_ddot", "eta", "grad_phi", "hess", "hess_dot"],
+            ["qbar", "qbar_dot", "qbar_ddot", "eta", "grad_phi", "hess", "hess_dot_pdot"],
             ["pddot", "pdddot"],
         ),
     }
@@ -190,3 +206,76 @@ def test_casadi_null_argument_convention_is_kept(host_objects, tmp_path):
         ]
     )
     assert "null convention ok" in _run([str(exe)])
+
+
+DIRECT_C = r"""
+#include <stdio.h>
+#include <string.h>
+#include "qs_controller.h"
+#include "qs_controller_f32.h"
+#include "qs_vp_obstacle_f32.h"
+
+/* NAME_direct (one pointer per argument) runs the same statements as NAME (pointer arrays). */
+int main(void) {
+  double x[3] = {0.1, -0.2, 0.3}, xdot[3] = {0.3, 0.2, -0.4}, R[9] = {1, 0, 0, 0, 1, 0, 0, 0, 1};
+  double xd[3] = {0.2, 0.1, -0.1}, xd1[3] = {0.5, -0.1, 0.2}, xd2[3] = {-0.3, 0.2, 0.1};
+  double xd3[3] = {0.1, 0.4, -0.2}, lam = 5.0, w3 = 0.25;
+  double gains[7] = {0.5, 9.81, 2, 2, 10, 6, 2};
+  double lamdot_a, w_a[3], ve_a[3], lamdot_b, w_b[3], ve_b[3];
+  const double* arg[10] = {x, xdot, R, &lam, xd, xd1, xd2, xd3, &w3, gains};
+  double* res[3] = {&lamdot_a, w_a, ve_a};
+  float p[3] = {0.9f, 0.2f, -0.1f}, ob[6] = {0.1f, 0.0f, 0.0f, 0.4f, 1.5f, 0.8f};
+  float phi0 = 0.25f, g0[3] = {0.1f, -0.2f, 0.3f}, h0[9] = {1, 2, 3, 4, 5, 6, 7, 8, 9};
+  float phi_a, g_a[3], h_a[9], r_a[5], phi_b, g_b[3], h_b[9], r_b[5];
+  const float* farg[5] = {p, ob, &phi0, g0, h0};
+  float* fres[4] = {&phi_a, g_a, h_a, r_a};
+  if (qs_controller(arg, res, 0, 0, 0)) return 1;
+  if (qs_controller_direct(x, xdot, R, &lam, xd, xd1, xd2, xd3, &w3, gains, &lamdot_b, w_b, ve_b))
+    return 1;
+  if (memcmp(&lamdot_a, &lamdot_b, sizeof lamdot_a) || memcmp(w_a, w_b, sizeof w_a) ||
+      memcmp(ve_a, ve_b, sizeof ve_a))
+    return 2;
+  if (qs_vp_obstacle_f32(farg, fres, 0, 0, 0)) return 1;
+  if (qs_vp_obstacle_f32_direct(p, ob, &phi0, g0, h0, &phi_b, g_b, h_b, r_b)) return 1;
+  if (memcmp(&phi_a, &phi_b, sizeof phi_a) || memcmp(g_a, g_b, sizeof g_a) ||
+      memcmp(h_a, h_b, sizeof h_a) || memcmp(r_a, r_b, sizeof r_a))
+    return 3;
+  if (!(phi_a > phi0)) return 4; /* the VP is inside r_out: a term was added */
+  puts("direct ok");
+  return 0;
+}
+"""
+
+
+def test_direct_entry_points_compute_what_the_array_api_computes(host_objects, tmp_path):
+    src = tmp_path / "direct.c"
+    src.write_text(DIRECT_C)
+    exe = tmp_path / "direct"
+    _run(
+        [
+            "gcc",
+            *HOST_FLAGS,
+            f"-I{GENERATED}",
+            str(src),
+            *map(str, host_objects),
+            "-lm",
+            "-o",
+            str(exe),
+        ]
+    )
+    assert "direct ok" in _run([str(exe)])
+
+
+def test_direct_entry_point_declared_with_the_documented_arguments():
+    """Every straight-line function has NAME_direct(inputs..., outputs..._out) in its header,
+    in the order of the manifest; qs_vp (an MX function with work arrays) has none."""
+    for f in MANIFEST["functions"]:
+        header = (GENERATED / f"{f['name']}.h").read_text()
+        m = re.search(rf"int {f['name']}_direct\(([^)]*)\);", header)
+        if f["name"] in ("qs_vp", "qs_vp_f32"):
+            assert m is None
+            continue
+        assert m is not None, f["name"]
+        names = [p.split("*")[-1].strip() for p in m.group(1).split(",")]
+        expected = [a["name"] for a in f["inputs"]] + [a["name"] + "_out" for a in f["outputs"]]
+        assert names == expected, f["name"]

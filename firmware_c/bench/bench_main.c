@@ -16,7 +16,8 @@
  *
  * Labels: the function name, and for qs_onboard_step a path suffix (":nominal" with the VP
  * outside every obstacle's influence (phi = 0: no per-obstacle terms are evaluated),
- * ":near_obstacle" inside an r_out (phi > 0), ":substepped" when the VP step was split,
+ * ":near_obstacle" inside one obstacle's r_out (phi > 0), ":near_two_obstacles" inside two,
+ * ":substepped" when the VP step was split,
  * ":fault" for the safe-command path; after the stream, ":four_obstacles" and
  * ":four_obstacles_substepped" for the synthetic worst case below) and for
  * qs_master_on_feedback ":projected" when the PSPM constraint was active.
@@ -51,6 +52,19 @@ static void label(const char* name, const char* suffix) {
   fputs(name, stdout);
   if (suffix) fputs(suffix, stdout);
   fputc('\n', stdout);
+}
+
+/* Obstacles (gain > 0) whose influence region ||p - p_o|| < r_out contains p (compared
+ * squared: a label only, not the runtime's test). */
+static int influencing(const qs_onboard_config_t* c, const qs_real p[3]) {
+  int count = 0;
+  for (int j = 0; j < QS_MAX_OBSTACLES; j++) {
+    const qs_obstacle_t* ob = &c->obstacles[j];
+    qs_real d2 = 0;
+    for (int i = 0; i < 3; i++) d2 += (p[i] - ob->position[i]) * (p[i] - ob->position[i]);
+    if (ob->gain > (qs_real)0 && d2 < ob->r_out * ob->r_out) count++;
+  }
+  return count;
 }
 
 static qs_onboard_t onboard;
@@ -194,8 +208,9 @@ int main(void) {
         BRACKET(st = qs_onboard_step(&onboard, x, xdot, R, dt, &out));
         label("qs_onboard_step", (out.flags & QS_FLAG_FAULT)           ? ":fault"
                                  : (out.flags & QS_FLAG_VP_SUBSTEPPED) ? ":substepped"
-                                 : (out.phi > (qs_real)0)              ? ":near_obstacle"
-                                                                       : ":nominal");
+                                 : !(out.phi > (qs_real)0)             ? ":nominal"
+                                 : (influencing(&onboard.cfg, out.p) > 1) ? ":near_two_obstacles"
+                                                                          : ":near_obstacle");
         break;
       }
       case PIL_EV_ON_COMMAND: {

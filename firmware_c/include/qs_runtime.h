@@ -43,40 +43,17 @@ extern "C" {
 #endif
 
 /* ---- precision --------------------------------------------------------------------- */
-/* QS_ONBOARD_WORK_*: lengths of the work arrays of qs_onboard_work_t, those the generated
- * qs_controller of the build's precision asks for (QS_CONTROLLER_SZ_* /
- * QS_CONTROLLER_F32_SZ_*, at least 1): it has the most arguments of the generated functions
- * that the onboard side calls on them, all of which are straight-line code without w[] or
- * iw[]; res[] is the longer of qs_controller's and qs_vp_obstacle's (four outputs).
- * qs_runtime_onboard.c checks at build time that qs_filter_step, qs_haptic and the qs_vp_*
- * pieces fit (qs_gain_margins, run by init before *s is written, keeps its small arrays on
- * the stack). */
+/* The generated headers are included for casadi_int (the generated declarations use it):
+ * the runtime calls the generated functions through their _direct entry points, which need
+ * no work arrays. */
 #if defined(QS_REAL_DOUBLE) && QS_REAL_DOUBLE
 typedef double qs_real;
 #define QS_REAL_IS_DOUBLE 1 /* 1 in the double build, 0 in the float (flight) build */
 #include "qs_controller.h"
-#include "qs_vp_obstacle.h"
-#define QS_ONBOARD_WORK_ARG QS_NZ(QS_CONTROLLER_SZ_ARG)
-#if QS_CONTROLLER_SZ_RES >= QS_VP_OBSTACLE_SZ_RES
-#define QS_ONBOARD_WORK_RES QS_NZ(QS_CONTROLLER_SZ_RES)
-#else
-#define QS_ONBOARD_WORK_RES QS_NZ(QS_VP_OBSTACLE_SZ_RES)
-#endif
-#define QS_ONBOARD_WORK_IW QS_NZ(QS_CONTROLLER_SZ_IW)
-#define QS_ONBOARD_WORK_W QS_NZ(QS_CONTROLLER_SZ_W)
 #else
 typedef float qs_real;
 #define QS_REAL_IS_DOUBLE 0
 #include "qs_controller_f32.h"
-#include "qs_vp_obstacle_f32.h"
-#define QS_ONBOARD_WORK_ARG QS_NZ(QS_CONTROLLER_F32_SZ_ARG)
-#if QS_CONTROLLER_F32_SZ_RES >= QS_VP_OBSTACLE_F32_SZ_RES
-#define QS_ONBOARD_WORK_RES QS_NZ(QS_CONTROLLER_F32_SZ_RES)
-#else
-#define QS_ONBOARD_WORK_RES QS_NZ(QS_VP_OBSTACLE_F32_SZ_RES)
-#endif
-#define QS_ONBOARD_WORK_IW QS_NZ(QS_CONTROLLER_F32_SZ_IW)
-#define QS_ONBOARD_WORK_W QS_NZ(QS_CONTROLLER_F32_SZ_W)
 #endif
 /** n, or 1 if n == 0 (C99 has no zero-length arrays), for a size n >= 0: plain integer
  *  arithmetic (no ?:), so the array lengths stay constant expressions that cffi's parser of
@@ -207,29 +184,28 @@ typedef struct {
  *  rate_radial output (checked against the generated header). */
 #define QS_RATE_RADIAL_NUMEL 5
 
-/** Sums over the active obstacles of one VP evaluation and the per-obstacle terms. */
+/** Running sums of the obstacle terms of (11), (13) (qs_vp_obstacle's accumulators). */
 typedef struct {
-  qs_real phi;          /* m^2/s */
-  qs_real grad_phi[3];  /* m/s */
-  qs_real hess[9];      /* 1/s, column-major */
-  qs_real hess_dot[9];  /* 1/s^2, column-major */
-  qs_real term_phi;     /* one obstacle's phi_o */
-  qs_real term_grad[3]; /* one obstacle's grad phi_o */
-  qs_real term_mat[9];  /* one obstacle's Hessian, then its Hessian rate */
+  qs_real phi;         /* m^2/s */
+  qs_real grad_phi[3]; /* m/s */
+  qs_real hess[9];     /* 1/s, column-major */
+} qs_vp_term_sums_t;
+
+/** The sums of one VP evaluation over the active obstacles, in two buffers each: every
+ *  active obstacle reads the sums so far from one and writes the new sums to the other (the
+ *  generated functions take no aliased arguments), and the per-obstacle coefficients of the
+ *  Hessian rate. */
+typedef struct {
+  qs_vp_term_sums_t terms[2];
+  qs_real hess_dot_pdot[2 * 3]; /* m/s^3, (dH/dt) pdot of (14), buffer i at [3 i] */
   qs_real rate_radial[QS_RATE_RADIAL_NUMEL * QS_MAX_OBSTACLES]; /* of the active ones */
 } qs_vp_sums_t;
 
-/** Scratch of qs_onboard_init and qs_onboard_step (kept out of the stack): the work arrays
- *  the generated functions take from their caller (arg[], res[], iw[], w[], shared: the
- *  functions are called one at a time), their packed arguments, the qs_vp evaluation of the
- *  current (sub-)step and the step's working copy of the state (committed only without
- *  fault).  No meaning between calls; written only by the control loop (init and step), so
+/** Scratch of qs_onboard_init and qs_onboard_step (kept out of the stack): the qs_vp
+ *  evaluation of the current (sub-)step with its obstacle sums and the step's working copy
+ *  of the state (committed only without fault).  No meaning between calls; written only by the control loop (init and step), so
  *  it is outside the mailbox's concurrency contract. */
 typedef struct {
-  const qs_real* arg[QS_ONBOARD_WORK_ARG];
-  qs_real* res[QS_ONBOARD_WORK_RES];
-  casadi_int iw[QS_ONBOARD_WORK_IW];
-  qs_real w[QS_ONBOARD_WORK_W];
   qs_vp_eval_t vp;                         /* (11)-(14) at the current (sub-)step start */
   qs_vp_sums_t vp_sums;                    /* the obstacle sums behind vp */
   qs_real p[3];                            /* VP position, filter state being advanced */
@@ -262,6 +238,10 @@ typedef struct {
   /* cfg as the generated functions take it, packed by init (cfg must not change after). */
   qs_real obstacle_table[6 * QS_MAX_OBSTACLES]; /* columns (p_o, r_in, r_out, gain) */
   qs_real gain_vector[7];                       /* (m, g, b, k, gamma, alpha, eps) */
+  /* exp(A h) of the filter (12) for the last (sub-)step length h (0: none yet), so that the
+   * exponential is evaluated only when h changes (control loop only). */
+  qs_real filter_h;             /* s */
+  qs_real filter_transition[4]; /* column-major 2 x 2 (qs_filter_transition) */
   qs_onboard_work_t work; /* scratch of init and step (no meaning between calls) */
 } qs_onboard_t;
 

@@ -9,12 +9,16 @@
 #include "qs_runtime.h"
 
 /* One source for both precisions: QS_GEN(qs_vp) is qs_vp_f32 in the float build and qs_vp in
- * the double build; QS_GENM(QS_VP, SZ_W) the matching header macro. */
+ * the double build, QS_GEN_DIRECT(qs_vp_free) its pointer-per-argument entry point
+ * qs_vp_free_f32_direct / qs_vp_free_direct; QS_GENM(QS_VP, SZ_W) the matching header
+ * macro. */
 #if QS_REAL_IS_DOUBLE
 #define QS_GEN(name) name
+#define QS_GEN_DIRECT(name) name##_direct
 #define QS_GENM(prefix, field) prefix##_##field
 #else
 #define QS_GEN(name) name##_f32
+#define QS_GEN_DIRECT(name) name##_f32_direct
 #define QS_GENM(prefix, field) prefix##_F32_##field
 #endif
 

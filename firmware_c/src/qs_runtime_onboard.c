@@ -25,10 +25,12 @@
 #include <math.h>
 
 #include "qs_controller.h"
-#include "qs_filter_step.h"
+#include "qs_filter_apply.h"
+#include "qs_filter_transition.h"
 #include "qs_gain_margins.h"
 #include "qs_haptic.h"
 #include "qs_vp_derivatives.h"
+#include "qs_vp_free.h"
 #include "qs_vp_obstacle.h"
 #include "qs_vp_obstacle_active.h"
 #include "qs_vp_obstacle_rate.h"
@@ -36,11 +38,13 @@
 #define QS_SQRT(x) sqrt(x)
 #else
 #include "qs_controller_f32.h"
-#include "qs_filter_step_f32.h"
+#include "qs_filter_apply_f32.h"
+#include "qs_filter_transition_f32.h"
 #include "qs_gain_margins_f32.h"
 #include "qs_haptic_f32.h"
 #include "qs_math_f32.h"
 #include "qs_vp_derivatives_f32.h"
+#include "qs_vp_free_f32.h"
 #include "qs_vp_obstacle_active_f32.h"
 #include "qs_vp_obstacle_f32.h"
 #include "qs_vp_obstacle_rate_f32.h"
@@ -70,49 +74,35 @@ QS_STATIC_ASSERT(margins_gains, QS_GENM(QS_GAIN_MARGINS, ARG_GAINS_NUMEL) == 7);
 QS_STATIC_ASSERT(margins_count, QS_GENM(QS_GAIN_MARGINS, RES_MARGINS_NUMEL) == QS_GAIN_MARGIN_COUNT);
 QS_STATIC_ASSERT(vp_substeps, QS_VP_MAX_SUBSTEPS >= 1);
 
-/* The shared work arrays of s->work (sized for qs_controller in qs_runtime.h) fit every
- * generated function called on them (a size of 0 still declares one element; the generated code does
- * not touch w[]/iw[] when their size is 0). */
-#define QS_WORK_FITS(P)                                                                      \
-  (QS_GENM(P, SZ_ARG) <= QS_ONBOARD_WORK_ARG && QS_GENM(P, SZ_RES) <= QS_ONBOARD_WORK_RES &&    \
-   QS_GENM(P, SZ_IW) <= QS_ONBOARD_WORK_IW && QS_GENM(P, SZ_W) <= QS_ONBOARD_WORK_W &&          \
-   QS_GENM(P, N_IN) <= QS_GENM(P, SZ_ARG) && QS_GENM(P, N_OUT) <= QS_GENM(P, SZ_RES))
-QS_STATIC_ASSERT(work_vp_obstacle_active, QS_WORK_FITS(QS_VP_OBSTACLE_ACTIVE));
-QS_STATIC_ASSERT(work_vp_obstacle, QS_WORK_FITS(QS_VP_OBSTACLE));
-QS_STATIC_ASSERT(work_vp_obstacle_rate, QS_WORK_FITS(QS_VP_OBSTACLE_RATE));
-QS_STATIC_ASSERT(work_vp_velocity, QS_WORK_FITS(QS_VP_VELOCITY));
-QS_STATIC_ASSERT(work_vp_derivatives, QS_WORK_FITS(QS_VP_DERIVATIVES));
-QS_STATIC_ASSERT(work_controller, QS_WORK_FITS(QS_CONTROLLER));
-QS_STATIC_ASSERT(work_haptic, QS_WORK_FITS(QS_HAPTIC));
-QS_STATIC_ASSERT(work_filter_step, QS_WORK_FITS(QS_FILTER_STEP));
-
-/* Every call below sets each argument and result pointer of the function it calls (no NULL
- * defaults: CasADi's NULL-input-is-zero convention is not used), so a generated function
- * whose arity changes must fail to compile here until its caller is updated. */
-#define QS_ARITY(P, n_in, n_out) (QS_GENM(P, N_IN) == (n_in) && QS_GENM(P, N_OUT) == (n_out))
-QS_STATIC_ASSERT(arity_vp_obstacle_active, QS_ARITY(QS_VP_OBSTACLE_ACTIVE, 2, 2));
-QS_STATIC_ASSERT(arity_vp_obstacle, QS_ARITY(QS_VP_OBSTACLE, 2, 4));
-QS_STATIC_ASSERT(arity_vp_obstacle_rate, QS_ARITY(QS_VP_OBSTACLE_RATE, 2, 1));
-QS_STATIC_ASSERT(arity_vp_velocity, QS_ARITY(QS_VP_VELOCITY, 3, 1));
-QS_STATIC_ASSERT(arity_vp_derivatives, QS_ARITY(QS_VP_DERIVATIVES, 7, 2));
-QS_STATIC_ASSERT(arity_controller, QS_ARITY(QS_CONTROLLER, 10, 3));
-QS_STATIC_ASSERT(arity_haptic, QS_ARITY(QS_HAPTIC, 3, 1));
-QS_STATIC_ASSERT(arity_filter_step, QS_ARITY(QS_FILTER_STEP, 5, 3));
+/* The generated functions are called through their _direct entry points (one pointer per
+ * argument, every argument given: no pointer arrays, no NULL convention), whose prototypes
+ * fix the arity at compile time; qs_gain_margins' output length is checked above. */
 
 /* ---- small helpers ------------------------------------------------------------------- */
 
 
-/* All of v[0..n) finite: v[i] - v[i] is exactly +0 for a finite v[i] and NaN otherwise, and
- * a sum of them stays +0 unless one is NaN; one test at the end instead of a branch per
- * element (it runs on some 40 values per step). */
-static int qs_finite_n(const qs_real* v, int n)
+/* The sum of v[i] - v[i] over v[0..n): exactly +0 if every v[i] is finite, NaN otherwise
+ * (x - x is +0 for a finite x and NaN for NaN or +-inf, and a sum of +0s stays +0).  Sums of
+ * these over several arrays, tested once (qs_all_finite), replace a branch per element and
+ * per array (some 40 values are checked per step). */
+static qs_real qs_nonfinite_sum(const qs_real* v, int n)
 {
   qs_real acc = QS_R(0);
   int i;
   for (i = 0; i < n; ++i) {
     acc = acc + (v[i] - v[i]);
   }
-  return acc == QS_R(0);
+  return acc;
+}
+
+static int qs_all_finite(qs_real nonfinite_sum)
+{
+  return nonfinite_sum == QS_R(0);
+}
+
+static int qs_finite_n(const qs_real* v, int n)
+{
+  return qs_all_finite(qs_nonfinite_sum(v, n));
 }
 
 static qs_real qs_abs(qs_real x)
@@ -176,56 +166,43 @@ static void qs_pack_obstacles(const qs_onboard_config_t* c, qs_real o[6 * QS_MAX
   }
 }
 
-/* ---- wrappers of the generated functions (work arrays in s->work) ---------------------- */
+/* ---- wrappers of the generated functions (scratch in s->work) ----------------------------- */
 
 /* (11), (13), (14) at (p, qbar, qbar_dot, qbar_ddot) with eta and s->obstacle_table (packed
- * by init) into *o: what the generated qs_vp computes, summed only over the obstacles
- * whose potential is non-zero at p.  qs_vp evaluates every column of the table (its SX
- * branches are ternaries over values computed for both sides), so an inactive obstacle costs
- * as much as an active one there; here the generated support test qs_vp_obstacle_active
- * (the complement of the potential's own "inactive" condition, the same arithmetic as the
- * distance inside qs_vp_obstacle) selects the columns, whose terms are exactly zero
- * otherwise, and the sums run in column order from zero as in qs_vp.  The Hessian rate of
- * each active obstacle is assembled from the coefficients qs_vp_obstacle left in
- * sum->rate_radial once pdot is known.  The support test also gives the clearance
- * ||p - p_o|| - r_in of every used slot, whose minimum is o->clearance.  Returns 0 on a
- * failed call or a non-finite output. */
+ * by init) into *o: what the generated qs_vp computes, over the obstacles whose potential
+ * is non-zero at p only.  qs_vp chains every column of the table through qs_vp_obstacle and
+ * qs_vp_obstacle_rate (sums from zero, column by column; an inactive column adds exact
+ * zeros), so an inactive obstacle costs as much as an active one there.  Here the generated
+ * support test qs_vp_obstacle_active (the complement of the potential's own "inactive"
+ * condition, the same arithmetic as the distance inside qs_vp_obstacle) selects the columns,
+ * the same chain runs over those in column order (the first call's sums are zero),
+ * and the Hessian-rate term (dH/dt) pdot of (14) of each is formed from the coefficients
+ * qs_vp_obstacle left in sum->rate_radial once pdot is known (qs_vp_obstacle_rate; the
+ * matrix dH/dt itself, which qs_vp also reports, is not needed).  With no active obstacle the generated qs_vp_free
+ * (grad phi, H, dH/dt = 0) gives the derivatives.  The support test also gives the
+ * clearance ||p - p_o|| - r_in of every used slot, whose minimum is o->clearance.  Returns 0
+ * on a failed call or a non-finite output. */
 static int qs_eval_vp(qs_onboard_t* s, const qs_real p[3], const qs_real qbar[3],
                       const qs_real qbar_dot[3], const qs_real qbar_ddot[3], qs_vp_eval_t* o)
 {
-  qs_onboard_work_t* wk = &s->work;
-  qs_vp_sums_t* sum = &wk->vp_sums;
+  static const qs_vp_term_sums_t no_terms = {0, {0, 0, 0}, {0, 0, 0, 0, 0, 0, 0, 0, 0}};
+  qs_vp_sums_t* sum = &s->work.vp_sums;
+  const qs_vp_term_sums_t* terms = &no_terms; /* the sums so far (from zero, as qs_vp) */
   qs_real clearance = QS_R(0);
   int has_obstacle = 0;
   int n_active = 0;
   int j;
   int i;
 
-  sum->phi = QS_R(0);
-  for (i = 0; i < 3; ++i) {
-    sum->grad_phi[i] = QS_R(0);
-  }
-  for (i = 0; i < 9; ++i) {
-    sum->hess[i] = QS_R(0);
-    sum->hess_dot[i] = QS_R(0);
-  }
-  /* Every argument and result pointer of the qs_vp_* pieces is set below (their arities are
-   * checked at the top of this file). */
   for (j = 0; j < QS_MAX_OBSTACLES; ++j) {
     const qs_real* column = &s->obstacle_table[6 * j];
-    qs_real* radial = &sum->rate_radial[QS_RATE_RADIAL_NUMEL * n_active];
+    qs_vp_term_sums_t* next = &sum->terms[n_active & 1];
     qs_real active = QS_R(0);
     qs_real gap = QS_R(0);
     if (!(column[5] > QS_R(0))) {
       continue; /* gain <= 0: an unused slot, inactive by the table's definition */
     }
-    wk->arg[QS_GENM(QS_VP_OBSTACLE_ACTIVE, ARG_P)] = p;
-    wk->arg[QS_GENM(QS_VP_OBSTACLE_ACTIVE, ARG_OBSTACLE)] = column;
-    wk->res[QS_GENM(QS_VP_OBSTACLE_ACTIVE, RES_ACTIVE)] = &active;
-    wk->res[QS_GENM(QS_VP_OBSTACLE_ACTIVE, RES_GAP)] = &gap;
-    if (QS_GEN(qs_vp_obstacle_active)(wk->arg, wk->res, wk->iw, wk->w, 0) != 0) {
-      return 0;
-    }
+    (void)QS_GEN_DIRECT(qs_vp_obstacle_active)(p, column, &active, &gap);
     if (!has_obstacle || gap < clearance) {
       clearance = gap;
     }
@@ -233,66 +210,40 @@ static int qs_eval_vp(qs_onboard_t* s, const qs_real p[3], const qs_real qbar[3]
     if (!(active != QS_R(0))) {
       continue;
     }
+    (void)QS_GEN_DIRECT(qs_vp_obstacle)(p, column, &terms->phi, terms->grad_phi, terms->hess,
+                                        &next->phi, next->grad_phi, next->hess,
+                                        &sum->rate_radial[QS_RATE_RADIAL_NUMEL * n_active]);
+    terms = next;
     ++n_active;
-    wk->arg[QS_GENM(QS_VP_OBSTACLE, ARG_P)] = p;
-    wk->arg[QS_GENM(QS_VP_OBSTACLE, ARG_OBSTACLE)] = column;
-    wk->res[QS_GENM(QS_VP_OBSTACLE, RES_PHI)] = &sum->term_phi;
-    wk->res[QS_GENM(QS_VP_OBSTACLE, RES_GRAD_PHI)] = sum->term_grad;
-    wk->res[QS_GENM(QS_VP_OBSTACLE, RES_HESS)] = sum->term_mat;
-    wk->res[QS_GENM(QS_VP_OBSTACLE, RES_RATE_RADIAL)] = radial;
-    if (QS_GEN(qs_vp_obstacle)(wk->arg, wk->res, wk->iw, wk->w, 0) != 0) {
-      return 0;
+  }
+
+  if (n_active == 0) { /* no active obstacle: phi, grad phi, H, dH/dt are 0 */
+    (void)QS_GEN_DIRECT(qs_vp_free)(qbar, qbar_dot, qbar_ddot, &s->cfg.eta, o->pdot, o->pddot,
+                                    o->pdddot);
+    o->grad_phi[0] = o->grad_phi[1] = o->grad_phi[2] = QS_R(0);
+    o->phi = QS_R(0);
+  } else {
+    const qs_real* hess_dot_pdot = no_terms.grad_phi; /* the sum so far (from zero) */
+    (void)QS_GEN_DIRECT(qs_vp_velocity)(qbar, &s->cfg.eta, terms->grad_phi, o->pdot);
+    for (j = 0; j < n_active; ++j) {
+      qs_real* next = &sum->hess_dot_pdot[3 * (j & 1)];
+      (void)QS_GEN_DIRECT(qs_vp_obstacle_rate)(
+          hess_dot_pdot, &sum->rate_radial[QS_RATE_RADIAL_NUMEL * j], o->pdot, next);
+      hess_dot_pdot = next;
     }
-    sum->phi = sum->phi + sum->term_phi;
+    (void)QS_GEN_DIRECT(qs_vp_derivatives)(qbar, qbar_dot, qbar_ddot, &s->cfg.eta,
+                                           terms->grad_phi, terms->hess, hess_dot_pdot,
+                                           o->pddot, o->pdddot);
     for (i = 0; i < 3; ++i) {
-      sum->grad_phi[i] = sum->grad_phi[i] + sum->term_grad[i];
+      o->grad_phi[i] = terms->grad_phi[i];
     }
-    for (i = 0; i < 9; ++i) {
-      sum->hess[i] = sum->hess[i] + sum->term_mat[i];
-    }
+    o->phi = terms->phi;
   }
-
-  wk->arg[QS_GENM(QS_VP_VELOCITY, ARG_QBAR)] = qbar;
-  wk->arg[QS_GENM(QS_VP_VELOCITY, ARG_ETA)] = &s->cfg.eta;
-  wk->arg[QS_GENM(QS_VP_VELOCITY, ARG_GRAD_PHI)] = sum->grad_phi;
-  wk->res[QS_GENM(QS_VP_VELOCITY, RES_PDOT)] = o->pdot;
-  if (QS_GEN(qs_vp_velocity)(wk->arg, wk->res, wk->iw, wk->w, 0) != 0) {
-    return 0;
-  }
-
-  for (j = 0; j < n_active; ++j) {
-    wk->arg[QS_GENM(QS_VP_OBSTACLE_RATE, ARG_RATE_RADIAL)] =
-        &sum->rate_radial[QS_RATE_RADIAL_NUMEL * j];
-    wk->arg[QS_GENM(QS_VP_OBSTACLE_RATE, ARG_PDOT)] = o->pdot;
-    wk->res[QS_GENM(QS_VP_OBSTACLE_RATE, RES_HESS_DOT)] = sum->term_mat;
-    if (QS_GEN(qs_vp_obstacle_rate)(wk->arg, wk->res, wk->iw, wk->w, 0) != 0) {
-      return 0;
-    }
-    for (i = 0; i < 9; ++i) {
-      sum->hess_dot[i] = sum->hess_dot[i] + sum->term_mat[i];
-    }
-  }
-
-  wk->arg[QS_GENM(QS_VP_DERIVATIVES, ARG_QBAR)] = qbar;
-  wk->arg[QS_GENM(QS_VP_DERIVATIVES, ARG_QBAR_DOT)] = qbar_dot;
-  wk->arg[QS_GENM(QS_VP_DERIVATIVES, ARG_QBAR_DDOT)] = qbar_ddot;
-  wk->arg[QS_GENM(QS_VP_DERIVATIVES, ARG_ETA)] = &s->cfg.eta;
-  wk->arg[QS_GENM(QS_VP_DERIVATIVES, ARG_GRAD_PHI)] = sum->grad_phi;
-  wk->arg[QS_GENM(QS_VP_DERIVATIVES, ARG_HESS)] = sum->hess;
-  wk->arg[QS_GENM(QS_VP_DERIVATIVES, ARG_HESS_DOT)] = sum->hess_dot;
-  wk->res[QS_GENM(QS_VP_DERIVATIVES, RES_PDDOT)] = o->pddot;
-  wk->res[QS_GENM(QS_VP_DERIVATIVES, RES_PDDDOT)] = o->pdddot;
-  if (QS_GEN(qs_vp_derivatives)(wk->arg, wk->res, wk->iw, wk->w, 0) != 0) {
-    return 0;
-  }
-  for (i = 0; i < 3; ++i) {
-    o->grad_phi[i] = sum->grad_phi[i];
-  }
-  o->phi = sum->phi;
   o->clearance = clearance;
   o->has_obstacle = has_obstacle;
-  return qs_finite_n(o->pdot, 3) && qs_finite_n(o->pddot, 3) && qs_finite_n(o->pdddot, 3) &&
-         qs_finite_n(o->grad_phi, 3) && qs_finite(o->phi);
+  return qs_all_finite(((qs_nonfinite_sum(o->pdot, 3) + qs_nonfinite_sum(o->pddot, 3)) +
+                        (qs_nonfinite_sum(o->pdddot, 3) + qs_nonfinite_sum(o->grad_phi, 3))) +
+                       (o->phi - o->phi));
 }
 
 typedef struct {
@@ -307,61 +258,41 @@ static int qs_eval_controller(qs_onboard_t* s, const qs_real x[3], const qs_real
                               const qs_real R[9], const qs_vp_eval_t* vp, qs_real w3,
                               qs_ctrl_eval_t* o)
 {
-  qs_onboard_work_t* wk = &s->work;
-  wk->arg[QS_GENM(QS_CONTROLLER, ARG_X)] = x;
-  wk->arg[QS_GENM(QS_CONTROLLER, ARG_XDOT)] = xdot;
-  wk->arg[QS_GENM(QS_CONTROLLER, ARG_R)] = R;
-  wk->arg[QS_GENM(QS_CONTROLLER, ARG_LAM)] = &s->lam;
-  wk->arg[QS_GENM(QS_CONTROLLER, ARG_XD)] = s->p;
-  wk->arg[QS_GENM(QS_CONTROLLER, ARG_XD_DOT)] = vp->pdot;
-  wk->arg[QS_GENM(QS_CONTROLLER, ARG_XD_DDOT)] = vp->pddot;
-  wk->arg[QS_GENM(QS_CONTROLLER, ARG_XD_DDDOT)] = vp->pdddot;
-  wk->arg[QS_GENM(QS_CONTROLLER, ARG_W3)] = &w3;
-  wk->arg[QS_GENM(QS_CONTROLLER, ARG_GAINS)] = s->gain_vector;
-  wk->res[QS_GENM(QS_CONTROLLER, RES_LAMDOT)] = &o->lamdot;
-  wk->res[QS_GENM(QS_CONTROLLER, RES_W)] = o->w;
-  wk->res[QS_GENM(QS_CONTROLLER, RES_V_E)] = o->v_e;
-  if (QS_GEN(qs_controller)(wk->arg, wk->res, wk->iw, wk->w, 0) != 0) {
-    return 0;
-  }
-  return qs_finite(o->lamdot) && qs_finite_n(o->w, 3) && qs_finite_n(o->v_e, 3);
+  (void)QS_GEN_DIRECT(qs_controller)(x, xdot, R, &s->lam, s->p, vp->pdot, vp->pddot,
+                                     vp->pdddot, &w3, s->gain_vector, &o->lamdot, o->w,
+                                     o->v_e);
+  return qs_all_finite((o->lamdot - o->lamdot) + qs_nonfinite_sum(o->w, 3) +
+                       qs_nonfinite_sum(o->v_e, 3));
 }
 
 static int qs_eval_haptic(qs_onboard_t* s, const qs_real xdot[3], const qs_real grad_phi[3],
                           qs_real y[3])
 {
-  qs_onboard_work_t* wk = &s->work;
-  wk->arg[QS_GENM(QS_HAPTIC, ARG_XDOT)] = xdot;
-  wk->arg[QS_GENM(QS_HAPTIC, ARG_GRAD_PHI)] = grad_phi;
-  wk->arg[QS_GENM(QS_HAPTIC, ARG_ETA)] = &s->cfg.eta;
-  wk->res[QS_GENM(QS_HAPTIC, RES_Y)] = y;
-  if (QS_GEN(qs_haptic)(wk->arg, wk->res, wk->iw, wk->w, 0) != 0) {
-    return 0;
-  }
+  (void)QS_GEN_DIRECT(qs_haptic)(xdot, grad_phi, &s->cfg.eta, y);
   return qs_finite_n(y, 3);
 }
 
-/* Exact filter step (12) over h with q held: (qbar, qbar_dot) updated in place. */
+/* Exact filter step (12) over h with q held: (qbar, qbar_dot) updated in place.  The
+ * transition exp(A h) (qs_filter_transition, the step's only transcendental) is kept in
+ * s->filter_transition and recomputed only when h differs from the last one; applying it
+ * (qs_filter_apply) is what the whole qs_filter_step computes. */
 static int qs_eval_filter(qs_onboard_t* s, qs_real qbar[3], qs_real qbar_dot[3],
                           const qs_real q[3], qs_real h)
 {
   qs_real in[6]; /* qbar, qbar_dot before the step (the outputs overwrite them) */
-  qs_real qbar_ddot_unused[3]; /* item 2 recomputes it from the command of its step */
-  qs_onboard_work_t* wk = &s->work;
+  if (!(h == s->filter_h)) {
+    s->filter_h = QS_R(0); /* invalid until the new transition is known to be finite */
+    (void)QS_GEN_DIRECT(qs_filter_transition)(&s->cfg.bp, &h, s->filter_transition);
+    if (!qs_finite_n(s->filter_transition, 4)) {
+      return 0;
+    }
+    s->filter_h = h;
+  }
   memcpy(in, qbar, 3 * sizeof in[0]);
   memcpy(in + 3, qbar_dot, 3 * sizeof in[0]);
-  wk->arg[QS_GENM(QS_FILTER_STEP, ARG_QBAR)] = in;
-  wk->arg[QS_GENM(QS_FILTER_STEP, ARG_QBAR_DOT)] = in + 3;
-  wk->arg[QS_GENM(QS_FILTER_STEP, ARG_Q)] = q;
-  wk->arg[QS_GENM(QS_FILTER_STEP, ARG_BP)] = &s->cfg.bp;
-  wk->arg[QS_GENM(QS_FILTER_STEP, ARG_DT)] = &h;
-  wk->res[QS_GENM(QS_FILTER_STEP, RES_QBAR)] = qbar;
-  wk->res[QS_GENM(QS_FILTER_STEP, RES_QBAR_DOT)] = qbar_dot;
-  wk->res[QS_GENM(QS_FILTER_STEP, RES_QBAR_DDOT)] = qbar_ddot_unused;
-  if (QS_GEN(qs_filter_step)(wk->arg, wk->res, wk->iw, wk->w, 0) != 0) {
-    return 0;
-  }
-  return qs_finite_n(qbar, 3) && qs_finite_n(qbar_dot, 3);
+  (void)QS_GEN_DIRECT(qs_filter_apply)(in, in + 3, q, &s->cfg.bp, s->filter_transition, qbar,
+                                       qbar_dot);
+  return qs_all_finite(qs_nonfinite_sum(qbar, 3) + qs_nonfinite_sum(qbar_dot, 3));
 }
 
 /* Index of the first gain margin of cfg that is not > 0 (NaN included), or -1 if all hold.
@@ -369,22 +300,11 @@ static int qs_eval_filter(qs_onboard_t* s, qs_real qbar[3], qs_real qbar_dot[3],
  * small work arrays (no w[]) stay on the stack. */
 static int qs_first_failed_margin(const qs_onboard_config_t* c)
 {
-  const qs_real* arg[QS_NZ(QS_GENM(QS_GAIN_MARGINS, SZ_ARG))] = {NULL};
-  qs_real* res[QS_NZ(QS_GENM(QS_GAIN_MARGINS, SZ_RES))] = {NULL};
-  casadi_int iw[QS_NZ(QS_GENM(QS_GAIN_MARGINS, SZ_IW))];
-  qs_real w[QS_NZ(QS_GENM(QS_GAIN_MARGINS, SZ_W))];
   qs_real gains[7];
   qs_real margins[QS_GAIN_MARGIN_COUNT];
   int i;
   qs_pack_gains(c, gains);
-  arg[QS_GENM(QS_GAIN_MARGINS, ARG_GAINS)] = gains;
-  arg[QS_GENM(QS_GAIN_MARGINS, ARG_ETA)] = &c->eta;
-  arg[QS_GENM(QS_GAIN_MARGINS, ARG_BP)] = &c->bp;
-  arg[QS_GENM(QS_GAIN_MARGINS, ARG_EPSBAR)] = &c->epsbar;
-  res[QS_GENM(QS_GAIN_MARGINS, RES_MARGINS)] = margins;
-  if (QS_GEN(qs_gain_margins)(arg, res, iw, w, 0) != 0) {
-    return 0;
-  }
+  (void)QS_GEN_DIRECT(qs_gain_margins)(gains, &c->eta, &c->bp, &c->epsbar, margins);
   for (i = 0; i < QS_GAIN_MARGIN_COUNT; ++i) {
     if (!(margins[i] > QS_R(0))) {
       return i;
@@ -784,8 +704,9 @@ static qs_status qs_step(qs_onboard_t* s, const qs_real x[3], const qs_real xdot
   qbar_dot_new = s->work.qbar_dot;
 
   /* 0. Validate. */
-  if (!(qs_finite(dt) && dt > QS_R(0) && qs_finite_n(x, 3) && qs_finite_n(xdot, 3) &&
-        qs_finite_n(R, 9))) {
+  if (!(qs_all_finite((dt - dt) + qs_nonfinite_sum(x, 3) + qs_nonfinite_sum(xdot, 3) +
+                      qs_nonfinite_sum(R, 9)) &&
+        dt > QS_R(0))) {
     return qs_fault(s, QS_FLAG_FAULT_INPUT, QS_ERR_INPUT, out);
   }
   if (!qs_orthonormal(R, c->orthonormality_tol)) {
