@@ -19,18 +19,16 @@
  *
  * Stack (float build, arm-none-eabi-gcc 12.2 -O2 Cortex-M4F, -fstack-usage summed along the
  * deepest call chain; `make size` reports current figures): every public function <= 512 B:
- * qs_onboard_step 440 B (200 B own frame + qs_eval_vp + qs_vp_obstacle_rate_f32),
- * qs_onboard_init 400 B, qs_master_on_feedback 352 B (200 B of it inside qs_pspm_f32),
- * qs_master_step 112 B, qs_onboard_on_command 16 B, the string functions < 16 B.  The work
- * arrays of the generated functions the step calls (arg[], res[]: every one of them is
- * straight-line code without w[]), the obstacle sums, the VP evaluation and the step's
- * working copy of the state are not on the stack: they live in the caller-owned
- * qs_onboard_t (its `work` member: scratch without meaning between calls, 296 B of the
- * 760 B of qs_onboard_t on the Cortex-M4F).
+ * qs_onboard_step 360 B (208 B own frame + qs_eval_vp + qs_vp_obstacle_f32_direct),
+ * qs_onboard_init 280 B, qs_master_on_feedback 352 B (200 B of it inside qs_pspm_f32),
+ * qs_master_step 112 B, qs_onboard_on_command 16 B, the string functions < 16 B.  The
+ * runtime calls the generated functions through their _direct entry points (one pointer per
+ * argument: no pointer or work arrays); the obstacle sums, the VP evaluation and the step's
+ * working copy of the state are not on the stack: they live in the caller-owned qs_onboard_t
+ * (its `work` member: scratch without meaning between calls, 304 B of the 792 B of
+ * qs_onboard_t on the Cortex-M4F).
  *
- * Include path: this header includes the generated qs_controller.h / qs_controller_f32.h
- * (the sizes of the work arrays), so the generated/ directory must be on the include path
- * with include/.
+ * Include path: include/ for this header; the runtime's sources also need generated/.
  */
 #ifndef QS_RUNTIME_H
 #define QS_RUNTIME_H
@@ -43,22 +41,13 @@ extern "C" {
 #endif
 
 /* ---- precision --------------------------------------------------------------------- */
-/* The generated headers are included for casadi_int (the generated declarations use it):
- * the runtime calls the generated functions through their _direct entry points, which need
- * no work arrays. */
 #if defined(QS_REAL_DOUBLE) && QS_REAL_DOUBLE
 typedef double qs_real;
 #define QS_REAL_IS_DOUBLE 1 /* 1 in the double build, 0 in the float (flight) build */
-#include "qs_controller.h"
 #else
 typedef float qs_real;
 #define QS_REAL_IS_DOUBLE 0
-#include "qs_controller_f32.h"
 #endif
-/** n, or 1 if n == 0 (C99 has no zero-length arrays), for a size n >= 0: plain integer
- *  arithmetic (no ?:), so the array lengths stay constant expressions that cffi's parser of
- *  the derived declarations (codegen/firmware_bindings.py) evaluates. */
-#define QS_NZ(n) ((n) + 1 / ((n) + 1))
 
 /* ---- sizes ------------------------------------------------------------------------- */
 /** Obstacle slots (the step sums the generated per-obstacle terms over the active ones; the
@@ -203,8 +192,8 @@ typedef struct {
 
 /** Scratch of qs_onboard_init and qs_onboard_step (kept out of the stack): the qs_vp
  *  evaluation of the current (sub-)step with its obstacle sums and the step's working copy
- *  of the state (committed only without fault).  No meaning between calls; written only by the control loop (init and step), so
- *  it is outside the mailbox's concurrency contract. */
+ *  of the state (committed only without fault).  No meaning between calls; written only by
+ *  the control loop (init and step), so it is outside the mailbox's concurrency contract. */
 typedef struct {
   qs_vp_eval_t vp;                         /* (11)-(14) at the current (sub-)step start */
   qs_vp_sums_t vp_sums;                    /* the obstacle sums behind vp */

@@ -10,7 +10,8 @@
 #          -fcallgraph-info=su; tools/stack_report.py); fails over budget.json or on
 #          dynamic stack, recursion, indirect calls or unknown callees; also the flash of each
 #          side's image alone (size_onboard.elf, size_master.elf: only that side's public
-#          functions kept), reported against the goal
+#          functions kept; size_*_flight.elf: without the diagnostic texts), reported against
+#          the goal
 
 ifeq ($(QS_IMPL),1)
 
@@ -29,9 +30,14 @@ $(QS_SIZE_ELF): $(call qs_obj,$(QS_ARM_OBJ),$(QS_SIZE_SRCS)) pil/mps2_an386.ld |
 
 # One image per side, as each is deployed: the onboard computer links only the onboard
 # functions, the master (haptic) side only the master functions; both keep the status strings.
+# The *_flight images keep only what runs the loop (init, the mailbox, the steps: no
+# diagnostic texts, which init and step never call).
 QS_STATUS_FUNCS = $(filter qs_status_% qs_gain_condition_label,$(QS_PUBLIC_FUNCS))
 QS_SIDE_FUNCS_onboard = $(filter qs_onboard_%,$(QS_PUBLIC_FUNCS)) $(QS_STATUS_FUNCS)
 QS_SIDE_FUNCS_master = $(filter qs_master_%,$(QS_PUBLIC_FUNCS)) $(QS_STATUS_FUNCS)
+QS_SIDE_FUNCS_onboard_flight = $(filter-out %_config_problem,$(filter qs_onboard_%,$(QS_PUBLIC_FUNCS)))
+QS_SIDE_FUNCS_master_flight = $(filter-out %_config_problem,$(filter qs_master_%,$(QS_PUBLIC_FUNCS)))
+QS_SIZE_SIDES = onboard master onboard_flight master_flight
 
 $(QS_SIZE_DIR)/size_%.elf: $(call qs_obj,$(QS_ARM_OBJ),$(QS_SIZE_SRCS)) pil/mps2_an386.ld | $(QS_SIZE_DIR)/.dir
 	$(ARM_CC) $(QS_ARM_LDFLAGS) -Wl,-Map=$(QS_SIZE_DIR)/size_$*.map \
@@ -39,11 +45,11 @@ $(QS_SIZE_DIR)/size_%.elf: $(call qs_obj,$(QS_ARM_OBJ),$(QS_SIZE_SRCS)) pil/mps2
 	  $(call qs_obj,$(QS_ARM_OBJ),$(QS_SIZE_SRCS)) -o $@
 
 .PHONY: size
-size: $(QS_SIZE_ELF) $(QS_SIZE_DIR)/size_onboard.elf $(QS_SIZE_DIR)/size_master.elf
+size: $(QS_SIZE_ELF) $(foreach side,$(QS_SIZE_SIDES),$(QS_SIZE_DIR)/size_$(side).elf)
 	@rc=0; \
 	QS_UPDATE_BUDGET=$(QS_UPDATE_BUDGET) $(PYTHON) tools/size_report.py $(QS_SIZE_DIR)/size.map --objects "$(notdir $(QS_FW_OBJS))" \
 	  --budget budget.json || rc=1; \
-	for side in onboard master; do \
+	for side in $(QS_SIZE_SIDES); do \
 	  $(PYTHON) tools/size_report.py $(QS_SIZE_DIR)/size_$$side.map --objects "$(notdir $(QS_FW_OBJS))" \
 	    --budget budget.json --image $$side || rc=1; \
 	done; \

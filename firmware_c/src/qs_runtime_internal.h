@@ -46,4 +46,51 @@ static inline void qs_clock_advance(qs_real* hi, qs_real* lo, qs_real dt)
   *hi = t;
 }
 
+/* ---- configuration rules ------------------------------------------------------------------
+ * X(name, text) per range check of qs_onboard_config_problem / qs_master_config_problem, in
+ * the order the checks run.  The runtime (qs_*_config_check) returns the enumerator of the
+ * first rule a configuration breaks (QS_CFG_OK: none); only qs_runtime_status.c expands the
+ * texts, so init and step do not link them. */
+#define QS_CFG_OK 0
+#define QS_ONBOARD_CONFIG_RULES(X) \
+  X(QS_ONBOARD_CFG_NULL, "cfg is NULL") \
+  X(QS_ONBOARD_CFG_MODEL_FINITE, "m, g, b, k, gamma, alpha, eps, eta, bp, epsbar: finite") \
+  X(QS_ONBOARD_CFG_OBSTACLE_FINITE, "obstacles[]: position, r_in, r_out, gain finite") \
+  X(QS_ONBOARD_CFG_OBSTACLE_GAIN, "obstacles[].gain >= 0 (0: unused slot)") \
+  X(QS_ONBOARD_CFG_OBSTACLE_R_IN, "obstacles[].r_in > 0 (active obstacle)") \
+  X(QS_ONBOARD_CFG_OBSTACLE_R_OUT, "obstacles[].r_out > r_in (active obstacle)") \
+  X(QS_ONBOARD_CFG_THRUST_MIN, "thrust_min: finite and > 0") \
+  X(QS_ONBOARD_CFG_THRUST_MAX, "thrust_max: finite and > max(thrust_min, m*g)") \
+  X(QS_ONBOARD_CFG_RATE_MAX, "rate_max[i]: finite and > 0") \
+  X(QS_ONBOARD_CFG_COMMAND_TIMEOUT, "command_timeout: finite and >= 0") \
+  X(QS_ONBOARD_CFG_COMMAND_RAMP, "command_ramp: finite and > 0") \
+  X(QS_ONBOARD_CFG_HEADING_MODE, "heading_mode: QS_HEADING_HOLD or QS_HEADING_EXTERNAL") \
+  X(QS_ONBOARD_CFG_HEADING_GAIN, "heading_gain: finite and >= 0") \
+  X(QS_ONBOARD_CFG_HEADING_REF,                                                                 \
+    "heading_ref_cos, heading_ref_sin: a unit vector (|c^2 + s^2 - 1| <= 1e-3)")                 \
+  X(QS_ONBOARD_CFG_ORTHONORMALITY_TOL, "orthonormality_tol in (0, 0.1]") \
+  X(QS_ONBOARD_CFG_VP_STEP_FRACTION, "vp_step_fraction in (0, 1)") \
+  X(QS_ONBOARD_CFG_VP_MAX_SUBSTEPS, "vp_max_substeps in [1, QS_VP_MAX_SUBSTEPS]")
+#define QS_MASTER_CONFIG_RULES(X) \
+  X(QS_MASTER_CFG_NULL, "cfg is NULL") \
+  X(QS_MASTER_CFG_B, "B[i]: finite and > 0") \
+  X(QS_MASTER_CFG_K1, "K1[i]: finite and > 0") \
+  X(QS_MASTER_CFG_K, "K[i]: finite and > 0") \
+  X(QS_MASTER_CFG_E0, "E0: finite and >= 0") \
+  X(QS_MASTER_CFG_E_MAX, "E_max: finite and >= E0") \
+  X(QS_MASTER_CFG_Q0, "q0: finite")
+#define QS_CFG_ENUMERATOR(name, text) name,
+enum {
+  QS_ONBOARD_CFG_FIRST_ = QS_CFG_OK,
+  QS_ONBOARD_CONFIG_RULES(QS_CFG_ENUMERATOR) QS_ONBOARD_CFG_END_
+};
+enum {
+  QS_MASTER_CFG_FIRST_ = QS_CFG_OK,
+  QS_MASTER_CONFIG_RULES(QS_CFG_ENUMERATOR) QS_MASTER_CFG_END_
+};
+
+/* The first broken rule of c (an enumerator above) or QS_CFG_OK; c may be NULL. */
+int qs_onboard_config_check(const qs_onboard_config_t* c);
+int qs_master_config_check(const qs_master_config_t* c);
+
 #endif /* QS_RUNTIME_INTERNAL_H */

@@ -66,9 +66,9 @@
 /* ---- compile-time checks against the generated interface ----------------------------- */
 #define QS_STATIC_ASSERT(name, cond) typedef char qs_static_assert_##name[(cond) ? 1 : -1]
 QS_STATIC_ASSERT(vp_obstacle_column, QS_GENM(QS_VP_OBSTACLE, ARG_OBSTACLE_NUMEL) == 6);
-QS_STATIC_ASSERT(vp_rate_radial, QS_GENM(QS_VP_OBSTACLE, RES_RATE_RADIAL_NUMEL) == QS_RATE_RADIAL_NUMEL &&
-                                      QS_GENM(QS_VP_OBSTACLE_RATE, ARG_RATE_RADIAL_NUMEL) ==
-                                          QS_RATE_RADIAL_NUMEL);
+QS_STATIC_ASSERT(vp_rate_radial,
+                 QS_GENM(QS_VP_OBSTACLE, RES_RATE_RADIAL_NUMEL) == QS_RATE_RADIAL_NUMEL &&
+                     QS_GENM(QS_VP_OBSTACLE_RATE, ARG_RATE_RADIAL_NUMEL) == QS_RATE_RADIAL_NUMEL);
 QS_STATIC_ASSERT(controller_gains, QS_GENM(QS_CONTROLLER, ARG_GAINS_NUMEL) == 7);
 QS_STATIC_ASSERT(margins_gains, QS_GENM(QS_GAIN_MARGINS, ARG_GAINS_NUMEL) == 7);
 QS_STATIC_ASSERT(margins_count, QS_GENM(QS_GAIN_MARGINS, RES_MARGINS_NUMEL) == QS_GAIN_MARGIN_COUNT);
@@ -178,10 +178,10 @@ static void qs_pack_obstacles(const qs_onboard_config_t* c, qs_real o[6 * QS_MAX
  * the same chain runs over those in column order (the first call's sums are zero),
  * and the Hessian-rate term (dH/dt) pdot of (14) of each is formed from the coefficients
  * qs_vp_obstacle left in sum->rate_radial once pdot is known (qs_vp_obstacle_rate; the
- * matrix dH/dt itself, which qs_vp also reports, is not needed).  With no active obstacle the generated qs_vp_free
- * (grad phi, H, dH/dt = 0) gives the derivatives.  The support test also gives the
- * clearance ||p - p_o|| - r_in of every used slot, whose minimum is o->clearance.  Returns 0
- * on a failed call or a non-finite output. */
+ * matrix dH/dt itself, which qs_vp also reports, is not needed).  With no active obstacle
+ * the generated qs_vp_free (grad phi, H, dH/dt = 0) gives the derivatives.  The support
+ * test also gives the clearance ||p - p_o|| - r_in of every used slot, whose minimum is
+ * o->clearance.  Returns 0 on a non-finite output. */
 static int qs_eval_vp(qs_onboard_t* s, const qs_real p[3], const qs_real qbar[3],
                       const qs_real qbar_dot[3], const qs_real qbar_ddot[3], qs_vp_eval_t* o)
 {
@@ -315,75 +315,78 @@ static int qs_first_failed_margin(const qs_onboard_config_t* c)
 
 /* ---- configuration ------------------------------------------------------------------- */
 
-const char* qs_onboard_config_problem(const qs_onboard_config_t* c)
+/* The first rule of QS_ONBOARD_CONFIG_RULES (qs_runtime_internal.h) that c breaks, or
+ * QS_CFG_OK; the texts are in qs_runtime_status.c (qs_onboard_config_problem), so an image
+ * that only initialises and steps carries none of them. */
+int qs_onboard_config_check(const qs_onboard_config_t* c)
 {
   int j;
   qs_real hn;
   if (c == NULL) {
-    return "cfg is NULL";
+    return QS_ONBOARD_CFG_NULL;
   }
   if (!(qs_finite(c->m) && qs_finite(c->g) && qs_finite(c->b) && qs_finite(c->k) &&
         qs_finite(c->gamma) && qs_finite(c->alpha) && qs_finite(c->eps) && qs_finite(c->eta) &&
         qs_finite(c->bp) && qs_finite(c->epsbar))) {
-    return "m, g, b, k, gamma, alpha, eps, eta, bp, epsbar: finite";
+    return QS_ONBOARD_CFG_MODEL_FINITE;
   }
   for (j = 0; j < QS_MAX_OBSTACLES; ++j) {
     const qs_obstacle_t* ob = &c->obstacles[j];
     if (!(qs_finite_n(ob->position, 3) && qs_finite(ob->r_in) && qs_finite(ob->r_out) &&
           qs_finite(ob->gain))) {
-      return "obstacles[]: position, r_in, r_out, gain finite";
+      return QS_ONBOARD_CFG_OBSTACLE_FINITE;
     }
     if (!(ob->gain >= QS_R(0))) {
-      return "obstacles[].gain >= 0 (0: unused slot)";
+      return QS_ONBOARD_CFG_OBSTACLE_GAIN;
     }
     if (ob->gain > QS_R(0)) {
       if (!(ob->r_in > QS_R(0))) {
-        return "obstacles[].r_in > 0 (active obstacle)";
+        return QS_ONBOARD_CFG_OBSTACLE_R_IN;
       }
       if (!(ob->r_out > ob->r_in)) {
-        return "obstacles[].r_out > r_in (active obstacle)";
+        return QS_ONBOARD_CFG_OBSTACLE_R_OUT;
       }
     }
   }
   if (!(qs_finite(c->thrust_min) && c->thrust_min > QS_R(0))) {
-    return "thrust_min: finite and > 0";
+    return QS_ONBOARD_CFG_THRUST_MIN;
   }
   if (!(qs_finite(c->thrust_max) && c->thrust_max > c->thrust_min &&
         c->thrust_max > c->m * c->g)) {
-    return "thrust_max: finite and > max(thrust_min, m*g)";
+    return QS_ONBOARD_CFG_THRUST_MAX;
   }
   for (j = 0; j < 3; ++j) {
     if (!(qs_finite(c->rate_max[j]) && c->rate_max[j] > QS_R(0))) {
-      return "rate_max[i]: finite and > 0";
+      return QS_ONBOARD_CFG_RATE_MAX;
     }
   }
   if (!(qs_finite(c->command_timeout) && c->command_timeout >= QS_R(0))) {
-    return "command_timeout: finite and >= 0";
+    return QS_ONBOARD_CFG_COMMAND_TIMEOUT;
   }
   if (!(qs_finite(c->command_ramp) && c->command_ramp > QS_R(0))) {
-    return "command_ramp: finite and > 0";
+    return QS_ONBOARD_CFG_COMMAND_RAMP;
   }
   if (c->heading_mode != QS_HEADING_HOLD && c->heading_mode != QS_HEADING_EXTERNAL) {
-    return "heading_mode: QS_HEADING_HOLD or QS_HEADING_EXTERNAL";
+    return QS_ONBOARD_CFG_HEADING_MODE;
   }
   if (!(qs_finite(c->heading_gain) && c->heading_gain >= QS_R(0))) {
-    return "heading_gain: finite and >= 0";
+    return QS_ONBOARD_CFG_HEADING_GAIN;
   }
   hn = (c->heading_ref_cos * c->heading_ref_cos + c->heading_ref_sin * c->heading_ref_sin) -
        QS_R(1);
   if (!(qs_abs(hn) <= QS_R(1e-3))) {
-    return "heading_ref_cos, heading_ref_sin: a unit vector (|c^2 + s^2 - 1| <= 1e-3)";
+    return QS_ONBOARD_CFG_HEADING_REF;
   }
   if (!(c->orthonormality_tol > QS_R(0) && c->orthonormality_tol <= QS_R(0.1))) {
-    return "orthonormality_tol in (0, 0.1]";
+    return QS_ONBOARD_CFG_ORTHONORMALITY_TOL;
   }
   if (!(c->vp_step_fraction > QS_R(0) && c->vp_step_fraction < QS_R(1))) {
-    return "vp_step_fraction in (0, 1)";
+    return QS_ONBOARD_CFG_VP_STEP_FRACTION;
   }
   if (!(c->vp_max_substeps >= 1 && c->vp_max_substeps <= QS_VP_MAX_SUBSTEPS)) {
-    return "vp_max_substeps in [1, QS_VP_MAX_SUBSTEPS]";
+    return QS_ONBOARD_CFG_VP_MAX_SUBSTEPS;
   }
-  return NULL;
+  return QS_CFG_OK;
 }
 
 static qs_real qs_clamp_thrust(const qs_onboard_config_t* c, qs_real lam, uint32_t* flags)
@@ -460,7 +463,7 @@ qs_status qs_onboard_init(qs_onboard_t* s, const qs_onboard_config_t* cfg, const
   if (cfg == NULL || x0 == NULL || xdot0 == NULL || R0 == NULL) {
     return QS_ERR_NULL;
   }
-  if (qs_onboard_config_problem(cfg) != NULL) {
+  if (qs_onboard_config_check(cfg) != QS_CFG_OK) {
     return QS_ERR_CONFIG;
   }
   failed = qs_first_failed_margin(cfg);

@@ -1,8 +1,12 @@
 /*
- * qs_runtime_status.c -- status codes as text.  The gain conditions are named from the generated
- * QS_GAIN_MARGIN_KEYS / QS_GAIN_MARGIN_LABELS initializers (static const tables inside the
- * functions: no mutable globals), so a new condition in symbolic/conditions.py needs no
- * change here.
+ * qs_runtime_status.c -- status codes and configuration problems as text.  The gain
+ * conditions are named from the generated QS_GAIN_MARGIN_KEYS / QS_GAIN_MARGIN_LABELS
+ * initializers (static const tables inside the functions: no mutable globals), so a new
+ * condition in symbolic/conditions.py needs no change here.  The configuration problems
+ * are in qs_onboard_config_text.c and qs_master_config_text.c.  The runtime's init and step
+ * call none of these, so an image that does not print diagnostics links none of the texts
+ * (each text file is its own translation unit: a linker drops unused sections, not unused
+ * strings inside one).
  */
 #include "qs_runtime.h"
 
@@ -93,3 +97,4 @@ size_t qs_status_format(qs_status code, char* buf, size_t size)
   }
   return len;
 }
+
