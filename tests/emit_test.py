@@ -244,6 +244,40 @@ def test_postprocess_float_snippet():
     assert out.endswith("}\n") and "\n\n\n" not in out
 
 
+STRAIGHT = """static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw, \
+casadi_real* w, int mem) {
+  casadi_real a0, a1;
+  a0=arg[0]? arg[0][1] : 0;
+  a1=arg[2]? arg[2][0] : 0;
+  a0=(a0*a1);
+  if (res[0]!=0) res[0][0]=a0;
+  if (res[1]!=0) res[1][2]=a1;
+  return 0;
+}
+"""
+
+
+def test_direct_entry_point_split_and_wrapper():
+    """One pointer per argument (all n_in inputs, used or not, then the outputs), the same
+    statements, and the array entry point resolving the NULL convention around them."""
+    out = emit.resolve_null_arguments(STRAIGHT, ("qs_x", 3, 2))
+    assert (
+        "int qs_x_direct(const casadi_real* qs_in0, const casadi_real* qs_in1, "
+        "const casadi_real* qs_in2, casadi_real* qs_out0, casadi_real* qs_out1)" in out
+    )
+    assert "a0=qs_in0[1];" in out and "qs_out1[2]=a1;" in out
+    assert "casadi_real qs_sink[3];" in out  # the largest output index written + 1
+    assert "static const casadi_real qs_zeros_casadi_f0[2] = {0};" in out
+    assert (
+        "arg[1] ? arg[1] : qs_zeros_casadi_f0, arg[2] ? arg[2] : qs_zeros_casadi_f0, "
+        "res[0] ? res[0] : qs_sink, res[1] ? res[1] : qs_sink" in out
+    )
+    # without `direct`, or with a body that needs w[], there is no split
+    assert "_direct" not in emit.resolve_null_arguments(STRAIGHT)
+    uses_w = STRAIGHT.replace("a0=(a0*a1);", "w[0]=a0; a0=w[0];")
+    assert "_direct" not in emit.resolve_null_arguments(uses_w, ("qs_x", 3, 2))
+
+
 def test_postprocess_double_snippet_keeps_casadi_real():
     code = SNIPPET.replace("define casadi_real float", "define casadi_real double")
     out = emit.postprocess(code, variant=emit.DOUBLE, header="h.h", banner="/* ours */")

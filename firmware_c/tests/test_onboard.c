@@ -1167,6 +1167,46 @@ static uint32_t run_at_obstacle(int max_substeps, double fraction, double dt_d, 
   return seen;
 }
 
+/* The step keeps exp(A h) of the filter for the last step length h: with a step length
+ * that changes now and then (and sub-steps near an obstacle), the cached transition gives
+ * bit for bit what recomputing it every step gives. */
+static void test_filter_transition_cache(void)
+{
+  qs_onboard_config_t c = default_cfg();
+  qs_onboard_t cached;
+  qs_onboard_t fresh;
+  qs_onboard_output_t out_c;
+  qs_onboard_output_t out_f;
+  const qs_real q[3] = {QS_R(0.2), QS_R(-0.1), QS_R(0.05)};
+  const qs_real x[3] = {QS_R(0.05), QS_R(0.02), QS_R(-0.01)};
+  const qs_real xdot[3] = {QS_R(0.1), QS_R(-0.05), QS_R(0.02)};
+  const qs_real dts[4] = {QS_R(0.005), QS_R(0.005), QS_R(0.004), QS_R(0.005)};
+  qs_real R[9];
+  int recomputed = 0;
+  int n;
+  rot_x(0.05, R);
+  QS_CHECK(qs_onboard_init(&cached, &c, x, xdot, R) == QS_OK);
+  QS_CHECK(qs_onboard_init(&fresh, &c, x, xdot, R) == QS_OK);
+  QS_CHECK(qs_onboard_on_command(&cached, q, 1u, 0) == QS_OK);
+  QS_CHECK(qs_onboard_on_command(&fresh, q, 1u, 0) == QS_OK);
+  for (n = 0; n < 60; ++n) {
+    const qs_real dt = dts[n % 4];
+    const qs_real before = cached.filter_h;
+    fresh.filter_h = QS_R(0); /* forces exp(A h) to be evaluated again */
+    QS_CHECK(qs_onboard_step(&cached, x, xdot, R, dt, &out_c) == QS_OK);
+    QS_CHECK(qs_onboard_step(&fresh, x, xdot, R, dt, &out_f) == QS_OK);
+    recomputed += !(before == cached.filter_h);
+    QS_CHECK(memcmp(cached.qbar, fresh.qbar, sizeof cached.qbar) == 0);
+    QS_CHECK(memcmp(cached.qbar_dot, fresh.qbar_dot, sizeof cached.qbar_dot) == 0);
+    QS_CHECK(memcmp(cached.p, fresh.p, sizeof cached.p) == 0);
+    QS_CHECK(memcmp(&cached.lam, &fresh.lam, sizeof cached.lam) == 0);
+    QS_CHECK(memcmp(out_c.w, out_f.w, sizeof out_c.w) == 0);
+  }
+  /* h changed at steps 0 (first), 2, 3, 6, 7, ...: the cache was used in between */
+  QS_CHECK(recomputed > 0 && recomputed < 60);
+  QS_CHECK(cached.filter_h == dts[59 % 4]);
+}
+
 static void test_vp_substeps_near_obstacle(void)
 {
   double clearance;
@@ -1372,6 +1412,7 @@ void qs_suite_onboard(void)
   QS_RUN(test_lambda_floor_and_thrust_ceiling);
   QS_RUN(test_rate_limits_and_heading);
   QS_RUN(test_step_composition_without_obstacles);
+  QS_RUN(test_filter_transition_cache);
   QS_RUN(test_vp_substeps_near_obstacle);
   QS_RUN(test_vp_substep_count);
   QS_RUN(test_closed_loop_tracks_vp);
