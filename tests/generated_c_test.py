@@ -189,23 +189,18 @@ int main(void) {
 """
 
 
+def _build_and_run(source: str, name: str, host_objects, tmp_path) -> str:
+    """Compile ``source`` against the generated host objects, run it, return its stdout."""
+    src = tmp_path / f"{name}.c"
+    src.write_text(source)
+    exe = tmp_path / name
+    cmd = ["gcc", *HOST_FLAGS, f"-I{GENERATED}", str(src), *map(str, host_objects)]
+    _run([*cmd, "-lm", "-o", str(exe)])
+    return _run([str(exe)])
+
+
 def test_casadi_null_argument_convention_is_kept(host_objects, tmp_path):
-    src = tmp_path / "null.c"
-    src.write_text(NULL_CONVENTION_C)
-    exe = tmp_path / "null"
-    _run(
-        [
-            "gcc",
-            *HOST_FLAGS,
-            f"-I{GENERATED}",
-            str(src),
-            *map(str, host_objects),
-            "-lm",
-            "-o",
-            str(exe),
-        ]
-    )
-    assert "null convention ok" in _run([str(exe)])
+    assert "null convention ok" in _build_and_run(NULL_CONVENTION_C, "null", host_objects, tmp_path)
 
 
 DIRECT_C = r"""
@@ -248,22 +243,7 @@ int main(void) {
 
 
 def test_direct_entry_points_compute_what_the_array_api_computes(host_objects, tmp_path):
-    src = tmp_path / "direct.c"
-    src.write_text(DIRECT_C)
-    exe = tmp_path / "direct"
-    _run(
-        [
-            "gcc",
-            *HOST_FLAGS,
-            f"-I{GENERATED}",
-            str(src),
-            *map(str, host_objects),
-            "-lm",
-            "-o",
-            str(exe),
-        ]
-    )
-    assert "direct ok" in _run([str(exe)])
+    assert "direct ok" in _build_and_run(DIRECT_C, "direct", host_objects, tmp_path)
 
 
 def test_direct_entry_point_declared_with_the_documented_arguments():
