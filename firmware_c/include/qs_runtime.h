@@ -20,7 +20,7 @@
  * Stack (float build, arm-none-eabi-gcc 12.2 -O2 Cortex-M4F, -fstack-usage summed along the
  * deepest call chain; `make size` reports current figures): every public function <= 512 B:
  * qs_onboard_step 360 B (208 B own frame + qs_eval_vp + qs_vp_obstacle_f32_direct),
- * qs_onboard_init 280 B, qs_master_on_feedback 264 B (168 B of it inside qs_pspm_f32_direct),
+ * qs_onboard_init 224 B, qs_master_on_feedback 264 B (168 B of it inside qs_pspm_f32_direct),
  * qs_master_step 60 B, qs_onboard_on_command 16 B, the string functions < 16 B.  The
  * runtime calls the generated functions through their _direct entry points (one pointer per
  * argument: no pointer or work arrays); the obstacle sums, the VP evaluation and the step's

@@ -24,6 +24,15 @@
 
 #define QS_R(x) ((qs_real)(x))
 
+/* Init, the configuration checks and the fault path run once or rarely: GCC and Clang
+ * optimise functions marked cold for size (and keep them out of line), so the flash they
+ * take shrinks without slowing the step.  Empty elsewhere. */
+#if defined(__GNUC__)
+#define QS_COLD __attribute__((cold, noinline))
+#else
+#define QS_COLD
+#endif
+
 /* Finite (not NaN, not +-inf): x - x is 0 exactly for finite x and NaN otherwise.  (No
  * math.h isfinite: the float build must not depend on libm, and this is type-generic.) */
 static inline int qs_finite(qs_real x)

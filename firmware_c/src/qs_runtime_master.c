@@ -34,7 +34,7 @@ static int qs_positive3(const qs_real v[3])
 
 /* The first rule of QS_MASTER_CONFIG_RULES (qs_runtime_internal.h) that c breaks, or
  * QS_CFG_OK; the texts are in qs_runtime_status.c (qs_master_config_problem). */
-int qs_master_config_check(const qs_master_config_t* c)
+QS_COLD int qs_master_config_check(const qs_master_config_t* c)
 {
   if (c == NULL) {
     return QS_MASTER_CFG_NULL;
@@ -60,7 +60,7 @@ int qs_master_config_check(const qs_master_config_t* c)
   return QS_CFG_OK;
 }
 
-qs_status qs_master_init(qs_master_t* s, const qs_master_config_t* cfg)
+QS_COLD qs_status qs_master_init(qs_master_t* s, const qs_master_config_t* cfg)
 {
   int i;
   if (s == NULL) {

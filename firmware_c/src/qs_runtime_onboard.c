@@ -298,7 +298,7 @@ static int qs_eval_filter(qs_onboard_t* s, qs_real qbar[3], qs_real qbar_dot[3],
 /* Index of the first gain margin of cfg that is not > 0 (NaN included), or -1 if all hold.
  * Runs before anything of *s is written (a refusal leaves *s zeroed at no cost), so its
  * small work arrays (no w[]) stay on the stack. */
-static int qs_first_failed_margin(const qs_onboard_config_t* c)
+QS_COLD static int qs_first_failed_margin(const qs_onboard_config_t* c)
 {
   qs_real gains[7];
   qs_real margins[QS_GAIN_MARGIN_COUNT];
@@ -318,7 +318,7 @@ static int qs_first_failed_margin(const qs_onboard_config_t* c)
 /* The first rule of QS_ONBOARD_CONFIG_RULES (qs_runtime_internal.h) that c breaks, or
  * QS_CFG_OK; the texts are in qs_runtime_status.c (qs_onboard_config_problem), so an image
  * that only initialises and steps carries none of them. */
-int qs_onboard_config_check(const qs_onboard_config_t* c)
+QS_COLD int qs_onboard_config_check(const qs_onboard_config_t* c)
 {
   int j;
   qs_real hn;
@@ -410,7 +410,7 @@ static qs_real qs_clamp_thrust(const qs_onboard_config_t* c, qs_real lam, uint32
 /* Init after the range and gain checks and with valid initial measurements: s->cfg set,
  * everything else of *s zero.  QS_OK, or QS_ERR_NUMERIC (then the caller zeroes *s again:
  * s->work was used). */
-static qs_status qs_onboard_start(qs_onboard_t* s, const qs_real x0[3], const qs_real xdot0[3],
+QS_COLD static qs_status qs_onboard_start(qs_onboard_t* s, const qs_real x0[3], const qs_real xdot0[3],
                                   const qs_real R0[9])
 {
   static const qs_real zero3[3] = {0, 0, 0};
@@ -451,8 +451,9 @@ static qs_status qs_onboard_start(qs_onboard_t* s, const qs_real x0[3], const qs
   return QS_OK;
 }
 
-qs_status qs_onboard_init(qs_onboard_t* s, const qs_onboard_config_t* cfg, const qs_real x0[3],
-                          const qs_real xdot0[3], const qs_real R0[9])
+QS_COLD qs_status qs_onboard_init(qs_onboard_t* s, const qs_onboard_config_t* cfg,
+                                  const qs_real x0[3], const qs_real xdot0[3],
+                                  const qs_real R0[9])
 {
   int failed;
   qs_status st;
@@ -559,7 +560,8 @@ qs_status qs_onboard_set_yaw_rate(qs_onboard_t* s, qs_real w3)
 
 /* ---- step -------------------------------------------------------------------------------- */
 
-static void qs_safe_output(const qs_onboard_t* s, uint32_t flags, qs_onboard_output_t* out)
+QS_COLD static void qs_safe_output(const qs_onboard_t* s, uint32_t flags,
+                                   qs_onboard_output_t* out)
 {
   memset(out, 0, sizeof *out);
   if (s != NULL) {
@@ -574,7 +576,8 @@ static void qs_safe_output(const qs_onboard_t* s, uint32_t flags, qs_onboard_out
 }
 
 /* Item 8 (the clock is advanced by the caller, qs_onboard_step). */
-static qs_status qs_fault(qs_onboard_t* s, uint32_t flag, qs_status code, qs_onboard_output_t* out)
+QS_COLD static qs_status qs_fault(qs_onboard_t* s, uint32_t flag, qs_status code,
+                                  qs_onboard_output_t* out)
 {
   qs_safe_output(s, flag, out);
   s->flags = flag;
