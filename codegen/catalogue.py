@@ -129,16 +129,15 @@ _FILTER_OUT = (
 
 
 def _filter_step_exprs(
-    qbar: casadi.SX, qbar_dot: casadi.SX, q: casadi.SX, bp: casadi.SX, transition: casadi.SX
+    qbar: casadi.SX, qbar_dot: casadi.SX, q: casadi.SX, transition: casadi.SX
 ) -> list[casadi.SX]:
-    """qbar, qbar_dot, qbar_ddot after the exact step (12), per axis, from exp(A dt)."""
+    """qbar, qbar_dot after the exact step (12), per axis, from exp(A dt)."""
     f = filter_.derive_filter()
     t_map = {f.transition_symbols[i, j]: transition[i, j] for i in range(2) for j in range(2)}
-    outs: list[list[casadi.SX]] = [[], [], []]
+    outs: list[list[casadi.SX]] = [[], []]
     for i in range(3):
-        mapping = {f.qbar: qbar[i], f.qbar_dot: qbar_dot[i], f.q: q[i], f.bp: bp, **t_map}
-        values = to_casadi([f.qbar_next_t, f.qbar_dot_next_t, f.qbar_ddot_next_t], mapping)
-        for o, v in zip(outs, values, strict=True):
+        mapping = {f.qbar: qbar[i], f.qbar_dot: qbar_dot[i], f.q: q[i], **t_map}
+        for o, v in zip(outs, to_casadi([f.qbar_next_t, f.qbar_dot_next_t], mapping), strict=True):
             o.append(v)
     return [_vec(o) for o in outs]
 
@@ -154,15 +153,20 @@ def _build_filter() -> casadi.Function:
     computes exactly what this function does)."""
     sx = [_sym(a) for a in _FILTER_IN]
     qbar, qbar_dot, q, bp, dt = sx
-    outs = _filter_step_exprs(qbar, qbar_dot, q, bp, _filter_transition_expr(bp, dt))
-    return _function("qs_filter_step", _FILTER_IN, _FILTER_OUT, sx, outs)
+    nxt, nxt_dot = _filter_step_exprs(qbar, qbar_dot, q, _filter_transition_expr(bp, dt))
+    f = filter_.derive_filter()
+    ddot = [
+        to_casadi([f.qbar_ddot], {f.qbar: nxt[i], f.qbar_dot: nxt_dot[i], f.q: q[i], f.bp: bp})[0]
+        for i in range(3)
+    ]
+    return _function("qs_filter_step", _FILTER_IN, _FILTER_OUT, sx, [nxt, nxt_dot, _vec(ddot)])
 
 
 _FILTER_TRANSITION = Arg(
     "transition", 2, 2, "-, s, 1/s, -", "(12)", "exp(A dt) of one axis (column-major)"
 )
 _FILTER_TRANSITION_IN = (_FILTER_IN[3], _FILTER_IN[4])
-_FILTER_APPLY_IN = (*_FILTER_IN[0:4], _FILTER_TRANSITION)
+_FILTER_APPLY_IN = (*_FILTER_IN[0:3], _FILTER_TRANSITION)
 _FILTER_APPLY_OUT = _FILTER_OUT[0:2]
 
 
@@ -181,7 +185,7 @@ def _build_filter_transition() -> casadi.Function:
 def _build_filter_apply() -> casadi.Function:
     """The exact step of (12) (qbar, qbar_dot) from a transition of qs_filter_transition."""
     sx = [_sym(a) for a in _FILTER_APPLY_IN]
-    outs = _filter_step_exprs(*sx)[0:2]
+    outs = _filter_step_exprs(*sx)
     return _function("qs_filter_apply", _FILTER_APPLY_IN, _FILTER_APPLY_OUT, sx, outs)
 
 

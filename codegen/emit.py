@@ -570,6 +570,15 @@ _BODY_START = re.compile(
 _NOT_DIRECT = re.compile(r"\b(arg|res|w|iw|mem)\b")
 
 
+def _entry_calls_f0(code: str, name: str) -> bool:
+    pattern = (
+        rf"int {re.escape(name)}\(const casadi_real\*\* arg, casadi_real\*\* res, "
+        r"casadi_int\* iw, casadi_real\* w, int mem\)\s*\{\s*"
+        r"return casadi_f0\(arg, res, iw, w, mem\);"
+    )
+    return re.search(pattern, code) is not None
+
+
 def _direct_split(fname: str, body: str, direct: tuple[str, int, int], sink: int) -> str | None:
     """``body`` as a pointer-per-argument function ``NAME_direct`` plus a ``fname`` wrapper
     that resolves the NULL convention and calls it, or None if the body needs more than its
@@ -596,7 +605,8 @@ def _direct_split(fname: str, body: str, direct: tuple[str, int, int], sink: int
         f"  return {body_fn}({', '.join(names)});\n}}\n\n"
         f"static int {fname}(const casadi_real** arg, casadi_real** res, casadi_int* iw, "
         "casadi_real* w, int mem) {\n"
-        "  /* NULL input = zeros, NULL output = not written (CasADi's convention). */\n"
+        "  /* NULL input = zeros, NULL output = not written (CasADi's convention); NULL */\n"
+        "  /* outputs share one sink: the statements write outputs, never read them. */\n"
         f"  casadi_real qs_sink[{sink}];\n"
         f"  return {body_fn}({', '.join(call)});"
     )
@@ -656,7 +666,9 @@ def resolve_null_arguments(code: str, direct: tuple[str, int, int] | None = None
             for i in sorted({i for i, _ in writes}):
                 prologue.append(f"  casadi_real* qs_out{i} = res[{i}] ? res[{i}] : qs_sink;")
         split = None
-        if direct is not None and fname == "casadi_f0":
+        # Only the body behind the public entry point (CasADi's `int NAME(...) { return
+        # casadi_f0(...); }`), so the split's arity is the function's.
+        if direct is not None and fname == "casadi_f0" and _entry_calls_f0(code, direct[0]):
             sink = max((j for _, j in writes), default=0) + 1
             split = _direct_split(fname, body, direct, sink)
         out.append(code[pos : match.start()])

@@ -37,7 +37,6 @@ extern "C" {
 #define casadi_f0 CASADI_PREFIX(f0)
 #define casadi_s0 CASADI_PREFIX(s0)
 #define casadi_s1 CASADI_PREFIX(s1)
-#define casadi_s2 CASADI_PREFIX(s2)
 
 /* Configuration this file was compiled with */
 void qs_filter_apply_casadi_version(int* major, int* minor, int* patch) {
@@ -49,75 +48,74 @@ int qs_filter_apply_casadi_int_size(void) { return (int) sizeof(casadi_int); }
 int qs_filter_apply_casadi_real_size(void) { return (int) sizeof(casadi_real); }
 
 static const casadi_int casadi_s0[3] = {3, 1, 1};
-static const casadi_int casadi_s1[3] = {1, 1, 1};
-static const casadi_int casadi_s2[3] = {2, 2, 1};
+static const casadi_int casadi_s1[3] = {2, 2, 1};
 
-/* qs_filter_apply:(qbar[3],qbar_dot[3],q[3],bp,transition[2x2])->(qbar[3],qbar_dot[3]) */
+/* qs_filter_apply:(qbar[3],qbar_dot[3],q[3],transition[2x2])->(qbar[3],qbar_dot[3]) */
 static const casadi_real qs_zeros_casadi_f0[4] = {0};
 
 #if defined(__GNUC__)
-static inline __attribute__((always_inline)) int qs_body_casadi_f0(const casadi_real* qs_in0, const casadi_real* qs_in1, const casadi_real* qs_in2, const casadi_real* qs_in3, const casadi_real* qs_in4, casadi_real* qs_out0, casadi_real* qs_out1);
+static inline __attribute__((always_inline)) int qs_body_casadi_f0(const casadi_real* qs_in0, const casadi_real* qs_in1, const casadi_real* qs_in2, const casadi_real* qs_in3, casadi_real* qs_out0, casadi_real* qs_out1);
 #endif
-static inline int qs_body_casadi_f0(const casadi_real* qs_in0, const casadi_real* qs_in1, const casadi_real* qs_in2, const casadi_real* qs_in3, const casadi_real* qs_in4, casadi_real* qs_out0, casadi_real* qs_out1) {
-  (void)qs_in3;
-  casadi_real a0, a1, a2, a3, a4, a5, a6, a7, a8;
-  a0=qs_in0[0];
-  a1=qs_in2[0];
-  a0=(a0-a1);
-  a2=qs_in4[0];
-  a3=(a0*a2);
-  a4=qs_in4[2];
-  a5=qs_in1[0];
-  a6=(a4*a5);
-  a3=(a3+a6);
-  a3=(a3+a1);
-  qs_out0[0]=a3;
-  a3=qs_in0[1];
-  a1=qs_in2[1];
-  a3=(a3-a1);
-  a6=(a3*a2);
-  a7=qs_in1[1];
-  a8=(a4*a7);
-  a6=(a6+a8);
-  a6=(a6+a1);
-  qs_out0[1]=a6;
-  a6=qs_in0[2];
-  a1=qs_in2[2];
-  a6=(a6-a1);
-  a2=(a6*a2);
-  a8=qs_in1[2];
-  a4=(a4*a8);
-  a2=(a2+a4);
-  a2=(a2+a1);
-  qs_out0[2]=a2;
-  a2=qs_in4[1];
-  a0=(a0*a2);
-  a1=qs_in4[3];
-  a5=(a1*a5);
+static inline int qs_body_casadi_f0(const casadi_real* qs_in0, const casadi_real* qs_in1, const casadi_real* qs_in2, const casadi_real* qs_in3, casadi_real* qs_out0, casadi_real* qs_out1) {
+  casadi_real a0, a1, a2, a3, a4, a5, a6, a7;
+  a0=qs_in2[0];
+  a1=qs_in0[0];
+  a1=(a1-a0);
+  a2=qs_in3[0];
+  a3=(a1*a2);
+  a0=(a0+a3);
+  a3=qs_in3[2];
+  a4=qs_in1[0];
+  a5=(a3*a4);
   a0=(a0+a5);
-  qs_out1[0]=a0;
+  qs_out0[0]=a0;
+  a0=qs_in2[1];
+  a5=qs_in0[1];
+  a5=(a5-a0);
+  a6=(a5*a2);
+  a0=(a0+a6);
+  a6=qs_in1[1];
+  a7=(a3*a6);
+  a0=(a0+a7);
+  qs_out0[1]=a0;
+  a0=qs_in2[2];
+  a7=qs_in0[2];
+  a7=(a7-a0);
+  a2=(a7*a2);
+  a0=(a0+a2);
+  a2=qs_in1[2];
   a3=(a3*a2);
-  a7=(a1*a7);
-  a3=(a3+a7);
-  qs_out1[1]=a3;
-  a6=(a6*a2);
-  a1=(a1*a8);
-  a6=(a6+a1);
-  qs_out1[2]=a6;
+  a0=(a0+a3);
+  qs_out0[2]=a0;
+  a0=qs_in3[1];
+  a1=(a1*a0);
+  a3=qs_in3[3];
+  a4=(a3*a4);
+  a1=(a1+a4);
+  qs_out1[0]=a1;
+  a5=(a5*a0);
+  a6=(a3*a6);
+  a5=(a5+a6);
+  qs_out1[1]=a5;
+  a7=(a7*a0);
+  a3=(a3*a2);
+  a7=(a7+a3);
+  qs_out1[2]=a7;
   return 0;
 }
 
-int qs_filter_apply_direct(const casadi_real* qs_in0, const casadi_real* qs_in1, const casadi_real* qs_in2, const casadi_real* qs_in3, const casadi_real* qs_in4, casadi_real* qs_out0, casadi_real* qs_out1) {
-  return qs_body_casadi_f0(qs_in0, qs_in1, qs_in2, qs_in3, qs_in4, qs_out0, qs_out1);
+int qs_filter_apply_direct(const casadi_real* qs_in0, const casadi_real* qs_in1, const casadi_real* qs_in2, const casadi_real* qs_in3, casadi_real* qs_out0, casadi_real* qs_out1) {
+  return qs_body_casadi_f0(qs_in0, qs_in1, qs_in2, qs_in3, qs_out0, qs_out1);
 }
 
 static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   (void)iw;
   (void)w;
   (void)mem;
-  /* NULL input = zeros, NULL output = not written (CasADi's convention). */
+  /* NULL input = zeros, NULL output = not written (CasADi's convention); NULL */
+  /* outputs share one sink: the statements write outputs, never read them. */
   casadi_real qs_sink[3];
-  return qs_body_casadi_f0(arg[0] ? arg[0] : qs_zeros_casadi_f0, arg[1] ? arg[1] : qs_zeros_casadi_f0, arg[2] ? arg[2] : qs_zeros_casadi_f0, arg[3] ? arg[3] : qs_zeros_casadi_f0, arg[4] ? arg[4] : qs_zeros_casadi_f0, res[0] ? res[0] : qs_sink, res[1] ? res[1] : qs_sink);
+  return qs_body_casadi_f0(arg[0] ? arg[0] : qs_zeros_casadi_f0, arg[1] ? arg[1] : qs_zeros_casadi_f0, arg[2] ? arg[2] : qs_zeros_casadi_f0, arg[3] ? arg[3] : qs_zeros_casadi_f0, res[0] ? res[0] : qs_sink, res[1] ? res[1] : qs_sink);
 }
 
 int qs_filter_apply(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
@@ -138,7 +136,7 @@ void qs_filter_apply_incref(void) {
 void qs_filter_apply_decref(void) {
 }
 
-casadi_int qs_filter_apply_n_in(void) { return 5;}
+casadi_int qs_filter_apply_n_in(void) { return 4;}
 
 casadi_int qs_filter_apply_n_out(void) { return 2;}
 
@@ -153,8 +151,7 @@ const char* qs_filter_apply_name_in(casadi_int i) {
     case 0: return "qbar";
     case 1: return "qbar_dot";
     case 2: return "q";
-    case 3: return "bp";
-    case 4: return "transition";
+    case 3: return "transition";
     default: return 0;
   }
 }
@@ -173,7 +170,6 @@ const casadi_int* qs_filter_apply_sparsity_in(casadi_int i) {
     case 1: return casadi_s0;
     case 2: return casadi_s0;
     case 3: return casadi_s1;
-    case 4: return casadi_s2;
     default: return 0;
   }
 }
@@ -187,7 +183,7 @@ const casadi_int* qs_filter_apply_sparsity_out(casadi_int i) {
 }
 
 int qs_filter_apply_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  if (sz_arg) *sz_arg = 5;
+  if (sz_arg) *sz_arg = 4;
   if (sz_res) *sz_res = 2;
   if (sz_iw) *sz_iw = 0;
   if (sz_w) *sz_w = 0;
@@ -195,7 +191,7 @@ int qs_filter_apply_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_
 }
 
 int qs_filter_apply_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  if (sz_arg) *sz_arg = 5*sizeof(const casadi_real*);
+  if (sz_arg) *sz_arg = 4*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 2*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
   if (sz_w) *sz_w = 0*sizeof(casadi_real);

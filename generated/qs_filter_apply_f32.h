@@ -36,8 +36,7 @@ extern "C" {
  *   arg[0]  qbar        3x1   3      q units       (12)  filter output qbar at t
  *   arg[1]  qbar_dot    3x1   3      q units/s     (12)  qbar_dot at t
  *   arg[2]  q           3x1   3      q units       (12)  received master command q(k), held over the step
- *   arg[3]  bp          1x1   1      1/s           (12)  b' > 0; k' = b'^2 (critical damping)
- *   arg[4]  transition  2x2   4      -, s, 1/s, -  (12)  exp(A dt) of one axis (column-major)
+ *   arg[3]  transition  2x2   4      -, s, 1/s, -  (12)  exp(A dt) of one axis (column-major)
  *
  * Outputs: res[i] receives a dense, column-major array of numel reals (every entry
  * is written, structural zeros included); a NULL res[i] is skipped.
@@ -63,9 +62,9 @@ extern "C" {
  * NULL tests.  Returns 0.
  */
 
-#define QS_FILTER_APPLY_F32_N_IN                 5  /* number of inputs */
+#define QS_FILTER_APPLY_F32_N_IN                 4  /* number of inputs */
 #define QS_FILTER_APPLY_F32_N_OUT                2  /* number of outputs */
-#define QS_FILTER_APPLY_F32_SZ_ARG               5  /* length of arg[] */
+#define QS_FILTER_APPLY_F32_SZ_ARG               4  /* length of arg[] */
 #define QS_FILTER_APPLY_F32_SZ_RES               2  /* length of res[] */
 #define QS_FILTER_APPLY_F32_SZ_IW                0  /* length of iw[] */
 #define QS_FILTER_APPLY_F32_SZ_W                 0  /* length of w[] */
@@ -75,9 +74,7 @@ extern "C" {
 #define QS_FILTER_APPLY_F32_ARG_QBAR_DOT_NUMEL   3  /* 3x1 qbar_dot */
 #define QS_FILTER_APPLY_F32_ARG_Q                2  /* index of q in arg[] */
 #define QS_FILTER_APPLY_F32_ARG_Q_NUMEL          3  /* 3x1 q */
-#define QS_FILTER_APPLY_F32_ARG_BP               3  /* index of bp in arg[] */
-#define QS_FILTER_APPLY_F32_ARG_BP_NUMEL         1  /* 1x1 bp */
-#define QS_FILTER_APPLY_F32_ARG_TRANSITION       4  /* index of transition in arg[] */
+#define QS_FILTER_APPLY_F32_ARG_TRANSITION       3  /* index of transition in arg[] */
 #define QS_FILTER_APPLY_F32_ARG_TRANSITION_NUMEL 4  /* 2x2 transition */
 #define QS_FILTER_APPLY_F32_RES_QBAR             0  /* index of qbar in res[] */
 #define QS_FILTER_APPLY_F32_RES_QBAR_NUMEL       3  /* 3x1 qbar */
@@ -102,7 +99,7 @@ int qs_filter_apply_f32_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casad
 void qs_filter_apply_f32_casadi_version(int* major, int* minor, int* patch);
 int qs_filter_apply_f32_casadi_int_size(void);
 int qs_filter_apply_f32_casadi_real_size(void);
-int qs_filter_apply_f32_direct(const float* qbar, const float* qbar_dot, const float* q, const float* bp, const float* transition, float* qbar_out, float* qbar_dot_out);
+int qs_filter_apply_f32_direct(const float* qbar, const float* qbar_dot, const float* q, const float* transition, float* qbar_out, float* qbar_dot_out);
 
 #ifdef __cplusplus
 } /* extern "C" */

@@ -281,7 +281,8 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   (void)iw;
   (void)w;
   (void)mem;
-  /* NULL input = zeros, NULL output = not written (CasADi's convention). */
+  /* NULL input = zeros, NULL output = not written (CasADi's convention); NULL */
+  /* outputs share one sink: the statements write outputs, never read them. */
   casadi_real qs_sink[9];
   return qs_body_casadi_f0(arg[0] ? arg[0] : qs_zeros_casadi_f0, arg[1] ? arg[1] : qs_zeros_casadi_f0, arg[2] ? arg[2] : qs_zeros_casadi_f0, arg[3] ? arg[3] : qs_zeros_casadi_f0, arg[4] ? arg[4] : qs_zeros_casadi_f0, res[0] ? res[0] : qs_sink, res[1] ? res[1] : qs_sink, res[2] ? res[2] : qs_sink, res[3] ? res[3] : qs_sink);
 }

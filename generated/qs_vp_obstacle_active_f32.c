@@ -105,7 +105,8 @@ static int casadi_f0(const float** arg, float** res, casadi_int* iw, float* w, i
   (void)iw;
   (void)w;
   (void)mem;
-  /* NULL input = zeros, NULL output = not written (CasADi's convention). */
+  /* NULL input = zeros, NULL output = not written (CasADi's convention); NULL */
+  /* outputs share one sink: the statements write outputs, never read them. */
   float qs_sink[1];
   return qs_body_casadi_f0(arg[0] ? arg[0] : qs_zeros_casadi_f0, arg[1] ? arg[1] : qs_zeros_casadi_f0, res[0] ? res[0] : qs_sink, res[1] ? res[1] : qs_sink);
 }

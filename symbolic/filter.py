@@ -36,6 +36,9 @@ class FilterDerivation:
         Step inputs.
     qbar_next, qbar_dot_next, qbar_ddot_next : sympy.Expr
         Exact state after ``dt`` and (12)'s acceleration at that state.
+    qbar_ddot : sympy.Expr
+        (12)'s acceleration ``k' (q - qbar) - 2 b' qbar_dot`` at the state ``(qbar,
+        qbar_dot)`` (substitute the state after a step to get :attr:`qbar_ddot_next`).
     transition_symbols : sympy.Matrix
         2 x 2 symbols ``T_ij`` (row i, column j) standing for :attr:`transition`.
     qbar_next_t, qbar_dot_next_t, qbar_ddot_next_t : sympy.Expr
@@ -57,6 +60,7 @@ class FilterDerivation:
     qbar_next: sp.Expr
     qbar_dot_next: sp.Expr
     qbar_ddot_next: sp.Expr
+    qbar_ddot: sp.Expr
     transition_symbols: sp.Matrix
     qbar_next_t: sp.Expr
     qbar_dot_next_t: sp.Expr
@@ -125,6 +129,7 @@ def derive_filter() -> FilterDerivation:
         qbar_next=qbar_next,
         qbar_dot_next=qbar_dot_next,
         qbar_ddot_next=qbar_ddot_next,
+        qbar_ddot=critical_kp * (q - qbar) - 2 * bp * qbar_dot,  # (12)
         transition_symbols=transition_symbols,
         qbar_next_t=qbar_next_t,
         qbar_dot_next_t=qbar_dot_next_t,

@@ -254,6 +254,10 @@ casadi_real* w, int mem) {
   if (res[1]!=0) res[1][2]=a1;
   return 0;
 }
+
+int qs_x(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
+  return casadi_f0(arg, res, iw, w, mem);
+}
 """
 
 
@@ -276,6 +280,8 @@ def test_direct_entry_point_split_and_wrapper():
     assert "_direct" not in emit.resolve_null_arguments(STRAIGHT)
     uses_w = STRAIGHT.replace("a0=(a0*a1);", "w[0]=a0; a0=w[0];")
     assert "_direct" not in emit.resolve_null_arguments(uses_w, ("qs_x", 3, 2))
+    # nor when casadi_f0 is not the body behind the named entry point
+    assert "_direct" not in emit.resolve_null_arguments(STRAIGHT, ("qs_y", 3, 2))
 
 
 def test_postprocess_double_snippet_keeps_casadi_real():

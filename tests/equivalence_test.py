@@ -744,7 +744,7 @@ def test_filter_transition_then_apply_is_filter_step_exactly(library, suffix):
     applied = _c_batch(
         library,
         "qs_filter_apply" + suffix,
-        {**{k: inp[k] for k in ("qbar", "qbar_dot", "q", "bp")}, "transition": transition},
+        {**{k: inp[k] for k in ("qbar", "qbar_dot", "q")}, "transition": transition},
     )
     whole = _c_batch(library, "qs_filter_step" + suffix, inp)[0:2]
     for got, want in zip(applied, whole, strict=True):

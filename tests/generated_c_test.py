@@ -86,7 +86,7 @@ def test_argument_order_is_the_contract():
             ["pdot", "pddot", "pdddot"],
         ),
         "qs_filter_transition": (["bp", "dt"], ["transition"]),
-        "qs_filter_apply": (["qbar", "qbar_dot", "q", "bp", "transition"], ["qbar", "qbar_dot"]),
+        "qs_filter_apply": (["qbar", "qbar_dot", "q", "transition"], ["qbar", "qbar_dot"]),
         "qs_vp_velocity": (["qbar", "eta", "grad_phi"], ["pdot"]),
         "qs_vp_derivatives": (
             ["qbar", "qbar_dot", "qbar_ddot", "eta", "grad_phi", "hess", "hess_dot_pdot"],
@@ -246,16 +246,35 @@ def test_direct_entry_points_compute_what_the_array_api_computes(host_objects, t
     assert "direct ok" in _build_and_run(DIRECT_C, "direct", host_objects, tmp_path)
 
 
+def _casadi_names(source: str, fname: str, kind: str) -> list[str]:
+    """The argument names of CasADi's ``fname_name_in/out`` switch in a generated source."""
+    body = re.search(rf"{fname}_name_{kind}\(casadi_int i\) \{{(.*?)\n\}}", source, re.S)
+    assert body is not None, (fname, kind)
+    return re.findall(r'case \d+: return "(\w+)";', body.group(1))
+
+
 def test_direct_entry_point_declared_with_the_documented_arguments():
     """Every straight-line function has NAME_direct(inputs..., outputs..._out) in its header,
-    in the order of the manifest; qs_vp (an MX function with work arrays) has none."""
+    in the order of CasADi's own argument list (its name_in/name_out in the .c file, the
+    index order of the definition's qs_in<i>/qs_out<i>) and of the manifest; qs_vp (an MX
+    function with work arrays) has none."""
     for f in MANIFEST["functions"]:
-        header = (GENERATED / f"{f['name']}.h").read_text()
-        m = re.search(rf"int {f['name']}_direct\(([^)]*)\);", header)
-        if f["name"] in ("qs_vp", "qs_vp_f32"):
-            assert m is None
+        name = f["name"]
+        header = (GENERATED / f"{name}.h").read_text()
+        source = (GENERATED / f"{name}.c").read_text()
+        m = re.search(rf"int {name}_direct\(([^)]*)\);", header)
+        if name in ("qs_vp", "qs_vp_f32"):
+            assert m is None and f"{name}_direct" not in source
             continue
-        assert m is not None, f["name"]
-        names = [p.split("*")[-1].strip() for p in m.group(1).split(",")]
-        expected = [a["name"] for a in f["inputs"]] + [a["name"] + "_out" for a in f["outputs"]]
-        assert names == expected, f["name"]
+        assert m is not None, name
+        declared = [p.split("*")[-1].strip() for p in m.group(1).split(",")]
+        ins, outs = _casadi_names(source, name, "in"), _casadi_names(source, name, "out")
+        assert declared == ins + [o + "_out" for o in outs], name
+        assert ins == [a["name"] for a in f["inputs"]], name
+        assert outs == [a["name"] for a in f["outputs"]], name
+        definition = re.search(rf"int {name}_direct\(([^)]*)\) \{{", source)
+        assert definition is not None, name
+        params = [p.split("*")[-1].strip() for p in definition.group(1).split(",")]
+        assert params == [f"qs_in{i}" for i in range(len(ins))] + [
+            f"qs_out{i}" for i in range(len(outs))
+        ], name

@@ -313,3 +313,49 @@ def test_potential_radial_form_equals_componentwise_chain_rule():
                 assert all(e == 0 for e in block), (r, values)
             checked += 1
     assert checked == 18
+
+
+def test_potential_radial_fields_regions_and_rate_product():
+    """The piecewise radial outputs (gradient, Hessian, Hessian rate, rate_radial) are 0 where
+    the obstacle is inactive, NaN inside r_in, and equal the component-wise derivation in
+    between; (dH/dt) pdot from rate_radial equals hess_dot_radial times pdot."""
+    pot = potential.derive_potential()
+    args = (pot.d, pot.r_in, pot.r_out, pot.gain, *pot.p, *pot.p_o, *pot.pdot)
+
+    def numeric(m: sp.Matrix):
+        return sp.lambdify(args, list(m.subs(pot.sigma, pot.sigma_value)), "numpy")
+
+    radial = numeric(
+        sp.Matrix([*pot.grad_radial, *pot.hess_radial, *pot.hess_dot_radial, *pot.rate_radial])
+    )
+    componentwise = numeric(
+        sp.Matrix([*pot.grad_formula, *pot.hess_formula, *pot.hess_dot_formula])
+    )
+    product = numeric(potential.hess_dot_pdot_from_radial(pot.rate_radial, pot.pdot))
+    rng = np.random.default_rng(43)
+    seen = {"inactive": 0, "inside": 0, "between": 0}
+    for _ in range(300):
+        p_o = rng.normal(size=3)
+        direction = rng.normal(size=3)
+        direction /= np.linalg.norm(direction)
+        r_in = rng.uniform(0.2, 0.6)
+        r_out = r_in + rng.uniform(0.3, 1.5)
+        gain = rng.uniform(0.1, 2.0) if rng.random() < 0.9 else -rng.random()
+        d = rng.uniform(0.5 * r_in, 1.5 * r_out)
+        p = p_o + d * direction
+        v = rng.normal(size=3)
+        values = (d, r_in, r_out, gain, *p, *p_o, *v)
+        got = np.array(radial(*values), dtype=float)
+        if gain <= 0 or d >= r_out:
+            assert np.all(got == 0.0)
+            seen["inactive"] += 1
+        elif d <= r_in:
+            assert np.all(np.isnan(got))
+            seen["inside"] += 1
+        else:
+            want = np.array(componentwise(*values), dtype=float)
+            assert np.allclose(got[:21], want, rtol=1e-9, atol=1e-12)
+            hess_dot = got[12:21].reshape(3, 3)
+            assert np.allclose(np.array(product(*values), dtype=float), hess_dot @ v, rtol=1e-9)
+            seen["between"] += 1
+    assert min(seen.values()) > 10

@@ -227,10 +227,11 @@ typedef struct {
   /* cfg as the generated functions take it, packed by init (cfg must not change after). */
   qs_real obstacle_table[6 * QS_MAX_OBSTACLES]; /* columns (p_o, r_in, r_out, gain) */
   qs_real gain_vector[7];                       /* (m, g, b, k, gamma, alpha, eps) */
-  /* exp(A h) of the filter (12) for the last (sub-)step length h (0: none yet), so that the
-   * exponential is evaluated only when h changes (control loop only). */
-  qs_real filter_h;             /* s */
+  /* exp(A h) of the filter (12) for the last (sub-)step length h, so that the exponential is
+   * evaluated only when h changes (control loop only). */
+  qs_real filter_h;             /* s, valid if filter_valid */
   qs_real filter_transition[4]; /* column-major 2 x 2 (qs_filter_transition) */
+  int filter_valid;             /* 0 until a finite transition is kept (init: 0) */
   qs_onboard_work_t work; /* scratch of init and step (no meaning between calls) */
 } qs_onboard_t;
 

@@ -8,16 +8,14 @@
 
 #include "qs_runtime.h"
 
-/* One source for both precisions: QS_GEN(qs_vp) is qs_vp_f32 in the float build and qs_vp in
- * the double build, QS_GEN_DIRECT(qs_vp_free) its pointer-per-argument entry point
- * qs_vp_free_f32_direct / qs_vp_free_direct; QS_GENM(QS_VP, SZ_W) the matching header
+/* One source for both precisions: QS_GEN_DIRECT(qs_vp_free) is the generated function's
+ * pointer-per-argument entry point, qs_vp_free_f32_direct in the float build and
+ * qs_vp_free_direct in the double build; QS_GENM(QS_VP_FREE, N_IN) the matching header
  * macro. */
 #if QS_REAL_IS_DOUBLE
-#define QS_GEN(name) name
 #define QS_GEN_DIRECT(name) name##_direct
 #define QS_GENM(prefix, field) prefix##_##field
 #else
-#define QS_GEN(name) name##_f32
 #define QS_GEN_DIRECT(name) name##_f32_direct
 #define QS_GENM(prefix, field) prefix##_F32_##field
 #endif
@@ -58,8 +56,8 @@ static inline void qs_clock_advance(qs_real* hi, qs_real* lo, qs_real dt)
 /* ---- configuration rules ------------------------------------------------------------------
  * X(name, text) per range check of qs_onboard_config_problem / qs_master_config_problem, in
  * the order the checks run.  The runtime (qs_*_config_check) returns the enumerator of the
- * first rule a configuration breaks (QS_CFG_OK: none); only qs_runtime_status.c expands the
- * texts, so init and step do not link them. */
+ * first rule a configuration breaks (QS_CFG_OK: none); only qs_onboard_config_text.c and
+ * qs_master_config_text.c expand the texts, so init and step do not link them. */
 #define QS_CFG_OK 0
 #define QS_ONBOARD_CONFIG_RULES(X) \
   X(QS_ONBOARD_CFG_NULL, "cfg is NULL") \

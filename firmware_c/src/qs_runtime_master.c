@@ -33,7 +33,7 @@ static int qs_positive3(const qs_real v[3])
 }
 
 /* The first rule of QS_MASTER_CONFIG_RULES (qs_runtime_internal.h) that c breaks, or
- * QS_CFG_OK; the texts are in qs_runtime_status.c (qs_master_config_problem). */
+ * QS_CFG_OK; the texts are in qs_master_config_text.c (qs_master_config_problem). */
 QS_COLD int qs_master_config_check(const qs_master_config_t* c)
 {
   if (c == NULL) {

@@ -1,15 +1,12 @@
 /*
  * qs_runtime_onboard.c -- onboard (slave) runtime: docs/firmware.md "Init" and "Onboard step".
  *
- * One source for both precisions: QS_GEN(qs_controller) is qs_controller_f32 in the float
- * build and qs_controller with -DQS_REAL_DOUBLE=1.  The generated functions take their work
- * arrays from the caller: they are s->work (qs_onboard_work_t, sized by the generated
- * QS_CONTROLLER_*SZ_* macros in qs_runtime.h; the other functions' sizes are checked to fit
- * below), shared by the calls, which run one at a time, so the stack holds none of them (no
- * VLA, no malloc, no mutable globals, no recursion).  Only qs_gain_margins, which init runs
- * before it writes *s, has its (small, no w[]) arrays on the stack.  Stack budget: <= 512 B
- * per public function on the Cortex-M4F (qs_runtime.h); the step keeps one VP evaluation
- * (11)-(14) at a time (in s->work) and writes its results to *out once no input can alias it
+ * One source for both precisions: QS_GEN_DIRECT(qs_controller) is qs_controller_f32_direct
+ * in the float build and qs_controller_direct with -DQS_REAL_DOUBLE=1, the generated
+ * function's entry point with one pointer per argument (no work arrays; no VLA, no malloc,
+ * no mutable globals, no recursion).  Stack budget: <= 512 B per public function on the
+ * Cortex-M4F (qs_runtime.h); the step keeps one VP evaluation (11)-(14) at a time (in
+ * s->work, with its obstacle sums) and writes its results to *out once no input can alias it
  * any more.
  *
  * Arithmetic order matters for step-by-step comparison with tests/firmware_reference.py;
@@ -280,24 +277,23 @@ static int qs_eval_filter(qs_onboard_t* s, qs_real qbar[3], qs_real qbar_dot[3],
                           const qs_real q[3], qs_real h)
 {
   qs_real in[6]; /* qbar, qbar_dot before the step (the outputs overwrite them) */
-  if (!(h == s->filter_h)) {
-    s->filter_h = QS_R(0); /* invalid until the new transition is known to be finite */
+  if (!(s->filter_valid && h == s->filter_h)) {
+    s->filter_valid = 0; /* until the new transition is known to be finite */
     (void)QS_GEN_DIRECT(qs_filter_transition)(&s->cfg.bp, &h, s->filter_transition);
     if (!qs_finite_n(s->filter_transition, 4)) {
       return 0;
     }
     s->filter_h = h;
+    s->filter_valid = 1;
   }
   memcpy(in, qbar, 3 * sizeof in[0]);
   memcpy(in + 3, qbar_dot, 3 * sizeof in[0]);
-  (void)QS_GEN_DIRECT(qs_filter_apply)(in, in + 3, q, &s->cfg.bp, s->filter_transition, qbar,
-                                       qbar_dot);
+  (void)QS_GEN_DIRECT(qs_filter_apply)(in, in + 3, q, s->filter_transition, qbar, qbar_dot);
   return qs_all_finite(qs_nonfinite_sum(qbar, 3) + qs_nonfinite_sum(qbar_dot, 3));
 }
 
 /* Index of the first gain margin of cfg that is not > 0 (NaN included), or -1 if all hold.
- * Runs before anything of *s is written (a refusal leaves *s zeroed at no cost), so its
- * small work arrays (no w[]) stay on the stack. */
+ * Runs before anything of *s is written (a refusal leaves *s zeroed at no cost). */
 QS_COLD static int qs_first_failed_margin(const qs_onboard_config_t* c)
 {
   qs_real gains[7];
@@ -316,8 +312,8 @@ QS_COLD static int qs_first_failed_margin(const qs_onboard_config_t* c)
 /* ---- configuration ------------------------------------------------------------------- */
 
 /* The first rule of QS_ONBOARD_CONFIG_RULES (qs_runtime_internal.h) that c breaks, or
- * QS_CFG_OK; the texts are in qs_runtime_status.c (qs_onboard_config_problem), so an image
- * that only initialises and steps carries none of them. */
+ * QS_CFG_OK; the texts are in qs_onboard_config_text.c (qs_onboard_config_problem), so an
+ * image that only initialises and steps carries none of them. */
 QS_COLD int qs_onboard_config_check(const qs_onboard_config_t* c)
 {
   int j;

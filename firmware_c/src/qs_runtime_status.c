@@ -1,5 +1,5 @@
 /*
- * qs_runtime_status.c -- status codes and configuration problems as text.  The gain
+ * qs_runtime_status.c -- status codes and gain conditions as text.  The gain
  * conditions are named from the generated QS_GAIN_MARGIN_KEYS / QS_GAIN_MARGIN_LABELS
  * initializers (static const tables inside the functions: no mutable globals), so a new
  * condition in symbolic/conditions.py needs no change here.  The configuration problems

@@ -249,6 +249,7 @@ static void test_vp_pieces_equal_qs_vp_bitwise(void)
   qs_real R[9];
   uint32_t lcg = 12345u;
   int within[3] = {0, 0, 0};
+  int compared[2] = {0, 0}; /* moving-state comparisons without / with an active obstacle */
   int k;
   c.obstacles[1].position[0] = QS_R(3.0);
   c.obstacles[1].position[1] = QS_R(1.2);
@@ -298,9 +299,45 @@ static void test_vp_pieces_equal_qs_vp_bitwise(void)
     QS_CHECK(memcmp(s.work.vp.pdddot, pdddot, sizeof pdddot) == 0);
     QS_CHECK(memcmp(s.work.vp.grad_phi, grad, sizeof grad) == 0);
     QS_CHECK(memcmp(&s.work.vp.phi, &phi, sizeof phi) == 0);
+    {
+      /* The same at a moving filter state: two steps under a command; the second step's
+       * evaluation (at the state its start) against qs_vp there.  Without an active
+       * obstacle qs_vp_free gives pddot, pdddot: equal as values (qs_vp subtracts a +0 pdot
+       * term, which can only change the sign of an exact zero). */
+      const qs_real q[3] = {QS_R(0.4), QS_R(-0.3), QS_R(0.2)};
+      qs_real p0[3], qb0[3], qbd0[3], qbdd[3];
+      qs_onboard_output_t out;
+      const qs_real dt = QS_R(0.005);
+      QS_CHECK(qs_onboard_on_command(&s, q, 1u, 0) == QS_OK);
+      QS_CHECK(qs_onboard_step(&s, x0, ZERO3, R, dt, &out) == QS_OK);
+      for (i = 0; i < 3; ++i) {
+        p0[i] = s.p[i];
+        qb0[i] = s.qbar[i];
+        qbd0[i] = s.qbar_dot[i];
+        qbdd[i] = (c.bp * c.bp) * (q[i] - qb0[i]) - (QS_R(2) * c.bp) * qbd0[i];
+      }
+      QS_CHECK(qs_onboard_step(&s, x0, ZERO3, R, dt, &out) == QS_OK);
+      QS_CHECK(!(qb0[0] == QS_R(0)) && !(qbd0[0] == QS_R(0)));
+      if (out.flags & QS_FLAG_VP_SUBSTEPPED) {
+        continue; /* near an r_in: s.work.vp is the last sub-step's evaluation */
+      }
+      compared[n_in > 0] += 1;
+      call_vp(&c, p0, qb0, qbd0, qbdd, pdot, pddot, pdddot, grad, &phi);
+      QS_CHECK(memcmp(s.work.vp.pdot, pdot, sizeof pdot) == 0);
+      QS_CHECK(memcmp(s.work.vp.grad_phi, grad, sizeof grad) == 0);
+      QS_CHECK(memcmp(&s.work.vp.phi, &phi, sizeof phi) == 0);
+      for (i = 0; i < 3; ++i) {
+        QS_CHECK(s.work.vp.pddot[i] == pddot[i] && s.work.vp.pdddot[i] == pdddot[i]);
+      }
+      if (n_in > 0) { /* with an active obstacle the chain is the same: bit for bit */
+        QS_CHECK(memcmp(s.work.vp.pddot, pddot, sizeof pddot) == 0);
+        QS_CHECK(memcmp(s.work.vp.pdddot, pdddot, sizeof pdddot) == 0);
+      }
+    }
   }
   /* every case occurred: outside all, inside one, inside two influence regions */
   QS_CHECK(within[0] > 20 && within[1] > 20 && within[2] > 5);
+  QS_CHECK(compared[0] > 20 && compared[1] > 20);
 }
 
 static void test_init_clamps_lambda(void)
@@ -1168,8 +1205,8 @@ static uint32_t run_at_obstacle(int max_substeps, double fraction, double dt_d, 
 }
 
 /* The step keeps exp(A h) of the filter for the last step length h: with a step length
- * that changes now and then (and sub-steps near an obstacle), the cached transition gives
- * bit for bit what recomputing it every step gives. */
+ * that changes now and then, the cached transition gives bit for bit what recomputing it
+ * every step gives. */
 static void test_filter_transition_cache(void)
 {
   qs_onboard_config_t c = default_cfg();
@@ -1192,7 +1229,7 @@ static void test_filter_transition_cache(void)
   for (n = 0; n < 60; ++n) {
     const qs_real dt = dts[n % 4];
     const qs_real before = cached.filter_h;
-    fresh.filter_h = QS_R(0); /* forces exp(A h) to be evaluated again */
+    fresh.filter_valid = 0; /* forces exp(A h) to be evaluated again */
     QS_CHECK(qs_onboard_step(&cached, x, xdot, R, dt, &out_c) == QS_OK);
     QS_CHECK(qs_onboard_step(&fresh, x, xdot, R, dt, &out_f) == QS_OK);
     recomputed += !(before == cached.filter_h);
@@ -1204,7 +1241,7 @@ static void test_filter_transition_cache(void)
   }
   /* h changed at steps 0 (first), 2, 3, 6, 7, ...: the cache was used in between */
   QS_CHECK(recomputed > 0 && recomputed < 60);
-  QS_CHECK(cached.filter_h == dts[59 % 4]);
+  QS_CHECK(cached.filter_valid && cached.filter_h == dts[59 % 4]);
 }
 
 static void test_vp_substeps_near_obstacle(void)
