@@ -38,6 +38,30 @@ static inline int qs_finite(qs_real x)
   return (x - x) == QS_R(0);
 }
 
+/* The sum of v[i] - v[i] over v[0..n): exactly +0 if every v[i] is finite, NaN otherwise
+ * (x - x is +0 for a finite x and NaN for NaN or +-inf, and a sum of +0s stays +0).  Sums of
+ * these over several arrays, tested once (qs_all_finite), replace a branch per element and
+ * per array (some 40 values are checked per onboard step). */
+static inline qs_real qs_nonfinite_sum(const qs_real* v, int n)
+{
+  qs_real acc = QS_R(0);
+  int i;
+  for (i = 0; i < n; ++i) {
+    acc = acc + (v[i] - v[i]);
+  }
+  return acc;
+}
+
+static inline int qs_all_finite(qs_real nonfinite_sum)
+{
+  return nonfinite_sum == QS_R(0);
+}
+
+static inline int qs_finite_n(const qs_real* v, int n)
+{
+  return qs_all_finite(qs_nonfinite_sum(v, n));
+}
+
 /* docs/firmware.md "Clock": (*hi, *lo) += dt, compensated (two-sum of hi and dt, the error
  * added to lo, then fast two-sum); *hi + *lo follows the exact sum of the dt with relative
  * error <= 2u^2 per call.  Written in evaluation order (no FMA, no reassociation). */

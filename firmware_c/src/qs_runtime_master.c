@@ -21,15 +21,9 @@
 #endif
 
 
-static int qs_finite3(const qs_real v[3])
-{
-  return qs_finite(v[0]) && qs_finite(v[1]) && qs_finite(v[2]);
-}
-
-
 static int qs_positive3(const qs_real v[3])
 {
-  return qs_finite3(v) && v[0] > QS_R(0) && v[1] > QS_R(0) && v[2] > QS_R(0);
+  return qs_finite_n(v, 3) && v[0] > QS_R(0) && v[1] > QS_R(0) && v[2] > QS_R(0);
 }
 
 /* The first rule of QS_MASTER_CONFIG_RULES (qs_runtime_internal.h) that c breaks, or
@@ -54,7 +48,7 @@ QS_COLD int qs_master_config_check(const qs_master_config_t* c)
   if (!(qs_finite(c->E_max) && c->E_max >= c->E0)) {
     return QS_MASTER_CFG_E_MAX;
   }
-  if (!qs_finite3(c->q0)) {
+  if (!qs_finite_n(c->q0, 3)) {
     return QS_MASTER_CFG_Q0;
   }
   return QS_CFG_OK;
@@ -96,7 +90,7 @@ qs_status qs_master_step(qs_master_t* s, const qs_real q[3], const qs_real qdot[
   if (s == NULL || q == NULL || qdot == NULL) {
     return QS_ERR_NULL;
   }
-  if (!(qs_finite3(q) && qs_finite3(qdot) && qs_finite(dt) && dt > QS_R(0))) {
+  if (!(qs_finite_n(q, 3) && qs_finite_n(qdot, 3) && qs_finite(dt) && dt > QS_R(0))) {
     return QS_ERR_INPUT;
   }
   for (i = 0; i < 3; ++i) {
@@ -111,7 +105,7 @@ qs_status qs_master_step(qs_master_t* s, const qs_real q[3], const qs_real qdot[
   qs_clock_advance(&s->time, &s->time_lo, dt);
 
   (void)QS_GEN_DIRECT(qs_master)(q, qdot, s->ybar, s->cfg.B, s->cfg.K1, s->cfg.K, t);
-  if (!qs_finite3(t)) {
+  if (!qs_finite_n(t, 3)) {
     return QS_ERR_NUMERIC;
   }
   tau[0] = t[0];
@@ -138,7 +132,7 @@ qs_status qs_master_on_feedback(qs_master_t* s, const qs_real y[3], qs_real t_k)
   if (s == NULL || y == NULL) {
     return QS_ERR_NULL;
   }
-  if (!(qs_finite3(y) && qs_finite(t_k) && t_k >= s->t_last)) {
+  if (!(qs_finite_n(y, 3) && qs_finite(t_k) && t_k >= s->t_last)) {
     return QS_ERR_INPUT;
   }
   if (!qs_eval_dmin(s->cfg.B, s->q_hi, s->q_lo, t_k - s->t_last, &Dmin)) {
@@ -146,7 +140,7 @@ qs_status qs_master_on_feedback(qs_master_t* s, const qs_real y[3], qs_real t_k)
   }
   (void)QS_GEN_DIRECT(qs_pspm)(&s->E, &Dmin, s->q_last, y, s->ybar, s->cfg.K, &s->cfg.E_max,
                                ybar, &E, &projected, &discarded);
-  if (!qs_finite3(ybar) || !qs_finite(E) || !qs_finite(projected) || !qs_finite(discarded)) {
+  if (!qs_finite_n(ybar, 3) || !qs_finite(E) || !qs_finite(projected) || !qs_finite(discarded)) {
     return QS_ERR_NUMERIC;
   }
   for (i = 0; i < 3; ++i) {

@@ -78,29 +78,8 @@ QS_STATIC_ASSERT(vp_substeps, QS_VP_MAX_SUBSTEPS >= 1);
 /* ---- small helpers ------------------------------------------------------------------- */
 
 
-/* The sum of v[i] - v[i] over v[0..n): exactly +0 if every v[i] is finite, NaN otherwise
- * (x - x is +0 for a finite x and NaN for NaN or +-inf, and a sum of +0s stays +0).  Sums of
- * these over several arrays, tested once (qs_all_finite), replace a branch per element and
- * per array (some 40 values are checked per step). */
-static qs_real qs_nonfinite_sum(const qs_real* v, int n)
-{
-  qs_real acc = QS_R(0);
-  int i;
-  for (i = 0; i < n; ++i) {
-    acc = acc + (v[i] - v[i]);
-  }
-  return acc;
-}
-
-static int qs_all_finite(qs_real nonfinite_sum)
-{
-  return nonfinite_sum == QS_R(0);
-}
-
-static int qs_finite_n(const qs_real* v, int n)
-{
-  return qs_all_finite(qs_nonfinite_sum(v, n));
-}
+/* Zeros: the filter state at init and the start of the obstacle sums (qs_eval_vp). */
+static const qs_real qs_zero3[3] = {0, 0, 0};
 
 static qs_real qs_abs(qs_real x)
 {
@@ -220,7 +199,7 @@ static int qs_eval_vp(qs_onboard_t* s, const qs_real p[3], const qs_real qbar[3]
     o->grad_phi[0] = o->grad_phi[1] = o->grad_phi[2] = QS_R(0);
     o->phi = QS_R(0);
   } else {
-    const qs_real* hess_dot_pdot = no_terms.grad_phi; /* the sum so far (from zero) */
+    const qs_real* hess_dot_pdot = qs_zero3; /* the sum so far (from zero) */
     (void)QS_GEN_DIRECT(qs_vp_velocity)(qbar, &s->cfg.eta, terms->grad_phi, o->pdot);
     for (j = 0; j < n_active; ++j) {
       qs_real* next = &sum->hess_dot_pdot[3 * (j & 1)];
@@ -406,10 +385,9 @@ static qs_real qs_clamp_thrust(const qs_onboard_config_t* c, qs_real lam, uint32
 /* Init after the range and gain checks and with valid initial measurements: s->cfg set,
  * everything else of *s zero.  QS_OK, or QS_ERR_NUMERIC (then the caller zeroes *s again:
  * s->work was used). */
-QS_COLD static qs_status qs_onboard_start(qs_onboard_t* s, const qs_real x0[3], const qs_real xdot0[3],
-                                  const qs_real R0[9])
+QS_COLD static qs_status qs_onboard_start(qs_onboard_t* s, const qs_real x0[3],
+                                          const qs_real xdot0[3], const qs_real R0[9])
 {
-  static const qs_real zero3[3] = {0, 0, 0};
   const qs_onboard_config_t* c = &s->cfg;
   qs_vp_eval_t* vp = &s->work.vp;
   qs_real v[3];
@@ -422,7 +400,7 @@ QS_COLD static qs_status qs_onboard_start(qs_onboard_t* s, const qs_real x0[3], 
   qs_pack_obstacles(c, s->obstacle_table);
   qs_pack_gains(c, s->gain_vector);
   /* Reference at the initial state: p = x0, qbar = qbar_dot = 0 and (q = 0) qbar_ddot = 0. */
-  if (!qs_eval_vp(s, x0, zero3, zero3, zero3, vp)) {
+  if (!qs_eval_vp(s, x0, qs_zero3, qs_zero3, qs_zero3, vp)) {
     return QS_ERR_NUMERIC;
   }
   /* v(0) = -m pddot(0) + m g e3 + b (xdot0 - pdot(0)), evaluated per component as
