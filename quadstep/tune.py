@@ -659,7 +659,7 @@ def propose_teleop(
             f"b' raised from {bp_requested:.6g} to {bp:.6g} 1/s: at eta = {eta:.6g} the derived "
             f"eps_bar interval {what} (need a factor {EPSBAR_MIN_RATIO:g})"
         )
-    f = _filter()
+    f = filter_.derive_filter()
     kp = float(f.critical_kp.subs(f.bp, bp))
     interval = derived_interval("epsbar", {"eta": eta, "bp": bp})
     if interval is None or not (interval[0] > 0.0 and math.isfinite(interval[1])):
@@ -818,15 +818,6 @@ def analyse_error_system(m: float, design: TrackingDesign) -> ErrorSystemAnalysi
     )
 
 
-_FILTER: list[filter_.FilterDerivation] = []
-
-
-def _filter() -> filter_.FilterDerivation:
-    if not _FILTER:
-        _FILTER.append(filter_.derive_filter())
-    return _FILTER[0]
-
-
 def filter_discretisation(bp: float, dt: float) -> tuple[np.ndarray, np.ndarray, float]:
     """Exact step of (12) against ``control.c2d(..., 'zoh')``.
 
@@ -860,7 +851,7 @@ def filter_discretisation(bp: float, dt: float) -> tuple[np.ndarray, np.ndarray,
     """
     import control
 
-    f = _filter()
+    f = filter_.derive_filter()
     step = sp.lambdify((f.qbar, f.qbar_dot, f.q, f.bp, f.dt), [f.qbar_next, f.qbar_dot_next])
     A_d = np.column_stack([step(1.0, 0.0, 0.0, bp, dt), step(0.0, 1.0, 0.0, bp, dt)])
     B_d = np.array(step(0.0, 0.0, 1.0, bp, dt), dtype=float).reshape(2, 1)

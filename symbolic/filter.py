@@ -10,6 +10,7 @@ exponential of the companion matrix, computed by SymPy in closed form.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cache
 
 import sympy as sp
 
@@ -83,8 +84,11 @@ def companion(bp: sp.Expr, kp: sp.Expr) -> sp.Matrix:
     return sp.Matrix([[0, 1], [-kp, -2 * bp]])
 
 
+@cache
 def derive_filter() -> FilterDerivation:
     """Derive critical damping and the exact step of (12).
+
+    Computed once per process (the result is shared: do not modify its matrices).
 
     Returns
     -------

@@ -45,6 +45,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import cache
 
 import sympy as sp
 
@@ -315,8 +316,11 @@ def _piecewise(
     return sp.Piecewise((0, inactive), (inside_value, inside), (formula, True))
 
 
+@cache
 def derive_potential() -> ObstaclePotential:
     """Derive phi_o, its gradient, Hessian and Hessian rate for one obstacle.
+
+    Computed once per process (the result is shared: do not modify its matrices).
 
     Returns
     -------

@@ -16,6 +16,7 @@ scalar analysis is exact), with ``g`` one component of ``d phi_o / d p`` and
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cache
 
 import numpy as np
 import sympy as sp
@@ -151,14 +152,10 @@ def derive_teleop_lyapunov() -> TeleopLyapunov:
     )
 
 
-_CACHE: list[TeleopLyapunov] = []
-
-
+@cache
 def cached() -> TeleopLyapunov:
     """The derivation, computed once per process."""
-    if not _CACHE:
-        _CACHE.append(derive_teleop_lyapunov())
-    return _CACHE[0]
+    return derive_teleop_lyapunov()
 
 
 def q_bar_min_eigenvalue(eta: float, bp: float, epsbar: float) -> float:

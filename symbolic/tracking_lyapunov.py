@@ -12,6 +12,7 @@ transcribed (``printed_*``) only to be compared.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cache
 
 import numpy as np
 import scipy.linalg
@@ -198,13 +199,9 @@ def guaranteed_rate(m: float, b: float, k: float, gamma: float, alpha: float, ep
     return float(2.0 * eig.min())
 
 
-_CACHE: list[TrackingLyapunov] = []
-
-
+@cache
 def _cached() -> TrackingLyapunov:
-    if not _CACHE:
-        _CACHE.append(derive_tracking_lyapunov())
-    return _CACHE[0]
+    return derive_tracking_lyapunov()
 
 
 @dataclass(frozen=True)
