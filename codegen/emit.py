@@ -584,8 +584,7 @@ def _direct_split(fname: str, body: str, direct: tuple[str, int, int], sink: int
     that resolves the NULL convention and calls it, or None if the body needs more than its
     arguments (w[], iw[], calls into arg[]/res[])."""
     name, n_in, n_out = direct
-    statements = body
-    if _NOT_DIRECT.search(statements):
+    if _NOT_DIRECT.search(body):
         return None
     params = [f"const casadi_real* qs_in{i}" for i in range(n_in)]
     params += [f"casadi_real* qs_out{i}" for i in range(n_out)]
@@ -600,7 +599,7 @@ def _direct_split(fname: str, body: str, direct: tuple[str, int, int], sink: int
         "#if defined(__GNUC__)\n"
         f"static inline __attribute__((always_inline)) int {body_fn}({', '.join(params)});\n"
         "#endif\n"
-        f"static inline int {body_fn}({', '.join(params)}) {{\n{statements}\n}}\n\n"
+        f"static inline int {body_fn}({', '.join(params)}) {{\n{body}\n}}\n\n"
         f"int {name}_direct({', '.join(params)}) {{\n"
         f"  return {body_fn}({', '.join(names)});\n}}\n\n"
         f"static int {fname}(const casadi_real** arg, casadi_real** res, casadi_int* iw, "
@@ -657,11 +656,11 @@ def resolve_null_arguments(code: str, direct: tuple[str, int, int] | None = None
             "  /* resolved once per argument. */",
         ]
         zeros = f"qs_zeros_{fname}"
+        sink = max((j for _, j in writes), default=0) + 1  # scratch for NULL outputs
         if reads:
             for i in sorted({i for i, _ in reads}):
                 prologue.append(f"  const casadi_real* qs_in{i} = arg[{i}] ? arg[{i}] : {zeros};")
         if writes:
-            sink = max(j for _, j in writes) + 1
             prologue.append(f"  casadi_real qs_sink[{sink}];")
             for i in sorted({i for i, _ in writes}):
                 prologue.append(f"  casadi_real* qs_out{i} = res[{i}] ? res[{i}] : qs_sink;")
@@ -669,7 +668,6 @@ def resolve_null_arguments(code: str, direct: tuple[str, int, int] | None = None
         # Only the body behind the public entry point (CasADi's `int NAME(...) { return
         # casadi_f0(...); }`), so the split's arity is the function's.
         if direct is not None and fname == "casadi_f0" and _entry_calls_f0(code, direct[0]):
-            sink = max((j for _, j in writes), default=0) + 1
             split = _direct_split(fname, body, direct, sink)
         out.append(code[pos : match.start()])
         if reads or split is not None:
@@ -875,7 +873,8 @@ def _generate_one(
         direct=(name, fun.n_in(), fun.n_out()),
     )
     prototypes = _prototypes(raw_header, name, variant)
-    if f"int {name}_direct(" in source:
+    has_direct = f"int {name}_direct(" in source
+    if has_direct:
         real = "float" if variant.is_float else "casadi_real"
         params = [f"const {real}* {a.name}" for a in spec.inputs]
         params += [f"{real}* {a.name}_out" for a in spec.outputs]
@@ -898,7 +897,7 @@ def _generate_one(
         variant=variant,
         source=source,
         prototypes=prototypes,
-        direct=f"int {name}_direct(" in source,
+        direct=has_direct,
         n_locals=_count_locals(source),
         **sizes,
     )
