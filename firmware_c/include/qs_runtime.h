@@ -83,7 +83,7 @@ typedef int qs_status;
 #define QS_FLAG_VP_SUBSTEPPED     (1u << 6)  /* the VP step was split near an obstacle */
 #define QS_FLAG_VP_STEP_LIMITED   (1u << 7)  /* even sub-stepped the VP would have reached r_in:
                                                the displacement was limited */
-#define QS_FLAG_FAULT_INPUT       (1u << 8)  /* non-finite x, xdot, R or dt */
+#define QS_FLAG_FAULT_INPUT       (1u << 8)  /* non-finite (or absurd) x, xdot, R or dt */
 #define QS_FLAG_FAULT_ATTITUDE    (1u << 9)  /* R not orthonormal within orthonormality_tol */
 #define QS_FLAG_FAULT_NUMERIC     (1u << 10) /* a computed value was not finite */
 #define QS_FLAG_MAILBOX_BUSY      (1u << 11) /* command mailbox kept changing: previous command
@@ -310,7 +310,9 @@ qs_status qs_onboard_set_yaw_rate(qs_onboard_t* s, qs_real w3);
  *  (12), forward-Euler lambda with thrust limits.  Measured x (m, NED), xdot (m/s),
  *  R (column-major, body to inertial).  Returns QS_OK.
  *  Fault path (docs/firmware.md item 8): on non-finite dt, x, xdot or R, or dt <= 0
- *  (QS_FLAG_FAULT_INPUT), or R not orthonormal (QS_FLAG_FAULT_ATTITUDE), returns
+ *  (QS_FLAG_FAULT_INPUT; finiteness is tested on sums, so finite values whose sum
+ *  overflows, |value| near FLT_MAX / 16 or DBL_MAX / 16, are refused too: docs/firmware.md
+ *  "Finiteness"), or R not orthonormal (QS_FLAG_FAULT_ATTITUDE), returns
  *  QS_ERR_INPUT; if a computed value is not finite (QS_FLAG_FAULT_NUMERIC), QS_ERR_NUMERIC.
  *  Both output the safe command: lam = m g clamped to [thrust_min, thrust_max], w = y =
  *  v_e = pdot = 0, phi = 0, p = the unchanged VP position, flags = that one fault flag; the

@@ -38,28 +38,34 @@ static inline int qs_finite(qs_real x)
   return (x - x) == QS_R(0);
 }
 
-/* The sum of v[i] - v[i] over v[0..n): exactly +0 if every v[i] is finite, NaN otherwise
- * (x - x is +0 for a finite x and NaN for NaN or +-inf, and a sum of +0s stays +0).  Sums of
- * these over several arrays, tested once (qs_all_finite), replace a branch per element and
- * per array (some 40 values are checked per onboard step). */
-static inline qs_real qs_nonfinite_sum(const qs_real* v, int n)
+/* The sum of v[0..n), in index order: finite only if every v[i] is finite (a sum with a NaN
+ * in it is NaN, one with an infinity infinite or NaN).  Finite values whose sum overflows
+ * make it infinite too, so a test of the sum (qs_sum_finite) may also refuse finite values
+ * of magnitude near FLT_MAX / n (DBL_MAX / n) -- some 1e36 in the float build, far outside any
+ * quantity of the model -- and never passes a non-finite one.  Sums of several arrays,
+ * tested once, replace a test per element (one addition per value, where x - x per value
+ * takes two instructions; some 50 values are checked per onboard step). */
+static inline qs_real qs_sum_n(const qs_real* v, int n)
 {
-  qs_real acc = QS_R(0);
+  qs_real acc = v[0];
   int i;
-  for (i = 0; i < n; ++i) {
-    acc = acc + (v[i] - v[i]);
+  for (i = 1; i < n; ++i) {
+    acc = acc + v[i];
   }
   return acc;
 }
 
-static inline int qs_all_finite(qs_real nonfinite_sum)
+/* A sum of values (qs_sum_n, or of single values) is finite: see qs_sum_n for what that
+ * says of the values. */
+static inline int qs_sum_finite(qs_real sum)
 {
-  return nonfinite_sum == QS_R(0);
+  return qs_finite(sum);
 }
 
+/* v[0..n) all finite (n >= 1), tested as their sum (qs_sum_n). */
 static inline int qs_finite_n(const qs_real* v, int n)
 {
-  return qs_all_finite(qs_nonfinite_sum(v, n));
+  return qs_sum_finite(qs_sum_n(v, n));
 }
 
 /* docs/firmware.md "Clock": (*hi, *lo) += dt, compensated (two-sum of hi and dt, the error

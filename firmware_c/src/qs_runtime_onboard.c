@@ -217,9 +217,9 @@ static int qs_eval_vp(qs_onboard_t* s, const qs_real p[3], const qs_real qbar[3]
   }
   o->clearance = clearance;
   o->has_obstacle = has_obstacle;
-  return qs_all_finite(((qs_nonfinite_sum(o->pdot, 3) + qs_nonfinite_sum(o->pddot, 3)) +
-                        (qs_nonfinite_sum(o->pdddot, 3) + qs_nonfinite_sum(o->grad_phi, 3))) +
-                       (o->phi - o->phi));
+  return qs_sum_finite(((qs_sum_n(o->pdot, 3) + qs_sum_n(o->pddot, 3)) +
+                        (qs_sum_n(o->pdddot, 3) + qs_sum_n(o->grad_phi, 3))) +
+                       o->phi);
 }
 
 typedef struct {
@@ -237,8 +237,7 @@ static int qs_eval_controller(qs_onboard_t* s, const qs_real x[3], const qs_real
   (void)QS_GEN_DIRECT(qs_controller)(x, xdot, R, &s->lam, s->p, vp->pdot, vp->pddot,
                                      vp->pdddot, &w3, s->gain_vector, &o->lamdot, o->w,
                                      o->v_e);
-  return qs_all_finite((o->lamdot - o->lamdot) + qs_nonfinite_sum(o->w, 3) +
-                       qs_nonfinite_sum(o->v_e, 3));
+  return qs_sum_finite((o->lamdot + qs_sum_n(o->w, 3)) + qs_sum_n(o->v_e, 3));
 }
 
 static int qs_eval_haptic(qs_onboard_t* s, const qs_real xdot[3], const qs_real grad_phi[3],
@@ -268,7 +267,7 @@ static int qs_eval_filter(qs_onboard_t* s, qs_real qbar[3], qs_real qbar_dot[3],
   memcpy(in, qbar, 3 * sizeof in[0]);
   memcpy(in + 3, qbar_dot, 3 * sizeof in[0]);
   (void)QS_GEN_DIRECT(qs_filter_apply)(in, in + 3, q, s->filter_transition, qbar, qbar_dot);
-  return qs_all_finite(qs_nonfinite_sum(qbar, 3) + qs_nonfinite_sum(qbar_dot, 3));
+  return qs_sum_finite(qs_sum_n(qbar, 3) + qs_sum_n(qbar_dot, 3));
 }
 
 /* Index of the first gain margin of cfg that is not > 0 (NaN included), or -1 if all hold.
@@ -684,8 +683,7 @@ static qs_status qs_step(qs_onboard_t* s, const qs_real x[3], const qs_real xdot
   qbar_dot_new = s->work.qbar_dot;
 
   /* 0. Validate. */
-  if (!(qs_all_finite((dt - dt) + qs_nonfinite_sum(x, 3) + qs_nonfinite_sum(xdot, 3) +
-                      qs_nonfinite_sum(R, 9)) &&
+  if (!(qs_sum_finite(((dt + qs_sum_n(x, 3)) + qs_sum_n(xdot, 3)) + qs_sum_n(R, 9)) &&
         dt > QS_R(0))) {
     return qs_fault(s, QS_FLAG_FAULT_INPUT, QS_ERR_INPUT, out);
   }

@@ -903,6 +903,41 @@ static void test_fault_paths(void)
   }
 }
 
+/* Item 0 tests dt, x, xdot, R as one sum (docs/firmware.md "Finiteness"): a NaN or an
+ * infinity in any of the 16 values, opposite infinities that would cancel in a sum of
+ * values, and finite values whose sum overflows are all refused as input faults. */
+static void test_input_finiteness_as_a_sum(void)
+{
+  const qs_real big = QS_REAL_IS_DOUBLE ? (qs_real)1e308 : (qs_real)3e38;
+  const double bad[3] = {NAN, INFINITY, -INFINITY};
+  qs_onboard_config_t c = default_cfg();
+  qs_onboard_t s;
+  qs_onboard_output_t out;
+  int slot;
+  int b;
+  QS_CHECK(init_default(&s, &c) == QS_OK);
+  for (slot = 0; slot < 16; ++slot) {
+    for (b = 0; b < 3; ++b) {
+      qs_real in[16] = {0, 0, 0, 0, 0, 0, 1, 0, 0, 0, 1, 0, 0, 0, 1, QS_R(0.01)};
+      in[slot] = (qs_real)bad[b]; /* x (0-2), xdot (3-5), R (6-14), dt (15) */
+      QS_CHECK(qs_onboard_step(&s, &in[0], &in[3], &in[6], in[15], &out) == QS_ERR_INPUT);
+      check_safe_output(&s, &out, QS_FLAG_FAULT_INPUT);
+    }
+  }
+  {
+    qs_real x[3] = {(qs_real)INFINITY, 0, 0};
+    qs_real xdot[3] = {(qs_real)-INFINITY, 0, 0};
+    QS_CHECK(qs_onboard_step(&s, x, xdot, I3, QS_R(0.01), &out) == QS_ERR_INPUT);
+    check_safe_output(&s, &out, QS_FLAG_FAULT_INPUT);
+  }
+  {
+    qs_real x[3] = {big, big, 0}; /* finite, but their sum overflows */
+    QS_CHECK(qs_onboard_step(&s, x, ZERO3, I3, QS_R(0.01), &out) == QS_ERR_INPUT);
+    check_safe_output(&s, &out, QS_FLAG_FAULT_INPUT);
+  }
+  QS_CHECK(s.steps == 0u && s.faults == 16u * 3u + 2u);
+}
+
 static void test_numeric_fault(void)
 {
   qs_onboard_config_t c = default_cfg();
@@ -1444,6 +1479,7 @@ void qs_suite_onboard(void)
   QS_RUN(test_link_timeout_ramp_and_clearing);
   QS_RUN(test_clock_48h_link_timeout);
   QS_RUN(test_fault_paths);
+  QS_RUN(test_input_finiteness_as_a_sum);
   QS_RUN(test_numeric_fault);
   QS_RUN(test_null_arguments);
   QS_RUN(test_lambda_floor_and_thrust_ceiling);
