@@ -233,7 +233,14 @@ _OBSTACLE_COLUMN = Arg(
 )
 _VP_OBSTACLE_ACTIVE_OUT = (
     Arg("active", 1, 1, "-", "(11)", "1 unless gain <= 0 or ||p - p_o|| >= r_out, else 0"),
-    Arg("gap", 1, 1, "m", "(11)", "||p - p_o|| - r_in: clearance to the obstacle's r_in"),
+    Arg(
+        "gap",
+        1,
+        1,
+        "m",
+        "(11)",
+        "||p - p_o|| - r_in: clearance to the obstacle's r_in (<= 0 exactly where p is inside)",
+    ),
 )
 _VP_OBSTACLE_IN = (_VP_P, _OBSTACLE_COLUMN)
 _RATE_RADIAL = Arg(
@@ -254,6 +261,19 @@ _VP_OBSTACLE_OUT = (
     Arg("grad_phi_sum", 3, 1, "m/s", "(11)", "grad_phi_sum + grad phi_o (NaN inside r_in)"),
     Arg("hess_sum", 3, 3, "1/s", "(13)", "hess_sum + the Hessian of phi_o"),
     _RATE_RADIAL,
+)
+_VP_OBSTACLE_SUPPORT_OUT = (
+    Arg("phi_sum", 1, 1, "m^2/s", "(11)", "phi_sum + phi_o"),
+    Arg("grad_phi_sum", 3, 1, "m/s", "(11)", "grad_phi_sum + grad phi_o"),
+    Arg("hess_sum", 3, 3, "1/s", "(13)", "hess_sum + the Hessian of phi_o"),
+    Arg(
+        "rate_radial",
+        potential_.RATE_RADIAL_SIZE,
+        1,
+        "-, -, -, 1/(m s), 1/(m s)",
+        "(14)",
+        "n = (p - p_o)/d (3), k_nn, k of dH/dt",
+    ),
 )
 _VP_PDOT = Arg("pdot", 3, 1, "m/s", "(14)", "VP velocity (qs_vp_velocity)")
 _HESS_DOT_PDOT_SUM = Arg(
@@ -310,7 +330,11 @@ def _obstacle_mapping(
 
 
 def _build_vp_obstacle_active() -> casadi.Function:
-    """Support of phi_o (the complement of the potential's ``inactive`` region) and d - r_in."""
+    """Support of phi_o (the complement of the potential's ``inactive`` region) and d - r_in.
+
+    ``d - r_in <= 0`` exactly where ``d <= r_in`` (the potential's ``inside`` region): a
+    floating-point difference is zero only for equal operands and has their order's sign.
+    """
     sx = [_sym(a) for a in _VP_OBSTACLE_IN]
     pot, mapping = _obstacle_mapping(*sx)
     active, gap = to_casadi([sp.Piecewise((0, pot.inactive), (1, True)), pot.d - pot.r_in], mapping)
@@ -319,39 +343,55 @@ def _build_vp_obstacle_active() -> casadi.Function:
     )
 
 
-def _build_vp_obstacle() -> casadi.Function:
-    """phi_o, its gradient and Hessian of one obstacle (13) added to the sums so far, and its
-    ``rate_radial`` (14).
+def _obstacle_terms(name: str, outputs: tuple[Arg, ...], regions: bool) -> casadi.Function:
+    """phi_o, its gradient and Hessian (13) of one obstacle added to the sums so far, and
+    its ``rate_radial`` (14), from the radial scalars of the potential's formula branch.
 
-    The radial scalars are translated once from their formula branch and each wrapped in the
-    potential's regions (:meth:`ObstaclePotential.region`); the gradient and Hessian are then
-    assembled from them (:func:`radial_assembly`), so the region selects run per scalar, not
-    per output entry.  Accumulating inside the function (a NULL sum reads as zero) keeps
-    the per-obstacle terms in registers instead of a caller's loop over stored terms.
+    With ``regions`` each scalar is wrapped in the potential's regions
+    (:meth:`ObstaclePotential.region`) before the gradient and Hessian are assembled from
+    them (:func:`radial_assembly`), so the region selects run per scalar, not per output
+    entry; without, the formula branch alone is translated (valid in the support only).
+    Accumulating inside the function (a NULL sum reads as zero) keeps the per-obstacle terms
+    in registers instead of a caller's loop over stored terms.
     """
     sx = [_sym(a) for a in _VP_OBSTACLE_ACC_IN]
     p, column, phi_sum, grad_sum, hess_sum = sx
     pot, mapping = _obstacle_mapping(p, column)
-    value = sp.Symbol("value")
-    regioned = [
-        to_casadi([pot.region(value)], {**mapping, value: scalar})[0]
-        for scalar in to_casadi(list(pot.radial_scalars), mapping)
-    ]
-    names = sp.Matrix(sp.symbols(f"scalar_0:{len(regioned)}"))
-    by_name = dict(zip(names, regioned, strict=True))
+    scalars = to_casadi(list(pot.radial_scalars), mapping)
+    if regions:
+        value = sp.Symbol("value")
+        scalars = [to_casadi([pot.region(value)], {**mapping, value: s})[0] for s in scalars]
+    names = sp.Matrix(sp.symbols(f"scalar_0:{len(scalars)}"))
+    by_name = dict(zip(names, scalars, strict=True))
     n, (slope, a, b, k_nn, k) = names[0:3, 0], names[3:8]
     grad, hess = potential_.radial_assembly(n, slope, a, b)
-    phi = to_casadi([pot.phi_radial], mapping)[0]
+    phi = to_casadi([pot.phi_radial if regions else pot.phi_radial_formula], mapping)[0]
     grad_sx, hess_sx, radial_sx = (
         to_casadi_matrix(m, by_name) for m in (grad, hess, sp.Matrix([*n, k_nn, k]))
     )
     return _function(
-        "qs_vp_obstacle",
+        name,
         _VP_OBSTACLE_ACC_IN,
-        _VP_OBSTACLE_OUT,
+        outputs,
         sx,
         [phi_sum + phi, grad_sum + grad_sx, hess_sum + hess_sx, radial_sx],
     )
+
+
+def _build_vp_obstacle() -> casadi.Function:
+    """One obstacle's terms (:func:`_obstacle_terms`) at any p: 0 where the obstacle is
+    inactive, +inf phi and NaN derivatives inside r_in."""
+    return _obstacle_terms("qs_vp_obstacle", _VP_OBSTACLE_OUT, regions=True)
+
+
+def _build_vp_obstacle_support() -> casadi.Function:
+    """One obstacle's terms (:func:`_obstacle_terms`) for a p in its support,
+    ``r_in < ||p - p_o|| < r_out`` with gain > 0 (``qs_vp_obstacle_active``: active 1,
+    gap > 0): the formula branch without the region selects, which are most of
+    ``qs_vp_obstacle``'s operations.  There it computes what ``qs_vp_obstacle`` does, the
+    same operations on the same values; elsewhere its value is the formula's, which is not
+    the potential's (the caller tests the support first)."""
+    return _obstacle_terms("qs_vp_obstacle_support", _VP_OBSTACLE_SUPPORT_OUT, regions=False)
 
 
 def _radial_rate_function(
@@ -788,6 +828,17 @@ def catalogue(n_obstacles: int = DEFAULT_OBSTACLES) -> list[FunctionSpec]:
             _VP_OBSTACLE_ACC_IN,
             _VP_OBSTACLE_OUT,
             _build_vp_obstacle,
+            (sym + "potential.py",),
+        ),
+        FunctionSpec(
+            "qs_vp_obstacle_support",
+            "qs_vp_obstacle for a p in the obstacle's support (r_in < ||p - p_o|| < r_out, "
+            "gain > 0; qs_vp_obstacle_active: active 1, gap > 0), without region selects; "
+            "not defined elsewhere.",
+            "(11), (13)",
+            _VP_OBSTACLE_ACC_IN,
+            _VP_OBSTACLE_SUPPORT_OUT,
+            _build_vp_obstacle_support,
             (sym + "potential.py",),
         ),
         FunctionSpec(

@@ -41,7 +41,7 @@ extern "C" {
  * is written, structural zeros included); a NULL res[i] is skipped.
  *           name    size  numel  units  eq.   meaning
  *   res[0]  active  1x1   1      -      (11)  1 unless gain <= 0 or ||p - p_o|| >= r_out, else 0
- *   res[1]  gap     1x1   1      m      (11)  ||p - p_o|| - r_in: clearance to the obstacle's r_in
+ *   res[1]  gap     1x1   1      m      (11)  ||p - p_o|| - r_in: clearance to the obstacle's r_in (<= 0 exactly where p is inside)
  *
  * Work arrays: arg[] and res[] need QS_VP_OBSTACLE_ACTIVE_F32_SZ_ARG and QS_VP_OBSTACLE_ACTIVE_F32_SZ_RES pointers,
  * iw[] QS_VP_OBSTACLE_ACTIVE_F32_SZ_IW casadi_ints and w[] QS_VP_OBSTACLE_ACTIVE_F32_SZ_W reals; a size of 0 allows NULL.

@@ -114,6 +114,9 @@ class ObstaclePotential:
         Region conditions.
     phi_radial : sympy.Expr
         phi_o (piecewise) from the factored profile (equal to :attr:`phi_d`, proved).
+    phi_radial_formula : sympy.Expr
+        The formula branch of :attr:`phi_radial` (in ``sigma``), valid for
+        ``r_in < d < r_out``.
     grad_radial, hess_radial, hess_dot_radial : sympy.Matrix
         The same outputs from the radial form of the module docstring, in ``p``, ``p_o``,
         ``pdot`` and ``d``: products of piecewise scalars (0 when inactive, NaN inside);
@@ -148,6 +151,7 @@ class ObstaclePotential:
     inactive: sp.Boolean
     inside: sp.Boolean
     phi_radial: sp.Expr
+    phi_radial_formula: sp.Expr
     grad_radial: sp.Matrix
     hess_radial: sp.Matrix
     hess_dot_radial: sp.Matrix
@@ -382,6 +386,7 @@ def derive_potential() -> ObstaclePotential:
         inactive=inactive,
         inside=inside,
         phi_radial=_piecewise(profile[0], inactive, inside, sp.oo),
+        phi_radial_formula=profile[0],
         grad_radial=grad_rad,
         hess_radial=hess_rad,
         hess_dot_radial=hess_dot_rad,

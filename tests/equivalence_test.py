@@ -584,21 +584,25 @@ def test_constant_disturbance_offset_matches_derivation(library):
 
 def _vp_by_pieces(library, inp, suffix=""):
     """(11), (13), (14) as firmware_c's step computes them: qs_vp_obstacle_active selects the
-    columns, qs_vp_obstacle / qs_vp_obstacle_rate chain the sums over those only (in column
-    order, from zero; the rate from the rate_radial coefficients of qs_vp_obstacle),
+    columns, qs_vp_obstacle_support / qs_vp_obstacle_rate chain the sums over those only (in
+    column order, from zero; the rate from the rate_radial coefficients of
+    qs_vp_obstacle_support),
     qs_vp_velocity and qs_vp_derivatives combine -- or, where no column is active,
     qs_vp_free.  Returns qs_vp's output layout."""
     p, obs = inp["p"], inp["obstacles"]
     n, n_obs = len(p), obs.shape[2]
-    active = [
-        np.asarray(
-            _c_batch(library, "qs_vp_obstacle_active" + suffix, {"p": p, "obstacle": obs[:, :, j]})[
-                0
-            ]
-        ).reshape(n)
-        != 0
-        for j in range(n_obs)
-    ]
+    active = []
+    for j in range(n_obs):
+        is_active, gap = (
+            np.asarray(out).reshape(n)
+            for out in _c_batch(
+                library, "qs_vp_obstacle_active" + suffix, {"p": p, "obstacle": obs[:, :, j]}
+            )
+        )
+        active.append(is_active != 0)
+        # The runtime faults where an active obstacle's gap is <= 0 (inside r_in); the
+        # inputs keep out of r_in, so every active column is in the support.
+        assert np.all(gap[active[-1]] > 0)
     # Sums in the precision of the C code (the runtime's qs_real).
     dt = np.float32 if suffix else np.float64
     phi, grad = np.zeros(n, dt), np.zeros((n, 3), dt)
@@ -609,7 +613,9 @@ def _vp_by_pieces(library, inp, suffix=""):
             a = active[j]
             sums = {"phi_sum": phi[a], "grad_phi_sum": grad[a], "hess_sum": hess[a]}
             t_phi, t_grad, t_hess, t_radial = _c_batch(
-                library, "qs_vp_obstacle" + suffix, {"p": p[a], "obstacle": obs[a, :, j], **sums}
+                library,
+                "qs_vp_obstacle_support" + suffix,
+                {"p": p[a], "obstacle": obs[a, :, j], **sums},
             )
             phi[a] = np.asarray(t_phi).reshape(-1)
             grad[a] = t_grad
@@ -731,6 +737,86 @@ def test_vp_obstacle_terms_vanish_exactly_where_inactive(library, suffix):
     # The clearance d - r_in (the runtime's VP step limit), to a few roundings of d.
     gap_err = np.abs(np.asarray(gap).reshape(n) - (d - obstacle[:, 3]))
     assert np.all(gap_err <= 4 * np.finfo(dtype).eps * (d + obstacle[:, 3]))
+
+
+def _obstacles_and_points(rng, n, dtype, radius_of):
+    """Random obstacle columns (gain > 0) and points at ``radius_of(obstacle)`` from their
+    centres, both rounded to ``dtype``."""
+    obstacle = np.zeros((n, 6))
+    obstacle[:, 0:3] = rng.normal(size=(n, 3))
+    obstacle[:, 3] = rng.uniform(0.2, 0.6, n)
+    obstacle[:, 4] = obstacle[:, 3] + rng.uniform(0.3, 1.5, n)
+    obstacle[:, 5] = rng.uniform(0.1, 2.0, n)
+    obstacle = obstacle.astype(dtype).astype(float)
+    direction = rng.normal(size=(n, 3))
+    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+    p = obstacle[:, 0:3] + radius_of(obstacle)[:, None] * direction
+    return obstacle, p.astype(dtype).astype(float)
+
+
+@pytest.mark.parametrize("suffix", ["", "_f32"])
+def test_vp_obstacle_support_is_qs_vp_obstacle_in_the_support(library, suffix):
+    """In the support that qs_vp_obstacle_active reports (active, gap > 0), the select-free
+    qs_vp_obstacle_support computes the value of qs_vp_obstacle: every output, with non-zero
+    running sums, across the band and within a few ulps of r_in and r_out."""
+    rng = np.random.default_rng(231)
+    n = 20_000
+    dtype = np.float32 if suffix else np.float64
+    eps = np.finfo(dtype).eps
+
+    def radius(ob):
+        band = rng.uniform(ob[:, 3], ob[:, 4])
+        edge = np.where(rng.random(n) < 0.5, ob[:, 3], ob[:, 4])
+        near = edge * (1 + rng.integers(-6, 7, n) * eps)
+        return np.where(rng.random(n) < 0.3, near, band)
+
+    obstacle, p = _obstacles_and_points(rng, n, dtype, radius)
+    args = {"p": p, "obstacle": obstacle}
+    active, gap = (
+        np.asarray(out).reshape(n)
+        for out in _c_batch(library, "qs_vp_obstacle_active" + suffix, args)
+    )
+    support = (active == 1) & (gap > 0)
+    assert 0.5 < support.mean() < 0.95  # both edges are crossed
+    sums = {
+        "phi_sum": rng.normal(size=n),
+        "grad_phi_sum": rng.normal(size=(n, 3)),
+        "hess_sum": rng.normal(size=(n, 3, 3)),
+    }
+    inside = {k: v[support] for k, v in {**args, **sums}.items()}
+    whole = _c_batch(library, "qs_vp_obstacle" + suffix, inside)
+    pieces = _c_batch(library, "qs_vp_obstacle_support" + suffix, inside)
+    for w, g in zip(whole, pieces, strict=True):
+        w, g = np.asarray(w).reshape(len(w), -1), np.asarray(g).reshape(len(g), -1)
+        # Within ulps of r_in, sigma can round to 1 with gap > 0: +inf or NaN in both.
+        assert np.isfinite(w).mean() > 0.99 and np.array_equal(w, g, equal_nan=True)
+
+
+@pytest.mark.parametrize("suffix", ["", "_f32"])
+def test_vp_obstacle_gap_sign_is_the_inside_region(library, suffix):
+    """The runtime's test of the inside region, gap = d - r_in <= 0, agrees with the
+    potential's own (qs_vp_obstacle: phi = +inf exactly where d <= r_in) at points within a
+    few ulps of r_in on either side."""
+    rng = np.random.default_rng(232)
+    n = 20_000
+    dtype = np.float32 if suffix else np.float64
+    eps = np.finfo(dtype).eps
+    obstacle, p = _obstacles_and_points(
+        rng, n, dtype, lambda ob: ob[:, 3] * (1 + rng.integers(-6, 7, n) * eps)
+    )
+    args = {"p": p, "obstacle": obstacle}
+    active, gap = (
+        np.asarray(out).reshape(n)
+        for out in _c_batch(library, "qs_vp_obstacle_active" + suffix, args)
+    )
+    zero_sums = {"phi_sum": np.zeros(n), "grad_phi_sum": np.zeros((n, 3))}
+    zero_sums["hess_sum"] = np.zeros((n, 3, 3))
+    phi = np.asarray(_c_batch(library, "qs_vp_obstacle" + suffix, {**args, **zero_sums})[0])
+    phi = phi.reshape(n)
+    assert np.all(active == 1)
+    inside = gap <= 0
+    assert 0.2 < inside.mean() < 0.8  # both sides of r_in are exercised
+    assert np.array_equal(inside, np.isposinf(phi))
 
 
 @pytest.mark.parametrize("suffix", ["", "_f32"])

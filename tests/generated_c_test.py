@@ -36,6 +36,7 @@ CONTRACT = [
     "qs_gain_margins",
     "qs_vp_obstacle_active",
     "qs_vp_obstacle",
+    "qs_vp_obstacle_support",
     "qs_vp_obstacle_rate",
     "qs_vp_velocity",
     "qs_vp_derivatives",
@@ -74,6 +75,10 @@ def test_argument_order_is_the_contract():
         "qs_gain_margins": (["gains", "eta", "bp", "epsbar"], ["margins"]),
         "qs_vp_obstacle_active": (["p", "obstacle"], ["active", "gap"]),
         "qs_vp_obstacle": (
+            ["p", "obstacle", "phi_sum", "grad_phi_sum", "hess_sum"],
+            ["phi_sum", "grad_phi_sum", "hess_sum", "rate_radial"],
+        ),
+        "qs_vp_obstacle_support": (
             ["p", "obstacle", "phi_sum", "grad_phi_sum", "hess_sum"],
             ["phi_sum", "grad_phi_sum", "hess_sum", "rate_radial"],
         ),

@@ -169,11 +169,11 @@ typedef struct {
   int has_obstacle;    /* 1 if any obstacle has gain > 0 (else clearance is 0, unused) */
 } qs_vp_eval_t;
 
-/** Length of one obstacle's Hessian-rate coefficients (n, k_nn, k): qs_vp_obstacle's
+/** Length of one obstacle's Hessian-rate coefficients (n, k_nn, k): qs_vp_obstacle_support's
  *  rate_radial output (checked against the generated header). */
 #define QS_RATE_RADIAL_NUMEL 5
 
-/** Running sums of the obstacle terms of (11), (13) (qs_vp_obstacle's accumulators). */
+/** Running sums of the obstacle terms of (11), (13) (qs_vp_obstacle_support's accumulators). */
 typedef struct {
   qs_real phi;         /* m^2/s */
   qs_real grad_phi[3]; /* m/s */

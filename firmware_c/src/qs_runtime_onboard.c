@@ -28,9 +28,9 @@
 #include "qs_haptic.h"
 #include "qs_vp_derivatives.h"
 #include "qs_vp_free.h"
-#include "qs_vp_obstacle.h"
 #include "qs_vp_obstacle_active.h"
 #include "qs_vp_obstacle_rate.h"
+#include "qs_vp_obstacle_support.h"
 #include "qs_vp_velocity.h"
 #define QS_SQRT(x) sqrt(x)
 #else
@@ -43,8 +43,8 @@
 #include "qs_vp_derivatives_f32.h"
 #include "qs_vp_free_f32.h"
 #include "qs_vp_obstacle_active_f32.h"
-#include "qs_vp_obstacle_f32.h"
 #include "qs_vp_obstacle_rate_f32.h"
+#include "qs_vp_obstacle_support_f32.h"
 #include "qs_vp_velocity_f32.h"
 #define QS_SQRT(x) qs_sqrtf(x)
 #endif
@@ -62,9 +62,9 @@
 
 /* ---- compile-time checks against the generated interface ----------------------------- */
 #define QS_STATIC_ASSERT(name, cond) typedef char qs_static_assert_##name[(cond) ? 1 : -1]
-QS_STATIC_ASSERT(vp_obstacle_column, QS_GENM(QS_VP_OBSTACLE, ARG_OBSTACLE_NUMEL) == 6);
+QS_STATIC_ASSERT(vp_obstacle_column, QS_GENM(QS_VP_OBSTACLE_SUPPORT, ARG_OBSTACLE_NUMEL) == 6);
 QS_STATIC_ASSERT(vp_rate_radial,
-                 QS_GENM(QS_VP_OBSTACLE, RES_RATE_RADIAL_NUMEL) == QS_RATE_RADIAL_NUMEL &&
+                 QS_GENM(QS_VP_OBSTACLE_SUPPORT, RES_RATE_RADIAL_NUMEL) == QS_RATE_RADIAL_NUMEL &&
                      QS_GENM(QS_VP_OBSTACLE_RATE, ARG_RATE_RADIAL_NUMEL) == QS_RATE_RADIAL_NUMEL);
 QS_STATIC_ASSERT(controller_gains, QS_GENM(QS_CONTROLLER, ARG_GAINS_NUMEL) == 7);
 QS_STATIC_ASSERT(margins_gains, QS_GENM(QS_GAIN_MARGINS, ARG_GAINS_NUMEL) == 7);
@@ -151,13 +151,17 @@ static void qs_pack_obstacles(const qs_onboard_config_t* c, qs_real o[6 * QS_MAX
  * zeros), so an inactive obstacle costs as much as an active one there.  Here the generated
  * support test qs_vp_obstacle_active (the complement of the potential's own "inactive"
  * condition, the same arithmetic as the distance inside qs_vp_obstacle) selects the columns,
- * the same chain runs over those in column order (the first call's sums are zero),
- * and the Hessian-rate term (dH/dt) pdot of (14) of each is formed from the coefficients
- * qs_vp_obstacle left in sum->rate_radial once pdot is known (qs_vp_obstacle_rate; the
- * matrix dH/dt itself, which qs_vp also reports, is not needed).  With no active obstacle
- * the generated qs_vp_free (grad phi, H, dH/dt = 0) gives the derivatives.  The support
- * test also gives the clearance ||p - p_o|| - r_in of every used slot, whose minimum is
- * o->clearance.  Returns 0 on a non-finite output. */
+ * its gap d - r_in > 0 excludes the potential's "inside" region, and a column in the
+ * support gets qs_vp_obstacle_support: qs_vp_obstacle's formula branch without its
+ * region selects, the same operations on the same values there.  The same chain runs over
+ * those columns in column order (the first call's sums are zero), and the Hessian-rate
+ * term (dH/dt) pdot of (14) of each is formed from the coefficients left in
+ * sum->rate_radial once pdot is known (qs_vp_obstacle_rate; the matrix dH/dt itself, which
+ * qs_vp also reports, is not needed).  With no active obstacle the generated qs_vp_free
+ * (grad phi, H, dH/dt = 0) gives the derivatives.  The support test also gives the
+ * clearance ||p - p_o|| - r_in of every used slot, whose minimum is o->clearance.  Returns
+ * 0 on a non-finite output, and where p is at or inside an active obstacle's r_in (phi_o
+ * is +inf there, as qs_vp reports; *o is then not complete). */
 static int qs_eval_vp(qs_onboard_t* s, const qs_real p[3], const qs_real qbar[3],
                       const qs_real qbar_dot[3], const qs_real qbar_ddot[3], qs_vp_eval_t* o)
 {
@@ -186,9 +190,12 @@ static int qs_eval_vp(qs_onboard_t* s, const qs_real p[3], const qs_real qbar[3]
     if (!(active != QS_R(0))) {
       continue;
     }
-    (void)QS_GEN_DIRECT(qs_vp_obstacle)(p, column, &terms->phi, terms->grad_phi, terms->hess,
-                                        &next->phi, next->grad_phi, next->hess,
-                                        &sum->rate_radial[QS_RATE_RADIAL_NUMEL * n_active]);
+    if (!(gap > QS_R(0))) {
+      return 0; /* d <= r_in (exactly where d - r_in <= 0): phi_o = +inf, not finite */
+    }
+    (void)QS_GEN_DIRECT(qs_vp_obstacle_support)(
+        p, column, &terms->phi, terms->grad_phi, terms->hess, &next->phi, next->grad_phi,
+        next->hess, &sum->rate_radial[QS_RATE_RADIAL_NUMEL * n_active]);
     terms = next;
     ++n_active;
   }
