@@ -285,8 +285,9 @@ qs_status qs_onboard_init(qs_onboard_t* s, const qs_onboard_config_t* cfg, const
  *  resolves the clock to 2^-24 t, e.g. 3.9 ms at 18-36 h: the link timeout fires to within
  *  that, docs/firmware.md "Clock").  Accepted (QS_OK, mailbox.accepted counted) only if it
  *  is the first or seq is greater than every accepted one; else QS_ERR_STALE (older or duplicate,
- *  mailbox.ignored counted).  Non-finite q or t: QS_ERR_INPUT, ignored and counted in
- *  mailbox.ignored.  NULL s or q: QS_ERR_NULL.
+ *  mailbox.ignored counted).  Non-finite q or t (tested as their sum: docs/firmware.md
+ *  "Finiteness"): QS_ERR_INPUT, ignored and counted in mailbox.ignored.  NULL s or q:
+ *  QS_ERR_NULL.
  *  Concurrency: the single writer of the mailbox.  May run in an interrupt or another thread
  *  concurrently with qs_onboard_step; it is wait-free (no loop), touches only s->mailbox and
  *  publishes the command under the mailbox's sequence lock (generation odd while writing,

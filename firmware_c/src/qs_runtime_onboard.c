@@ -144,8 +144,21 @@ static void qs_pack_obstacles(const qs_onboard_config_t* c, qs_real o[6 * QS_MAX
 
 /* ---- wrappers of the generated functions (scratch in s->work) ----------------------------- */
 
-/* (11), (13), (14) at (p, qbar, qbar_dot, qbar_ddot) with eta and s->obstacle_table (packed
- * by init) into *o: what the generated qs_vp computes, over the obstacles whose potential
+/* qbar_ddot = k' (q - qbar) - 2 b' qbar_dot with k' = b'^2, per component as
+ * kp * (q_i - qbar_i) - (2 * bp) * qbar_dot_i, kp = bp * bp. */
+static void qs_filter_accel(qs_real bp, const qs_real q[3], const qs_real qbar[3],
+                            const qs_real qbar_dot[3], qs_real qdd[3])
+{
+  const qs_real kp = bp * bp;
+  const qs_real two_bp = QS_R(2) * bp;
+  int i;
+  for (i = 0; i < 3; ++i) {
+    qdd[i] = kp * (q[i] - qbar[i]) - two_bp * qbar_dot[i];
+  }
+}
+
+/* (11), (13), (14) at (p, qbar, qbar_dot) under the command q, with qbar_ddot of (12)
+ * (qs_filter_accel), eta and s->obstacle_table (packed by init), into *o: what the generated qs_vp computes, over the obstacles whose potential
  * is non-zero at p only.  qs_vp chains every column of the table through qs_vp_obstacle and
  * qs_vp_obstacle_rate (sums from zero, column by column; an inactive column adds exact
  * zeros), so an inactive obstacle costs as much as an active one there.  Here the generated
@@ -163,7 +176,7 @@ static void qs_pack_obstacles(const qs_onboard_config_t* c, qs_real o[6 * QS_MAX
  * 0 on a non-finite output, and where p is at or inside an active obstacle's r_in (phi_o
  * is +inf there, as qs_vp reports; *o is then not complete). */
 static int qs_eval_vp(qs_onboard_t* s, const qs_real p[3], const qs_real qbar[3],
-                      const qs_real qbar_dot[3], const qs_real qbar_ddot[3], qs_vp_eval_t* o)
+                      const qs_real qbar_dot[3], const qs_real q[3], qs_vp_eval_t* o)
 {
   static const qs_vp_term_sums_t no_terms = {0, {0, 0, 0}, {0, 0, 0, 0, 0, 0, 0, 0, 0}};
   qs_vp_sums_t* sum = &s->work.vp_sums;
@@ -171,9 +184,14 @@ static int qs_eval_vp(qs_onboard_t* s, const qs_real p[3], const qs_real qbar[3]
   qs_real clearance = QS_R(0);
   int has_obstacle = 0;
   int n_active = 0;
+  qs_real qbar_ddot[3];
   int j;
   int i;
 
+  qs_filter_accel(s->cfg.bp, q, qbar, qbar_dot, qbar_ddot);
+  if (!qs_finite_n(qbar_ddot, 3)) {
+    return 0;
+  }
   for (j = 0; j < QS_MAX_OBSTACLES; ++j) {
     const qs_real* column = &s->obstacle_table[6 * j];
     qs_vp_term_sums_t* next = &sum->terms[n_active & 1];
@@ -306,15 +324,13 @@ QS_COLD int qs_onboard_config_check(const qs_onboard_config_t* c)
   if (c == NULL) {
     return QS_ONBOARD_CFG_NULL;
   }
-  if (!(qs_finite(c->m) && qs_finite(c->g) && qs_finite(c->b) && qs_finite(c->k) &&
-        qs_finite(c->gamma) && qs_finite(c->alpha) && qs_finite(c->eps) && qs_finite(c->eta) &&
-        qs_finite(c->bp) && qs_finite(c->epsbar))) {
+  if (!qs_sum_finite((((c->m + c->g) + (c->b + c->k)) + ((c->gamma + c->alpha) + c->eps)) +
+                     ((c->eta + c->bp) + c->epsbar))) {
     return QS_ONBOARD_CFG_MODEL_FINITE;
   }
   for (j = 0; j < QS_MAX_OBSTACLES; ++j) {
     const qs_obstacle_t* ob = &c->obstacles[j];
-    if (!(qs_finite_n(ob->position, 3) && qs_finite(ob->r_in) && qs_finite(ob->r_out) &&
-          qs_finite(ob->gain))) {
+    if (!qs_sum_finite(qs_sum_n(ob->position, 3) + ((ob->r_in + ob->r_out) + ob->gain))) {
       return QS_ONBOARD_CFG_OBSTACLE_FINITE;
     }
     if (!(ob->gain >= QS_R(0))) {
@@ -336,10 +352,9 @@ QS_COLD int qs_onboard_config_check(const qs_onboard_config_t* c)
         c->thrust_max > c->m * c->g)) {
     return QS_ONBOARD_CFG_THRUST_MAX;
   }
-  for (j = 0; j < 3; ++j) {
-    if (!(qs_finite(c->rate_max[j]) && c->rate_max[j] > QS_R(0))) {
-      return QS_ONBOARD_CFG_RATE_MAX;
-    }
+  if (!(qs_finite_n(c->rate_max, 3) && c->rate_max[0] > QS_R(0) && c->rate_max[1] > QS_R(0) &&
+        c->rate_max[2] > QS_R(0))) {
+    return QS_ONBOARD_CFG_RATE_MAX;
   }
   if (!(qs_finite(c->command_timeout) && c->command_timeout >= QS_R(0))) {
     return QS_ONBOARD_CFG_COMMAND_TIMEOUT;
@@ -405,7 +420,7 @@ QS_COLD static qs_status qs_onboard_start(qs_onboard_t* s, const qs_real x0[3],
   /* The configuration as the generated functions take it, packed once (cfg is fixed). */
   qs_pack_obstacles(c, s->obstacle_table);
   qs_pack_gains(c, s->gain_vector);
-  /* Reference at the initial state: p = x0, qbar = qbar_dot = 0 and (q = 0) qbar_ddot = 0. */
+  /* Reference at the initial state: p = x0, qbar = qbar_dot = 0 under q = 0 (qbar_ddot = 0). */
   if (!qs_eval_vp(s, x0, qs_zero3, qs_zero3, qs_zero3, vp)) {
     return QS_ERR_NUMERIC;
   }
@@ -472,7 +487,7 @@ qs_status qs_onboard_on_command(qs_onboard_t* s, const qs_real q[3], uint64_t se
     return QS_ERR_NULL;
   }
   mb = &s->mailbox;
-  if (!(qs_finite(q[0]) && qs_finite(q[1]) && qs_finite(q[2]) && qs_finite(t))) {
+  if (!qs_sum_finite(qs_sum_n(q, 3) + t)) {
     mb->ignored = mb->ignored + 1u;
     return QS_ERR_INPUT;
   }
@@ -586,19 +601,6 @@ static qs_real qs_allowed_step(const qs_onboard_config_t* c, qs_real D)
   return (allowed > QS_R(0)) ? allowed : QS_R(0);
 }
 
-/* qbar_ddot = k' (q - qbar) - 2 b' qbar_dot with k' = b'^2, per component as
- * kp * (q_i - qbar_i) - (2 * bp) * qbar_dot_i, kp = bp * bp. */
-static void qs_filter_accel(qs_real bp, const qs_real q[3], const qs_real qbar[3],
-                            const qs_real qbar_dot[3], qs_real qdd[3])
-{
-  const qs_real kp = bp * bp;
-  const qs_real two_bp = QS_R(2) * bp;
-  int i;
-  for (i = 0; i < 3; ++i) {
-    qdd[i] = kp * (q[i] - qbar[i]) - two_bp * qbar_dot[i];
-  }
-}
-
 /* Item 1: the command from the mailbox (or the reader's copy when it is busy) with the
  * link-timeout ramp; returns the item's flags. */
 static uint32_t qs_command(qs_onboard_t* s, qs_real q_used[3])
@@ -702,13 +704,8 @@ static qs_status qs_step(qs_onboard_t* s, const qs_real x[3], const qs_real xdot
   flags = qs_command(s, q_used);
 
   /* 2. Reference at t_n. */
-  {
-    qs_real qbar_ddot[3];
-    qs_filter_accel(c->bp, q_used, s->qbar, s->qbar_dot, qbar_ddot);
-    if (!qs_finite_n(qbar_ddot, 3) ||
-        !qs_eval_vp(s, s->p, s->qbar, s->qbar_dot, qbar_ddot, vp)) {
-      goto numeric_fault;
-    }
+  if (!qs_eval_vp(s, s->p, s->qbar, s->qbar_dot, q_used, vp)) {
+    goto numeric_fault;
   }
 
   /* 3. Controller and 4. haptic feedback. */
@@ -771,9 +768,7 @@ static qs_status qs_step(qs_onboard_t* s, const qs_real x[3], const qs_real xdot
     for (k = 0; k < n; ++k) {
       qs_real delta[3];
       if (k > 0) { /* the VP at this sub-step's start (k = 0: the evaluation of item 2) */
-        qs_real qdd[3];
-        qs_filter_accel(c->bp, q_used, qbar_new, qbar_dot_new, qdd);
-        if (!qs_finite_n(qdd, 3) || !qs_eval_vp(s, p_new, qbar_new, qbar_dot_new, qdd, vp)) {
+        if (!qs_eval_vp(s, p_new, qbar_new, qbar_dot_new, q_used, vp)) {
           goto numeric_fault;
         }
         allowed = qs_allowed_step(c, vp->clearance);

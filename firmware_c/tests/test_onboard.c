@@ -446,6 +446,44 @@ static void test_init_every_config_check(void)
   QS_CHECK(strcmp(qs_onboard_config_problem(NULL), "cfg is NULL") == 0);
 }
 
+/* The model's ten values and each obstacle field are tested for finiteness as sums
+ * (docs/firmware.md "Finiteness"): a NaN or an infinity in any one of them, or opposite
+ * infinities in two, is refused with the rule that names them. */
+static void test_config_finiteness_of_every_field(void)
+{
+  const double bad[3] = {NAN, INFINITY, -INFINITY};
+  int field;
+  int b;
+  for (field = 0; field < 10 + 6; ++field) {
+    for (b = 0; b < 3; ++b) {
+      qs_onboard_config_t c = default_cfg();
+      qs_real* model[10];
+      qs_real* obstacle[6];
+      const char* expect = (field < 10) ? "m, g, b, k, gamma, alpha, eps, eta, bp, epsbar: finite"
+                                        : "obstacles[]: position, r_in, r_out, gain finite";
+      const char* got;
+      model[0] = &c.m; model[1] = &c.g; model[2] = &c.b; model[3] = &c.k;
+      model[4] = &c.gamma; model[5] = &c.alpha; model[6] = &c.eps; model[7] = &c.eta;
+      model[8] = &c.bp; model[9] = &c.epsbar;
+      obstacle[0] = &c.obstacles[2].position[0]; obstacle[1] = &c.obstacles[2].position[1];
+      obstacle[2] = &c.obstacles[2].position[2]; obstacle[3] = &c.obstacles[2].r_in;
+      obstacle[4] = &c.obstacles[2].r_out; obstacle[5] = &c.obstacles[2].gain;
+      *((field < 10) ? model[field] : obstacle[field - 10]) = (qs_real)bad[b];
+      got = qs_onboard_config_problem(&c);
+      if (!QS_CHECK(got != NULL && strcmp(got, expect) == 0)) {
+        printf("    field %d, value %g: got \"%s\"\n", field, bad[b], got ? got : "NULL");
+      }
+    }
+  }
+  {
+    qs_onboard_config_t c = default_cfg();
+    c.m = (qs_real)INFINITY;
+    c.epsbar = (qs_real)-INFINITY;
+    QS_CHECK(strcmp(qs_onboard_config_problem(&c),
+                    "m, g, b, k, gamma, alpha, eps, eta, bp, epsbar: finite") == 0);
+  }
+}
+
 /* The first non-positive margin of qs_gain_margins refuses the gains with QS_ERR_GAIN(i). */
 static void test_init_gain_refusal_names_condition(void)
 {
@@ -1472,6 +1510,7 @@ void qs_suite_onboard(void)
   QS_RUN(test_vp_pieces_equal_qs_vp_bitwise);
   QS_RUN(test_init_clamps_lambda);
   QS_RUN(test_init_every_config_check);
+  QS_RUN(test_config_finiteness_of_every_field);
   QS_RUN(test_init_gain_refusal_names_condition);
   QS_RUN(test_init_input_errors);
   QS_RUN(test_on_command_ordering);
