@@ -18,8 +18,9 @@
  * outside every obstacle's influence (phi = 0: no per-obstacle terms are evaluated),
  * ":near_obstacle" inside one obstacle's r_out (phi > 0), ":near_two_obstacles" inside two,
  * ":substepped" when the VP step was split,
- * ":fault" for the safe-command path; after the stream, ":four_obstacles" and
- * ":four_obstacles_substepped" for the synthetic worst case below) and for
+ * ":fault" for the safe-command path; after the stream, ":three_obstacles" and
+ * ":four_obstacles" (3 or 4 active, the VP step limited, not split) and
+ * ":four_obstacles_substepped" (the synthetic worst case, bench_overlapping) and for
  * qs_master_on_feedback ":projected" when the PSPM constraint was active.
  */
 #include <stdio.h>
@@ -107,10 +108,13 @@ static void call_generated(int g, const uint32_t* p) {
   label(pil_gen[g].name, 0);
 }
 
-/* The worst case the recorded stream does not reach: four overlapping influence regions,
- * the VP a few cm from every r_in, vp_max_substeps = QS_VP_MAX_SUBSTEPS, a command pushing
- * towards one obstacle.  The configuration is the stream's last accepted one otherwise. */
-static void bench_four_obstacles(const qs_onboard_config_t* base)
+/* Steps the recorded stream does not reach: n_active (3 or 4) overlapping influence
+ * regions, the VP a few cm from every r_in, a command pushing towards one obstacle, and
+ * vp_max_substeps = max_substeps (1: the VP step is limited, never split; QS_VP_MAX_SUBSTEPS:
+ * the synthetic worst case).  The configuration is the stream's last accepted one otherwise.
+ * Labels: name for steps that did not sub-step, name + "_substepped" for those that did. */
+static void bench_overlapping(const qs_onboard_config_t* base, int n_active, int max_substeps,
+                              const char* name, const char* name_substepped)
 {
   static qs_onboard_t s;
   qs_onboard_config_t c = *base;
@@ -126,11 +130,11 @@ static void bench_four_obstacles(const qs_onboard_config_t* base)
     for (int i = 0; i < 3; i++) c.obstacles[j].position[i] = P[i] + dist * dir[j][i];
     c.obstacles[j].r_in = (qs_real)0.55;
     c.obstacles[j].r_out = (qs_real)2.0;
-    c.obstacles[j].gain = (qs_real)1.0;
+    c.obstacles[j].gain = (j < n_active) ? (qs_real)1.0 : (qs_real)0.0;
   }
-  c.vp_max_substeps = QS_VP_MAX_SUBSTEPS;
+  c.vp_max_substeps = max_substeps;
   if (qs_onboard_init(&s, &c, P, zero, R) != QS_OK) {
-    fputs("error: the four-obstacle bench configuration was refused\n", stdout);
+    fputs("error: an overlapping-obstacle bench configuration was refused\n", stdout);
     return;
   }
   (void)qs_onboard_on_command(&s, q, 1u, 0);
@@ -138,8 +142,8 @@ static void bench_four_obstacles(const qs_onboard_config_t* base)
     BRACKET(st = qs_onboard_step(&s, P, zero, R, (qs_real)0.005, &out));
     sink = st;
     label("qs_onboard_step", (out.flags & QS_FLAG_FAULT)           ? ":fault"
-                             : (out.flags & QS_FLAG_VP_SUBSTEPPED) ? ":four_obstacles_substepped"
-                                                                   : ":four_obstacles");
+                             : (out.flags & QS_FLAG_VP_SUBSTEPPED) ? name_substepped
+                                                                   : name);
   }
 }
 
@@ -253,7 +257,12 @@ int main(void) {
     sink = st;
     v = p + n;
   }
-  if (have_accepted) bench_four_obstacles(&accepted_cfg);
+  if (have_accepted) {
+    bench_overlapping(&accepted_cfg, 3, 1, ":three_obstacles", ":three_obstacles_substepped");
+    bench_overlapping(&accepted_cfg, 4, 1, ":four_obstacles", ":four_obstacles_substepped");
+    bench_overlapping(&accepted_cfg, 4, QS_VP_MAX_SUBSTEPS, ":four_obstacles",
+                      ":four_obstacles_substepped");
+  }
   fputs("END\n", stdout);
   fflush(stdout);
   return 0;

@@ -692,7 +692,9 @@ static qs_status qs_step(qs_onboard_t* s, const qs_real x[3], const qs_real xdot
   qbar_dot_new = s->work.qbar_dot;
 
   /* 0. Validate. */
-  if (!(qs_sum_finite(((dt + qs_sum_n(x, 3)) + qs_sum_n(xdot, 3)) + qs_sum_n(R, 9)) &&
+  /* R by columns: short sums that the compiler unrolls. */
+  if (!(qs_sum_finite(((dt + qs_sum_n(x, 3)) + qs_sum_n(xdot, 3)) +
+                      ((qs_sum_n(&R[0], 3) + qs_sum_n(&R[3], 3)) + qs_sum_n(&R[6], 3))) &&
         dt > QS_R(0))) {
     return qs_fault(s, QS_FLAG_FAULT_INPUT, QS_ERR_INPUT, out);
   }
