@@ -332,8 +332,11 @@ def _obstacle_mapping(
 def _build_vp_obstacle_active() -> casadi.Function:
     """Support of phi_o (the complement of the potential's ``inactive`` region) and d - r_in.
 
-    ``d - r_in <= 0`` exactly where ``d <= r_in`` (the potential's ``inside`` region): a
-    floating-point difference is zero only for equal operands and has their order's sign.
+    ``d - r_in <= 0`` exactly where ``d <= r_in`` (the potential's ``inside`` region) on
+    the same ``d``: with gradual underflow a floating-point difference is zero only for
+    equal operands and has the sign of their order; under flush-to-zero a non-zero
+    difference is flushed only when both operands are tiny (below about 2^-103 in float),
+    and ``d``, the root of a sum of squares, is 0 or far above that.
     """
     sx = [_sym(a) for a in _VP_OBSTACLE_IN]
     pot, mapping = _obstacle_mapping(*sx)
@@ -387,10 +390,11 @@ def _build_vp_obstacle() -> casadi.Function:
 def _build_vp_obstacle_support() -> casadi.Function:
     """One obstacle's terms (:func:`_obstacle_terms`) for a p in its support,
     ``r_in < ||p - p_o|| < r_out`` with gain > 0 (``qs_vp_obstacle_active``: active 1,
-    gap > 0): the formula branch without the region selects, which are most of
+    gap > 0): the formula branch without the region selects, about a third of
     ``qs_vp_obstacle``'s operations.  There it computes what ``qs_vp_obstacle`` does, the
-    same operations on the same values; elsewhere its value is the formula's, which is not
-    the potential's (the caller tests the support first)."""
+    same operations on the same values (equal values; the sign of an exact zero may
+    differ); elsewhere its value is the formula's, which is not the potential's (the
+    caller tests the support first)."""
     return _obstacle_terms("qs_vp_obstacle_support", _VP_OBSTACLE_SUPPORT_OUT, regions=False)
 
 

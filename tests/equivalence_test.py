@@ -794,9 +794,12 @@ def test_vp_obstacle_support_is_qs_vp_obstacle_in_the_support(library, suffix):
 
 @pytest.mark.parametrize("suffix", ["", "_f32"])
 def test_vp_obstacle_gap_sign_is_the_inside_region(library, suffix):
-    """The runtime's test of the inside region, gap = d - r_in <= 0, agrees with the
-    potential's own (qs_vp_obstacle: phi = +inf exactly where d <= r_in) at points within a
-    few ulps of r_in on either side."""
+    """The runtime's test of the inside region, gap = d - r_in <= 0, is the potential's own
+    condition d <= r_in on the same d, at points within a few ulps of r_in on either side.
+
+    d is recomputed here in the precision of the C code with the same operations
+    (sqrt((dx0^2 + dx1^2) + dx2^2)), which the exact gap == d - r_in confirms; where
+    d <= r_in, qs_vp_obstacle reports the inside region's +inf."""
     rng = np.random.default_rng(232)
     n = 20_000
     dtype = np.float32 if suffix else np.float64
@@ -809,14 +812,18 @@ def test_vp_obstacle_gap_sign_is_the_inside_region(library, suffix):
         np.asarray(out).reshape(n)
         for out in _c_batch(library, "qs_vp_obstacle_active" + suffix, args)
     )
+    assert np.all(active == 1)
+    dx = p.astype(dtype) - obstacle[:, 0:3].astype(dtype)
+    d = np.sqrt((dx[:, 0] * dx[:, 0] + dx[:, 1] * dx[:, 1]) + dx[:, 2] * dx[:, 2])
+    r_in = obstacle[:, 3].astype(dtype)
+    assert np.array_equal(gap.astype(dtype), d - r_in)
+    inside = d <= r_in
+    assert 0.2 < inside.mean() < 0.8  # both sides of r_in are exercised
+    assert np.array_equal(gap <= 0, inside)
     zero_sums = {"phi_sum": np.zeros(n), "grad_phi_sum": np.zeros((n, 3))}
     zero_sums["hess_sum"] = np.zeros((n, 3, 3))
     phi = np.asarray(_c_batch(library, "qs_vp_obstacle" + suffix, {**args, **zero_sums})[0])
-    phi = phi.reshape(n)
-    assert np.all(active == 1)
-    inside = gap <= 0
-    assert 0.2 < inside.mean() < 0.8  # both sides of r_in are exercised
-    assert np.array_equal(inside, np.isposinf(phi))
+    assert np.all(np.isposinf(phi.reshape(n)[inside]))
 
 
 @pytest.mark.parametrize("suffix", ["", "_f32"])

@@ -112,7 +112,7 @@ static void call_generated(int g, const uint32_t* p) {
  * regions, the VP a few cm from every r_in, a command pushing towards one obstacle, and
  * vp_max_substeps = max_substeps (1: the VP step is limited, never split; QS_VP_MAX_SUBSTEPS:
  * the synthetic worst case).  The configuration is the stream's last accepted one otherwise.
- * Labels: name for steps that did not sub-step, name + "_substepped" for those that did. */
+ * Labels: name for the steps that were not split, name_substepped for those that were. */
 static void bench_overlapping(const qs_onboard_config_t* base, int n_active, int max_substeps,
                               const char* name, const char* name_substepped)
 {
@@ -246,8 +246,9 @@ int main(void) {
         reals_from(p, y, 3);
         qs_real t = (qs_real)pil_f(p[3]);
         BRACKET(st = qs_master_on_feedback(&master, y, t));
-        label("qs_master_on_feedback",
-              st != QS_OK ? ":rejected" : (master.flags & QS_FLAG_PSPM_PROJECTED) ? ":projected" : 0);
+        label("qs_master_on_feedback", st != QS_OK                                  ? ":rejected"
+                                       : (master.flags & QS_FLAG_PSPM_PROJECTED) ? ":projected"
+                                                                                 : 0);
         break;
       }
       default:
@@ -258,9 +259,11 @@ int main(void) {
     v = p + n;
   }
   if (have_accepted) {
-    bench_overlapping(&accepted_cfg, 3, 1, ":three_obstacles", ":three_obstacles_substepped");
-    bench_overlapping(&accepted_cfg, 4, 1, ":four_obstacles", ":four_obstacles_substepped");
-    bench_overlapping(&accepted_cfg, 4, QS_VP_MAX_SUBSTEPS, ":four_obstacles",
+    /* vp_max_substeps = 1 never splits: one label.  The worst-case run labels a step it
+     * did not split apart from the step-limited run's. */
+    bench_overlapping(&accepted_cfg, 3, 1, ":three_obstacles", ":three_obstacles");
+    bench_overlapping(&accepted_cfg, 4, 1, ":four_obstacles", ":four_obstacles");
+    bench_overlapping(&accepted_cfg, 4, QS_VP_MAX_SUBSTEPS, ":four_obstacles_unsplit",
                       ":four_obstacles_substepped");
   }
   fputs("END\n", stdout);

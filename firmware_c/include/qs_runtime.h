@@ -17,10 +17,15 @@
  * aborts, loops unboundedly, allocates or touches global state.  Functions on different
  * qs_onboard_t / qs_master_t objects are independent (reentrant).
  *
+ * "Finite", for inputs, configurations and computed values alike, is tested on a group of
+ * values at once as their sum (docs/firmware.md "Finiteness"): no NaN or infinity passes,
+ * and finite values whose sum overflows (each near FLT_MAX / n, DBL_MAX / n in the double
+ * build: far outside any quantity of the model) are refused as not finite too.
+ *
  * Stack (float build, arm-none-eabi-gcc 12.2 -O2 Cortex-M4F, -fstack-usage summed along the
  * deepest call chain; `make size` reports current figures): every public function <= 512 B:
- * qs_onboard_step 360 B (208 B own frame + qs_eval_vp + qs_vp_obstacle_f32_direct),
- * qs_onboard_init 224 B, qs_master_on_feedback 264 B (168 B of it inside qs_pspm_f32_direct),
+ * qs_onboard_step 376 B (208 B own frame + qs_eval_vp + qs_vp_obstacle_support_f32_direct),
+ * qs_onboard_init 240 B, qs_master_on_feedback 264 B (168 B of it inside qs_pspm_f32_direct),
  * qs_master_step 60 B, qs_onboard_on_command 16 B, the string functions < 16 B.  The
  * runtime calls the generated functions through their _direct entry points (one pointer per
  * argument: no pointer or work arrays); the obstacle sums, the VP evaluation and the step's
@@ -88,7 +93,8 @@ typedef int qs_status;
 #define QS_FLAG_FAULT_NUMERIC     (1u << 10) /* a computed value was not finite */
 #define QS_FLAG_MAILBOX_BUSY      (1u << 11) /* command mailbox kept changing: previous command
                                                used this step */
-#define QS_FLAG_PSPM_PROJECTED    (1u << 12) /* master: last y(k) was modulated (constraint active) */
+#define QS_FLAG_PSPM_PROJECTED    (1u << 12) /* master: last y(k) was modulated (constraint
+                                               active) */
 #define QS_FLAG_FAULT (QS_FLAG_FAULT_INPUT | QS_FLAG_FAULT_ATTITUDE | QS_FLAG_FAULT_NUMERIC)
 
 /* ---- onboard (slave) side ---------------------------------------------------------- */

@@ -91,8 +91,10 @@ static inline void qs_clock_advance(qs_real* hi, qs_real* lo, qs_real dt)
 #define QS_CFG_OK 0
 #define QS_ONBOARD_CONFIG_RULES(X) \
   X(QS_ONBOARD_CFG_NULL, "cfg is NULL") \
-  X(QS_ONBOARD_CFG_MODEL_FINITE, "m, g, b, k, gamma, alpha, eps, eta, bp, epsbar: finite") \
-  X(QS_ONBOARD_CFG_OBSTACLE_FINITE, "obstacles[]: position, r_in, r_out, gain finite") \
+  X(QS_ONBOARD_CFG_MODEL_FINITE,                                                                \
+    "m, g, b, k, gamma, alpha, eps, eta, bp, epsbar: finite (tested as their sum)")            \
+  X(QS_ONBOARD_CFG_OBSTACLE_FINITE,                                                             \
+    "obstacles[]: position, r_in, r_out, gain finite (tested as their sum)")                   \
   X(QS_ONBOARD_CFG_OBSTACLE_GAIN, "obstacles[].gain >= 0 (0: unused slot)") \
   X(QS_ONBOARD_CFG_OBSTACLE_R_IN, "obstacles[].r_in > 0 (active obstacle)") \
   X(QS_ONBOARD_CFG_OBSTACLE_R_OUT, "obstacles[].r_out > r_in (active obstacle)") \

@@ -68,7 +68,8 @@ QS_STATIC_ASSERT(vp_rate_radial,
                      QS_GENM(QS_VP_OBSTACLE_RATE, ARG_RATE_RADIAL_NUMEL) == QS_RATE_RADIAL_NUMEL);
 QS_STATIC_ASSERT(controller_gains, QS_GENM(QS_CONTROLLER, ARG_GAINS_NUMEL) == 7);
 QS_STATIC_ASSERT(margins_gains, QS_GENM(QS_GAIN_MARGINS, ARG_GAINS_NUMEL) == 7);
-QS_STATIC_ASSERT(margins_count, QS_GENM(QS_GAIN_MARGINS, RES_MARGINS_NUMEL) == QS_GAIN_MARGIN_COUNT);
+QS_STATIC_ASSERT(margins_count,
+                 QS_GENM(QS_GAIN_MARGINS, RES_MARGINS_NUMEL) == QS_GAIN_MARGIN_COUNT);
 QS_STATIC_ASSERT(vp_substeps, QS_VP_MAX_SUBSTEPS >= 1);
 
 /* The generated functions are called through their _direct entry points (one pointer per
@@ -158,23 +159,25 @@ static void qs_filter_accel(qs_real bp, const qs_real q[3], const qs_real qbar[3
 }
 
 /* (11), (13), (14) at (p, qbar, qbar_dot) under the command q, with qbar_ddot of (12)
- * (qs_filter_accel), eta and s->obstacle_table (packed by init), into *o: what the generated qs_vp computes, over the obstacles whose potential
- * is non-zero at p only.  qs_vp chains every column of the table through qs_vp_obstacle and
- * qs_vp_obstacle_rate (sums from zero, column by column; an inactive column adds exact
- * zeros), so an inactive obstacle costs as much as an active one there.  Here the generated
- * support test qs_vp_obstacle_active (the complement of the potential's own "inactive"
- * condition, the same arithmetic as the distance inside qs_vp_obstacle) selects the columns,
- * its gap d - r_in > 0 excludes the potential's "inside" region, and a column in the
- * support gets qs_vp_obstacle_support: qs_vp_obstacle's formula branch without its
- * region selects, the same operations on the same values there.  The same chain runs over
- * those columns in column order (the first call's sums are zero), and the Hessian-rate
- * term (dH/dt) pdot of (14) of each is formed from the coefficients left in
- * sum->rate_radial once pdot is known (qs_vp_obstacle_rate; the matrix dH/dt itself, which
- * qs_vp also reports, is not needed).  With no active obstacle the generated qs_vp_free
- * (grad phi, H, dH/dt = 0) gives the derivatives.  The support test also gives the
- * clearance ||p - p_o|| - r_in of every used slot, whose minimum is o->clearance.  Returns
- * 0 on a non-finite output, and where p is at or inside an active obstacle's r_in (phi_o
- * is +inf there, as qs_vp reports; *o is then not complete). */
+ * (qs_filter_accel), eta and s->obstacle_table (packed by init), into *o: what the
+ * generated qs_vp computes, over the obstacles whose potential is non-zero at p only.
+ * qs_vp chains every column of the table through qs_vp_obstacle and qs_vp_obstacle_rate
+ * (sums from zero, column by column; an inactive column adds exact zeros), so an inactive
+ * obstacle costs as much as an active one there.  Here the generated support test
+ * qs_vp_obstacle_active (the complement of the potential's own "inactive" condition, the
+ * same arithmetic as the distance inside qs_vp_obstacle) selects the columns, its gap
+ * d - r_in > 0 excludes the potential's "inside" region d <= r_in (docs/firmware.md item 2),
+ * and a column in the support gets qs_vp_obstacle_support: qs_vp_obstacle's formula branch
+ * without its region selects, the same operations on the same values there (up to the
+ * sign of an exact zero).  The same chain runs over those columns in column order (the
+ * first call's sums are zero), and the Hessian-rate term (dH/dt) pdot of (14) of each is
+ * formed from the coefficients left in sum->rate_radial once pdot is known
+ * (qs_vp_obstacle_rate; the matrix dH/dt itself, which qs_vp also reports, is not needed).
+ * With no active obstacle the generated qs_vp_free (grad phi, H, dH/dt = 0) gives the
+ * derivatives.  The support test also gives the clearance ||p - p_o|| - r_in of every used
+ * slot, whose minimum is o->clearance.  Returns 0 on a non-finite output, and where p is at
+ * or inside an active obstacle's r_in (phi_o is +inf there, as qs_vp reports; *o is then
+ * not complete). */
 static int qs_eval_vp(qs_onboard_t* s, const qs_real p[3], const qs_real qbar[3],
                       const qs_real qbar_dot[3], const qs_real q[3], qs_vp_eval_t* o)
 {

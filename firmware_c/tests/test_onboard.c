@@ -373,11 +373,11 @@ static const char* mutate_config(qs_onboard_config_t* c, int which)
   const qs_real nan = (qs_real)NAN;
   const qs_real inf = (qs_real)INFINITY;
   switch (which) {
-  case 0: c->m = nan; return "m, g, b, k, gamma, alpha, eps, eta, bp, epsbar: finite";
-  case 1: c->eps = inf; return "m, g, b, k, gamma, alpha, eps, eta, bp, epsbar: finite";
-  case 2: c->epsbar = -inf; return "m, g, b, k, gamma, alpha, eps, eta, bp, epsbar: finite";
-  case 3: c->obstacles[2].position[1] = nan; return "obstacles[]: position, r_in, r_out, gain finite";
-  case 4: c->obstacles[0].gain = inf; return "obstacles[]: position, r_in, r_out, gain finite";
+  case 0: c->m = nan; return "m, g, b, k, gamma, alpha, eps, eta, bp, epsbar: finite (tested as their sum)";
+  case 1: c->eps = inf; return "m, g, b, k, gamma, alpha, eps, eta, bp, epsbar: finite (tested as their sum)";
+  case 2: c->epsbar = -inf; return "m, g, b, k, gamma, alpha, eps, eta, bp, epsbar: finite (tested as their sum)";
+  case 3: c->obstacles[2].position[1] = nan; return "obstacles[]: position, r_in, r_out, gain finite (tested as their sum)";
+  case 4: c->obstacles[0].gain = inf; return "obstacles[]: position, r_in, r_out, gain finite (tested as their sum)";
   case 5: c->obstacles[1].gain = QS_R(-1.0); return "obstacles[].gain >= 0 (0: unused slot)";
   case 6: c->obstacles[0].r_in = 0; return "obstacles[].r_in > 0 (active obstacle)";
   case 7: c->obstacles[0].r_out = c->obstacles[0].r_in; return "obstacles[].r_out > r_in (active obstacle)";
@@ -447,28 +447,27 @@ static void test_init_every_config_check(void)
 }
 
 /* The model's ten values and each obstacle field are tested for finiteness as sums
- * (docs/firmware.md "Finiteness"): a NaN or an infinity in any one of them, or opposite
- * infinities in two, is refused with the rule that names them. */
+ * (docs/firmware.md "Finiteness"): a NaN or an infinity in any one of them, opposite
+ * infinities in two, or finite values whose sum overflows, are refused with the rule that
+ * names them. */
+#define QS_MODEL_FINITE_TEXT "m, g, b, k, gamma, alpha, eps, eta, bp, epsbar: finite (tested as their sum)"
+#define QS_OBSTACLE_FINITE_TEXT "obstacles[]: position, r_in, r_out, gain finite (tested as their sum)"
 static void test_config_finiteness_of_every_field(void)
 {
-  const double bad[3] = {NAN, INFINITY, -INFINITY};
+  const double bad[3] = {(double)NAN, (double)INFINITY, -(double)INFINITY};
+  const qs_real big = QS_REAL_IS_DOUBLE ? (qs_real)1e308 : (qs_real)3e38;
   int field;
   int b;
   for (field = 0; field < 10 + 6; ++field) {
     for (b = 0; b < 3; ++b) {
       qs_onboard_config_t c = default_cfg();
-      qs_real* model[10];
-      qs_real* obstacle[6];
-      const char* expect = (field < 10) ? "m, g, b, k, gamma, alpha, eps, eta, bp, epsbar: finite"
-                                        : "obstacles[]: position, r_in, r_out, gain finite";
+      qs_real* const values[16] = {
+          &c.m, &c.g, &c.b, &c.k, &c.gamma, &c.alpha, &c.eps, &c.eta, &c.bp, &c.epsbar,
+          &c.obstacles[2].position[0], &c.obstacles[2].position[1], &c.obstacles[2].position[2],
+          &c.obstacles[2].r_in, &c.obstacles[2].r_out, &c.obstacles[2].gain};
+      const char* expect = (field < 10) ? QS_MODEL_FINITE_TEXT : QS_OBSTACLE_FINITE_TEXT;
       const char* got;
-      model[0] = &c.m; model[1] = &c.g; model[2] = &c.b; model[3] = &c.k;
-      model[4] = &c.gamma; model[5] = &c.alpha; model[6] = &c.eps; model[7] = &c.eta;
-      model[8] = &c.bp; model[9] = &c.epsbar;
-      obstacle[0] = &c.obstacles[2].position[0]; obstacle[1] = &c.obstacles[2].position[1];
-      obstacle[2] = &c.obstacles[2].position[2]; obstacle[3] = &c.obstacles[2].r_in;
-      obstacle[4] = &c.obstacles[2].r_out; obstacle[5] = &c.obstacles[2].gain;
-      *((field < 10) ? model[field] : obstacle[field - 10]) = (qs_real)bad[b];
+      *values[field] = (qs_real)bad[b];
       got = qs_onboard_config_problem(&c);
       if (!QS_CHECK(got != NULL && strcmp(got, expect) == 0)) {
         printf("    field %d, value %g: got \"%s\"\n", field, bad[b], got ? got : "NULL");
@@ -479,9 +478,49 @@ static void test_config_finiteness_of_every_field(void)
     qs_onboard_config_t c = default_cfg();
     c.m = (qs_real)INFINITY;
     c.epsbar = (qs_real)-INFINITY;
-    QS_CHECK(strcmp(qs_onboard_config_problem(&c),
-                    "m, g, b, k, gamma, alpha, eps, eta, bp, epsbar: finite") == 0);
+    QS_CHECK(strcmp(qs_onboard_config_problem(&c), QS_MODEL_FINITE_TEXT) == 0);
   }
+  {
+    qs_onboard_config_t c = default_cfg();
+    c.obstacles[1].position[0] = big; /* finite, but their sum overflows */
+    c.obstacles[1].position[1] = big;
+    QS_CHECK(strcmp(qs_onboard_config_problem(&c), QS_OBSTACLE_FINITE_TEXT) == 0);
+  }
+}
+
+/* on_command tests q and t as one sum: a NaN or an infinity in any of the four, opposite
+ * infinities, or a finite q whose sum overflows, are ignored as QS_ERR_INPUT and counted;
+ * the mailbox keeps the last accepted command. */
+static void test_on_command_finiteness_of_every_value(void)
+{
+  const double bad[3] = {(double)NAN, (double)INFINITY, -(double)INFINITY};
+  const qs_real big = QS_REAL_IS_DOUBLE ? (qs_real)1e308 : (qs_real)3e38;
+  const qs_real q_ok[3] = {QS_R(0.1), QS_R(0.2), QS_R(0.3)};
+  qs_onboard_config_t c = default_cfg();
+  qs_onboard_t s;
+  uint32_t ignored = 0u;
+  uint64_t seq = 2u;
+  int slot;
+  int b;
+  QS_CHECK(init_default(&s, &c) == QS_OK);
+  QS_CHECK(qs_onboard_on_command(&s, q_ok, 1u, 0) == QS_OK);
+  for (slot = 0; slot < 4; ++slot) {
+    for (b = 0; b < 3; ++b) {
+      qs_real in[4] = {QS_R(0.4), QS_R(0.5), QS_R(0.6), QS_R(0.01)};
+      in[slot] = (qs_real)bad[b]; /* q (0-2), t (3) */
+      QS_CHECK(qs_onboard_on_command(&s, in, seq++, in[3]) == QS_ERR_INPUT);
+      ++ignored;
+    }
+  }
+  {
+    const qs_real opposite[3] = {(qs_real)INFINITY, (qs_real)-INFINITY, 0};
+    const qs_real huge[3] = {big, big, 0};
+    QS_CHECK(qs_onboard_on_command(&s, opposite, seq++, 0) == QS_ERR_INPUT);
+    QS_CHECK(qs_onboard_on_command(&s, huge, seq++, 0) == QS_ERR_INPUT);
+    ignored += 2u;
+  }
+  QS_CHECK(s.mailbox.ignored == ignored && s.mailbox.accepted == 1u && s.mailbox.seq == 1u);
+  QS_CHECK(s.mailbox.q[0] == q_ok[0] && s.mailbox.q[1] == q_ok[1] && s.mailbox.q[2] == q_ok[2]);
 }
 
 /* The first non-positive margin of qs_gain_margins refuses the gains with QS_ERR_GAIN(i). */
@@ -861,18 +900,18 @@ static void test_fault_paths(void)
     uint32_t flag;
     int time_advances;
   } cases[] = {
-      {0, 0, NAN, QS_FLAG_FAULT_INPUT, 1},
-      {0, 2, INFINITY, QS_FLAG_FAULT_INPUT, 1},
-      {1, 1, NAN, QS_FLAG_FAULT_INPUT, 1},
-      {1, 2, -INFINITY, QS_FLAG_FAULT_INPUT, 1},
-      {2, 4, NAN, QS_FLAG_FAULT_INPUT, 1},
+      {0, 0, (double)NAN, QS_FLAG_FAULT_INPUT, 1},
+      {0, 2, (double)INFINITY, QS_FLAG_FAULT_INPUT, 1},
+      {1, 1, (double)NAN, QS_FLAG_FAULT_INPUT, 1},
+      {1, 2, -(double)INFINITY, QS_FLAG_FAULT_INPUT, 1},
+      {2, 4, (double)NAN, QS_FLAG_FAULT_INPUT, 1},
       {2, 0, 1.01, QS_FLAG_FAULT_ATTITUDE, 1},  /* not orthonormal (tol 1e-3) */
       {2, 3, 0.01, QS_FLAG_FAULT_ATTITUDE, 1},  /* skewed */
       {2, -1, 0.0, QS_FLAG_FAULT_ATTITUDE, 1},  /* reflection, det = -1 */
       {3, 0, 0.0, QS_FLAG_FAULT_INPUT, 0},      /* dt = 0 */
       {3, 0, -0.01, QS_FLAG_FAULT_INPUT, 0},
-      {3, 0, NAN, QS_FLAG_FAULT_INPUT, 0},
-      {3, 0, INFINITY, QS_FLAG_FAULT_INPUT, 0},
+      {3, 0, (double)NAN, QS_FLAG_FAULT_INPUT, 0},
+      {3, 0, (double)INFINITY, QS_FLAG_FAULT_INPUT, 0},
   };
   size_t k;
   (void)nan;
@@ -947,7 +986,7 @@ static void test_fault_paths(void)
 static void test_input_finiteness_as_a_sum(void)
 {
   const qs_real big = QS_REAL_IS_DOUBLE ? (qs_real)1e308 : (qs_real)3e38;
-  const double bad[3] = {NAN, INFINITY, -INFINITY};
+  const double bad[3] = {(double)NAN, (double)INFINITY, -(double)INFINITY};
   qs_onboard_config_t c = default_cfg();
   qs_onboard_t s;
   qs_onboard_output_t out;
@@ -1001,6 +1040,25 @@ static void test_numeric_fault(void)
   QS_CHECK(qs_onboard_step(&s, x, ZERO3, I3, QS_R(0.01), &out) == QS_ERR_NUMERIC);
   check_safe_output(&s, &out, QS_FLAG_FAULT_NUMERIC);
   QS_CHECK(s.lam == c.m * c.g);
+}
+
+/* The VP exactly on an active obstacle's r_in (d == r_in: gap = 0, the potential's inside
+ * region, phi = +inf): init refuses such an x0 and a step there takes the fault path. */
+static void test_vp_exactly_on_r_in(void)
+{
+  qs_onboard_config_t c = default_cfg(); /* obstacle 0: centre (3, 0, -1), r_in 0.5 */
+  qs_onboard_t s;
+  qs_onboard_output_t out;
+  const qs_real on_r_in[3] = {QS_R(3.5), QS_R(0.0), QS_R(-1.0)}; /* d = 0.5 exactly */
+  QS_CHECK(qs_onboard_init(&s, &c, on_r_in, ZERO3, I3) == QS_ERR_NUMERIC);
+  QS_CHECK(all_zero(&s, sizeof s));
+  QS_CHECK(init_default(&s, &c) == QS_OK);
+  s.p[0] = on_r_in[0];
+  s.p[1] = on_r_in[1];
+  s.p[2] = on_r_in[2];
+  QS_CHECK(qs_onboard_step(&s, ZERO3, ZERO3, I3, QS_R(0.01), &out) == QS_ERR_NUMERIC);
+  check_safe_output(&s, &out, QS_FLAG_FAULT_NUMERIC);
+  QS_CHECK(s.p[0] == on_r_in[0] && s.steps == 0u && s.faults == 1u);
 }
 
 static void test_null_arguments(void)
@@ -1511,6 +1569,8 @@ void qs_suite_onboard(void)
   QS_RUN(test_init_clamps_lambda);
   QS_RUN(test_init_every_config_check);
   QS_RUN(test_config_finiteness_of_every_field);
+  QS_RUN(test_on_command_finiteness_of_every_value);
+  QS_RUN(test_vp_exactly_on_r_in);
   QS_RUN(test_init_gain_refusal_names_condition);
   QS_RUN(test_init_input_errors);
   QS_RUN(test_on_command_ordering);
