@@ -207,8 +207,9 @@ def hess_dot_pdot_from_radial(radial: sp.Matrix, pdot: sp.Matrix) -> sp.Matrix:
 
     (14) needs the Hessian rate only applied to ``pdot``; with ``s = n' pdot`` that is
     ``k_nn s^2 n + k (2 s pdot + (pdot' pdot) n)``, 3 entries instead of 9 and a fraction of
-    the operations.  :func:`derive_potential` proves it equal to
-    ``hess_dot_from_radial(radial, pdot) * pdot``.
+    the operations, evaluated as ``(k_nn s^2 + k pdot' pdot) n + (2 k s) pdot``.
+    :func:`derive_potential` proves it equal to ``hess_dot_from_radial(radial, pdot) *
+    pdot``.
 
     Parameters
     ----------
@@ -226,7 +227,9 @@ def hess_dot_pdot_from_radial(radial: sp.Matrix, pdot: sp.Matrix) -> sp.Matrix:
     k_nn, k = radial[3], radial[4]
     s = (n.T * pdot)[0, 0]
     speed2 = (pdot.T * pdot)[0, 0]
-    return (k_nn * s**2) * n + k * (2 * s * pdot + speed2 * n)
+    # Grouped as c_n n + c_v pdot: two scalars per obstacle, then 2 multiplies per entry
+    # (2 k s is formed as one product: SymPy would distribute a bare 2 over the sum s).
+    return (k_nn * s**2 + k * speed2) * n + (2 * k * s) * pdot
 
 
 def _prove_rate_product() -> None:
