@@ -40,11 +40,11 @@ static inline int qs_finite(qs_real x)
 
 /* The sum of v[0..n), in index order: finite only if every v[i] is finite (a sum with a NaN
  * in it is NaN, one with an infinity infinite or NaN).  Finite values whose sum overflows
- * make it infinite too, so a test of the sum (qs_sum_finite) may also refuse finite values
- * of magnitude near FLT_MAX / n (DBL_MAX / n) -- some 1e36 in the float build, far outside any
- * quantity of the model -- and never passes a non-finite one.  Sums of several arrays,
- * tested once, replace a test per element (one addition per value, where x - x per value
- * takes two instructions; some 50 values are checked per onboard step). */
+ * make it infinite too, so qs_finite of the sum may also refuse finite values of magnitude
+ * near FLT_MAX / n (DBL_MAX / n) -- some 1e36 in the float build, far outside any quantity
+ * of the model -- and never passes a non-finite one.  Sums of several arrays, tested once,
+ * replace a test per element (one addition per value, where x - x per value takes two
+ * instructions; some 50 values are checked per onboard step). */
 static inline qs_real qs_sum_n(const qs_real* v, int n)
 {
   qs_real acc = v[0];
@@ -55,17 +55,16 @@ static inline qs_real qs_sum_n(const qs_real* v, int n)
   return acc;
 }
 
-/* A sum of values (qs_sum_n, or of single values) is finite: see qs_sum_n for what that
- * says of the values. */
-static inline int qs_sum_finite(qs_real sum)
-{
-  return qs_finite(sum);
-}
-
 /* v[0..n) all finite (n >= 1), tested as their sum (qs_sum_n). */
 static inline int qs_finite_n(const qs_real* v, int n)
 {
-  return qs_sum_finite(qs_sum_n(v, n));
+  return qs_finite(qs_sum_n(v, n));
+}
+
+/* v[0..3) finite (as their sum) and > 0: the range of a per-axis gain or limit. */
+static inline int qs_positive3(const qs_real v[3])
+{
+  return qs_finite_n(v, 3) && v[0] > QS_R(0) && v[1] > QS_R(0) && v[2] > QS_R(0);
 }
 
 /* docs/firmware.md "Clock": (*hi, *lo) += dt, compensated (two-sum of hi and dt, the error

@@ -21,11 +21,6 @@
 #endif
 
 
-static int qs_positive3(const qs_real v[3])
-{
-  return qs_finite_n(v, 3) && v[0] > QS_R(0) && v[1] > QS_R(0) && v[2] > QS_R(0);
-}
-
 /* The first rule of QS_MASTER_CONFIG_RULES (qs_runtime_internal.h) that c breaks, or
  * QS_CFG_OK; the texts are in qs_master_config_text.c (qs_master_config_problem). */
 QS_COLD int qs_master_config_check(const qs_master_config_t* c)
@@ -90,7 +85,7 @@ qs_status qs_master_step(qs_master_t* s, const qs_real q[3], const qs_real qdot[
   if (s == NULL || q == NULL || qdot == NULL) {
     return QS_ERR_NULL;
   }
-  if (!(qs_finite_n(q, 3) && qs_finite_n(qdot, 3) && qs_finite(dt) && dt > QS_R(0))) {
+  if (!(qs_finite((qs_sum_n(q, 3) + qs_sum_n(qdot, 3)) + dt) && dt > QS_R(0))) {
     return QS_ERR_INPUT;
   }
   for (i = 0; i < 3; ++i) {
@@ -132,7 +127,7 @@ qs_status qs_master_on_feedback(qs_master_t* s, const qs_real y[3], qs_real t_k)
   if (s == NULL || y == NULL) {
     return QS_ERR_NULL;
   }
-  if (!(qs_finite_n(y, 3) && qs_finite(t_k) && t_k >= s->t_last)) {
+  if (!(qs_finite(qs_sum_n(y, 3) + t_k) && t_k >= s->t_last)) {
     return QS_ERR_INPUT;
   }
   if (!qs_eval_dmin(s->cfg.B, s->q_hi, s->q_lo, t_k - s->t_last, &Dmin)) {
@@ -140,7 +135,7 @@ qs_status qs_master_on_feedback(qs_master_t* s, const qs_real y[3], qs_real t_k)
   }
   (void)QS_GEN_DIRECT(qs_pspm)(&s->E, &Dmin, s->q_last, y, s->ybar, s->cfg.K, &s->cfg.E_max,
                                ybar, &E, &projected, &discarded);
-  if (!qs_finite_n(ybar, 3) || !qs_finite(E) || !qs_finite(projected) || !qs_finite(discarded)) {
+  if (!qs_finite(((qs_sum_n(ybar, 3) + E) + projected) + discarded)) {
     return QS_ERR_NUMERIC;
   }
   for (i = 0; i < 3; ++i) {

@@ -245,9 +245,9 @@ static int qs_eval_vp(qs_onboard_t* s, const qs_real p[3], const qs_real qbar[3]
   }
   o->clearance = clearance;
   o->has_obstacle = has_obstacle;
-  return qs_sum_finite(((qs_sum_n(o->pdot, 3) + qs_sum_n(o->pddot, 3)) +
-                        (qs_sum_n(o->pdddot, 3) + qs_sum_n(o->grad_phi, 3))) +
-                       o->phi);
+  return qs_finite(((qs_sum_n(o->pdot, 3) + qs_sum_n(o->pddot, 3)) +
+                    (qs_sum_n(o->pdddot, 3) + qs_sum_n(o->grad_phi, 3))) +
+                   o->phi);
 }
 
 typedef struct {
@@ -265,7 +265,7 @@ static int qs_eval_controller(qs_onboard_t* s, const qs_real x[3], const qs_real
   (void)QS_GEN_DIRECT(qs_controller)(x, xdot, R, &s->lam, s->p, vp->pdot, vp->pddot,
                                      vp->pdddot, &w3, s->gain_vector, &o->lamdot, o->w,
                                      o->v_e);
-  return qs_sum_finite((o->lamdot + qs_sum_n(o->w, 3)) + qs_sum_n(o->v_e, 3));
+  return qs_finite((o->lamdot + qs_sum_n(o->w, 3)) + qs_sum_n(o->v_e, 3));
 }
 
 static int qs_eval_haptic(qs_onboard_t* s, const qs_real xdot[3], const qs_real grad_phi[3],
@@ -295,7 +295,7 @@ static int qs_eval_filter(qs_onboard_t* s, qs_real qbar[3], qs_real qbar_dot[3],
   memcpy(in, qbar, 3 * sizeof in[0]);
   memcpy(in + 3, qbar_dot, 3 * sizeof in[0]);
   (void)QS_GEN_DIRECT(qs_filter_apply)(in, in + 3, q, s->filter_transition, qbar, qbar_dot);
-  return qs_sum_finite(qs_sum_n(qbar, 3) + qs_sum_n(qbar_dot, 3));
+  return qs_finite(qs_sum_n(qbar, 3) + qs_sum_n(qbar_dot, 3));
 }
 
 /* Index of the first gain margin of cfg that is not > 0 (NaN included), or -1 if all hold.
@@ -327,13 +327,13 @@ QS_COLD int qs_onboard_config_check(const qs_onboard_config_t* c)
   if (c == NULL) {
     return QS_ONBOARD_CFG_NULL;
   }
-  if (!qs_sum_finite((((c->m + c->g) + (c->b + c->k)) + ((c->gamma + c->alpha) + c->eps)) +
-                     ((c->eta + c->bp) + c->epsbar))) {
+  if (!qs_finite((((c->m + c->g) + (c->b + c->k)) + ((c->gamma + c->alpha) + c->eps)) +
+                 ((c->eta + c->bp) + c->epsbar))) {
     return QS_ONBOARD_CFG_MODEL_FINITE;
   }
   for (j = 0; j < QS_MAX_OBSTACLES; ++j) {
     const qs_obstacle_t* ob = &c->obstacles[j];
-    if (!qs_sum_finite(qs_sum_n(ob->position, 3) + ((ob->r_in + ob->r_out) + ob->gain))) {
+    if (!qs_finite(qs_sum_n(ob->position, 3) + ((ob->r_in + ob->r_out) + ob->gain))) {
       return QS_ONBOARD_CFG_OBSTACLE_FINITE;
     }
     if (!(ob->gain >= QS_R(0))) {
@@ -355,8 +355,7 @@ QS_COLD int qs_onboard_config_check(const qs_onboard_config_t* c)
         c->thrust_max > c->m * c->g)) {
     return QS_ONBOARD_CFG_THRUST_MAX;
   }
-  if (!(qs_finite_n(c->rate_max, 3) && c->rate_max[0] > QS_R(0) && c->rate_max[1] > QS_R(0) &&
-        c->rate_max[2] > QS_R(0))) {
+  if (!qs_positive3(c->rate_max)) {
     return QS_ONBOARD_CFG_RATE_MAX;
   }
   if (!(qs_finite(c->command_timeout) && c->command_timeout >= QS_R(0))) {
@@ -490,7 +489,7 @@ qs_status qs_onboard_on_command(qs_onboard_t* s, const qs_real q[3], uint64_t se
     return QS_ERR_NULL;
   }
   mb = &s->mailbox;
-  if (!qs_sum_finite(qs_sum_n(q, 3) + t)) {
+  if (!qs_finite(qs_sum_n(q, 3) + t)) {
     mb->ignored = mb->ignored + 1u;
     return QS_ERR_INPUT;
   }
@@ -696,8 +695,8 @@ static qs_status qs_step(qs_onboard_t* s, const qs_real x[3], const qs_real xdot
 
   /* 0. Validate. */
   /* R by columns: short sums that the compiler unrolls. */
-  if (!(qs_sum_finite(((dt + qs_sum_n(x, 3)) + qs_sum_n(xdot, 3)) +
-                      ((qs_sum_n(&R[0], 3) + qs_sum_n(&R[3], 3)) + qs_sum_n(&R[6], 3))) &&
+  if (!(qs_finite(((dt + qs_sum_n(x, 3)) + qs_sum_n(xdot, 3)) +
+                  ((qs_sum_n(&R[0], 3) + qs_sum_n(&R[3], 3)) + qs_sum_n(&R[6], 3))) &&
         dt > QS_R(0))) {
     return qs_fault(s, QS_FLAG_FAULT_INPUT, QS_ERR_INPUT, out);
   }
