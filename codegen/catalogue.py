@@ -7,6 +7,7 @@ outputs are in exactly the order of the public C contract (matrices column-major
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from functools import cache
 
@@ -262,18 +263,19 @@ _VP_OBSTACLE_OUT = (
     Arg("hess_sum", 3, 3, "1/s", "(13)", "hess_sum + the Hessian of phi_o"),
     _RATE_RADIAL,
 )
-_VP_OBSTACLE_SUPPORT_OUT = (
-    Arg("phi_sum", 1, 1, "m^2/s", "(11)", "phi_sum + phi_o"),
-    Arg("grad_phi_sum", 3, 1, "m/s", "(11)", "grad_phi_sum + grad phi_o"),
-    Arg("hess_sum", 3, 3, "1/s", "(13)", "hess_sum + the Hessian of phi_o"),
-    Arg(
-        "rate_radial",
-        potential_.RATE_RADIAL_SIZE,
-        1,
-        "-, -, -, 1/(m s), 1/(m s)",
-        "(14)",
-        "n = (p - p_o)/d (3), k_nn, k of dH/dt",
-    ),
+# The same outputs where the obstacle is in its support (no inactive or inside values).
+_VP_OBSTACLE_SUPPORT_OUT = tuple(
+    dataclasses.replace(out, doc=doc)
+    for out, doc in zip(
+        _VP_OBSTACLE_OUT,
+        (
+            "phi_sum + phi_o",
+            "grad_phi_sum + grad phi_o",
+            _VP_OBSTACLE_OUT[2].doc,
+            "n = (p - p_o)/d (3), k_nn, k of dH/dt",
+        ),
+        strict=True,
+    )
 )
 _VP_PDOT = Arg("pdot", 3, 1, "m/s", "(14)", "VP velocity (qs_vp_velocity)")
 _HESS_DOT_PDOT_SUM = Arg(
