@@ -298,8 +298,6 @@ def radial_assembly(
 def _radial_scalars(profile: list[sp.Expr], d: sp.Symbol, r: sp.Matrix) -> sp.Matrix:
     """``[n (3), phi', a, b, k_nn, k]`` of ``phi(d)``, ``d = ||r||`` (formula branch)."""
     _, slope, curvature, third = profile
-    _prove_rate_coefficients(d)
-    _prove_rate_product()
     b = slope / d
     a = curvature - b
     k = a / d
@@ -363,6 +361,9 @@ def derive_potential() -> ObstaclePotential:
     def branches(m: sp.Matrix) -> sp.Matrix:
         return m.applyfunc(lambda f: _piecewise(f, inactive, inside, sp.nan))
 
+    # The identities the radial Hessian rate rests on, for any profile (ArithmeticError).
+    _prove_rate_coefficients(d)
+    _prove_rate_product()
     scalars = _radial_scalars(profile, d, r)
     grad_rad, hess_rad, hess_dot_rad, radial = _radial_forms(branches(scalars), pdot)
     grad_rad_f, hess_rad_f, hess_dot_rad_f, _ = _radial_forms(scalars, pdot)
