@@ -681,6 +681,25 @@ def test_vp_pieces_float_within_stated_bound(library):
     assert _rel_err(single, double, "qs_vp_pieces") <= FLOAT_BOUNDS["qs_vp"]
 
 
+def _obstacles_and_points(rng, n, dtype, radius_of, unused_share=0.0):
+    """Random obstacle columns and points at ``radius_of(obstacle)`` from their centres, both
+    rounded to ``dtype``; a share ``unused_share`` of the columns has gain <= 0 (an unused
+    slot), the rest gain > 0."""
+    obstacle = np.zeros((n, 6))
+    obstacle[:, 0:3] = rng.normal(size=(n, 3))
+    obstacle[:, 3] = rng.uniform(0.2, 0.6, n)
+    obstacle[:, 4] = obstacle[:, 3] + rng.uniform(0.3, 1.5, n)
+    gain = rng.uniform(0.1, 2.0, n)
+    if unused_share > 0:
+        gain = np.where(rng.random(n) < 1 - unused_share, gain, -rng.random(n))
+    obstacle[:, 5] = gain
+    obstacle = obstacle.astype(dtype).astype(float)
+    direction = rng.normal(size=(n, 3))
+    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+    p = obstacle[:, 0:3] + radius_of(obstacle)[:, None] * direction
+    return obstacle, p.astype(dtype).astype(float)
+
+
 @pytest.mark.parametrize("suffix", ["", "_f32"])
 def test_vp_obstacle_terms_vanish_exactly_where_inactive(library, suffix):
     """Outside the support that qs_vp_obstacle_active reports, every term is exactly 0, down
@@ -688,26 +707,19 @@ def test_vp_obstacle_terms_vanish_exactly_where_inactive(library, suffix):
     rng = np.random.default_rng(230)
     n = 20_000
     dtype = np.float32 if suffix else np.float64
-    obstacle = np.zeros((n, 6))
-    obstacle[:, 0:3] = rng.normal(size=(n, 3))
-    obstacle[:, 3] = rng.uniform(0.2, 0.6, n)
-    obstacle[:, 4] = obstacle[:, 3] + rng.uniform(0.3, 1.5, n)
-    obstacle[:, 5] = np.where(rng.random(n) < 0.9, rng.uniform(0.1, 2.0, n), -rng.random(n))
-    direction = rng.normal(size=(n, 3))
-    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
-    # Radii: a quarter within 4 ulps of r_out (either side), the rest across 1.05 r_in..2 r_in
-    # + the influence band.
-    r_out = obstacle[:, 4].astype(dtype)
-    steps = rng.integers(-4, 5, n)
-    at_boundary = r_out.copy()
-    for k in range(4):
-        move = np.abs(steps) > k
-        toward = np.where(steps > 0, np.inf, -np.inf).astype(dtype)
-        at_boundary[move] = np.nextafter(at_boundary[move], toward[move])
-    spread = rng.uniform(1.05 * obstacle[:, 3], 2.0 * obstacle[:, 4])
-    radius = np.where(rng.random(n) < 0.25, at_boundary.astype(float), spread)
-    p = obstacle[:, 0:3] + radius[:, None] * direction
-    obstacle, p = obstacle.astype(dtype).astype(float), p.astype(dtype).astype(float)
+
+    def radius(ob):
+        """A quarter within 4 ulps of r_out (either side), the rest across 1.05 r_in..2 r_out."""
+        steps = rng.integers(-4, 5, n)
+        at_boundary = ob[:, 4].astype(dtype)
+        for k in range(4):
+            move = np.abs(steps) > k
+            toward = np.where(steps > 0, np.inf, -np.inf).astype(dtype)
+            at_boundary[move] = np.nextafter(at_boundary[move], toward[move])
+        spread = rng.uniform(1.05 * ob[:, 3], 2.0 * ob[:, 4])
+        return np.where(rng.random(n) < 0.25, at_boundary.astype(float), spread)
+
+    obstacle, p = _obstacles_and_points(rng, n, dtype, radius, unused_share=0.1)
     args = {"p": p, "obstacle": obstacle}
     active_out, gap = _c_batch(library, "qs_vp_obstacle_active" + suffix, args)
     active = np.asarray(active_out).reshape(n)
@@ -737,21 +749,6 @@ def test_vp_obstacle_terms_vanish_exactly_where_inactive(library, suffix):
     # The clearance d - r_in (the runtime's VP step limit), to a few roundings of d.
     gap_err = np.abs(np.asarray(gap).reshape(n) - (d - obstacle[:, 3]))
     assert np.all(gap_err <= 4 * np.finfo(dtype).eps * (d + obstacle[:, 3]))
-
-
-def _obstacles_and_points(rng, n, dtype, radius_of):
-    """Random obstacle columns (gain > 0) and points at ``radius_of(obstacle)`` from their
-    centres, both rounded to ``dtype``."""
-    obstacle = np.zeros((n, 6))
-    obstacle[:, 0:3] = rng.normal(size=(n, 3))
-    obstacle[:, 3] = rng.uniform(0.2, 0.6, n)
-    obstacle[:, 4] = obstacle[:, 3] + rng.uniform(0.3, 1.5, n)
-    obstacle[:, 5] = rng.uniform(0.1, 2.0, n)
-    obstacle = obstacle.astype(dtype).astype(float)
-    direction = rng.normal(size=(n, 3))
-    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
-    p = obstacle[:, 0:3] + radius_of(obstacle)[:, None] * direction
-    return obstacle, p.astype(dtype).astype(float)
 
 
 @pytest.mark.parametrize("suffix", ["", "_f32"])
