@@ -35,6 +35,11 @@
 static const qs_real I3[9] = {1, 0, 0, 0, 1, 0, 0, 0, 1};
 static const qs_real ZERO3[3] = {0, 0, 0};
 
+/* The non-finite values the finiteness tests inject, and a finite value near the largest of
+ * the precision under test (two of them overflow a sum). */
+static const double NONFINITE[3] = {(double)NAN, (double)INFINITY, -(double)INFINITY};
+#define HUGE_FINITE (QS_REAL_IS_DOUBLE ? (qs_real)1e308 : (qs_real)3e38)
+
 /* examples/hummingbird.toml plus limits and safeguards. */
 static qs_onboard_config_t default_cfg(void)
 {
@@ -454,8 +459,6 @@ static void test_init_every_config_check(void)
 #define QS_OBSTACLE_FINITE_TEXT "obstacles[]: position, r_in, r_out, gain finite (tested as their sum)"
 static void test_config_finiteness_of_every_field(void)
 {
-  const double bad[3] = {(double)NAN, (double)INFINITY, -(double)INFINITY};
-  const qs_real big = QS_REAL_IS_DOUBLE ? (qs_real)1e308 : (qs_real)3e38;
   int field;
   int b;
   for (field = 0; field < 10 + 6; ++field) {
@@ -467,10 +470,10 @@ static void test_config_finiteness_of_every_field(void)
           &c.obstacles[2].r_in, &c.obstacles[2].r_out, &c.obstacles[2].gain};
       const char* expect = (field < 10) ? QS_MODEL_FINITE_TEXT : QS_OBSTACLE_FINITE_TEXT;
       const char* got;
-      *values[field] = (qs_real)bad[b];
+      *values[field] = (qs_real)NONFINITE[b];
       got = qs_onboard_config_problem(&c);
       if (!QS_CHECK(got != NULL && strcmp(got, expect) == 0)) {
-        printf("    field %d, value %g: got \"%s\"\n", field, bad[b], got ? got : "NULL");
+        printf("    field %d, value %g: got \"%s\"\n", field, NONFINITE[b], got ? got : "NULL");
       }
     }
   }
@@ -482,8 +485,8 @@ static void test_config_finiteness_of_every_field(void)
   }
   {
     qs_onboard_config_t c = default_cfg();
-    c.obstacles[1].position[0] = big; /* finite, but their sum overflows */
-    c.obstacles[1].position[1] = big;
+    c.obstacles[1].position[0] = HUGE_FINITE; /* finite, but their sum overflows */
+    c.obstacles[1].position[1] = HUGE_FINITE;
     QS_CHECK(strcmp(qs_onboard_config_problem(&c), QS_OBSTACLE_FINITE_TEXT) == 0);
   }
 }
@@ -493,8 +496,6 @@ static void test_config_finiteness_of_every_field(void)
  * the mailbox keeps the last accepted command. */
 static void test_on_command_finiteness_of_every_value(void)
 {
-  const double bad[3] = {(double)NAN, (double)INFINITY, -(double)INFINITY};
-  const qs_real big = QS_REAL_IS_DOUBLE ? (qs_real)1e308 : (qs_real)3e38;
   const qs_real q_ok[3] = {QS_R(0.1), QS_R(0.2), QS_R(0.3)};
   qs_onboard_config_t c = default_cfg();
   qs_onboard_t s;
@@ -507,14 +508,14 @@ static void test_on_command_finiteness_of_every_value(void)
   for (slot = 0; slot < 4; ++slot) {
     for (b = 0; b < 3; ++b) {
       qs_real in[4] = {QS_R(0.4), QS_R(0.5), QS_R(0.6), QS_R(0.01)};
-      in[slot] = (qs_real)bad[b]; /* q (0-2), t (3) */
+      in[slot] = (qs_real)NONFINITE[b]; /* q (0-2), t (3) */
       QS_CHECK(qs_onboard_on_command(&s, in, seq++, in[3]) == QS_ERR_INPUT);
       ++ignored;
     }
   }
   {
     const qs_real opposite[3] = {(qs_real)INFINITY, (qs_real)-INFINITY, 0};
-    const qs_real huge[3] = {big, big, 0};
+    const qs_real huge[3] = {HUGE_FINITE, HUGE_FINITE, 0};
     QS_CHECK(qs_onboard_on_command(&s, opposite, seq++, 0) == QS_ERR_INPUT);
     QS_CHECK(qs_onboard_on_command(&s, huge, seq++, 0) == QS_ERR_INPUT);
     ignored += 2u;
@@ -985,8 +986,6 @@ static void test_fault_paths(void)
  * values, and finite values whose sum overflows are all refused as input faults. */
 static void test_input_finiteness_as_a_sum(void)
 {
-  const qs_real big = QS_REAL_IS_DOUBLE ? (qs_real)1e308 : (qs_real)3e38;
-  const double bad[3] = {(double)NAN, (double)INFINITY, -(double)INFINITY};
   qs_onboard_config_t c = default_cfg();
   qs_onboard_t s;
   qs_onboard_output_t out;
@@ -996,7 +995,7 @@ static void test_input_finiteness_as_a_sum(void)
   for (slot = 0; slot < 16; ++slot) {
     for (b = 0; b < 3; ++b) {
       qs_real in[16] = {0, 0, 0, 0, 0, 0, 1, 0, 0, 0, 1, 0, 0, 0, 1, QS_R(0.01)};
-      in[slot] = (qs_real)bad[b]; /* x (0-2), xdot (3-5), R (6-14), dt (15) */
+      in[slot] = (qs_real)NONFINITE[b]; /* x (0-2), xdot (3-5), R (6-14), dt (15) */
       QS_CHECK(qs_onboard_step(&s, &in[0], &in[3], &in[6], in[15], &out) == QS_ERR_INPUT);
       check_safe_output(&s, &out, QS_FLAG_FAULT_INPUT);
     }
@@ -1008,7 +1007,7 @@ static void test_input_finiteness_as_a_sum(void)
     check_safe_output(&s, &out, QS_FLAG_FAULT_INPUT);
   }
   {
-    qs_real x[3] = {big, big, 0}; /* finite, but their sum overflows */
+    qs_real x[3] = {HUGE_FINITE, HUGE_FINITE, 0}; /* finite, but their sum overflows */
     QS_CHECK(qs_onboard_step(&s, x, ZERO3, I3, QS_R(0.01), &out) == QS_ERR_INPUT);
     check_safe_output(&s, &out, QS_FLAG_FAULT_INPUT);
   }
@@ -1036,7 +1035,7 @@ static void test_numeric_fault(void)
   QS_CHECK(s.time == QS_R(0.01) && s.faults == 1u && s.steps == 0u);
   /* Overflow in the controller from a finite but absurd position. */
   QS_CHECK(init_default(&s, &c) == QS_OK);
-  x[0] = QS_REAL_IS_DOUBLE ? (qs_real)1e308 : (qs_real)3e38; /* k e overflows */
+  x[0] = HUGE_FINITE; /* k e overflows */
   QS_CHECK(qs_onboard_step(&s, x, ZERO3, I3, QS_R(0.01), &out) == QS_ERR_NUMERIC);
   check_safe_output(&s, &out, QS_FLAG_FAULT_NUMERIC);
   QS_CHECK(s.lam == c.m * c.g);
