@@ -123,16 +123,14 @@ def _strip_positive_factors(expr: sp.Expr) -> sp.Expr:
     return sp.Mul(*kept) if kept else sp.Integer(1)
 
 
-def derive_margins() -> tuple[list[Margin], list[tuple[str, sp.Expr]]]:
-    """Derive the margins from the Lyapunov matrices.
-
-    Returns
-    -------
-    margins : list of Margin
-        In the documented order of ``qs_gain_margins``.
-    implied : list of (str, sympy.Expr)
-        Minors proved positive by SymPy under the positivity hypotheses (not margins).
-    """
+def _lyapunov_in_margin_symbols() -> tuple[
+    tracking_lyapunov.TrackingLyapunov,
+    dict[sp.Symbol, sp.Expr],
+    teleop_lyapunov.TeleopLyapunov,
+    dict[sp.Symbol, sp.Expr],
+]:
+    """The derived V1 and V_p matrices and the maps of their symbols to :func:`margin_symbols`
+    (``k' = b'^2``: the critical damping of (12), derived in ``quadstep.symbolic.filter``)."""
     s = margin_symbols()
     trk = tracking_lyapunov.derive_tracking_lyapunov()
     tel = teleop_lyapunov.cached()
@@ -144,8 +142,22 @@ def derive_margins() -> tuple[list[Margin], list[tuple[str, sp.Expr]]]:
         trk.alpha: s["alpha"],
         trk.eps: s["eps"],
     }
-    kp_critical = s["bp"] ** 2  # critical damping of (12), derived in quadstep.symbolic.filter
-    to_tel = {tel.eta: s["eta"], tel.bp: s["bp"], tel.kp: kp_critical, tel.epsbar: s["epsbar"]}
+    to_tel = {tel.eta: s["eta"], tel.bp: s["bp"], tel.kp: s["bp"] ** 2, tel.epsbar: s["epsbar"]}
+    return trk, to_trk, tel, to_tel
+
+
+def derive_margins() -> tuple[list[Margin], list[tuple[str, sp.Expr]]]:
+    """Derive the margins from the Lyapunov matrices.
+
+    Returns
+    -------
+    margins : list of Margin
+        In the documented order of ``qs_gain_margins``.
+    implied : list of (str, sympy.Expr)
+        Minors proved positive by SymPy under the positivity hypotheses (not margins).
+    """
+    s = margin_symbols()
+    trk, to_trk, tel, to_tel = _lyapunov_in_margin_symbols()
 
     margins = [
         Margin(f"{n.upper()}_POSITIVE", f"{n} > 0", "positivity hypothesis", s[n])
@@ -224,9 +236,11 @@ def implication_proofs() -> dict[str, sp.Expr]:
     """
     s = margin_symbols()
     u = sp.Symbol("u", positive=True)
-    m, b, k, eps, bp, epsbar = (s[n] for n in ("m", "b", "k", "eps", "bp", "epsbar"))
-    p_minor = k + b * eps - eps**2 * m
-    vp_minor = bp**2 + 2 * bp * epsbar - epsbar**2
+    m, b, eps, bp, epsbar = (s[n] for n in ("m", "b", "eps", "bp", "epsbar"))
+    trk, to_trk, tel, to_tel = _lyapunov_in_margin_symbols()
+    # The last (determinant) minors as derived, without their positive factors.
+    p_minor = _strip_positive_factors(trk.P_minors[-1].subs(to_trk))
+    vp_minor = _strip_positive_factors(tel.Vp_minors[-1].subs(to_tel))
     return {
         "(6) => P > 0": sp.factor(p_minor.subs(eps, b / m * u / (1 + u))),
         "eps_bar < 2b' => V_p > 0": sp.factor(vp_minor.subs(epsbar, 2 * bp * u / (1 + u))),
@@ -420,11 +434,16 @@ def sampled_coupling_passivity(
     """Colgate and Schenkel's condition ``D > K_v T / 2 + |B_v|`` for the coupling (19).
 
     A virtual spring ``K_v`` and damper ``B_v`` evaluated at period ``T`` and held (zero-order
-    hold) is passive iff the device's physical damping ``D`` exceeds ``K_v T/2 + |B_v|``
-    (J. E. Colgate, G. G. Schenkel, "Passivity of a class of sampled-data systems: application
-    to haptic interfaces", J. Robotic Systems 14(1), 1997).  In (19) the virtual stiffness
-    acting on ``q`` is ``K1 + K`` and the virtual damping ``B``.  This is a cited result,
-    not derived from the paper; ``tests/conditions_test.py`` checks it numerically.
+    hold), the damper on the backward-difference velocity ``(q_n - q_(n-1))/T`` as a device
+    with an encoder computes it, is passive iff the device's physical damping ``D`` exceeds
+    ``K_v T/2 + |B_v|`` (J. E. Colgate, G. G. Schenkel, "Passivity of a class of sampled-data
+    systems: application to haptic interfaces", J. Robotic Systems 14(1), 1997); the ``|B_v|``
+    term is their criterion's value at the Nyquist frequency.  With an exactly measured
+    velocity a positive ``B_v`` dissipates, and the condition is sufficient (conservative).
+    In (19) the virtual stiffness acting on ``q`` is ``K1 + K`` and the virtual damping
+    ``B``.  This is a cited result, not derived from the paper;
+    ``tests/symbolic_test.py::test_colgate_schenkel_*`` checks it against the frequency
+    criterion and by simulation.
 
     Parameters
     ----------
