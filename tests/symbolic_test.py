@@ -223,31 +223,63 @@ def test_pspm_ellipsoid_size_and_kkt_point():
     assert sp.simplify(resid) == sp.zeros(3, 1)
 
 
-def test_colgate_schenkel_condition_numerically():
-    """A sampled virtual spring/damper on a damped mass: passive iff D > K T/2 + B."""
-    M, T, K, B = 0.05, 1e-3, 3000.0, 0.5
+def _sampled_coupling_energy_growth(D, K, B, *, backward, M=0.05, T=1e-3):
+    """Largest energy above the initial one, relative to it, of a damped mass ``M`` (damping
+    ``D``) coupled to a virtual spring ``K`` and damper ``B`` sampled at ``T`` and held,
+    released from ``q = 0.01`` (fine-step semi-implicit Euler between the samples).  The
+    damper uses the exact velocity or, as in Colgate and Schenkel's model, the backward
+    difference ``(q_n - q_(n-1)) / T``."""
+    q, qd, tau, q_prev = 0.01, 0.0, 0.0, 0.01
+    energy0 = 0.5 * K * q**2
+    sub = 50
+    dt = T / sub
+    worst = 0.0
+    for n in range(20000):
+        if n % sub == 0:
+            velocity = (q - q_prev) / T if backward else qd
+            tau = -K * q - B * velocity
+            q_prev = q
+        qdd = (tau - D * qd) / M
+        qd += qdd * dt
+        q += qd * dt
+        worst = max(worst, 0.5 * M * qd**2 + 0.5 * K * q**2 - energy0)
+    return worst / energy0
+
+
+def test_colgate_schenkel_spring_term_is_tight():
+    """Without a virtual damper the required damping is K T / 2, to within 5 %."""
+    T, K = 1e-3, 3000.0
     required = conditions.sampled_coupling_passivity(
-        [B] * 3, [K / 2] * 3, [K / 2] * 3, [0] * 3, 1 / T
+        [0.0] * 3, [K / 2] * 3, [K / 2] * 3, [0] * 3, 1 / T
     ).required[0]
+    assert np.isclose(required, K * T / 2)  # the closed form, then the simulation:
+    assert _sampled_coupling_energy_growth(1.05 * required, K, 0.0, backward=True) == 0
+    assert _sampled_coupling_energy_growth(0.95 * required, K, 0.0, backward=True) > 0.1
 
-    def min_energy(D):
-        # Excite with a passive-limit test: free oscillation from q = 0.01, no human.
-        # Energy of a passive system (physical + virtual spring) must not grow.
-        q, qd, tau = 0.01, 0.0, 0.0
-        energy0 = 0.5 * K * q**2
-        dt = T / 50
-        worst = 0.0
-        for n in range(20000):
-            if n % 50 == 0:
-                tau = -K * q - B * qd
-            qdd = (tau - D * qd) / M
-            qd += qdd * dt
-            q += qd * dt
-            worst = max(worst, 0.5 * M * qd**2 + 0.5 * K * q**2 - energy0)
-        return worst
 
-    assert min_energy(required * 1.3) < 1e-6 * (0.5 * K * 0.01**2) + 1e-9
-    assert min_energy(required * 0.3) > 0.01 * (0.5 * K * 0.01**2)
+def test_colgate_schenkel_damper_term_is_the_frequency_criterion():
+    """The required damping is Colgate and Schenkel's criterion
+    ``max_w T/2 Re[(1 - e^(-jwT)) H(e^(jwT))] / (1 - cos wT)`` for the sampled coupling
+    ``H(z) = K_v + B_v (1 - z^-1) / T`` (backward-difference damper), evaluated on a grid of
+    frequencies up to Nyquist, and it suffices with either damper velocity."""
+    rng = np.random.default_rng(7)
+    for _ in range(20):
+        T = 10 ** rng.uniform(-4, -2)
+        K1, K, B = rng.uniform(10, 5000), rng.uniform(10, 5000), rng.uniform(-2, 2)
+        required = conditions.sampled_coupling_passivity(
+            [B] * 3, [K1] * 3, [K] * 3, [0] * 3, 1 / T
+        ).required[0]
+        theta = np.linspace(1e-3, np.pi, 20001)  # w T
+        z_inv = np.exp(-1j * theta)
+        H = (K1 + K) + B * (1 - z_inv) / T
+        criterion = T / 2 * np.real((1 - z_inv) * H) / (1 - np.cos(theta))
+        assert np.isclose(required, criterion.max(), rtol=1e-6)  # grid: w T >= 1e-3
+    K, B = 3000.0, 0.5
+    required = conditions.sampled_coupling_passivity(
+        [B] * 3, [K / 2] * 3, [K / 2] * 3, [0] * 3, 1e3
+    ).required[0]
+    for backward in (True, False):
+        assert _sampled_coupling_energy_growth(1.05 * required, K, B, backward=backward) == 0
 
 
 def test_potential_is_C3_at_r_out_and_unbounded_at_r_in():
