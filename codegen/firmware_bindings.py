@@ -716,7 +716,9 @@ class Onboard:
         s = self.state
         self._sv = {n: view(ffi.addressof(s[0], n), 3) for n in ("qbar", "qbar_dot", "p", "q_used")}
         fields = {name for name, _ in ffi.typeof("qs_onboard_t").fields}
-        self._has_reader_copy = {"cmd_q", "cmd_t", "cmd_valid"} <= fields
+        self._has_reader_copy = {
+            "cmd_q", "cmd_t", "cmd_seq", "cmd_valid", "stamps_ahead"
+        } <= fields  # fmt: skip
 
     # ---- calls ------------------------------------------------------------------------
 
@@ -827,7 +829,8 @@ class Onboard:
 
         Keys: ``time lam qbar qbar_dot p q_used w3_external flags steps faults`` and
         ``mailbox`` (a dict of its fields); the reader's copy of the last command
-        (``cmd_q``, ``cmd_t``, ``cmd_valid``) when the struct has it.
+        (``cmd_q``, ``cmd_t``, ``cmd_seq``, ``cmd_valid``, ``stamps_ahead``) when the
+        struct has it.
         """
         s, mb = self.state, self.state.mailbox
         extra: dict[str, Any] = {}
@@ -835,7 +838,9 @@ class Onboard:
             extra = {
                 "cmd_q": np.array([s.cmd_q[0], s.cmd_q[1], s.cmd_q[2]], dtype=self.fw.dtype),
                 "cmd_t": float(s.cmd_t),
+                "cmd_seq": int(s.cmd_seq),
                 "cmd_valid": int(s.cmd_valid),
+                "stamps_ahead": int(s.stamps_ahead),
             }
         return {
             **extra,
@@ -919,6 +924,6 @@ class Master:
         out: dict[str, Any] = {n: v.copy() for n, v in self._sv.items()}
         for n in ("time", "E", "t_last", "Dmin_last", "discarded"):
             out[n] = float(getattr(s, n))
-        for n in ("feedbacks", "projections", "flags"):
+        for n in ("feedbacks", "projections", "flags", "stamps_ahead"):
             out[n] = int(getattr(s, n))
         return out

@@ -17,7 +17,7 @@ GEN_F32_SRCS := $(sort $(wildcard $(GEN_DIR)/*_f32.c))
 GEN_F64_SRCS := $(sort $(filter-out %_f32.c,$(wildcard $(GEN_DIR)/*.c)))
 TEST_SRCS    := $(sort $(wildcard tests/test_*.c)) tests/qs_test_main.c
 TEST_HDRS    := $(wildcard tests/*.h)
-HDRS         := $(wildcard include/*.h) $(wildcard $(GEN_DIR)/*.h)
+HDRS         := $(wildcard include/*.h) $(wildcard src/*.h) $(wildcard $(GEN_DIR)/*.h)
 INCLUDES     := -Iinclude -I$(GEN_DIR)
 
 # ---- flags ------------------------------------------------------------------------------
@@ -35,7 +35,7 @@ DOUBLE_DEFS := -DQS_REAL_DOUBLE=1
 HOST_CC     ?= gcc
 HOST_CFLAGS := -O2 -g $(FP_FLAGS)
 SAN_FLAGS   := -fsanitize=address,undefined -fno-sanitize-recover=all -fno-omit-frame-pointer
-HOST_LDLIBS := -lm
+HOST_LDLIBS := -lm -pthread
 
 ARM_PREFIX  ?= arm-none-eabi-
 ARM_CC      := $(ARM_PREFIX)gcc

@@ -332,7 +332,9 @@ class OnboardReference:
         self.faults = 0
         self.mailbox = Mailbox()
         self.mailbox_busy = False
-        self.cmd_q, self.cmd_t, self.cmd_valid = np.zeros(3), 0.0, False  # reader's copy
+        # reader's copy
+        self.cmd_q, self.cmd_t, self.cmd_valid = np.zeros(3), 0.0, False
+        self.cmd_seq, self.stamps_ahead = 0, 0
 
     # ---- init --------------------------------------------------------------------------
 
@@ -488,8 +490,13 @@ class OnboardReference:
         mb = self.mailbox
         if self.mailbox_busy:
             flags |= C.QS_FLAG_MAILBOX_BUSY  # keep the previous command
-        elif mb.has_command:
-            self.cmd_q, self.cmd_t, self.cmd_valid = mb.q.copy(), mb.t, True
+        elif mb.has_command and not (self.cmd_valid and mb.seq == self.cmd_seq):
+            # a new command; one stamped ahead of the clock is aged from this step, counted
+            self.cmd_q, self.cmd_seq, self.cmd_valid = mb.q.copy(), mb.seq, True
+            self.cmd_t = mb.t
+            if mb.t > self.time:
+                self.cmd_t = self.time
+                self.stamps_ahead += 1
         if not self.cmd_valid:
             q_used = np.zeros(3)
             flags |= C.QS_FLAG_NO_COMMAND
@@ -600,6 +607,8 @@ class OnboardReference:
         if "cmd_valid" in snap:
             self.cmd_q = np.asarray(snap["cmd_q"], dtype=float).copy()
             self.cmd_t, self.cmd_valid = float(snap["cmd_t"]), bool(snap["cmd_valid"])
+            self.cmd_seq = int(snap["cmd_seq"])
+            self.stamps_ahead = int(snap["stamps_ahead"])
         mb = snap["mailbox"]
         self.mailbox = Mailbox(
             np.asarray(mb["q"], dtype=float).copy(), float(mb["t"]), int(mb["seq"]),
@@ -674,6 +683,7 @@ class MasterReference:
         self.feedbacks = 0
         self.projections = 0
         self.flags = 0
+        self.stamps_ahead = 0
 
     def step(self, q: Any, qdot: Any, dt: float) -> tuple[int, np.ndarray]:
         """``qs_master_step``: ``(status, tau)``."""
@@ -695,6 +705,8 @@ class MasterReference:
         y = np.asarray(y, dtype=float)
         if not _finite(y, t_k) or t_k < self.t_last:
             return self.C.QS_ERR_INPUT
+        ahead = t_k > self.time  # a stamp ahead of the clock: taken at the clock, counted
+        t_k = self.time if ahead else t_k
         Dmin = pn.dmin(self.B, self.q_hi, self.q_lo, t_k - self.t_last)
         ybar, E, projected, discarded = pn.pspm(
             self.E, Dmin, self.q_last, y, self.ybar, self.K, self.cfg.E_max
@@ -708,6 +720,7 @@ class MasterReference:
         self.projections += int(projected)
         self.flags = self.C.QS_FLAG_PSPM_PROJECTED if projected else 0
         self.t_last = float(t_k)
+        self.stamps_ahead += int(ahead)
         self.q_hi, self.q_lo = self.q_last.copy(), self.q_last.copy()
         return self.C.QS_OK
 
@@ -727,4 +740,5 @@ class MasterReference:
             "feedbacks": self.feedbacks,
             "projections": self.projections,
             "flags": self.flags,
+            "stamps_ahead": self.stamps_ahead,
         }

@@ -831,7 +831,9 @@ def test_link_timeout_ramp_and_flag(fw, C, base_cfg):
     cfg = base_cfg.replace(command_timeout=0.5, command_ramp=1.0)
     q1, q2 = np.array([0.02, -0.01, 0.005]), np.array([-0.01, 0.0, 0.0])
     dt = 0.01
-    t_cmd = 0.003  # away from the threshold: age never equals the timeout exactly
+    # Stamped 7 ms before the first step's clock (a stamp ahead of it would be aged from the
+    # step instead) and away from the threshold: age never equals the timeout exactly.
+    t_cmd = -0.007
     fresh_at = 180  # 1.8 s: after the ramp reached 0 (0.5 + 1 s of ramp)
 
     def send(q, seq):
@@ -864,9 +866,30 @@ def test_link_timeout_ramp_and_flag(fw, C, base_cfg):
         assert out_c.flags == out_r.flags, (n, fw.flag_names(out_c.flags), out_r.flags)
         if timed_out:
             timeout_steps.append(n)
-    assert timeout_steps[0] == 51 and timeout_steps[-1] == fresh_at - 1
+    assert timeout_steps[0] == 50 and timeout_steps[-1] == fresh_at - 1
     # after the ramp q(k) = 0 exactly, and the VP has come to rest (no obstacle near)
     assert np.all(rows[fresh_at - 1][2]["q_used"] == 0.0)
+
+
+def test_command_stamped_ahead_is_aged_from_its_step(fw, C, base_cfg):
+    """A stamp far ahead of the clock would never age: the command is aged from the step
+    that reads it (counted in stamps_ahead), so the timeout fires 0.5 s after that step."""
+    cfg = base_cfg.replace(command_timeout=0.5, command_ramp=1.0)
+    q1 = np.array([0.02, -0.01, 0.005])
+    dt, read_at = 0.01, 5
+
+    def send(uav, r):
+        assert uav.on_command(q1, 1, 1e6) == r.on_command(q1.astype(fw.dtype), 1, 1e6) == C.QS_OK
+
+    rows = _lockstep(fw, C, cfg, {read_at: [send]}, 120, dt)
+    timed_out = [n for n, (out_c, *_) in enumerate(rows) if out_c.flags & C.QS_FLAG_LINK_TIMEOUT]
+    for out_c, out_r, sc, sr in rows:
+        assert out_c.flags == out_r.flags
+        assert rel_err(sc["q_used"], sr["q_used"]) <= (
+            DOUBLE_TOL if fw.precision == "double" else 1e-5
+        )
+    assert timed_out[0] == read_at + 51  # age (n - read_at) dt > 0.5 first at 51 steps
+    assert rows[-1][2]["stamps_ahead"] == 1
 
 
 def test_stale_packets_ignored_and_counted(fw, C, base_cfg):

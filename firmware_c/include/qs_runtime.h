@@ -86,8 +86,9 @@ typedef int qs_status;
                                                (RATE_SATURATED, THRUST_SATURATED or
                                                LAMBDA_FLOOR): (7) does not hold */
 #define QS_FLAG_VP_SUBSTEPPED     (1u << 6)  /* the VP step was split near an obstacle */
-#define QS_FLAG_VP_STEP_LIMITED   (1u << 7)  /* even sub-stepped the VP would have reached r_in:
-                                               the displacement was limited */
+#define QS_FLAG_VP_STEP_LIMITED   (1u << 7)  /* a VP (sub-)step was longer than
+                                               vp_step_fraction times the clearance to the
+                                               nearest r_in: its displacement was limited */
 #define QS_FLAG_FAULT_INPUT       (1u << 8)  /* non-finite (or absurd) x, xdot, R or dt */
 #define QS_FLAG_FAULT_ATTITUDE    (1u << 9)  /* R not orthonormal within orthonormality_tol */
 #define QS_FLAG_FAULT_NUMERIC     (1u << 10) /* a computed value was not finite */
@@ -144,11 +145,11 @@ typedef struct {
 } qs_onboard_config_t;
 
 /** Single-writer (qs_onboard_on_command) / single-reader (qs_onboard_step) mailbox.
- *  The writer owns every field; the reader only reads q, t and has_command, under a
+ *  The writer owns every field; the reader only reads q, t, seq and has_command, under a
  *  sequence lock: the writer makes generation odd, QS_BARRIER(), writes, QS_BARRIER(),
  *  makes it even; the reader reads generation, QS_BARRIER(), copies, QS_BARRIER(), reads
- *  generation again and retries (at most QS_MAILBOX_READ_ATTEMPTS times) on an odd or
- *  changed value.  QS_BARRIER() is GCC's __sync_synchronize() (a full compiler and
+ *  generation again, and reads again on an odd or changed value (at most
+ *  QS_MAILBOX_READ_ATTEMPTS reads in all).  QS_BARRIER() is GCC's __sync_synchronize() (a full compiler and
  *  hardware barrier: dmb on the Cortex-M4, mfence on x86), overridable with -DQS_BARRIER=...
  *  On a single core where the writer is an interrupt handler, volatile alone would suffice
  *  (volatile accesses are emitted in program order, and one core observes its own memory
@@ -228,8 +229,11 @@ typedef struct {
   /* Reader's copy of the last command read consistently from the mailbox (control loop
    * only); used again when the mailbox is busy (QS_FLAG_MAILBOX_BUSY). */
   qs_real cmd_q[3];  /* q(k) */
-  qs_real cmd_t;     /* s, its reception time */
+  qs_real cmd_t;     /* s, its reception time (the step's clock if it was stamped ahead) */
+  uint64_t cmd_seq;  /* its sequence number (a new one is read once) */
   int cmd_valid;     /* 0 until a command was read */
+  uint32_t stamps_ahead; /* commands read with t > s->time (stamped ahead of the clock: each
+                            aged from the step that read it, cmd_t = s->time) */
   /* cfg as the generated functions take it, packed by init (cfg must not change after). */
   qs_real obstacle_table[6 * QS_MAX_OBSTACLES]; /* columns (p_o, r_in, r_out, gain) */
   qs_real gain_vector[7];                       /* (m, g, b, k, gamma, alpha, eps) */
@@ -325,10 +329,16 @@ qs_status qs_onboard_set_yaw_rate(qs_onboard_t* s, qs_real w3);
  *  v_e = pdot = 0, phi = 0, p = the unchanged VP position, flags = that one fault flag; the
  *  state (lambda, filter, p, q_used) is not advanced, s->faults is counted, and the clock
  *  (s->time, s->time_lo) advances by dt only if dt is finite and > 0.
- *  Command age: (s->time - t) + s->time_lo (compensated clock, docs/firmware.md "Clock").
+ *  Command age: (s->time - t) + s->time_lo (compensated clock, docs/firmware.md "Clock");
+ *  a command stamped ahead of the clock (t > s->time when the step reads it) would not age,
+ *  so it is aged from that step instead (counted in s->stamps_ahead).
  *  Uses s->work as scratch.
  *  NULL s, x, xdot or R: QS_ERR_NULL; out (if not NULL) gets the safe command (all zeros if
- *  s is NULL) and s is not touched.  out is always fully written and never contains NaN.
+ *  s is NULL) and s is not touched.  NULL out: QS_ERR_NULL, nothing done (the clock does
+ *  not advance).  A zeroed state (its init failed, or a zero-initialised s never initialised;
+ *  recognised by m = 0, which init refuses): QS_ERR_CONFIG, out gets all zeros with
+ *  flags = QS_FLAG_FAULT_INPUT, s is not touched.  Otherwise out is always
+ *  fully written and never contains NaN.
  *  Concurrency: control loop only; may run concurrently with qs_onboard_on_command. */
 qs_status qs_onboard_step(qs_onboard_t* s, const qs_real x[3], const qs_real xdot[3],
                           const qs_real R[9], qs_real dt, qs_onboard_output_t* out);
@@ -360,6 +370,8 @@ typedef struct {
   uint32_t feedbacks;    /* feedback packets processed */
   uint32_t projections;  /* of which modulated (constraint active) */
   uint32_t flags;        /* QS_FLAG_PSPM_PROJECTED of the last feedback */
+  uint32_t stamps_ahead; /* feedbacks with t_k > time (stamped ahead of the clock: taken
+                            at t_k = time) */
 } qs_master_t;
 
 /** The first range check of cfg that fails, as a static string, or NULL when cfg is valid.
@@ -375,7 +387,9 @@ qs_status qs_master_init(qs_master_t* s, const qs_master_config_t* cfg);
 
 /** Feedback y(k) (q units) received at t_k (master clock, s, >= the previous one; normally
  *  s->time read at reception: in the float build an interval t_k - t_last of two float
- *  timestamps is known to ulp(t_k), docs/firmware.md "Clock"): closes
+ *  timestamps is known to ulp(t_k), docs/firmware.md "Clock"; a t_k ahead of s->time, which
+ *  as t_last would refuse every later feedback, is taken as s->time and counted in
+ *  stamps_ahead): closes
  *  the interval [t_last, t_k): Dmin = qs_dmin(B, q_hi, q_lo, t_k - t_last) (0 if the
  *  interval is empty), then qs_pspm(E, Dmin, q_last, y, ybar, K, E_max) updates ybar and E
  *  (0 <= E <= E_max); Dmin_last = Dmin, discarded += the energy cut by the ceiling,
@@ -391,7 +405,8 @@ qs_status qs_master_on_feedback(qs_master_t* s, const qs_real y[3], qs_real t_k)
  *  time_lo) advances by dt (compensated, docs/firmware.md "Clock"), and
  *  tau = qs_master(q, qdot, ybar, B, K1, K) (N) of (19) with the current ybar.
  *  Non-finite q, qdot or dt, or dt <= 0: QS_ERR_INPUT, tau = 0, state unchanged; a
- *  non-finite tau (overflow): QS_ERR_NUMERIC, tau = 0 (q is recorded).  NULL s, q, qdot:
+ *  non-finite tau (overflow): QS_ERR_NUMERIC, tau = 0 (q is recorded and the clock
+ *  advances, as on success).  NULL s, q, qdot:
  *  QS_ERR_NULL (tau = 0 if tau is not NULL); NULL tau: QS_ERR_NULL, nothing done. */
 qs_status qs_master_step(qs_master_t* s, const qs_real q[3], const qs_real qdot[3], qs_real dt,
                          qs_real tau[3]);

@@ -123,12 +123,19 @@ qs_status qs_master_on_feedback(qs_master_t* s, const qs_real y[3], qs_real t_k)
   qs_real E = QS_R(0);
   qs_real projected = QS_R(0);
   qs_real discarded = QS_R(0);
+  int ahead;
   int i;
   if (s == NULL || y == NULL) {
     return QS_ERR_NULL;
   }
   if (!(qs_finite(qs_sum_n(y, 3) + t_k) && t_k >= s->t_last)) {
     return QS_ERR_INPUT;
+  }
+  /* A stamp ahead of the clock would, as t_last, refuse every later feedback: the interval
+   * is closed now instead (t_last <= time always holds, so t_k >= t_last still does). */
+  ahead = (t_k > s->time);
+  if (ahead) {
+    t_k = s->time;
   }
   if (!qs_eval_dmin(s->cfg.B, s->q_hi, s->q_lo, t_k - s->t_last, &Dmin)) {
     return QS_ERR_NUMERIC;
@@ -154,5 +161,6 @@ qs_status qs_master_on_feedback(qs_master_t* s, const qs_real y[3], qs_real t_k)
     s->flags = 0u;
   }
   s->t_last = t_k;
+  s->stamps_ahead = s->stamps_ahead + (uint32_t)ahead;
   return QS_OK;
 }

@@ -513,13 +513,15 @@ qs_status qs_onboard_on_command(qs_onboard_t* s, const qs_real q[3], uint64_t se
 
 /* Reader side of the sequence lock; 1 and the command on a consistent read, 0 if the writer
  * kept the mailbox busy for QS_MAILBOX_READ_ATTEMPTS attempts. */
-static int qs_read_mailbox(const qs_command_mailbox_t* mb, qs_real q[3], qs_real* t, int* has)
+static int qs_read_mailbox(const qs_command_mailbox_t* mb, qs_real q[3], qs_real* t,
+                           uint64_t* seq, int* has)
 {
   int attempt;
   for (attempt = 0; attempt < QS_MAILBOX_READ_ATTEMPTS; ++attempt) {
     const uint32_t g1 = mb->generation;
     qs_real qq[3];
     qs_real tt;
+    uint64_t ss;
     int hh;
     QS_BARRIER();
     if (g1 & 1u) {
@@ -529,6 +531,7 @@ static int qs_read_mailbox(const qs_command_mailbox_t* mb, qs_real q[3], qs_real
     qq[1] = mb->q[1];
     qq[2] = mb->q[2];
     tt = mb->t;
+    ss = mb->seq;
     hh = mb->has_command;
     QS_BARRIER();
     if (mb->generation == g1) {
@@ -536,6 +539,7 @@ static int qs_read_mailbox(const qs_command_mailbox_t* mb, qs_real q[3], qs_real
       q[1] = qq[1];
       q[2] = qq[2];
       *t = tt;
+      *seq = ss;
       *has = hh;
       return 1;
     }
@@ -611,15 +615,23 @@ static uint32_t qs_command(qs_onboard_t* s, qs_real q_used[3])
   uint32_t flags = 0;
   qs_real q_cmd[3];
   qs_real t_cmd;
+  uint64_t seq;
   int has;
   int i;
-  if (qs_read_mailbox(&s->mailbox, q_cmd, &t_cmd, &has)) {
-    if (has) {
+  if (qs_read_mailbox(&s->mailbox, q_cmd, &t_cmd, &seq, &has)) {
+    if (has && !(s->cmd_valid && seq == s->cmd_seq)) { /* a command not read before */
       s->cmd_q[0] = q_cmd[0];
       s->cmd_q[1] = q_cmd[1];
       s->cmd_q[2] = q_cmd[2];
-      s->cmd_t = t_cmd;
+      s->cmd_seq = seq;
       s->cmd_valid = 1;
+      s->cmd_t = t_cmd;
+      /* A stamp ahead of the clock would not age (the link timeout could not fire): such a
+       * command is aged from this step instead, and counted. */
+      if (t_cmd > s->time) {
+        s->cmd_t = s->time;
+        s->stamps_ahead = s->stamps_ahead + 1u;
+      }
     }
   } else {
     flags |= QS_FLAG_MAILBOX_BUSY;
@@ -840,6 +852,10 @@ qs_status qs_onboard_step(qs_onboard_t* s, const qs_real x[3], const qs_real xdo
   if (s == NULL || x == NULL || xdot == NULL || R == NULL) {
     qs_safe_output(s, QS_FLAG_FAULT_INPUT, out);
     return QS_ERR_NULL;
+  }
+  if (!(s->cfg.m > QS_R(0))) { /* zeroed (init failed or not run): no hover thrust known */
+    qs_safe_output(NULL, QS_FLAG_FAULT_INPUT, out);
+    return QS_ERR_CONFIG;
   }
   st = qs_step(s, x, xdot, R, dt, out);
   /* Item 7 / 8: the clock advances by dt after a step and after a fault, if dt is valid. */

@@ -164,6 +164,15 @@ static void test_master_dmin_interval(void)
     QS_CHECK(qs_master_on_feedback(&s, NULL, QS_R(0.2)) == QS_ERR_NULL);
     QS_CHECK(memcmp(&before, &s, sizeof s) == 0);
   }
+  /* A stamp far ahead of the clock is taken at the clock (counted): it does not make every
+   * later feedback "older" than t_last. */
+  QS_CHECK(s.stamps_ahead == 0u);
+  QS_CHECK(qs_master_step(&s, s.q_last, qd, QS_R(0.001), tau) == QS_OK);
+  QS_CHECK(qs_master_on_feedback(&s, y, QS_R(1e30)) == QS_OK);
+  QS_CHECK(s.t_last == s.time && s.stamps_ahead == 1u && s.feedbacks == 3u);
+  QS_CHECK(qs_master_step(&s, s.q_last, qd, QS_R(0.001), tau) == QS_OK);
+  QS_CHECK(qs_master_on_feedback(&s, y, s.time) == QS_OK);
+  QS_CHECK(s.t_last == s.time && s.stamps_ahead == 1u && s.feedbacks == 4u);
 }
 
 /* Random teleoperation with wild feedback: E stays in [0, E_max], the books balance, and

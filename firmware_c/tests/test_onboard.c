@@ -1,6 +1,8 @@
 /* test_onboard.c -- qs_onboard_init / on_command / step (docs/firmware.md). */
+#define _POSIX_C_SOURCE 200809L /* pthreads: the mailbox stress test */
 #include "qs_test.h"
 
+#include <pthread.h>
 #include <stdint.h>
 
 #if QS_REAL_IS_DOUBLE
@@ -666,6 +668,61 @@ static void test_on_command_ordering(void)
   QS_CHECK(qs_onboard_on_command(&s, q5, UINT64_C(0xffffffff), 0) == QS_ERR_STALE);
 }
 
+/* The mailbox under contention: a writer thread posts q = (v, v, v) as fast as it can while
+ * the control loop steps; every command the step uses must be one the writer posted whole
+ * (its three components equal), which needs both generation checks of the reader. */
+typedef struct {
+  qs_onboard_t* s;
+  volatile int stop;
+  uint32_t posted;
+} mailbox_writer_t;
+
+static void* mailbox_writer(void* arg)
+{
+  mailbox_writer_t* w = (mailbox_writer_t*)arg;
+  uint64_t seq = 1;
+  while (!w->stop) {
+    const qs_real v = (qs_real)(seq % 1000u) * QS_R(1e-3);
+    const qs_real q[3] = {v, v, v};
+    (void)qs_onboard_on_command(w->s, q, seq, 0);
+    ++seq;
+  }
+  w->posted = (uint32_t)seq;
+  return NULL;
+}
+
+static void test_mailbox_under_a_writer_thread(void)
+{
+  qs_onboard_config_t c = default_cfg();
+  qs_onboard_t s;
+  qs_onboard_output_t out;
+  mailbox_writer_t w;
+  pthread_t writer;
+  int torn = 0;
+  int changes = 0;
+  qs_real last = QS_R(-1);
+  int n;
+  c.obstacles[0].gain = 0; /* no obstacle: short steps, many reads */
+  c.command_timeout = QS_R(1e9);
+  QS_CHECK(init_default(&s, &c) == QS_OK);
+  w.s = &s;
+  w.stop = 0;
+  w.posted = 0;
+  QS_CHECK(pthread_create(&writer, NULL, mailbox_writer, &w) == 0);
+  for (n = 0; n < 200000; ++n) {
+    (void)qs_onboard_step(&s, ZERO3, ZERO3, I3, QS_R(0.001), &out);
+    torn += !(s.q_used[0] == s.q_used[1] && s.q_used[1] == s.q_used[2]);
+    changes += !(s.q_used[0] == last);
+    last = s.q_used[0];
+  }
+  w.stop = 1;
+  QS_CHECK(pthread_join(writer, NULL) == 0);
+  QS_CHECK(torn == 0);
+  QS_CHECK(changes > 1000); /* the writer ran alongside */
+  printf("  mailbox stress: %d steps, %u commands posted, %d changes read, %d torn\n", n,
+         w.posted, changes, torn);
+}
+
 /* A reader that finds the writer mid-write keeps the previous command (MAILBOX_BUSY). */
 static void test_mailbox_busy_keeps_previous_command(void)
 {
@@ -684,9 +741,11 @@ static void test_mailbox_busy_keeps_previous_command(void)
   QS_CHECK(qs_onboard_step(&s, ZERO3, ZERO3, I3, QS_R(0.01), &out) == QS_OK);
   QS_CHECK(!(out.flags & (QS_FLAG_MAILBOX_BUSY | QS_FLAG_NO_COMMAND)));
   QS_CHECK(s.q_used[0] == qa[0]);
-  /* Simulate a writer interrupted half-way: generation odd, q partly overwritten. */
+  /* Simulate a writer interrupted half-way: generation odd, q partly overwritten (the
+   * writer's new sequence number comes with it). */
   s.mailbox.generation = s.mailbox.generation + 1u;
   s.mailbox.q[0] = QS_R(0.09);
+  s.mailbox.seq = 2u;
   QS_CHECK(qs_onboard_step(&s, ZERO3, ZERO3, I3, QS_R(0.01), &out) == QS_OK);
   QS_CHECK(out.flags & QS_FLAG_MAILBOX_BUSY);
   QS_CHECK(!(out.flags & QS_FLAG_NO_COMMAND));
@@ -745,6 +804,38 @@ static void test_link_timeout_ramp_and_clearing(void)
   QS_CHECK(qs_onboard_step(&s, ZERO3, ZERO3, I3, dt, &out) == QS_OK);
   QS_CHECK(out.flags & QS_FLAG_LINK_TIMEOUT);
   QS_CHECK(s.q_used[0] < q2[0] && s.q_used[0] > 0);
+}
+
+/* A command stamped ahead of the clock (a foreign clock or a corrupt stamp) is aged from the
+ * step that reads it, and counted: the link timeout still fires at command_timeout after
+ * that step.  A stamp equal to s->time is not counted. */
+static void test_command_stamped_ahead_still_times_out(void)
+{
+  qs_onboard_config_t c = default_cfg();
+  qs_onboard_t s;
+  qs_onboard_output_t out;
+  const qs_real q[3] = {QS_R(0.05), 0, 0};
+  const qs_real dt = QS_R(0.01);
+  qs_real t_read;
+  int n;
+  QS_CHECK(init_default(&s, &c) == QS_OK);
+  QS_CHECK(qs_onboard_step(&s, ZERO3, ZERO3, I3, dt, &out) == QS_OK);
+  QS_CHECK(qs_onboard_on_command(&s, q, 1u, QS_R(1e6)) == QS_OK);
+  t_read = s.time;
+  for (n = 0; n < 100; ++n) {
+    const qs_real age = (s.time - t_read) + s.time_lo;
+    QS_CHECK(qs_onboard_step(&s, ZERO3, ZERO3, I3, dt, &out) == QS_OK);
+    QS_CHECK(s.stamps_ahead == 1u);
+    QS_CHECK(s.cmd_t == t_read);
+    QS_CHECK(!(out.flags & QS_FLAG_LINK_TIMEOUT) == !(age > c.command_timeout));
+  }
+  QS_CHECK(out.flags & QS_FLAG_LINK_TIMEOUT);
+  QS_CHECK(s.q_used[0] == 0); /* 1 s > timeout + ramp: ramped to zero */
+  /* A fresh, correctly stamped packet: used at once, not counted. */
+  QS_CHECK(qs_onboard_on_command(&s, q, 2u, s.time) == QS_OK);
+  QS_CHECK(qs_onboard_step(&s, ZERO3, ZERO3, I3, dt, &out) == QS_OK);
+  QS_CHECK(!(out.flags & QS_FLAG_LINK_TIMEOUT));
+  QS_CHECK(s.q_used[0] == q[0] && s.stamps_ahead == 1u);
 }
 
 /* docs/firmware.md "Clock": 48 h of 5 ms steps.  The clock is advanced through the public
@@ -1077,6 +1168,23 @@ static void test_null_arguments(void)
   QS_CHECK(qs_onboard_set_yaw_rate(&s, (qs_real)NAN) == QS_ERR_INPUT);
 }
 
+/* A state whose init failed is zeroed: stepping it is refused (no hover thrust is known),
+ * with an all-zero output flagged as an input fault, and the state stays zeroed. */
+static void test_step_after_failed_init(void)
+{
+  qs_onboard_config_t c = default_cfg();
+  qs_onboard_t s;
+  qs_onboard_t zero;
+  qs_onboard_output_t out;
+  c.thrust_min = QS_R(-1);
+  QS_CHECK(init_default(&s, &c) == QS_ERR_CONFIG);
+  memset(&zero, 0, sizeof zero);
+  memset(&out, 0xff, sizeof out);
+  QS_CHECK(qs_onboard_step(&s, ZERO3, ZERO3, I3, QS_R(0.01), &out) == QS_ERR_CONFIG);
+  QS_CHECK(output_finite(&out) && out.lam == 0 && out.flags == QS_FLAG_FAULT_INPUT);
+  QS_CHECK(memcmp(&s, &zero, sizeof s) == 0);
+}
+
 /* ---- limits ---------------------------------------------------------------------------------- */
 
 static void test_lambda_floor_and_thrust_ceiling(void)
@@ -1372,6 +1480,17 @@ static void test_filter_transition_cache(void)
   /* h changed at steps 0 (first), 2, 3, 6, 7, ...: the cache was used in between */
   QS_CHECK(recomputed > 0 && recomputed < 60);
   QS_CHECK(cached.filter_valid && cached.filter_h == dts[59 % 4]);
+  /* The kept transition is what a step with the same h applies: a marked one changes the
+   * result (it was not recomputed), and a new h replaces it. */
+  cached.filter_transition[0] = QS_R(2) * cached.filter_transition[0];
+  fresh.filter_valid = 0;
+  QS_CHECK(qs_onboard_step(&cached, x, xdot, R, dts[59 % 4], &out_c) == QS_OK);
+  QS_CHECK(qs_onboard_step(&fresh, x, xdot, R, dts[59 % 4], &out_f) == QS_OK);
+  QS_CHECK(memcmp(cached.qbar, fresh.qbar, sizeof cached.qbar) != 0);
+  QS_CHECK(qs_onboard_step(&cached, x, xdot, R, QS_R(0.003), &out_c) == QS_OK);
+  QS_CHECK(qs_onboard_step(&fresh, x, xdot, R, QS_R(0.003), &out_f) == QS_OK);
+  QS_CHECK(memcmp(cached.filter_transition, fresh.filter_transition,
+                  sizeof cached.filter_transition) == 0);
 }
 
 static void test_vp_substeps_near_obstacle(void)
@@ -1395,15 +1514,38 @@ static void test_vp_substeps_near_obstacle(void)
 }
 
 /* The sub-step count is the smallest n with ||Delta(dt)||/n <= fraction * D. */
+/* docs/firmware.md item 5: the smallest n in [1, vp_max_substeps] with ||Delta(dt)|| / n <=
+ * vp_step_fraction D, from qs_vp at the state of s (VP at the origin, obstacle 0 the nearest
+ * with clearance D = 1.5 m). */
+static int expected_substeps(const qs_onboard_config_t* c, const qs_onboard_t* s, qs_real dt)
+{
+  qs_real qbdd[3], pdot[3], pddot[3], pdddot[3], grad[3], phi, d[3], nd, allowed;
+  int n;
+  int i;
+  for (i = 0; i < 3; ++i) {
+    qbdd[i] = (c->bp * c->bp) * (0 - s->qbar[i]) - (QS_R(2) * c->bp) * s->qbar_dot[i];
+  }
+  call_vp(c, s->p, s->qbar, s->qbar_dot, qbdd, pdot, pddot, pdddot, grad, &phi);
+  for (i = 0; i < 3; ++i) {
+    d[i] = (pdot[i] * dt + (pddot[i] * (dt * dt)) / QS_R(2)) + (pdddot[i] * (dt * dt * dt)) / QS_R(6);
+  }
+  nd = (qs_real)sqrt((double)((d[0] * d[0] + d[1] * d[1]) + d[2] * d[2]));
+  allowed = c->vp_step_fraction * (QS_R(2.0) - QS_R(0.5));
+  for (n = 1; n < c->vp_max_substeps; ++n) {
+    if (nd / (qs_real)n <= allowed) {
+      break;
+    }
+  }
+  return n;
+}
+
 static void test_vp_substep_count(void)
 {
   qs_onboard_config_t c = default_cfg();
   qs_onboard_t s;
   qs_onboard_output_t out;
   int n_expect;
-  qs_real qbdd[3], pdot[3], pddot[3], pdddot[3], grad[3], phi, d[3], nd, D, allowed;
   const qs_real dt = QS_R(0.1);
-  int i;
   c.obstacles[0].position[0] = QS_R(2.0);
   c.obstacles[0].position[1] = 0;
   c.obstacles[0].position[2] = 0;
@@ -1413,29 +1555,19 @@ static void test_vp_substep_count(void)
   QS_CHECK(init_default(&s, &c) == QS_OK);
   /* Filter already moving: qbar = 0.2 (2 m/s), no command (q = 0). */
   s.qbar[0] = QS_R(0.2);
-  for (i = 0; i < 3; ++i) {
-    qbdd[i] = (c.bp * c.bp) * (0 - s.qbar[i]) - (QS_R(2) * c.bp) * s.qbar_dot[i];
-  }
-  call_vp(&c, s.p, s.qbar, s.qbar_dot, qbdd, pdot, pddot, pdddot, grad, &phi);
-  for (i = 0; i < 3; ++i) {
-    d[i] = (pdot[i] * dt + (pddot[i] * (dt * dt)) / QS_R(2)) + (pdddot[i] * (dt * dt * dt)) / QS_R(6);
-  }
-  nd = (qs_real)sqrt((double)((d[0] * d[0] + d[1] * d[1]) + d[2] * d[2]));
-  D = QS_R(2.0) - QS_R(0.5);
-  allowed = c.vp_step_fraction * D;
-  for (n_expect = 1; n_expect < c.vp_max_substeps; ++n_expect) {
-    if (nd / (qs_real)n_expect <= allowed) {
-      break;
-    }
-  }
+  n_expect = expected_substeps(&c, &s, dt);
   QS_CHECK(n_expect == 1); /* 0.2 m vs allowed 0.75 m */
   QS_CHECK(qs_onboard_step(&s, ZERO3, ZERO3, I3, dt, &out) == QS_OK);
   QS_CHECK(!(out.flags & QS_FLAG_VP_SUBSTEPPED));
-  /* 20 m/s: ||Delta(dt)|| ~ 2 m -> 3 sub-steps. */
+  QS_CHECK(s.filter_h == dt);
+  /* 20 m/s: ||Delta(dt)|| ~ 2 m -> 3 sub-steps of dt / 3 (the filter's step length). */
   QS_CHECK(init_default(&s, &c) == QS_OK);
   s.qbar[0] = QS_R(2.0);
+  n_expect = expected_substeps(&c, &s, dt);
+  QS_CHECK(n_expect == 3);
   QS_CHECK(qs_onboard_step(&s, ZERO3, ZERO3, I3, dt, &out) == QS_OK);
   QS_CHECK(out.flags & QS_FLAG_VP_SUBSTEPPED);
+  QS_CHECK(s.filter_h == dt / (qs_real)n_expect);
   QS_CHECK(dist_to(s.p, &c.obstacles[0]) > (double)c.obstacles[0].r_in);
 }
 
@@ -1575,11 +1707,14 @@ void qs_suite_onboard(void)
   QS_RUN(test_on_command_ordering);
   QS_RUN(test_mailbox_busy_keeps_previous_command);
   QS_RUN(test_link_timeout_ramp_and_clearing);
+  QS_RUN(test_command_stamped_ahead_still_times_out);
+  QS_RUN(test_mailbox_under_a_writer_thread);
   QS_RUN(test_clock_48h_link_timeout);
   QS_RUN(test_fault_paths);
   QS_RUN(test_input_finiteness_as_a_sum);
   QS_RUN(test_numeric_fault);
   QS_RUN(test_null_arguments);
+  QS_RUN(test_step_after_failed_init);
   QS_RUN(test_lambda_floor_and_thrust_ceiling);
   QS_RUN(test_rate_limits_and_heading);
   QS_RUN(test_step_composition_without_obstacles);
