@@ -435,6 +435,14 @@ class OnboardReference:
 
     # ---- step ---------------------------------------------------------------------------
 
+    @property
+    def _rounding_scale(self) -> float:
+        """``max_j (||p_o,j||_1 + r_in,j)`` over used slots (``vp_rounding_scale``)."""
+        used = [j for j in range(self.slots) if self.obs[5, j] > 0]
+        return max(
+            (float(np.abs(self.obs[0:3, j]).sum()) + self.obs[3, j] for j in used), default=0.0
+        )
+
     def _gap(self, p: np.ndarray) -> float:
         """``D = min_j (||p - p_o,j|| - r_in,j)`` over active obstacles (inf if none)."""
         D = math.inf
@@ -560,13 +568,26 @@ class OnboardReference:
                 finite = _finite(d1, d2, d3)
                 if not finite:
                     break
-            allowed_i = max(0.0, frac * self._gap(p))
+            gap_i = self._gap(p)
+            allowed_i = max(0.0, frac * gap_i)
             delta = d1 * h + d2 * h**2 / 2.0 + d3 * h**3 / 6.0
             nd = float(np.linalg.norm(delta))
             if nd > allowed_i:
                 delta = delta * (allowed_i / nd)
                 flags |= C.QS_FLAG_VP_STEP_LIMITED
-            p = p + delta
+            # within rounding of r_in (B with the double build's epsilon): cut and check
+            eps, scale = np.finfo(float).eps, self._rounding_scale
+            slope, offset = (1.0 - frac) - 32 * eps, 48 * eps * scale
+            if math.isfinite(gap_i) and not slope * gap_i > offset:
+                cap = gap_i - 2.0 * 16 * eps * (2.0 * gap_i + 3.0 * scale)
+                nd = float(np.linalg.norm(delta))
+                if cap > 0 and nd > cap:
+                    delta = delta * (cap / nd)
+                if self._gap(p + delta) > 0:
+                    p = p + delta
+                flags |= C.QS_FLAG_VP_STEP_LIMITED
+            else:
+                p = p + delta
             qb, qbd, _ = pn.filter_step(qb, qbd, q_used, c.bp, h)
             min_gap = min(min_gap, self._gap(p))
             finite = _finite(p, qb, qbd)

@@ -22,6 +22,21 @@
 
 #define QS_R(x) ((qs_real)(x))
 
+/* The unit roundoff of qs_real times 2 (FLT_EPSILON / DBL_EPSILON, without float.h's
+ * dependence on the target's headers). */
+#if QS_REAL_IS_DOUBLE
+#define QS_REAL_EPSILON 2.220446049250313e-16
+#else
+#define QS_REAL_EPSILON 1.1920929e-7f
+#endif
+
+/* docs/firmware.md item 5: a VP move keeps a computed clearance D > 0 as long as the part
+ * (1 - vp_step_fraction) D it may not use exceeds B = QS_VP_ROUNDING_FACTOR *
+ * QS_REAL_EPSILON * (2 D + 3 vp_rounding_scale), a bound on the rounding of p + Delta and of
+ * the distances (about 10 epsilon (||p||_1 + S) with ||p||_1 <= sqrt(3) (D + S); 16 for
+ * margin).  Below that the move is checked. */
+#define QS_VP_ROUNDING_FACTOR 16
+
 /* Init, the configuration checks and the fault path run once or rarely: GCC and Clang
  * optimise functions marked cold for size (and keep them out of line), so the flash they
  * take shrinks without slowing the step.  Empty elsewhere. */

@@ -82,9 +82,17 @@ QS_STATIC_ASSERT(vp_substeps, QS_VP_MAX_SUBSTEPS >= 1);
 /* Zeros: the filter state at init and the start of the obstacle sums (qs_eval_vp). */
 static const qs_real qs_zero3[3] = {0, 0, 0};
 
+/* |x|.  GCC's builtin is one instruction (vabs.f32, andpd) and no libm call; the portable
+ * form costs a compare and a conditional negate.  Both are exact. */
 static qs_real qs_abs(qs_real x)
 {
+#if defined(__GNUC__) && QS_REAL_IS_DOUBLE
+  return __builtin_fabs(x);
+#elif defined(__GNUC__)
+  return __builtin_fabsf(x);
+#else
   return (x < QS_R(0)) ? -x : x;
+#endif
 }
 
 static qs_real qs_dot3(const qs_real a[3], const qs_real b[3])
@@ -128,19 +136,28 @@ static void qs_pack_gains(const qs_onboard_config_t* c, qs_real g[7])
   g[6] = c->eps;
 }
 
-/* Column j of the generated 6 x QS_MAX_OBSTACLES matrix: p_o (3), r_in, r_out, gain. */
-static void qs_pack_obstacles(const qs_onboard_config_t* c, qs_real o[6 * QS_MAX_OBSTACLES])
+/* Column j of the generated 6 x QS_MAX_OBSTACLES matrix: p_o (3), r_in, r_out, gain.
+ * Returns S = max over used slots (gain > 0) of ||p_o||_1 + r_in (0 if none): the
+ * obstacles' part of the step's VP rounding bound (item 5). */
+static qs_real qs_pack_obstacles(const qs_onboard_config_t* c, qs_real o[6 * QS_MAX_OBSTACLES])
 {
+  qs_real scale = QS_R(0);
   int j;
   for (j = 0; j < QS_MAX_OBSTACLES; ++j) {
     const qs_obstacle_t* ob = &c->obstacles[j];
+    const qs_real sj = (qs_abs(ob->position[0]) + qs_abs(ob->position[1])) +
+                       (qs_abs(ob->position[2]) + ob->r_in);
     o[6 * j + 0] = ob->position[0];
     o[6 * j + 1] = ob->position[1];
     o[6 * j + 2] = ob->position[2];
     o[6 * j + 3] = ob->r_in;
     o[6 * j + 4] = ob->r_out;
     o[6 * j + 5] = ob->gain;
+    if (ob->gain > QS_R(0) && sj > scale) {
+      scale = sj;
+    }
   }
+  return scale;
 }
 
 /* ---- wrappers of the generated functions (scratch in s->work) ----------------------------- */
@@ -420,8 +437,16 @@ QS_COLD static qs_status qs_onboard_start(qs_onboard_t* s, const qs_real x0[3],
   int i;
 
   /* The configuration as the generated functions take it, packed once (cfg is fixed). */
-  qs_pack_obstacles(c, s->obstacle_table);
+  s->vp_rounding_scale = qs_pack_obstacles(c, s->obstacle_table);
   qs_pack_gains(c, s->gain_vector);
+  /* Step item 5's rounding bound B = F eps (2 D + 3 S), S = max over used slots of
+   * ||p_o||_1 + r_in: a move limited to vp_step_fraction D leaves (1 - f) D, which covers B
+   * exactly where D ((1 - f) - 2 F eps) > 3 F eps S; elsewhere moves are checked (always,
+   * if (1 - f) <= 2 F eps). */
+  s->vp_check_slope = (QS_R(1) - c->vp_step_fraction) -
+                      QS_R(2 * QS_VP_ROUNDING_FACTOR) * QS_R(QS_REAL_EPSILON);
+  s->vp_check_offset = QS_R(3 * QS_VP_ROUNDING_FACTOR) * QS_R(QS_REAL_EPSILON) *
+                       s->vp_rounding_scale;
   /* Reference at the initial state: p = x0, qbar = qbar_dot = 0 under q = 0 (qbar_ddot = 0). */
   if (!qs_eval_vp(s, x0, qs_zero3, qs_zero3, qs_zero3, vp)) {
     return QS_ERR_NUMERIC;
@@ -596,6 +621,36 @@ static void qs_taylor_delta(const qs_vp_eval_t* vp, qs_real h, qs_real d[3])
   for (i = 0; i < 3; ++i) {
     d[i] = (vp->pdot[i] * h + (vp->pddot[i] * h2) / QS_R(2)) + (vp->pdddot[i] * h3) / QS_R(6);
   }
+}
+
+/* Item 5 within rounding of r_in (vp_check_slope D <= vp_check_offset): p += delta with
+ * delta (already limited to vp_step_fraction D) cut to D - 2B, B = QS_VP_ROUNDING_FACTOR
+ * epsilon (2 D + 3 S), where that is positive, and only if qs_eval_vp succeeds at the new p
+ * (every clearance > 0, as the next evaluation computes it; it overwrites s->work.vp, which
+ * the step no longer reads after the move), else p holds.  Returns QS_FLAG_VP_STEP_LIMITED:
+ * a move this close to r_in is limited by the check whether or not it was cut. */
+QS_COLD static uint32_t qs_vp_move_near_r_in(qs_onboard_t* s, const qs_real qbar[3],
+                                             const qs_real qbar_dot[3], const qs_real q[3],
+                                             qs_real D, const qs_real delta[3], qs_real p[3])
+{
+  const qs_real cap = D - QS_R(2 * QS_VP_ROUNDING_FACTOR) * QS_R(QS_REAL_EPSILON) *
+                              (QS_R(2) * D + QS_R(3) * s->vp_rounding_scale);
+  const qs_real nd = qs_norm3(delta);
+  qs_real scale = QS_R(1);
+  qs_real moved[3];
+  int i;
+  if (cap > QS_R(0) && nd > cap) {
+    scale = cap / nd;
+  }
+  for (i = 0; i < 3; ++i) {
+    moved[i] = p[i] + delta[i] * scale;
+  }
+  if (qs_eval_vp(s, moved, qbar, qbar_dot, q, &s->work.vp)) {
+    for (i = 0; i < 3; ++i) {
+      p[i] = moved[i];
+    }
+  } /* else p holds */
+  return QS_FLAG_VP_STEP_LIMITED;
 }
 
 /* Largest VP displacement a sub-step may make: a fraction of the clearance D to the nearest
@@ -806,8 +861,13 @@ static qs_status qs_step(qs_onboard_t* s, const qs_real x[3], const qs_real xdot
           flags |= QS_FLAG_VP_STEP_LIMITED;
         }
       }
-      for (i = 0; i < 3; ++i) {
-        p_new[i] = p_new[i] + delta[i];
+      if (have_obstacle && !(s->vp_check_slope * vp->clearance > s->vp_check_offset)) {
+        flags |= qs_vp_move_near_r_in(s, qbar_new, qbar_dot_new, q_used, vp->clearance, delta,
+                                      p_new);
+      } else {
+        for (i = 0; i < 3; ++i) {
+          p_new[i] = p_new[i] + delta[i];
+        }
       }
       if (!qs_finite_n(p_new, 3) || !qs_eval_filter(s, qbar_new, qbar_dot_new, q_used, h)) {
         goto numeric_fault;

@@ -1493,6 +1493,63 @@ static void test_filter_transition_cache(void)
                   sizeof cached.filter_transition) == 0);
 }
 
+/* docs/firmware.md item 5, rounding: far from the origin (ulp(p) ~ 1e-4 m in float), with
+ * vp_step_fraction just below 1 and a command that drives the VP at the obstacle, a move
+ * limited to fraction * D rounds onto r_in; that fault recurred at every later step (the
+ * state does not advance on a fault).  Below the clearance where rounding can matter, moves
+ * are cut and checked: no fault, the VP stays outside and keeps approaching (to within a
+ * few rounding bounds). */
+static void test_vp_rounding_never_reaches_r_in(void)
+{
+  static const double origins[3] = {0.0, 1000.0, 5000.0};
+  static const int substeps[2] = {1, 16};
+  int o;
+  int k;
+  for (o = 0; o < 3; ++o) {
+    for (k = 0; k < 2; ++k) {
+      qs_onboard_config_t c = default_cfg();
+      qs_onboard_t s;
+      qs_onboard_output_t out;
+      const qs_real x0[3] = {(qs_real)origins[o], 0, 0};
+      const qs_real q[3] = {QS_R(100.0), 0, 0};
+      double min_clearance = 1e9;
+      int faults = 0;
+      int n;
+      c.obstacles[0].position[0] = (qs_real)(origins[o] + 2.0);
+      c.obstacles[0].position[1] = 0;
+      c.obstacles[0].position[2] = 0;
+      c.obstacles[0].r_in = QS_R(0.5);
+      c.obstacles[0].r_out = QS_R(1.5);
+      c.obstacles[0].gain = QS_R(1e-6);
+      c.vp_step_fraction = QS_R(0.99999994);
+      c.vp_max_substeps = substeps[k];
+      c.command_timeout = QS_R(1e9);
+      c.thrust_max = QS_R(1000.0);
+      c.rate_max[0] = c.rate_max[1] = c.rate_max[2] = QS_R(1000.0);
+      QS_CHECK(qs_onboard_init(&s, &c, x0, ZERO3, I3) == QS_OK);
+      QS_CHECK(qs_onboard_on_command(&s, q, 1u, 0) == QS_OK);
+      memset(&out, 0, sizeof out);
+      for (n = 0; n < 2000; ++n) {
+        qs_real x[3];
+        qs_real xdot[3];
+        double d;
+        memcpy(x, s.p, sizeof x);
+        memcpy(xdot, out.pdot, sizeof xdot);
+        faults += qs_onboard_step(&s, x, xdot, I3, QS_R(0.05), &out) != QS_OK;
+        d = dist_to(s.p, &c.obstacles[0]) - (double)c.obstacles[0].r_in;
+        min_clearance = d < min_clearance ? d : min_clearance;
+      }
+      QS_CHECK(faults == 0);
+      QS_CHECK(min_clearance > 0.0);
+      /* It got close (within the rounding bounds, ~0.06 m at 5 km in float), not held at
+       * its first limited move (~1.5 m). */
+      QS_CHECK(min_clearance < 0.1);
+      printf("  VP rounding at x0 = %g m, %d sub-step(s): min clearance %.3g m, %d faults\n",
+             origins[o], substeps[k], min_clearance, faults);
+    }
+  }
+}
+
 static void test_vp_substeps_near_obstacle(void)
 {
   double clearance;
@@ -1720,6 +1777,7 @@ void qs_suite_onboard(void)
   QS_RUN(test_step_composition_without_obstacles);
   QS_RUN(test_filter_transition_cache);
   QS_RUN(test_vp_substeps_near_obstacle);
+  QS_RUN(test_vp_rounding_never_reaches_r_in);
   QS_RUN(test_vp_substep_count);
   QS_RUN(test_closed_loop_tracks_vp);
 }
