@@ -420,7 +420,10 @@ class OnboardConfig:
             Unused columns are ``(0, 0, 0, 1, 2, 0)``.
         """
         if len(self.obstacles) > slots:
-            raise ValueError(f"{len(self.obstacles)} obstacles, the runtime has {slots} slots")
+            raise ValueError(
+                f"{len(self.obstacles)} obstacles configured, more than the runtime's "
+                f"QS_MAX_OBSTACLES = {slots} slots"
+            )
         mat = np.zeros((6, slots))
         mat[3, :], mat[4, :] = 1.0, 2.0
         for j, o in enumerate(self.obstacles):
@@ -580,7 +583,11 @@ class FirmwareLibrary:
         c = self.ffi.new("qs_onboard_config_t*")
         for name in ("m", "g", "b", "k", "gamma", "alpha", "eps", "eta", "bp", "epsbar"):
             setattr(c, name, getattr(config, name))
-        mat = config.obstacle_matrix(self.max_obstacles)
+        try:
+            mat = config.obstacle_matrix(self.max_obstacles)
+        except ValueError as exc:
+            status = int(self.lib.QS_ERR_CONFIG)
+            raise FirmwareError("the onboard configuration", status, str(exc)) from None
         for j in range(self.max_obstacles):
             o = c.obstacles[j]
             o.position[0], o.position[1], o.position[2] = mat[0:3, j]

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 
 import sympy as sp
 
+from .codegen.firmware_bindings import header_constants
 from .config import Config
 from .symbolic import conditions, tracking_lyapunov
 from .symbolic import filter as filter_
@@ -132,26 +133,45 @@ def run_checks(config: Config) -> CheckReport:
         )
     )
 
-    obstacles = [(o.position, o.r_in, o.r_out, o.gain) for o in config.obstacles]
-    prop1 = conditions.prop1_evaluation(
-        obstacles, config.eta, config.bp, config.epsbar, config.q_max, config.M_bar
-    )
-    holds = prop1.margin >= 0.0
-    report.derived.append(
-        CheckRow(
-            group="Prop. 1 (17)",
-            name=f"min ||grad Phi|| on Phi >= M_bar ({prop1.method})",
-            formula="min ||grad Phi|| >= k' q_max sqrt(1 + epsbar^2) / sigma_min[Q_bar]",
-            value=f"{prop1.min_gradient:.6g} vs {prop1.bound:.6g} m/s",
-            holds=holds,
-            margin=prop1.margin,
-            message="" if holds else _prop1_message(prop1),
-        )
-    )
-    if prop1.method == "sampled":
+    # Prop. 1, the printed forms and Theorem 1's rate assume the positivity hypotheses (they
+    # divide by, or take roots of, the gains): with one failing (a derived row above, an
+    # error) they are not evaluated.
+    not_positive = [n for n in conditions.margin_symbols() if not values[n] > 0.0]
+    slots = int(header_constants()["QS_MAX_OBSTACLES"])
+    if len(config.obstacles) > slots:
         report.warnings.append(
-            "Prop. 1: influence regions overlap; (17) was evaluated by sampling, not proved"
+            f"{len(config.obstacles)} obstacles configured, more than the firmware runtime's "
+            f"QS_MAX_OBSTACLES = {slots} slots: `quadstep sim` and `quadstep teleop onboard` "
+            "refuse this configuration (the conditions below hold for any number)"
         )
+    if not_positive:
+        report.warnings.append(
+            "Prop. 1 (17), the printed conditions and Theorem 1's rate assume positive "
+            "parameters and were not evaluated: "
+            + ", ".join(f"{n} = {values[n]:g}" for n in not_positive)
+            + " is not positive"
+        )
+    else:
+        obstacles = [(o.position, o.r_in, o.r_out, o.gain) for o in config.obstacles]
+        prop1 = conditions.prop1_evaluation(
+            obstacles, config.eta, config.bp, config.epsbar, config.q_max, config.M_bar
+        )
+        holds = prop1.margin >= 0.0
+        report.derived.append(
+            CheckRow(
+                group="Prop. 1 (17)",
+                name=f"min ||grad Phi|| on Phi >= M_bar ({prop1.method})",
+                formula="min ||grad Phi|| >= k' q_max sqrt(1 + epsbar^2) / sigma_min[Q_bar]",
+                value=f"{prop1.min_gradient:.6g} vs {prop1.bound:.6g} m/s",
+                holds=holds,
+                margin=prop1.margin,
+                message="" if holds else _prop1_message(prop1),
+            )
+        )
+        if prop1.method == "sampled":
+            report.warnings.append(
+                "Prop. 1: influence regions overlap; (17) was evaluated by sampling, not proved"
+            )
 
     passivity = conditions.sampled_coupling_passivity(
         config.B, config.K1, config.K, config.D_device, config.rate_hz
@@ -176,6 +196,14 @@ def run_checks(config: Config) -> CheckReport:
             )
         )
 
+    trk = tracking_lyapunov.derive_tracking_lyapunov()
+    report.rate_formula = (
+        f"c = 2 lambda_min(P2^-1 Q2), V2 = z'P2 z/2, V2_dot = -z'Q2 z, "
+        f"P2 = {sp.sstr(trk.P2.tolist())}, Q2 = {sp.sstr(trk.Q2.tolist())}"
+    )
+    if not_positive:
+        report.rate = float("nan")
+        return report
     for printed in conditions.PRINTED:
         value = conditions.evaluate(printed.expr, values)
         ok = value > 0.0
@@ -195,7 +223,6 @@ def run_checks(config: Config) -> CheckReport:
                 "conditions decide admissibility; see docs/errata.md"
             )
 
-    trk = tracking_lyapunov.derive_tracking_lyapunov()
     try:
         report.rate = tracking_lyapunov.guaranteed_rate(
             config.m, config.b, config.k, config.gamma, config.alpha, config.eps
@@ -203,10 +230,6 @@ def run_checks(config: Config) -> CheckReport:
     except ValueError as exc:
         report.rate = float("nan")
         report.warnings.append(str(exc))
-    report.rate_formula = (
-        f"c = 2 lambda_min(P2^-1 Q2), V2 = z'P2 z/2, V2_dot = -z'Q2 z, "
-        f"P2 = {sp.sstr(trk.P2.tolist())}, Q2 = {sp.sstr(trk.Q2.tolist())}"
-    )
     return report
 
 

@@ -274,6 +274,7 @@ def run(args: argparse.Namespace) -> int:
         Exit code (0 ok, 1 a sanity check failed, 2 unreadable configuration or a failed
         run).
     """
+    from ..codegen.firmware_bindings import FirmwareError
     from .core import SimError
 
     handlers = {
@@ -284,7 +285,7 @@ def run(args: argparse.Namespace) -> int:
     }
     try:
         return handlers[args.sim_command](args)
-    except SimError as exc:
+    except (SimError, FirmwareError) as exc:  # a failed run, or a configuration it refuses
         print(f"quadstep sim {args.sim_command}: {exc}", file=sys.stderr)
         return 2
 

@@ -20,6 +20,7 @@ evidently positive, so (6) implies ``P > 0``.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
@@ -324,10 +325,24 @@ def prop1_evaluation(
     -------
     Prop1Result
         The evaluation.
+
+    Raises
+    ------
+    ValueError
+        If ``M_bar`` is not positive and finite (phi_o takes every level in ``(0, inf)`` on
+        ``(r_in, r_out)`` exactly once), if an active obstacle has not ``0 < r_in < r_out``,
+        or as :func:`~quadstep.symbolic.teleop_lyapunov.prop1_gradient_bound`.
     """
     import numpy as np
     import scipy.optimize
 
+    if not (math.isfinite(M_bar) and M_bar > 0.0):
+        raise ValueError(f"M_bar = {M_bar!r}: the level of Prop. 1 must be positive and finite")
+    for j, (_, r_in, r_out, gain) in enumerate(obstacles):
+        if gain > 0.0 and not 0.0 < r_in < r_out:
+            raise ValueError(
+                f"obstacle {j}: r_in = {r_in:g}, r_out = {r_out:g}: need 0 < r_in < r_out"
+            )
     bound = teleop_lyapunov.prop1_gradient_bound(eta, bp, epsbar, q_max)
     pot = potential.derive_potential()
     phi = pot.lambdify_profile()
@@ -456,7 +471,14 @@ def sampled_coupling_passivity(
     -------
     SampledPassivity
         Required damping and margins per axis.
+
+    Raises
+    ------
+    ValueError
+        If ``rate_hz`` is not positive and finite.
     """
+    if not (math.isfinite(rate_hz) and rate_hz > 0.0):
+        raise ValueError(f"rate_hz = {rate_hz!r}: the haptic rate must be positive and finite")
     T = 1.0 / rate_hz
     required = tuple((K1[i] + K[i]) * T / 2 + abs(B[i]) for i in range(3))
     margin = tuple(D[i] - required[i] for i in range(3))

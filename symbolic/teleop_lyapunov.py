@@ -15,6 +15,7 @@ scalar analysis is exact), with ``g`` one component of ``d phi_o / d p`` and
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import cache
 
@@ -194,7 +195,17 @@ def prop1_gradient_bound(eta: float, bp: float, epsbar: float, q_max: float) -> 
     float
         The gradient magnitude [m/s] phi_o must exceed wherever ``phi_o >= M_bar``;
         ``inf`` if Q_bar is not positive definite.
+
+    Raises
+    ------
+    ValueError
+        If ``q_max`` is negative or any argument is not finite.
     """
+    for name, value in (("eta", eta), ("bp", bp), ("epsbar", epsbar), ("q_max", q_max)):
+        if not math.isfinite(value):
+            raise ValueError(f"{name} = {value!r} is not finite")
+    if q_max < 0.0:
+        raise ValueError(f"q_max = {q_max:g} is a bound on ||q(k)||: it must be >= 0")
     t = cached()
     sigma = q_bar_min_eigenvalue(eta, bp, epsbar)
     if sigma <= 0.0:

@@ -11,6 +11,7 @@ transcribed (``printed_*``) only to be compared.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import cache
 
@@ -187,8 +188,19 @@ def guaranteed_rate(m: float, b: float, k: float, gamma: float, alpha: float, ep
     Raises
     ------
     ValueError
-        If P2 is not positive definite (V2 is then no Lyapunov function).
+        If a parameter is not positive and finite (P2 and Q2 divide by ``gamma``), or if P2
+        is not positive definite (V2 is then no Lyapunov function).
     """
+    for name, value in (
+        ("m", m),
+        ("b", b),
+        ("k", k),
+        ("gamma", gamma),
+        ("alpha", alpha),
+        ("eps", eps),
+    ):
+        if not (math.isfinite(value) and value > 0.0):
+            raise ValueError(f"{name} = {value!r} is not positive and finite: no guaranteed rate")
     ly = _cached()
     values = {ly.m: m, ly.b: b, ly.k: k, ly.gamma: gamma, ly.alpha: alpha, ly.eps: eps}
     P2 = np.array(ly.P2.subs(values), dtype=float)

@@ -73,3 +73,36 @@ def test_bad_config_exit_2_without_traceback(tmp_path, old, new, needle):
     assert proc.returncode == 2
     assert needle in proc.stderr
     assert "Traceback" not in proc.stderr + proc.stdout
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "needle"),
+    [
+        ("bp = 4.0 ", "bp = 0.0 ", "bp = 0 is not positive"),
+        ("gamma = 10.0 ", "gamma = 0.0 ", "gamma = 0 is not positive"),
+        ("gamma = 10.0 ", "gamma = -1.0 ", "gamma = -1 is not positive"),
+    ],
+)
+def test_non_positive_gain_fails_named_without_traceback(tmp_path, old, new, needle):
+    """A failing positivity hypothesis is a failing derived row (exit 1); what divides by the
+    gains (Prop. 1, the printed forms, Theorem 1's rate) is skipped with a warning."""
+    path = _variant(tmp_path, old, new)
+    proc = subprocess.run(
+        [sys.executable, "-m", "quadstep.cli", "check-gains", str(path)],
+        capture_output=True,
+        text=True,
+    )
+    assert proc.returncode == 1, proc.stderr
+    assert needle in proc.stdout
+    assert "were not evaluated" in proc.stdout
+    assert "Traceback" not in proc.stderr + proc.stdout
+
+
+def test_more_obstacles_than_runtime_slots_is_a_warning(tmp_path, capsys):
+    text = EXAMPLE.read_text()
+    block = text[text.index("[[obstacle]]") : text.index("[link]")]
+    extra = "".join(block.replace("3.0, 0.0, -1.0", f"{10 + 3 * i}.0, 0.0, -1.0") for i in range(4))
+    path = tmp_path / "five.toml"
+    path.write_text(text.replace("[link]", extra + "[link]", 1))
+    assert main(["check-gains", str(path)]) == 0
+    assert "5 obstacles configured, more than the firmware runtime's" in capsys.readouterr().out

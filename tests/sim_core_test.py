@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -428,3 +429,11 @@ def test_cli_track_and_bad_config(tmp_path, capsys):
     bad = tmp_path / "bad.toml"
     bad.write_text("[uav]\nm = 1\n")
     assert cli.main(["fig1", "--out", str(tmp_path / "x"), "--config", str(bad)]) == 2
+    # a configuration the runtime refuses (more obstacles than QS_MAX_OBSTACLES): exit 2, named
+    text = Path(core.REPO_CONFIG).read_text()
+    block = text[text.index("[[obstacle]]") : text.index("[link]")]
+    many = tmp_path / "many.toml"
+    many.write_text(text.replace("[link]", block * 4 + "[link]", 1))
+    capsys.readouterr()
+    assert cli.main(["fig1", "--out", str(tmp_path / "y"), "--config", str(many)]) == 2
+    assert "5 obstacles configured, more than the runtime's" in capsys.readouterr().err

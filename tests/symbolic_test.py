@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import sympy as sp
 from quadstep.symbolic import (
     backstepping,
@@ -391,3 +392,21 @@ def test_potential_radial_fields_regions_and_rate_product():
             assert np.allclose(np.array(product(*values), dtype=float), hess_dot @ v, rtol=1e-9)
             seen["between"] += 1
     assert min(seen.values()) > 10
+
+
+def test_public_condition_functions_name_a_bad_argument():
+    """Direct calls (not through config.parse) get a ValueError naming the argument and its
+    bound, not a solver's or a division's error."""
+    from quadstep.symbolic import teleop_lyapunov, tracking_lyapunov
+
+    obstacle = [((3.0, 0.0, -1.0), 0.5, 1.5, 1.0)]
+    with pytest.raises(ValueError, match=r"M_bar = 0\.0: the level of Prop\. 1 must be positive"):
+        conditions.prop1_evaluation(obstacle, 10.0, 4.0, 3.0, 0.12, 0.0)
+    with pytest.raises(ValueError, match=r"obstacle 0: r_in = 1.5, r_out = 0.5"):
+        conditions.prop1_evaluation([((0, 0, 0), 1.5, 0.5, 1.0)], 10.0, 4.0, 3.0, 0.12, 2.0)
+    with pytest.raises(ValueError, match=r"q_max = -0.12 is a bound on \|\|q\(k\)\|\|"):
+        teleop_lyapunov.prop1_gradient_bound(10.0, 4.0, 3.0, -0.12)
+    with pytest.raises(ValueError, match=r"rate_hz = 0: the haptic rate must be positive"):
+        conditions.sampled_coupling_passivity([1] * 3, [10] * 3, [30] * 3, [1.2] * 3, 0)
+    with pytest.raises(ValueError, match=r"gamma = 0\.0 is not positive and finite"):
+        tracking_lyapunov.guaranteed_rate(0.5, 2.0, 2.0, 0.0, 6.0, 2.0)
