@@ -344,7 +344,11 @@ _LINK_NUMBERS = (
 
 
 def check_link(
-    link: LinkConfig, haptic_rate_hz: float, names: Mapping[str, str] | None = None
+    link: LinkConfig,
+    haptic_rate_hz: float,
+    names: Mapping[str, str] | None = None,
+    *,
+    simulated_plant: bool = True,
 ) -> None:
     """Range checks of a :class:`LinkConfig` (also after command-line overrides).
 
@@ -357,6 +361,10 @@ def check_link(
     names : mapping of str to str, optional
         Label of each field in the messages (default ``"[link] <field>"``), e.g. the
         command-line option that set it.
+    simulated_plant : bool, optional
+        Whether a simulated plant runs at ``plant_rate_hz`` (then an integer multiple of
+        ``control_rate_hz`` is required); ``False`` for a process without one (an autopilot
+        flies, or the master).
 
     Raises
     ------
@@ -381,7 +389,7 @@ def check_link(
         except ValueError as exc:
             raise ConfigError(str(exc)) from None
     ratio = link.plant_rate_hz / link.control_rate_hz
-    if abs(ratio - round(ratio)) > 1e-9 * ratio or round(ratio) < 1:
+    if simulated_plant and (abs(ratio - round(ratio)) > 1e-9 * ratio or round(ratio) < 1):
         raise ConfigError(
             f"{name('plant_rate_hz')} = {link.plant_rate_hz} must be an integer multiple of "
             f"{name('control_rate_hz')} = {link.control_rate_hz}"

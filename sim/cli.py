@@ -20,6 +20,7 @@ sweep: every claim of :data:`quadstep.sim.sweep.SWEEP_CLAIMS` that counts held i
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from collections.abc import Sequence
 from typing import Any
@@ -31,7 +32,9 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--config", default=None, help="TOML configuration (default examples/hummingbird.toml)"
     )
-    p.add_argument("--seed", type=int, default=0, help="network, gust and mocap seed")
+    p.add_argument(
+        "--seed", type=_nonnegative_int, default=0, help="network, gust and mocap seed (>= 0)"
+    )
     p.add_argument(
         "--precision",
         choices=("float", "double"),
@@ -44,6 +47,27 @@ def _positive_int(text: str) -> int:
     value = int(text)
     if value < 1:
         raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
+
+
+def _nonnegative_int(text: str) -> int:
+    value = int(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0 (a NumPy seed), got {value}")
+    return value
+
+
+#: Shortest ``sim track --duration`` [s]: the rate fit needs a few dozen control periods.
+MIN_TRACK_DURATION_S = 0.5
+
+
+def _track_duration(text: str) -> float:
+    value = float(text)
+    if not (math.isfinite(value) and value >= MIN_TRACK_DURATION_S):
+        raise argparse.ArgumentTypeError(
+            f"must be finite and >= {MIN_TRACK_DURATION_S:g} s (the rate fit needs a few "
+            f"dozen control periods), got {text}"
+        )
     return value
 
 
@@ -75,7 +99,9 @@ def add_arguments(subparsers: Any) -> argparse.ArgumentParser:
     p = sub.add_parser("track", help="Theorem 1: tracking convergence rate")
     p.add_argument("--trajectory", choices=("circle", "figure8"), default="circle")
     p.add_argument("--out", default=None, help="output directory (optional)")
-    p.add_argument("--duration", type=float, default=10.0, help="[s]")
+    p.add_argument(
+        "--duration", type=_track_duration, default=10.0, help=f"[s], >= {MIN_TRACK_DURATION_S:g}"
+    )
     _common(p)
 
     p = sub.add_parser(
@@ -243,7 +269,7 @@ def _run_adversarial(args: argparse.Namespace) -> int:
 
 
 def _run_sweep(args: argparse.Namespace) -> int:
-    from .sweep import failed_runs, format_table, run_sweep, write_json
+    from .sweep import errored_runs, failed_runs, format_table, run_sweep, write_json
 
     config = _load_config(args)
     if config is None:
@@ -257,7 +283,10 @@ def _run_sweep(args: argparse.Namespace) -> int:
     bad = failed_runs(result)
     for index, keys in bad:
         print(f"quadstep sim sweep: run {index} failed: {', '.join(keys)}", file=sys.stderr)
-    return 1 if bad else 0
+    errors = errored_runs(result)
+    for index, scenario, error in errors:
+        print(f"quadstep sim sweep: run {index} ({scenario}) did not run: {error}", file=sys.stderr)
+    return 2 if errors else 1 if bad else 0
 
 
 def run(args: argparse.Namespace) -> int:

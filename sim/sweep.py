@@ -479,6 +479,17 @@ def write_json(result: dict[str, Any], path: str | os.PathLike[str]) -> Path:
     return out
 
 
+def errored_runs(result: dict[str, Any]) -> list[tuple[int, str, str]]:
+    """``(index, scenario, error)`` of the runs whose simulation itself failed (a
+    :class:`~quadstep.sim.core.SimError`: no claim could be judged on that scenario)."""
+    return [
+        (r["index"], name, m["error"])
+        for r in result["runs"]
+        for name, m in r["metrics"].items()
+        if "error" in m
+    ]
+
+
 def failed_runs(result: dict[str, Any]) -> list[tuple[int, Sequence[str]]]:
     """``(index, failed claim keys)`` of the runs where a claim that counts failed."""
     counted = [k for k, (_, _, c) in SWEEP_CLAIMS.items() if c]

@@ -80,6 +80,16 @@ def _nonnegative_float(text: str) -> float:
     return value
 
 
+def _seed(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0 (a NumPy seed), got {value}")
+    return value
+
+
 def _address(text: str) -> tuple[str, int]:
     try:
         return parse_address(text)
@@ -172,7 +182,7 @@ def add_arguments(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument(
         "--rate-tau", type=_nonnegative_float, default=None, help="sim plant: rate lag [s]"
     )
-    p.add_argument("--seed", type=int, default=0, help="sim plant: gust seed")
+    p.add_argument("--seed", type=_seed, default=0, help="sim plant: gust seed (>= 0)")
     p.add_argument("--command-timeout-s", type=_nonnegative_float, default=None, help="[s]")
     p.add_argument("--command-ramp-s", type=_positive_float, default=None, help="[s]")
     p.add_argument(

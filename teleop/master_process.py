@@ -348,6 +348,30 @@ def _meta(config: Config, loop: MasterLoop, device: HapticDevice, args: Any) -> 
     return meta
 
 
+def _check_sampled_passivity(config: Config, rate_hz: float) -> None:
+    """Refuse gains whose coupling (19) is not passive when sampled at ``rate_hz``.
+
+    Colgate-Schenkel, :func:`quadstep.symbolic.conditions.sampled_coupling_passivity`, at the
+    rate the loop will run (``--rate-hz`` may differ from ``[master] rate_hz``, which
+    ``quadstep check-gains`` checks).
+
+    Raises
+    ------
+    SetupError
+        Naming the first failing axis and its bound.
+    """
+    from ..symbolic.conditions import sampled_coupling_passivity
+
+    passivity = sampled_coupling_passivity(config.B, config.K1, config.K, config.D_device, rate_hz)
+    for i, axis in enumerate("xyz"):
+        if not passivity.margin[i] > 0.0:
+            raise SetupError(
+                f"the master coupling is not passive at {rate_hz:g} Hz on axis {axis}: "
+                f"D_device = {config.D_device[i]:g} N s/m is not above (K1 + K) T/2 + |B| = "
+                f"{passivity.required[i]:g} N s/m (raise the rate or the device damping)"
+            )
+
+
 def main(args: argparse.Namespace, stop: threading.Event | None = None) -> int:
     """Run ``quadstep teleop master`` with parsed options (:mod:`quadstep.teleop.cli`).
 
@@ -366,10 +390,12 @@ def main(args: argparse.Namespace, stop: threading.Event | None = None) -> int:
     Raises
     ------
     SetupError
-        Bad input (exit status 2 in the CLI).
+        Bad input (exit status 2 in the CLI), including gains whose sampled coupling is not
+        passive at the haptic rate in use (as the onboard side refuses failing gains).
     """
     stop = stop if stop is not None else install_stop_handlers()
     config, link, key, rate_hz = resolve_settings(args, "master")
+    _check_sampled_passivity(config, rate_hz)
     listen = parse_address(link.master_listen)
     where = "--peer" if getattr(args, "peer", None) is not None else "[link] master_peer"
     peer = resolve_peer(listen, parse_address(link.master_peer), where)
@@ -379,14 +405,16 @@ def main(args: argparse.Namespace, stop: threading.Event | None = None) -> int:
         print(f"quadstep teleop master: error: device fault: {exc}", file=sys.stderr, flush=True)
         return EXIT_RUNTIME
 
+    sock = bind_udp(listen)  # first: a device is not left open if the address is taken
     try:
         human = load_human(args.human) if args.device == "sim" else None
         device = open_device(args.device, config, core, human, 1.0 / rate_hz)
     except DeviceError as exc:
+        sock.close()
         return device_fault(exc)
-    except ValueError as exc:
+    except (ValueError, SetupError) as exc:
+        sock.close()
         raise SetupError(str(exc)) from None
-    sock = bind_udp(listen)
     try:
         device.start()
     except DeviceError as exc:

@@ -171,8 +171,13 @@ def write_key(path: str | os.PathLike[str], force: bool = False) -> Path:
     """
     p = Path(path)
     flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL
+    if p.is_dir():
+        raise SetupError(f"{p} is a directory, not a key file name")
     if force and p.exists():
-        p.unlink()
+        try:
+            p.unlink()
+        except OSError as exc:
+            raise SetupError(f"cannot replace {p}: {exc.strerror}") from None
     try:
         fd = os.open(p, flags, 0o600)
     except FileExistsError:
@@ -484,6 +489,8 @@ class Journal:
         self.path = Path(path)
         if not self.path.parent.is_dir():
             raise SetupError(f"--log: directory {str(self.path.parent)!r} does not exist")
+        if self.path.is_dir():
+            raise SetupError(f"--log: {str(self.path)!r} is a directory, not a file name")
         self.dir = journal_dir(self.path)
         self.kept: Path | None = None
         if self.dir.exists():  # an earlier run ended without closing it (killed): keep it
@@ -496,7 +503,10 @@ class Journal:
                 file=sys.stderr,
                 flush=True,
             )
-        self.dir.mkdir()
+        try:
+            self.dir.mkdir()
+        except OSError as exc:
+            raise SetupError(f"--log: cannot create the journal {str(self.dir)!r}: {exc}") from None
         self.channels = [(str(n), int(w)) for n, w in channels]
         self.slices: dict[str, slice] = {}
         col = 0
@@ -568,8 +578,12 @@ class Journal:
         self.meta["complete"] = True
         data = self.arrays()
         tmp = self.path.with_name(self.path.name + ".tmp.npz")
-        np.savez(tmp, meta=np.array(_json(self.meta)), **data)
-        os.replace(tmp, self.path)
+        try:
+            np.savez(tmp, meta=np.array(_json(self.meta)), **data)
+            os.replace(tmp, self.path)
+        except OSError:
+            tmp.unlink(missing_ok=True)  # the journal stays: read_log reads it instead
+            raise
         self._segments.clear()
         self._seg = None
         del self._count
@@ -753,8 +767,9 @@ def resolve_settings(
         if args.peer is not None:
             changes["master_peer"] = format_address(args.peer)
     link = dataclasses.replace(link, **changes)
+    simulated_plant = role == "onboard" and getattr(args, "plant", "sim") != "none"
     try:
-        check_link(link, haptic, names)
+        check_link(link, haptic, names, simulated_plant=simulated_plant)
     except ConfigError as exc:
         raise SetupError(str(exc)) from None
     key_path = args.key if args.key is not None else link.key_file
@@ -984,7 +999,14 @@ def run_loop(
             release()
         stats = {**loop.stats(), "loop": rate.stats(), "failure": failure, "exit_code": code}
         if journal is not None:
-            journal.close(**stats)
+            try:
+                journal.close(**stats)
+            except OSError as exc:  # e.g. disk full: the journal keeps the run
+                code = EXIT_RUNTIME
+                failure = failure or (
+                    f"--log: cannot write {str(journal.path)!r}: {exc} (the journal "
+                    f"{str(journal.dir)!r} keeps the run; read_log reads it)"
+                )
     if failure:
         print(f"quadstep teleop {role}: error: {failure}", file=sys.stderr, flush=True)
     if not quiet or failure:

@@ -255,7 +255,11 @@ class Relay:
         if onboard_info[1][1] == 0:
             raise ValueError("Relay onboard port must be in 1..65535, got 0")
         self._listen = socket.socket(listen_info[0], socket.SOCK_DGRAM)
-        self._forward = socket.socket(onboard_info[0], socket.SOCK_DGRAM)
+        try:
+            self._forward = socket.socket(onboard_info[0], socket.SOCK_DGRAM)
+        except BaseException:
+            self._listen.close()
+            raise
         try:
             for sock in (self._listen, self._forward):
                 enlarge_buffers(sock)

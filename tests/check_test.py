@@ -106,3 +106,22 @@ def test_more_obstacles_than_runtime_slots_is_a_warning(tmp_path, capsys):
     path.write_text(text.replace("[link]", extra + "[link]", 1))
     assert main(["check-gains", str(path)]) == 0
     assert "5 obstacles configured, more than the firmware runtime's" in capsys.readouterr().out
+
+
+def test_generate_refuses_zero_obstacle_columns(tmp_path):
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "quadstep.cli",
+            "generate",
+            "--obstacles",
+            "0",
+            "--out",
+            str(tmp_path),
+        ],
+        capture_output=True,
+        text=True,
+    )
+    assert proc.returncode == 2
+    assert "--obstacles: must be >= 1, got 0" in proc.stderr and "Traceback" not in proc.stderr

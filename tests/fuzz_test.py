@@ -88,16 +88,36 @@ def test_python_decoder_fuzz(mode: str, tmp_path: Path) -> None:
     assert lines["percent"] >= PY_LINE_FLOOR[mode], lines
 
 
+_TOOLCHAIN_PROBE = """#include <sodium.h>
+#include <stddef.h>
+#include <stdint.h>
+int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
+  (void)data; (void)size; return sodium_init() < 0;
+}
+"""
+
+
 @pytest.fixture(scope="module")
-def c_fuzzers() -> Path:
+def c_fuzzers(tmp_path_factory) -> Path:
+    # The tools first: only their absence may skip; a failing build with them is a failure.
+    probe = tmp_path_factory.mktemp("fuzz_probe")
+    (probe / "probe.c").write_text(_TOOLCHAIN_PROBE)
+    try:
+        tools = subprocess.run(
+            ["clang", "-fsanitize=fuzzer", "probe.c", "-lsodium", "-o", "probe"],
+            cwd=probe, capture_output=True, text=True, timeout=120,
+        )  # fmt: skip
+    except FileNotFoundError:
+        _missing("clang not found (clang with libFuzzer, libclang-rt-14-dev, libsodium-dev)")
+    if tools.returncode != 0:
+        _missing(
+            "clang cannot build a libFuzzer target with libsodium (libclang-rt-14-dev, "
+            f"libsodium-dev needed):\n{tools.stderr}"
+        )
     proc = subprocess.run(
         ["make", "-C", str(LINK_DIR), "fuzz-build"], capture_output=True, text=True, timeout=300
     )
-    if proc.returncode != 0:
-        _missing(
-            "make -C firmware_c/link fuzz-build failed (clang with libFuzzer, "
-            f"libclang-rt-14-dev, libsodium-dev needed):\n{proc.stdout}{proc.stderr}"
-        )
+    assert proc.returncode == 0, f"make -C firmware_c/link fuzz-build:\n{proc.stdout}{proc.stderr}"
     return LINK_DIR / "build"
 
 

@@ -242,6 +242,24 @@ def test_sweep_check_detects_a_violation(sim):
     assert all(good["claims"].values()), good["claims"]
 
 
+def test_sweep_run_that_cannot_run_is_an_error_not_a_failed_claim(sim, monkeypatch):
+    """A scenario whose simulation raises SimError is reported as an error of that run (the
+    CLI exits 2 on it), and the claims that needed it do not hold."""
+    real, calls = sc.run_teleop, []
+
+    def second_fails(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 2:  # the "adversarial" scenario of run_case
+            raise core.SimError(-1, 0, "injected")
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(sc, "run_teleop", second_fails)
+    row = sweep.run_case(sweep.draw_cases(1, 0)[0], CONFIG, sim)
+    ((index, scenario, error),) = sweep.errored_runs({"runs": [row]})
+    assert (index, scenario) == (row["index"], "adversarial") and "(injected)" in error
+    assert not row["claims"]["passivity"] and not row["claims"]["no_nan_fault"]
+
+
 def test_sweep_cli_runs_in_parallel_and_writes_json(tmp_path, capsys):
     out = tmp_path / "sweep.json"
     rc = cli.main(["sweep", "--runs", "4", "--jobs", "2", "--out", str(out), "--seed", "3"])

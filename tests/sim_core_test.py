@@ -437,3 +437,12 @@ def test_cli_track_and_bad_config(tmp_path, capsys):
     capsys.readouterr()
     assert cli.main(["fig1", "--out", str(tmp_path / "y"), "--config", str(many)]) == 2
     assert "5 obstacles configured, more than the runtime's" in capsys.readouterr().err
+    # arguments outside their bounds: argparse's exit 2, naming the bound
+    for argv, needle in (
+        (["track", "--duration", "0.002"], "--duration: must be finite and >= 0.5 s"),
+        (["track", "--duration", "nan"], "--duration: must be finite and >= 0.5 s"),
+        (["track", "--seed", "-1"], "--seed: must be >= 0"),
+    ):
+        with pytest.raises(SystemExit) as exc:
+            cli.main(argv)
+        assert exc.value.code == 2 and needle in capsys.readouterr().err

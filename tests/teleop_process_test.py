@@ -743,8 +743,29 @@ def test_journal_roundtrip_and_recovery(tmp_path):
     assert not process_io.journal_dir(tmp_path / "a.npz").exists()
     with pytest.raises(process_io.SetupError, match="does not exist"):
         process_io.Journal(tmp_path / "no" / "b.npz", chans, {})
+    (tmp_path / "isdir.npz").mkdir()
+    with pytest.raises(process_io.SetupError, match="is a directory, not a file name"):
+        process_io.Journal(tmp_path / "isdir.npz", chans, {})
     with pytest.raises(FileNotFoundError):
         process_io.read_log(tmp_path / "c.npz")
+
+
+def test_journal_close_failure_keeps_the_journal_and_no_temp_file(tmp_path, monkeypatch):
+    """A failing write of the .npz (disk full, say) leaves no temporary file behind and keeps
+    the journal, which read_log still reads."""
+    j = process_io.Journal(tmp_path / "d.npz", [("t", 1)], {})
+    row = j.next_row()
+    row[:] = (7.0,)
+    j.commit()
+
+    def full(*_args, **_kwargs):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(process_io.os, "replace", full)
+    with pytest.raises(OSError, match="No space left"):
+        j.close()
+    assert not (tmp_path / "d.npz.tmp.npz").exists() and not (tmp_path / "d.npz").exists()
+    np.testing.assert_array_equal(process_io.read_log(tmp_path / "d.npz")["t"], [7.0])
 
 
 def test_journal_of_a_killed_run_is_kept_when_the_log_is_reused(tmp_path, capsys):
@@ -861,6 +882,9 @@ def test_keygen_cli(tmp_path, capsys):
     assert code == 0 and stat.S_IMODE((tmp_path / "k").stat().st_mode) == 0o600
     code, err = _cli(capsys, "keygen", str(tmp_path / "k"))
     assert code == 2 and "refusing to overwrite" in err
+    (tmp_path / "d").mkdir()
+    code, err = _cli(capsys, "keygen", "--force", str(tmp_path / "d"))
+    assert code == 2 and "is a directory, not a key file name" in err
 
 
 @pytest.mark.parametrize(
@@ -880,7 +904,16 @@ def test_keygen_cli(tmp_path, capsys):
         (("master", "--key", "{key}", "--command-rate-hz", "2000"), "--command-rate-hz = 2000"),
         (("master", "--key", "{key}", "--human", "nobody.json"), "not fig1, hold or a readable"),
         (("master", "--key", "{key}", "--rate-hz", "-5"), "must be finite and > 0"),
+        (("onboard", "--key", "{key}", "--seed", "-1"), "--seed: must be >= 0"),
+        (
+            ("master", "--key", "{key}", "--rate-hz", "100"),
+            "the master coupling is not passive at 100 Hz on axis x: D_device = 1.2",
+        ),
         (("onboard", "--key", "{key}", "--plant", "none"), "--plant none needs --mavlink"),
+        (  # no simulated plant: its rate does not constrain the control rate
+            ("onboard", "--key", "{key}", "--plant", "none", "--rate-hz", "300"),
+            "--plant none needs --mavlink",
+        ),
         (
             ("onboard", "--key", "{key}", "--plant", "none", "--mavlink", "udpout:1.2.3.4:5"),
             "use udpin",
