@@ -93,11 +93,15 @@ def verify_derivatives() -> tuple[sp.Matrix, sp.Matrix]:
     ``p -> p_dot`` of (11), ``qbar -> qbar_dot``, ``qbar_dot -> qbar_ddot``,
     ``qbar_ddot -> qbar_dddot``.
 
+    The expressions compared are :func:`build_virtual_point`'s own (those codegen uses),
+    with the generic potential's gradient, Hessian and Hessian rate substituted for their
+    free symbols; its ``pdddot_rate`` (``(dH/dt) pdot`` given) is compared too.
+
     Returns
     -------
     tuple of sympy.Matrix
-        ``d/dt (11) - (13)`` and ``d^2/dt^2 (11) - (14)``, both simplified (zero when the
-        printed (13)-(14) are right).
+        ``d/dt (11) - (13)`` and ``d^2/dt^2 (11) - (14)``, both simplified (zero when
+        (13)-(14) as built are right; the second stacks ``pdddot`` and ``pdddot_rate``).
     """
     p = vector("p")
     qbar, qbar_dot, qbar_ddot, qbar_dddot = (
@@ -114,9 +118,21 @@ def verify_derivatives() -> tuple[sp.Matrix, sp.Matrix]:
     pddot = time_derivative(pdot, rates)
     pdddot = time_derivative(pddot, rates)
     hess_dot = time_derivative(hess, rates)
-    printed_13 = eta * qbar_dot - hess * pdot
-    printed_14 = eta * qbar_ddot - hess * printed_13 - hess_dot * pdot
+    vp = build_virtual_point()
+    generic = {vp.eta: eta}
+    for built, value in (
+        (vp.qbar, qbar),
+        (vp.qbar_dot, qbar_dot),
+        (vp.qbar_ddot, qbar_ddot),
+        (vp.grad, grad),
+        (vp.hess, hess),
+        (vp.hess_dot, hess_dot),
+        (vp.hess_dot_pdot, sp.Matrix(hess_dot) * pdot),
+    ):
+        generic.update(zip(list(built), list(value), strict=True))
+    built_13 = vp.pddot.subs(generic)
+    built_14 = vp.pdddot.subs(generic).col_join(vp.pdddot_rate.subs(generic))
     return (
-        sp.simplify(sp.Matrix(pddot) - printed_13),
-        sp.simplify(sp.Matrix(pdddot) - printed_14),
+        sp.simplify(sp.Matrix(pddot) - built_13),
+        sp.simplify(sp.Matrix(pdddot).col_join(sp.Matrix(pdddot)) - built_14),
     )

@@ -78,6 +78,55 @@ def test_E1_printed_eq10_is_not_the_time_derivative_of_v():
         printed = np.ravel(printed_f(*full_args(t)))
         assert np.max(np.abs(fd - derived)) < 1e-6
         assert np.max(np.abs(fd - printed)) > 0.1
+    # E2: the derived v_dot needs x_d's third derivative and nothing beyond the law's inputs
+    assert all(law.vdot.has(s) for s in law.xd_dddot)
+    assert law.vdot.free_symbols <= set(args) | {u.m, u.g, law.b, law.k}
+
+
+# --- E17: the underbrace of (3) -------------------------------------------------------------
+
+
+def test_E17_v_of_3_excludes_v_e():
+    """Printed, the underbrace ``=: v`` of (3) covers ``+ v_e``: then ``v = lam R e3`` and
+    ``v_e = lam R e3 - v = 0`` identically, so (7) would demand ``gamma (e_dot + eps e) = 0``.
+    Along a closed-loop flight of (1)-(2) under the derived law, ``gamma (e_dot + eps e)`` is
+    far from zero, while the derived ``v_e = lam R e3 - v`` (``v`` without ``v_e``) obeys (7)
+    to finite-difference accuracy."""
+    law = backstepping.build_tracking_law()
+    u = law.uav
+    m, g, b, k, gamma, alpha, eps = 0.5, 9.81, 2.0, 2.0, 10.0, 6.0, 2.0
+    consts = {u.m: m, u.g: g, law.b: b, law.k: k, law.gamma: gamma, law.alpha: alpha}
+    consts |= {law.eps: eps, law.w3: 0.0}
+    args = (*u.x, *u.xdot, *u.R, u.lam, *law.xd, *law.xd_dot, *law.xd_ddot, *law.xd_dddot)
+    f = {
+        name: sp.lambdify(args, sp.Matrix(expr).subs(consts), "numpy")
+        for name, expr in (
+            ("v_e", law.v_e),
+            ("w", law.w),
+            ("lamdot", [law.lamdot]),
+            ("coupling", gamma * (law.edot + eps * law.e)),
+        )
+    }
+
+    def call(name, s, t):
+        return np.ravel(f[name](*s[0:15], s[15], *np.concatenate(_reference(t)))).astype(float)
+
+    def rhs(t, s):
+        R = s[6:15].reshape(3, 3)
+        w = call("w", s, t)
+        S = np.array([[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]])
+        acc = (-s[15] * R[:, 2] + m * g * np.array([0, 0, 1.0])) / m
+        return np.concatenate([s[3:6], acc, (R @ S).ravel(), call("lamdot", s, t)])
+
+    # Off the reference and with lam != m g: v_e(0) != 0.
+    s0 = np.concatenate([[1.3, -0.2, 0.4], [0.2, 0.9, -0.1], np.eye(3).ravel(), [0.8 * m * g]])
+    sol = solve_ivp(rhs, (0, 2), s0, dense_output=True, method="DOP853", **RTOL)
+    assert sol.success
+    for t in (0.1, 0.3, 0.6):  # while the errors are large (they decay as Theorem 1 says)
+        fd = _central_difference(lambda tt: call("v_e", sol.sol(tt), tt), t)
+        v_e, coupling = call("v_e", sol.sol(t), t), call("coupling", sol.sol(t), t)
+        assert np.max(np.abs(fd - (coupling - alpha * v_e))) < 1e-6  # (7), derived v
+        assert np.max(np.abs(coupling)) > 0.1  # the printed reading's (7) fails
 
 
 # --- E3: which of P > 0 and Q > 0 implies which -------------------------------------------
@@ -413,21 +462,39 @@ def test_E12_potential_vanishing_at_the_obstacle_lets_the_vp_in():
 # --- E14: Theorem 2.2 -------------------------------------------------------------------------
 
 
-def test_E14_steady_state_human_force():
+@pytest.mark.parametrize("wall", [False, True])
+def test_E14_steady_state_human_force(wall):
+    """Symbolically, and by integrating the teleoperation loop: a constant human force f on
+    the device (M q_ddot + D q_dot = tau + f), the coupling (19) with ybar = y, the filter
+    (12), the VP (11) and a UAV on the VP (x_dot = p_dot), y of (18).  At rest f equals
+    (K1/eta)(x_dot + grad phi): (a) free space, grad = 0 and the VP cruises; (b) the VP held
+    by a wall (a quadratic potential beyond x = 0.3 m), x_dot = 0 and grad != 0."""
     force, residual = haptics.steady_state_force()
     assert residual == sp.zeros(3, 1)
-    # Numeric: the device M q_ddot + D q_dot = tau + f with f = K1 y held, settles at q = y.
-    M, D, B, K1, K = 0.05, 0.2, 1.0, 10.0, 30.0
-    y = np.array([0.05, -0.02, 0.01])
-    f = K1 * y
+    M, D, B, K1, K, eta, bp = 0.05, 0.2, 1.0, 10.0, 30.0, 10.0, 4.0
+    f = np.array([0.3, -0.2, 0.1])
+    stiffness = 50.0 if wall else 0.0
+
+    def grad(p):
+        return stiffness * np.maximum(p - 0.3, 0.0) * np.array([1.0, 0.0, 0.0])
 
     def rhs(t, s):
-        q, qd = s[:3], s[3:]
-        tau = -B * qd - K1 * q - K * (q - y)
-        return np.concatenate([qd, (tau + f - D * qd) / M])
+        q, qd, qb, qbd, p = s[0:3], s[3:6], s[6:9], s[9:12], s[12:15]
+        xdot = eta * qb - grad(p)  # (11), the UAV on the VP
+        y = (xdot + grad(p)) / eta  # (18)
+        tau = -B * qd - K1 * q - K * (q - y)  # (19), ybar = y
+        qbdd = bp**2 * (q - qb) - 2 * bp * qbd  # (12), k' = b'^2
+        return np.concatenate([qd, (tau + f - D * qd) / M, qbd, qbdd, xdot])
 
-    sol = solve_ivp(rhs, (0, 20), np.zeros(6), **RTOL)
-    assert np.allclose(sol.y[:3, -1], y, atol=1e-9)
+    sol = solve_ivp(rhs, (0, 40), np.zeros(15), method="LSODA", rtol=1e-10, atol=1e-12)
+    s = sol.y[:, -1]
+    p, qb = s[12:15], s[6:9]
+    xdot, g = eta * qb - grad(p), grad(p)
+    assert np.allclose(f, K1 / eta * (xdot + g), atol=1e-6)
+    if wall:
+        assert abs(xdot[0]) < 1e-6 and g[0] > 0.1  # (b)
+    else:
+        assert np.allclose(g, 0.0) and np.linalg.norm(xdot) > 0.1  # (a)
 
 
 @pytest.mark.parametrize("name", ["P", "Q"])

@@ -162,7 +162,7 @@ def test_filter_critical_damping_and_exact_step():
 
 def test_vp_13_14_follow_from_11():
     d13, d14 = virtual_point.verify_derivatives()
-    assert d13 == sp.zeros(3, 1) and d14 == sp.zeros(3, 1)
+    assert d13 == sp.zeros(3, 1) and d14 == sp.zeros(6, 1)  # d14: pdddot and pdddot_rate
 
 
 def test_teleop_lyapunov_derived_forms():
@@ -218,7 +218,16 @@ def test_prop1_bound_matches_closed_form():
 
 def test_pspm_ellipsoid_size_and_kkt_point():
     ps = pspm.derive_pspm()
-    assert not any(ps.rho_value.has(s) for s in ps.ybar)
+    # E(k) >= 0 is the ellipsoid ||ybar - q||_K^2 <= rho: 2 E(k) = rho - ||ybar - q||_K^2 for
+    # every ybar, with E(k) = E + D_min - (||q - ybar||_K^2 - ||q - ybar(k-1)||_K^2) / 2
+    # retyped here from PSPM's definition, and rho free of ybar.
+    K, q, ybar = ps.K, ps.q, ps.ybar
+    knorm2 = sum(K[i] * (q[i] - ybar[i]) ** 2 for i in range(3))
+    knorm2_prev = sum(K[i] * (q[i] - ps.ybar_prev[i]) ** 2 for i in range(3))
+    energy = ps.E_prev + ps.Dmin_prev - (knorm2 - knorm2_prev) / 2
+    assert sp.expand(2 * energy - (ps.rho_value - knorm2)) == 0
+    assert sp.expand(ps.energy - energy) == 0
+    assert not any(ps.rho_value.has(s) for s in ybar)
     # The KKT point satisfies stationarity for any mu.
     resid = ps.ybar_of_mu - ps.y + ps.mu * sp.diag(*ps.K) * (ps.ybar_of_mu - ps.q)
     assert sp.simplify(resid) == sp.zeros(3, 1)
