@@ -234,8 +234,14 @@ def _build_vectors() -> dict:
     cmd_mask = _mask([proto.PacketType.HELLO, proto.PacketType.COMMAND])
     all_mask = _mask(proto.PacketType)
 
-    def go(group: str, step: dict) -> dict:
+    def go(group: str, step: dict, want: str | None = None, newest: bool | None = None) -> dict:
+        """Run a step; ``want``/``newest``: the verdict it must have (asserted here, so that a
+        regression of the Python protocol cannot be written into the vectors)."""
         res = r.run(step)
+        if want is not None:
+            assert res["reason"] == want, (step, res)
+        if newest is not None:
+            assert res["newest"] is newest, (step, res)
         groups.setdefault(group, []).append({**step, "expect": res})
         return res
 
@@ -306,30 +312,30 @@ def _build_vectors() -> dict:
     h = go(s, {"op": "mhello", "nonce_m": NM.hex()})["packet"]
     a = go(s, {"op": "orx", "packet": h, "nonce_o": NO.hex()})["reply"]
     early = r.run({"op": "data", "type": 3, "status": 0, "seq": 1, "v": q, **base})["packet"]
-    go(s, {"op": "mrx", "packet": a})
-    go(s, {"op": "mrx", "packet": a})  # replayed HELLO_ACK: unsolicited
+    go(s, {"op": "mrx", "packet": a}, "ok")
+    go(s, {"op": "mrx", "packet": a}, "unsolicited")  # replayed HELLO_ACK
     cmds = [
         go(s, {"op": "mcmd", "t_send_ns": 1000 + k, "t_echo_ns": 0, "v": [k, 0.5, -k]})["packet"]
         for k in range(1, 71)
     ]
-    go(s, {"op": "orx", "packet": cmds[0]})  # confirms the session
-    go(s, {"op": "orx", "packet": cmds[0]})  # replay
-    go(s, {"op": "orx", "packet": cmds[2]})  # seq 3 before 2: newest
-    go(s, {"op": "orx", "packet": cmds[1]})  # reordered within the window: accepted once
-    go(s, {"op": "orx", "packet": cmds[1]})  # replay
-    go(s, {"op": "orx", "packet": cmds[69]})  # seq 70: window now 7..70
-    go(s, {"op": "orx", "packet": cmds[5]})  # seq 6: too old
-    go(s, {"op": "orx", "packet": cmds[6]})  # seq 7: oldest in window, accepted
-    go(s, {"op": "orx", "packet": cmds[6]})  # replay
-    go(s, {"op": "orx", "packet": _flip(cmds[40], 50)})  # forged
-    go(s, {"op": "orx", "packet": cmds[40][:-2]})  # truncated
-    go(s, {"op": "orx", "packet": early})  # authentic, seq 1 below the window: too old
+    go(s, {"op": "orx", "packet": cmds[0]}, "ok", newest=True)  # confirms the session
+    go(s, {"op": "orx", "packet": cmds[0]}, "replay")
+    go(s, {"op": "orx", "packet": cmds[2]}, "ok", newest=True)  # seq 3 before 2
+    go(s, {"op": "orx", "packet": cmds[1]}, "ok", newest=False)  # reordered: accepted once
+    go(s, {"op": "orx", "packet": cmds[1]}, "replay")
+    go(s, {"op": "orx", "packet": cmds[69]}, "ok", newest=True)  # seq 70: window now 7..70
+    go(s, {"op": "orx", "packet": cmds[5]}, "too_old")  # seq 6
+    go(s, {"op": "orx", "packet": cmds[6]}, "ok", newest=False)  # seq 7: oldest in window
+    go(s, {"op": "orx", "packet": cmds[6]}, "replay")
+    go(s, {"op": "orx", "packet": _flip(cmds[40], 50)}, "bad_tag")  # forged
+    go(s, {"op": "orx", "packet": cmds[40][:-2]}, "truncated")
+    go(s, {"op": "orx", "packet": early}, "too_old")  # authentic, seq 1 below the window
     f1 = go(s, {"op": "ofb", "t_send_ns": 555, "t_echo_ns": 1070, "status": 0x8, "v": q})
     f2 = go(s, {"op": "ofb", "t_send_ns": 556, "t_echo_ns": 1070, "status": 0x301, "v": q})
-    go(s, {"op": "mrx", "packet": f2["packet"]})
-    go(s, {"op": "mrx", "packet": f1["packet"]})
-    go(s, {"op": "mrx", "packet": f1["packet"]})
-    go(s, {"op": "mrx", "packet": cmds[3]})  # a COMMAND at the master: bad type
+    go(s, {"op": "mrx", "packet": f2["packet"]}, "ok", newest=True)
+    go(s, {"op": "mrx", "packet": f1["packet"]}, "ok", newest=False)  # older, in the window
+    go(s, {"op": "mrx", "packet": f1["packet"]}, "replay")
+    go(s, {"op": "mrx", "packet": cmds[3]}, "bad_type")  # a COMMAND at the master
     go(s, {"op": "counters", "who": "onboard"})
     go(s, {"op": "counters", "who": "master"})
     return {"version": proto.VERSION, "key": KEY.hex(), "groups": groups, **_session_change()}
@@ -340,8 +346,10 @@ def _session_change() -> dict:
     steps: list[dict] = []
     r2 = PyRunner()
 
-    def go(step: dict) -> dict:
+    def go(step: dict, want: str | None = None) -> dict:
         res = r2.run(step)
+        if want is not None:
+            assert res["reason"] == want, (step, res)
         steps.append({**step, "expect": res})
         return res
 
@@ -358,32 +366,32 @@ def _session_change() -> dict:
         go({"op": "mcmd", "t_send_ns": k, "t_echo_ns": 0, "v": [0, 0, k]})["packet"]
         for k in range(1, 4)
     ]
-    go({"op": "orx", "packet": old[0]})
-    go({"op": "orx", "packet": old[1]})
+    go({"op": "orx", "packet": old[0]}, "ok")
+    go({"op": "orx", "packet": old[1]}, "ok")
     # a new HELLO (as from a restarted master): a new session once confirmed
     fb_old = go({"op": "ofb", "t_send_ns": 9, "t_echo_ns": 2, "status": 0, "v": [1, 2, 3]})
     h2 = go({"op": "mhello", "nonce_m": NM2.hex()})["packet"]
-    go({"op": "mrx", "packet": fb_old["packet"]})  # old session still current at the master
-    a2 = go({"op": "orx", "packet": h2, "nonce_o": NO2.hex()})["reply"]
-    go({"op": "orx", "packet": old[2]})  # old session still current on board until confirmed
-    go({"op": "mrx", "packet": a2})
+    go({"op": "mrx", "packet": fb_old["packet"]}, "ok")  # old session still current at master
+    a2 = go({"op": "orx", "packet": h2, "nonce_o": NO2.hex()}, "ok")["reply"]
+    go({"op": "orx", "packet": old[2]}, "ok")  # old session current on board until confirmed
+    go({"op": "mrx", "packet": a2}, "ok")
     new = [
         go({"op": "mcmd", "t_send_ns": 100 + k, "t_echo_ns": 0, "v": [k, k, k]})["packet"]
         for k in range(1, 3)
     ]
-    go({"op": "orx", "packet": new[0]})  # seq 1 of the new session: accepted, switches
-    go({"op": "orx", "packet": old[2]})  # old session: refused
-    go({"op": "mrx", "packet": fb_old["packet"]})  # old session at the master: refused
-    go({"op": "orx", "packet": new[1]})
+    go({"op": "orx", "packet": new[0]}, "ok")  # seq 1 of the new session: switches
+    go({"op": "orx", "packet": old[2]}, "old_session")
+    go({"op": "mrx", "packet": fb_old["packet"]}, "old_session")  # at the master
+    go({"op": "orx", "packet": new[1]}, "ok")
     fb_new = go({"op": "ofb", "t_send_ns": 10, "t_echo_ns": 102, "status": 0, "v": [4, 5, 6]})
-    go({"op": "mrx", "packet": fb_new["packet"]})
-    go({"op": "mrx", "packet": a})  # stale HELLO_ACK of the first session: unsolicited
+    go({"op": "mrx", "packet": fb_new["packet"]}, "ok")
+    go({"op": "mrx", "packet": a}, "unsolicited")  # stale HELLO_ACK of the first session
     go({"op": "counters", "who": "onboard"})
     go({"op": "counters", "who": "master"})
     # a fresh onboard (rebooted) refuses everything until a handshake
     go({"op": "reset"})
-    go({"op": "orx", "packet": new[1]})
-    go({"op": "mrx", "packet": fb_new["packet"]})
+    go({"op": "orx", "packet": new[1]}, "no_session")
+    go({"op": "mrx", "packet": fb_new["packet"]}, "no_session")
     go({"op": "counters", "who": "onboard"})
     return {"session_change": steps}
 
