@@ -440,7 +440,9 @@ def _link(data: dict[str, Any], haptic_rate_hz: float, source: str) -> LinkConfi
         if key in table:
             values[key] = _number(table, "link", key)
     link = LinkConfig(**values)
-    check_link(link, haptic_rate_hz)
+    # The plant rate is checked where a simulated plant runs (teleop onboard with --plant
+    # sim): a file for an autopilot or for the master may leave it at its default.
+    check_link(link, haptic_rate_hz, simulated_plant=False)
     return link
 
 

@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 from quadstep.teleop.process_io import format_address
 
-from quadstep.config import ConfigError, LinkConfig, load, parse, parse_address
+from quadstep.config import ConfigError, LinkConfig, check_link, load, parse, parse_address
 
 ROOT = Path(__file__).resolve().parent.parent
 EXAMPLE = ROOT / "examples" / "hummingbird.toml"
@@ -104,7 +104,6 @@ def test_link_key_file_is_relative_to_the_config(tmp_path):
     [
         ("control_rate_hz", 0.0, r"\[link\] control_rate_hz = 0.0 must be > 0"),
         ("command_timeout_s", -1.0, r"\[link\] command_timeout_s = -1.0 must be >= 0"),
-        ("plant_rate_hz", 1100.0, r"plant_rate_hz = 1100.0 must be an integer multiple"),
         ("feedback_rate_hz", 400.0, r"feedback_rate_hz = 400.0 must not exceed"),
         ("command_rate_hz", 2000.0, r"command_rate_hz = 2000.0 must not exceed the haptic rate"),
         ("mavlink_rate_hz", 20.0, r"mavlink_rate_hz = 20.0 must be >= 50"),
@@ -120,6 +119,17 @@ def test_link_invalid_values_are_named(key, value, message):
     data["link"][key] = value
     with pytest.raises(ConfigError, match=message):
         parse(data)
+
+
+def test_plant_rate_is_checked_only_where_a_plant_runs():
+    """A file for an autopilot or the master may leave plant_rate_hz off the control rate's
+    multiples; check_link refuses it for a simulated plant (teleop onboard --plant sim)."""
+    data = _example()
+    data["link"]["plant_rate_hz"] = 1100.0
+    link = parse(data).link
+    check_link(link, 1000.0, simulated_plant=False)
+    with pytest.raises(ConfigError, match=r"plant_rate_hz = 1100.0 must be an integer multiple"):
+        check_link(link, 1000.0)
 
 
 def test_parse_address():

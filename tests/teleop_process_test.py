@@ -923,6 +923,10 @@ def test_keygen_cli(tmp_path, capsys):
             "--feedback-rate-hz = 500.0 must not exceed [link] control_rate_hz",
         ),
         (("onboard", "--key", "{key}", "--plant-rate-hz", "1100"), "integer multiple"),
+        (  # from the file: checked where the simulated plant runs
+            ("onboard", "--key", "{key}", "--config", "{plant1100}"),
+            "[link] plant_rate_hz = 1100.0 must be an integer multiple",
+        ),
         (
             ("onboard", "--key", "{key}", "--mavlink-rate-hz", "20", "--mavlink", "udpout:x:1"),
             ">= 50",
@@ -940,7 +944,11 @@ def test_cli_bad_input_exits_2_and_names_it(tmp_path, capsys, argv, message):
     key = process_io.write_key(tmp_path / "k")
     short = tmp_path / "s"
     short.write_bytes(b"1234")
-    argv = tuple(a.format(key=key, short=short) for a in argv)
+    plant1100 = tmp_path / "plant1100.toml"
+    plant1100.write_text(
+        CONFIG.read_text().replace("plant_rate_hz = 1000.0", "plant_rate_hz = 1100.0", 1)
+    )
+    argv = tuple(a.format(key=key, short=short, plant1100=plant1100) for a in argv)
     code, err = _cli(capsys, *argv)
     assert code == 2, err
     assert message in err
