@@ -308,8 +308,10 @@ class OnboardReference:
         x0: Any = (0.0, 0.0, 0.0),
         xdot0: Any = (0.0, 0.0, 0.0),
         R0: Any = None,
+        epsilon: float = float(np.finfo(float).eps),
     ) -> None:
         self.cfg, self.C = cfg, constants
+        self.epsilon = epsilon  # of the build mirrored: step item 5's rounding bound
         self.slots = constants.QS_MAX_OBSTACLES
         self.obs = obstacle_matrix(cfg, self.slots)
         self.gains = (cfg.m, cfg.g, cfg.b, cfg.k, cfg.gamma, cfg.alpha, cfg.eps)
@@ -575,20 +577,24 @@ class OnboardReference:
             if nd > allowed_i:
                 delta = delta * (allowed_i / nd)
                 flags |= C.QS_FLAG_VP_STEP_LIMITED
-            # within rounding of r_in (B with the double build's epsilon): cut and check
-            eps, scale = np.finfo(float).eps, self._rounding_scale
-            slope, offset = (1.0 - frac) - 32 * eps, 48 * eps * scale
-            if math.isfinite(gap_i) and not slope * gap_i > offset:
-                cap = gap_i - 2.0 * 16 * eps * (2.0 * gap_i + 3.0 * scale)
-                nd = float(np.linalg.norm(delta))
+            # filter first (as the runtime: a move near r_in is checked with the new state)
+            qb, qbd, _ = pn.filter_step(qb, qbd, q_used, c.bp, h)
+            # within rounding of r_in (B with the mirrored build's epsilon): cut and check
+            eps, scale = self.epsilon, self._rounding_scale
+            slope, offset = (1.0 - 32 * eps) - frac, 48 * eps * scale
+            nd = float(np.linalg.norm(delta))
+            if math.isfinite(gap_i) and not slope * gap_i > offset and math.isfinite(nd):
+                bound = 32 * eps * gap_i + offset
+                cap = gap_i - 2.0 * bound
                 if cap > 0 and nd > cap:
                     delta = delta * (cap / nd)
-                if self._gap(p + delta) > 0:
-                    p = p + delta
+                moved = p + delta
+                derivs = pn.vp(moved, qb, qbd, self._qbar_ddot(qb, qbd, q_used), c.eta, self.obs)
+                if _finite(*derivs[:5]) and self._gap(moved) >= min(gap_i, bound):
+                    p = moved
                 flags |= C.QS_FLAG_VP_STEP_LIMITED
             else:
                 p = p + delta
-            qb, qbd, _ = pn.filter_step(qb, qbd, q_used, c.bp, h)
             min_gap = min(min_gap, self._gap(p))
             finite = _finite(p, qb, qbd)
 

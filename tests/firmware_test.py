@@ -108,6 +108,11 @@ def C() -> ref.HeaderConstants:
     return ref.parse_header()
 
 
+def _epsilon(fw: fb.FirmwareLibrary) -> float:
+    """Machine epsilon of the build under test (the reference's rounding bound, item 5)."""
+    return float(np.finfo(fw.dtype).eps)
+
+
 @pytest.fixture(scope="module")
 def base_cfg() -> fb.OnboardConfig:
     return fb.OnboardConfig.from_config(qconfig.load(HUMMINGBIRD))
@@ -427,7 +432,7 @@ def run_closed_loop(
     ref_cfg = cfg if fw.precision == "double" else round_config(cfg, dtype)
     x0, v0, R0 = np.zeros(3), np.zeros(3), rot_z(0.3)
     uav = fw.onboard(cfg, cast(x0), cast(v0), cast(R0))
-    r = ref.OnboardReference(ref_cfg, C, cast(x0), cast(v0), cast(R0))
+    r = ref.OnboardReference(ref_cfg, C, cast(x0), cast(v0), cast(R0), epsilon=_epsilon(fw))
     assert r.init_status == C.QS_OK
     plant = Plant(cfg.m, cfg.g, x0, v0, R0)
     sc = make_scenario(dt, steps)
@@ -816,7 +821,7 @@ def _lockstep(fw, C, cfg, events, steps, dt, x=None, v=None, R=None):
     v = np.zeros(3) if v is None else v
     R = np.eye(3) if R is None else R
     uav = fw.onboard(cfg, x, v, R)
-    r = ref.OnboardReference(ref_cfg, C, x, v, R)
+    r = ref.OnboardReference(ref_cfg, C, x, v, R, epsilon=_epsilon(fw))
     rows = []
     dt = float(fw.dtype.type(dt))
     for n in range(steps):
@@ -1124,7 +1129,9 @@ def test_vp_never_enters_r_in_dense_approach(fw, C, base_cfg, variant):
     steps = round(8.0 / dt)
     obs = ref.obstacle_matrix(cfg, 4)
     uav = fw.onboard(cfg)
-    r = ref.OnboardReference(cfg if fw.precision == "double" else round_config(cfg, fw.dtype), C)
+    r = ref.OnboardReference(
+        cfg if fw.precision == "double" else round_config(cfg, fw.dtype), C, epsilon=_epsilon(fw)
+    )
     q = np.array([0.12, 0.0, 0.0])
     uav.on_command(q, 1, 0.0)
     r.on_command(q.astype(fw.dtype).astype(float), 1, 0.0)
@@ -1230,7 +1237,9 @@ def test_mailbox_busy_keeps_previous_command(fw, C, base_cfg):
     """A writer holding the sequence lock (generation odd) during all the reader's attempts."""
     cfg = base_cfg
     uav = fw.onboard(cfg)
-    r = ref.OnboardReference(cfg if fw.precision == "double" else round_config(cfg, fw.dtype), C)
+    r = ref.OnboardReference(
+        cfg if fw.precision == "double" else round_config(cfg, fw.dtype), C, epsilon=_epsilon(fw)
+    )
     x, v, R, dt = np.zeros(3), np.zeros(3), np.eye(3), float(fw.dtype.type(0.005))
     q1, q2 = np.array([0.02, 0.0, 0.0]), np.array([0.0, -0.03, 0.0])
     tol = DOUBLE_TOL if fw.precision == "double" else 1e-5

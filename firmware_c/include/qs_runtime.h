@@ -238,9 +238,9 @@ typedef struct {
   /* cfg as the generated functions take it, packed by init (cfg must not change after). */
   qs_real obstacle_table[6 * QS_MAX_OBSTACLES]; /* columns (p_o, r_in, r_out, gain) */
   qs_real gain_vector[7];                       /* (m, g, b, k, gamma, alpha, eps) */
-  qs_real vp_rounding_scale;  /* m, max over used slots of ||p_o||_1 + r_in (step item 5) */
-  qs_real vp_check_slope;     /* a VP move of clearance D is checked unless */
-  qs_real vp_check_offset;    /* m, slope D > offset (docs/firmware.md item 5) */
+  qs_real vp_check_slope;  /* a VP move of clearance D is checked unless slope D > offset */
+  qs_real vp_check_offset; /* m, 3 F eps S with S = max over used slots of ||p_o||_1 + r_in
+                              (docs/firmware.md item 5) */
   /* exp(A h) of the filter (12) for the last (sub-)step length h, so that the exponential is
    * evaluated only when h changes (control loop only). */
   qs_real filter_h;             /* s, valid if filter_valid */

@@ -32,9 +32,9 @@
 
 /* docs/firmware.md item 5: a VP move keeps a computed clearance D > 0 as long as the part
  * (1 - vp_step_fraction) D it may not use exceeds B = QS_VP_ROUNDING_FACTOR *
- * QS_REAL_EPSILON * (2 D + 3 vp_rounding_scale), a bound on the rounding of p + Delta and of
- * the distances (about 10 epsilon (||p||_1 + S) with ||p||_1 <= sqrt(3) (D + S); 16 for
- * margin).  Below that the move is checked. */
+ * QS_REAL_EPSILON * (2 D + 3 S), S = max over used slots of ||p_o||_1 + r_in, a bound on the
+ * rounding of p + Delta and of the distances (about 10 epsilon (||p||_1 + S) with ||p||_1 <=
+ * sqrt(3) (D + S); 16 for margin).  Below that the move is checked. */
 #define QS_VP_ROUNDING_FACTOR 16
 
 /* Init, the configuration checks and the fault path run once or rarely: GCC and Clang

@@ -139,7 +139,8 @@ static void qs_pack_gains(const qs_onboard_config_t* c, qs_real g[7])
 /* Column j of the generated 6 x QS_MAX_OBSTACLES matrix: p_o (3), r_in, r_out, gain.
  * Returns S = max over used slots (gain > 0) of ||p_o||_1 + r_in (0 if none): the
  * obstacles' part of the step's VP rounding bound (item 5). */
-static qs_real qs_pack_obstacles(const qs_onboard_config_t* c, qs_real o[6 * QS_MAX_OBSTACLES])
+static qs_real qs_pack_obstacles(const qs_onboard_config_t* c,
+                                 qs_real o[6 * QS_MAX_OBSTACLES])
 {
   qs_real scale = QS_R(0);
   int j;
@@ -433,20 +434,20 @@ QS_COLD static qs_status qs_onboard_start(qs_onboard_t* s, const qs_real x0[3],
   qs_real v[3];
   qs_real lam0;
   qs_real mg;
+  qs_real scale; /* m, S of step item 5's rounding bound */
   uint32_t flags = 0;
   int i;
 
   /* The configuration as the generated functions take it, packed once (cfg is fixed). */
-  s->vp_rounding_scale = qs_pack_obstacles(c, s->obstacle_table);
+  scale = qs_pack_obstacles(c, s->obstacle_table);
   qs_pack_gains(c, s->gain_vector);
   /* Step item 5's rounding bound B = F eps (2 D + 3 S), S = max over used slots of
    * ||p_o||_1 + r_in: a move limited to vp_step_fraction D leaves (1 - f) D, which covers B
    * exactly where D ((1 - f) - 2 F eps) > 3 F eps S; elsewhere moves are checked (always,
    * if (1 - f) <= 2 F eps). */
-  s->vp_check_slope = (QS_R(1) - c->vp_step_fraction) -
-                      QS_R(2 * QS_VP_ROUNDING_FACTOR) * QS_R(QS_REAL_EPSILON);
-  s->vp_check_offset = QS_R(3 * QS_VP_ROUNDING_FACTOR) * QS_R(QS_REAL_EPSILON) *
-                       s->vp_rounding_scale;
+  s->vp_check_slope = (QS_R(1) - QS_R(2 * QS_VP_ROUNDING_FACTOR) * QS_R(QS_REAL_EPSILON)) -
+                      c->vp_step_fraction; /* the constant folded: a threshold, not a bound */
+  s->vp_check_offset = QS_R(3 * QS_VP_ROUNDING_FACTOR) * QS_R(QS_REAL_EPSILON) * scale;
   /* Reference at the initial state: p = x0, qbar = qbar_dot = 0 under q = 0 (qbar_ddot = 0). */
   if (!qs_eval_vp(s, x0, qs_zero3, qs_zero3, qs_zero3, vp)) {
     return QS_ERR_NUMERIC;
@@ -626,16 +627,22 @@ static void qs_taylor_delta(const qs_vp_eval_t* vp, qs_real h, qs_real d[3])
 /* Item 5 within rounding of r_in (vp_check_slope D <= vp_check_offset): p += delta with
  * delta (already limited to vp_step_fraction D) cut to D - 2B, B = QS_VP_ROUNDING_FACTOR
  * epsilon (2 D + 3 S), where that is positive, and only if qs_eval_vp succeeds at the new p
- * (every clearance > 0, as the next evaluation computes it; it overwrites s->work.vp, which
- * the step no longer reads after the move), else p holds.  Returns QS_FLAG_VP_STEP_LIMITED:
- * a move this close to r_in is limited by the check whether or not it was cut. */
+ * with the filter state (qbar, qbar_dot) the next evaluation will use and leaves a clearance
+ * >= min(D, B) (so the VP never closes in on r_in below B, and moves away always pass);
+ * else p holds (nd: ||delta||).  qs_eval_vp overwrites s->work.vp, which the step no longer
+ * reads after the
+ * move.  Returns QS_FLAG_VP_STEP_LIMITED (a move this close to r_in is limited by the check
+ * whether or not it was cut).  The caller sends a non-finite move (nd) down the ordinary path,
+ * whose finiteness test faults (item 8). */
 QS_COLD static uint32_t qs_vp_move_near_r_in(qs_onboard_t* s, const qs_real qbar[3],
                                              const qs_real qbar_dot[3], const qs_real q[3],
-                                             qs_real D, const qs_real delta[3], qs_real p[3])
+                                             qs_real D, const qs_real delta[3], qs_real nd,
+                                             qs_real p[3])
 {
-  const qs_real cap = D - QS_R(2 * QS_VP_ROUNDING_FACTOR) * QS_R(QS_REAL_EPSILON) *
-                              (QS_R(2) * D + QS_R(3) * s->vp_rounding_scale);
-  const qs_real nd = qs_norm3(delta);
+  /* B = 2 F eps D + 3 F eps S, the second term precomputed by init */
+  const qs_real bound =
+      QS_R(2 * QS_VP_ROUNDING_FACTOR) * QS_R(QS_REAL_EPSILON) * D + s->vp_check_offset;
+  const qs_real cap = D - QS_R(2) * bound;
   qs_real scale = QS_R(1);
   qs_real moved[3];
   int i;
@@ -645,7 +652,8 @@ QS_COLD static uint32_t qs_vp_move_near_r_in(qs_onboard_t* s, const qs_real qbar
   for (i = 0; i < 3; ++i) {
     moved[i] = p[i] + delta[i] * scale;
   }
-  if (qs_eval_vp(s, moved, qbar, qbar_dot, q, &s->work.vp)) {
+  if (qs_eval_vp(s, moved, qbar, qbar_dot, q, &s->work.vp) &&
+      !(s->work.vp.clearance < ((D < bound) ? D : bound))) {
     for (i = 0; i < 3; ++i) {
       p[i] = moved[i];
     }
@@ -750,6 +758,7 @@ static qs_status qs_step(qs_onboard_t* s, const qs_real x[3], const qs_real xdot
   qs_real allowed = QS_R(0);
   qs_real d_full[3];        /* the VP displacement of a full step (with an obstacle) */
   qs_real norm_full = QS_R(0);
+  qs_real nd = QS_R(0); /* m, ||delta|| of the current sub-step (with an obstacle) */
   int n;
   int k;
   int i;
@@ -852,24 +861,31 @@ static qs_status qs_step(qs_onboard_t* s, const qs_real x[3], const qs_real xdot
         qs_taylor_delta(vp, h, delta);
       }
       if (have_obstacle) {
-        const qs_real nd = (n == 1) ? norm_full : qs_norm3(delta);
+        nd = (n == 1) ? norm_full : qs_norm3(delta);
         if (nd > allowed) {
           const qs_real scale = allowed / nd;
           for (i = 0; i < 3; ++i) {
             delta[i] = delta[i] * scale;
           }
+          nd = allowed; /* the length of delta now */
           flags |= QS_FLAG_VP_STEP_LIMITED;
         }
       }
-      if (have_obstacle && !(s->vp_check_slope * vp->clearance > s->vp_check_offset)) {
+      /* The filter first (it does not depend on p), so that a move checked near r_in is
+       * checked with the filter state the next evaluation uses. */
+      if (!qs_eval_filter(s, qbar_new, qbar_dot_new, q_used, h)) {
+        goto numeric_fault;
+      }
+      if (have_obstacle && !(s->vp_check_slope * vp->clearance > s->vp_check_offset) &&
+          qs_finite(nd)) {
         flags |= qs_vp_move_near_r_in(s, qbar_new, qbar_dot_new, q_used, vp->clearance, delta,
-                                      p_new);
+                                      nd, p_new);
       } else {
         for (i = 0; i < 3; ++i) {
           p_new[i] = p_new[i] + delta[i];
         }
       }
-      if (!qs_finite_n(p_new, 3) || !qs_eval_filter(s, qbar_new, qbar_dot_new, q_used, h)) {
+      if (!qs_finite_n(p_new, 3)) {
         goto numeric_fault;
       }
     }

@@ -684,8 +684,13 @@ static void* mailbox_writer(void* arg)
   while (!w->stop) {
     const qs_real v = (qs_real)(seq % 1000u) * QS_R(1e-3);
     const qs_real q[3] = {v, v, v};
+    volatile int pause;
     (void)qs_onboard_on_command(w->s, q, seq, 0);
     ++seq;
+    /* A short pause between posts: back to back, the writer can keep the reader busy for
+     * whole runs (QS_FLAG_MAILBOX_BUSY every step), and nothing is read. */
+    for (pause = 0; pause < 64; ++pause) {
+    }
   }
   w->posted = (uint32_t)seq;
   return NULL;
@@ -718,7 +723,7 @@ static void test_mailbox_under_a_writer_thread(void)
   w.stop = 1;
   QS_CHECK(pthread_join(writer, NULL) == 0);
   QS_CHECK(torn == 0);
-  QS_CHECK(changes > 1000); /* the writer ran alongside */
+  QS_CHECK(changes > 100); /* the writer ran alongside */
   printf("  mailbox stress: %d steps, %u commands posted, %d changes read, %d torn\n", n,
          w.posted, changes, torn);
 }
@@ -1501,7 +1506,10 @@ static void test_filter_transition_cache(void)
  * few rounding bounds). */
 static void test_vp_rounding_never_reaches_r_in(void)
 {
-  static const double origins[3] = {0.0, 1000.0, 5000.0};
+  /* Far from the origin for the precision under test, and the largest fraction below 1. */
+  static const double origins[3] = {0.0, QS_REAL_IS_DOUBLE ? 1e6 : 1000.0,
+                                    QS_REAL_IS_DOUBLE ? 1e7 : 5000.0};
+  const qs_real fraction = QS_REAL_IS_DOUBLE ? (qs_real)0.99999999999999989 : (qs_real)0.99999994f;
   static const int substeps[2] = {1, 16};
   int o;
   int k;
@@ -1521,7 +1529,7 @@ static void test_vp_rounding_never_reaches_r_in(void)
       c.obstacles[0].r_in = QS_R(0.5);
       c.obstacles[0].r_out = QS_R(1.5);
       c.obstacles[0].gain = QS_R(1e-6);
-      c.vp_step_fraction = QS_R(0.99999994);
+      c.vp_step_fraction = fraction;
       c.vp_max_substeps = substeps[k];
       c.command_timeout = QS_R(1e9);
       c.thrust_max = QS_R(1000.0);
