@@ -14,6 +14,8 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from .argtypes import int_at_least
+
 __all__ = ["main"]
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
@@ -68,16 +70,6 @@ def _tune(args: argparse.Namespace) -> int:
     return tune.run(args)
 
 
-def _at_least_one(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
-    return value
-
-
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="quadstep", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -89,7 +81,7 @@ def _parser() -> argparse.ArgumentParser:
     p = sub.add_parser("generate", help="generate C99 into generated/")
     p.add_argument("--out", default=str(REPO_ROOT / "generated"), help="output directory")
     p.add_argument(
-        "--obstacles", type=_at_least_one, default=4, help="obstacle columns of qs_vp (>= 1)"
+        "--obstacles", type=int_at_least(1), default=4, help="obstacle columns of qs_vp (>= 1)"
     )
     p.add_argument("--check", action="store_true", help="fail if the output would change")
     p.set_defaults(func=_generate)

@@ -25,6 +25,8 @@ import sys
 from collections.abc import Sequence
 from typing import Any
 
+from ..argtypes import SEED, int_at_least
+
 __all__ = ["add_arguments", "main", "run"]
 
 
@@ -32,9 +34,7 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--config", default=None, help="TOML configuration (default examples/hummingbird.toml)"
     )
-    p.add_argument(
-        "--seed", type=_nonnegative_int, default=0, help="network, gust and mocap seed (>= 0)"
-    )
+    p.add_argument("--seed", type=SEED, default=0, help="network, gust and mocap seed (>= 0)")
     p.add_argument(
         "--precision",
         choices=("float", "double"),
@@ -43,18 +43,7 @@ def _common(p: argparse.ArgumentParser) -> None:
     )
 
 
-def _positive_int(text: str) -> int:
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
-    return value
-
-
-def _nonnegative_int(text: str) -> int:
-    value = int(text)
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0 (a NumPy seed), got {value}")
-    return value
+_positive_int = int_at_least(1)
 
 
 #: Shortest ``sim track --duration`` [s]: the rate fit needs a few dozen control periods.

@@ -38,6 +38,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from quadstep.argtypes import SEED
 from quadstep.config import parse_address
 
 from .process_io import (
@@ -77,16 +78,6 @@ def _nonnegative_float(text: str) -> float:
         raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
     if not (math.isfinite(value) and value >= 0.0):
         raise argparse.ArgumentTypeError(f"must be finite and >= 0, got {text}")
-    return value
-
-
-def _seed(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0 (a NumPy seed), got {value}")
     return value
 
 
@@ -182,7 +173,7 @@ def add_arguments(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument(
         "--rate-tau", type=_nonnegative_float, default=None, help="sim plant: rate lag [s]"
     )
-    p.add_argument("--seed", type=_seed, default=0, help="sim plant: gust seed (>= 0)")
+    p.add_argument("--seed", type=SEED, default=0, help="sim plant: gust seed (>= 0)")
     p.add_argument("--command-timeout-s", type=_nonnegative_float, default=None, help="[s]")
     p.add_argument("--command-ramp-s", type=_positive_float, default=None, help="[s]")
     p.add_argument(

@@ -58,6 +58,7 @@ from pathlib import Path
 from types import FrameType, TracebackType
 from typing import Any
 
+from quadstep.argtypes import SEED
 from quadstep.config import parse_address
 
 from .process_io import enlarge_buffers, format_address, resolve
@@ -497,13 +498,6 @@ def _seconds(text: str) -> float:
     return value
 
 
-def _seed(text: str) -> int:
-    try:
-        return int(text, 10)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-
-
 _OPTION_HELP = {
     "delay_ms": ("base one-way delay [ms]", _milliseconds),
     "jitter_ms": ("extra delay uniform in [0, MS] [ms]", _milliseconds),
@@ -548,7 +542,7 @@ def _configure(parser: argparse.ArgumentParser) -> None:
                 flag, dest=f"{direction}_{name}", type=kind, metavar=_metavar(kind), help=text
             )
     parser.add_argument(
-        "--seed", type=_seed, default=0, help="seed of the impairment draws (default 0)"
+        "--seed", type=SEED, default=0, help="seed of the impairment draws (default 0)"
     )
     parser.add_argument(
         "--duration", type=_seconds, default=None, metavar="S", help="stop after S seconds"

@@ -125,3 +125,18 @@ def test_generate_refuses_zero_obstacle_columns(tmp_path):
     )
     assert proc.returncode == 2
     assert "--obstacles: must be >= 1, got 0" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_shared_integer_argument_type_names_the_bound():
+    import argparse
+
+    from quadstep.argtypes import SEED, int_at_least
+
+    parse = int_at_least(3)
+    assert parse("3") == 3 and SEED("0") == 0
+    with pytest.raises(argparse.ArgumentTypeError, match=r"must be >= 3, got 2"):
+        parse("2")
+    with pytest.raises(argparse.ArgumentTypeError, match=r"'x' is not an integer"):
+        parse("x")
+    with pytest.raises(argparse.ArgumentTypeError, match=r"must be >= 0 \(a NumPy seed\), got -1"):
+        SEED("-1")
