@@ -182,17 +182,13 @@ def run_checks(config: Config) -> CheckReport:
             CheckRow(
                 group="master sampling (Colgate-Schenkel)",
                 name=f"axis {axis}",
-                formula="D_device > (K1 + K) T / 2 + B",
+                formula="D_device > (K1 + K) T / 2 + |B|",
                 value=f"{config.D_device[i]:g} vs {passivity.required[i]:g} N s/m",
                 holds=ok,
                 margin=passivity.margin[i],
                 message=""
                 if ok
-                else (
-                    f"sampled passivity fails on axis {axis}: D_device = "
-                    f"{config.D_device[i]:g} is not above (K1+K)T/2 + B = "
-                    f"{passivity.required[i]:g}"
-                ),
+                else f"sampled passivity fails on axis {axis}: {passivity.shortfall(i)}",
             )
         )
 

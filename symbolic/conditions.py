@@ -430,13 +430,24 @@ class SampledPassivity:
     Attributes
     ----------
     required : tuple of float
-        ``(K1_i + K_i) T / 2 + B_i`` [N s/m].
+        ``(K1_i + K_i) T / 2 + |B_i|`` [N s/m].
     margin : tuple of float
         ``D_i - required_i``.
+    damping : tuple of float
+        The device damping ``D_i`` checked [N s/m].
     """
 
     required: tuple[float, float, float]
     margin: tuple[float, float, float]
+    damping: tuple[float, float, float]
+
+    def shortfall(self, i: int) -> str:
+        """Why axis ``i`` fails: ``"D_device = ... N s/m is not above (K1 + K) T/2 + |B| =
+        ... N s/m"`` (the one text of ``check-gains`` and the teleop master)."""
+        return (
+            f"D_device = {self.damping[i]:g} N s/m is not above (K1 + K) T/2 + |B| = "
+            f"{self.required[i]:g} N s/m"
+        )
 
 
 def sampled_coupling_passivity(
@@ -482,4 +493,5 @@ def sampled_coupling_passivity(
     T = 1.0 / rate_hz
     required = tuple((K1[i] + K[i]) * T / 2 + abs(B[i]) for i in range(3))
     margin = tuple(D[i] - required[i] for i in range(3))
-    return SampledPassivity(required, margin)  # type: ignore[arg-type]
+    damping = tuple(float(D[i]) for i in range(3))
+    return SampledPassivity(required, margin, damping)  # type: ignore[arg-type]

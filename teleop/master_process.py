@@ -367,8 +367,7 @@ def _check_sampled_passivity(config: Config, rate_hz: float) -> None:
         if not passivity.margin[i] > 0.0:
             raise SetupError(
                 f"the master coupling is not passive at {rate_hz:g} Hz on axis {axis}: "
-                f"D_device = {config.D_device[i]:g} N s/m is not above (K1 + K) T/2 + |B| = "
-                f"{passivity.required[i]:g} N s/m (raise the rate or the device damping)"
+                f"{passivity.shortfall(i)} (raise the rate or the device damping)"
             )
 
 
