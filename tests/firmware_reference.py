@@ -314,6 +314,14 @@ class OnboardReference:
         self.epsilon = epsilon  # of the build mirrored: step item 5's rounding bound
         self.slots = constants.QS_MAX_OBSTACLES
         self.obs = obstacle_matrix(cfg, self.slots)
+        # step item 5's check near r_in, as init precomputes it: slope D > offset, with
+        # S = max over used slots of ||p_o||_1 + r_in (B = 2 F eps D + offset, F = 16)
+        used = [j for j in range(self.slots) if self.obs[5, j] > 0]
+        scale = max(
+            (float(np.abs(self.obs[0:3, j]).sum()) + self.obs[3, j] for j in used), default=0.0
+        )
+        self.vp_check_slope = (1.0 - 32 * epsilon) - float(cfg.vp_step_fraction)
+        self.vp_check_offset = 48 * epsilon * scale
         self.gains = (cfg.m, cfg.g, cfg.b, cfg.k, cfg.gamma, cfg.alpha, cfg.eps)
         self._zero()
         self.init_status = self._init(np.asarray(x0, float), np.asarray(xdot0, float), _matrix(R0))
@@ -436,14 +444,6 @@ class OnboardReference:
         return self.C.QS_OK
 
     # ---- step ---------------------------------------------------------------------------
-
-    @property
-    def _rounding_scale(self) -> float:
-        """``max_j (||p_o,j||_1 + r_in,j)`` over used slots (``vp_rounding_scale``)."""
-        used = [j for j in range(self.slots) if self.obs[5, j] > 0]
-        return max(
-            (float(np.abs(self.obs[0:3, j]).sum()) + self.obs[3, j] for j in used), default=0.0
-        )
 
     def _gap(self, p: np.ndarray) -> float:
         """``D = min_j (||p - p_o,j|| - r_in,j)`` over active obstacles (inf if none)."""
@@ -580,11 +580,10 @@ class OnboardReference:
             # filter first (as the runtime: a move near r_in is checked with the new state)
             qb, qbd, _ = pn.filter_step(qb, qbd, q_used, c.bp, h)
             # within rounding of r_in (B with the mirrored build's epsilon): cut and check
-            eps, scale = self.epsilon, self._rounding_scale
-            slope, offset = (1.0 - 32 * eps) - frac, 48 * eps * scale
             nd = float(np.linalg.norm(delta))
-            if math.isfinite(gap_i) and not slope * gap_i > offset and math.isfinite(nd):
-                bound = 32 * eps * gap_i + offset
+            near = not self.vp_check_slope * gap_i > self.vp_check_offset
+            if math.isfinite(gap_i) and near and math.isfinite(nd):
+                bound = 32 * self.epsilon * gap_i + self.vp_check_offset
                 cap = gap_i - 2.0 * bound
                 if cap > 0 and nd > cap:
                     delta = delta * (cap / nd)
