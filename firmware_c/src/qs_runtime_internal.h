@@ -36,6 +36,8 @@
  * rounding of p + Delta and of the distances (about 10 epsilon (||p||_1 + S) with ||p||_1 <=
  * sqrt(3) (D + S); 16 for margin).  Below that the move is checked. */
 #define QS_VP_ROUNDING_FACTOR 16
+/* F epsilon, the unit of B (a power of two times epsilon: its multiples are exact). */
+#define QS_VP_ROUNDING_UNIT (QS_R(QS_VP_ROUNDING_FACTOR) * QS_R(QS_REAL_EPSILON))
 
 /* Init, the configuration checks and the fault path run once or rarely: GCC and Clang
  * optimise functions marked cold for size (and keep them out of line), so the flash they

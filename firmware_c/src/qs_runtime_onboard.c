@@ -445,9 +445,9 @@ QS_COLD static qs_status qs_onboard_start(qs_onboard_t* s, const qs_real x0[3],
    * ||p_o||_1 + r_in: a move limited to vp_step_fraction D leaves (1 - f) D, which covers B
    * exactly where D ((1 - f) - 2 F eps) > 3 F eps S; elsewhere moves are checked (always,
    * if (1 - f) <= 2 F eps). */
-  s->vp_check_slope = (QS_R(1) - QS_R(2 * QS_VP_ROUNDING_FACTOR) * QS_R(QS_REAL_EPSILON)) -
+  s->vp_check_slope = (QS_R(1) - QS_R(2) * QS_VP_ROUNDING_UNIT) -
                       c->vp_step_fraction; /* the constant folded: a threshold, not a bound */
-  s->vp_check_offset = QS_R(3 * QS_VP_ROUNDING_FACTOR) * QS_R(QS_REAL_EPSILON) * scale;
+  s->vp_check_offset = (QS_R(3) * QS_VP_ROUNDING_UNIT) * scale;
   /* Reference at the initial state: p = x0, qbar = qbar_dot = 0 under q = 0 (qbar_ddot = 0). */
   if (!qs_eval_vp(s, x0, qs_zero3, qs_zero3, qs_zero3, vp)) {
     return QS_ERR_NUMERIC;
@@ -630,8 +630,7 @@ static void qs_taylor_delta(const qs_vp_eval_t* vp, qs_real h, qs_real d[3])
  * with the filter state (qbar, qbar_dot) the next evaluation will use and leaves a clearance
  * >= min(D, B) (so the VP never closes in on r_in below B, and moves away always pass);
  * else p holds (nd: ||delta||).  qs_eval_vp overwrites s->work.vp, which the step no longer
- * reads after the
- * move.  Returns QS_FLAG_VP_STEP_LIMITED (a move this close to r_in is limited by the check
+ * reads after the move.  Returns QS_FLAG_VP_STEP_LIMITED (a move this close to r_in is limited by the check
  * whether or not it was cut).  The caller sends a non-finite move (nd) down the ordinary path,
  * whose finiteness test faults (item 8). */
 QS_COLD static uint32_t qs_vp_move_near_r_in(qs_onboard_t* s, const qs_real qbar[3],
@@ -640,8 +639,7 @@ QS_COLD static uint32_t qs_vp_move_near_r_in(qs_onboard_t* s, const qs_real qbar
                                              qs_real p[3])
 {
   /* B = 2 F eps D + 3 F eps S, the second term precomputed by init */
-  const qs_real bound =
-      QS_R(2 * QS_VP_ROUNDING_FACTOR) * QS_R(QS_REAL_EPSILON) * D + s->vp_check_offset;
+  const qs_real bound = (QS_R(2) * QS_VP_ROUNDING_UNIT) * D + s->vp_check_offset;
   const qs_real cap = D - QS_R(2) * bound;
   qs_real scale = QS_R(1);
   qs_real moved[3];
