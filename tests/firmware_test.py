@@ -1171,6 +1171,67 @@ def test_vp_never_enters_r_in_dense_approach(fw, C, base_cfg, variant):
         assert cmp.max_error() <= DOUBLE_TOL, msg
 
 
+SLIDE_OBSTACLE = qconfig.Obstacle((2.0, 0.05, 0.0), 0.5, 1.0, 0.002)
+SLIDE_Q = np.array([0.12, 0.0, 0.0])  # eta q = 1.2 m/s straight at the obstacle
+SLIDE_T = 8.0
+SLIDE_DT = 0.02  # 50 Hz
+
+
+def slide_exact_path(cfg: fb.OnboardConfig, dt: float, T: float) -> np.ndarray:
+    """p(n dt), n = 1 .. T/dt, of (11)+(12) under the constant command (solve_ivp, DOP853)."""
+    obs = ref.obstacle_matrix(cfg, 4)
+    bp, eta = cfg.bp, cfg.eta
+
+    def rhs(t, s):
+        qb, qbd, p = s[0:3], s[3:6], s[6:9]
+        qbdd = bp**2 * (SLIDE_Q - qb) - 2.0 * bp * qbd
+        return np.concatenate([qbd, qbdd, pn.vp(p, qb, qbd, qbdd, eta, obs)[0]])
+
+    ts = dt * np.arange(1, round(T / dt) + 1)
+    sol = solve_ivp(rhs, (0.0, T), np.zeros(9), method="DOP853", rtol=1e-12, atol=1e-12, t_eval=ts)
+    assert sol.success
+    return sol.y[6:9].T
+
+
+def slide_runtime_path(fw: fb.FirmwareLibrary, cfg: fb.OnboardConfig, dt: float, T: float):
+    """p after each step of the runtime (UAV on its reference) and every flag seen."""
+    uav = fw.onboard(cfg)
+    assert uav.on_command(SLIDE_Q, 1, 0.0) == fw.lib.QS_OK
+    x, v = np.zeros(3), np.zeros(3)
+    path, seen = [], 0
+    for _ in range(round(T / dt)):
+        out = uav.step(x, v, np.eye(3), dt)
+        assert out.status == fw.lib.QS_OK, fw.flag_names(out.flags)
+        seen |= out.flags
+        path.append(uav.p.copy())
+        x, v = out.p, out.pdot
+    return np.array(path), seen
+
+
+def test_substeps_follow_exact_vp_where_limiting_alone_does_not(fw_double, C, base_cfg):
+    """Item 5's trade-off (docs/firmware.md): near r_in a step that is only limited lags the
+    VP of (11), and sub-steps restore it.
+
+    At 50 Hz the VP slides around an obstacle 3 cm from its r_in (exact path: solve_ivp of
+    (11)+(12)).  With sub-steps the runtime stays within 1 mm of it; limited to one step per
+    dt, the VP is held back every step near the obstacle and ends tens of cm away.
+    """
+    cfg = base_cfg.replace(
+        obstacles=(SLIDE_OBSTACLE,), rate_max=(50.0,) * 3, thrust_max=100.0, command_timeout=1e6
+    )
+    exact = slide_exact_path(cfg, SLIDE_DT, SLIDE_T)
+    gap = np.linalg.norm(exact - SLIDE_OBSTACLE.position, axis=1) - SLIDE_OBSTACLE.r_in
+    assert 0.0 < gap.min() < 0.05  # the exact path really passes close to r_in
+    sub, seen_sub = slide_runtime_path(fw_double, cfg.replace(vp_max_substeps=8), SLIDE_DT, SLIDE_T)
+    lim, seen_lim = slide_runtime_path(fw_double, cfg.replace(vp_max_substeps=1), SLIDE_DT, SLIDE_T)
+    err_sub = float(np.max(np.linalg.norm(sub - exact, axis=1)))
+    err_lim = float(np.max(np.linalg.norm(lim - exact, axis=1)))
+    assert seen_sub & C.QS_FLAG_VP_SUBSTEPPED, C.flag_names(seen_sub)
+    assert seen_lim & C.QS_FLAG_VP_STEP_LIMITED, C.flag_names(seen_lim)
+    assert err_sub < 1e-3, (err_sub, err_lim)  # observed 2.8e-4
+    assert err_lim > 100.0 * err_sub, (err_sub, err_lim)  # observed 0.80 m
+
+
 # ---------------------------------------------------------------------------------------
 # master side
 # ---------------------------------------------------------------------------------------
