@@ -1,7 +1,13 @@
 # firmware_c/Makefile -- quadstep onboard/master runtime (see README.md).
 #
-#   make host-test      runtime + generated code in float AND double, host gcc with
+#   make host-test      host-test-c, then host-test-py
+#   make host-test-c    runtime + generated code in float AND double, host gcc with
 #                       ASan/UBSan, runs the unit tests (tests/test_*.c)
+#   make host-test-py   the runtime through cffi, step by step against the independent
+#                       Python implementation of the loop (../tests/firmware_test.py, pytest;
+#                       PYTHON: an interpreter with the package installed, `pip install -e
+#                       ".[test]"` at the repository root; default ../.venv/bin/python if it
+#                       exists, else python3)
 #   make arm            Cortex-M4F cross build -> build/arm/libquadstep.a, -Werror clean,
 #                       fails if any double-precision helper or libm symbol is referenced
 #   make all            host-test + arm
@@ -33,6 +39,7 @@ FLOAT_DEFS  := -DQS_MATH_F32_HEADER='"qs_math_f32.h"'
 DOUBLE_DEFS := -DQS_REAL_DOUBLE=1
 
 HOST_CC     ?= gcc
+PYTHON      ?= $(if $(wildcard ../.venv/bin/python),../.venv/bin/python,python3)
 HOST_CFLAGS := -O2 -g $(FP_FLAGS)
 SAN_FLAGS   := -fsanitize=address,undefined -fno-sanitize-recover=all -fno-omit-frame-pointer
 HOST_LDLIBS := -lm -pthread
@@ -41,6 +48,7 @@ ARM_PREFIX  ?= arm-none-eabi-
 ARM_CC      := $(ARM_PREFIX)gcc
 ARM_AR      := $(ARM_PREFIX)ar
 ARM_NM      := $(ARM_PREFIX)nm
+ARM_OBJDUMP := $(ARM_PREFIX)objdump
 ARM_CFLAGS  := -mcpu=cortex-m4 -mthumb -mfloat-abi=hard -mfpu=fpv4-sp-d16 -O2 \
                -ffp-contract=off -ffunction-sections -fdata-sections -fno-math-errno
 
@@ -67,7 +75,7 @@ ARM_OBJS      := $(call rt_objs,$(ARM_DIR)) $(call gen_objs,$(ARM_DIR),$(GEN_F32
 # functions the runtime replaces (their bits differ between host and newlib).
 ARM_FORBIDDEN := '^(__aeabi_d.*|__aeabi_f2d|__aeabi_u?[il]2d|__aeabi_.*2d|(exp|log|log2|log10|pow|sqrt|cbrt|sin|cos|tan|asin|acos|atan|atan2|sinh|cosh|tanh|floor|ceil|round|trunc|fmod|fabs|fmin|fmax|hypot|ldexp|frexp|modf|expm1|log1p)f?)$$'
 
-.PHONY: all host-test arm clean expf-exhaustive
+.PHONY: all host-test host-test-c host-test-py arm clean expf-exhaustive
 all: host-test arm
 
 # ---- host -------------------------------------------------------------------------------
@@ -99,11 +107,24 @@ $(HOST_F32)/qs_tests: $(HOST_F32_OBJS)
 $(HOST_F64)/qs_tests: $(HOST_F64_OBJS)
 	$(HOST_CC) $(SAN_FLAGS) $^ $(HOST_LDLIBS) -o $@
 
-host-test: $(HOST_F32)/qs_tests $(HOST_F64)/qs_tests
+# The cffi tests after the C tests, never concurrently (-j): the bindings build their own
+# copy of the runtime, and the two together would oversubscribe small machines.
+host-test: host-test-c
+	+@$(MAKE) --no-print-directory host-test-py
+
+host-test-c: $(HOST_F32)/qs_tests $(HOST_F64)/qs_tests
 	@echo "== float build (qs_*_f32, qs_math_f32) =="
 	./$(HOST_F32)/qs_tests
 	@echo "== double build (QS_REAL_DOUBLE=1, qs_*) =="
 	./$(HOST_F64)/qs_tests
+
+host-test-py:
+	@$(PYTHON) -c "import pytest, quadstep.codegen.firmware_bindings" 2>/dev/null || { \
+	  echo "host-test-py: $(PYTHON) cannot import pytest and quadstep: install the package" \
+	       "(pip install -e '.[test]' at the repository root) or pass PYTHON=/path/to/python"; \
+	  exit 1; }
+	@echo "== the runtime through cffi against the Python reference (tests/firmware_test.py) =="
+	$(PYTHON) -m pytest -q -p no:cacheprovider ../tests/firmware_test.py
 
 $(BUILD)/host/expf_exhaustive: tests/expf_exhaustive.c tests/qs_float_bits.h src/qs_math_f32.c include/qs_math_f32.h | $(BUILD)/host
 	$(HOST_CC) -O2 $(FP_FLAGS) $(WARN) -Wno-double-promotion -Wno-float-conversion $(INCLUDES) -Itests \

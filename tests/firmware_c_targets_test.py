@@ -7,7 +7,6 @@ reason, except with ``CI=true``, where it fails (CI installs everything).
 
 from __future__ import annotations
 
-import os
 import re
 import shutil
 import subprocess
@@ -15,6 +14,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from conftest import in_ci
 
 FIRMWARE = Path(__file__).resolve().parent.parent / "firmware_c"
 TOOLS = ("arm-none-eabi-gcc", "qemu-system-arm", "make")
@@ -26,7 +26,7 @@ def _require_tools() -> None:
     if not missing:
         return
     message = f"{', '.join(missing)} not found on PATH; needed for the firmware_c PIL/bench/size"
-    if os.environ.get("CI") == "true":
+    if in_ci():
         pytest.fail(f"{message} (CI=true: the tools are mandatory)")
     pytest.skip(message)
 
@@ -91,6 +91,8 @@ def test_size_flash_ram_and_stack_within_budget():
     assert "SIZE PASS" in out and "STACK PASS" in out, _tail(out)
     fields = _row(out, "firmware")
     assert int(fields[-2]) > 0, fields  # flash of runtime + generated code
+    for image in ("onboard", "master", "onboard_flight", "master_flight"):  # each enforced
+        assert re.search(rf"size: {image} image: runtime \+ generated flash \d+ B", out), image
     for name in ("qs_onboard_step", "qs_master_on_feedback", "qs_controller_f32", "qs_vp_f32"):
         fields = _row(out, name)
         assert int(fields[3]) >= int(fields[2]) >= 0, fields  # worst >= own frame

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import re
 import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -13,17 +14,37 @@ FIRMWARE = Path(__file__).resolve().parent.parent / "firmware_c"
 
 def _make(target: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
-        ["make", "-C", str(FIRMWARE), target], capture_output=True, text=True, timeout=900
+        ["make", "-C", str(FIRMWARE), f"PYTHON={sys.executable}", target],
+        capture_output=True,
+        text=True,
+        timeout=900,
     )
 
 
-def test_host_unit_tests_under_sanitizers(require_executable):
+def test_host_test_runs_unit_tests_under_sanitizers_and_the_cffi_comparison(require_executable):
+    """``make host-test``: the C unit tests (float and double, ASan/UBSan), then the runtime
+    through cffi against the Python reference (tests/firmware_test.py)."""
     require_executable("make", "building firmware_c")
     proc = _make("host-test")
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     summaries = re.findall(r"^(\d+) passed, (\d+) failed$", proc.stdout, re.MULTILINE)
     assert len(summaries) == 2  # float and double builds
     assert all(int(passed) > 0 and int(failed) == 0 for passed, failed in summaries)
+    cffi = re.search(r"^(\d+) passed in [\d.]+s$", proc.stdout, re.MULTILINE)
+    assert cffi and int(cffi.group(1)) > 0, proc.stdout[-3000:]
+    assert not re.search(r"\d+ (failed|error)", proc.stdout.splitlines()[-1])
+
+
+def test_host_test_py_names_a_python_without_the_package(require_executable):
+    require_executable("make", "building firmware_c")
+    proc = subprocess.run(
+        ["make", "-C", str(FIRMWARE), "PYTHON=/bin/false", "host-test-py"],
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
+    assert proc.returncode != 0
+    assert "cannot import pytest and quadstep" in proc.stdout, proc.stdout[-2000:]
 
 
 @pytest.mark.arm

@@ -20,6 +20,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from conftest import in_ci
 from quadstep.teleop import protocol as proto
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -500,7 +501,7 @@ def test_window_large_jump_and_u64_edge():
 
 
 def _require_c() -> None:
-    ci = os.environ.get("CI") == "true"
+    ci = in_ci()
     why = None
     if shutil.which("gcc") is None or shutil.which("make") is None:
         why = "gcc/make not found"

@@ -19,7 +19,7 @@
  * default NaN 0x7fc00000); a NaN input is returned unchanged by every function here.
  *
  * All functions are pure, reentrant and interrupt-safe (no state, no errno).
- * Stack: a few words each (no arrays); see firmware_c/bench for measured figures.
+ * Stack: a few words each (no arrays); `make -C firmware_c size` reports measured figures.
  */
 #ifndef QS_MATH_F32_H
 #define QS_MATH_F32_H

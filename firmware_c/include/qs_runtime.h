@@ -24,10 +24,10 @@
  *
  * Stack (float build, arm-none-eabi-gcc 12.2 -O2 Cortex-M4F, -fstack-usage summed along the
  * deepest call chain; `make size` reports current figures): every public function <= 512 B:
- * qs_onboard_step 432 B (200 B own frame + qs_vp_move_near_r_in + qs_eval_vp +
+ * qs_onboard_step 432 B (its own frame + qs_vp_move_near_r_in + qs_eval_vp +
  * qs_vp_obstacle_support_f32_direct),
  * qs_onboard_init 248 B, qs_master_on_feedback 272 B (168 B of it inside qs_pspm_f32_direct),
- * qs_master_step 60 B, qs_onboard_on_command 16 B, the string functions < 16 B.  The
+ * qs_master_step 60 B, qs_onboard_on_command 16 B, the string functions <= 16 B.  The
  * runtime calls the generated functions through their _direct entry points (one pointer per
  * argument: no pointer or work arrays); the obstacle sums, the VP evaluation and the step's
  * working copy of the state are not on the stack: they live in the caller-owned qs_onboard_t

@@ -50,7 +50,7 @@ size: $(QS_SIZE_ELF) $(foreach side,$(QS_SIZE_SIDES),$(QS_SIZE_DIR)/size_$(side)
 	QS_UPDATE_BUDGET=$(QS_UPDATE_BUDGET) $(PYTHON) tools/size_report.py $(QS_SIZE_DIR)/size.map --objects "$(notdir $(QS_FW_OBJS))" \
 	  --budget budget.json || rc=1; \
 	for side in $(QS_SIZE_SIDES); do \
-	  $(PYTHON) tools/size_report.py $(QS_SIZE_DIR)/size_$$side.map --objects "$(notdir $(QS_FW_OBJS))" \
+	  QS_UPDATE_BUDGET=$(QS_UPDATE_BUDGET) $(PYTHON) tools/size_report.py $(QS_SIZE_DIR)/size_$$side.map --objects "$(notdir $(QS_FW_OBJS))" \
 	    --budget budget.json --image $$side || rc=1; \
 	done; \
 	echo; \

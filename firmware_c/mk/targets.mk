@@ -18,12 +18,13 @@
 # inert when included by the Makefile: their content is guarded by QS_IMPL=1), so the
 # Makefile's variables are used with their final values whatever the order of inclusion:
 # they are exported to the sub-make (RUNTIME_SRCS, GEN_DIR, GEN_F32_SRCS, INCLUDES, WARN,
-# ARM_CFLAGS, HOST_CFLAGS, FLOAT_DEFS; defaults in qs_common.mk where undefined).
+# ARM_CFLAGS, HOST_CFLAGS, FLOAT_DEFS, and the tools ARM_CC, ARM_NM, ARM_OBJDUMP (from
+# ARM_PREFIX) and HOST_CC; defaults in qs_common.mk where undefined).
 
 QS_TARGETS_SAVED_GOAL := $(.DEFAULT_GOAL)
 
 export RUNTIME_SRCS GEN_DIR GEN_F32_SRCS GEN_F64_SRCS INCLUDES WARN ARM_CFLAGS HOST_CFLAGS \
-       FLOAT_DEFS
+       FLOAT_DEFS ARM_CC ARM_NM ARM_OBJDUMP HOST_CC
 
 QS_SUBMAKE = $(MAKE) --no-print-directory -f mk/qs_common.mk -f mk/pil.mk -f mk/bench.mk \
              -f mk/size.mk QS_IMPL=1

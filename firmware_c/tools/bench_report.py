@@ -12,10 +12,11 @@ A call's figure is (C_end - C_begin) minus the same for an empty bracket: the ex
 of instructions the call executes (argument set-up, BL, callee and its callees, return).
 Prints a table per label (function[:path]) and per function: calls, min, median, max, mean.
 Fails (exit 1) if a function's or label's maximum exceeds "instructions_max" in the budget
-file, if the counting self-test (a known 10-instruction call) is off, or if the outputs are
-inconsistent.  "goals" are reported but not enforced.  With QS_UPDATE_BUDGET=1 in the
-environment (make -C firmware_c budget-update) the measured maxima are written to
-"instructions_max" instead of being checked.  Python 3 standard library only.
+file, if a measured row has no budget entry or a budget entry no measured row (a new, renamed
+or vanished path must not pass unchecked), if the counting self-test (a known 10-instruction
+call) is off, or if the outputs are inconsistent.  "goals" are reported but not enforced.
+With QS_UPDATE_BUDGET=1 in the environment (make -C firmware_c budget-update) the measured
+maxima are written to "instructions_max" instead of being checked.  Python 3 standard library only.
 """
 
 from __future__ import annotations
@@ -110,13 +111,16 @@ def main(argv: list[str]) -> int:
                 f"{mx:>7} {statistics.fmean(vals):>9.1f} {lim if lim is not None else '-':>7} "
                 f"{goal if goal is not None else '-':>6}"
             )
-            if lim is not None and mx > lim:
+            if lim is None:
+                if not update:  # a new or renamed path must get its own budget
+                    over.append(f"{name}: max {mx}, no budget entry")
+            elif mx > lim:
                 over.append(f"{name}: max {mx} > budget {lim}")
             if goal is not None and mx > goal:
                 over_goal.append(f"{name}: max {mx} > goal {goal}")
     for key in limits:
-        if key not in by_label and key not in by_func:
-            print(f"bench: warning: budget key {key!r} was not measured")
+        if key not in measured and not update:  # a budget that checks nothing any more
+            over.append(f"{key}: budgeted but not measured")
     if update:
         budget["instructions_max"] = measured
         budget_path.write_text(json.dumps(budget, indent=2) + "\n")

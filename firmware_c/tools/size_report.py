@@ -18,8 +18,13 @@ Fails (exit 1) when the firmware's flash or RAM exceeds "flash_bytes" / "ram_byt
 {"firmware": N} in the budget file; "goals" are reported, not enforced.  With
 QS_UPDATE_BUDGET=1 in the environment the measured figures are written there instead.
 With --image NAME the map is of one deployable image (e.g. the onboard side alone: only
-its public functions kept) and one line with that image's firmware total is printed, against
-the same goal, without enforcing a budget.
+its public functions kept): one line with that image's firmware total (runtime + generated
+code) against the goal "goals" / "flash_bytes" -- the goal is per image: the two sides run on
+different computers -- and against its budget "flash_bytes" / NAME, which is enforced (an
+image without a budget entry fails too).  The library members the firmware pulls in (newlib's
+memcpy and memset: GCC requires every environment, freestanding ones included, to provide
+memcpy, memmove, memset and memcmp, and emits calls to them for struct copies) are reported
+on the same line, not counted in the firmware total.
 Python 3 standard library only.
 """
 
@@ -146,11 +151,28 @@ def main(argv: list[str]) -> int:
                 image[kd] += v[kd]
         goal = budget.get("goals", {}).get("flash_bytes")
         kept = ", ".join(sorted(n.removesuffix(".o") for n, v in rows.items() if flash(v)))
-        verdict = "" if goal is None else (" (met)" if flash(image) <= goal else " (not met)")
-        print(
-            f"size: {args.image} image alone: flash {flash(image)} B, RAM {ram(image)} B, goal "
-            f"{goal} B{verdict}; modules: {kept}"
+        verdict = "" if goal is None else (": met" if flash(image) <= goal else ": not met")
+        libs = sorted(
+            (owner.split("(")[-1].rstrip(")").removeprefix("lib_a-").removesuffix(".o"), flash(v))
+            for owner, (v, _ref) in lib_rows.items()
         )
+        lib_flash = sum(n for _m, n in libs)
+        lib_text = " + ".join(f"{m} {n} B" for m, n in libs) or "none"
+        if os.environ.get("QS_UPDATE_BUDGET") == "1" and args.budget:
+            budget.setdefault("flash_bytes", {})[args.image] = flash(image)
+            args.budget.write_text(json.dumps(budget, indent=2) + "\n")
+        limit = budget.get("flash_bytes", {}).get(args.image)
+        print(
+            f"size: {args.image} image: runtime + generated flash {flash(image)} B, RAM "
+            f"{ram(image)} B (budget {limit} B; goal {goal} B{verdict}); library code it "
+            f"needs: {lib_text} (with it {flash(image) + lib_flash} B); modules: {kept}"
+        )
+        if limit is None:
+            print(f"size: OVER BUDGET: no flash_bytes budget for image {args.image!r}")
+            return 1
+        if flash(image) > limit:
+            print(f"size: OVER BUDGET: {args.image} image flash {flash(image)} B > {limit} B")
+            return 1
         return 0
 
     print("size: flash and RAM per module (ARM float build, -ffunction-sections, --gc-sections)")
@@ -204,19 +226,18 @@ def main(argv: list[str]) -> int:
     if missing:
         print(f"size: note: nothing kept from {', '.join(missing)}")
     if os.environ.get("QS_UPDATE_BUDGET") == "1" and args.budget:
-        budget["flash_bytes"] = {"firmware": flash(total)}
-        budget["ram_bytes"] = {"firmware": ram(total)}
+        budget.setdefault("flash_bytes", {})["firmware"] = flash(total)
+        budget.setdefault("ram_bytes", {})["firmware"] = ram(total)
         args.budget.write_text(json.dumps(budget, indent=2) + "\n")
         print(f"size: {args.budget}: flash_bytes / ram_bytes set to the measured figures")
     fb = budget.get("flash_bytes", {}).get("firmware")
     rb = budget.get("ram_bytes", {}).get("firmware")
     goal = budget.get("goals", {}).get("flash_bytes")
     print(
-        f"size: firmware flash {flash(total)} B (budget {fb}, goal {goal}), "
+        f"size: firmware flash {flash(total)} B (budget {fb}; both sides and every text, not "
+        f"one image: the goal of {goal} B applies to each side's image, below), "
         f"RAM {ram(total)} B (budget {rb})"
     )
-    if goal is not None and flash(total) > goal:
-        print(f"size: goal not met (not enforced): flash {flash(total)} B > goal {goal} B")
     if fb is not None and flash(total) > fb:
         print(f"size: OVER BUDGET: flash {flash(total)} B > {fb} B")
         ok = False

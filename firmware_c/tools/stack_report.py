@@ -31,7 +31,8 @@ several units and called from none of them.
 Reported: every public function of the runtime (the functions declared in --header) and
 every generated entry point (--generated, e.g. qs_vp_f32), with frame, worst case and the
 deepest call chain.  Exit 1 on any error in their call trees or when a worst case exceeds
-"stack_bytes" in the budget file ("goals" are reported, not enforced).  With
+"stack_bytes" in the budget file, or when a reported function has no budget entry or a budget
+entry names no reported function ("goals" are reported, not enforced).  With
 QS_UPDATE_BUDGET=1 in the environment the measured worst cases are written there instead.
 Python 3 standard library only.
 """
@@ -366,13 +367,16 @@ def main(argv: list[str]) -> int:
         for e in r.errors:
             print(f"stack: ERROR: {name}: {e}")
             ok = False
-        if lim is not None and r.worst > lim:
+        if lim is None:
+            if not update:  # a new or renamed function must get its own budget
+                over.append(f"{name}: {r.worst} B, no budget entry")
+        elif r.worst > lim:
             over.append(f"{name}: {r.worst} B > budget {lim} B")
         if goal is not None and r.worst > goal:
             over_goal.append(f"{name}: {r.worst} B > goal {goal} B")
     for key in limits:
-        if key not in {n for _, n in wanted}:
-            print(f"stack: warning: budget key {key!r} is not a reported function")
+        if key not in measured and not update:  # a budget that checks nothing any more
+            over.append(f"{key}: budgeted but not a reported function")
     if update:
         budget = json.loads(args.budget.read_text())  # size_report.py may have just written it
         budget["stack_bytes"] = measured

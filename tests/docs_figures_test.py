@@ -1,0 +1,114 @@
+"""The instruction, stack and flash figures the docs quote are the measured, enforced ones.
+
+``firmware_c/budget.json`` holds what ``make -C firmware_c bench`` and ``make size`` measured
+when the budgets were last written (``make budget-update``), and both targets fail when a
+figure grows past it.  The README tables, docs/firmware.md and the header comments quote
+those figures by hand; here each quoted figure is read back from its text and compared with
+the budget entry it stands for, so a change of the code that moves a figure fails until the
+docs say the new one (no make or toolchain needed: text against JSON).
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parent.parent
+BUDGET = json.loads((REPO / "firmware_c" / "budget.json").read_text())
+README = (REPO / "README.md").read_text()
+FIRMWARE_MD = (REPO / "docs" / "firmware.md").read_text()
+RUNTIME_H = (REPO / "firmware_c" / "include" / "qs_runtime.h").read_text()
+
+# README instruction table: a phrase of the row's first cell -> (bench label, stack function)
+INSTRUCTION_ROWS = {
+    "`qs_controller_f32`": ("qs_controller_f32", "qs_controller_f32"),
+    "nominal (VP outside every `r_out`)": ("qs_onboard_step:nominal", "qs_onboard_step"),
+    "VP inside one obstacle's `r_out`": ("qs_onboard_step:near_obstacle", "qs_onboard_step"),
+    "VP inside two obstacles' `r_out`": ("qs_onboard_step:near_two_obstacles", "qs_onboard_step"),
+    "sub-stepped near `r_in`": ("qs_onboard_step:substepped", "qs_onboard_step"),
+    "three overlapping active obstacles": ("qs_onboard_step:three_obstacles", "qs_onboard_step"),
+    "four overlapping active obstacles, VP step limited": (
+        "qs_onboard_step:four_obstacles",
+        "qs_onboard_step",
+    ),
+    "worst case: 4 overlapping obstacles, 16 sub-steps": (
+        "qs_onboard_step:four_obstacles_substepped",
+        "qs_onboard_step",
+    ),
+    "`qs_master_step`": ("qs_master_step", "qs_master_step"),
+    "`qs_master_on_feedback` (PSPM)": ("qs_master_on_feedback", "qs_master_on_feedback"),
+}
+
+# README flash table: a phrase of the row's first cell -> image of budget "flash_bytes"
+FLASH_ROWS = {
+    "onboard flight": "onboard_flight",
+    "onboard with the diagnostic texts": "onboard",
+    "master flight": "master_flight",
+    "master with the diagnostic texts": "master",
+    "both sides and all texts": "firmware",
+}
+
+
+def _table_rows(text: str) -> list[list[str]]:
+    return [
+        [cell.strip() for cell in line.strip().strip("|").split("|")]
+        for line in text.splitlines()
+        if line.startswith("| ") and not line.startswith("|---")
+    ]
+
+
+def _row(rows: list[list[str]], phrase: str) -> list[str]:
+    found = [r for r in rows if phrase in r[0]]
+    assert len(found) == 1, f"{len(found)} README table rows contain {phrase!r}"
+    return found[0]
+
+
+@pytest.mark.parametrize("phrase", list(INSTRUCTION_ROWS))
+def test_readme_instruction_table_is_the_budget(phrase):
+    label, function = INSTRUCTION_ROWS[phrase]
+    row = _row(_table_rows(README), phrase)
+    m = re.fullmatch(r"(\d+) / (\d+)", row[1])
+    assert m, row
+    median, worst = int(m.group(1)), int(m.group(2))
+    assert worst == BUDGET["instructions_max"][label], (row, label)
+    assert median <= worst
+    assert row[2] == f"{BUDGET['stack_bytes'][function]} B", (row, function)
+
+
+@pytest.mark.parametrize("phrase", list(FLASH_ROWS))
+def test_readme_flash_table_is_the_budget(phrase):
+    image = FLASH_ROWS[phrase]
+    row = _row(_table_rows(README), phrase)
+    assert row[1] == f"{BUDGET['flash_bytes'][image]} B", (row, image)
+    goal = BUDGET["goals"]["flash_bytes"]
+    if image != "firmware":  # the both-sides total is not one image: no verdict
+        verdict = "met" if BUDGET["flash_bytes"][image] <= goal else "not met"
+        assert row[3] == verdict, (row, goal)
+
+
+def test_quoted_instruction_maxima_are_the_budget():
+    worst = re.search(r"four_obstacles_substepped`\): (\d+) instructions at most", FIRMWARE_MD)
+    assert worst, "docs/firmware.md: the worst-case figure is not where it was"
+    assert int(worst.group(1)) == BUDGET["instructions_max"]["qs_onboard_step"]
+    whole = re.search(r"`qs_vp_f32` \((\d+) instructions at most", README)
+    assert whole, "README: the qs_vp_f32 figure is not where it was"
+    assert int(whole.group(1)) == BUDGET["instructions_max"]["qs_vp_f32"]
+
+
+def test_header_stack_figures_are_the_budget():
+    block = RUNTIME_H[RUNTIME_H.index(" * Stack (float build") :]
+    block = block[: block.index("*/")]
+    text = " ".join(line.lstrip(" *") for line in block.splitlines())
+    quoted = dict(re.findall(r"(qs_[a-z_]+) (\d+) B", text))
+    for name in (
+        "qs_onboard_step",
+        "qs_onboard_init",
+        "qs_master_on_feedback",
+        "qs_master_step",
+        "qs_onboard_on_command",
+    ):
+        assert int(quoted[name]) == BUDGET["stack_bytes"][name], name
+    assert max(BUDGET["stack_bytes"].values()) == int(quoted["qs_onboard_step"])
