@@ -7,9 +7,10 @@ Each parser raises :class:`argparse.ArgumentTypeError` naming the bound a value 
 from __future__ import annotations
 
 import argparse
+import math
 from collections.abc import Callable
 
-__all__ = ["SEED", "int_at_least"]
+__all__ = ["SEED", "finite_float", "int_at_least"]
 
 
 def int_at_least(minimum: int, note: str = "") -> Callable[[str], int]:
@@ -35,6 +36,44 @@ def int_at_least(minimum: int, note: str = "") -> Callable[[str], int]:
             raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
         if value < minimum:
             raise argparse.ArgumentTypeError(f"must be >= {minimum}{note}, got {value}")
+        return value
+
+    return parse
+
+
+def finite_float(
+    minimum: float, *, strict: bool = False, unit: str = "", note: str = ""
+) -> Callable[[str], float]:
+    """A parser of finite decimal numbers ``>= minimum`` (``> minimum`` if ``strict``).
+
+    Parameters
+    ----------
+    minimum : float
+        The bound.
+    strict : bool, optional
+        Refuse ``minimum`` itself.
+    unit : str, optional
+        Unit named after the bound in the message, e.g. ``" s"``.
+    note : str, optional
+        Appended to the bound in the message (why the bound is there).
+
+    Returns
+    -------
+    callable
+        ``str -> float`` for ``argparse``'s ``type=``; NaN and infinities are refused.
+    """
+    op = ">" if strict else ">="
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+        ok = value > minimum if strict else value >= minimum
+        if not (math.isfinite(value) and ok):
+            raise argparse.ArgumentTypeError(
+                f"must be finite and {op} {minimum:g}{unit}{note}, got {text}"
+            )
         return value
 
     return parse

@@ -14,18 +14,20 @@ Exit codes: 0 the run completed and its sanity checks hold (fig1: the VP never i
 ``r_in``, ``int f_h' q_dot >= -(E0 + E_dev(0))``, no onboard fault, lambda > 0; track: the
 measured V2 decay rate at least the guaranteed one; adversarial: the bound holds with PSPM;
 sweep: every claim of :data:`quadstep.sim.sweep.SWEEP_CLAIMS` that counts held in every run);
-1 a sanity check failed (named on stderr); 2 an unreadable configuration or a failed run.
+1 a sanity check failed (named on stderr); 2 an unreadable configuration, an ``--out`` that
+cannot take the output (checked before the run) or a failed run.
 """
 
 from __future__ import annotations
 
 import argparse
-import math
+import os
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
-from ..argtypes import SEED, int_at_least
+from ..argtypes import SEED, finite_float, int_at_least
 
 __all__ = ["add_arguments", "main", "run"]
 
@@ -50,14 +52,9 @@ _positive_int = int_at_least(1)
 MIN_TRACK_DURATION_S = 0.5
 
 
-def _track_duration(text: str) -> float:
-    value = float(text)
-    if not (math.isfinite(value) and value >= MIN_TRACK_DURATION_S):
-        raise argparse.ArgumentTypeError(
-            f"must be finite and >= {MIN_TRACK_DURATION_S:g} s (the rate fit needs a few "
-            f"dozen control periods), got {text}"
-        )
-    return value
+_track_duration = finite_float(
+    MIN_TRACK_DURATION_S, unit=" s", note=" (the rate fit needs a few dozen control periods)"
+)
 
 
 def add_arguments(subparsers: Any) -> argparse.ArgumentParser:
@@ -97,7 +94,9 @@ def add_arguments(subparsers: Any) -> argparse.ArgumentParser:
         "adversarial", help="energy-extracting operator, PSPM on and off (Theorem 2.1)"
     )
     p.add_argument("--out", default=None, help="output directory (optional)")
-    p.add_argument("--push", type=float, default=0.0, help="scripted push amplitude [m]")
+    p.add_argument(
+        "--push", type=finite_float(0.0), default=0.0, help="scripted push amplitude [m], >= 0"
+    )
     _common(p)
 
     p = sub.add_parser(
@@ -289,8 +288,8 @@ def run(args: argparse.Namespace) -> int:
     Returns
     -------
     int
-        Exit code (0 ok, 1 a sanity check failed, 2 unreadable configuration or a failed
-        run).
+        Exit code (0 ok, 1 a sanity check failed, 2 unreadable configuration, unwritable
+        ``--out`` or a failed run).
     """
     from ..codegen.firmware_bindings import FirmwareError
     from .core import SimError
@@ -301,11 +300,40 @@ def run(args: argparse.Namespace) -> int:
         "adversarial": _run_adversarial,
         "sweep": _run_sweep,
     }
+    out = getattr(args, "out", None)
+    if out is not None:  # before the run: a run of minutes must not end in a write error
+        problem = _out_problem(Path(out), is_file=args.sim_command == "sweep")
+        if problem:
+            print(f"quadstep sim {args.sim_command}: --out {out}: {problem}", file=sys.stderr)
+            return 2
     try:
         return handlers[args.sim_command](args)
     except (SimError, FirmwareError) as exc:  # a failed run, or a configuration it refuses
         print(f"quadstep sim {args.sim_command}: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:  # the output could still fail (disk full, removed meanwhile)
+        print(f"quadstep sim {args.sim_command}: writing the output: {exc}", file=sys.stderr)
+        return 2
+
+
+def _out_problem(path: Path, *, is_file: bool) -> str | None:
+    """Why ``--out`` cannot take the output (``None`` if it can).
+
+    A directory (fig1, track, adversarial) is created here; for a file (sweep's JSON) its
+    parent directory is, and the file must not be a directory.
+    """
+    directory = path.parent if is_file else path
+    if is_file and path.is_dir():
+        return "is a directory; give the name of the JSON file to write"
+    if directory.exists() and not directory.is_dir():
+        return f"{directory} exists and is not a directory"
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        return f"cannot create the directory {directory}: {exc.strerror or exc}"
+    if not os.access(directory, os.W_OK | os.X_OK):
+        return f"the directory {directory} is not writable"
+    return None
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -38,9 +38,9 @@ __all__ = [
 ]
 
 CSRC_DIR = Path(__file__).resolve().parent / "csrc"
+"""``sim/csrc``: ``qs_sim.c`` and ``qs_sim.h``."""
 REPO_CONFIG = bindings.REPO_ROOT / "examples" / "hummingbird.toml"
 """The example configuration (the paper's AscTec Hummingbird)."""
-"""``sim/csrc``: ``qs_sim.c`` and ``qs_sim.h``."""
 SIM_HEADER = CSRC_DIR / "qs_sim.h"
 PRECISIONS = fb.PRECISIONS
 

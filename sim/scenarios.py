@@ -115,7 +115,7 @@ class MocapModel:
     Attributes
     ----------
     rate_hz : float
-        Sample rate (rounded to a divisor of the tick rate).
+        Sample rate; the tick rate must be an integer multiple of it (else ValueError).
     latency_s : float
         Latency [s] (rounded to ticks).
     sigma_x, sigma_v : float
@@ -206,7 +206,8 @@ class NetworkModel:
     downlink : LinkModel
         Onboard -> master (y(k) packets, one per onboard step).
     cmd_rate_hz : float
-        Rate of the q(t) packets (rounded to a divisor of the tick rate).
+        Rate of the q(t) packets; the tick rate must be an integer multiple of it (else
+        ValueError).
     """
 
     uplink: network.LinkModel = field(default_factory=network.LinkModel)
@@ -288,10 +289,21 @@ class TeleopScenario:
 
 
 def _divisor(tick_hz: float, rate_hz: float, what: str) -> int:
+    if not (math.isfinite(rate_hz) and 0.0 < rate_hz <= tick_hz):
+        raise ValueError(
+            f"{what} = {rate_hz} Hz must be finite, > 0 and <= the tick rate {tick_hz} Hz"
+        )
     div = max(1, int(round(tick_hz / rate_hz)))
     if abs(tick_hz / div - rate_hz) > 1e-6 * rate_hz:
         raise ValueError(f"{what} = {rate_hz} Hz is not the tick rate {tick_hz} Hz / integer")
     return div
+
+
+def _log_div(value: Any) -> int:
+    """A scenario's ``log_div``, refused unless an integer >= 1 (the metrics index rows by it)."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+        raise ValueError(f"log_div = {value!r} must be an integer >= 1 (ticks per log row)")
+    return int(value)
 
 
 def _seeds(seed: int) -> tuple[np.random.Generator, np.random.Generator, np.random.Generator, int]:
@@ -322,9 +334,18 @@ def _fill_timing_mocap(
     mocap: MocapModel,
     tick_hz: float,
     seed: int,
+    ring: int,
 ) -> None:
     cfg.dt, cfg.n_ticks, cfg.control_div = dt, n_ticks, control_div
     cfg.mocap_div = _divisor(tick_hz, mocap.rate_hz, "mocap rate")
+    # samples in flight: latency ticks // mocap_div + 2 <= ring (qs_sim.c check_config)
+    longest = ((ring - 1) * cfg.mocap_div - 1) / tick_hz
+    ticks = round(mocap.latency_s * tick_hz) if math.isfinite(mocap.latency_s) else -1
+    if not (mocap.latency_s >= 0.0 and 0 <= ticks and ticks // cfg.mocap_div + 2 <= ring):
+        raise ValueError(
+            f"mocap latency = {mocap.latency_s} s must be in [0, {longest:g}] s (the latency "
+            f"buffer holds {ring} samples of {1.0 / mocap.rate_hz:g} s)"
+        )
     cfg.mocap_latency = int(round(mocap.latency_s * tick_hz))
     cfg.mocap_sigma_x, cfg.mocap_sigma_v = mocap.sigma_x, mocap.sigma_v
     cfg.mocap_sigma_att = mocap.sigma_att
@@ -443,13 +464,16 @@ def run_teleop(
     m_cfg = fb.MasterConfig.from_config(config)
 
     cfg = core.new_config()
-    _fill_timing_mocap(cfg, dt, n_ticks, control_div, sc.mocap, tick_hz, mocap_seed)
-    cfg.cmd_div, cfg.log_div = cmd_div, max(1, int(sc.log_div))
+    _fill_timing_mocap(
+        cfg, dt, n_ticks, control_div, sc.mocap, tick_hz, mocap_seed, core.lib.QS_SIM_MOCAP_RING
+    )
+    cfg.cmd_div, cfg.log_div = cmd_div, _log_div(sc.log_div)
     cfg.mode = int(core.lib.QS_SIM_MODE_TELEOP)
     cfg.pspm_off = int(bool(sc.pspm_off))
     _fill_plant(core, cfg, config, sc.plant, rng_gust)
     _initial_state(cfg, _vec3(sc.x0))
     cfg.onboard = core.firmware.onboard_config_struct(ob_cfg)[0]
+    cfg.n_obstacles = len(obstacles)  # the clearances count inactive ones too
     cfg.master = core.firmware.master_config_struct(m_cfg)[0]
     dev = sc.device
     D = config.D_device if dev.D is None else dev.D
@@ -656,8 +680,9 @@ def fig1_scenario(**changes: Any) -> TeleopScenario:
       perception again.
 
     Link both ways: 40 ms delay + 20 ms jitter, 2 % loss, 1 % duplicates, 2 % reordered by
-    30 ms; q(t) packets at 100 Hz, y(k) at the onboard rate (200 Hz).  Wind 0.1 N north,
-    0.05 N east with 0.05 N RMS gusts; body-rate lag 30 ms; mocap 200 Hz, 10 ms latency.
+    30 ms; q(t) packets at 100 Hz, y(k) at the onboard rate (200 Hz).  Wind 0.06 N north,
+    0.04 N east with gusts of 0.04, 0.04, 0.02 N RMS (north, east, down); body-rate lag
+    30 ms; mocap 200 Hz, 10 ms latency.
 
     Parameters
     ----------
@@ -912,11 +937,13 @@ def run_track(
     dt = 1.0 / tick_hz
     n_ticks = int(round(sc.duration * tick_hz))
     control_div = _divisor(tick_hz, sc.control_rate_hz, "control rate")
-    log_div = control_div if sc.log_div is None else int(sc.log_div)
+    log_div = control_div if sc.log_div is None else _log_div(sc.log_div)
     _, _, rng_gust, mocap_seed = _seeds(seed)
 
     cfg = core.new_config()
-    _fill_timing_mocap(cfg, dt, n_ticks, control_div, sc.mocap, tick_hz, mocap_seed)
+    _fill_timing_mocap(
+        cfg, dt, n_ticks, control_div, sc.mocap, tick_hz, mocap_seed, core.lib.QS_SIM_MOCAP_RING
+    )
     cfg.cmd_div, cfg.log_div = 1, log_div
     cfg.mode = int(core.lib.QS_SIM_MODE_TRACK)
     _fill_plant(core, cfg, config, sc.plant, rng_gust)

@@ -38,7 +38,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from quadstep.argtypes import SEED
+from quadstep.argtypes import SEED, finite_float
 from quadstep.config import parse_address
 
 from .process_io import (
@@ -61,24 +61,8 @@ DEFAULT_CONFIG = REPO_ROOT / "examples" / "hummingbird.toml"
 # --------------------------------------------------------------------------------------
 
 
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not (math.isfinite(value) and value > 0.0):
-        raise argparse.ArgumentTypeError(f"must be finite and > 0, got {text}")
-    return value
-
-
-def _nonnegative_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not (math.isfinite(value) and value >= 0.0):
-        raise argparse.ArgumentTypeError(f"must be finite and >= 0, got {text}")
-    return value
+_positive_float = finite_float(0.0, strict=True)
+_nonnegative_float = finite_float(0.0)
 
 
 def _address(text: str) -> tuple[str, int]:

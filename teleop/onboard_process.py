@@ -447,6 +447,7 @@ class OnboardLoop(LinkEndpoint):
         # 3. control (the command's age as this step sees it, docs/firmware.md item 1)
         mb = s.mailbox
         age = (float(s.time) - float(mb.t)) + float(s.time_lo) if mb.has_command else math.nan
+        qbar = (float(s.qbar[0]), float(s.qbar[1]), float(s.qbar[2]))  # at t_n, as p, pdot
         status = int(self._step(s, xr, vr, Rr, self.dt, out))
         lam = float(out.lam)
         w = (float(out.w[0]), float(out.w[1]), float(out.w[2]))
@@ -504,9 +505,7 @@ class OnboardLoop(LinkEndpoint):
                 s.q_used[0],
                 s.q_used[1],
                 s.q_used[2],
-                s.qbar[0],
-                s.qbar[1],
-                s.qbar[2],
+                *qbar,
                 age,
                 self.session_index,
                 self.rx,

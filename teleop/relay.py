@@ -22,8 +22,10 @@ interval between datagrams reorders them), plus ``reorder_ms`` with probability
 ``reorder`` (held back so that later ones overtake it); with probability ``duplicate`` a
 second copy is delivered, with its own jitter and reorder draws.  This is the model of
 ``quadstep.sim.network.LinkModel`` (without bursts and blackouts), acted out on real
-sockets in real time.  The relay does not read the datagrams: authentication, replay and
-staleness are the endpoints' business.
+sockets in real time, with one difference: there a duplicate shares the first copy's
+reorder draw (a packet is held back with both its copies), here each copy draws its own.
+The relay does not read the datagrams: authentication, replay and staleness are the
+endpoints' business.
 
 Each direction draws from its own :class:`random.Random` seeded from ``seed``, so a run is
 reproducible given the same datagrams in the same order.  One thread serves both sockets
@@ -609,10 +611,27 @@ def _error(message: str) -> int:
     return 2
 
 
-def _write_stats(path: Path, stats: dict[str, Any]) -> None:
+def _write_stats(path: Path, stats: dict[str, Any]) -> str | None:
+    """Write ``stats`` to ``path`` atomically; the reason it failed (no file left), or None."""
     tmp = path.with_name(path.name + f".tmp{os.getpid()}")
-    tmp.write_text(json.dumps(stats, indent=2, sort_keys=True) + "\n")
-    os.replace(tmp, path)
+    try:
+        tmp.write_text(json.dumps(stats, indent=2, sort_keys=True) + "\n")
+        os.replace(tmp, path)
+    except OSError as e:
+        tmp.unlink(missing_ok=True)
+        return f"--stats: cannot write {str(path)!r}: {e.strerror or e}"
+    return None
+
+
+def _stats_problem(path: Path) -> str | None:
+    """Why ``--stats`` could not be written at the end of the run (checked at the start)."""
+    if path.is_dir():
+        return f"--stats: {str(path)!r} is a directory; give the name of the JSON file"
+    if not path.parent.is_dir():
+        return f"--stats: directory {str(path.parent)!r} does not exist"
+    if not os.access(path.parent, os.W_OK | os.X_OK):
+        return f"--stats: directory {str(path.parent)!r} is not writable"
+    return None
 
 
 def run(args: argparse.Namespace) -> int:
@@ -629,16 +648,17 @@ def run(args: argparse.Namespace) -> int:
     Returns
     -------
     int
-        0 after a normal stop, 2 on bad input (message on stderr), 1 when the sockets
-        cannot be set up.
+        0 after a normal stop, 2 on bad input (message on stderr; also when ``--stats``
+        cannot be written at the end), 1 when the sockets cannot be set up.
     """
     try:
         up, down = impairments_from_args(args)
     except ValueError as e:
         return _error(str(e))
     stats_path = None if args.stats is None else Path(args.stats)
-    if stats_path is not None and not stats_path.parent.is_dir():
-        return _error(f"--stats: directory {str(stats_path.parent)!r} does not exist")
+    problem = None if stats_path is None else _stats_problem(stats_path)
+    if problem:
+        return _error(problem)
     try:
         relay = Relay(args.listen, args.onboard, up, down, seed=args.seed)
     except ValueError as e:
@@ -668,7 +688,9 @@ def run(args: argparse.Namespace) -> int:
         for signum, handler in previous.items():
             signal.signal(signum, handler)
     if stats_path is not None:
-        _write_stats(stats_path, stats)
+        failure = _write_stats(stats_path, stats)
+        if failure:
+            return _error(failure)
     return 0
 
 

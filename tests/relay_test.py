@@ -401,8 +401,9 @@ def test_serve_returns_after_duration_and_close_stops_a_running_serve():
     with pytest.raises(RuntimeError, match="closed"):
         relay.serve(duration=0.0)
     echo.close()
-    with pytest.raises(ValueError, match="duration"):
-        Relay((LOCAL, 0), (LOCAL, 9), Impairment(), Impairment()).serve(duration=-1.0)
+    with Relay((LOCAL, 0), (LOCAL, 9), Impairment(), Impairment()) as bad:
+        with pytest.raises(ValueError, match="duration"):
+            bad.serve(duration=-1.0)
 
 
 # ---- command line ------------------------------------------------------------------------
@@ -536,3 +537,21 @@ def test_cli_bad_addresses_exit_2(listen, onboard, option, why):
     _, err = proc.communicate(timeout=10)
     assert proc.returncode == 2
     assert f"argument {option}:" in err and why in err, err
+
+
+def test_cli_stats_that_cannot_be_written_is_refused_before_the_run(tmp_path: Path):
+    proc = _cli(
+        *("--listen", "127.0.0.1:0", "--onboard", "127.0.0.1:9", "--duration", "5"),
+        *("--stats", str(tmp_path)),
+    )
+    out, err = proc.communicate(timeout=10)  # refused at once, not after 5 s
+    assert proc.returncode == 2 and out == ""
+    assert "--stats" in err and "is a directory" in err, err
+
+
+def test_stats_write_failure_is_reported_and_leaves_no_temporary_file(tmp_path: Path):
+    target = tmp_path / "stats.json"
+    target.mkdir()  # appeared after the start-up check: os.replace onto it fails
+    failure = relay_mod._write_stats(target, {"up": {}})
+    assert failure and "--stats: cannot write" in failure
+    assert [p.name for p in tmp_path.iterdir()] == ["stats.json"]  # no .tmpPID left

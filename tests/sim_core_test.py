@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from quadstep.sim import cli, core, experiments, network
+from quadstep.sim import cli, core, experiments, network, sweep
 from quadstep.sim import scenarios as sc
 from scipy.integrate import solve_ivp
 
@@ -442,7 +442,81 @@ def test_cli_track_and_bad_config(tmp_path, capsys):
         (["track", "--duration", "0.002"], "--duration: must be finite and >= 0.5 s"),
         (["track", "--duration", "nan"], "--duration: must be finite and >= 0.5 s"),
         (["track", "--seed", "-1"], "--seed: must be >= 0"),
+        (["adversarial", "--push", "-0.05"], "--push: must be finite and >= 0"),
+        (["adversarial", "--push", "nan"], "--push: must be finite and >= 0"),
+        (["adversarial", "--push", "inf"], "--push: must be finite and >= 0"),
     ):
         with pytest.raises(SystemExit) as exc:
             cli.main(argv)
         assert exc.value.code == 2 and needle in capsys.readouterr().err
+
+
+def test_cli_refuses_an_unusable_out_before_running(tmp_path, capsys, monkeypatch):
+    """--out is checked before the run (exit 2, naming it), never a traceback after it."""
+
+    def no_run(*_args, **_kwargs):
+        raise AssertionError("the run started although --out cannot take its output")
+
+    monkeypatch.setattr(experiments, "run_fig1", no_run)
+    monkeypatch.setattr(experiments, "run_adversarial", no_run)
+    monkeypatch.setattr(sweep, "run_sweep", no_run)
+    a_file = tmp_path / "a_file"
+    a_file.write_text("x")
+    for argv, needle in (
+        (["fig1", "--out", str(a_file)], "exists and is not a directory"),
+        (["fig1", "--out", str(a_file / "sub")], "cannot create the directory"),
+        (["adversarial", "--out", str(a_file)], "exists and is not a directory"),
+        (["sweep", "--runs", "1", "--out", str(tmp_path)], "is a directory"),
+        (["sweep", "--runs", "1", "--out", str(a_file / "x.json")], "is not a directory"),
+    ):
+        assert cli.main(argv) == 2, argv
+        err = capsys.readouterr().err
+        assert f"--out {argv[-1]}: " in err and needle in err, err
+    # a directory that can be created is created, and the run goes ahead
+    made = tmp_path / "new" / "dir"
+    with pytest.raises(AssertionError, match="the run started"):
+        cli.main(["fig1", "--out", str(made)])
+    assert made.is_dir()
+
+
+def test_clearance_counts_an_inactive_obstacle(sim):
+    """gain = 0 (configured, inactive) still has a surface the VP must not cross: the
+    clearance metric sees it (independently: claims.obstacle_levels on the logged VP)."""
+    from dataclasses import replace
+
+    from quadstep.sim import claims
+
+    inactive = tuple(replace(ob, gain=0.0) for ob in CONFIG.obstacles)
+    cfg = replace(CONFIG, obstacles=inactive)
+    run = sc.run_teleop(cfg, _short(duration=8.0), seed=0, core=sim)
+    logged, _, _ = claims.obstacle_levels(run.log["p"], inactive)
+    assert logged.min() < 0.0  # nothing repels the VP: it flies through the obstacle
+    metric = run.metrics["min_obstacle_clearance_m"]
+    assert metric is not None and metric <= logged.min() + 1e-9
+    assert cli._fig1_failures(run.metrics)  # and the fig1 check reports it
+
+
+@pytest.mark.parametrize(
+    ("changes", "needle"),
+    [
+        (dict(log_div=0), "log_div = 0 must be an integer >= 1"),
+        (dict(log_div=2.5), "log_div = 2.5 must be an integer >= 1"),
+        (dict(control_rate_hz=0.0), "control rate = 0.0 Hz must be finite, > 0"),
+        (dict(mocap=sc.MocapModel(latency_s=0.4)), "mocap latency = 0.4 s must be in [0, 0.314]"),
+        (dict(mocap=sc.MocapModel(latency_s=-0.01)), "mocap latency = -0.01 s must be in"),
+    ],
+)
+def test_scenario_values_out_of_range_are_named(sim, changes, needle):
+    with pytest.raises(ValueError) as exc:
+        sc.run_teleop(CONFIG, _short(duration=0.1, **changes), seed=0, core=sim)
+    assert needle in str(exc.value)
+
+
+def test_longest_mocap_latency_the_buffer_holds_runs(sim):
+    """The bound named above is the C core's own (0.314 s runs, 0.315 s is refused)."""
+    run = sc.run_teleop(
+        CONFIG, _short(duration=0.5, mocap=sc.MocapModel(latency_s=0.314)), core=sim
+    )
+    assert run.result["onboard_steps"] > 0
+    with pytest.raises(ValueError, match="mocap latency"):
+        sc.run_teleop(CONFIG, _short(duration=0.5, mocap=sc.MocapModel(latency_s=0.315)), core=sim)

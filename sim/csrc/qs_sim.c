@@ -512,24 +512,24 @@ static void mocap_sample(const qs_sim_config_t* c, qs_sim_rng_t* rng, const qs_s
   reorthonormalise(m->R);
 }
 
-/* min_j (|p - p_o,j| - r_in,j) over active obstacles; HUGE_VAL if none. */
-static double clearance(const qs_onboard_config_t* ob, const double p[3])
+/* min_j (|p - p_o,j| - r_in,j) over the n configured obstacles, active or not (gain 0 still
+ * has a surface the VP must not cross: quadstep.sim.claims.obstacle_levels).  HUGE_VAL if
+ * none. */
+static double clearance(const qs_onboard_config_t* ob, int32_t n, const double p[3])
 {
   double best = HUGE_VAL;
   int j;
-  for (j = 0; j < QS_MAX_OBSTACLES; ++j) {
+  for (j = 0; j < n; ++j) {
     const qs_obstacle_t* o = &ob->obstacles[j];
-    if (o->gain > 0) {
-      double d[3];
-      double dist;
-      int i;
-      for (i = 0; i < 3; ++i) {
-        d[i] = p[i] - (double)o->position[i];
-      }
-      dist = sqrt(dot3(d, d)) - (double)o->r_in;
-      if (dist < best) {
-        best = dist;
-      }
+    double d[3];
+    double dist;
+    int i;
+    for (i = 0; i < 3; ++i) {
+      d[i] = p[i] - (double)o->position[i];
+    }
+    dist = sqrt(dot3(d, d)) - (double)o->r_in;
+    if (dist < best) {
+      best = dist;
     }
   }
   return best;
@@ -633,7 +633,8 @@ static int check_config(const qs_sim_config_t* c)
 {
   int64_t s;
   if (!(c->dt > 0.0 && c->n_ticks >= 0 && c->control_div >= 1 && c->cmd_div >= 1 &&
-        c->mocap_div >= 1 && c->mocap_latency >= 0 && c->log_div >= 1)) {
+        c->mocap_div >= 1 && c->mocap_latency >= 0 && c->log_div >= 1 &&
+        c->n_obstacles >= 0 && c->n_obstacles <= QS_MAX_OBSTACLES)) {
     return 0;
   }
   if (c->mode != QS_SIM_MODE_TELEOP && c->mode != QS_SIM_MODE_TRACK) {
@@ -720,6 +721,7 @@ int qs_sim_run(const qs_sim_config_t* c, qs_sim_result_t* res)
   double y_sent[3] = {0.0, 0.0, 0.0};
   double y_recv[3];
   double p_log[3];
+  double qbar_log[3] = {0.0, 0.0, 0.0}; /* the filter state at t_n (before the step) */
   double pdot_log[3] = {0.0, 0.0, 0.0};
   double phi_log = 0.0;
   double work = 0.0;
@@ -802,6 +804,7 @@ int qs_sim_run(const qs_sim_config_t* c, qs_sim_result_t* res)
     double tau[3] = {0.0, 0.0, 0.0};
     double q_intent[3] = {0.0, 0.0, 0.0};
     double ybar_log[3] = {0.0, 0.0, 0.0};
+    double E_log = 0.0; /* the reservoir with ybar_log: before this tick's feedback */
     double q_prev[3];
     int32_t hmode = QS_SIM_HUMAN_FREE;
     uint32_t m_flags = 0;
@@ -864,6 +867,7 @@ int qs_sim_run(const qs_sim_config_t* c, qs_sim_result_t* res)
         to_real(xr, meas.x, 3);
         to_real(vr, meas.v, 3);
         to_real(Rr, meas.R, 9);
+        to_double(qbar_log, ob.qbar, 3); /* row values are at t_n, as p, pdot, phi */
         st = qs_onboard_step(&ob, xr, vr, Rr, (qs_real)dtc, &out);
         ++r->onboard_steps;
         if (st != QS_OK) {
@@ -990,6 +994,7 @@ int qs_sim_run(const qs_sim_config_t* c, qs_sim_result_t* res)
       } else {
         to_double(ybar_log, ms.ybar, 3);
       }
+      E_log = (double)ms.E;
       while (fb_i < c->n_fb_arr && c->fb_arr_tick[fb_i] <= n) {
         const int64_t pkt = c->fb_arr_packet[fb_i];
         const uint64_t seq = (uint64_t)(pkt + 1);
@@ -1038,8 +1043,8 @@ int qs_sim_run(const qs_sim_config_t* c, qs_sim_result_t* res)
 
     /* bookkeeping and log at t_n */
     {
-      const double vpc = clearance(&c->onboard, p_log);
-      const double uavc = clearance(&c->onboard, pl.x);
+      const double vpc = clearance(&c->onboard, c->n_obstacles, p_log);
+      const double uavc = clearance(&c->onboard, c->n_obstacles, pl.x);
       if (c->mode == QS_SIM_MODE_TELEOP) {
         if (vpc < r->vp_clear_min) {
           r->vp_clear_min = vpc;
@@ -1078,7 +1083,7 @@ int qs_sim_run(const qs_sim_config_t* c, qs_sim_result_t* res)
         copy3(&row[O_TAU], tau);
         copy3(&row[O_YBAR], ybar_log);
         copy3(&row[O_Y_RECV], y_recv);
-        row[O_E] = (c->mode == QS_SIM_MODE_TELEOP) ? (double)ms.E : 0.0;
+        row[O_E] = (c->mode == QS_SIM_MODE_TELEOP) ? E_log : 0.0;
         row[O_WORK] = work;
         row[O_E_DEV] = (c->mode == QS_SIM_MODE_TELEOP) ? device_energy(c, &dev, ybar_log) : 0.0;
         copy3(&row[O_Q_INTENT], q_intent);
@@ -1089,7 +1094,7 @@ int qs_sim_run(const qs_sim_config_t* c, qs_sim_result_t* res)
         row[O_MEAS_TICK] = (double)meas.sample_tick;
         if (c->mode == QS_SIM_MODE_TELEOP) {
           to_double(&row[O_Q_USED], ob.q_used, 3);
-          to_double(&row[O_QBAR], ob.qbar, 3);
+          copy3(&row[O_QBAR], qbar_log);
         } else {
           row[O_Q_USED] = row[O_Q_USED + 1] = row[O_Q_USED + 2] = 0.0;
           row[O_QBAR] = row[O_QBAR + 1] = row[O_QBAR + 2] = 0.0;

@@ -120,6 +120,9 @@ typedef struct {
   /* firmware runtimes (qs_real) */
   qs_onboard_config_t onboard;
   qs_master_config_t master;
+  /* the obstacles of the configuration: onboard.obstacles[0 .. n_obstacles - 1], active
+   * (gain > 0) or not; the clearances vp_clear / uav_clear are measured to all of them */
+  int32_t n_obstacles; /* 0 .. QS_MAX_OBSTACLES */
 
   /* master device, force saturation of tau */
   qs_sim_device_params_t device;
