@@ -407,6 +407,12 @@ def check_link(
         )
     if link.mavlink_rate_hz < 50.0:
         raise ConfigError(f"{name('mavlink_rate_hz')} = {link.mavlink_rate_hz} must be >= 50")
+    if link.mavlink_rate_hz > link.control_rate_hz:
+        raise ConfigError(
+            f"{name('mavlink_rate_hz')} = {link.mavlink_rate_hz} must not exceed "
+            f"{name('control_rate_hz')} = {link.control_rate_hz} (the setpoints are sent from "
+            f"the control loop, one per step at most)"
+        )
 
 
 def _link(data: dict[str, Any], haptic_rate_hz: float, source: str) -> LinkConfig:

@@ -107,6 +107,7 @@ def test_link_key_file_is_relative_to_the_config(tmp_path):
         ("feedback_rate_hz", 400.0, r"feedback_rate_hz = 400.0 must not exceed"),
         ("command_rate_hz", 2000.0, r"command_rate_hz = 2000.0 must not exceed the haptic rate"),
         ("mavlink_rate_hz", 20.0, r"mavlink_rate_hz = 20.0 must be >= 50"),
+        ("mavlink_rate_hz", 400.0, r"mavlink_rate_hz = 400.0 must not exceed .*control_rate_hz"),
         ("hello_period_s", "1", r"\[link\] hello_period_s must be a number"),
         ("master_peer", "localhost", r"\[link\] master_peer must be HOST:PORT"),
         ("onboard_listen", "h:70000", r"port 70000 is outside 0 .. 65535"),
