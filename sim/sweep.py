@@ -296,8 +296,9 @@ def run_case(
             and metrics[n]["law_invalid_steps"] == 0
             for n in ("fig1", "adversarial")
         ),
-        "pspm_off_violates": off is None
-        or off.metrics["passivity_min_J"] < off.metrics["passivity_bound_J"],
+        # an errored PSPM-off run shows nothing (errored_runs reports it): not a violation
+        "pspm_off_violates": off is not None
+        and off.metrics["passivity_min_J"] < off.metrics["passivity_bound_J"],
     }
     return {
         "index": case.index,

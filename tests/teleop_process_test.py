@@ -207,24 +207,29 @@ def test_open_device_plugs_a_driver(config, core):
     assert isinstance(sim, device.SimulatedDevice) and isinstance(sim, device.HapticDevice)
 
 
+def _scripted_master(fw, config, dev, sock) -> mp.MasterLoop:
+    """A 1 kHz master loop on ``dev`` whose peer (port 9, discard) never answers."""
+    return mp.MasterLoop(
+        fw,
+        config,
+        KEY,
+        dev,
+        sock,
+        ("127.0.0.1", 9),
+        rate_hz=1000.0,
+        command_rate_hz=100.0,
+        hello_period_s=0.5,
+        rehandshake_after_s=1.0,
+    )
+
+
 def test_master_drives_a_plugged_device_with_19(config, core):
     """tau of (19) for the driver's q: -B qdot - K1 q - K (q - ybar), ybar(0) = q(0)."""
     fw = core.firmware
     dev = ScriptedDevice(config)
     sock = process_io.bind_udp(("127.0.0.1", 0))
     try:
-        loop = mp.MasterLoop(
-            fw,
-            config,
-            KEY,
-            dev,
-            sock,
-            ("127.0.0.1", 9),
-            rate_hz=1000.0,
-            command_rate_hz=100.0,
-            hello_period_s=0.5,
-            rehandshake_after_s=1.0,
-        )
+        loop = _scripted_master(fw, config, dev, sock)
         loop.tick()
         dev.q = (0.02, -0.01, 0.0)
         loop.tick()
@@ -244,18 +249,7 @@ def test_master_clock_is_real_time_after_a_stall(config, core):
     dev = ScriptedDevice(config)
     sock = process_io.bind_udp(("127.0.0.1", 0))
     try:
-        loop = mp.MasterLoop(
-            fw,
-            config,
-            KEY,
-            dev,
-            sock,
-            ("127.0.0.1", 9),
-            rate_hz=1000.0,
-            command_rate_hz=100.0,
-            hello_period_s=0.5,
-            rehandshake_after_s=1.0,
-        )
+        loop = _scripted_master(fw, config, dev, sock)
         s = loop.master.state
         clock = []
         for wall in (0.0, 0.001, 0.002, 0.052, 0.053, 0.053):
