@@ -306,6 +306,15 @@ def _log_div(value: Any) -> int:
     return int(value)
 
 
+def gust_rng(seed: int) -> np.random.Generator:
+    """The generator the gusts of a run with ``seed`` are drawn from (:meth:`PlantModel.gusts`).
+
+    The simulation and ``quadstep teleop onboard --plant sim --seed`` both use it, so the
+    same seed gives the same gusts in both.
+    """
+    return _seeds(seed)[2]
+
+
 def _seeds(seed: int) -> tuple[np.random.Generator, np.random.Generator, np.random.Generator, int]:
     up, down, gust, mocap = np.random.SeedSequence(seed).spawn(4)
     return (

@@ -147,7 +147,9 @@ class SimulatedPlant:
     config : quadstep.config.Config
         Mass and gravity.
     model : quadstep.sim.scenarios.PlantModel
-        Rate lag, wind and gusts (drawn from ``seed``, as the simulation does).
+        Rate lag, wind and gusts (drawn from ``seed`` with
+        :func:`quadstep.sim.scenarios.gust_rng`: the gusts of a simulation run with the same
+        seed).
     x0 : sequence of 3 float
         Initial position [m] (NED; at rest, level).
     tick_s : float
@@ -166,8 +168,9 @@ class SimulatedPlant:
         seed: int = 0,
     ) -> None:
         self.core, self.model, self.h = core, model, float(tick_s)
-        rng = np.random.default_rng(np.random.SeedSequence(seed))
-        omega, amp, phase = model.gusts(rng)
+        from quadstep.sim.scenarios import gust_rng
+
+        omega, amp, phase = model.gusts(gust_rng(seed))  # the simulation's gusts for seed
         wind = tuple(float(v) for v in np.broadcast_to(np.asarray(model.wind, float), (3,)))
         self.params = core.plant_params(config.m, config.g, model.rate_tau, wind, omega, amp, phase)
         ffi = core.ffi

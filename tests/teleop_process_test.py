@@ -1133,3 +1133,20 @@ def test_late_older_command_moves_neither_feedback_peer_nor_echo(core, config):
     finally:
         other.close()
         pair.close()
+
+
+def test_simulated_plant_draws_the_simulations_gusts_for_a_seed(core, config):
+    """``teleop onboard --plant sim --seed S`` flies the gusts of ``quadstep sim ... --seed S``:
+    its disturbance delta(t) equals the one the simulation logged (another seed differs)."""
+    scenario = sc.fig1_scenario(duration=1.0)
+    run = sc.run_teleop(config, scenario, seed=3, core=core)
+    rows = np.arange(0, len(run.log["t"]), 97)
+    delta = np.empty(3)
+    out = core.ffi.cast("double*", delta.ctypes.data)
+    for seed, same in ((3, True), (4, False)):
+        plant = op.SimulatedPlant(core, config, scenario.plant, X0, 1e-3, seed=seed)
+        got = []
+        for i in rows:
+            core.lib.qs_sim_disturbance(plant.params, float(run.log["t"][i]), out)
+            got.append(delta.copy())
+        assert np.array_equal(np.array(got), run.log["delta"][rows]) == same, seed
