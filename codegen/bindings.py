@@ -14,7 +14,9 @@ variant) a small wrapper, written here as C source, adds two flat entry points::
 where ``T`` is ``double`` or ``float``, ``in`` holds all inputs concatenated in argument
 order (each matrix column-major) and ``out`` likewise all outputs.  The wrapper sets up
 the ``arg``/``res`` pointer arrays and static-size work arrays on the stack (sizes from
-the manifest, verified against ``qs_NAME_work()`` when a function is first used).
+the manifest; when a function is first used they are verified against ``qs_NAME_work()``,
+and every argument's name and shape against ``qs_NAME_name_in/out`` and
+``qs_NAME_sparsity_in/out``).
 
 The extension is built on first use by :func:`ensure_extension`, cached under a key that
 hashes every input of the build (sources, headers, wrapper, cdef, flags, cffi and Python
@@ -556,15 +558,35 @@ class CompiledFunction:
                 f"{info.name}: {info.name}_work() reports (sz_arg, sz_res, sz_iw, sz_w) = "
                 f"{c_sizes}, the manifest {m_sizes}; regenerate generated/"
             )
-        for kind, args, name_of in (
-            ("input", info.inputs, getattr(lib, f"{info.name}_name_in")),
-            ("output", info.outputs, getattr(lib, f"{info.name}_name_out")),
+        for kind, args, name_of, sparsity_of in (
+            (
+                "input",
+                info.inputs,
+                getattr(lib, f"{info.name}_name_in"),
+                getattr(lib, f"{info.name}_sparsity_in"),
+            ),
+            (
+                "output",
+                info.outputs,
+                getattr(lib, f"{info.name}_name_out"),
+                getattr(lib, f"{info.name}_sparsity_out"),
+            ),
         ):
             for i, a in enumerate(args):
                 c_name = ffi.string(name_of(i)).decode()
                 if c_name != a.name:
                     raise RuntimeError(
                         f"{info.name}: C {kind} {i} is {c_name!r}, the manifest says {a.name!r}"
+                    )
+                # the C reads and writes nrow x ncol reals: a manifest shape that differs
+                # would let it run past the buffers sized from the manifest
+                sp = sparsity_of(i)
+                nrow, ncol = int(sp[0]), int(sp[1])
+                if (nrow, ncol) != (a.rows, a.cols) or int(sp[2]) != 1:
+                    raise RuntimeError(
+                        f"{info.name}: C {kind} {a.name!r} is {nrow}x{ncol}"
+                        f"{'' if int(sp[2]) == 1 else ' (not dense)'}, the manifest says "
+                        f"{a.rows}x{a.cols}; regenerate generated/"
                     )
 
     def __repr__(self) -> str:
@@ -643,6 +665,30 @@ class CompiledFunction:
             f"({a.rows}x{a.cols}, column-major), got shape {arr.shape}"
         )
 
+    def _numbers(self, value: object, a: _ArgInfo, what: str = "input") -> np.ndarray:
+        """``value`` as an array of :attr:`dtype`; refused (naming ``a``) if it is not
+        numeric (``None`` would become NaN, a string would be parsed) or if a finite value
+        does not fit the float build (it would become an infinity)."""
+        raw = np.asarray(value)
+        if raw.dtype.kind not in "biuf":
+            raise TypeError(
+                f"{self.name}: {what} {a.name!r} must be numbers, got {type(value).__name__} "
+                f"(dtype {raw.dtype})"
+            )
+        with np.errstate(over="ignore"):
+            arr = raw.astype(self.dtype, copy=False)
+        if (
+            arr.dtype != raw.dtype
+            and arr.size
+            and not np.array_equal(np.isfinite(arr), np.isfinite(raw))
+        ):
+            big = float(np.finfo(self.dtype).max)
+            raise ValueError(
+                f"{self.name}: {what} {a.name!r} has a finite value beyond the "
+                f"{self.dtype} range |x| <= {big:.8g}"
+            )
+        return arr
+
     def __call__(self, *inputs: object) -> tuple[np.ndarray, ...]:
         """Evaluate once.
 
@@ -650,7 +696,7 @@ class CompiledFunction:
         ----------
         *inputs : array_like
             One per input, in order: a scalar or 1-D array of ``rows*cols`` elements
-            (column-major), or a ``(rows, cols)`` array.
+            (column-major), or a ``(rows, cols)`` array (a column also as ``(1, rows)``).
 
         Returns
         -------
@@ -661,9 +707,10 @@ class CompiledFunction:
         Raises
         ------
         TypeError
-            On a wrong number of inputs.
+            On a wrong number of inputs, or an input that is not numeric.
         ValueError
-            On an input of the wrong size, naming it and the expected size.
+            On an input of the wrong size or shape, naming it and the expected size, or
+            with a finite value beyond the range of :attr:`dtype`.
         RuntimeError
             If the C function returns a non-zero status.
         """
@@ -672,10 +719,11 @@ class CompiledFunction:
         dtype = self.dtype
         buf_in = np.empty(self._n_in, dtype)
         for value, a in zip(inputs, self._inputs, strict=False):  # length checked above
-            arr = np.asarray(value, dtype)
+            arr = self._numbers(value, a)
             if arr.ndim > 1:
+                # a column also as a row (1, rows); no other shape is guessed at
                 if arr.size != a.size or not (
-                    arr.shape == (a.rows, a.cols) or (a.cols == 1 and arr.ndim == 2)
+                    arr.shape == (a.rows, a.cols) or (a.cols == 1 and arr.shape == (1, a.rows))
                 ):
                     raise self._size_error(a, arr)
                 arr = arr.ravel(order="F")
@@ -713,15 +761,18 @@ class CompiledFunction:
         Raises
         ------
         TypeError
-            On a wrong number of inputs.
+            On a wrong number of inputs, or an input that is not numeric.
         ValueError
-            On inconsistent leading axes or wrong record sizes (naming the input).
+            On inconsistent leading axes, wrong record sizes or shapes (naming the input),
+            or a finite value beyond the range of :attr:`dtype`.
         RuntimeError
             If the C function returns a non-zero status for some record.
         """
         self._check_count(inputs)
         info = self._info
-        arrays = [np.asarray(v, dtype=self.dtype) for v in inputs]
+        arrays = [
+            self._numbers(v, a, "batched input") for v, a in zip(inputs, info.inputs, strict=True)
+        ]
         if any(arr.ndim == 0 for arr in arrays):
             bad = next(a.name for arr, a in zip(arrays, info.inputs, strict=True) if arr.ndim == 0)
             raise ValueError(f"{self.name}: batched input {bad!r} needs a leading N axis")
@@ -735,7 +786,7 @@ class CompiledFunction:
                 and (
                     rest in ((a.size,), (a.rows, a.cols))
                     or (rest == () and a.size == 1)
-                    or (a.cols == 1 and len(rest) == 2)
+                    or (a.cols == 1 and rest == (1, a.rows))
                 )
             )
             if not ok:

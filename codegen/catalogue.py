@@ -8,8 +8,10 @@ outputs are in exactly the order of the public C contract (matrices column-major
 from __future__ import annotations
 
 import dataclasses
+import re
 from collections.abc import Callable
 from functools import cache
+from pathlib import Path
 
 import casadi
 import sympy as sp
@@ -19,6 +21,25 @@ from ..symbolic import filter as filter_
 from ..symbolic import potential as potential_
 from .spec import Arg, FunctionSpec
 from .translate import to_casadi, to_casadi_matrix
+
+_SYMBOLIC_DIR = Path(backstepping.__file__).resolve().parent
+
+
+def _sources(*modules: str) -> tuple[str, ...]:
+    """``symbolic/MODULE.py`` of each named module, then of every symbolic module they
+    import, transitively (the banner's "expressions from"): a helper such as calculus.py,
+    whose time derivatives the law and the VP are built from, is a source too."""
+    found = list(modules)
+    queue = list(modules)
+    while queue:
+        text = (_SYMBOLIC_DIR / f"{queue.pop(0)}.py").read_text()
+        for name in re.findall(r"^from \.(\w+) import", text, re.MULTILINE):
+            if name not in found:
+                found.append(name)
+                queue.append(name)
+    listed = found[: len(modules)]
+    return tuple(f"symbolic/{m}.py" for m in (*listed, *sorted(found[len(modules) :])))
+
 
 __all__ = ["DEFAULT_OBSTACLES", "catalogue", "margin_names"]
 
@@ -708,7 +729,6 @@ def catalogue(n_obstacles: int = DEFAULT_OBSTACLES) -> list[FunctionSpec]:
     """
     if n_obstacles < 1:
         raise ValueError(f"n_obstacles = {n_obstacles} must be at least 1")
-    sym = "symbolic/"
     n_margins = len(margin_names())
     return [
         FunctionSpec(
@@ -718,7 +738,7 @@ def catalogue(n_obstacles: int = DEFAULT_OBSTACLES) -> list[FunctionSpec]:
             _CONTROLLER_IN,
             _CONTROLLER_OUT,
             _build_controller,
-            (sym + "model.py", sym + "backstepping.py"),
+            _sources("model", "backstepping"),
         ),
         FunctionSpec(
             "qs_filter_step",
@@ -727,7 +747,7 @@ def catalogue(n_obstacles: int = DEFAULT_OBSTACLES) -> list[FunctionSpec]:
             _FILTER_IN,
             _FILTER_OUT,
             _build_filter,
-            (sym + "filter.py",),
+            _sources("filter"),
         ),
         # qs_filter_step in two parts, for a runtime that steps with a fixed dt: the
         # transition (exp) once per dt, the application every step.
@@ -738,7 +758,7 @@ def catalogue(n_obstacles: int = DEFAULT_OBSTACLES) -> list[FunctionSpec]:
             _FILTER_TRANSITION_IN,
             (_FILTER_TRANSITION,),
             _build_filter_transition,
-            (sym + "filter.py",),
+            _sources("filter"),
         ),
         FunctionSpec(
             "qs_filter_apply",
@@ -747,7 +767,7 @@ def catalogue(n_obstacles: int = DEFAULT_OBSTACLES) -> list[FunctionSpec]:
             _FILTER_APPLY_IN,
             _FILTER_APPLY_OUT,
             _build_filter_apply,
-            (sym + "filter.py",),
+            _sources("filter"),
         ),
         FunctionSpec(
             "qs_vp",
@@ -757,7 +777,7 @@ def catalogue(n_obstacles: int = DEFAULT_OBSTACLES) -> list[FunctionSpec]:
             _vp_inputs(n_obstacles),
             _VP_OUT,
             lambda: _build_vp(n_obstacles),
-            (sym + "potential.py", sym + "virtual_point.py"),
+            _sources("potential", "virtual_point"),
         ),
         FunctionSpec(
             "qs_haptic",
@@ -766,7 +786,7 @@ def catalogue(n_obstacles: int = DEFAULT_OBSTACLES) -> list[FunctionSpec]:
             _HAPTIC_IN,
             _HAPTIC_OUT,
             _build_haptic,
-            (sym + "haptics.py",),
+            _sources("haptics"),
         ),
         FunctionSpec(
             "qs_master",
@@ -775,7 +795,7 @@ def catalogue(n_obstacles: int = DEFAULT_OBSTACLES) -> list[FunctionSpec]:
             _MASTER_IN,
             _MASTER_OUT,
             _build_master,
-            (sym + "haptics.py",),
+            _sources("haptics"),
         ),
         FunctionSpec(
             "qs_pspm",
@@ -785,7 +805,7 @@ def catalogue(n_obstacles: int = DEFAULT_OBSTACLES) -> list[FunctionSpec]:
             _PSPM_IN,
             _PSPM_OUT,
             _build_pspm,
-            (sym + "pspm.py",),
+            _sources("pspm"),
         ),
         FunctionSpec(
             "qs_dmin",
@@ -794,7 +814,7 @@ def catalogue(n_obstacles: int = DEFAULT_OBSTACLES) -> list[FunctionSpec]:
             _DMIN_IN,
             _DMIN_OUT,
             _build_dmin,
-            (sym + "pspm.py",),
+            _sources("pspm"),
         ),
         FunctionSpec(
             "qs_gain_margins",
@@ -812,7 +832,7 @@ def catalogue(n_obstacles: int = DEFAULT_OBSTACLES) -> list[FunctionSpec]:
                 ),
             ),
             _build_margins,
-            (sym + "conditions.py", sym + "tracking_lyapunov.py", sym + "teleop_lyapunov.py"),
+            _sources("conditions", "tracking_lyapunov", "teleop_lyapunov"),
             header_extra=_margins_header(),
         ),
         # The pieces of qs_vp, for a runtime that sums only the obstacles whose potential is
@@ -824,7 +844,7 @@ def catalogue(n_obstacles: int = DEFAULT_OBSTACLES) -> list[FunctionSpec]:
             _VP_OBSTACLE_IN,
             _VP_OBSTACLE_ACTIVE_OUT,
             _build_vp_obstacle_active,
-            (sym + "potential.py",),
+            _sources("potential"),
         ),
         FunctionSpec(
             "qs_vp_obstacle",
@@ -834,7 +854,7 @@ def catalogue(n_obstacles: int = DEFAULT_OBSTACLES) -> list[FunctionSpec]:
             _VP_OBSTACLE_ACC_IN,
             _VP_OBSTACLE_OUT,
             _build_vp_obstacle,
-            (sym + "potential.py",),
+            _sources("potential"),
         ),
         FunctionSpec(
             "qs_vp_obstacle_support",
@@ -845,7 +865,7 @@ def catalogue(n_obstacles: int = DEFAULT_OBSTACLES) -> list[FunctionSpec]:
             _VP_OBSTACLE_ACC_IN,
             _VP_OBSTACLE_SUPPORT_OUT,
             _build_vp_obstacle_support,
-            (sym + "potential.py",),
+            _sources("potential"),
         ),
         FunctionSpec(
             "qs_vp_obstacle_rate",
@@ -855,7 +875,7 @@ def catalogue(n_obstacles: int = DEFAULT_OBSTACLES) -> list[FunctionSpec]:
             _VP_OBSTACLE_RATE_IN,
             _VP_OBSTACLE_RATE_OUT,
             _build_vp_obstacle_rate,
-            (sym + "potential.py",),
+            _sources("potential"),
         ),
         FunctionSpec(
             "qs_vp_velocity",
@@ -864,7 +884,7 @@ def catalogue(n_obstacles: int = DEFAULT_OBSTACLES) -> list[FunctionSpec]:
             _VP_VELOCITY_IN,
             _VP_VELOCITY_OUT,
             _build_vp_velocity,
-            (sym + "virtual_point.py",),
+            _sources("virtual_point"),
         ),
         FunctionSpec(
             "qs_vp_free",
@@ -873,7 +893,7 @@ def catalogue(n_obstacles: int = DEFAULT_OBSTACLES) -> list[FunctionSpec]:
             _VP_FREE_IN,
             _VP_FREE_OUT,
             _build_vp_free,
-            (sym + "virtual_point.py",),
+            _sources("virtual_point"),
         ),
         FunctionSpec(
             "qs_vp_derivatives",
@@ -882,6 +902,6 @@ def catalogue(n_obstacles: int = DEFAULT_OBSTACLES) -> list[FunctionSpec]:
             _VP_DERIVATIVES_IN,
             _VP_DERIVATIVES_OUT,
             _build_vp_derivatives,
-            (sym + "virtual_point.py",),
+            _sources("virtual_point"),
         ),
     ]

@@ -13,8 +13,17 @@ Mapping rules (chosen for embedded cost and exactness):
 * ``Piecewise`` becomes nested ``if_else`` (a C ternary per branch, so a NaN or infinity in an
   untaken branch never reaches the result); relations and ``And``/``Or``/``Not`` map to SX
   logic; ``oo`` to infinity, ``nan`` to NaN;
-* ``Min``/``Max``/``Abs``/``sign``/``exp``/``log``/``sin``/``cos``/``tan``/``atan2`` to their
-  SX counterparts.
+* ``Min``/``Max``/``Abs``/``sign``/``exp``/``log``/``sin``/``cos``/``tan``/``atan``/``tanh``/
+  ``atan2`` to their SX counterparts;
+* numeric constants to the nearest double; one that is finite in SymPy but not as a double
+  (``1e400``, ``10**-400`` rounds to 0 and is allowed) raises :class:`TranslationError`.
+
+Two IEEE details differ from a plain evaluation of the SymPy expression (lambdify), by
+design of the C they become: CasADi emits an ``if_else`` as ``(c ? a : 0) + (!c ? b : 0)``, so
+a taken branch that is ``-0.0`` yields ``+0.0``; and ``Min``/``Max`` become C99
+``fmin``/``fmax``, which return the other operand when one is NaN (lambdify propagates the
+NaN).  The generated functions' results are compared with that in mind (the sign of an exact
+zero; no catalogue expression takes the minimum of a NaN for finite inputs).
 """
 
 from __future__ import annotations
@@ -74,6 +83,25 @@ def _power(base: casadi.SX, exponent: sp.Expr) -> casadi.SX:
     raise TranslationError(f"power with exponent {exponent} is not supported")
 
 
+#: Integers below 2**53 are exact doubles: p/q is stated as a division only then.
+_EXACT_INT = 2**53
+
+
+def _double(number: sp.Expr) -> float:
+    """``number`` as the nearest double; a finite number beyond the double range is an error
+    (it would become an infinity in the generated C)."""
+    try:
+        value = float(number)
+    except OverflowError:
+        value = float("inf")
+    if value in (float("inf"), float("-inf")) and number.is_finite:
+        raise TranslationError(
+            f"constant {sp.sstr(number)[:40]} is finite but beyond the double range "
+            f"(|x| <= 1.7976931348623157e308)"
+        )
+    return value
+
+
 class _Translator:
     def __init__(self, mapping: Mapping[sp.Symbol, casadi.SX]) -> None:
         self.memo: dict[sp.Basic, casadi.SX] = dict(mapping)
@@ -109,13 +137,13 @@ class _Translator:
         if node is sp.nan:
             return self.const(float("nan"))
         if isinstance(node, sp.Number):
-            return self.const(float(node))
+            return self.const(_double(node))
         if node in (sp.true, sp.S.true):
             return self.const(1.0)
         if node in (sp.false, sp.S.false):
             return self.const(0.0)
         if isinstance(node, sp.NumberSymbol):
-            return self.const(float(node))
+            return self.const(_double(node))
         if isinstance(node, sp.Add):
             total = args[0]
             for a in args[1:]:
@@ -171,14 +199,20 @@ class _Translator:
                 denominator.append(_power(self.memo[factor.base], -factor.exp))
             else:
                 numerator.append(self.memo[factor])
-        if coefficient.is_Rational and coefficient.q != 1 and not denominator:
+        if (
+            coefficient.is_Rational
+            and coefficient.q != 1
+            and not denominator
+            and abs(coefficient.p) < _EXACT_INT
+            and coefficient.q < _EXACT_INT
+        ):
             # x/3 is exact as a division and cheaper to state than x*0.333...
             num = _fold(lambda a, b: a * b, numerator) if numerator else self.const(1.0)
             scaled = num * float(coefficient.p) if coefficient.p != 1 else num
             return scaled / float(coefficient.q)
         value: casadi.SX | None = None
         if coefficient != 1 or not numerator:
-            value = self.const(float(coefficient))
+            value = self.const(_double(coefficient))
         for f in numerator:
             value = f if value is None else value * f
         assert value is not None

@@ -43,14 +43,23 @@ extern "C" {
  *
  * Work arrays: arg[] and res[] need QS_FILTER_TRANSITION_F32_SZ_ARG and QS_FILTER_TRANSITION_F32_SZ_RES pointers,
  * iw[] QS_FILTER_TRANSITION_F32_SZ_IW casadi_ints and w[] QS_FILTER_TRANSITION_F32_SZ_W reals; a size of 0 allows NULL.
- * Stack: 1 local float temporaries in the function body; w[] is unused.
+ * Stack: 6 local float temporaries in the function body (qs_filter_transition_f32 adds
+ * a 4-real sink for NULL outputs); w[] is unused.
  * Memory: no dynamic allocation, no static mutable state; needs only libm.
  * Thread-safety: re-entrant; mem is ignored (pass 0); checkout/release/incref/decref
  * are no-ops kept for CasADi compatibility.
  * Return value: 0 on success; CasADi's convention reserves non-zero for evaluation
- * failure, which this straight-line code never reports.
+ * failure, which these arithmetic statements never report.
  * Sparsity: qs_filter_transition_f32_sparsity_in/out return CasADi's compact dense pattern
  * {nrow, ncol, 1}.
+ *
+ * The other entry points below are CasADi's standard ones: _n_in/_n_out (the
+ * argument counts), _name_in/_name_out(i) and _sparsity_in/_sparsity_out(i) (NULL
+ * for i out of range), _default_in(i) (0 for every input), _work(sz_arg, sz_res,
+ * sz_iw, sz_w) and _work_bytes (the work lengths above, in elements and in bytes;
+ * NULL pointers are skipped), _checkout/_release/_incref/_decref (no-ops),
+ * _casadi_version(major, minor, patch) (the CasADi that wrote the body) and
+ * _casadi_int_size/_casadi_real_size (sizeof casadi_int and of the real type).
  *
  * qs_filter_transition_f32_direct(in..., out...): the same statements with one pointer per
  * argument, the inputs then the outputs in the order of the tables above (output

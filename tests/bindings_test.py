@@ -176,6 +176,32 @@ def test_size_errors_name_the_argument(toy_lib):
         f.batch(np.zeros((5, 3)), np.zeros((4, 2, 3)), np.zeros(5))
     with pytest.raises(ValueError, match="batched input 's' needs a leading N axis"):
         f.batch(np.zeros((5, 3)), np.zeros((5, 2, 3)), 1.0)
+    # a column is taken as (3,), (3, 1) or (1, 3) only; no other 2-D shape is reordered
+    for shape in ((3, 1), (1, 3)):
+        np.testing.assert_array_equal(f(q.reshape(shape), A, s)[0], f(q, A, s)[0])
+    f6 = np.arange(6.0)
+    with pytest.raises(ValueError, match="input 'q' must have 3 elements"):
+        f(f6[:3].reshape(1, 3, 1), A, s)
+    with pytest.raises(ValueError, match=r"batched input 'q' must have shape \(N, 3\)"):
+        f.batch(np.zeros((5, 3, 3))[:, :1, :1], np.zeros((5, 2, 3)), np.zeros(5))
+    # not numbers: refused, not turned into NaN or parsed
+    with pytest.raises(TypeError, match="input 's' must be numbers, got NoneType"):
+        f(q, A, None)
+    with pytest.raises(TypeError, match="input 's' must be numbers, got str"):
+        f(q, A, "0.5")
+    with pytest.raises(TypeError, match="batched input 'q' must be numbers"):
+        f.batch([["a", "b", "c"]], np.zeros((1, 2, 3)), np.zeros(1))
+
+
+def test_float_build_refuses_values_beyond_float32(toy_lib):
+    f = toy_lib.function("qs_btoy_f32")
+    q, A, s = _inputs(np.random.default_rng(9), np.float32)
+    with pytest.raises(ValueError, match=r"input 's' has a finite value beyond the float32"):
+        f(q, A, 1e39)
+    with pytest.raises(ValueError, match=r"batched input 'q' has a finite value beyond"):
+        f.batch(np.full((2, 3), -1e39), np.zeros((2, 2, 3)), np.zeros(2))
+    f(q, A, np.inf)  # an infinity is the caller's value: passed on, not refused
+    f(q, A, 3e38)  # and the largest floats are accepted
 
 
 def test_cache_hit_in_process_and_on_disk(toy_dirs, toy_lib):
@@ -226,6 +252,27 @@ def test_manifest_inconsistent_with_c_is_caught(tmp_path):
     (gen / "manifest.json").write_text(json.dumps(manifest))
     lib = bindings.load(gen, cache_dir=tmp_path / "cache")
     with pytest.raises(RuntimeError, match=r"qs_btoy_work\(\) reports .* the manifest"):
+        lib.function("qs_btoy")
+
+
+@pytest.mark.parametrize(
+    ("kind", "index", "rows", "cols", "message"),
+    [
+        ("inputs", 0, 2, 1, r"C input 'q' is 3x1, the manifest says 2x1"),
+        ("outputs", 1, 1, 2, r"C output 'S' is 3x2, the manifest says 1x2"),
+        ("inputs", 1, 3, 2, r"C input 'A' is 2x3, the manifest says 3x2"),  # same numel
+    ],
+)
+def test_manifest_shape_unlike_the_c_is_caught(tmp_path, kind, index, rows, cols, message):
+    """A shape the C does not have would size the buffers wrongly (the C would read or
+    write past them): refused when the function is first used."""
+    gen = tmp_path / "generated"
+    emit.generate([_spec()], gen)
+    manifest = json.loads((gen / "manifest.json").read_text())
+    manifest["functions"][0][kind][index].update(rows=rows, cols=cols)
+    (gen / "manifest.json").write_text(json.dumps(manifest))
+    lib = bindings.load(gen, cache_dir=tmp_path / "cache")
+    with pytest.raises(RuntimeError, match=message):
         lib.function("qs_btoy")
 
 

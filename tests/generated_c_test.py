@@ -180,14 +180,17 @@ int main(void) {
   double x[3] = {0.1, -0.2, 0.3}, xd[3] = {0.2, 0.1, -0.1}, R[9] = {1, 0, 0, 0, 1, 0, 0, 0, 1};
   double lam = 5.0, zero3[3] = {0, 0, 0}, zero1 = 0.0;
   double gains[7] = {0.5, 9.81, 2, 2, 10, 6, 2};
-  double lamdot_a, w_a[3], ve_a[3], lamdot_b, w_b[3], ve_b[3] = {7, 7, 7};
+  double lamdot_a, w_a[3], ve_a[3], lamdot_b, w_b[3], lamdot_c, ve_c[3];
   const double* arg_a[10] = {x, zero3, R, &lam, xd, zero3, zero3, zero3, &zero1, gains};
   const double* arg_b[10] = {x, NULL, R, &lam, xd, NULL, NULL, NULL, NULL, gains};
   double* res_a[3] = {&lamdot_a, w_a, ve_a};
-  double* res_b[3] = {&lamdot_b, w_b, NULL};
+  double* res_b[3] = {&lamdot_b, w_b, NULL};  /* the last output skipped */
+  double* res_c[3] = {&lamdot_c, NULL, ve_c}; /* a middle one: the others keep their slots */
+  double* res_none[3] = {NULL, NULL, NULL};
   if (qs_controller(arg_a, res_a, 0, 0, 0) || qs_controller(arg_b, res_b, 0, 0, 0)) return 1;
   if (memcmp(&lamdot_a, &lamdot_b, sizeof lamdot_a) || memcmp(w_a, w_b, sizeof w_a)) return 2;
-  if (ve_b[0] != 7 || ve_b[1] != 7 || ve_b[2] != 7) return 3; /* NULL output untouched */
+  if (qs_controller(arg_b, res_c, 0, 0, 0) || qs_controller(arg_b, res_none, 0, 0, 0)) return 3;
+  if (memcmp(&lamdot_a, &lamdot_c, sizeof lamdot_a) || memcmp(ve_a, ve_c, sizeof ve_a)) return 4;
   puts("null convention ok");
   return 0;
 }
