@@ -780,3 +780,26 @@ def test_header_stack_line_counts_the_body_temporaries():
         assert int(m.group(1)) == len(set(re.findall(r"\ba\d+\b", body))), header.name
         checked += 1
     assert checked >= 30
+
+
+def test_no_generated_constant_is_rounded_twice_to_float():
+    """The f32 literals are rounded from the double constant, not from the exact SymPy
+    number.  That equals rounding the exact number unless the double lies exactly halfway
+    between two floats (a float midpoint has 25 significant bits, so the double nearest a
+    number that close to it is the midpoint itself): no double literal of generated/ is one."""
+    generated = Path(__file__).resolve().parent.parent / "generated"
+    number = re.compile(r"(?<![\w.])(\d+\.\d*(?:[eE][-+]?\d+)?|\d+[eE][-+]?\d+)(?![\w.])")
+    seen = set()
+    for source in sorted(generated.glob("qs_*.c")):
+        if not source.name.endswith("_f32.c"):
+            seen |= {float(t) for t in number.findall(source.read_text())}
+    assert {1.0, 2.0, 3.0} <= seen  # the literals are found (today: small integers only)
+    for d in sorted(seen):
+        if d == 0.0 or not np.isfinite(d):
+            continue
+        f = np.float32(d)
+        for a, b in (
+            (np.nextafter(f, np.float32(-np.inf)), f),
+            (f, np.nextafter(f, np.float32(np.inf))),
+        ):
+            assert (float(a) + float(b)) / 2 != d, d
