@@ -21,8 +21,9 @@ evidently positive, so (6) implies ``P > 0``.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from functools import cache
 
 import sympy as sp
 
@@ -257,7 +258,8 @@ class Prop1Result:
     bound : float
         Required gradient magnitude ``k' q_max sqrt(1 + eps_bar^2) / sigma_min[Q_bar]`` [m/s].
     min_gradient : float
-        Smallest ``||grad Phi||`` over the set ``Phi >= M_bar`` [m/s] (``inf`` if empty).
+        Smallest ``||grad Phi||`` over the set ``Phi >= M_bar`` [m/s] (``inf`` without an
+        active obstacle: the set is then empty).
     margin : float
         ``min_gradient - bound`` (>= 0 when (17) holds).
     method : str
@@ -304,11 +306,13 @@ def prop1_evaluation(
     """Evaluate (17) for the configured potential.
 
     For each active obstacle ``phi_o(d_M) = M_bar`` is solved for ``d_M`` (phi_o decreases
-    strictly on ``(r_in, r_out)``); with disjoint influence balls ``{Phi >= M_bar}`` is the
-    union of the balls ``d <= d_M`` and, the slope being monotone
-    (:func:`potential_slope_is_monotone`), ``min ||grad Phi||`` is ``|phi_o'(d_M)|``.
-    Overlapping influence regions are sampled on rays through each obstacle (a numerical
-    estimate, reported as ``"sampled"``).
+    strictly on ``(r_in, r_out)``; solved on ``log phi_o`` in ``u = (d - r_in)/(r_out -
+    r_in)``, so that any gain and level work, however close to ``r_in`` the level lies); with
+    disjoint influence balls ``{Phi >= M_bar}`` is the union of the balls ``d <= d_M`` and,
+    the slope being monotone (:func:`potential_slope_is_monotone`), ``min ||grad Phi||`` is
+    ``|phi_o'(d_M)|``.  Overlapping influence regions are sampled on rays through each
+    obstacle: the set's interior at grid points, and its boundary ``Phi = M_bar`` located on
+    every ray by bisection (a numerical estimate, reported as ``"sampled"``).
 
     Parameters
     ----------
@@ -334,7 +338,6 @@ def prop1_evaluation(
         or as :func:`~quadstep.symbolic.teleop_lyapunov.prop1_gradient_bound`.
     """
     import numpy as np
-    import scipy.optimize
 
     if not (math.isfinite(M_bar) and M_bar > 0.0):
         raise ValueError(f"M_bar = {M_bar!r}: the level of Prop. 1 must be positive and finite")
@@ -345,22 +348,22 @@ def prop1_evaluation(
             )
     bound = teleop_lyapunov.prop1_gradient_bound(eta, bp, epsbar, q_max)
     pot = potential.derive_potential()
-    phi = pot.lambdify_profile()
-    slope = pot.lambdify_slope()
     active = [o for o in obstacles if o[3] > 0.0]
-    levels = []
-    for _, r_in, r_out, gain in active:
-        lo, hi = r_in + 1e-12 * (r_out - r_in), r_out
-        d_M = scipy.optimize.brentq(
-            lambda d, r_in=r_in, r_out=r_out, gain=gain: phi(d, r_in, r_out, gain) - M_bar,
-            lo,
-            hi,
-            xtol=1e-14,
-            rtol=1e-14,
-        )
-        levels.append(d_M)
     if not active:
         return Prop1Result(bound, float("inf"), float("inf"), "exact", ())
+    # Per obstacle, in u = (d - r_in)/(r_out - r_in): the level u_M of phi_o = M_bar and the
+    # slope |phi_o'| there (solved on log phi_o, so that no gain, M_bar or r_in rounds the
+    # bracket away or overflows).
+    log_phi, dlog_phi = _profile_in_u()
+    levels: list[float] = []
+    level_u: list[float] = []
+    level_slopes: list[float] = []
+    for _, r_in, r_out, gain in active:
+        u_M = _level_u(log_phi, gain, M_bar)
+        level_u.append(u_M)
+        levels.append(r_in + u_M * (r_out - r_in))
+        # |d phi/d d| = phi |d log phi / d u| / (r_out - r_in), with phi = M_bar at u_M
+        level_slopes.append(M_bar * abs(dlog_phi(u_M)) / (r_out - r_in) if u_M > 0 else math.inf)
     centres = [np.asarray(o[0], dtype=float) for o in active]
     overlapping = any(
         np.linalg.norm(centres[i] - centres[j]) < active[i][2] + active[j][2]
@@ -368,58 +371,147 @@ def prop1_evaluation(
         for j in range(i + 1, len(active))
     )
     if not overlapping:
-        gradients = [
-            abs(slope(d_M, o[1], o[2], o[3])) for d_M, o in zip(levels, active, strict=True)
-        ]
-        min_gradient = float(min(gradients))
+        min_gradient = float(min(level_slopes))
         return Prop1Result(bound, min_gradient, min_gradient - bound, "exact", tuple(levels))
-    min_gradient = _sampled_min_gradient(active, M_bar, pot)
+    min_gradient = _sampled_min_gradient(active, level_u, level_slopes, M_bar, pot)
     return Prop1Result(bound, min_gradient, min_gradient - bound, "sampled", tuple(levels))
+
+
+@cache
+def _profile_in_u() -> tuple[Callable[[float, float], float], Callable[[float], float]]:
+    """``log phi_o`` as a function of ``(u, G)`` and ``d log phi_o / d u`` of ``u``, with
+    ``u = (d - r_in)/(r_out - r_in)`` in ``(0, 1)``: derived from the profile of
+    :func:`~quadstep.symbolic.potential.radial_profile` (it depends on d, r_in, r_out through
+    u alone)."""
+    pot = potential.derive_potential()
+    u = sp.Symbol("u", positive=True)
+    g = sp.Symbol("G", positive=True)
+    width = sp.Symbol("w", positive=True)  # r_out - r_in
+    phi_u = sp.factor(
+        sp.cancel(
+            pot.phi_d.subs(pot.r_out, pot.r_in + width)
+            .subs(pot.d, pot.r_in + u * width)
+            .subs(pot.gain, g)
+        )
+    )
+    if phi_u.free_symbols - {u, g}:
+        raise ArithmeticError(f"the profile is not a function of u alone: {phi_u}")
+    # (u - 1)**even as (1 - u)**even, so that the logarithm's arguments are positive on
+    # 0 < u < 1 (the same function; checked)
+    flipped = phi_u.replace(
+        lambda e: e.is_Pow and e.base == u - 1 and e.exp.is_even,
+        lambda e: (1 - u) ** e.exp,
+    )
+    if sp.simplify(flipped - phi_u) != 0:
+        raise ArithmeticError(f"rewriting {phi_u} changed it")
+    log_phi = sp.expand_log(sp.log(flipped), force=True)
+    dlog = sp.simplify(sp.diff(log_phi, u))
+    if dlog.free_symbols - {u}:
+        raise ArithmeticError(f"d log phi / d u depends on the gain: {dlog}")
+    return sp.lambdify((u, g), log_phi, "math"), sp.lambdify((u,), dlog, "math")
+
+
+def _level_u(log_phi: Callable[[float, float], float], gain: float, M_bar: float) -> float:
+    """``u`` in ``[0, 1)`` with ``phi_o = M_bar`` (phi_o falls strictly from infinity at
+    ``u = 0`` to 0 at ``u = 1``); 0 when the level lies closer to ``r_in`` than ``1e-300``
+    of the width (the gradient there exceeds ``M_bar 1e300 / width``)."""
+    import scipy.optimize
+
+    target = math.log(M_bar)
+    lo, hi = 1e-300, 1.0 - 2.0**-52
+    if log_phi(lo, gain) < target:
+        return 0.0
+    if log_phi(hi, gain) >= target:
+        return hi
+    return float(
+        scipy.optimize.brentq(
+            lambda u: log_phi(u, gain) - target, lo, hi, xtol=1e-300, rtol=4 * 2.0**-52
+        )
+    )
+
+
+#: Rays per obstacle, and samples per ray, of the overlapping case.
+_RAYS = 2000
+_SAMPLES_OUT = 400  # from the obstacle's own level u_M to r_out
+_SAMPLES_IN = 40  # geometric, from 1e-3 u_M to u_M (the own set, near r_in)
+#: The nearest an overlapping-case sample comes to r_in (relative to the width): closer
+#: points are not resolved by the coordinates; the own slope there exceeds M_bar 1e12/width.
+_U_FLOOR = 1e-12
 
 
 def _sampled_min_gradient(
     active: Sequence[tuple[Sequence[float], float, float, float]],
+    level_u: Sequence[float],
+    level_slopes: Sequence[float],
     M_bar: float,
     pot: potential.ObstaclePotential,
 ) -> float:
+    """``min ||grad Phi||`` over ``{Phi >= M_bar}`` (outside every ``r_in``) for
+    overlapping influence regions, on rays from each obstacle centre: the set's interior at
+    the samples, and its boundary ``Phi = M_bar`` where a ray leaves it, located by
+    bisection (the minimum of a rising slope sits there, between grid points).  The set is
+    never empty (phi_o grows without bound at ``r_in``), so the result is finite."""
     import numpy as np
 
     args = (*pot.p, *pot.p_o, pot.r_in, pot.r_out, pot.gain, pot.d)
     phi_f = sp.lambdify(args, pot.phi_d, "numpy")
     grad_f = sp.lambdify(args, list(pot.grad_formula), "numpy")
-    rng = np.random.default_rng(0)
-    directions = rng.normal(size=(2000, 3))
-    directions /= np.linalg.norm(directions, axis=1, keepdims=True)
-    best = float("inf")
-    for centre, r_in, r_out, _ in active:
-        radii = np.linspace(r_in, r_out, 400)[1:]
-        pts = (
-            np.asarray(centre)[None, None, :] + radii[None, :, None] * directions[:, None, :]
-        ).reshape(-1, 3)
-        total_phi = np.zeros(len(pts))
-        total_grad = np.zeros((len(pts), 3))
+
+    def total(pts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Phi, grad Phi and "inside some r_in" at the points."""
+        phi = np.zeros(len(pts))
+        grad = np.zeros((len(pts), 3))
         inside = np.zeros(len(pts), dtype=bool)
         for c2, ri2, ro2, g2 in active:
-            d = np.linalg.norm(pts - np.asarray(c2), axis=1)
+            d = np.linalg.norm(pts - np.asarray(c2, dtype=float), axis=1)
             mask = (d > ri2) & (d < ro2)
             inside |= d <= ri2
-            a = (
-                pts[mask, 0],
-                pts[mask, 1],
-                pts[mask, 2],
-                c2[0],
-                c2[1],
-                c2[2],
-                ri2,
-                ro2,
-                g2,
-                d[mask],
-            )
-            total_phi[mask] += phi_f(*a)
-            total_grad[mask] += np.stack([np.broadcast_to(gk, mask.sum()) for gk in grad_f(*a)], 1)
-        sel = (total_phi >= M_bar) & ~inside
-        if sel.any():
-            best = min(best, float(np.linalg.norm(total_grad[sel], axis=1).min()))
+            a = (*pts[mask].T, *c2, ri2, ro2, g2, d[mask])
+            phi[mask] += phi_f(*a)
+            grad[mask] += np.stack([np.broadcast_to(gk, mask.sum()) for gk in grad_f(*a)], 1)
+        return phi, grad, inside
+
+    rng = np.random.default_rng(0)
+    directions = rng.normal(size=(_RAYS, 3))
+    directions /= np.linalg.norm(directions, axis=1, keepdims=True)
+    best = float("inf")
+    for (centre, r_in, r_out, _), u_M, slope_M in zip(active, level_u, level_slopes, strict=True):
+        c = np.asarray(centre, dtype=float)
+        width = r_out - r_in
+        u_start = max(u_M, _U_FLOOR)
+        if u_M < _U_FLOOR:
+            # the own set is thinner than the coordinates resolve: its boundary slope is
+            # at least the own one less the others' (which are finite there); not sampled
+            best = min(best, slope_M)
+        u = np.concatenate(
+            [
+                np.geomspace(max(1e-3 * u_start, _U_FLOOR), u_start, _SAMPLES_IN)
+                if u_start > _U_FLOOR
+                else np.array([u_start]),
+                np.linspace(u_start, 1.0, _SAMPLES_OUT + 1)[1:-1],
+            ]
+        )
+        radii = r_in + u * width
+        pts = c[None, None, :] + radii[None, :, None] * directions[:, None, :]
+        phi, grad, inside = total(pts.reshape(-1, 3))
+        phi, inside = phi.reshape(_RAYS, -1), inside.reshape(_RAYS, -1)
+        norm = np.linalg.norm(grad, axis=1).reshape(_RAYS, -1)
+        in_set = (phi >= M_bar) & ~inside
+        if in_set.any():
+            best = min(best, float(norm[in_set].min()))
+        # where a ray leaves the set (in the set at sample k, out of it and not inside an
+        # r_in at k + 1): bisect Phi = M_bar between the two radii
+        leave = in_set[:, :-1] & ~in_set[:, 1:] & ~inside[:, 1:]
+        ray, k = np.nonzero(leave)
+        if len(ray):
+            lo, hi = radii[k], radii[k + 1]
+            for _ in range(60):
+                mid = 0.5 * (lo + hi)
+                phi_m, _, inside_m = total(c + mid[:, None] * directions[ray])
+                up = (phi_m >= M_bar) & ~inside_m
+                lo, hi = np.where(up, mid, lo), np.where(up, hi, mid)
+            _, grad_b, _ = total(c + lo[:, None] * directions[ray])
+            best = min(best, float(np.linalg.norm(grad_b, axis=1).min()))
     return best
 
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 import sympy as sp
@@ -214,6 +216,90 @@ def test_prop1_bound_matches_closed_form():
     assert np.isclose(res.min_gradient, 2.0 * (4 / sigma + 1 / (1 - sigma)))
     Qbar = np.array([[1, -5, 0], [-5, 3 * 16, 0], [0, 0, 8 - 3]])
     assert np.isclose(res.bound, 16 * 0.12 * np.sqrt(10) / np.linalg.eigvalsh(Qbar).min())
+
+
+def _ray_min_gradient(obstacles, M_bar, rays=300):
+    """min ||grad Phi|| over {Phi >= M_bar} outside every r_in, independently: on rays from
+    each centre (paper_numpy's potential), the first boundary crossing Phi = M_bar found by
+    scipy's brentq, and the interior points of a fine grid."""
+    import scipy.optimize
+
+    cols = np.array([[*c, ri, ro, g] for c, ri, ro, g in obstacles]).T
+    rng = np.random.default_rng(1)
+    dirs = rng.normal(size=(rays, 3))
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    best = np.inf
+    for c, r_in, r_out, _ in obstacles:
+        c = np.asarray(c, float)
+        for n in dirs:
+
+            def level(t, n=n, c=c):
+                return paper_numpy.potential(c + t * n, cols)[0] - M_bar
+
+            ts = r_in + (r_out - r_in) * np.concatenate(
+                [np.geomspace(1e-12, 1e-3, 30), np.linspace(1e-3, 1, 300)]
+            )
+            vals = [level(t) for t in ts]
+            for t, v in zip(ts, vals, strict=True):
+                if np.isfinite(v) and v >= 0:
+                    best = min(best, np.linalg.norm(paper_numpy.potential(c + t * n, cols)[1]))
+            for a, b, va, vb in zip(ts[:-1], ts[1:], vals[:-1], vals[1:], strict=True):
+                if np.isfinite(va) and np.isfinite(vb) and va >= 0 > vb:
+                    t = scipy.optimize.brentq(level, a, b, xtol=1e-15, rtol=1e-15)
+                    best = min(best, np.linalg.norm(paper_numpy.potential(c + t * n, cols)[1]))
+    return best
+
+
+def test_prop1_overlapping_regions_find_the_level_set_boundary():
+    """Overlapping influence balls (sampled case): the minimum sits on {Phi = M_bar}, between
+    grid radii, and close to r_in when the gain is small against M_bar.  Two obstacles whose
+    level sets stay apart give the isolated obstacle's exact value (they used to give inf,
+    no sample falling inside the set, and "holds"); where the sets interact, the value agrees
+    with an independent ray search."""
+    one = ((3.0, 0.0, -1.0), 0.5, 1.5, 1e-5)
+    two = ((5.5, 0.0, -1.0), 0.5, 1.5, 1e-5)
+    far = ((30.0, 0.0, -1.0), 0.5, 1.5, 1e-5)
+    gains = (10.0, 4.0, 3.0, 0.12)
+    sampled = conditions.prop1_evaluation([one, two], *gains, 0.01)
+    exact = conditions.prop1_evaluation([one, far], *gains, 0.01)
+    assert (sampled.method, exact.method) == ("sampled", "exact")
+    assert np.isfinite(sampled.min_gradient)
+    assert sampled.min_gradient == pytest.approx(exact.min_gradient, rel=1e-6)
+    # the level sets interact: centres 1.6 apart, each level at 0.70 from its centre, the
+    # sum lifts and bends {Phi = M_bar} between them, where the gradients partly cancel
+    one, two = ((3.0, 0.0, -1.0), 0.5, 1.5, 1.0), ((4.6, 0.0, -1.0), 0.5, 1.5, 1.0)
+    res = conditions.prop1_evaluation([one, two], *gains, 2.0)
+    ref = _ray_min_gradient([one, two], 2.0, rays=100)  # fewer rays: an upper estimate
+    assert 0.9 * ref <= res.min_gradient <= 1.001 * ref, (res.min_gradient, ref)
+    alone = conditions.prop1_evaluation([one], *gains, 2.0)
+    assert res.min_gradient < 0.7 * alone.min_gradient  # the overlap lowers it: not a no-op
+
+
+@pytest.mark.parametrize(
+    "obstacle",
+    [
+        ((0, 0, 0), 0.5, 1.5, 1e-13),  # the level lies within 1e-12 of the width of r_in
+        ((0, 0, 0), 1e8, 1.0000001e8, 1.0),  # r_in + 1e-12 (r_out - r_in) rounds to r_in
+        ((0, 0, 0), 0.5, 1.5, 1e-310),  # the level closer to r_in than 1e-300 of the width
+    ],
+)
+def test_prop1_level_is_found_for_any_gain_and_scale(obstacle):
+    _, r_in, r_out, gain = obstacle
+    res = conditions.prop1_evaluation([obstacle], 10.0, 4.0, 3.0, 0.12, 2.0)
+    assert res.method == "exact" and res.min_gradient > 0 and not math.isnan(res.min_gradient)
+    # closed form, u = (d - r_in)/w: phi = G (1-u)^4 / u = M_bar, i.e. the root of the
+    # decreasing G (1-u)^4 - M_bar u on [0, 1] (bisection), |phi'| = M_bar (4/(1-u) + 1/u) / w
+    lo, hi = 0.0, 1.0
+    for _ in range(2000):
+        mid = 0.5 * (lo + hi)
+        if mid in (lo, hi):
+            break
+        lo, hi = (mid, hi) if gain * (1 - mid) ** 4 - 2.0 * mid > 0 else (lo, mid)
+    u = lo
+    w = r_out - r_in
+    assert res.levels[0] == pytest.approx(r_in + u * w, rel=1e-15, abs=0)
+    want = 2.0 * (4 / (1 - u) + 1 / u) / w if u > 0 else math.inf
+    assert res.min_gradient == pytest.approx(want, rel=1e-9)
 
 
 def test_pspm_ellipsoid_size_and_kkt_point():
