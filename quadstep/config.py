@@ -101,7 +101,8 @@ def parse_address(
     value = int(port)
     low = 0 if allow_port_zero else 1
     if not low <= value <= 65535:
-        raise ValueError(f"{what}: port {value} is outside {low} .. 65535")
+        why = " (port 0 is not a destination)" if value == 0 else ""
+        raise ValueError(f"{what}: port {value} is outside {low} .. 65535{why}")
     return host, value
 
 
@@ -213,16 +214,27 @@ class Config:
         }
 
 
+def _finite_float(value: int | float, what: str) -> float:
+    """A TOML number as a finite float (a huge integer overflows: named, not a traceback)."""
+    try:
+        out = float(value)
+    except OverflowError:
+        out = math.inf
+    if not math.isfinite(out):
+        text = str(value)
+        if len(text) > 24:
+            text = f"{text[:20]}... ({len(text)} digits)"
+        raise ConfigError(f"{what} must be finite, got {text}")
+    return out
+
+
 def _number(table: dict[str, Any], name: str, key: str) -> float:
     if key not in table:
         raise ConfigError(f"[{name}] is missing key '{key}'")
     value = table[key]
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise ConfigError(f"[{name}] {key} must be a number, got {value!r}")
-    value = float(value)
-    if not math.isfinite(value):
-        raise ConfigError(f"[{name}] {key} must be finite, got {value}")
-    return value
+    return _finite_float(value, f"[{name}] {key}")
 
 
 def _vector(
@@ -237,9 +249,9 @@ def _vector(
         raise ConfigError(f"[{name}] {key} must be a list of 3 numbers, got {value!r}")
     out = []
     for i, v in enumerate(value):
-        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(float(v)):
+        if isinstance(v, bool) or not isinstance(v, int | float):
             raise ConfigError(f"[{name}] {key}[{i}] must be a finite number, got {v!r}")
-        out.append(float(v))
+        out.append(_finite_float(v, f"[{name}] {key}[{i}]"))
     return (out[0], out[1], out[2])
 
 
@@ -250,6 +262,34 @@ def _table(data: dict[str, Any], name: str) -> dict[str, Any]:
     if not isinstance(table, dict):
         raise ConfigError(f"[{name}] must be a table")
     return table
+
+
+#: The keys of each table (``[link]``'s: :data:`_LINK_ADDRESSES`, :data:`_LINK_NUMBERS`).
+_TABLE_KEYS = {
+    "uav": ("m", "g"),
+    "controller": ("b", "k", "gamma", "alpha", "eps"),
+    "teleop": ("eta", "bp", "epsbar", "q_max", "M_bar"),
+    "master": ("B", "K1", "K", "D_device", "rate_hz"),
+    "pspm": ("E0", "E_max"),
+    "obstacle": ("position", "r_in", "r_out", "gain"),
+}
+
+
+def _refuse_unknown(data: dict[str, Any]) -> None:
+    """A table or key this format does not have is an error, not ignored: a typo such as
+    ``[[obstacles]]`` would silently drop the obstacle (and Prop. 1 would hold trivially)."""
+    known = sorted([*_TABLE_KEYS, "link"])
+    unknown = sorted(set(data) - set(known))
+    if unknown:
+        raise ConfigError(f"unknown table(s) or key(s) {unknown} at the top level; known: {known}")
+    for name, keys in _TABLE_KEYS.items():
+        entries = data.get(name, [])
+        if name != "obstacle":
+            entries = [entries]
+        for j, table in enumerate(entries if isinstance(entries, list) else []):
+            if isinstance(table, dict) and (extra := sorted(set(table) - set(keys))):
+                where = f"[[obstacle]] entry {j}" if name == "obstacle" else f"[{name}]"
+                raise ConfigError(f"{where} has unknown key(s) {extra}; known: {list(keys)}")
 
 
 def _positive(name: str, key: str, value: float) -> None:
@@ -277,6 +317,7 @@ def parse(data: dict[str, Any], source: str = "<memory>") -> Config:
     ConfigError
         Naming the table and key that is missing, mistyped or out of range.
     """
+    _refuse_unknown(data)
     uav, ctl = _table(data, "uav"), _table(data, "controller")
     tel, mst, psp = _table(data, "teleop"), _table(data, "master"), _table(data, "pspm")
     values: dict[str, Any] = {}
@@ -349,6 +390,7 @@ def check_link(
     names: Mapping[str, str] | None = None,
     *,
     simulated_plant: bool = True,
+    mavlink: bool = False,
 ) -> None:
     """Range checks of a :class:`LinkConfig` (also after command-line overrides).
 
@@ -365,6 +407,10 @@ def check_link(
         Whether a simulated plant runs at ``plant_rate_hz`` (then an integer multiple of
         ``control_rate_hz`` is required); ``False`` for a process without one (an autopilot
         flies, or the master).
+    mavlink : bool, optional
+        Whether MAVLink setpoints are sent at ``mavlink_rate_hz`` (then ``>= 50`` and at most
+        ``control_rate_hz``: they are sent from the control loop); ``False`` elsewhere, so a
+        file for a slow loop or for the master need not set it.
 
     Raises
     ------
@@ -385,7 +431,8 @@ def check_link(
         raise ConfigError(f"{name('command_timeout_s')} = {link.command_timeout_s} must be >= 0")
     for key in _LINK_ADDRESSES:
         try:
-            parse_address(getattr(link, key), name(key))
+            # a destination needs a port; a listen address may take any free one (0)
+            parse_address(getattr(link, key), name(key), allow_port_zero=key != "master_peer")
         except ValueError as exc:
             raise ConfigError(str(exc)) from None
     ratio = link.plant_rate_hz / link.control_rate_hz
@@ -405,9 +452,9 @@ def check_link(
             f"{name('command_rate_hz')} = {link.command_rate_hz} must not exceed the haptic "
             f"rate {haptic_rate_hz} Hz (one COMMAND per haptic tick at most)"
         )
-    if link.mavlink_rate_hz < 50.0:
+    if mavlink and link.mavlink_rate_hz < 50.0:
         raise ConfigError(f"{name('mavlink_rate_hz')} = {link.mavlink_rate_hz} must be >= 50")
-    if link.mavlink_rate_hz > link.control_rate_hz:
+    if mavlink and link.mavlink_rate_hz > link.control_rate_hz:
         raise ConfigError(
             f"{name('mavlink_rate_hz')} = {link.mavlink_rate_hz} must not exceed "
             f"{name('control_rate_hz')} = {link.control_rate_hz} (the setpoints are sent from "
@@ -418,6 +465,8 @@ def check_link(
 def _link(data: dict[str, Any], haptic_rate_hz: float, source: str) -> LinkConfig:
     """Validate the optional ``[link]`` table (see :class:`LinkConfig`)."""
     if "link" not in data:
+        # the defaults are checked as a table's values would be (against [master] rate_hz)
+        check_link(LinkConfig(), haptic_rate_hz, simulated_plant=False)
         return LinkConfig()
     table = data["link"]
     if not isinstance(table, dict):
@@ -430,7 +479,7 @@ def _link(data: dict[str, Any], haptic_rate_hz: float, source: str) -> LinkConfi
     for key in _LINK_ADDRESSES:
         if key in table:
             try:
-                parse_address(table[key], f"[link] {key}")
+                parse_address(table[key], f"[link] {key}", allow_port_zero=key != "master_peer")
             except ValueError as exc:
                 raise ConfigError(str(exc)) from None
             values[key] = table[key].strip()
@@ -438,7 +487,10 @@ def _link(data: dict[str, Any], haptic_rate_hz: float, source: str) -> LinkConfi
         key_file = table["key_file"]
         if not isinstance(key_file, str) or not key_file.strip():
             raise ConfigError(f"[link] key_file must be a non-empty path string, got {key_file!r}")
-        path = Path(key_file).expanduser()
+        try:
+            path = Path(key_file).expanduser()
+        except RuntimeError as exc:  # "~user" of an unknown user, or no home directory
+            raise ConfigError(f"[link] key_file = {key_file!r}: {exc}") from None
         if not path.is_absolute() and source != "<memory>":
             path = Path(source).resolve().parent / path
         values["key_file"] = str(path)
@@ -475,6 +527,8 @@ def load(path: str | Path) -> Config:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise ConfigError(f"cannot read {path}: {exc.strerror}") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{path} is not UTF-8 text (byte {exc.start}): not a TOML file") from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

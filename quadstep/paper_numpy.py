@@ -735,11 +735,11 @@ def check_gains(gains: Gains) -> None:
         Naming the failed condition and its numbers, e.g. ``(6)``: ``0 < eps < b/m``.
     """
     m, g, b, k, gamma, alpha, eps = (float(c) for c in gains)
-    for name, val in (("m", m), ("b", b), ("k", k), ("gamma", gamma), ("alpha", alpha)):
+    # g > 0 as in the derived conditions' hypotheses: hover thrust m g must be positive for
+    # Theorem 1's lambda >= eps_lambda > 0
+    for name, val in (("m", m), ("g", g), ("b", b), ("k", k), ("gamma", gamma), ("alpha", alpha)):
         if not val > 0.0:
             raise ValueError(f"{name} = {val} must be positive")
-    if not g >= 0.0:
-        raise ValueError(f"g = {g} must be non-negative")
     if not 0.0 < eps < b / m:
         raise ValueError(f"(6) fails: eps = {eps} is not in (0, b/m = {b / m})")
 

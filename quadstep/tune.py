@@ -238,6 +238,12 @@ class TuneRequest:
         for i, v in enumerate(self.D_device):
             _require(v >= 0.0, f"--device-damping[{i}] = {v:g} must be >= 0")
         _require(self.E0 >= 0.0, f"--E0 = {self.E0:g} must be >= 0")
+        eta = self.v_max / self.q_max  # (11): VP speed per metre of master displacement
+        _require(
+            math.isfinite(eta) and eta > 0.0,
+            f"eta = --v-max / --q-max = {self.v_max:g} / {self.q_max:g} = {eta:g} must be "
+            f"finite and > 0",
+        )
         _require(self.E_max >= self.E0, f"--E-max = {self.E_max:g} must be >= --E0 = {self.E0:g}")
         for j, (_, r_in, r_out) in enumerate(self.obstacles):
             _require(r_in > 0.0, f"--obstacle {j}: R_IN = {r_in:g} must be > 0")
@@ -1082,17 +1088,27 @@ def propose(request: TuneRequest, source: str = "<quadstep tune>") -> Proposal:
         For an input out of range (named).
     """
     request.validate()
-    tracking = propose_tracking(
-        request.m, request.omega_n, request.zeta, request.tau_ve, request.coupling
-    )
-    teleop = propose_teleop(
-        request.bp,
-        request.q_max,
-        request.v_max,
-        request.obstacles,
-        request.level_depth,
-        request.safety,
-    )
+    try:
+        tracking = propose_tracking(
+            request.m, request.omega_n, request.zeta, request.tau_ve, request.coupling
+        )
+        teleop = propose_teleop(
+            request.bp,
+            request.q_max,
+            request.v_max,
+            request.obstacles,
+            request.level_depth,
+            request.safety,
+        )
+    except (ArithmeticError, np.linalg.LinAlgError) as exc:
+        # every input is finite and in range (validate), but so extreme that the design's
+        # arithmetic over- or underflows (e.g. --mass 1e-300): a named refusal, not a crash
+        raise TuneError(
+            f"the request is numerically out of reach ({type(exc).__name__}: {exc}): "
+            f"--mass = {request.m:g}, --omega-n = {request.omega_n:g}, --tau-ve = "
+            f"{request.tau_ve:g}, --q-max = {request.q_max:g}, --v-max = {request.v_max:g}; "
+            f"use values of a physical quadrotor"
+        ) from None
     text = to_toml(request, tracking, teleop)
     try:
         config = parse(tomllib.loads(text), source=source)
@@ -1345,16 +1361,22 @@ def request_from_args(args: argparse.Namespace) -> TuneRequest:
     """
     d = TuneRequest()
     if args.ve_rate is not None:
-        _require(args.ve_rate > 0.0, f"--ve-rate = {args.ve_rate:g} must be > 0")
+        _require(
+            math.isfinite(args.ve_rate) and args.ve_rate > 0.0,
+            f"--ve-rate = {args.ve_rate:g} must be finite and > 0",
+        )
         tau_ve = 1.0 / args.ve_rate
     else:
         tau_ve = d.tau_ve if args.tau_ve is None else args.tau_ve
     if args.filter_bandwidth is not None:
         w = args.filter_bandwidth
-        _require(w > 0.0, f"--filter-bandwidth = {w:g} must be > 0")
+        _require(math.isfinite(w) and w > 0.0, f"--filter-bandwidth = {w:g} must be finite and > 0")
         bp = w / _BANDWIDTH_FACTOR
     elif args.filter_tau is not None:
-        _require(args.filter_tau > 0.0, f"--filter-tau = {args.filter_tau:g} must be > 0")
+        _require(
+            math.isfinite(args.filter_tau) and args.filter_tau > 0.0,
+            f"--filter-tau = {args.filter_tau:g} must be finite and > 0",
+        )
         bp = 1.0 / args.filter_tau
     else:
         bp = d.bp

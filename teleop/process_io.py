@@ -761,15 +761,19 @@ def resolve_settings(
         haptic = args.rate_hz
     if role == "onboard" and args.listen is not None:
         changes["onboard_listen"] = format_address(args.listen)
+        names["onboard_listen"] = "--listen"
     if role == "master":
         if args.listen is not None:
             changes["master_listen"] = format_address(args.listen)
+            names["master_listen"] = "--listen"
         if args.peer is not None:
             changes["master_peer"] = format_address(args.peer)
+            names["master_peer"] = "--peer"
     link = dataclasses.replace(link, **changes)
     simulated_plant = role == "onboard" and getattr(args, "plant", "sim") != "none"
+    mavlink = role == "onboard" and getattr(args, "mavlink", None) is not None
     try:
-        check_link(link, haptic, names, simulated_plant=simulated_plant)
+        check_link(link, haptic, names, simulated_plant=simulated_plant, mavlink=mavlink)
     except ConfigError as exc:
         raise SetupError(str(exc)) from None
     key_path = args.key if args.key is not None else link.key_file

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import re
 import tomllib
 from pathlib import Path
@@ -106,8 +107,6 @@ def test_link_key_file_is_relative_to_the_config(tmp_path):
         ("command_timeout_s", -1.0, r"\[link\] command_timeout_s = -1.0 must be >= 0"),
         ("feedback_rate_hz", 400.0, r"feedback_rate_hz = 400.0 must not exceed"),
         ("command_rate_hz", 2000.0, r"command_rate_hz = 2000.0 must not exceed the haptic rate"),
-        ("mavlink_rate_hz", 20.0, r"mavlink_rate_hz = 20.0 must be >= 50"),
-        ("mavlink_rate_hz", 400.0, r"mavlink_rate_hz = 400.0 must not exceed .*control_rate_hz"),
         ("hello_period_s", "1", r"\[link\] hello_period_s must be a number"),
         ("master_peer", "localhost", r"\[link\] master_peer must be HOST:PORT"),
         ("onboard_listen", "h:70000", r"port 70000 is outside 0 .. 65535"),
@@ -131,6 +130,84 @@ def test_plant_rate_is_checked_only_where_a_plant_runs():
     check_link(link, 1000.0, simulated_plant=False)
     with pytest.raises(ConfigError, match=r"plant_rate_hz = 1100.0 must be an integer multiple"):
         check_link(link, 1000.0)
+
+
+def test_mavlink_rate_is_checked_only_where_mavlink_runs():
+    """A slow control loop needs no mavlink_rate_hz of its own unless MAVLink is sent
+    (teleop onboard --mavlink); there it must be >= 50 and at most the control rate."""
+    data = _example()
+    data["link"].update(control_rate_hz=40.0, feedback_rate_hz=40.0, plant_rate_hz=400.0)
+    link = parse(data).link  # the default 100 Hz MAVLink rate is not in use here
+    check_link(link, 1000.0)
+    with pytest.raises(ConfigError, match=r"mavlink_rate_hz = 100.0 must not exceed .*40.0"):
+        check_link(link, 1000.0, mavlink=True)
+    slow = dataclasses.replace(link, mavlink_rate_hz=20.0)
+    with pytest.raises(ConfigError, match=r"mavlink_rate_hz = 20.0 must be >= 50"):
+        check_link(slow, 1000.0, mavlink=True)
+
+
+def test_link_defaults_are_checked_with_or_without_the_table():
+    """[master] rate_hz = 50 against the default command rate (100 Hz): refused whether the
+    [link] table is absent or empty (it used to pass without the table)."""
+    for link_table in (None, {}):
+        data = _example()
+        data["master"]["rate_hz"] = 50.0
+        if link_table is None:
+            del data["link"]
+        else:
+            data["link"] = link_table
+        with pytest.raises(
+            ConfigError, match=r"command_rate_hz = 100.0 must not exceed the haptic"
+        ):
+            parse(data)
+
+
+@pytest.mark.parametrize(
+    ("edit", "message"),
+    [
+        (
+            lambda d: d.__setitem__("obstacles", d.pop("obstacle")),
+            r"unknown table\(s\) or key\(s\) \['obstacles'\]",
+        ),
+        (lambda d: d["uav"].__setitem__("radius", 9), r"\[uav\] has unknown key\(s\) \['radius'\]"),
+        (
+            lambda d: d["pspm"].__setitem__("E_bar", 0.2),
+            r"\[pspm\] has unknown key\(s\) \['E_bar'\]",
+        ),
+        (
+            lambda d: d["obstacle"][0].__setitem__("radius", 1),
+            r"\[\[obstacle\]\] entry 0 has unknown key",
+        ),
+        (
+            lambda d: d["uav"].__setitem__("m", 10**400),
+            r"\[uav\] m must be finite, got 10000000000000000000\.\.\. \(401 digits\)",
+        ),
+        (
+            lambda d: d["master"].__setitem__("B", [1, 10**400, 1]),
+            r"\[master\] B\[1\] must be finite",
+        ),
+        (
+            lambda d: d["link"].__setitem__("master_peer", "127.0.0.1:0"),
+            r"\[link\] master_peer: port 0 is outside 1 \.\. 65535 \(port 0 is not a destination\)",
+        ),
+        (
+            lambda d: d["link"].__setitem__("key_file", "~nosuchuser42/k"),
+            r"\[link\] key_file = '~nosuchuser42/k'",
+        ),
+    ],
+)
+def test_unknown_keys_and_unrepresentable_values_are_named(edit, message):
+    data = _example()
+    edit(data)
+    with pytest.raises(ConfigError, match=message):
+        parse(data, source="/tmp/c.toml")
+
+
+def test_a_file_that_is_not_utf8_is_named(tmp_path):
+    path = tmp_path / "c.toml"
+    path.write_bytes(EXAMPLE.read_bytes().replace(b"# kg", b"# \xff kg", 1))
+    with pytest.raises(ConfigError, match=r"is not UTF-8 text \(byte \d+\)"):
+        load(path)
 
 
 def test_parse_address():

@@ -536,6 +536,8 @@ def test_random_rotation_and_gains():
     )
     with pytest.raises(ValueError, match=r"\(6\) fails"):
         pn.check_gains((1.0, 9.81, 2.0, 1.0, 1.0, 1.0, 2.5))
+    with pytest.raises(ValueError, match="g = 0.0 must be positive"):  # as derived: g > 0
+        pn.check_gains((1.0, 0.0, 2.0, 1.0, 1.0, 1.0, 1.0))
     # S(a) b = a x b
     a, bb = rng.normal(size=(2, 3))
     np.testing.assert_allclose(pn.skew(a) @ bb, np.cross(a, bb), atol=1e-15)
