@@ -172,6 +172,13 @@ def run_checks(config: Config) -> CheckReport:
             report.warnings.append(
                 "Prop. 1: influence regions overlap; (17) was evaluated by sampling, not proved"
             )
+        if holds:
+            report.warnings.append(
+                f"Prop. 1 (errata E18): with (17), phi_o(t) <= max(V_p(0), M_bar + F_r) = "
+                f"max(V_p(0), {prop1.level_bound:.6g}) m^2/s for all t (F_r: the filter energy "
+                f"V_p may still hold where it grows), not phi_o <= M_bar = {config.M_bar:g} as "
+                f"printed"
+            )
 
     passivity = conditions.sampled_coupling_passivity(
         config.B, config.K1, config.K, config.D_device, config.rate_hz

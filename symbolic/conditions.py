@@ -266,6 +266,11 @@ class Prop1Result:
         ``"exact"`` (disjoint influence regions: radial, monotone slope) or ``"sampled"``.
     levels : tuple of float
         Per obstacle: the distance ``d_M`` with ``phi_o(d_M) = M_bar``.
+    level_bound : float
+        ``M_bar + F_r`` [m^2/s]: where (17) holds, ``phi_o(t) <= V_p(t) <= max(V_p(0),
+        level_bound)`` for all t (docs/errata.md E18: Prop. 1 as printed, ``phi_o <= M_bar``,
+        needs this correction), ``F_r`` the largest filter part of V_p on the ball of radius
+        ``bound`` (:func:`~quadstep.symbolic.teleop_lyapunov.filter_energy_bound`).
     """
 
     bound: float
@@ -273,6 +278,7 @@ class Prop1Result:
     margin: float
     method: str
     levels: tuple[float, ...]
+    level_bound: float = math.inf
 
 
 def potential_slope_is_monotone() -> sp.Expr:
@@ -347,10 +353,11 @@ def prop1_evaluation(
                 f"obstacle {j}: r_in = {r_in:g}, r_out = {r_out:g}: need 0 < r_in < r_out"
             )
     bound = teleop_lyapunov.prop1_gradient_bound(eta, bp, epsbar, q_max)
+    level_bound = M_bar + teleop_lyapunov.filter_energy_bound(eta, bp, epsbar, bound)
     pot = potential.derive_potential()
     active = [o for o in obstacles if o[3] > 0.0]
     if not active:
-        return Prop1Result(bound, float("inf"), float("inf"), "exact", ())
+        return Prop1Result(bound, float("inf"), float("inf"), "exact", (), level_bound)
     # Per obstacle, in u = (d - r_in)/(r_out - r_in): the level u_M of phi_o = M_bar and the
     # slope |phi_o'| there (solved on log phi_o, so that no gain, M_bar or r_in rounds the
     # bracket away or overflows).
@@ -372,9 +379,13 @@ def prop1_evaluation(
     )
     if not overlapping:
         min_gradient = float(min(level_slopes))
-        return Prop1Result(bound, min_gradient, min_gradient - bound, "exact", tuple(levels))
+        return Prop1Result(
+            bound, min_gradient, min_gradient - bound, "exact", tuple(levels), level_bound
+        )
     min_gradient = _sampled_min_gradient(active, level_u, level_slopes, M_bar, pot)
-    return Prop1Result(bound, min_gradient, min_gradient - bound, "sampled", tuple(levels))
+    return Prop1Result(
+        bound, min_gradient, min_gradient - bound, "sampled", tuple(levels), level_bound
+    )
 
 
 @cache

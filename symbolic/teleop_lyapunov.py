@@ -29,6 +29,7 @@ __all__ = [
     "derive_teleop_lyapunov",
     "q_bar_min_eigenvalue",
     "prop1_gradient_bound",
+    "filter_energy_bound",
 ]
 
 
@@ -212,3 +213,40 @@ def prop1_gradient_bound(eta: float, bp: float, epsbar: float, q_max: float) -> 
         return float("inf")
     unorm = sp.sqrt((t.u.T * t.u)[0, 0]).subs({t.kp: bp * bp, t.epsbar: epsbar, t.q: q_max})
     return float(unorm) / sigma
+
+
+def filter_energy_bound(eta: float, bp: float, epsbar: float, radius: float) -> float:
+    """Largest filter part of the derived V_p on the ball ``||(qbar, qbar_dot)|| <= radius``.
+
+    The filter part is ``zeta^T (Vp_block / 2) zeta`` per axis, ``zeta = (qbar, qbar_dot)``,
+    so the largest value is ``lambda_max(Vp_block) radius^2 / 2`` (summed over the axes it is
+    the same bound on the 3-D ball).  With ``radius`` = the bound of (17) it is the term
+    ``F_r`` of Prop. 1's corrected level ``max(V_p(0), M_bar + F_r)`` (docs/errata.md E18):
+    where V_p may grow (``||xi|| < ||u|| / sigma_min[Q_bar]`` by (15)) the filter part is
+    below ``F_r`` and (17) keeps ``phi_o < M_bar``.
+
+    Parameters
+    ----------
+    eta, bp, epsbar : float
+        Parameters (``k' = b'^2``).
+    radius : float
+        Radius of the ball [m, m/s] (``inf`` gives ``inf``).
+
+    Returns
+    -------
+    float
+        ``lambda_max(Vp_block) radius^2 / 2`` [m^2/s].
+
+    Raises
+    ------
+    ValueError
+        If ``radius`` is negative or NaN.
+    """
+    if not radius >= 0.0:
+        raise ValueError(f"radius = {radius!r} must be >= 0")
+    if radius == 0.0:
+        return 0.0
+    t = cached()
+    values = {t.eta: eta, t.bp: bp, t.kp: bp * bp, t.epsbar: epsbar}
+    block = np.array(t.Vp_block.subs(values), dtype=float)
+    return float(np.linalg.eigvalsh(block).max()) * radius * radius / 2.0

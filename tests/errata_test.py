@@ -195,8 +195,10 @@ def test_E4_printed_V2_dot_disagrees_with_finite_differences():
 
 
 def test_E5_eps_from_16_can_violate_6_and_make_V1_grow():
-    # (16)'s interval with the teleoperation parameters of examples/hummingbird.toml,
-    # eta^2/(2k') < value < b', is (3.125, 4); eps = 3.9 is in it, but (6) needs eps < b/m = 2.
+    # (16)'s interval with the teleoperation parameters of examples/hummingbird.toml (eta,
+    # b'), eta^2/(2k') < value < b', is (3.125, 4); with the example's damping halved to
+    # b = 1 (on purpose: with b = 2, b/m = 4 and (6)'s interval contains (16)'s), eps = 3.9
+    # is in (16)'s interval but breaks (6), eps < b/m = 2.
     eta, bp, m, b, k = 10.0, 4.0, 0.5, 1.0, 2.0
     eps = 3.9
     assert eta**2 / (2 * bp**2) < eps < bp
@@ -508,3 +510,61 @@ def test_tracking_matrices_as_printed(name):
     }[name]
     assert sp.simplify(getattr(ly, name) - printed) == sp.zeros(2, 2)
     assert sp.simplify(ly.V1_dot - ly.V1_dot_printed) == 0
+
+
+def test_E18_prop1_needs_the_initial_filter_energy():
+    """Printed, Prop. 1 concludes ``phi_o <= M_bar`` for all t from (17) alone.  With the
+    command ``q = 0`` (``q_max = 0``: the bound of (17) is 0, so (17) holds for every
+    ``M_bar``) the VP starts outside the obstacle's influence (``phi_o = 0 <= M_bar``), but
+    with the filter moving towards it (``qbar_dot(0) != 0``).  Along (11)+(12), integrated
+    with scipy on paper_numpy's potential, ``phi_o`` exceeds ``M_bar``.  The derived level
+    holds: ``phi_o <= V_p <= max(V_p(0), M_bar + F_r)`` (``F_r = 0`` here) and V_p never
+    increases."""
+    from quadstep import paper_numpy as pn
+
+    eta, bp, epsbar, M_bar = 10.0, 4.0, 3.0, 0.01
+    obstacle = ((3.0, 0.0, -1.0), 0.5, 1.5, 1.0)
+    res = conditions.prop1_evaluation([obstacle], eta, bp, epsbar, 0.0, M_bar)
+    assert res.bound == 0.0 and res.margin >= 0.0  # (17) holds
+    assert res.level_bound == M_bar  # F_r = 0: no filter energy can be held where V_p grows
+    cols = np.array([[*obstacle[0], *obstacle[1:]]]).T
+    kp = bp * bp
+
+    def rhs(t, s):
+        p, qb, qbd = s[0:3], s[3:6], s[6:9]
+        _, grad, _ = pn.potential(p, cols)
+        return np.concatenate([eta * qb - grad, qbd, -kp * qb - 2.0 * bp * qbd])  # q = 0
+
+    s0 = np.array([1.4, 0.0, -1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0])  # d = 1.6 > r_out
+    sol = solve_ivp(rhs, (0.0, 3.0), s0, dense_output=True, method="DOP853", **RTOL)
+    assert sol.success
+    t = teleop_lyapunov.cached()
+    block = np.array(t.Vp_block.subs({t.eta: eta, t.bp: bp, t.kp: kp, t.epsbar: epsbar}), float)
+    ts = np.linspace(0.0, 3.0, 3001)
+    phi = np.array([pn.potential(sol.sol(x)[0:3], cols)[0] for x in ts])
+    filt = []
+    for x in ts:
+        s = sol.sol(x)
+        z = np.stack([s[3:6], s[6:9]])  # (qbar, qbar_dot) per axis
+        filt.append(0.5 * np.einsum("ia,ij,ja->", z, block, z))
+    Vp = phi + np.array(filt)
+    assert phi[0] == 0.0 and phi.max() > 2.0 * M_bar  # the printed conclusion fails
+    assert phi.max() <= max(Vp[0], res.level_bound)  # the derived one holds
+    assert np.all(np.diff(Vp) <= 1e-9 * Vp[0])  # and V_p does not increase (u = 0)
+
+
+def test_E18_level_quoted_for_the_example_is_the_computed_one():
+    """docs/errata.md E18 quotes check-gains' corrected level for examples/hummingbird.toml."""
+    import re
+    from pathlib import Path
+
+    from quadstep import config as qconfig
+
+    repo = Path(__file__).resolve().parent.parent
+    cfg = qconfig.load(repo / "examples" / "hummingbird.toml")
+    obstacles = [(o.position, o.r_in, o.r_out, o.gain) for o in cfg.obstacles]
+    res = conditions.prop1_evaluation(obstacles, cfg.eta, cfg.bp, cfg.epsbar, cfg.q_max, cfg.M_bar)
+    quoted = re.search(
+        r"\(([\d.]+) m²/s for the example", (repo / "docs" / "errata.md").read_text()
+    )
+    assert quoted and float(quoted.group(1)) == round(res.level_bound, 1)

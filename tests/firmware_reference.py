@@ -657,6 +657,11 @@ class OnboardReference:
             "flags": self.flags,
             "steps": self.steps,
             "faults": self.faults,
+            "cmd_q": self.cmd_q.copy(),
+            "cmd_t": self.cmd_t,
+            "cmd_seq": self.cmd_seq,
+            "cmd_valid": self.cmd_valid,
+            "stamps_ahead": self.stamps_ahead,
             "mailbox": {
                 "q": mb.q.copy(),
                 "t": mb.t,

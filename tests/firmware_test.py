@@ -247,12 +247,16 @@ def compare_step(
     clock_c = float(snap_c["time"]) + float(snap_c["time_lo"])  # the clock: time + time_lo
     cmp.add("state.clock", rel_err(clock_c, snap_r["time"] + snap_r["time_lo"]), n)
     cmp.add("mailbox.q", rel_err(snap_c["mailbox"]["q"], snap_r["mailbox"]["q"]), n)
+    # the step's copy of the command (docs/firmware.md item 1) and the yaw rate given
+    cmp.add("state.cmd_q", rel_err(snap_c["cmd_q"], snap_r["cmd_q"]), n)
+    cmp.add("state.cmd_t", rel_err(snap_c["cmd_t"], snap_r["cmd_t"]), n)
+    cmp.add("state.w3_external", rel_err(snap_c["w3_external"], snap_r["w3_external"]), n)
     cmp.add("mailbox.t", rel_err(snap_c["mailbox"]["t"], snap_r["mailbox"]["t"]), n)
     if out_c.status != out_r.status:
         cmp.status_mismatch.append((n, out_c.status, out_r.status))
     if out_c.flags != out_r.flags or snap_c["flags"] != snap_r["flags"]:
         cmp.flag_mismatch.append((n, out_c.flags, out_r.flags))
-    for f in ("steps", "faults"):
+    for f in ("steps", "faults", "cmd_seq", "cmd_valid", "stamps_ahead"):
         if snap_c[f] != snap_r[f]:
             cmp.int_mismatch.append((n, f, snap_c[f], snap_r[f]))
     for f in MAILBOX_FIELDS:
@@ -452,7 +456,11 @@ def run_closed_loop(
             t = uav.time  # reception time in the step clock
             qq = cast(q)
             sc_c = uav.on_command(qq, seq, t)
-            sc_r = r.on_command(qq, seq, t)
+            # each side stamps with its own step clock: free running, the reference keeps the
+            # float build's clock as the exact sum (docs/firmware.md "Clock") and the C's
+            # float high part can lie above it by half an ulp: the C's stamp would then be
+            # "ahead" of the reference's clock (stamps_ahead is compared)
+            sc_r = r.on_command(qq, seq, r.time)
             if sc_c != sc_r:
                 cmp.status_mismatch.append((n, sc_c, sc_r))
         if n in sc.gusts:

@@ -433,6 +433,12 @@ def test_dmin_lower_bounds_dissipation():
     assert pn.dmin(B, np.ones(3), np.zeros(3), 0.0) == 0.0
     assert pn.dmin(B, np.ones(3), np.zeros(3), -1.0) == 0.0
     assert pn.dmin(B, np.ones(3), np.zeros(3), 2.0) == pytest.approx(B.sum() / 2.0, rel=1e-15)
+    # and the bound is tight: for a linear q(t) = q0 + c t Cauchy-Schwarz is an equality,
+    # D_min = int b qdot^2 dt = sum b_i c_i^2 T (with |c_i T| != 1, so dq^2 != |dq|)
+    c = np.array([0.7, -3.0, 12.5])
+    q_end = c * T
+    D = pn.dmin(B, np.maximum(q_end, 0.0), np.minimum(q_end, 0.0), T)
+    assert D == pytest.approx(float(np.sum(B * c * c * T)), rel=1e-12)
 
 
 def pspm_case(rng):

@@ -49,7 +49,14 @@ def test_theorem1_exponential_convergence_at_the_guaranteed_rate(sim):
         assert d["measured_rate_V2"] >= d["guaranteed_rate_V2"]
         # the fitted rate is the slowest eigenvalue's (real -2 here: 2|Re| = 4 /s for V2)
         assert d["rate_rel_error_vs_eigen"] <= claims.THEOREM1_RATE_RTOL
-        assert d["eigen_rate_V2"] == pytest.approx(-2.0 * d["slowest_eigenvalue"][0])
+        # the slowest eigenvalue of (4)+(7), written out here: m e'' = -b e' - k e + v_e,
+        # v_e' = -gamma (e' + eps e) - alpha v_e
+        m, b, k = CONFIG.m, CONFIG.b, CONFIG.k
+        gamma, alpha, eps = CONFIG.gamma, CONFIG.alpha, CONFIG.eps
+        A = np.array([[0, 1, 0], [-k / m, -b / m, 1 / m], [-gamma * eps, -gamma, -alpha]])
+        slowest = max(np.linalg.eigvals(A), key=lambda z: z.real)
+        assert d["slowest_eigenvalue"][0] == pytest.approx(slowest.real, rel=1e-9)
+        assert d["eigen_rate_V2"] == pytest.approx(-2.0 * slowest.real, rel=1e-9)
         assert d["lambda_min_N"] >= claims.EPS_LAMBDA_FRACTION * CONFIG.m * CONFIG.g
         assert d["final_error_m"] <= claims.THEOREM1_FINAL_REL * d["initial_error_m"]
 
@@ -80,7 +87,8 @@ def test_prop1_vp_never_enters_the_obstacle_under_every_network_condition(sim):
         assert d["min_clearance_m"] > claims.PROP1_CLEARANCE_TOL_M
         assert d["phi_max"] <= CONFIG.M_bar
         assert d["q_k_max_m"] <= CONFIG.q_max
-        # the independent potential agrees with the firmware's
+        # claims' potential (lambdified from the symbolic profile, itself checked against
+        # paper_numpy above) agrees with the one the firmware reported in flight
         assert d["phi_max"] == pytest.approx(d["phi_max_onboard"], rel=1e-3, abs=1e-6)
     by_name = {c.name: c.details for c in res.cases}
     assert by_name["blackout / push"]["link_timeout_steps"] > 0  # the blackout did bite
@@ -101,22 +109,22 @@ def test_prop1_check_fails_without_the_repulsive_potential(sim):
     assert "clearance > 0" in res.cases[1].details["failed_checks"]
 
 
-def test_obstacle_levels_match_the_symbolic_potential():
-    from quadstep.symbolic import potential
+def test_obstacle_levels_match_an_independent_potential():
+    """claims.obstacle_levels lambdifies the symbolic profile; checked here against
+    paper_numpy's hand-written profile and derivative (not the same code path)."""
+    from quadstep import paper_numpy as pn
 
     ob = CONFIG.obstacles[0]
-    pot = potential.derive_potential()
-    phi = pot.lambdify_profile()
-    slope = pot.lambdify_slope()
     p = np.array([[3.0 - 0.9, 0.1, -1.2], [3.0, 2.0, -1.0], [3.0, 0.2, -1.1]])
     clear, val, grad = claims.obstacle_levels(p, (ob,))
     d = np.linalg.norm(p - np.asarray(ob.position), axis=1)
     assert clear == pytest.approx(d - ob.r_in)
-    assert val[0] == pytest.approx(phi(d[0], ob.r_in, ob.r_out, ob.gain))
+    phi0, dphi0, _, _ = pn.radial_profile(float(d[0]), ob.r_in, ob.r_out, ob.gain)
+    assert val[0] == pytest.approx(phi0, rel=1e-12)
     assert val[1] == 0.0 and np.all(grad[1] == 0.0)  # outside r_out
     assert np.isinf(val[2]) and np.all(np.isnan(grad[2]))  # inside r_in
     unit = (p[0] - np.asarray(ob.position)) / d[0]
-    assert grad[0] == pytest.approx(slope(d[0], ob.r_in, ob.r_out, ob.gain) * unit)
+    assert grad[0] == pytest.approx(dphi0 * unit, rel=1e-12)
 
 
 # --------------------------------------------------------------------------------------
