@@ -554,7 +554,8 @@ def test_E18_prop1_needs_the_initial_filter_energy():
 
 
 def test_E18_level_quoted_for_the_example_is_the_computed_one():
-    """docs/errata.md E18 quotes check-gains' corrected level for examples/hummingbird.toml."""
+    """docs/errata.md E18 and the README quote check-gains' corrected level for
+    examples/hummingbird.toml."""
     import re
     from pathlib import Path
 
@@ -564,7 +565,7 @@ def test_E18_level_quoted_for_the_example_is_the_computed_one():
     cfg = qconfig.load(repo / "examples" / "hummingbird.toml")
     obstacles = [(o.position, o.r_in, o.r_out, o.gain) for o in cfg.obstacles]
     res = conditions.prop1_evaluation(obstacles, cfg.eta, cfg.bp, cfg.epsbar, cfg.q_max, cfg.M_bar)
-    quoted = re.search(
-        r"\(([\d.]+) m²/s for the example", (repo / "docs" / "errata.md").read_text()
-    )
-    assert quoted and float(quoted.group(1)) == round(res.level_bound, 1)
+    for doc in ("docs/errata.md", "README.md"):
+        text = (repo / doc).read_text()
+        quoted = re.search(r"\(([\d.]+) m²/s for the\s+example", text)
+        assert quoted and float(quoted.group(1)) == round(res.level_bound, 1), doc
