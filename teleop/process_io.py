@@ -32,6 +32,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import dataclasses
+import gc
 import json
 import math
 import os
@@ -983,6 +984,12 @@ def run_loop(
         loop.journal = Journal(log, channels, meta)
     journal = loop.journal
     n_ticks = None if duration is None else int(round(duration * rate_hz))
+    # Everything set up so far (SymPy, NumPy, the loaded runtimes: a large heap) goes to the
+    # permanent generation, so that the cyclic collector's full passes during the run scan
+    # only what the loop allocates; a full pass over the set-up heap stalls a 1 kHz tick
+    # for several periods.
+    gc.collect()
+    gc.freeze()
     print(ready, flush=True)
     rate = FixedRate(rate_hz)
     code, failure = EXIT_OK, ""
