@@ -34,7 +34,6 @@ from __future__ import annotations
 import json
 import os
 import select
-import shutil
 import subprocess
 import sys
 from collections.abc import Callable, Sequence
@@ -82,16 +81,6 @@ def prepare(tmp: Path, operators: dict[str, dict]) -> tuple[Config, str]:
     for name, script in operators.items():
         (tmp / f"{name}.json").write_text(json.dumps(script))
     return load(CONFIG), str(write_key(tmp / "link.key"))
-
-
-def haptic_priority(argv: list[str]) -> list[str]:
-    """``argv`` run at a raised priority (``nice -n -10``) where the test may raise it (as
-    root), else unchanged: the 1 kHz master is the time-critical process, and docs/teleop.md
-    "Limits" asks a deployment to give it a core of its own; on the test's 2 cores it shares
-    them with the onboard loop, the relay and pytest.  Its timing bounds are not changed."""
-    if os.geteuid() == 0 and shutil.which("nice"):
-        return ["nice", "-n", "-10", *argv]
-    return argv
 
 
 def start(

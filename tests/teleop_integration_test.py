@@ -78,7 +78,6 @@ def test_real_link_delay_loss_kill_and_restart(tmp_path):
             + ["--log", str(logs["a"])],
             "master_a",
             tmp_path,
-            wrap=tc.haptic_priority,
         )
         procs.append(a)
         a_addr = tc.ready(a, "listening on ", tmp_path, "master_a")
@@ -92,7 +91,6 @@ def test_real_link_delay_loss_kill_and_restart(tmp_path):
             + ["--log", str(logs["b"]), "--duration", str(RUN_B_S)],
             "master_b",
             tmp_path,
-            wrap=tc.haptic_priority,
         )
         procs.append(b)
         tc.ready(b, "listening on ", tmp_path, "master_b")
