@@ -35,6 +35,7 @@ import dataclasses
 import gc
 import json
 import math
+import mmap
 import os
 import secrets
 import shutil
@@ -462,8 +463,13 @@ class Journal:
     (``<log>.journal/seg-NNNNNN.f64``, ``segment_rows`` rows each, created sparse) and a row
     counter (``<log>.journal/rows``, one int64) is bumped after each row: the kernel's page
     cache keeps what was written when the process is killed, so :func:`read_log` recovers
-    every committed row.  :meth:`set_meta` rewrites ``<log>.journal/layout.json`` atomically
-    (for rare events such as a new session).  :meth:`close` writes ``<log>`` (an ``.npz``
+    every committed row.  Segment 0 is created here, before the caller's loop starts, and
+    every segment is mapped with ``MADV_RANDOM`` where the platform has it: the first write
+    fault on a default mapping of the sparse file makes the kernel read ahead (zero-fill) a
+    window of pages, measured at 1.5-3 ms on an idle machine (bench/bench_journal.py) --
+    a stall of several periods of a 1 kHz loop -- where a single page costs microseconds.
+    :meth:`set_meta` rewrites ``<log>.journal/layout.json`` atomically (for rare events such
+    as a new session).  :meth:`close` writes ``<log>`` (an ``.npz``
     with one array per channel and ``meta`` as a JSON string) and removes the journal.
 
     Parameters
@@ -519,11 +525,27 @@ class Journal:
         self.meta = dict(meta)
         self._write_layout()
         self._count = np.memmap(self.dir / "rows", dtype=np.int64, mode="w+", shape=(1,))
-        self._segments: list[np.memmap] = []
-        self._seg: np.ndarray | None = None
-        self._i = self.segment_rows
+        self._segments: list[np.ndarray] = []
+        self._seg: np.ndarray = self._new_segment()
+        self._i = 0
         self.rows = 0
         self.closed = False
+
+    def _new_segment(self) -> np.ndarray:
+        """Create, map and append the next segment file (sparse, ``MADV_RANDOM``)."""
+        path = self.dir / f"seg-{len(self._segments):06d}.f64"
+        nbytes = self.segment_rows * self.ncols * 8
+        fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_EXCL, 0o644)
+        try:
+            os.ftruncate(fd, nbytes)
+            mapping = mmap.mmap(fd, nbytes)
+        finally:
+            os.close(fd)  # the mapping keeps the file
+        if hasattr(mapping, "madvise") and hasattr(mmap, "MADV_RANDOM"):
+            mapping.madvise(mmap.MADV_RANDOM)
+        seg = np.frombuffer(mapping, dtype=np.float64).reshape(self.segment_rows, self.ncols)
+        self._segments.append(seg)
+        return seg
 
     def _write_layout(self) -> None:
         layout = {
@@ -544,15 +566,7 @@ class Journal:
     def next_row(self) -> np.ndarray:
         """The writable row (``ncols`` float64) to fill; :meth:`commit` keeps it."""
         if self._i == self.segment_rows:
-            seg = np.memmap(
-                self.dir / f"seg-{len(self._segments):06d}.f64",
-                dtype=np.float64,
-                mode="w+",
-                shape=(self.segment_rows, self.ncols),
-            )
-            self._segments.append(seg)
-            self._seg, self._i = seg, 0
-        assert self._seg is not None
+            self._seg, self._i = self._new_segment(), 0
         return self._seg[self._i]
 
     def commit(self) -> None:
@@ -586,7 +600,7 @@ class Journal:
             tmp.unlink(missing_ok=True)  # the journal stays: read_log reads it instead
             raise
         self._segments.clear()
-        self._seg = None
+        del self._seg
         del self._count
         shutil.rmtree(self.dir, ignore_errors=True)
         self.closed = True

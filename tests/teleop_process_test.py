@@ -33,6 +33,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import in_ci
 from quadstep.sim import scenarios as sc
 from quadstep.sim.core import load_core
 from quadstep.teleop import device, mavlink, process_io, protocol
@@ -753,6 +754,42 @@ def test_journal_roundtrip_and_recovery(tmp_path):
         process_io.Journal(tmp_path / "isdir.npz", chans, {})
     with pytest.raises(FileNotFoundError):
         process_io.read_log(tmp_path / "c.npz")
+
+
+def _vm_flags(path: Path) -> list[list[str]]:
+    """The ``VmFlags`` of every mapping of ``path`` in this process (/proc/self/smaps)."""
+    flags, inside = [], False
+    for line in Path("/proc/self/smaps").read_text().splitlines():
+        fields = line.split()
+        if fields and "-" in fields[0] and len(fields) >= 5:  # a mapping's header line
+            inside = fields[-1] == str(path)
+        elif inside and fields and fields[0] == "VmFlags:":
+            flags.append(fields[1:])
+    return flags
+
+
+def test_journal_maps_its_segments_before_the_loop_and_without_readahead(tmp_path):
+    """Segment 0 exists (mapped) when the constructor returns, before the caller's fixed-rate
+    loop; every segment is mapped MADV_RANDOM ("rr" in /proc/self/smaps): on a default
+    mapping the first write fault reads ahead a window of the sparse file, a stall of
+    milliseconds in the first tick of a 1 kHz loop (bench/bench_journal.py)."""
+    if not Path("/proc/self/smaps").exists():
+        if in_ci():
+            pytest.fail("CI=true: /proc/self/smaps is needed to read the mappings' flags")
+        pytest.skip("no /proc/self/smaps (not Linux): the mappings' flags cannot be read")
+    j = process_io.Journal(tmp_path / "m.npz", [("t", 1), ("v", 3)], {}, segment_rows=5)
+    seg0 = (j.dir / "seg-000000.f64").resolve()
+    assert seg0.stat().st_size == 5 * 4 * 8 and _vm_flags(seg0) != []
+    assert process_io.read_log(tmp_path / "m.npz")["t"].shape == (0,)  # nothing committed
+    for k in range(6):  # the sixth row opens segment 1
+        j.next_row()[:] = (k, 0, 0, 0)
+        j.commit()
+    seg1 = (j.dir / "seg-000001.f64").resolve()
+    for seg in (seg0, seg1):
+        flags = _vm_flags(seg)
+        assert flags and all("rr" in f for f in flags), (seg.name, flags)
+    np.testing.assert_array_equal(process_io.read_log(tmp_path / "m.npz")["t"], np.arange(6))
+    j.close()
 
 
 def test_journal_close_failure_keeps_the_journal_and_no_temp_file(tmp_path, monkeypatch):

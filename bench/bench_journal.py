@@ -1,0 +1,89 @@
+"""Row-write latency of the link processes' crash-safe log, the Journal, against numpy's memmap.
+
+Usage::
+
+    python bench/bench_journal.py [--rows N] [--repeat R] [--dir DIR]
+
+Each repetition creates a fresh log of the master's width (35 float64 columns) in ``DIR``
+(default: a temporary directory on the disk the tests use) and times every row write the
+way the fixed-rate loops make them (``next_row()``, one tuple assignment, ``commit()``):
+
+* ``Journal``: :class:`quadstep.teleop.process_io.Journal` (segment 0 mapped before the
+  first row, ``MADV_RANDOM``);
+* ``np.memmap``: the same rows into a default ``np.memmap(mode="w+")`` created at the first
+  row, as the Journal did before: its first write fault reads ahead a window of the sparse
+  file.
+
+Printed per way: the first row's time, the worst and the 99.9th percentile of the others
+[ms]; a 1 kHz loop has 1 ms for its whole tick.  Numbers print, they do not assert.
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+from quadstep.teleop.process_io import Journal
+
+COLUMNS = 35  # the master's row (quadstep.teleop.master_process channels)
+
+
+def _time_rows(next_row, commit, rows: int) -> np.ndarray:
+    values = tuple(float(k) for k in range(COLUMNS))
+    out = np.empty(rows)
+    for k in range(rows):
+        t0 = time.perf_counter()
+        row = next_row()
+        row[:] = values
+        commit()
+        out[k] = time.perf_counter() - t0
+    return out * 1e3
+
+
+def journal_rows(directory: Path, rows: int) -> np.ndarray:
+    """Row times [ms] of a Journal (created before the timing, as run_loop does)."""
+    j = Journal(directory / "j.npz", [("v", COLUMNS)], {})
+    times = _time_rows(j.next_row, j.commit, rows)
+    j.close()
+    (directory / "j.npz").unlink()
+    return times
+
+
+def memmap_rows(directory: Path, rows: int) -> np.ndarray:
+    """Row times [ms] into a default np.memmap created at the first row."""
+    state: dict[str, object] = {"seg": None, "i": -1}
+    path = directory / "m.f64"
+
+    def next_row() -> np.ndarray:
+        if state["seg"] is None:
+            state["seg"] = np.memmap(path, dtype=np.float64, mode="w+", shape=(65536, COLUMNS))
+        state["i"] = int(state["i"]) + 1  # type: ignore[call-overload]
+        return state["seg"][state["i"]]  # type: ignore[index]
+
+    times = _time_rows(next_row, lambda: None, rows)
+    del state["seg"]
+    path.unlink()
+    return times
+
+
+def main() -> None:
+    """Print the table."""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--rows", type=int, default=2000)
+    ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--dir", type=Path, default=None)
+    args = ap.parse_args()
+    print(f"{'log':<10} {'first row ms':>13} {'worst other ms':>15} {'p99.9 other ms':>15}")
+    for name, fn in (("Journal", journal_rows), ("np.memmap", memmap_rows)):
+        for _ in range(args.repeat):
+            with tempfile.TemporaryDirectory(dir=args.dir) as d:
+                t = fn(Path(d), args.rows)
+            rest = t[1:]
+            print(f"{name:<10} {t[0]:13.3f} {rest.max():15.3f} {np.percentile(rest, 99.9):15.3f}")
+
+
+if __name__ == "__main__":
+    main()
