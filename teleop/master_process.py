@@ -7,8 +7,10 @@ is, in this order (the order of steps 4-5 of the simulation core ``sim/csrc/qs_s
 1. ``q, q_dot = device.read()`` (:class:`quadstep.teleop.device.HapticDevice`);
 2. ``tau = qs_master_step(q, q_dot, dt)``: the PD coupling (19) ``tau = -B q_dot - K1 q -
    K (q - ybar(k))`` of the firmware master runtime with the current PSPM set-position;
-   ``dt`` is the nominal period (so after skipped deadlines the master clock falls behind
-   real time: docs/teleop.md, "Limits");
+   ``dt`` is the measured time since the previous tick started (the period at the first
+   tick), so the master clock -- and the interval ``T`` of ``D_min`` -- is real time also
+   after overruns and skipped deadlines (with the nominal period it would fall behind, and
+   ``D_min = B (Delta q)^2 / T`` would over-credit the reservoir);
 3. ``device.command(tau)``;
 4. the UDP socket is drained without blocking: each datagram goes through
    :meth:`quadstep.teleop.protocol.Master.receive`; an accepted HELLO_ACK starts the session;
@@ -180,6 +182,7 @@ class MasterLoop(LinkEndpoint):
         self._last_hello: float | None = None
         self._last_fb: float | None = None
         self._t_start = clock()
+        self._last_wall: float | None = None
 
     # ---- one tick -----------------------------------------------------------------------
 
@@ -189,7 +192,9 @@ class MasterLoop(LinkEndpoint):
         Parameters
         ----------
         wall : float
-            Start time of the tick [s] (logged; from :meth:`FixedRate.wait`).
+            Start time of the tick [s] (from :meth:`FixedRate.wait`): logged, and the
+            difference to the previous tick's is this tick's ``dt`` (nominal period when it
+            does not increase).
 
         Raises
         ------
@@ -204,7 +209,11 @@ class MasterLoop(LinkEndpoint):
         ybar = (float(s.ybar[0]), float(s.ybar[1]), float(s.ybar[2]))
         E = float(s.E)
         t = float(s.time) + float(s.time_lo)
-        status = int(self._step(s, qr, qdr, self.dt, taur))
+        dt = self.dt  # the first tick, or a caller without tick times: the nominal period
+        if self._last_wall is not None and wall > self._last_wall:
+            dt = wall - self._last_wall
+        self._last_wall = wall
+        status = int(self._step(s, qr, qdr, dt, taur))
         if status != self._ok:
             self.step_errors += 1
         tau_cmd = (float(taur[0]), float(taur[1]), float(taur[2]))

@@ -242,6 +242,28 @@ def test_master_drives_a_plugged_device_with_19(config, core):
     np.testing.assert_allclose(dev.forces[1], -K1 * q1 - K * (q1 - q0), rtol=1e-6)
 
 
+def test_master_clock_is_real_time_after_a_stall(config, core):
+    """dt of qs_master_step is the measured tick interval: after a 50 ms stall (deadlines
+    skipped) the master clock, and so PSPM's D_min interval, has advanced by 50 ms, not by
+    one period; ticks without increasing times fall back to the period."""
+    fw = core.firmware
+    dev = ScriptedDevice(config)
+    sock = process_io.bind_udp(("127.0.0.1", 0))
+    try:
+        loop = _scripted_master(fw, config, dev, sock)
+        s = loop.master.state
+        clock = []
+        for wall in (0.0, 0.001, 0.002, 0.052, 0.053, 0.053):
+            loop.tick(wall)
+            clock.append(float(s.time) + float(s.time_lo))
+    finally:
+        sock.close()
+    # the clock after each tick: first tick the period, then the measured intervals; the
+    # repeated time (no increase) counts one period
+    want = np.cumsum([0.001, 0.001, 0.001, 0.050, 0.001, 0.001])
+    np.testing.assert_allclose(clock, want, rtol=0, atol=1e-6)
+
+
 # ---- the two loops in lockstep -------------------------------------------------------------
 
 
