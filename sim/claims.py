@@ -9,7 +9,8 @@ plus one :class:`CaseResult` per scenario (trajectory, network condition, ...).
   than the rate ``c`` that V2 guarantees, the fitted rate compared with the slowest
   eigenvalue of the linear error system (4)+(7), ``lambda`` bounded away from zero.
 * :func:`prop1_obstacle_avoidance` -- Prop. 1: the VP never enters an obstacle and
-  ``phi_o <= M_bar`` for bounded ``q(k)``, under every network condition tested.
+  ``phi_o`` stays within the level of errata E18 (:func:`prop1_level`) for bounded
+  ``q(k)``, under every network condition tested.
 * :func:`theorem2_passivity` -- Theorem 2.1: ``int f' q_dot >= -c1^2`` with PSPM under delay,
   loss, jitter, bursts, reordering and blackouts; the same runs with ``ybar = y(k)`` (PSPM
   off, same seed) violate the bound.
@@ -72,6 +73,7 @@ __all__ = [
     "format_claim",
     "network_conditions",
     "obstacle_levels",
+    "prop1_level",
     "prop1_obstacle_avoidance",
     "push_operator",
     "theorem1_tracking",
@@ -681,6 +683,33 @@ def theorem1_tracking(
 # ---- Prop. 1 ----------------------------------------------------------------------------
 
 
+def prop1_level(config: Config) -> float:
+    """``M_bar + F_r``: Prop. 1's level for a run that starts at rest (docs/errata.md E18).
+
+    With (17), ``phi_o(t) <= V_p(t) <= max(V_p(0), M_bar + F_r)``, ``F_r`` the largest filter
+    part of V_p on the ball of radius ``||u||_max / sigma_min[Q_bar]`` (the bound of (17),
+    :func:`~quadstep.symbolic.teleop_lyapunov.prop1_gradient_bound`; the filter part by
+    :func:`~quadstep.symbolic.teleop_lyapunov.filter_energy_bound`).  A run's level is
+    ``max(phi_o(p(0)), prop1_level(config))``: from rest, ``V_p(0) = phi_o(p(0))``.
+
+    Parameters
+    ----------
+    config : quadstep.config.Config
+        ``eta``, ``bp``, ``epsbar``, ``q_max``, ``M_bar``.
+
+    Returns
+    -------
+    float
+        The level [m^2/s].
+    """
+    from quadstep.symbolic import teleop_lyapunov  # SymPy: loaded by the Prop. 1 checks only
+
+    ball = teleop_lyapunov.prop1_gradient_bound(config.eta, config.bp, config.epsbar, config.q_max)
+    return config.M_bar + teleop_lyapunov.filter_energy_bound(
+        config.eta, config.bp, config.epsbar, ball
+    )
+
+
 def prop1_obstacle_avoidance(
     config: Config | None = None,
     *,
@@ -691,7 +720,7 @@ def prop1_obstacle_avoidance(
     core: SimCore | None = None,
     precision: str = "float",
 ) -> ClaimResult:
-    """Prop. 1: for bounded ``q(k)`` the VP never enters an obstacle, ``phi_o <= M_bar``.
+    """Prop. 1: for bounded ``q(k)`` the VP never enters an obstacle, ``phi_o`` is bounded.
 
     Two operators -- Fig. 1's (:func:`~quadstep.sim.scenarios.fig1_scenario`) and one who
     drives the VP straight into the obstacle for 14.5 s (:func:`push_operator` with
@@ -699,7 +728,12 @@ def prop1_obstacle_avoidance(
     condition of :func:`network_conditions`, with Fig. 1's wind, gusts and mocap noise.
     Per run, from the logged VP position at every tick (independently of the firmware's own
     ``phi``): min clearance to ``r_in`` > :data:`PROP1_CLEARANCE_TOL_M`, ``max phi_o <=
-    M_bar``, and the hypothesis ``max |q(k)| <= q_max`` (the onboard's ``q_used``).
+    max(V_p(0), M_bar + F_r)`` -- Prop. 1's level as corrected by docs/errata.md E18
+    (:func:`prop1_level`; ``V_p(0) = phi_o(p(0))``: every run starts at rest) -- and the
+    hypothesis
+    ``max |q(k)| <= q_max`` (the onboard's ``q_used``).  The printed conclusion ``phi_o <=
+    M_bar``, which E18 shows does not follow, is reported per run (``phi_le_M_bar``), not
+    part of the verdict.
 
     Parameters
     ----------
@@ -729,6 +763,7 @@ def prop1_obstacle_avoidance(
     obs = tuple(config.obstacles if obstacles is None else obstacles)
     amp = config.q_max if push_amplitude is None else push_amplitude
     operators = {"fig1": sc.fig1_scenario().human, "push": push_operator(amp)}
+    level_e18 = prop1_level(config)
     cases = []
     for net_name, net in networks.items():
         for op_name, human in operators.items():
@@ -738,9 +773,10 @@ def prop1_obstacle_avoidance(
             q_max_seen = float(np.max(np.linalg.norm(run.log["q_used"], axis=1)))
             min_clear = float(np.min(clear)) if obs else math.inf
             phi_max = float(np.max(phi))
+            level = max(float(phi[0]), level_e18)  # V_p(0) = phi_o(p(0)): filter at rest
             checks = {
                 "clearance > 0": min_clear > PROP1_CLEARANCE_TOL_M,
-                "phi_o <= M_bar": phi_max <= config.M_bar,
+                "phi_o <= max(V_p(0), M_bar + F_r) (E18)": phi_max <= level,
                 "hypothesis |q(k)| <= q_max": q_max_seen <= config.q_max,
             }
             m = run.metrics
@@ -753,7 +789,9 @@ def prop1_obstacle_avoidance(
                     min_clearance_m=min_clear,
                     phi_max=phi_max,
                     phi_max_onboard=float(np.max(run.log["phi"])),
+                    phi_level_e18=level,
                     M_bar=config.M_bar,
+                    phi_le_M_bar=phi_max <= config.M_bar,
                     q_k_max_m=q_max_seen,
                     q_max=config.q_max,
                     min_uav_clearance_m=m["min_uav_clearance_m"],
@@ -767,14 +805,16 @@ def prop1_obstacle_avoidance(
     return _claim(
         "prop1",
         "Prop. 1",
-        "bounded q(k) => the VP never enters an obstacle and phi_o <= M_bar",
+        "bounded q(k) => the VP never enters an obstacle and phi_o <= max(V_p(0), M_bar + F_r) "
+        "(errata E18; phi_o <= M_bar as printed does not follow)",
         "min VP clearance to r_in [m] vs 0",
-        f"clearance > {PROP1_CLEARANCE_TOL_M:g} m and max phi_o <= M_bar = {config.M_bar:g} "
-        f"(no slack), at every 1 ms tick",
+        f"clearance > {PROP1_CLEARANCE_TOL_M:g} m and max phi_o <= max(V_p(0), M_bar + F_r) = "
+        f"max(V_p(0), {level_e18:.6g}) (no slack), at every 1 ms tick",
         cases,
         lambda cs: -cs.measured,
-        f"the VP stayed outside r_in with phi_o <= M_bar in all {len(cases)} runs "
-        f"({len(networks)} network conditions x 2 operators)",
+        f"the VP stayed outside r_in with phi_o within the E18 level in all {len(cases)} runs "
+        f"({len(networks)} network conditions x 2 operators; phi_o <= M_bar = "
+        f"{config.M_bar:g} in {sum(bool(c.details['phi_le_M_bar']) for c in cases)})",
         t0,
     )
 

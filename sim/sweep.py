@@ -14,10 +14,10 @@ towards the obstacle 3-12 cm (``q_max``).  Each run is three simulations with th
 * the same with PSPM off (the control experiment of Theorem 2.1).
 
 and is judged on the claims of :data:`SWEEP_CLAIMS`: Prop. 1 (the VP outside every
-``r_in``, ``phi_o <= M_bar``), Theorem 2.1 (passivity with PSPM, both runs), bounded
-tracking (``max |x - p| <=`` :func:`quadstep.sim.claims.tracking_error_bound`), Theorem 1's
-``lambda >= 0.5 m g``, no NaN and no onboard fault; and, for information, whether the
-PSPM-off run violated the bound.  Runs are spread over worker processes (each loads the
+``r_in``, ``phi_o`` within the level of errata E18), Theorem 2.1 (passivity with PSPM, both
+runs), bounded tracking (``max |x - p| <=`` :func:`quadstep.sim.claims.tracking_error_bound`),
+Theorem 1's ``lambda >= 0.5 m g``, no NaN and no onboard fault; and, for information, whether
+the PSPM-off run violated the bound.  Runs are spread over worker processes (each loads the
 cached core once); :func:`run_sweep` returns the counts and the per-run metrics, which the
 CLI prints as a table and saves as JSON.
 """
@@ -58,7 +58,7 @@ __all__ = [
 SCHEMA = "quadstep.sim.sweep/1"
 
 SWEEP_CLAIMS: dict[str, tuple[str, str, bool]] = {
-    "prop1": ("VP outside r_in, phi_o <= M_bar", "Prop. 1", True),
+    "prop1": ("VP outside r_in, phi_o <= max(V_p(0), M_bar + F_r) (E18)", "Prop. 1", True),
     "passivity": ("int f'qdot >= -(E0+E_dev0), PSPM on", "Theorem 2.1", True),
     "bounded_tracking": ("max |x - p| <= L1 bound + 0.1 m", "Sec. 3, delta", True),
     "thrust_positive": ("lambda >= 0.5 m g", "Theorem 1", True),
@@ -270,9 +270,12 @@ def run_case(
             "q_k_max_m": q_k,
             "tracking_bound_m": bound,
         }
+        level = max(float(phi[0]), claims.prop1_level(config))  # errata E18, from rest
+        derived["phi_level_e18"] = level
+        derived["phi_le_M_bar"] = bool(np.max(phi) <= config.M_bar)  # as printed: reported
         prop1 = bool(
             (not config.obstacles or np.min(clear) > claims.PROP1_CLEARANCE_TOL_M)
-            and np.max(phi) <= config.M_bar
+            and np.max(phi) <= level
             and q_k <= config.q_max
         )
         tracking = bool(fig1.metrics["tracking_max_m"] <= bound)

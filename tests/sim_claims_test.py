@@ -85,7 +85,12 @@ def test_prop1_vp_never_enters_the_obstacle_under_every_network_condition(sim):
     for case in res.cases:
         d = case.details
         assert d["min_clearance_m"] > claims.PROP1_CLEARANCE_TOL_M
-        assert d["phi_max"] <= CONFIG.M_bar
+        # the guarantee (errata E18): check-gains' figure for this configuration, 3302.7
+        assert d["phi_level_e18"] == pytest.approx(3302.7, abs=0.05)
+        assert d["phi_max"] <= d["phi_level_e18"]
+        # observed, stricter than what Prop. 1 guarantees (E18): these runs start at rest
+        # and stay below the printed level too
+        assert d["phi_max"] <= CONFIG.M_bar and d["phi_le_M_bar"]
         assert d["q_k_max_m"] <= CONFIG.q_max
         # claims' potential (lambdified from the symbolic profile, itself checked against
         # paper_numpy above) agrees with the one the firmware reported in flight
@@ -96,6 +101,20 @@ def test_prop1_vp_never_enters_the_obstacle_under_every_network_condition(sim):
     assert lossy["cmd_accepted"] < 0.8 * lossy["cmd_sent"]  # the loss did bite
     # the pushing operator got closer than Fig. 1's, so the push is the harder case
     assert by_name["worst / push"]["min_clearance_m"] < by_name["worst / fig1"]["min_clearance_m"]
+
+
+def test_prop1_judges_by_the_e18_level_not_the_printed_m_bar(sim):
+    """With M_bar = 0.01 the pushing operator takes phi_o above M_bar (the printed conclusion,
+    which does not follow from (17): errata E18), and the claim still holds: it is judged by
+    max(V_p(0), M_bar + F_r), F_r the filter energy on the ball of (17) (independent of
+    M_bar: the level is check-gains' 3302.7 of the example minus 2 plus 0.01)."""
+    low = dataclasses.replace(CONFIG, M_bar=0.01)
+    nets = {"ideal": claims.network_conditions()["ideal"]}
+    res = claims.prop1_obstacle_avoidance(low, networks=nets, core=sim)
+    assert res.holds, res.explanation
+    push = res.cases[1].details
+    assert push["phi_max"] > 0.01 and not push["phi_le_M_bar"]
+    assert push["phi_level_e18"] == pytest.approx(3302.7 - 2.0 + 0.01, abs=0.05)
 
 
 def test_prop1_check_fails_without_the_repulsive_potential(sim):
@@ -248,6 +267,7 @@ def test_sweep_check_detects_a_violation(sim):
     assert not bad["claims"]["prop1"] and bad["derived"]["min_clearance_m"] < 0.0
     good = sweep.run_case(case, CONFIG, sim)
     assert all(good["claims"].values()), good["claims"]
+    assert good["derived"]["phi_level_e18"] == pytest.approx(3302.7, abs=0.05)
 
 
 def test_sweep_run_that_cannot_run_is_an_error_not_a_failed_claim(sim, monkeypatch):
