@@ -28,7 +28,9 @@ Bounds (all relative to ``max(1, |reference|)``, normwise per vector field):
 * float flags: compared exactly, except where the reference shows the quantity behind the
   flag within ``FLIP_MARGIN = 1e-4`` (relative) of its threshold; such threshold flips are
   counted, at most ``MAX_FLIPS = 10`` are allowed, and in re-seeded runs that step is not
-  scored (observed: none, re-seeded or free running).
+  scored.  Any other flag difference fails, free running included.  Observed: none
+  re-seeded; free running one marginal flip (the link-timeout flag at step 1298, where the
+  age is within 1e-4 of the timeout).
 
 Further tests: the clock (the spec's compensated arithmetic in float32 and the C's, bit for
 bit, against exact rational summation; the link timeout at 36 h and 48 h), the observed
@@ -619,7 +621,8 @@ def test_closed_loop_float_free_running(fw_float, C, base_cfg):
     print(msg)
     assert not res.cmp.status_mismatch, msg
     assert not res.cmp.int_mismatch, msg
-    assert len(res.cmp.flag_mismatch) + len(res.flips) <= MAX_FLIPS, msg
+    assert not res.cmp.flag_mismatch, msg  # only flips at a threshold are allowed
+    assert len(res.flips) <= MAX_FLIPS, msg
     assert res.cmp.max_error() <= FLOAT_RUN_TOL, msg
 
 
