@@ -66,6 +66,7 @@ __all__ = [
     "KEY_BYTES",
     "FixedRate",
     "Journal",
+    "JournalError",
     "LinkEndpoint",
     "LogData",
     "SetupError",
@@ -456,6 +457,10 @@ def journal_dir(path: Path) -> Path:
     return path.with_name(path.name + ".journal")
 
 
+class JournalError(RuntimeError):
+    """A log segment could not be created during the run (:meth:`Journal.next_row`)."""
+
+
 class Journal:
     """Row log that survives SIGKILL, finalised to an ``.npz`` by :meth:`close`.
 
@@ -468,6 +473,9 @@ class Journal:
     fault on a default mapping of the sparse file makes the kernel read ahead (zero-fill) a
     window of pages, measured at 1.5-3 ms on an idle machine (bench/bench_journal.py) --
     a stall of several periods of a 1 kHz loop -- where a single page costs microseconds.
+    A segment written to its end is unmapped (its rows stay in the page cache and the file,
+    and :meth:`arrays` reads them back), so however long the run, the journal holds two
+    mappings and their descriptors.
     :meth:`set_meta` rewrites ``<log>.journal/layout.json`` atomically (for rare events such
     as a new session).  :meth:`close` writes ``<log>`` (an ``.npz``
     with one array per channel and ``meta`` as a JSON string) and removes the journal.
@@ -523,29 +531,33 @@ class Journal:
         self.ncols = col
         self.segment_rows = int(segment_rows)
         self.meta = dict(meta)
-        self._write_layout()
-        self._count = np.memmap(self.dir / "rows", dtype=np.int64, mode="w+", shape=(1,))
-        self._segments: list[np.ndarray] = []
-        self._seg: np.ndarray = self._new_segment()
+        self._full: list[Path] = []  # segments written to the end: unmapped, read at close
+        try:
+            self._write_layout()
+            self._count = np.memmap(self.dir / "rows", dtype=np.int64, mode="w+", shape=(1,))
+            self._seg: np.ndarray = self._map_segment(0)
+        except OSError as exc:  # disk full, quota, descriptors, no shared mmap: say so
+            shutil.rmtree(self.dir, ignore_errors=True)
+            raise SetupError(f"--log: cannot create the journal {str(self.dir)!r}: {exc}") from None
         self._i = 0
         self.rows = 0
         self.closed = False
 
-    def _new_segment(self) -> np.ndarray:
-        """Create, map and append the next segment file (sparse, ``MADV_RANDOM``)."""
-        path = self.dir / f"seg-{len(self._segments):06d}.f64"
+    def _segment_path(self, index: int) -> Path:
+        return self.dir / f"seg-{index:06d}.f64"
+
+    def _map_segment(self, index: int) -> np.ndarray:
+        """Create and map segment ``index`` (sparse, ``MADV_RANDOM``)."""
         nbytes = self.segment_rows * self.ncols * 8
-        fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_EXCL, 0o644)
+        fd = os.open(self._segment_path(index), os.O_RDWR | os.O_CREAT | os.O_EXCL, 0o644)
         try:
             os.ftruncate(fd, nbytes)
-            mapping = mmap.mmap(fd, nbytes)
+            mapping = mmap.mmap(fd, nbytes)  # holds a duplicate of fd until it is unmapped
         finally:
-            os.close(fd)  # the mapping keeps the file
+            os.close(fd)
         if hasattr(mapping, "madvise") and hasattr(mmap, "MADV_RANDOM"):
             mapping.madvise(mmap.MADV_RANDOM)
-        seg = np.frombuffer(mapping, dtype=np.float64).reshape(self.segment_rows, self.ncols)
-        self._segments.append(seg)
-        return seg
+        return np.frombuffer(mapping, dtype=np.float64).reshape(self.segment_rows, self.ncols)
 
     def _write_layout(self) -> None:
         layout = {
@@ -564,9 +576,23 @@ class Journal:
         self._write_layout()
 
     def next_row(self) -> np.ndarray:
-        """The writable row (``ncols`` float64) to fill; :meth:`commit` keeps it."""
+        """The writable row (``ncols`` float64) to fill; :meth:`commit` keeps it.
+
+        Raises
+        ------
+        JournalError
+            If the next segment file cannot be created (every ``segment_rows`` rows).
+        """
         if self._i == self.segment_rows:
-            self._seg, self._i = self._new_segment(), 0
+            index = len(self._full) + 1
+            try:
+                seg = self._map_segment(index)
+            except OSError as exc:
+                raise JournalError(f"cannot create {self._segment_path(index)}: {exc}") from None
+            # The full segment is unmapped (its rows are in the page cache and the file):
+            # the process holds two mappings and descriptors however long it runs.
+            self._full.append(self._segment_path(index - 1))
+            self._seg, self._i = seg, 0
         return self._seg[self._i]
 
     def commit(self) -> None:
@@ -577,7 +603,8 @@ class Journal:
 
     def arrays(self) -> dict[str, np.ndarray]:
         """The committed rows per channel (copies; width-1 channels as 1-D arrays)."""
-        return _split(self._segments, self.rows, self.channels, self.slices)
+        full = [np.fromfile(p, dtype=np.float64).reshape(-1, self.ncols) for p in self._full]
+        return _split([*full, self._seg], self.rows, self.channels, self.slices)
 
     def close(self, **meta: Any) -> Path:
         """Write the ``.npz`` (channels and ``meta`` updated with ``meta``), drop the journal.
@@ -599,7 +626,6 @@ class Journal:
         except OSError:
             tmp.unlink(missing_ok=True)  # the journal stays: read_log reads it instead
             raise
-        self._segments.clear()
         del self._seg
         del self._count
         shutil.rmtree(self.dir, ignore_errors=True)
@@ -980,7 +1006,8 @@ def run_loop(
         The final line, from the finished scheduler.
     failures : sequence of (exception type, str)
         Runtime failures and what they are called, first match wins (default: socket
-        errors).
+        errors); a :class:`JournalError` (a log segment that cannot be created) is always
+        one, ``"log"``.
     release : callable, optional
         Called first when the loop ends (e.g. the haptic device's ``stop``).
 
@@ -994,6 +1021,7 @@ def run_loop(
     SetupError
         When the log cannot be created (before the readiness line).
     """
+    failures = ((JournalError, "log"), *failures)
     if log is not None:
         loop.journal = Journal(log, channels, meta)
     journal = loop.journal

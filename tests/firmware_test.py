@@ -486,7 +486,9 @@ def run_closed_loop(
             flip = flip_is_marginal(out_c.flags ^ out_r.flags, C, diag, FLIP_MARGIN)
             if flip is not None and out_c.status == out_r.status:
                 flips.append((n, out_c.flags, out_r.flags, flip))
-        if flip is None:  # a threshold flip changes this step's outputs: not scored
+        # a threshold flip changes this step's outputs: not scored, unless the statuses
+        # differ too (a flip does not explain that; compare_step records it)
+        if flip is None or out_c.status != out_r.status:
             compare_step(cmp, n, out_c, out_r, snap_c, snap_r)
         plant.step(out_c.lam, out_c.w, dt)
     return RunResult(cmp, flips, flag_counts, statuses, outs, elapsed)

@@ -800,18 +800,61 @@ def test_journal_maps_its_segments_before_the_loop_and_without_readahead(tmp_pat
             pytest.fail("CI=true: /proc/self/smaps is needed to read the mappings' flags")
         pytest.skip("no /proc/self/smaps (not Linux): the mappings' flags cannot be read")
     j = process_io.Journal(tmp_path / "m.npz", [("t", 1), ("v", 3)], {}, segment_rows=5)
-    seg0 = (j.dir / "seg-000000.f64").resolve()
-    assert seg0.stat().st_size == 5 * 4 * 8 and _vm_flags(seg0) != []
+    seg = [(j.dir / f"seg-{k:06d}.f64").resolve() for k in range(4)]
+    assert seg[0].stat().st_size == 5 * 4 * 8
+    flags = _vm_flags(seg[0])
+    assert flags and all("rr" in f for f in flags), flags
     assert process_io.read_log(tmp_path / "m.npz")["t"].shape == (0,)  # nothing committed
-    for k in range(6):  # the sixth row opens segment 1
+    fds = len(os.listdir("/proc/self/fd"))
+    for k in range(16):  # rows 5, 10, 15 open segments 1, 2, 3
         j.next_row()[:] = (k, 0, 0, 0)
         j.commit()
-    seg1 = (j.dir / "seg-000001.f64").resolve()
-    for seg in (seg0, seg1):
-        flags = _vm_flags(seg)
-        assert flags and all("rr" in f for f in flags), (seg.name, flags)
-    np.testing.assert_array_equal(process_io.read_log(tmp_path / "m.npz")["t"], np.arange(6))
+        assert len(os.listdir("/proc/self/fd")) == fds  # one mapping, one descriptor
+    flags = _vm_flags(seg[3])
+    assert flags and all("rr" in f for f in flags), flags
+    assert all(_vm_flags(s) == [] for s in seg[:3])  # full segments: unmapped
+    np.testing.assert_array_equal(process_io.read_log(tmp_path / "m.npz")["t"], np.arange(16))
+    np.testing.assert_array_equal(j.arrays()["t"], np.arange(16))  # read back from the files
     j.close()
+    np.testing.assert_array_equal(process_io.read_log(tmp_path / "m.npz")["t"], np.arange(16))
+
+
+def test_journal_that_cannot_be_created_is_a_setup_error_and_leaves_nothing(tmp_path, monkeypatch):
+    """A failing segment file (disk full, quota, no shared mmap) at start is a SetupError
+    naming the journal, before the readiness line, and no half-made journal stays behind
+    (the next run would keep it as an "unfinished journal of an earlier run")."""
+
+    def no_space(*_args, **_kwargs):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(process_io.mmap, "mmap", no_space)
+    with pytest.raises(process_io.SetupError, match=r"cannot create the journal .*No space"):
+        process_io.Journal(tmp_path / "s.npz", [("t", 1)], {})
+    assert not process_io.journal_dir(tmp_path / "s.npz").exists()
+
+
+def test_journal_segment_failing_in_the_run_is_named_a_log_failure(tmp_path, capsys):
+    """A segment that cannot be created during the run ends it with exit status 1 as a
+    "log" failure (not as the OSError default, "socket error"), the rows so far kept."""
+    loop = _FakeLoop()
+    real = process_io.Journal._map_segment
+
+    def fail_later(self, index):
+        if index > 0:
+            raise OSError(28, "No space left on device")
+        return real(self, index)
+
+    class ThreeRowSegments(process_io.Journal):
+        def __init__(self, path, channels, meta):
+            super().__init__(path, channels, meta, segment_rows=3)
+
+    with pytest.MonkeyPatch.context() as mp_:
+        mp_.setattr(process_io.Journal, "_map_segment", fail_later)
+        mp_.setattr(process_io, "Journal", ThreeRowSegments)  # the one run_loop creates
+        assert _run_fake(tmp_path, loop) == process_io.EXIT_RUNTIME
+    assert "error: log: cannot create" in capsys.readouterr().err
+    log = process_io.read_log(tmp_path / "f.npz")
+    assert log.meta["failure"].startswith("log: ") and list(log["n"]) == [0, 1, 2]
 
 
 def test_journal_close_failure_keeps_the_journal_and_no_temp_file(tmp_path, monkeypatch):
