@@ -62,10 +62,18 @@ class DeviceSample:
         command frame (see :class:`HapticDevice`).
     qdot : tuple of 3 float
         Its velocity [m/s] in the same frame.
+    t : float or None
+        When the sample was taken [s], on the device's own clock (any origin), or None.  The
+        master steps its coupling (19) and PSPM clock by the difference of successive ``t``
+        -- the interval over which the device moved, which ``D_min`` of PSPM divides by --
+        and by the measured tick interval when ``t`` is None (a driver without timestamps:
+        the device then moves in real time).  :class:`SimulatedDevice` gives its simulated
+        time, the tick count times its step.
     """
 
     q: Vec3
     qdot: Vec3
+    t: float | None = None
 
 
 @runtime_checkable
@@ -319,11 +327,12 @@ class SimulatedDevice:
         return (d.qd[0], d.qd[1], d.qd[2])
 
     def read(self) -> DeviceSample:
-        """``(q, q_dot)(t_n)``; the first call of a tick also fixes its human force."""
+        """``(q, q_dot)(t_n)`` at ``t_n = tick * dt``; the first call of a tick also fixes its
+        human force."""
         if self._read_tick != self.tick:
             self._human()
             self._read_tick = self.tick
-        return DeviceSample(self.q, self.qdot)
+        return DeviceSample(self.q, self.qdot, self.tick * self.dt)
 
     def command(self, tau: Sequence[float]) -> Vec3:
         """Hold ``tau`` (saturated at ``tau_max``) and ``f_h`` over the tick; integrate it.

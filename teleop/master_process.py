@@ -7,10 +7,14 @@ is, in this order (the order of steps 4-5 of the simulation core ``sim/csrc/qs_s
 1. ``q, q_dot = device.read()`` (:class:`quadstep.teleop.device.HapticDevice`);
 2. ``tau = qs_master_step(q, q_dot, dt)``: the PD coupling (19) ``tau = -B q_dot - K1 q -
    K (q - ybar(k))`` of the firmware master runtime with the current PSPM set-position;
-   ``dt`` is the measured time since the previous tick started (the period at the first
-   tick), so the master clock -- and the interval ``T`` of ``D_min`` -- is real time also
-   after overruns and skipped deadlines (with the nominal period it would fall behind, and
-   ``D_min = B (Delta q)^2 / T`` would over-credit the reservoir);
+   ``dt`` is the time since the previous sample on the device's clock
+   (:attr:`~quadstep.teleop.device.DeviceSample.t`: the simulated device's own time), or,
+   for a device without timestamps, the measured time since the previous tick started (the
+   period at the first tick): the master clock -- and the interval ``T`` of ``D_min`` -- is
+   the time the device moved in, also after overruns and skipped deadlines (stepped by the
+   nominal period it would fall behind a real device, and ``D_min = B (Delta q)^2 / T``
+   would over-credit the reservoir; stepped by wall time it would run ahead of the
+   simulated device after a stall, and under-credit it);
 3. ``device.command(tau)``;
 4. the UDP socket is drained without blocking: each datagram goes through
    :meth:`quadstep.teleop.protocol.Master.receive`; an accepted HELLO_ACK starts the session;
@@ -182,7 +186,7 @@ class MasterLoop(LinkEndpoint):
         self._last_hello: float | None = None
         self._last_fb: float | None = None
         self._t_start = clock()
-        self._last_wall: float | None = None
+        self._last_stamp: float | None = None  # the previous sample's t, or tick start
 
     # ---- one tick -----------------------------------------------------------------------
 
@@ -192,9 +196,10 @@ class MasterLoop(LinkEndpoint):
         Parameters
         ----------
         wall : float
-            Start time of the tick [s] (from :meth:`FixedRate.wait`): logged, and the
-            difference to the previous tick's is this tick's ``dt`` (nominal period when it
-            does not increase).
+            Start time of the tick [s] (from :meth:`FixedRate.wait`): logged, and, for a
+            device whose samples carry no time ``t``, the difference to the previous tick's
+            is this tick's ``dt`` (with a ``t``: the difference of the samples' ``t``; the
+            nominal period at the first tick and when the time does not increase).
 
         Raises
         ------
@@ -209,10 +214,12 @@ class MasterLoop(LinkEndpoint):
         ybar = (float(s.ybar[0]), float(s.ybar[1]), float(s.ybar[2]))
         E = float(s.E)
         t = float(s.time) + float(s.time_lo)
-        dt = self.dt  # the first tick, or a caller without tick times: the nominal period
-        if self._last_wall is not None and wall > self._last_wall:
-            dt = wall - self._last_wall
-        self._last_wall = wall
+        t_sample = getattr(sample, "t", None)  # a driver's own sample type may lack it
+        stamp = wall if t_sample is None else t_sample
+        dt = self.dt  # the first tick, or a time that does not increase: the nominal period
+        if self._last_stamp is not None and stamp > self._last_stamp:
+            dt = stamp - self._last_stamp
+        self._last_stamp = stamp
         status = int(self._step(s, qr, qdr, dt, taur))
         if status != self._ok:
             self.step_errors += 1
