@@ -9,8 +9,8 @@ plus one :class:`CaseResult` per scenario (trajectory, network condition, ...).
   than the rate ``c`` that V2 guarantees, the fitted rate compared with the slowest
   eigenvalue of the linear error system (4)+(7), ``lambda`` bounded away from zero.
 * :func:`prop1_obstacle_avoidance` -- Prop. 1: the VP never enters an obstacle and
-  ``phi_o`` stays within the level of errata E18 (:func:`prop1_level`) for bounded
-  ``q(k)``, under every network condition tested.
+  ``phi_o`` stays within the level of errata E18 (:func:`prop1_hypothesis`) for bounded
+  ``q(k)`` and (17), under every network condition tested.
 * :func:`theorem2_passivity` -- Theorem 2.1: ``int f' q_dot >= -c1^2`` with PSPM under delay,
   loss, jitter, bursts, reordering and blackouts; the same runs with ``ybar = y(k)`` (PSPM
   off, same seed) violate the bound.
@@ -35,7 +35,7 @@ import math
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -44,6 +44,9 @@ from quadstep.config import Config, Obstacle
 from . import network
 from . import scenarios as sc
 from .core import SimCore, load_core
+
+if TYPE_CHECKING:
+    from quadstep.symbolic.conditions import Prop1Result
 
 __all__ = [
     "CaseResult",
@@ -73,7 +76,7 @@ __all__ = [
     "format_claim",
     "network_conditions",
     "obstacle_levels",
-    "prop1_level",
+    "prop1_hypothesis",
     "prop1_obstacle_avoidance",
     "push_operator",
     "theorem1_tracking",
@@ -683,31 +686,50 @@ def theorem1_tracking(
 # ---- Prop. 1 ----------------------------------------------------------------------------
 
 
-def prop1_level(config: Config) -> float:
-    """``M_bar + F_r``: Prop. 1's level for a run that starts at rest (docs/errata.md E18).
+def prop1_hypothesis(config: Config, obstacles: Sequence[Obstacle] | None = None) -> Prop1Result:
+    """Prop. 1's hypothesis (17) and its guaranteed level, as ``quadstep check-gains`` has them.
 
-    With (17), ``phi_o(t) <= V_p(t) <= max(V_p(0), M_bar + F_r)``, ``F_r`` the largest filter
-    part of V_p on the ball of radius ``||u||_max / sigma_min[Q_bar]`` (the bound of (17),
-    :func:`~quadstep.symbolic.teleop_lyapunov.prop1_gradient_bound`; the filter part by
-    :func:`~quadstep.symbolic.teleop_lyapunov.filter_energy_bound`).  A run's level is
-    ``max(phi_o(p(0)), prop1_level(config))``: from rest, ``V_p(0) = phi_o(p(0))``.
+    :func:`quadstep.symbolic.conditions.prop1_evaluation` on ``obstacles`` (default the
+    configured ones): ``margin >= 0`` when (17) holds; then ``phi_o(t) <= V_p(t) <=
+    max(V_p(0), level_bound)`` with ``level_bound = M_bar + F_r`` (docs/errata.md E18), and a
+    run that starts at rest has ``V_p(0) = phi_o(p(0))``.  Where (17) fails, Prop. 1 says
+    nothing.
 
     Parameters
     ----------
     config : quadstep.config.Config
-        ``eta``, ``bp``, ``epsbar``, ``q_max``, ``M_bar``.
+        ``eta``, ``bp``, ``epsbar``, ``q_max``, ``M_bar``, ``obstacles``.
+    obstacles : sequence of Obstacle, optional
+        In place of the configured ones.
 
     Returns
     -------
-    float
-        The level [m^2/s].
+    quadstep.symbolic.conditions.Prop1Result
+        ``margin``, ``level_bound``, ``method`` and the rest.
     """
-    from quadstep.symbolic import teleop_lyapunov  # SymPy: loaded by the Prop. 1 checks only
-
-    ball = teleop_lyapunov.prop1_gradient_bound(config.eta, config.bp, config.epsbar, config.q_max)
-    return config.M_bar + teleop_lyapunov.filter_energy_bound(
-        config.eta, config.bp, config.epsbar, ball
+    obs = config.obstacles if obstacles is None else obstacles
+    return _prop1_evaluation(
+        tuple((tuple(o.position), o.r_in, o.r_out, o.gain) for o in obs),
+        config.eta,
+        config.bp,
+        config.epsbar,
+        config.q_max,
+        config.M_bar,
     )
+
+
+@functools.lru_cache(maxsize=16)
+def _prop1_evaluation(
+    obstacles: tuple[tuple[tuple[float, ...], float, float, float], ...],
+    eta: float,
+    bp: float,
+    epsbar: float,
+    q_max: float,
+    M_bar: float,
+) -> Prop1Result:
+    from quadstep.symbolic import conditions  # SymPy: loaded by the Prop. 1 checks only
+
+    return conditions.prop1_evaluation(obstacles, eta, bp, epsbar, q_max, M_bar)
 
 
 def prop1_obstacle_avoidance(
@@ -729,8 +751,8 @@ def prop1_obstacle_avoidance(
     Per run, from the logged VP position at every tick (independently of the firmware's own
     ``phi``): min clearance to ``r_in`` > :data:`PROP1_CLEARANCE_TOL_M`, ``max phi_o <=
     max(V_p(0), M_bar + F_r)`` -- Prop. 1's level as corrected by docs/errata.md E18
-    (:func:`prop1_level`; ``V_p(0) = phi_o(p(0))``: every run starts at rest) -- and the
-    hypothesis
+    (:func:`prop1_hypothesis`; ``V_p(0) = phi_o(p(0))``: every run starts at rest) -- and the
+    hypotheses, (17) on the obstacles flown (as check-gains evaluates it) and
     ``max |q(k)| <= q_max`` (the onboard's ``q_used``).  The printed conclusion ``phi_o <=
     M_bar``, which E18 shows does not follow, is reported per run (``phi_le_M_bar``), not
     part of the verdict.
@@ -763,7 +785,8 @@ def prop1_obstacle_avoidance(
     obs = tuple(config.obstacles if obstacles is None else obstacles)
     amp = config.q_max if push_amplitude is None else push_amplitude
     operators = {"fig1": sc.fig1_scenario().human, "push": push_operator(amp)}
-    level_e18 = prop1_level(config)
+    hypothesis = prop1_hypothesis(config, obs)
+    level_e18 = hypothesis.level_bound
     cases = []
     for net_name, net in networks.items():
         for op_name, human in operators.items():
@@ -778,6 +801,7 @@ def prop1_obstacle_avoidance(
                 "clearance > 0": min_clear > PROP1_CLEARANCE_TOL_M,
                 "phi_o <= max(V_p(0), M_bar + F_r) (E18)": phi_max <= level,
                 "hypothesis |q(k)| <= q_max": q_max_seen <= config.q_max,
+                "hypothesis (17)": hypothesis.margin >= 0.0,
             }
             m = run.metrics
             cases.append(
@@ -790,6 +814,8 @@ def prop1_obstacle_avoidance(
                     phi_max=phi_max,
                     phi_max_onboard=float(np.max(run.log["phi"])),
                     phi_level_e18=level,
+                    condition_17_margin_m_s=hypothesis.margin,
+                    condition_17_method=hypothesis.method,
                     M_bar=config.M_bar,
                     phi_le_M_bar=phi_max <= config.M_bar,
                     q_k_max_m=q_max_seen,

@@ -58,7 +58,7 @@ __all__ = [
 SCHEMA = "quadstep.sim.sweep/1"
 
 SWEEP_CLAIMS: dict[str, tuple[str, str, bool]] = {
-    "prop1": ("VP outside r_in, phi_o <= max(V_p(0), M_bar + F_r) (E18)", "Prop. 1", True),
+    "prop1": ("(17), VP outside r_in, phi_o <= max(V_p(0), M_bar + F_r) (E18)", "Prop. 1", True),
     "passivity": ("int f'qdot >= -(E0+E_dev0), PSPM on", "Theorem 2.1", True),
     "bounded_tracking": ("max |x - p| <= L1 bound + 0.1 m", "Sec. 3, delta", True),
     "thrust_positive": ("lambda >= 0.5 m g", "Theorem 1", True),
@@ -270,13 +270,16 @@ def run_case(
             "q_k_max_m": q_k,
             "tracking_bound_m": bound,
         }
-        level = max(float(phi[0]), claims.prop1_level(config))  # errata E18, from rest
+        hypothesis = claims.prop1_hypothesis(config)  # (17), as check-gains evaluates it
+        level = max(float(phi[0]), hypothesis.level_bound)  # errata E18, from rest
         derived["phi_level_e18"] = level
+        derived["condition_17_margin_m_s"] = hypothesis.margin
         derived["phi_le_M_bar"] = bool(np.max(phi) <= config.M_bar)  # as printed: reported
         prop1 = bool(
             (not config.obstacles or np.min(clear) > claims.PROP1_CLEARANCE_TOL_M)
             and np.max(phi) <= level
             and q_k <= config.q_max
+            and hypothesis.margin >= 0.0
         )
         tracking = bool(fig1.metrics["tracking_max_m"] <= bound)
     on_runs = [r for r in (fig1, adv) if r is not None]

@@ -103,18 +103,29 @@ def test_prop1_vp_never_enters_the_obstacle_under_every_network_condition(sim):
     assert by_name["worst / push"]["min_clearance_m"] < by_name["worst / fig1"]["min_clearance_m"]
 
 
-def test_prop1_judges_by_the_e18_level_not_the_printed_m_bar(sim):
-    """With M_bar = 0.01 the pushing operator takes phi_o above M_bar (the printed conclusion,
-    which does not follow from (17): errata E18), and the claim still holds: it is judged by
-    max(V_p(0), M_bar + F_r), F_r the filter energy on the ball of (17) (independent of
-    M_bar: the level is check-gains' 3302.7 of the example minus 2 plus 0.01)."""
-    low = dataclasses.replace(CONFIG, M_bar=0.01)
+def test_prop1_needs_17_and_judges_phi_by_the_e18_level(sim, monkeypatch):
+    """Prop. 1 is checked with its hypothesis (17), evaluated as check-gains does, and phi_o
+    against the level (17) guarantees, max(V_p(0), M_bar + F_r) (errata E18), not M_bar.
+
+    * M_bar = 0.01: (17) fails (the gradient on Phi >= M_bar is too small); the claim fails
+      naming it, and the pushing operator takes phi_o above M_bar.
+    * A level below the flown phi_o (the evaluation replaced): the level check fails.
+    """
     nets = {"ideal": claims.network_conditions()["ideal"]}
+    low = dataclasses.replace(CONFIG, M_bar=0.01)
     res = claims.prop1_obstacle_avoidance(low, networks=nets, core=sim)
-    assert res.holds, res.explanation
+    assert not res.holds
     push = res.cases[1].details
+    assert "hypothesis (17)" in push["failed_checks"] and push["condition_17_margin_m_s"] < 0
     assert push["phi_max"] > 0.01 and not push["phi_le_M_bar"]
-    assert push["phi_level_e18"] == pytest.approx(3302.7 - 2.0 + 0.01, abs=0.05)
+    real = claims.prop1_hypothesis(CONFIG)
+    assert real.margin > 0 and real.level_bound == pytest.approx(3302.7, abs=0.05)
+    monkeypatch.setattr(
+        claims, "prop1_hypothesis", lambda *a: dataclasses.replace(real, level_bound=1e-6)
+    )
+    res = claims.prop1_obstacle_avoidance(CONFIG, networks=nets, core=sim)
+    assert not res.holds
+    assert res.cases[1].details["failed_checks"] == "phi_o <= max(V_p(0), M_bar + F_r) (E18)"
 
 
 def test_prop1_check_fails_without_the_repulsive_potential(sim):
