@@ -4,6 +4,7 @@
 
 #include <pthread.h>
 #include <stdint.h>
+#include <time.h>
 
 #if QS_REAL_IS_DOUBLE
 #include "qs_controller.h"
@@ -696,6 +697,14 @@ static void* mailbox_writer(void* arg)
   return NULL;
 }
 
+/* Seconds on CLOCK_MONOTONIC. */
+static double monotonic_s(void)
+{
+  struct timespec t;
+  (void)clock_gettime(CLOCK_MONOTONIC, &t);
+  return (double)t.tv_sec + 1e-9 * (double)t.tv_nsec;
+}
+
 static void test_mailbox_under_a_writer_thread(void)
 {
   qs_onboard_config_t c = default_cfg();
@@ -707,6 +716,7 @@ static void test_mailbox_under_a_writer_thread(void)
   int changes = 0;
   qs_real last = QS_R(-1);
   int n;
+  double t_end;
   c.obstacles[0].gain = 0; /* no obstacle: short steps, many reads */
   c.command_timeout = QS_R(1e9);
   QS_CHECK(init_default(&s, &c) == QS_OK);
@@ -714,7 +724,13 @@ static void test_mailbox_under_a_writer_thread(void)
   w.stop = 0;
   w.posted = 0;
   QS_CHECK(pthread_create(&writer, NULL, mailbox_writer, &w) == 0);
-  for (n = 0; n < 200000; ++n) {
+  /* At least 200000 steps, and on until 100 commands were read: with two free cores the
+   * threads run side by side and the steps suffice; on one core (or a loaded machine) they
+   * take turns by time slice, one change read per turn, so it takes more steps (at most
+   * 20 s of them). */
+  t_end = monotonic_s() + 20.0;
+  for (n = 0; n < 200000 || (changes <= 100 && ((n & 4095) != 0 || monotonic_s() < t_end));
+       ++n) {
     (void)qs_onboard_step(&s, ZERO3, ZERO3, I3, QS_R(0.001), &out);
     torn += !(s.q_used[0] == s.q_used[1] && s.q_used[1] == s.q_used[2]);
     changes += !(s.q_used[0] == last);
