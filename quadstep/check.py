@@ -8,6 +8,7 @@ warning, not a failure.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import sympy as sp
@@ -64,15 +65,22 @@ def _margin_message(margin: conditions.Margin, values: dict[str, float], value: 
     subject = s[_SUBJECT[prefix]]
     numeric = {s[n]: v for n, v in values.items() if n in s and s[n] != subject}
     roots = sp.solve(sp.Eq(margin.expr, 0), subject)
-    best = None
+    current = values[str(subject)]
+    best, best_distance = None, math.inf
     for root in roots:
         root_value = complex(root.subs(numeric))
         if abs(root_value.imag) > 1e-12 or root_value.real <= 0:
             continue
         slope = float(sp.diff(margin.expr, subject).subs(numeric).subs(subject, root_value.real))
         relation = "below" if slope < 0 else "above"
-        current = values[str(subject)]
-        best = f"{subject} = {current:g} is not {relation} {sp.sstr(root)} = {root_value.real:g}"
+        # name a bound the value breaks (of two roots, the nearer such one), never one it keeps
+        broken = current >= root_value.real if slope < 0 else current <= root_value.real
+        distance = abs(current - root_value.real)
+        if broken and distance < best_distance:
+            best_distance = distance
+            best = (
+                f"{subject} = {current:g} is not {relation} {sp.sstr(root)} = {root_value.real:g}"
+            )
     if best is None:
         best = f"{sp.sstr(margin.expr)} = {value:g} is not positive"
     return f"{tag} fails: {best}"

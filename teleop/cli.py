@@ -105,7 +105,11 @@ def _common(p: argparse.ArgumentParser) -> None:
         default="float",
         help="firmware runtime build (float: the flight build)",
     )
-    p.add_argument("--quiet", action="store_true", help="only the readiness and final lines")
+    p.add_argument(
+        "--quiet",
+        action="store_true",
+        help="no summary line after a clean run (the readiness line and errors still print)",
+    )
 
 
 def add_arguments(subparsers: Any) -> argparse.ArgumentParser:

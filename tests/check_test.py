@@ -36,6 +36,19 @@ def test_condition_6_failure_is_named(tmp_path, capsys):
     assert "(6) fails: eps = 9 is not below b/m = 8" in capsys.readouterr().out
 
 
+def test_failure_names_the_bound_the_value_breaks_not_one_it_keeps(tmp_path, capsys):
+    """k = -1: P > 0 (b eps - m eps^2 + k > 0) holds for eps between the roots (b -+ sqrt(b^2 +
+    4 k m))/(2m) = 2 -+ sqrt(2) (m = 0.5, b = 2); eps = 0.3 breaks the lower one, and is
+    below the upper one (which the message named before)."""
+    path = _variant(tmp_path, "k = 2.0 ", "k = -1.0 ")
+    path.write_text(path.read_text().replace("eps = 2.0", "eps = 0.3"))
+    assert main(["check-gains", str(path)]) == 1
+    out = capsys.readouterr().out
+    lower = 2.0 - 2.0**0.5
+    assert f"P > 0 fails: eps = 0.3 is not above (b - sqrt(b**2 + 4*k*m))/(2*m) = {lower:g}" in out
+    assert "is not below (b + sqrt" not in out
+
+
 def test_condition_16_failure_is_named(tmp_path, capsys):
     path = _variant(tmp_path, "epsbar = 3.0", "epsbar = 1.0")
     assert main(["check-gains", str(path)]) == 1
