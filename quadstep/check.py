@@ -18,7 +18,7 @@ from .config import Config
 from .symbolic import conditions, tracking_lyapunov
 from .symbolic import filter as filter_
 
-__all__ = ["CheckRow", "CheckReport", "run_checks", "format_report"]
+__all__ = ["CheckRow", "CheckReport", "gain_failures", "run_checks", "format_report"]
 
 
 @dataclass(frozen=True)
@@ -95,6 +95,49 @@ def _prop1_message(prop1: conditions.Prop1Result) -> str:
     )
 
 
+def _margin_rows(config: Config) -> list[CheckRow]:
+    """The rows of the derived gain margins (what ``qs_gain_margins`` evaluates)."""
+    values = config.parameter_values()
+    margins, _ = conditions.derive_margins()
+    rows = []
+    for margin in margins:
+        value = conditions.evaluate(margin.expr, values)
+        holds = value > 0.0
+        rows.append(
+            CheckRow(
+                group=margin.source,
+                name=margin.label,
+                formula=f"{sp.sstr(margin.expr)} > 0",
+                value=f"{value:.6g}",
+                holds=holds,
+                margin=value,
+                message="" if holds else _margin_message(margin, values, value),
+            )
+        )
+    return rows
+
+
+def gain_failures(config: Config) -> list[str]:
+    """Why the firmware's init refuses ``config``'s gains, as check-gains words it.
+
+    The messages of the derived gain conditions that fail -- the margins of (6), (16), the
+    Sylvester minors and the positivity hypotheses that ``qs_gain_margins`` evaluates and
+    ``qs_onboard_init`` checks -- each naming the parameter and the bound it breaks (e.g.
+    ``(6) fails: eps = 9 is not below b/m = 8``).
+
+    Parameters
+    ----------
+    config : Config
+        A validated configuration.
+
+    Returns
+    -------
+    list of str
+        One message per failing condition (empty when every one holds).
+    """
+    return [row.message or f"{row.name} fails" for row in _margin_rows(config) if not row.holds]
+
+
 def run_checks(config: Config) -> CheckReport:
     """Evaluate every condition for ``config``.
 
@@ -111,21 +154,7 @@ def run_checks(config: Config) -> CheckReport:
     """
     values = config.parameter_values()
     report = CheckReport()
-    margins, _ = conditions.derive_margins()
-    for margin in margins:
-        value = conditions.evaluate(margin.expr, values)
-        holds = value > 0.0
-        report.derived.append(
-            CheckRow(
-                group=margin.source,
-                name=margin.label,
-                formula=f"{sp.sstr(margin.expr)} > 0",
-                value=f"{value:.6g}",
-                holds=holds,
-                margin=value,
-                message="" if holds else _margin_message(margin, values, value),
-            )
-        )
+    report.derived.extend(_margin_rows(config))
 
     f = filter_.derive_filter()
     kp = float(f.critical_kp.subs(f.bp, config.bp))

@@ -309,11 +309,29 @@ def run(args: argparse.Namespace) -> int:
     try:
         return handlers[args.sim_command](args)
     except (SimError, FirmwareError) as exc:  # a failed run, or a configuration it refuses
-        print(f"quadstep sim {args.sim_command}: {exc}", file=sys.stderr)
+        print(f"quadstep sim {args.sim_command}: {exc}{_gain_detail(args, exc)}", file=sys.stderr)
         return 2
     except OSError as exc:  # the output could still fail (disk full, removed meanwhile)
         print(f"quadstep sim {args.sim_command}: writing the output: {exc}", file=sys.stderr)
         return 2
+
+
+def _gain_detail(args: argparse.Namespace, exc: Exception) -> str:
+    """For an onboard init that refused the gains: check-gains' words for why (the firmware
+    names only the condition's index)."""
+    from .core import SimError
+
+    if not (isinstance(exc, SimError) and exc.status == -2):
+        return ""
+    from quadstep.check import gain_failures
+
+    from .experiments import default_config
+
+    try:
+        failures = gain_failures(default_config(args.config))
+    except Exception:  # noqa: BLE001 - the detail is a courtesy; the error stands without it
+        return ""
+    return "".join(f"\n  {m}" for m in failures)
 
 
 def _out_problem(path: Path, *, is_file: bool) -> str | None:

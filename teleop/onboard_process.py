@@ -708,7 +708,12 @@ def main(args: argparse.Namespace, stop: threading.Event | None = None) -> int:
                 command_ramp_s=link.command_ramp_s,
             )
         except fb.FirmwareError as exc:
-            raise SetupError(f"the onboard runtime refuses the configuration: {exc}") from None
+            from quadstep.check import gain_failures
+
+            detail = "".join(f"; {m}" for m in gain_failures(config))
+            raise SetupError(
+                f"the onboard runtime refuses the configuration: {exc}{detail}"
+            ) from None
         meta = {
             "role": "onboard",
             "config": config.source,

@@ -437,6 +437,11 @@ def test_cli_track_and_bad_config(tmp_path, capsys):
     capsys.readouterr()
     assert cli.main(["fig1", "--out", str(tmp_path / "y"), "--config", str(many)]) == 2
     assert "5 obstacles configured, more than the runtime's" in capsys.readouterr().err
+    # gains the onboard init refuses: named with the bound they break, as check-gains does
+    gains = tmp_path / "eps9.toml"
+    gains.write_text(text.replace("b = 2.0 ", "b = 4.0 ", 1).replace("eps = 2.0", "eps = 9.0", 1))
+    assert cli.main(["fig1", "--out", str(tmp_path / "z"), "--config", str(gains)]) == 2
+    assert "(6) fails: eps = 9 is not below b/m = 8" in capsys.readouterr().err
     # arguments outside their bounds: argparse's exit 2, naming the bound
     for argv, needle in (
         (["track", "--duration", "0.002"], "--duration: must be finite and >= 0.5 s"),

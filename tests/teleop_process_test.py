@@ -1062,6 +1062,10 @@ def test_keygen_cli(tmp_path, capsys):
             ">= 50",
         ),
         (("onboard", "--key", "{key}", "--config", "nothing.toml"), "--config: cannot read"),
+        (  # gains the runtime refuses: check-gains' words, with the bound broken
+            ("onboard", "--key", "{key}", "--listen", "127.0.0.1:0", "--config", "{eps9}"),
+            "(6) fails: eps = 9 is not below b/m = 8",
+        ),
         (("onboard", "--key", "{short}"), "exactly 32 raw bytes"),
         (
             ("onboard", "--key", "{key}", "--listen", "127.0.0.1:0", "--hover-thrust", "1.5")
@@ -1078,7 +1082,10 @@ def test_cli_bad_input_exits_2_and_names_it(tmp_path, capsys, argv, message):
     plant1100.write_text(
         CONFIG.read_text().replace("plant_rate_hz = 1000.0", "plant_rate_hz = 1100.0", 1)
     )
-    argv = tuple(a.format(key=key, short=short, plant1100=plant1100) for a in argv)
+    eps9 = tmp_path / "eps9.toml"
+    text = CONFIG.read_text().replace("b = 2.0 ", "b = 4.0 ", 1)
+    eps9.write_text(text.replace("eps = 2.0", "eps = 9.0", 1))
+    argv = tuple(a.format(key=key, short=short, plant1100=plant1100, eps9=eps9) for a in argv)
     code, err = _cli(capsys, *argv)
     assert code == 2, err
     assert message in err
