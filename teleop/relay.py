@@ -664,7 +664,8 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as e:
         return _error(str(e))
     except OSError as e:
-        print(f"relay: error: cannot set up the sockets: {e}", file=sys.stderr, flush=True)
+        where = f"--listen {format_address(args.listen)}, --onboard {format_address(args.onboard)}"
+        print(f"relay: error: cannot set up the sockets ({where}): {e}", file=sys.stderr)
         return 1
     stop = threading.Event()
 

@@ -539,6 +539,19 @@ def test_cli_bad_addresses_exit_2(listen, onboard, option, why):
     assert f"argument {option}:" in err and why in err, err
 
 
+def test_cli_address_in_use_exits_1_naming_the_addresses():
+    busy = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    busy.bind(("127.0.0.1", 0))
+    try:
+        port = busy.getsockname()[1]
+        proc = _cli("--listen", f"127.0.0.1:{port}", "--onboard", "127.0.0.1:9")
+        _, err = proc.communicate(timeout=10)
+    finally:
+        busy.close()
+    assert proc.returncode == 1
+    assert f"cannot set up the sockets (--listen 127.0.0.1:{port}, --onboard 127.0.0.1:9)" in err
+
+
 def test_cli_stats_that_cannot_be_written_is_refused_before_the_run(tmp_path: Path):
     proc = _cli(
         *("--listen", "127.0.0.1:0", "--onboard", "127.0.0.1:9", "--duration", "5"),
