@@ -215,8 +215,12 @@ def check_master_timing(name: str, log: LogData, report: Report) -> None:
     per = periods_ms(log)
     report[f"master_{name}_median_period_ms"] = float(np.median(per))
     report[f"master_{name}_over_2ms_fraction"] = float(np.mean(per > 2.0))
-    assert abs(np.median(per) - 1.0) <= 0.1
-    assert np.mean(per > 2.0) < 0.02
+    worst = np.argsort(per)[-5:][::-1]  # where the loop stalled, for a failure's message
+    why = f"master {name}: loop {log.meta.get('loop')}, longest periods (tick, ms): " + str(
+        [(int(i), round(float(per[i]), 2)) for i in worst]
+    )
+    assert abs(np.median(per) - 1.0) <= 0.1, why
+    assert np.mean(per > 2.0) < 0.02, why
 
 
 def check_onboard_timing(o: LogData, report: Report) -> None:
