@@ -227,6 +227,21 @@ def _expected_acceptance(packets: np.ndarray) -> np.ndarray:
     return out
 
 
+def _arrival_ticks(sched, send_div: int, dt: float, n_ticks: int):
+    """The spec's delivery rule, by a search on the tick grid (not the core's ``ceil``
+    formula, :func:`quadstep.sim.scenarios._arrivals`): a packet is delivered at the first
+    tick ``k`` whose time ``k dt`` is at or after its arrival (to 1e-9 of a tick) and after
+    its send tick; delivery order by tick, stable.  Returns (packet, tick) of those
+    delivered before ``n_ticks``."""
+    grid = np.arange(n_ticks + 1) * dt  # tick times, one past the end
+    first = np.searchsorted(grid, sched.arrival - 1e-9 * dt, side="left")
+    tick = np.maximum(first, sched.packet * send_div + 1)
+    order = np.argsort(tick, kind="stable")
+    pkt, tick = sched.packet[order], tick[order]
+    keep = tick < n_ticks
+    return pkt[keep], tick[keep]
+
+
 def test_network_delivery_matches_schedule(sim):
     link = network.LinkModel(
         delay=0.03,
@@ -247,10 +262,7 @@ def test_network_delivery_matches_schedule(sim):
         ("downlink", run.control_div, cr.fb_status, 0),
     ):
         sched = run.schedules[name]
-        tick = np.maximum(np.ceil(sched.arrival / dt - 1e-9).astype(int), sched.packet * div + 1)
-        order = np.argsort(tick, kind="stable")
-        pkt, tick = sched.packet[order], tick[order]
-        pkt = pkt[tick < n_ticks]
+        pkt, _ = _arrival_ticks(sched, div, dt, n_ticks)
         assert len(status) == len(pkt)
         assert sched.lost > 0 and sched.duplicated > 0  # the link did impair
         accepted = _expected_acceptance(pkt)
@@ -265,14 +277,9 @@ def test_network_delivery_matches_schedule(sim):
     # onboard side: the runtime's own stale check reported QS_ERR_STALE
     assert set(np.unique(cr.cmd_status)) <= {0, int(sim.lib.QS_ERR_STALE)}
     # content: y_recv at the master is the y of the newest accepted packet
-    sched = run.schedules["downlink"]
-    tick = np.maximum(
-        np.ceil(sched.arrival / dt - 1e-9).astype(int), sched.packet * run.control_div + 1
-    )
-    order = np.argsort(tick, kind="stable")
-    pkt, tick = sched.packet[order], tick[order]
-    acc = _expected_acceptance(pkt[tick < n_ticks])
-    pkt, tick = pkt[tick < n_ticks][acc], tick[tick < n_ticks][acc]
+    pkt, tick = _arrival_ticks(run.schedules["downlink"], run.control_div, dt, n_ticks)
+    acc = _expected_acceptance(pkt)
+    pkt, tick = pkt[acc], tick[acc]
     rows = np.arange(n_ticks)
     idx = np.searchsorted(tick, rows, side="right") - 1  # last accepted at a tick <= row
     have = idx >= 0
@@ -283,12 +290,9 @@ def test_network_delivery_matches_schedule(sim):
     assert np.array_equal(cr.fb_y, run.log["y"][:: run.control_div])
     # onboard side: q_used is the newest accepted command (no timeout in this run)
     assert res["timeout_steps"] == 0
-    sched = run.schedules["uplink"]
-    tick = np.maximum(np.ceil(sched.arrival / dt - 1e-9).astype(int), sched.packet * 10 + 1)
-    order = np.argsort(tick, kind="stable")
-    pkt, tick = sched.packet[order], tick[order]
-    acc = _expected_acceptance(pkt[tick < n_ticks])
-    pkt, tick = pkt[tick < n_ticks][acc], tick[tick < n_ticks][acc]
+    pkt, tick = _arrival_ticks(run.schedules["uplink"], 10, dt, n_ticks)
+    acc = _expected_acceptance(pkt)
+    pkt, tick = pkt[acc], tick[acc]
     steps = np.arange(0, n_ticks, run.control_div)
     idx = np.searchsorted(tick, steps, side="right") - 1
     have = idx >= 0
