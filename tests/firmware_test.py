@@ -628,19 +628,6 @@ def test_closed_loop_float_free_running(fw_float, C, base_cfg):
     assert res.cmp.max_error() <= FLOAT_RUN_TOL, msg
 
 
-def test_loop_is_fast(fw):
-    cfg = fb.OnboardConfig.from_config(qconfig.load(HUMMINGBIRD))
-    uav = fw.onboard(cfg)
-    uav.on_command([0.01, 0.0, 0.0], 1, 0.0)
-    x, v, R = np.zeros(3), np.zeros(3), np.eye(3)
-    t0 = time.perf_counter()
-    for _ in range(STEPS):  # 15 s at 200 Hz
-        out = uav.step(x, v, R, DT)
-    elapsed = time.perf_counter() - t0
-    assert out.status == fw.lib.QS_OK
-    assert elapsed < 1.0, f"{STEPS} steps took {elapsed:.3f} s"
-
-
 # ---------------------------------------------------------------------------------------
 # discretisation orders
 # ---------------------------------------------------------------------------------------

@@ -389,7 +389,7 @@ def test_fig1_runs_writes_files_and_is_sane(tmp_path, capsys, record_property):
             f"\n[sim] fig1 realtime factor {rtf:.0f}x (C core "
             f"{run.metrics['core_realtime_factor']:.0f}x)"
         )
-    assert rtf > 20.0  # >= 50x on one idle core (bench/bench_sim.py); margin for CI load
+    # printed for the log only: the speed target (>= 50x on one core) is bench/bench_sim.py's
 
 
 def test_adversarial_operator_is_bounded_by_pspm_only():
