@@ -37,6 +37,7 @@ import json
 import math
 import mmap
 import os
+import queue
 import secrets
 import shutil
 import signal
@@ -535,29 +536,42 @@ class Journal:
         try:
             self._write_layout()
             self._count = np.memmap(self.dir / "rows", dtype=np.int64, mode="w+", shape=(1,))
-            self._seg: np.ndarray = self._map_segment(0)
+            self._seg, self._mapping = self._map_segment(0)
         except OSError as exc:  # disk full, quota, descriptors, no shared mmap: say so
             shutil.rmtree(self.dir, ignore_errors=True)
             raise SetupError(f"--log: cannot create the journal {str(self.dir)!r}: {exc}") from None
         self._i = 0
         self.rows = 0
         self.closed = False
+        self._unmapper: queue.SimpleQueue[mmap.mmap | None] = queue.SimpleQueue()
+        self._unmap_thread = threading.Thread(
+            target=_unmap_worker, args=(self._unmapper,), name="journal-unmap", daemon=True
+        )
+        self._unmap_thread.start()
 
     def _segment_path(self, index: int) -> Path:
         return self.dir / f"seg-{index:06d}.f64"
 
-    def _map_segment(self, index: int) -> np.ndarray:
-        """Create and map segment ``index`` (sparse, ``MADV_RANDOM``)."""
+    def _map_segment(self, index: int) -> tuple[np.ndarray, mmap.mmap]:
+        """Create and map segment ``index`` (sparse, ``MADV_RANDOM``): its rows and mapping.
+
+        On failure the file is removed again (a retry then reports the real cause).
+        """
+        path = self._segment_path(index)
         nbytes = self.segment_rows * self.ncols * 8
-        fd = os.open(self._segment_path(index), os.O_RDWR | os.O_CREAT | os.O_EXCL, 0o644)
+        fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_EXCL, 0o644)
         try:
             os.ftruncate(fd, nbytes)
             mapping = mmap.mmap(fd, nbytes)  # holds a duplicate of fd until it is unmapped
+        except OSError:
+            path.unlink(missing_ok=True)
+            raise
         finally:
             os.close(fd)
         if hasattr(mapping, "madvise") and hasattr(mmap, "MADV_RANDOM"):
             mapping.madvise(mmap.MADV_RANDOM)
-        return np.frombuffer(mapping, dtype=np.float64).reshape(self.segment_rows, self.ncols)
+        rows = np.frombuffer(mapping, dtype=np.float64).reshape(self.segment_rows, self.ncols)
+        return rows, mapping
 
     def _write_layout(self) -> None:
         layout = {
@@ -586,13 +600,20 @@ class Journal:
         if self._i == self.segment_rows:
             index = len(self._full) + 1
             try:
-                seg = self._map_segment(index)
+                seg, mapping = self._map_segment(index)
             except OSError as exc:
                 raise JournalError(f"cannot create {self._segment_path(index)}: {exc}") from None
             # The full segment is unmapped (its rows are in the page cache and the file):
-            # the process holds two mappings and descriptors however long it runs.
+            # the process holds two mappings and descriptors however long it runs.  The
+            # unmap of a dirty 18 MB mapping takes ~0.7 ms, most of a 1 kHz tick, so it runs
+            # in the journal's thread (mmap.close releases the GIL around munmap).
+            # munmap holds the process's address-space lock, which every page fault needs:
+            # the new segment's first page is faulted in before the unmap is handed over.
+            seg[0, 0] = 0.0  # row 0 is not committed yet: any value is fine there
+            full, self._mapping = self._mapping, mapping
             self._full.append(self._segment_path(index - 1))
-            self._seg, self._i = seg, 0
+            self._seg, self._i = seg, 0  # drops the last view of the full mapping
+            self._unmapper.put(full)
         return self._seg[self._i]
 
     def commit(self) -> None:
@@ -603,8 +624,13 @@ class Journal:
 
     def arrays(self) -> dict[str, np.ndarray]:
         """The committed rows per channel (copies; width-1 channels as 1-D arrays)."""
-        full = [np.fromfile(p, dtype=np.float64).reshape(-1, self.ncols) for p in self._full]
-        return _split([*full, self._seg], self.rows, self.channels, self.slices)
+        rows = np.empty((self.rows, self.ncols))
+        for k, path in enumerate(self._full):  # read into place: one copy of the log
+            with path.open("rb") as f:
+                f.readinto(memoryview(rows[k * self.segment_rows : (k + 1) * self.segment_rows]))
+        start = len(self._full) * self.segment_rows
+        rows[start:] = self._seg[: self.rows - start]
+        return _split([rows], self.rows, self.channels, self.slices)
 
     def close(self, **meta: Any) -> Path:
         """Write the ``.npz`` (channels and ``meta`` updated with ``meta``), drop the journal.
@@ -627,10 +653,20 @@ class Journal:
             tmp.unlink(missing_ok=True)  # the journal stays: read_log reads it instead
             raise
         del self._seg
-        del self._count
+        self._unmapper.put(self._mapping)
+        self._unmapper.put(None)  # the thread ends after the pending unmaps
+        self._unmap_thread.join()
+        del self._mapping, self._count
         shutil.rmtree(self.dir, ignore_errors=True)
         self.closed = True
         return self.path
+
+
+def _unmap_worker(pending: queue.SimpleQueue[mmap.mmap | None]) -> None:
+    """A Journal's thread: close the mappings handed over, until ``None``."""
+    while (mapping := pending.get()) is not None:
+        with contextlib.suppress(BufferError):  # a row of it still held: unmapped with that
+            mapping.close()
 
 
 def _free_name(path: Path) -> Path:

@@ -829,10 +829,18 @@ def test_journal_maps_its_segments_before_the_loop_and_without_readahead(tmp_pat
     assert flags and all("rr" in f for f in flags), flags
     assert process_io.read_log(tmp_path / "m.npz")["t"].shape == (0,)  # nothing committed
     fds = len(os.listdir("/proc/self/fd"))
+
+    def unmapped() -> bool:  # the journal's thread closes a full segment's mapping
+        deadline = time.monotonic() + 5.0
+        while len(os.listdir("/proc/self/fd")) != fds and time.monotonic() < deadline:
+            time.sleep(0.001)
+        return len(os.listdir("/proc/self/fd")) == fds
+
     for k in range(16):  # rows 5, 10, 15 open segments 1, 2, 3
         j.next_row()[:] = (k, 0, 0, 0)
         j.commit()
-        assert len(os.listdir("/proc/self/fd")) == fds  # one mapping, one descriptor
+        assert len(os.listdir("/proc/self/fd")) <= fds + 1  # at most the one being closed
+        assert unmapped()  # then one mapping, one descriptor again
     flags = _vm_flags(seg[3])
     assert flags and all("rr" in f for f in flags), flags
     assert all(_vm_flags(s) == [] for s in seg[:3])  # full segments: unmapped
@@ -850,10 +858,33 @@ def test_journal_that_cannot_be_created_is_a_setup_error_and_leaves_nothing(tmp_
     def no_space(*_args, **_kwargs):
         raise OSError(28, "No space left on device")
 
-    monkeypatch.setattr(process_io.mmap, "mmap", no_space)
+    monkeypatch.setattr(process_io.os, "ftruncate", no_space)  # segment 0's file
     with pytest.raises(process_io.SetupError, match=r"cannot create the journal .*No space"):
         process_io.Journal(tmp_path / "s.npz", [("t", 1)], {})
     assert not process_io.journal_dir(tmp_path / "s.npz").exists()
+
+
+def test_journal_segment_that_fails_is_removed_and_the_retry_works(tmp_path, monkeypatch):
+    """A segment whose file cannot be sized or mapped is removed again, so that a retry
+    reports the real cause (or succeeds), not "File exists"."""
+    j = process_io.Journal(tmp_path / "r.npz", [("t", 1)], {}, segment_rows=2)
+    for k in range(2):
+        j.next_row()[:] = (k,)
+        j.commit()
+
+    def no_space(*_args, **_kwargs):
+        raise OSError(28, "No space left on device")
+
+    with monkeypatch.context() as m:
+        m.setattr(process_io.os, "ftruncate", no_space)
+        for _ in range(2):  # the same cause both times
+            with pytest.raises(process_io.JournalError, match="No space left"):
+                j.next_row()
+        assert not (j.dir / "seg-000001.f64").exists()
+    j.next_row()[:] = (2,)
+    j.commit()
+    np.testing.assert_array_equal(j.arrays()["t"], [0, 1, 2])
+    j.close()
 
 
 def test_journal_segment_failing_in_the_run_is_named_a_log_failure(tmp_path, capsys):
