@@ -63,12 +63,14 @@ class DeviceSample:
     qdot : tuple of 3 float
         Its velocity [m/s] in the same frame.
     t : float or None
-        When the sample was taken [s], on the device's own clock (any origin), or None.  The
-        master steps its coupling (19) and PSPM clock by the difference of successive ``t``
-        -- the interval over which the device moved, which ``D_min`` of PSPM divides by --
-        and by the measured tick interval when ``t`` is None (a driver without timestamps:
-        the device then moves in real time).  :class:`SimulatedDevice` gives its simulated
-        time, the tick count times its step.
+        When the sample was taken [s], on the device's own clock (any origin, one clock,
+        never decreasing), or None.  The master steps its coupling (19) and PSPM clock by the
+        difference of successive ``t`` -- the interval over which the device moved, which
+        ``D_min`` of PSPM divides by -- and by the measured tick interval when ``t`` is None
+        (a driver without timestamps: the device then moves in real time).  A stamp repeated
+        (a device sampled slower than the loop, read from a single-slot buffer) credits the
+        nominal period, which the next advancing stamp does not count again.
+        :class:`SimulatedDevice` gives its simulated time, the tick count times its step.
     """
 
     q: Vec3

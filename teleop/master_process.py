@@ -186,7 +186,8 @@ class MasterLoop(LinkEndpoint):
         self._last_hello: float | None = None
         self._last_fb: float | None = None
         self._t_start = clock()
-        self._last_stamp: float | None = None  # the previous sample's t, or tick start
+        self._last_stamp: float | None = None  # the time credited so far, on that clock
+        self._stamp_is_device = False  # whether _last_stamp is on the device's clock
 
     # ---- one tick -----------------------------------------------------------------------
 
@@ -214,12 +215,7 @@ class MasterLoop(LinkEndpoint):
         ybar = (float(s.ybar[0]), float(s.ybar[1]), float(s.ybar[2]))
         E = float(s.E)
         t = float(s.time) + float(s.time_lo)
-        t_sample = getattr(sample, "t", None)  # a driver's own sample type may lack it
-        stamp = wall if t_sample is None else t_sample
-        dt = self.dt  # the first tick, or a time that does not increase: the nominal period
-        if self._last_stamp is not None and stamp > self._last_stamp:
-            dt = stamp - self._last_stamp
-        self._last_stamp = stamp
+        dt = self._tick_dt(getattr(sample, "t", None), wall)  # a driver's type may lack t
         status = int(self._step(s, qr, qdr, dt, taur))
         if status != self._ok:
             self.step_errors += 1
@@ -285,6 +281,32 @@ class MasterLoop(LinkEndpoint):
             )
             self.journal.commit()
         self.n += 1
+
+    def _tick_dt(self, t_sample: float | None, wall: float) -> float:
+        """This tick's ``dt``: the time the device moved in since the time credited so far.
+
+        On the device's clock when the sample has a finite ``t``, else on the tick starts.
+        A time that does not advance past the credited one (a device sampled slower than
+        the loop repeats its stamp; a stamp slightly older) credits the nominal period, so
+        the next advancing stamp is not counted twice; a backward jump by more than 100
+        periods (the device's clock restarted), a switch between the two clocks, the first
+        tick and a non-finite stamp re-base on the nominal period.
+        """
+        on_device = t_sample is not None and math.isfinite(t_sample)
+        stamp = float(t_sample) if on_device else wall  # type: ignore[arg-type]
+        last = self._last_stamp
+        dt = self.dt
+        if last is None or on_device != self._stamp_is_device or not math.isfinite(stamp):
+            self._last_stamp = stamp if math.isfinite(stamp) else None
+        elif stamp > last:
+            dt = stamp - last
+            self._last_stamp = stamp
+        elif stamp < last - 100.0 * self.dt:
+            self._last_stamp = stamp
+        else:
+            self._last_stamp = last + dt
+        self._stamp_is_device = on_device
+        return dt
 
     def _poll(self, now: float) -> None:
         for pkt, _, _ in self._accepted():

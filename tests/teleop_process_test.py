@@ -287,6 +287,54 @@ def test_master_clock_follows_the_simulated_device_not_the_wall(config, core):
     np.testing.assert_allclose(clock, device_t, rtol=0, atol=1e-9)
 
 
+class StampedDevice(ScriptedDevice):
+    """A driver whose samples carry the device's own time ``t`` (set by the test)."""
+
+    def __init__(self, config) -> None:
+        super().__init__(config)
+        self.t: float | None = 0.0
+
+    def read(self) -> device.DeviceSample:
+        return device.DeviceSample(self.q, (0.0, 0.0, 0.0), self.t)
+
+
+def test_master_clock_credits_repeated_device_stamps_once(config, core):
+    """A device sampled at 500 Hz, read by the 1 kHz loop, repeats every stamp once: the
+    master clock stays on device time (each repeat credits a period that the next advancing
+    stamp does not count again; counted twice, the clock ran 1.5x fast).  A stamp that steps
+    back a little also credits a period; a restart of the device's clock (back by more than
+    100 periods) re-bases; a non-finite stamp falls back to the tick's wall time."""
+    fw = core.firmware
+    dev = StampedDevice(config)
+    sock = process_io.bind_udp(("127.0.0.1", 0))
+    try:
+        loop = _scripted_master(fw, config, dev, sock)
+        s = loop.master.state
+
+        def clock() -> float:
+            return float(s.time) + float(s.time_lo)
+
+        for n in range(1000):
+            dev.t = 0.002 * (n // 2)  # 0, 0, 2 ms, 2 ms, ...
+            loop.tick(10.0 + n * 1e-3)
+        assert clock() == pytest.approx(1.0, abs=1.5e-3)  # 0.998 s of device time + 1 period
+        dev.t = 0.9975  # a little older than the 0.999 credited: one period
+        before = clock()
+        loop.tick(11.0)
+        assert clock() - before == pytest.approx(1e-3, abs=1e-9)
+        dev.t = 0.2  # restarted: re-based, one period, then the device's steps again
+        loop.tick(11.001)
+        dev.t = 0.203
+        loop.tick(11.002)
+        assert clock() - before == pytest.approx(2e-3 + 3e-3, abs=1e-6)
+        dev.t = math.inf  # not finite: the wall clock (re-based here), then its steps
+        loop.tick(11.003)
+        loop.tick(11.0075)
+        assert clock() - before == pytest.approx(5e-3 + 1e-3 + 4.5e-3, abs=1e-6)
+    finally:
+        sock.close()
+
+
 # ---- the two loops in lockstep -------------------------------------------------------------
 
 
