@@ -34,7 +34,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -43,6 +43,9 @@ from quadstep.config import Config
 from . import claims, network
 from . import scenarios as sc
 from .core import SimCore, SimError, load_core
+
+if TYPE_CHECKING:
+    from quadstep.symbolic.conditions import Prop1Result
 
 __all__ = [
     "SWEEP_CLAIMS",
@@ -213,7 +216,11 @@ def _summary(run: sc.TeleopRun) -> dict[str, Any]:
 
 
 def run_case(
-    case: SweepCase, config: Config, core: SimCore, l1_gain: float | None = None
+    case: SweepCase,
+    config: Config,
+    core: SimCore,
+    l1_gain: float | None = None,
+    prop1: Prop1Result | None = None,
 ) -> dict[str, Any]:
     """Run the three simulations of one sweep case and judge its claims.
 
@@ -228,6 +235,9 @@ def run_case(
     l1_gain : float, optional
         :func:`quadstep.sim.claims.error_l1_gain` of ``config`` (computed if omitted; a
         SymPy derivation of about 2 s, so the sweep passes it in).
+    prop1 : Prop1Result, optional
+        :func:`quadstep.sim.claims.prop1_hypothesis` of ``config`` (computed if omitted;
+        SymPy as well, passed in by the sweep).
 
     Returns
     -------
@@ -270,7 +280,7 @@ def run_case(
             "q_k_max_m": q_k,
             "tracking_bound_m": bound,
         }
-        hypothesis = claims.prop1_hypothesis(config)  # (17), as check-gains evaluates it
+        hypothesis = prop1 or claims.prop1_hypothesis(config)  # (17), as check-gains does
         level = max(float(phi[0]), hypothesis.level_bound)  # errata E18, from rest
         derived["phi_level_e18"] = level
         derived["condition_17_margin_m_s"] = hypothesis.margin
@@ -322,16 +332,17 @@ def run_case(
 _WORKER: dict[str, Any] = {}
 
 
-def _init_worker(config: Config, precision: str, l1_gain: float) -> None:
+def _init_worker(config: Config, precision: str, l1_gain: float, prop1: Prop1Result) -> None:
     """Process initializer: load the (cached) core once per worker."""
     _WORKER["config"] = config
     _WORKER["core"] = load_core(precision)
     _WORKER["l1_gain"] = l1_gain
+    _WORKER["prop1"] = prop1
     claims.obstacle_levels(np.zeros((1, 3)), config.obstacles)  # lambdify the potential once
 
 
 def _work(case: SweepCase) -> dict[str, Any]:
-    return run_case(case, _WORKER["config"], _WORKER["core"], _WORKER["l1_gain"])
+    return run_case(case, _WORKER["config"], _WORKER["core"], _WORKER["l1_gain"], _WORKER["prop1"])
 
 
 def _progress(stream: IO[str] | None, done: int, total: int, t0: float) -> None:
@@ -393,6 +404,7 @@ def run_sweep(
     cases = draw_cases(n_runs, seed, config.q_max)
     load_core(precision)  # build once here, so that workers only load the cached module
     l1_gain = claims.error_l1_gain(config)  # SymPy: once, not per worker
+    prop1 = claims.prop1_hypothesis(config)  # SymPy too
     stream = sys.stderr if progress is True else (progress or None)
     t0 = time.perf_counter()
     results: list[dict[str, Any]] = []
@@ -400,7 +412,7 @@ def run_sweep(
     if jobs == 1:
         core = load_core(precision)
         for case in cases:
-            results.append(run_case(case, config, core, l1_gain))
+            results.append(run_case(case, config, core, l1_gain, prop1))
             _progress(stream, len(results), n_runs, t0)
     else:
         ctx = multiprocessing.get_context("spawn")
@@ -408,7 +420,7 @@ def run_sweep(
             max_workers=jobs,
             mp_context=ctx,
             initializer=_init_worker,
-            initargs=(config, precision, l1_gain),
+            initargs=(config, precision, l1_gain, prop1),
         ) as pool:
             futures = [pool.submit(_work, case) for case in cases]
             for fut in cf.as_completed(futures):

@@ -710,7 +710,10 @@ def main(args: argparse.Namespace, stop: threading.Event | None = None) -> int:
         except fb.FirmwareError as exc:
             from quadstep.check import gain_failures
 
-            detail = "".join(f"; {m}" for m in gain_failures(config))
+            try:  # check-gains' words for why; the firmware's message stands without them
+                detail = "".join(f"; {m}" for m in gain_failures(config))
+            except Exception:  # noqa: BLE001 - a courtesy must not turn exit 2 into a traceback
+                detail = ""
             raise SetupError(
                 f"the onboard runtime refuses the configuration: {exc}{detail}"
             ) from None
