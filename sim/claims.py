@@ -76,6 +76,7 @@ __all__ = [
     "format_claim",
     "network_conditions",
     "obstacle_levels",
+    "prop1_checks",
     "prop1_hypothesis",
     "prop1_obstacle_avoidance",
     "push_operator",
@@ -707,9 +708,11 @@ def prop1_hypothesis(config: Config, obstacles: Sequence[Obstacle] | None = None
     quadstep.symbolic.conditions.Prop1Result
         ``margin``, ``level_bound``, ``method`` and the rest.
     """
+    from quadstep.symbolic import conditions  # SymPy: loaded by the Prop. 1 checks only
+
     obs = config.obstacles if obstacles is None else obstacles
-    return _prop1_evaluation(
-        tuple((tuple(o.position), o.r_in, o.r_out, o.gain) for o in obs),
+    return conditions.prop1_evaluation(  # ~3 s the first time (derivation), then ~6 ms
+        [(o.position, o.r_in, o.r_out, o.gain) for o in obs],
         config.eta,
         config.bp,
         config.epsbar,
@@ -718,18 +721,48 @@ def prop1_hypothesis(config: Config, obstacles: Sequence[Obstacle] | None = None
     )
 
 
-@functools.lru_cache(maxsize=16)
-def _prop1_evaluation(
-    obstacles: tuple[tuple[tuple[float, ...], float, float, float], ...],
-    eta: float,
-    bp: float,
-    epsbar: float,
-    q_max: float,
-    M_bar: float,
-) -> Prop1Result:
-    from quadstep.symbolic import conditions  # SymPy: loaded by the Prop. 1 checks only
+def prop1_checks(
+    config: Config, hypothesis: Prop1Result, min_clearance: float, phi: np.ndarray, q_k_max: float
+) -> tuple[dict[str, bool], dict[str, Any]]:
+    """Prop. 1 judged on one run that starts at rest (the claim's and the sweep's verdict).
 
-    return conditions.prop1_evaluation(obstacles, eta, bp, epsbar, q_max, M_bar)
+    Parameters
+    ----------
+    config : quadstep.config.Config
+        ``q_max``, ``M_bar``.
+    hypothesis : Prop1Result
+        :func:`prop1_hypothesis` of the obstacles flown.
+    min_clearance : float
+        Smallest VP clearance to any ``r_in`` over the run [m] (``inf`` without obstacles).
+    phi : numpy.ndarray
+        phi_o of the logged VP at every tick (``phi[0]`` at the start: ``V_p(0) =
+        phi_o(p(0))``, the filter at rest).
+    q_k_max : float
+        Largest ``|q(k)|`` the onboard used [m].
+
+    Returns
+    -------
+    checks : dict of str to bool
+        Clearance > :data:`PROP1_CLEARANCE_TOL_M`; ``max phi_o <= max(V_p(0), M_bar + F_r)``
+        (errata E18); the hypotheses ``|q(k)| <= q_max`` and (17).
+    details : dict
+        ``phi_level_e18`` (that level), ``condition_17_margin_m_s``, and ``phi_le_M_bar``
+        (the printed conclusion, reported, not judged).
+    """
+    level = max(float(phi[0]), hypothesis.level_bound)
+    phi_max = float(np.max(phi))
+    checks = {
+        "clearance > 0": min_clearance > PROP1_CLEARANCE_TOL_M,
+        "phi_o <= max(V_p(0), M_bar + F_r) (E18)": phi_max <= level,
+        "hypothesis |q(k)| <= q_max": q_k_max <= config.q_max,
+        "hypothesis (17)": hypothesis.margin >= 0.0,
+    }
+    details = {
+        "phi_level_e18": level,
+        "condition_17_margin_m_s": hypothesis.margin,
+        "phi_le_M_bar": phi_max <= config.M_bar,
+    }
+    return checks, details
 
 
 def prop1_obstacle_avoidance(
@@ -796,13 +829,7 @@ def prop1_obstacle_avoidance(
             q_max_seen = float(np.max(np.linalg.norm(run.log["q_used"], axis=1)))
             min_clear = float(np.min(clear)) if obs else math.inf
             phi_max = float(np.max(phi))
-            level = max(float(phi[0]), level_e18)  # V_p(0) = phi_o(p(0)): filter at rest
-            checks = {
-                "clearance > 0": min_clear > PROP1_CLEARANCE_TOL_M,
-                "phi_o <= max(V_p(0), M_bar + F_r) (E18)": phi_max <= level,
-                "hypothesis |q(k)| <= q_max": q_max_seen <= config.q_max,
-                "hypothesis (17)": hypothesis.margin >= 0.0,
-            }
+            checks, judged = prop1_checks(config, hypothesis, min_clear, phi, q_max_seen)
             m = run.metrics
             cases.append(
                 _case(
@@ -813,11 +840,9 @@ def prop1_obstacle_avoidance(
                     min_clearance_m=min_clear,
                     phi_max=phi_max,
                     phi_max_onboard=float(np.max(run.log["phi"])),
-                    phi_level_e18=level,
-                    condition_17_margin_m_s=hypothesis.margin,
+                    **judged,
                     condition_17_method=hypothesis.method,
                     M_bar=config.M_bar,
-                    phi_le_M_bar=phi_max <= config.M_bar,
                     q_k_max_m=q_max_seen,
                     q_max=config.q_max,
                     min_uav_clearance_m=m["min_uav_clearance_m"],

@@ -268,7 +268,7 @@ def run_case(
         metrics[name]["finite"] = _finite(run.log)
     derived: dict[str, Any] = {}
     fig1, adv, off = runs["fig1"], runs["adversarial"], runs["adversarial_pspm_off"]
-    prop1 = False
+    prop1_holds = False  # the verdict; ``prop1`` is the evaluation of (17) passed in
     tracking = False
     if fig1 is not None:
         clear, phi, _ = claims.obstacle_levels(fig1.log["p"], config.obstacles)
@@ -280,23 +280,21 @@ def run_case(
             "q_k_max_m": q_k,
             "tracking_bound_m": bound,
         }
-        hypothesis = prop1 or claims.prop1_hypothesis(config)  # (17), as check-gains does
-        level = max(float(phi[0]), hypothesis.level_bound)  # errata E18, from rest
-        derived["phi_level_e18"] = level
-        derived["condition_17_margin_m_s"] = hypothesis.margin
-        derived["phi_le_M_bar"] = bool(np.max(phi) <= config.M_bar)  # as printed: reported
-        prop1 = bool(
-            (not config.obstacles or np.min(clear) > claims.PROP1_CLEARANCE_TOL_M)
-            and np.max(phi) <= level
-            and q_k <= config.q_max
-            and hypothesis.margin >= 0.0
+        checks, judged = claims.prop1_checks(
+            config,
+            prop1 or claims.prop1_hypothesis(config),  # (17), as check-gains evaluates it
+            float(np.min(clear)) if config.obstacles else math.inf,
+            phi,
+            q_k,
         )
+        derived.update(judged)
+        prop1_holds = all(checks.values())
         tracking = bool(fig1.metrics["tracking_max_m"] <= bound)
     on_runs = [r for r in (fig1, adv) if r is not None]
     complete = fig1 is not None and adv is not None
     eps_lambda = claims.EPS_LAMBDA_FRACTION * config.m * config.g
     verdict = {
-        "prop1": prop1,
+        "prop1": prop1_holds,
         "passivity": complete
         and all(
             r.metrics["passivity_min_J"] >= r.metrics["passivity_bound_J"] - claims.PASSIVITY_TOL_J
