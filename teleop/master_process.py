@@ -296,8 +296,8 @@ class MasterLoop(LinkEndpoint):
         stamp = float(t_sample) if on_device else wall  # type: ignore[arg-type]
         last = self._last_stamp
         dt = self.dt
-        if last is None or on_device != self._stamp_is_device or not math.isfinite(stamp):
-            self._last_stamp = stamp if math.isfinite(stamp) else None
+        if last is None or on_device != self._stamp_is_device:
+            self._last_stamp = stamp
         elif stamp > last:
             dt = stamp - last
             self._last_stamp = stamp
