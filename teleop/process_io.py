@@ -630,7 +630,7 @@ class Journal:
                 f.readinto(memoryview(rows[k * self.segment_rows : (k + 1) * self.segment_rows]))
         start = len(self._full) * self.segment_rows
         rows[start:] = self._seg[: self.rows - start]
-        return _split([rows], self.rows, self.channels, self.slices)
+        return _split(rows, self.channels, self.slices)
 
     def close(self, **meta: Any) -> Path:
         """Write the ``.npz`` (channels and ``meta`` updated with ``meta``), drop the journal.
@@ -692,15 +692,9 @@ def _json(value: Any, **kw: Any) -> str:
 
 
 def _split(
-    segments: Sequence[np.ndarray],
-    rows: int,
-    channels: Sequence[tuple[str, int]],
-    slices: dict[str, slice],
+    full: np.ndarray, channels: Sequence[tuple[str, int]], slices: dict[str, slice]
 ) -> dict[str, np.ndarray]:
-    if segments:
-        full = np.concatenate([np.asarray(s) for s in segments], axis=0)[:rows]
-    else:
-        full = np.zeros((0, sum(w for _, w in channels)))
+    """The committed rows ``full`` (rows x columns) as one copied array per channel."""
     out = {}
     for name, width in channels:
         block = np.array(full[:, slices[name]])
@@ -773,9 +767,10 @@ def read_log(path: str | os.PathLike[str]) -> LogData:
     while (d / f"seg-{k:06d}.f64").exists() and k * seg_rows < rows:
         segs.append(np.fromfile(d / f"seg-{k:06d}.f64", dtype=np.float64).reshape(-1, ncols))
         k += 1
+    full = np.concatenate(segs, axis=0)[:rows] if segs else np.zeros((0, ncols))
     meta = dict(layout["meta"])
     meta["complete"] = False
-    return LogData(_split(segs, rows, channels, slices), meta)
+    return LogData(_split(full, channels, slices), meta)
 
 
 # --------------------------------------------------------------------------------------
