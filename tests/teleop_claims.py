@@ -162,6 +162,14 @@ def periods_ms(log: LogData) -> np.ndarray:
     return np.diff(log["wall"]) * 1e3
 
 
+def stall_report(name: str, log: LogData) -> str:
+    """A failing timing bound's message: the loop's counters and where it stalled (the five
+    longest periods, with the tick that ended each)."""
+    per = periods_ms(log)
+    worst = [(int(i), round(float(per[i]), 2)) for i in np.argsort(per)[-5:][::-1]]
+    return f"{name}: loop {log.meta.get('loop')}, longest periods (tick, ms): {worst}"
+
+
 def check_passivity(name: str, log: LogData, config: Config, report: Report) -> None:
     """Theorem 2.1's bound, the storage inequality and ``0 <= E <= E_max`` for one master
     run; and that FEEDBACK reached PSPM (else the claim would be about an idle link)."""
@@ -215,10 +223,7 @@ def check_master_timing(name: str, log: LogData, report: Report) -> None:
     per = periods_ms(log)
     report[f"master_{name}_median_period_ms"] = float(np.median(per))
     report[f"master_{name}_over_2ms_fraction"] = float(np.mean(per > 2.0))
-    worst = np.argsort(per)[-5:][::-1]  # where the loop stalled, for a failure's message
-    why = f"master {name}: loop {log.meta.get('loop')}, longest periods (tick, ms): " + str(
-        [(int(i), round(float(per[i]), 2)) for i in worst]
-    )
+    why = stall_report(f"master {name}", log)
     assert abs(np.median(per) - 1.0) <= 0.1, why
     assert np.mean(per > 2.0) < 0.02, why
 

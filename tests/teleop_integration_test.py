@@ -176,11 +176,8 @@ def test_real_link_delay_loss_kill_and_restart(tmp_path):
     for name, log in (("A", la), ("B", lb)):
         tc.check_master_timing(name, log, report)
     loop_b = lb.meta["loop"]
-    per_b = tc.periods_ms(lb)
-    worst_b = [(int(i), round(float(per_b[i]), 2)) for i in np.argsort(per_b)[-5:][::-1]]
-    assert loop_b["overruns"] < 0.02 * loop_b["ticks"] and loop_b["skipped"] <= 10, (
-        f"master B: loop {loop_b}, longest periods (tick, ms): {worst_b}"
-    )
+    why_b = tc.stall_report("master B", lb)
+    assert loop_b["overruns"] < 0.02 * loop_b["ticks"] and loop_b["skipped"] <= 10, why_b
     tc.check_onboard_timing(o, report)
     stats = json.loads((tmp_path / "relay.json").read_text())
     for direction in ("up", "down"):

@@ -242,23 +242,29 @@ def test_master_drives_a_plugged_device_with_19(config, core):
     np.testing.assert_allclose(dev.forces[1], -K1 * q1 - K * (q1 - q0), rtol=1e-6)
 
 
+def _master_clock(core, config, dev, walls, after_tick=lambda: None) -> list[float]:
+    """The master clock after each tick of a scripted master on ``dev``, ticked at ``walls``."""
+    sock = process_io.bind_udp(("127.0.0.1", 0))
+    try:
+        loop = _scripted_master(core.firmware, config, dev, sock)
+        s = loop.master.state
+        clock = []
+        for wall in walls:
+            loop.tick(wall)
+            clock.append(float(s.time) + float(s.time_lo))
+            after_tick()
+    finally:
+        sock.close()
+    return clock
+
+
 def test_master_clock_is_real_time_after_a_stall(config, core):
     """A device without sample times (ScriptedDevice): dt of qs_master_step is the measured
     tick interval, so after a 50 ms stall (deadlines skipped) the master clock, and so PSPM's
     D_min interval, has advanced by 50 ms, not by one period; ticks without increasing times
     fall back to the period."""
-    fw = core.firmware
-    dev = ScriptedDevice(config)
-    sock = process_io.bind_udp(("127.0.0.1", 0))
-    try:
-        loop = _scripted_master(fw, config, dev, sock)
-        s = loop.master.state
-        clock = []
-        for wall in (0.0, 0.001, 0.002, 0.052, 0.053, 0.053):
-            loop.tick(wall)
-            clock.append(float(s.time) + float(s.time_lo))
-    finally:
-        sock.close()
+    walls = (0.0, 0.001, 0.002, 0.052, 0.053, 0.053)
+    clock = _master_clock(core, config, ScriptedDevice(config), walls)
     # the clock after each tick: first tick the period, then the measured intervals; the
     # repeated time (no increase) counts one period
     want = np.cumsum([0.001, 0.001, 0.001, 0.050, 0.001, 0.001])
@@ -270,19 +276,15 @@ def test_master_clock_follows_the_simulated_device_not_the_wall(config, core):
     samples carry that time, and the master clock follows it through a 50 ms wall-clock
     stall (stepped by the wall time, D_min = B (dq)^2 / T would divide the device's one-step
     motion by 50 ms and under-credit; after a late tick the short wall interval over-credit)."""
-    fw = core.firmware
     dev = device.SimulatedDevice(core, config, sc.DeviceModel(), device.load_human("hold"), 1e-3)
-    sock = process_io.bind_udp(("127.0.0.1", 0))
-    try:
-        loop = _scripted_master(fw, config, dev, sock)
-        s = loop.master.state
-        clock, device_t = [], []
-        for wall in (0.0, 0.001, 0.0025, 0.052, 0.0525, 0.053):
-            loop.tick(wall)
-            clock.append(float(s.time) + float(s.time_lo))
-            device_t.append(dev.tick * dev.dt)
-    finally:
-        sock.close()
+    device_t: list[float] = []
+    clock = _master_clock(
+        core,
+        config,
+        dev,
+        (0.0, 0.001, 0.0025, 0.052, 0.0525, 0.053),
+        after_tick=lambda: device_t.append(dev.tick * dev.dt),
+    )
     np.testing.assert_allclose(clock, 0.001 * np.arange(1, 7), rtol=0, atol=1e-9)
     np.testing.assert_allclose(clock, device_t, rtol=0, atol=1e-9)
 
