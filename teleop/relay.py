@@ -60,7 +60,7 @@ from pathlib import Path
 from types import FrameType, TracebackType
 from typing import Any
 
-from quadstep.argtypes import SEED
+from quadstep.argtypes import SEED, finite_float
 from quadstep.config import parse_address
 
 from .process_io import enlarge_buffers, format_address, resolve
@@ -486,18 +486,8 @@ def _probability(text: str) -> float:
     return value
 
 
-def _milliseconds(text: str) -> float:
-    value = _number(text)
-    if not (math.isfinite(value) and value >= 0.0):
-        raise argparse.ArgumentTypeError(f"{text} [ms] must be finite and >= 0")
-    return value
-
-
-def _seconds(text: str) -> float:
-    value = _number(text)
-    if not (math.isfinite(value) and value >= 0.0):
-        raise argparse.ArgumentTypeError(f"{text} [s] must be finite and >= 0")
-    return value
+_milliseconds = finite_float(0.0, unit=" ms")
+_seconds = finite_float(0.0, unit=" s")
 
 
 _OPTION_HELP = {
