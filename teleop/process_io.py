@@ -462,6 +462,10 @@ class JournalError(RuntimeError):
     """A log segment could not be created during the run (:meth:`Journal.next_row`)."""
 
 
+_Segment = tuple[np.ndarray, mmap.mmap]  # a segment's rows and their mapping
+_Request = tuple[str, Any]  # ("make", index) or ("unmap", mapping)
+
+
 class Journal:
     """Row log that survives SIGKILL, finalised to an ``.npz`` by :meth:`close`.
 
@@ -474,9 +478,13 @@ class Journal:
     fault on a default mapping of the sparse file makes the kernel read ahead (zero-fill) a
     window of pages, measured at 1.5-3 ms on an idle machine (bench/bench_journal.py) --
     a stall of several periods of a 1 kHz loop -- where a single page costs microseconds.
-    A segment written to its end is unmapped (its rows stay in the page cache and the file,
-    and :meth:`arrays` reads them back), so however long the run, the journal holds two
-    mappings and their descriptors.
+    The journal's own thread makes each next segment ahead (creates, maps and faults in its
+    first page while the current one fills), so the row that crosses a segment boundary only
+    switches mappings; creating a segment in the loop took ~0.4 ms, most of a 1 kHz tick.
+    The same thread unmaps a segment written to its end (its rows stay in the page cache and
+    the file, and :meth:`arrays` reads them back), so however long the run, the journal
+    holds at most three mappings and their descriptors: the current segment, the next one
+    and a full one being unmapped.
     :meth:`set_meta` rewrites ``<log>.journal/layout.json`` atomically (for rare events such
     as a new session).  :meth:`close` writes ``<log>`` (an ``.npz``
     with one array per channel and ``meta`` as a JSON string) and removes the journal.
@@ -532,7 +540,7 @@ class Journal:
         self.ncols = col
         self.segment_rows = int(segment_rows)
         self.meta = dict(meta)
-        self._full: list[Path] = []  # segments written to the end: unmapped, read at close
+        self._full = 0  # segments 0 .. _full - 1 are written to the end: unmapped, read at close
         try:
             self._write_layout()
             self._count = np.memmap(self.dir / "rows", dtype=np.int64, mode="w+", shape=(1,))
@@ -543,19 +551,33 @@ class Journal:
         self._i = 0
         self.rows = 0
         self.closed = False
-        self._unmapper: queue.SimpleQueue[mmap.mmap | None] = queue.SimpleQueue()
-        self._unmap_thread = threading.Thread(
-            target=_unmap_worker, args=(self._unmapper,), name="journal-unmap", daemon=True
+        self._requests: queue.SimpleQueue[_Request | None] = queue.SimpleQueue()
+        self._made: queue.SimpleQueue[_Segment | Exception] = queue.SimpleQueue()
+        self._worker = threading.Thread(
+            target=_journal_worker,
+            args=(self._map_segment, self._requests, self._made),
+            name="journal",
+            daemon=True,
         )
-        self._unmap_thread.start()
+        # Segment 1 is made here too, so that the thread's first work comes at the first
+        # boundary (making it while the loop runs costs that loop GIL hand-overs).  Its
+        # failure is the first boundary's, as for any later segment.
+        try:
+            self._made.put(self._map_segment(1))
+        except OSError as exc:
+            self._made.put(exc)
+        self._next_requested = True  # a result for the next segment is (or will be) in _made
+        self._worker.start()
 
     def _segment_path(self, index: int) -> Path:
         return self.dir / f"seg-{index:06d}.f64"
 
-    def _map_segment(self, index: int) -> tuple[np.ndarray, mmap.mmap]:
+    def _map_segment(self, index: int) -> _Segment:
         """Create and map segment ``index`` (sparse, ``MADV_RANDOM``): its rows and mapping.
 
-        On failure the file is removed again (a retry then reports the real cause).
+        Its first page is faulted in (row 0 is written; it is not committed yet, so any value
+        is fine there).  On failure the file is removed again (a retry then reports the real
+        cause).
         """
         path = self._segment_path(index)
         nbytes = self.segment_rows * self.ncols * 8
@@ -571,6 +593,7 @@ class Journal:
         if hasattr(mapping, "madvise") and hasattr(mmap, "MADV_RANDOM"):
             mapping.madvise(mmap.MADV_RANDOM)
         rows = np.frombuffer(mapping, dtype=np.float64).reshape(self.segment_rows, self.ncols)
+        rows[0, 0] = 0.0
         return rows, mapping
 
     def _write_layout(self) -> None:
@@ -595,26 +618,35 @@ class Journal:
         Raises
         ------
         JournalError
-            If the next segment file cannot be created (every ``segment_rows`` rows).
+            If the next segment file could not be created (every ``segment_rows`` rows).
         """
         if self._i == self.segment_rows:
-            index = len(self._full) + 1
-            try:
-                seg, mapping = self._map_segment(index)
-            except OSError as exc:
-                raise JournalError(f"cannot create {self._segment_path(index)}: {exc}") from None
-            # The full segment is unmapped (its rows are in the page cache and the file):
-            # the process holds two mappings and descriptors however long it runs.  The
-            # unmap of a dirty 18 MB mapping takes ~0.7 ms, most of a 1 kHz tick, so it runs
-            # in the journal's thread (mmap.close releases the GIL around munmap).
-            # munmap holds the process's address-space lock, which every page fault needs:
-            # the new segment's first page is faulted in before the unmap is handed over.
-            seg[0, 0] = 0.0  # row 0 is not committed yet: any value is fine there
+            index = self._full + 1
+            seg, mapping = self._next_segment(index)
             full, self._mapping = self._mapping, mapping
-            self._full.append(self._segment_path(index - 1))
+            self._full = index  # a count: building the path here took ~0.08 ms
             self._seg, self._i = seg, 0  # drops the last view of the full mapping
-            self._unmapper.put(full)
+            # The unmap of a dirty 18 MB mapping takes ~0.7 ms (mmap.close releases the GIL
+            # around munmap) and holds the address-space lock that page faults need; the new
+            # segment's first page is already in, and its next one is 4 KiB of rows later.
+            self._requests.put(("unmap", full))
+            self._requests.put(("make", index + 1))
+            self._next_requested = True
         return self._seg[self._i]
+
+    def _next_segment(self, index: int) -> _Segment:
+        """Segment ``index``: the one the thread made ahead, else (a retry after a failure)
+        made here."""
+        try:
+            if self._next_requested:
+                self._next_requested = False
+                made = self._made.get()  # made long ago in a real run: it does not wait
+                if isinstance(made, Exception):
+                    raise made
+                return made
+            return self._map_segment(index)
+        except OSError as exc:
+            raise JournalError(f"cannot create {self._segment_path(index)}: {exc}") from None
 
     def commit(self) -> None:
         """Count the row filled since :meth:`next_row`."""
@@ -625,10 +657,10 @@ class Journal:
     def arrays(self) -> dict[str, np.ndarray]:
         """The committed rows per channel (copies; width-1 channels as 1-D arrays)."""
         rows = np.empty((self.rows, self.ncols))
-        for k, path in enumerate(self._full):  # read into place: one copy of the log
-            with path.open("rb") as f:
+        for k in range(self._full):  # read into place: one copy of the log
+            with self._segment_path(k).open("rb") as f:
                 f.readinto(memoryview(rows[k * self.segment_rows : (k + 1) * self.segment_rows]))
-        start = len(self._full) * self.segment_rows
+        start = self._full * self.segment_rows
         rows[start:] = self._seg[: self.rows - start]
         return _split(rows, self.channels, self.slices)
 
@@ -653,20 +685,39 @@ class Journal:
             tmp.unlink(missing_ok=True)  # the journal stays: read_log reads it instead
             raise
         del self._seg
-        self._unmapper.put(self._mapping)
-        self._unmapper.put(None)  # the thread ends after the pending unmaps
-        self._unmap_thread.join()
+        self._requests.put(("unmap", self._mapping))
+        self._requests.put(None)  # the thread ends after the pending requests
+        self._worker.join()
+        while not self._made.empty():  # the next segment made ahead, never used
+            made = self._made.get()
+            if not isinstance(made, Exception):
+                mapping = made[1]
+                del made  # its rows' view, so that the mapping can close
+                with contextlib.suppress(BufferError):  # a view still held: unmapped with it
+                    mapping.close()
         del self._mapping, self._count
         shutil.rmtree(self.dir, ignore_errors=True)
         self.closed = True
         return self.path
 
 
-def _unmap_worker(pending: queue.SimpleQueue[mmap.mmap | None]) -> None:
-    """A Journal's thread: close the mappings handed over, until ``None``."""
-    while (mapping := pending.get()) is not None:
-        with contextlib.suppress(BufferError):  # a row of it still held: unmapped with that
-            mapping.close()
+def _journal_worker(
+    map_segment: Callable[[int], _Segment],
+    requests: queue.SimpleQueue[_Request | None],
+    made: queue.SimpleQueue[_Segment | Exception],
+) -> None:
+    """A Journal's thread: make the segments asked for (into ``made``: the segment, or the
+    exception that stopped it) and close the mappings handed over, until ``None``."""
+    while (request := requests.get()) is not None:
+        kind, value = request
+        if kind == "make":
+            try:
+                made.put(map_segment(value))
+            except Exception as exc:  # given to the loop's thread, which raises it
+                made.put(exc)
+        else:
+            with contextlib.suppress(BufferError):  # a row of it still held: unmapped with it
+                value.close()
 
 
 def _free_name(path: Path) -> Path:

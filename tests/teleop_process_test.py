@@ -29,6 +29,7 @@ import sys
 import textwrap
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -851,53 +852,67 @@ def test_journal_roundtrip_and_recovery(tmp_path):
         process_io.read_log(tmp_path / "c.npz")
 
 
-def _vm_flags(path: Path) -> list[list[str]]:
-    """The ``VmFlags`` of every mapping of ``path`` in this process (/proc/self/smaps)."""
-    flags, inside = [], False
+def _mapped_segments(journal: process_io.Journal) -> dict[str, list[list[str]]]:
+    """The journal's mapped segment files (name -> the ``VmFlags`` of each mapping), from one
+    read of /proc/self/smaps."""
+    out: dict[str, list[list[str]]] = {}
+    where = str(journal.dir.resolve())
+    name = None
     for line in Path("/proc/self/smaps").read_text().splitlines():
         fields = line.split()
         if fields and "-" in fields[0] and len(fields) >= 5:  # a mapping's header line
-            inside = fields[-1] == str(path)
-        elif inside and fields and fields[0] == "VmFlags:":
-            flags.append(fields[1:])
-    return flags
+            path = Path(fields[-1])
+            name = path.name if str(path.parent) == where and path.suffix == ".f64" else None
+        elif name is not None and fields and fields[0] == "VmFlags:":
+            out.setdefault(name, []).append(fields[1:])
+    return out
 
 
-def test_journal_maps_its_segments_before_the_loop_and_without_readahead(tmp_path):
-    """Segment 0 exists (mapped) when the constructor returns, before the caller's fixed-rate
-    loop; every segment is mapped MADV_RANDOM ("rr" in /proc/self/smaps): on a default
-    mapping the first write fault reads ahead a window of the sparse file, a stall of
-    milliseconds in the first tick of a 1 kHz loop (bench/bench_journal.py)."""
+def _until(condition, what: str, timeout_s: float = 5.0) -> None:
+    """Poll ``condition`` (the journal's thread works asynchronously) until true, else fail."""
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        if time.monotonic() > deadline:
+            pytest.fail(f"not within {timeout_s} s: {what}")
+        time.sleep(0.001)
+
+
+def test_journal_maps_its_segments_ahead_and_without_readahead(tmp_path):
+    """Segments 0 and 1 exist (mapped) when the constructor returns, before the caller's
+    fixed-rate loop; while segment k fills, the journal's thread has segment k + 1 made (the
+    row that crosses the boundary only switches mappings; making one there took ~0.4 ms) and
+    the full ones unmapped (two mappings and descriptors however long the run).  Every
+    segment is mapped MADV_RANDOM ("rr" in /proc/self/smaps): on a default mapping the first
+    write fault reads ahead a window of the sparse file, a stall of milliseconds in a tick of
+    a 1 kHz loop (bench/bench_journal.py)."""
     if not Path("/proc/self/smaps").exists():
         if in_ci():
             pytest.fail("CI=true: /proc/self/smaps is needed to read the mappings' flags")
         pytest.skip("no /proc/self/smaps (not Linux): the mappings' flags cannot be read")
+    fds_before = len(os.listdir("/proc/self/fd"))
     j = process_io.Journal(tmp_path / "m.npz", [("t", 1), ("v", 3)], {}, segment_rows=5)
-    seg = [(j.dir / f"seg-{k:06d}.f64").resolve() for k in range(4)]
-    assert seg[0].stat().st_size == 5 * 4 * 8
-    flags = _vm_flags(seg[0])
-    assert flags and all("rr" in f for f in flags), flags
+    assert (j.dir / "seg-000000.f64").stat().st_size == 5 * 4 * 8
+    fds = len(os.listdir("/proc/self/fd"))  # with segments 0 and 1
+
+    def ahead(k: int) -> Callable[[], bool]:
+        want = {f"seg-{k:06d}.f64", f"seg-{k + 1:06d}.f64"}
+        return lambda: set(_mapped_segments(j)) == want and len(os.listdir("/proc/self/fd")) == fds
+
+    assert ahead(0)()  # made by the constructor, not by the thread
+    assert all("rr" in f for flags in _mapped_segments(j).values() for f in flags)
     assert process_io.read_log(tmp_path / "m.npz")["t"].shape == (0,)  # nothing committed
-    fds = len(os.listdir("/proc/self/fd"))
-
-    def unmapped() -> bool:  # the journal's thread closes a full segment's mapping
-        deadline = time.monotonic() + 5.0
-        while len(os.listdir("/proc/self/fd")) != fds and time.monotonic() < deadline:
-            time.sleep(0.001)
-        return len(os.listdir("/proc/self/fd")) == fds
-
-    for k in range(16):  # rows 5, 10, 15 open segments 1, 2, 3
+    for k in range(16):  # rows 5, 10, 15 switch to segments 1, 2, 3
         j.next_row()[:] = (k, 0, 0, 0)
         j.commit()
-        assert len(os.listdir("/proc/self/fd")) <= fds + 1  # at most the one being closed
-        assert unmapped()  # then one mapping, one descriptor again
-    flags = _vm_flags(seg[3])
-    assert flags and all("rr" in f for f in flags), flags
-    assert all(_vm_flags(s) == [] for s in seg[:3])  # full segments: unmapped
+        assert len(_mapped_segments(j)) <= 3  # the current, the next and one being unmapped
+        _until(ahead(k // 5), f"segments {k // 5} and {k // 5 + 1} alone mapped after row {k}")
+    mapped = _mapped_segments(j)
+    assert all("rr" in f for flags in mapped.values() for f in flags), mapped
     np.testing.assert_array_equal(process_io.read_log(tmp_path / "m.npz")["t"], np.arange(16))
     np.testing.assert_array_equal(j.arrays()["t"], np.arange(16))  # read back from the files
     j.close()
     np.testing.assert_array_equal(process_io.read_log(tmp_path / "m.npz")["t"], np.arange(16))
+    assert len(os.listdir("/proc/self/fd")) == fds_before  # the segment made ahead closed too
 
 
 def test_journal_that_cannot_be_created_is_a_setup_error_and_leaves_nothing(tmp_path, monkeypatch):
@@ -915,25 +930,26 @@ def test_journal_that_cannot_be_created_is_a_setup_error_and_leaves_nothing(tmp_
 
 
 def test_journal_segment_that_fails_is_removed_and_the_retry_works(tmp_path, monkeypatch):
-    """A segment whose file cannot be sized or mapped is removed again, so that a retry
-    reports the real cause (or succeeds), not "File exists"."""
+    """A segment whose file cannot be sized or mapped -- made ahead by the journal's thread --
+    is the error of the row that needs it; it is removed again, so that a retry (made in the
+    loop's thread) reports the real cause (or succeeds), not "File exists"."""
     j = process_io.Journal(tmp_path / "r.npz", [("t", 1)], {}, segment_rows=2)
-    for k in range(2):
-        j.next_row()[:] = (k,)
-        j.commit()
 
     def no_space(*_args, **_kwargs):
         raise OSError(28, "No space left on device")
 
     with monkeypatch.context() as m:
-        m.setattr(process_io.os, "ftruncate", no_space)
-        for _ in range(2):  # the same cause both times
-            with pytest.raises(process_io.JournalError, match="No space left"):
+        m.setattr(process_io.os, "ftruncate", no_space)  # segment 1 exists already: not 2
+        for k in range(4):  # row 2 switches to segment 1 and asks for segment 2
+            j.next_row()[:] = (k,)
+            j.commit()
+        for _ in range(2):  # the thread's failure, then the retry's: the same cause
+            with pytest.raises(process_io.JournalError, match="seg-000002.f64: .*No space left"):
                 j.next_row()
-        assert not (j.dir / "seg-000001.f64").exists()
-    j.next_row()[:] = (2,)
+            assert not (j.dir / "seg-000002.f64").exists()
+    j.next_row()[:] = (4,)
     j.commit()
-    np.testing.assert_array_equal(j.arrays()["t"], [0, 1, 2])
+    np.testing.assert_array_equal(j.arrays()["t"], [0, 1, 2, 3, 4])
     j.close()
 
 
