@@ -288,11 +288,13 @@ def run(args: argparse.Namespace) -> int:
     Returns
     -------
     int
-        Exit code (0 ok, 1 a sanity check failed, 2 unreadable configuration, unwritable
-        ``--out`` or a failed run).
+        Exit code (0 ok, 1 a sanity check failed, 2 unreadable configuration, a scenario
+        the simulation refuses (e.g. ``[master] rate_hz`` not a multiple of the control and
+        command rates), unwritable ``--out`` or a failed run).
     """
     from ..codegen.firmware_bindings import FirmwareError
     from .core import SimError
+    from .scenarios import ScenarioError
 
     handlers = {
         "fig1": _run_fig1,
@@ -308,7 +310,7 @@ def run(args: argparse.Namespace) -> int:
             return 2
     try:
         return handlers[args.sim_command](args)
-    except (SimError, FirmwareError) as exc:  # a failed run, or a configuration it refuses
+    except (SimError, FirmwareError, ScenarioError) as exc:  # a failed run, or input refused
         print(f"quadstep sim {args.sim_command}: {exc}{_gain_detail(args, exc)}", file=sys.stderr)
         return 2
     except OSError as exc:  # the output could still fail (disk full, removed meanwhile)

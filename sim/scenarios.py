@@ -43,6 +43,7 @@ __all__ = [
     "MocapModel",
     "NetworkModel",
     "PlantModel",
+    "ScenarioError",
     "TeleopRun",
     "TeleopScenario",
     "TrackRun",
@@ -56,6 +57,15 @@ __all__ = [
 ]
 
 Vec3 = tuple[float, float, float]
+
+
+class ScenarioError(ValueError):
+    """A scenario the simulation refuses (a rate that is not a divisor of the tick rate, a
+    mocap latency its buffer cannot hold, malformed operator segments, ...): the message
+    names the field and the bound it breaks.  ``quadstep sim`` reports it with exit status 2.
+    """
+
+
 HUMAN_MODES = {"impedance": 0, "damper": 1, "free": 2}
 TRAJECTORIES = {"circle": 0, "figure8": 1}
 
@@ -288,21 +298,26 @@ class TeleopScenario:
 # --------------------------------------------------------------------------------------
 
 
-def _divisor(tick_hz: float, rate_hz: float, what: str) -> int:
+def _divisor(tick_hz: float, rate_hz: float, what: str, tick: str = "the tick rate") -> int:
+    """Ticks per period of ``rate_hz`` (``what``); ``tick`` names where the tick rate comes
+    from, for the message."""
     if not (math.isfinite(rate_hz) and 0.0 < rate_hz <= tick_hz):
-        raise ValueError(
-            f"{what} = {rate_hz} Hz must be finite, > 0 and <= the tick rate {tick_hz} Hz"
+        raise ScenarioError(
+            f"{what} = {rate_hz:g} Hz must be finite, > 0 and <= {tick} = {tick_hz:g} Hz"
         )
     div = max(1, int(round(tick_hz / rate_hz)))
     if abs(tick_hz / div - rate_hz) > 1e-6 * rate_hz:
-        raise ValueError(f"{what} = {rate_hz} Hz is not the tick rate {tick_hz} Hz / integer")
+        raise ScenarioError(
+            f"{tick} = {tick_hz:g} Hz is not an integer multiple of the {what} {rate_hz:g} Hz "
+            "(the simulation steps every model on one tick grid)"
+        )
     return div
 
 
 def _log_div(value: Any) -> int:
     """A scenario's ``log_div``, refused unless an integer >= 1 (the metrics index rows by it)."""
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-        raise ValueError(f"log_div = {value!r} must be an integer >= 1 (ticks per log row)")
+        raise ScenarioError(f"log_div = {value!r} must be an integer >= 1 (ticks per log row)")
     return int(value)
 
 
@@ -351,7 +366,7 @@ def _fill_timing_mocap(
     longest = ((ring - 1) * cfg.mocap_div - 1) / tick_hz
     ticks = round(mocap.latency_s * tick_hz) if math.isfinite(mocap.latency_s) else -1
     if not (mocap.latency_s >= 0.0 and 0 <= ticks and ticks // cfg.mocap_div + 2 <= ring):
-        raise ValueError(
+        raise ScenarioError(
             f"mocap latency = {mocap.latency_s} s must be in [0, {longest:g}] s (the latency "
             f"buffer holds {ring} samples of {1.0 / mocap.rate_hz:g} s)"
         )
@@ -462,10 +477,11 @@ def run_teleop(
     t_start = time.perf_counter()
     sc = scenario
     tick_hz = float(sc.tick_hz or config.rate_hz)
+    tick = "the tick rate" if sc.tick_hz else "[master] rate_hz (the tick rate)"
     dt = 1.0 / tick_hz
     n_ticks = int(round(sc.duration * tick_hz))
-    control_div = _divisor(tick_hz, sc.control_rate_hz, "control rate")
-    cmd_div = _divisor(tick_hz, sc.network.cmd_rate_hz, "command rate")
+    control_div = _divisor(tick_hz, sc.control_rate_hz, "control rate", tick)
+    cmd_div = _divisor(tick_hz, sc.network.cmd_rate_hz, "command rate", tick)
     rng_up, rng_down, rng_gust, mocap_seed = _seeds(seed)
 
     obstacles = tuple(config.obstacles if sc.obstacles is None else sc.obstacles)
@@ -500,11 +516,11 @@ def run_teleop(
     segs = sorted(sc.human.segments, key=lambda s: s.t)
     seg_ticks = np.array([int(round(s.t * tick_hz)) for s in segs], dtype=np.int64)
     if len(segs) == 0 or seg_ticks[0] != 0 or np.any(np.diff(seg_ticks) <= 0):
-        raise ValueError("human segments must start at t = 0 with increasing times")
+        raise ScenarioError("human segments must start at t = 0 with increasing times")
     try:
         seg_modes = np.array([HUMAN_MODES[s.mode] for s in segs], dtype=np.int32)
     except KeyError as exc:
-        raise ValueError(f"human mode {exc} is not one of {sorted(HUMAN_MODES)}") from None
+        raise ScenarioError(f"human mode {exc} is not one of {sorted(HUMAN_MODES)}") from None
     seg_q = np.array([_vec3(s.q) for s in segs])
 
     n_cmd = -(-n_ticks // cmd_div)
@@ -722,6 +738,9 @@ def fig1_scenario(**changes: Any) -> TeleopScenario:
     return sc.replace(**changes) if changes else sc
 
 
+_PUSH_S = 0.3  # [s] an adversarial scenario's push
+
+
 def adversarial_scenario(
     *,
     push_amplitude: float = 0.0,
@@ -750,7 +769,7 @@ def adversarial_scenario(
     push_amplitude : float
         [m], 0 for none.
     push_every : float
-        [s] between pushes.
+        [s] between pushes' starts, above their 0.3 s.
     **changes
         Fields of :class:`TeleopScenario` to override.
 
@@ -758,13 +777,25 @@ def adversarial_scenario(
     -------
     TeleopScenario
         The scenario (10 s).
+
+    Raises
+    ------
+    ScenarioError
+        If ``push_amplitude`` is negative or not finite, or pushes are asked for with
+        ``push_every`` not above 0.3 s (they would overlap, or never end).
     """
     duration = float(changes.get("duration", 10.0))
+    if not (math.isfinite(push_amplitude) and push_amplitude >= 0.0):
+        raise ScenarioError(f"push_amplitude = {push_amplitude!r} m must be finite and >= 0")
+    if push_amplitude > 0.0 and not (math.isfinite(push_every) and push_every > _PUSH_S):
+        raise ScenarioError(
+            f"push_every = {push_every!r} s must be finite and above the push's {_PUSH_S} s"
+        )
     segs = [HumanSegment(0.0, "damper")]
     t, sign = 1.0, 1.0
     while push_amplitude > 0.0 and t < duration:
         segs.append(HumanSegment(t, "impedance", (push_amplitude * sign, 0.0, 0.0)))
-        segs.append(HumanSegment(t + 0.3, "damper"))
+        segs.append(HumanSegment(t + _PUSH_S, "damper"))
         t += push_every
         sign = -sign
     link = network.LinkModel(
@@ -939,7 +970,9 @@ def run_track(
     """
     sc = scenario or TrackScenario()
     if sc.trajectory not in TRAJECTORIES:
-        raise ValueError(f"trajectory must be one of {sorted(TRAJECTORIES)}, got {sc.trajectory!r}")
+        raise ScenarioError(
+            f"trajectory must be one of {sorted(TRAJECTORIES)}, got {sc.trajectory!r}"
+        )
     core = core or load_core(precision)
     t_start = time.perf_counter()
     tick_hz = float(sc.tick_hz)

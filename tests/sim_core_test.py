@@ -446,6 +446,21 @@ def test_cli_track_and_bad_config(tmp_path, capsys):
     gains.write_text(text.replace("b = 2.0 ", "b = 4.0 ", 1).replace("eps = 2.0", "eps = 9.0", 1))
     assert cli.main(["fig1", "--out", str(tmp_path / "z"), "--config", str(gains)]) == 2
     assert "(6) fails: eps = 9 is not below b/m = 8" in capsys.readouterr().err
+    # a tick rate ([master] rate_hz) the control rate does not divide: exit 2, named, for
+    # every teleoperation command (it was a ValueError traceback)
+    for rate, needle in (
+        (
+            "1500.0",
+            "rate_hz (the tick rate) = 1500 Hz is not an integer multiple of the "
+            "control rate 200 Hz",
+        ),
+        ("150.0", "control rate = 200 Hz must be finite, > 0 and <= [master] rate_hz"),
+    ):
+        odd = tmp_path / f"rate{rate}.toml"
+        odd.write_text(text.replace("rate_hz = 1000.0", f"rate_hz = {rate}", 1))
+        for command in ("fig1", "adversarial"):
+            assert cli.main([command, "--out", str(tmp_path / "r"), "--config", str(odd)]) == 2
+            assert needle in capsys.readouterr().err
     # arguments outside their bounds: argparse's exit 2, naming the bound
     for argv, needle in (
         (["track", "--duration", "0.002"], "--duration: must be finite and >= 0.5 s"),
@@ -510,15 +525,45 @@ def test_clearance_counts_an_inactive_obstacle(sim):
     [
         (dict(log_div=0), "log_div = 0 must be an integer >= 1"),
         (dict(log_div=2.5), "log_div = 2.5 must be an integer >= 1"),
-        (dict(control_rate_hz=0.0), "control rate = 0.0 Hz must be finite, > 0"),
+        (dict(control_rate_hz=0.0), "control rate = 0 Hz must be finite, > 0"),
+        (
+            dict(control_rate_hz=300.0),
+            "[master] rate_hz (the tick rate) = 1000 Hz is not an integer multiple of the "
+            "control rate 300 Hz",
+        ),
+        (
+            dict(tick_hz=500.0, control_rate_hz=200.0),
+            "the tick rate = 500 Hz is not an integer multiple of the control rate 200 Hz",
+        ),
         (dict(mocap=sc.MocapModel(latency_s=0.4)), "mocap latency = 0.4 s must be in [0, 0.314]"),
         (dict(mocap=sc.MocapModel(latency_s=-0.01)), "mocap latency = -0.01 s must be in"),
     ],
 )
 def test_scenario_values_out_of_range_are_named(sim, changes, needle):
-    with pytest.raises(ValueError) as exc:
+    with pytest.raises(sc.ScenarioError) as exc:
         sc.run_teleop(CONFIG, _short(duration=0.1, **changes), seed=0, core=sim)
     assert needle in str(exc.value)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "needle"),
+    [
+        (dict(push_amplitude=0.05, push_every=0.0), "push_every = 0.0 s must be finite and above"),
+        (dict(push_amplitude=0.05, push_every=0.2), "push_every = 0.2 s must be finite and above"),
+        (dict(push_amplitude=0.05, push_every=math.nan), "push_every = nan s"),
+        (dict(push_amplitude=-0.05), "push_amplitude = -0.05 m must be finite and >= 0"),
+        (dict(push_amplitude=math.inf), "push_amplitude = inf m must be finite and >= 0"),
+    ],
+)
+def test_adversarial_pushes_that_would_overlap_or_never_end_are_refused(kwargs, needle):
+    """push_every <= 0 looped for ever (the pushes' time never advanced); below the 0.3 s of a
+    push, the pushes overlapped."""
+    with pytest.raises(sc.ScenarioError) as exc:
+        sc.adversarial_scenario(**kwargs)
+    assert needle in str(exc.value)
+    pushes = sc.adversarial_scenario(push_amplitude=0.05, push_every=0.31).human.segments
+    starts = [s.t for s in pushes]
+    assert starts[:5] == pytest.approx([0.0, 1.0, 1.3, 1.31, 1.61])  # pushes back to back
 
 
 def test_longest_mocap_latency_the_buffer_holds_runs(sim):
