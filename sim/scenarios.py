@@ -1029,6 +1029,14 @@ def run_track(
     return run
 
 
+def _decay_rate(t: np.ndarray, V: np.ndarray) -> float:
+    """Slope of ``-ln V`` fitted over ``(t, V)`` [1/s] (``inf`` for fewer than 3 samples or a
+    zero in ``V``: nothing levelled off is known)."""
+    if len(t) < 3 or not np.all(V > 0.0):
+        return math.inf
+    return float(-np.polyfit(t, np.log(V), 1)[0])
+
+
 def track_metrics(run: TrackRun) -> dict[str, Any]:
     """Theorem 1's exponential convergence, measured and predicted.
 
@@ -1042,7 +1050,9 @@ def track_metrics(run: TrackRun) -> dict[str, Any]:
     dict
         ``measured_rate_V2`` [1/s]: slope of ``-ln V2`` fitted over the decay (from t = 0 to
         where ``V2`` reaches 20 times its floor, the median of the last quarter, or 1e-9
-        ``V2(0)``); ``guaranteed_rate_V2`` = ``c = 2 lambda_min(P2^-1 Q2)`` of
+        ``V2(0)``; the last quarter is a floor, ``floor_reached``, only where ``V2`` decays
+        there at less than ``c/10``, else the decay runs to the end of the run);
+        ``guaranteed_rate_V2`` = ``c = 2 lambda_min(P2^-1 Q2)`` of
         :func:`quadstep.symbolic.tracking_lyapunov.guaranteed_rate` (``V2(t) <= V2(0)
         exp(-c t)``); ``eigen_rate_V2`` = ``2 |max Re eig(A)|`` of the error system (4)+(7)
         (:func:`~quadstep.symbolic.tracking_lyapunov.error_system_matrix`), the asymptotic
@@ -1060,8 +1070,14 @@ def track_metrics(run: TrackRun) -> dict[str, Any]:
     slow = eig[np.argmax(eig.real)]
     t, V2 = run.t, run.V2
     n = len(t)
-    floor = float(np.median(V2[int(0.75 * n) :])) if n else float("nan")
-    stop_level = max(20.0 * floor, 1e-9 * V2[0])
+    quarter = slice(int(0.75 * n), n)
+    floor = float(np.median(V2[quarter])) if n else float("nan")
+    # The last quarter is a floor only if V2 has levelled off there (decays at less than a
+    # tenth of c); a run too short for that is decay to its end, and a "floor" taken from
+    # it would stop the fit after a few samples.
+    tail_rate = _decay_rate(t[quarter], V2[quarter])
+    floor_reached = bool(tail_rate < 0.1 * c)
+    stop_level = max(20.0 * floor, 1e-9 * V2[0]) if floor_reached else 1e-9 * V2[0]
     below = np.flatnonzero(V2 < stop_level)
     end = int(below[0]) if below.size else n
     window = slice(0, max(end, 3))
@@ -1087,6 +1103,7 @@ def track_metrics(run: TrackRun) -> dict[str, Any]:
         "fit_window_s": [float(tw[0]), float(tw[-1])],
         "V2_initial": float(V2[0]),
         "V2_floor": floor,
+        "floor_reached": floor_reached,
         "final_error_m": float(np.sqrt(np.mean(np.sum(run.e[tail] ** 2, axis=1)))),
         "initial_error_m": float(np.linalg.norm(run.e[0])),
         "lambda_min_N": float(run.result["lam_min"]),

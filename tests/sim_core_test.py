@@ -420,6 +420,19 @@ def test_tracking_converges_at_least_at_the_guaranteed_rate(trajectory):
     assert m["lambda_min_N"] > 0
 
 
+def test_tracking_rate_of_a_run_too_short_to_level_off_is_fitted_over_the_whole_run():
+    """A 1 s run ends mid-decay: its last quarter is no floor, so the fit spans the run (it
+    stopped after 10 ms, 3 samples, at the "floor" 20 x median(last quarter) > V2(0)).  The
+    minimum rate over the decay is then the one the 10 s run finds in the same first second
+    (the runs are the same up to 1 s), and the fitted rate is near the slowest eigenvalue's."""
+    short = experiments.run_tracking(duration=1.0).metrics
+    full = experiments.run_tracking(duration=10.0).metrics
+    assert not short["floor_reached"] and full["floor_reached"]
+    assert short["fit_window_s"][1] >= 0.95
+    assert short["min_rate_V2"] == pytest.approx(full["min_rate_V2"], rel=1e-9)
+    assert short["measured_rate_V2"] == pytest.approx(short["eigen_rate_V2"], rel=0.1)
+
+
 def test_double_build_runs_fig1_close_to_float():
     f = sc.run_teleop(CONFIG, _short(duration=3.0), seed=0, precision="float")
     d = sc.run_teleop(CONFIG, _short(duration=3.0), seed=0, precision="double")
