@@ -81,6 +81,7 @@ from .process_io import (
     resolve_peer,
     resolve_settings,
     run_loop,
+    say,
 )
 
 if TYPE_CHECKING:
@@ -686,7 +687,7 @@ def main(args: argparse.Namespace, stop: threading.Event | None = None) -> int:
             autopilot = AutopilotState(conn, args.state_timeout_s)
             state = _wait_for_state(autopilot, stop)
             if state is None:  # stopped (SIGTERM / SIGINT) while waiting: a clean exit
-                print("onboard stopped before the autopilot's state arrived", flush=True)
+                say("onboard stopped before the autopilot's state arrived")
                 return EXIT_OK
             x0 = state
             plant_div = 1

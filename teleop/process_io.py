@@ -49,7 +49,7 @@ import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol, TextIO
 
 import numpy as np
 
@@ -97,6 +97,26 @@ EXIT_BAD_INPUT = 2
 
 class SetupError(ValueError):
     """Bad input found before a process starts (exit status 2); the message names it."""
+
+
+def say(text: str, stream: TextIO | None = None) -> None:
+    """Print ``text`` as a line to ``stream`` (default ``sys.stdout``) and flush it.
+
+    A reader that went away (``| head -1``, a supervisor that stopped reading) closes the
+    pipe: the stream is then pointed at ``/dev/null`` for the rest of the process, instead
+    of a ``BrokenPipeError`` ending the run (before the log is closed, or as a traceback
+    after it).  The run, its log and its exit status do not depend on who reads the lines.
+    """
+    out = sys.stdout if stream is None else stream
+    try:
+        print(text, file=out, flush=True)
+    except BrokenPipeError:
+        with contextlib.suppress(OSError, ValueError):  # no descriptor: nothing to redirect
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            try:
+                os.dup2(devnull, out.fileno())  # also for the interpreter's flush at exit
+            finally:
+                os.close(devnull)
 
 
 # --------------------------------------------------------------------------------------
@@ -1114,7 +1134,7 @@ def run_loop(
     # for several periods.
     gc.collect()
     gc.freeze()
-    print(ready, flush=True)
+    say(ready)
     rate = FixedRate(rate_hz)
     code, failure = EXIT_OK, ""
     try:
@@ -1143,7 +1163,7 @@ def run_loop(
                     f"{str(journal.dir)!r} keeps the run; read_log reads it)"
                 )
     if failure:
-        print(f"quadstep teleop {role}: error: {failure}", file=sys.stderr, flush=True)
+        say(f"quadstep teleop {role}: error: {failure}", sys.stderr)
     if not quiet or failure:
-        print(summary(rate), flush=True)
+        say(summary(rate))
     return code

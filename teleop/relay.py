@@ -63,7 +63,7 @@ from typing import Any
 from quadstep.argtypes import SEED, finite_float
 from quadstep.config import parse_address
 
-from .process_io import enlarge_buffers, format_address, resolve
+from .process_io import enlarge_buffers, format_address, resolve, say
 
 __all__ = [
     "DIRECTIONS",
@@ -668,10 +668,9 @@ def run(args: argparse.Namespace) -> int:
             previous[signum] = signal.signal(signum, _on_signal)
     try:
         with relay:
-            print(
+            say(
                 f"relay listening on {format_address(relay.listen_address)}"
-                f" -> {format_address(relay.onboard_address)}",
-                flush=True,
+                f" -> {format_address(relay.onboard_address)}"
             )
             relay.serve(stop=stop, duration=args.duration)
             stats = relay.stats()

@@ -1251,6 +1251,43 @@ def test_sigterm_stops_cleanly_and_writes_the_log(tmp_path):
     np.testing.assert_allclose(data["x"][-1], (0.5, 0.0, -1.0), atol=0.05)  # hover at x0
 
 
+def test_say_to_a_closed_pipe_silences_the_stream_instead_of_raising():
+    """A reader gone away (``| head -1``) is EPIPE: the stream then goes to /dev/null."""
+    read_end, write_end = os.pipe()
+    os.close(read_end)
+    with os.fdopen(write_end, "w") as stream:
+        for _ in range(2):  # the first write finds the pipe closed; later ones go nowhere
+            process_io.say("a line nobody reads", stream)
+        assert os.path.samefile(f"/proc/self/fd/{stream.fileno()}", os.devnull)
+
+
+def test_process_whose_reader_closed_the_pipe_runs_and_logs(tmp_path):
+    """``quadstep teleop master ... | true``: the readiness line finds stdout closed.  The run
+    goes on to its duration, exit 0 and a complete log (it was a BrokenPipeError traceback,
+    exit 1, the journal left behind)."""
+    key = process_io.write_key(tmp_path / "k")
+    log = tmp_path / "m.npz"
+    read_end, write_end = os.pipe()
+    os.close(read_end)  # nobody will read
+    try:
+        proc = subprocess.run(
+            [sys.executable, "-m", "quadstep.cli", "teleop", "master", "--key", str(key)]
+            + ["--listen", "127.0.0.1:0", "--peer", "127.0.0.1:9", "--duration", "0.3"]
+            + ["--log", str(log)],
+            stdout=write_end,
+            stderr=subprocess.PIPE,
+            text=True,
+            timeout=60,
+        )
+    finally:
+        os.close(write_end)
+    assert proc.returncode == 0, proc.stderr
+    assert "Traceback" not in proc.stderr
+    data = process_io.read_log(log)
+    assert data.complete and data.meta["exit_code"] == 0 and len(data["t"]) >= 250
+    assert not process_io.journal_dir(log).exists()
+
+
 def test_onboard_process_flies_an_autopilot_over_signed_mavlink(tmp_path):
     """``--plant none --mavlink udpin:...``: a fake autopilot streams a hovering state; the
     process starts at its position and answers with signed SET_ATTITUDE_TARGET at 50 Hz."""
