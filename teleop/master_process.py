@@ -424,7 +424,9 @@ def main(args: argparse.Namespace, stop: threading.Event | None = None) -> int:
     Returns
     -------
     int
-        0 finished or stopped, 1 runtime failure (device fault, socket error).
+        0 finished or stopped, 1 runtime failure (device fault, socket error; a device
+        that fails before the readiness line -- opening, starting, its first read -- leaves
+        no log: no tick ran).
 
     Raises
     ------

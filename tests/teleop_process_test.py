@@ -1041,8 +1041,12 @@ def test_device_that_cannot_be_opened_is_a_device_fault(tmp_path, capsys, config
     with pytest.raises(device.DeviceError, match="ttyACM0"):
         device.open_device(f"{__name__}:make_broken", config, None, None, 1e-3)
     key = process_io.write_key(tmp_path / "k")
-    code, err = _cli(capsys, "master", "--key", str(key), "--device", f"{__name__}:make_broken")
+    log = tmp_path / "m.npz"
+    broken = f"{__name__}:make_broken"
+    code, err = _cli(capsys, "master", "--key", str(key), "--device", broken, "--log", str(log))
     assert code == 1 and "device fault" in err and "ttyACM0" in err
+    # before the readiness line no tick ran: no log and no journal (docs/teleop.md)
+    assert not log.exists() and not process_io.journal_dir(log).exists()
 
 
 def test_in_process_cli_restores_the_signal_handlers(tmp_path, capsys):
