@@ -24,6 +24,7 @@ from __future__ import annotations
 import importlib
 import json
 import math
+import numbers
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -428,15 +429,30 @@ class SimulatedDevice:
 
 
 def _vec3(value: Any, name: str) -> Vec3:
-    if isinstance(value, int | float):
+    """``value`` (a number, or a sequence of 3 numbers) as 3 finite floats; anything else
+    (a string, a bool, a wrong length, a non-finite entry) is a ValueError naming ``name``."""
+    if _is_number(value):
         value = (value, value, value)
-    try:
-        out = tuple(float(v) for v in value)
-    except TypeError:
-        raise ValueError(f"{name} must be a number or 3 numbers, got {value!r}") from None
-    if len(out) != 3 or not all(math.isfinite(v) for v in out):
+    if (
+        isinstance(value, str | bytes)
+        or not hasattr(value, "__len__")
+        or len(value) != 3
+        or not all(_is_number(v) for v in value)
+    ):
+        raise ValueError(f"{name} must be a number or 3 numbers, got {value!r}")
+    out = tuple(float(v) for v in value)
+    if not all(math.isfinite(v) for v in out):
         raise ValueError(f"{name} must be 3 finite numbers, got {value!r}")
     return (out[0], out[1], out[2])
+
+
+def _is_number(value: Any) -> bool:
+    """A real number that is not a bool (JSON's true/false are not gains)."""
+    return isinstance(value, numbers.Real) and not isinstance(value, bool)
+
+
+#: Latest segment time of a --human file [s] (its tick count must stay an integer).
+_HUMAN_T_MAX_S = 1e9
 
 
 _HUMAN_KEYS = ("K_h", "B_h", "B_adv", "move_time", "segments")
@@ -513,10 +529,13 @@ def load_human(spec: str) -> Any:
             if extra:
                 raise ValueError(f"--human {spec}: segment {j} has unknown key(s) {extra}")
             t = seg["t"]
-            if isinstance(t, bool) or not isinstance(t, int | float) or not math.isfinite(t):
-                raise ValueError(f"--human {spec}: segment {j} t must be a number, got {t!r}")
+            if not (_is_number(t) and 0.0 <= t <= _HUMAN_T_MAX_S):
+                raise ValueError(
+                    f"--human {spec}: segment {j} t must be a number in [0, "
+                    f"{_HUMAN_T_MAX_S:g}] s, got {t!r}"
+                )
             mode = seg.get("mode", "impedance")
-            if mode not in _MODES:
+            if not isinstance(mode, str) or mode not in _MODES:
                 raise ValueError(
                     f"--human {spec}: segment {j} mode {mode!r} is not one of {sorted(_MODES)}"
                 )

@@ -158,6 +158,15 @@ def test_load_human(tmp_path):
         ('{"segments": [{"q": [0, 0, 0]}]}', "with 't'"),
         ("[1]", "JSON object"),
         ("{", "not valid JSON"),
+        # each of these was a traceback (TypeError, OverflowError), an unnamed message, or
+        # (the string) silently read as (1, 2, 3)
+        ('{"segments": [{"t": 0, "mode": ["x"]}]}', r"segment 0 mode \['x'\] is not one of"),
+        ('{"segments": [{"t": 1e308}]}', r"segment 0 t must be a number in \[0, 1e\+09\] s"),
+        ('{"segments": [{"t": -1}]}', r"segment 0 t must be a number in \[0, "),
+        ('{"K_h": [1, "x", 2]}', r"K_h must be a number or 3 numbers, got \[1, 'x', 2\]"),
+        ('{"K_h": true}', "K_h must be a number or 3 numbers, got True"),
+        ('{"B_h": [1, 2]}', "B_h must be a number or 3 numbers"),
+        ('{"segments": [{"t": 0, "q": "123"}]}', "segment 0 q must be a number or 3 numbers"),
     ):
         f.write_text(text)
         with pytest.raises(ValueError, match=message):
