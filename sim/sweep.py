@@ -31,7 +31,7 @@ import multiprocessing
 import os
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import IO, TYPE_CHECKING, Any
@@ -343,6 +343,19 @@ def _work(case: SweepCase) -> dict[str, Any]:
     return run_case(case, _WORKER["config"], _WORKER["core"], _WORKER["l1_gain"], _WORKER["prop1"])
 
 
+def _as_completed(futures: Sequence[cf.Future[Any]]) -> Iterator[Any]:
+    """The futures' results as they complete.  The first exception (a worker's bug, a
+    KeyboardInterrupt) cancels the cases not started before it propagates: the pool's
+    shutdown would otherwise run every one of them first, minutes later."""
+    try:
+        for fut in cf.as_completed(futures):
+            yield fut.result()
+    except BaseException:
+        for fut in futures:
+            fut.cancel()
+        raise
+
+
 def _progress(stream: IO[str] | None, done: int, total: int, t0: float) -> None:
     if stream is None:
         return
@@ -421,8 +434,8 @@ def run_sweep(
             initargs=(config, precision, l1_gain, prop1),
         ) as pool:
             futures = [pool.submit(_work, case) for case in cases]
-            for fut in cf.as_completed(futures):
-                results.append(fut.result())
+            for result in _as_completed(futures):
+                results.append(result)
                 _progress(stream, len(results), n_runs, t0)
     results.sort(key=lambda r: r["index"])
     table = {}

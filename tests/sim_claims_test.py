@@ -7,8 +7,11 @@ mechanism makes it report ``holds = False``).  The sweep runs through the CLI.
 
 from __future__ import annotations
 
+import concurrent.futures as cf
 import dataclasses
 import json
+import threading
+import time
 
 import numpy as np
 import pytest
@@ -297,6 +300,30 @@ def test_sweep_run_that_cannot_run_is_an_error_not_a_failed_claim(sim, monkeypat
     ((index, scenario, error),) = sweep.errored_runs({"runs": [row]})
     assert (index, scenario) == (row["index"], "adversarial") and "(injected)" in error
     assert not row["claims"]["passivity"] and not row["claims"]["no_nan_fault"]
+
+
+def test_sweep_gather_cancels_the_cases_not_started_when_one_raises():
+    """A worker's exception propagates at once: the cases not started are cancelled (the
+    pool's shutdown ran every one of them before the traceback appeared)."""
+    from quadstep.sim.sweep import _as_completed
+
+    ran = []
+    lock = threading.Lock()
+
+    def case(k: int) -> int:
+        if k == 0:
+            raise ZeroDivisionError("case 0")
+        time.sleep(0.05)
+        with lock:
+            ran.append(k)
+        return k
+
+    with cf.ThreadPoolExecutor(max_workers=1) as pool:
+        futures = [pool.submit(case, k) for k in range(10)]
+        with pytest.raises(ZeroDivisionError, match="case 0"):
+            list(_as_completed(futures))
+    assert len(ran) <= 1, ran  # at most the one the worker took before the cancel
+    assert sum(f.cancelled() for f in futures) >= 8
 
 
 def test_sweep_cli_runs_in_parallel_and_writes_json(tmp_path, capsys):
