@@ -15,6 +15,7 @@ import math
 import os
 import re
 import shutil
+import struct
 import subprocess
 import sys
 from pathlib import Path
@@ -443,6 +444,77 @@ def test_layout_bytes():
     fb = bytes.fromhex(v[5]["expect"]["packet"])
     assert fb[3] == 4 and int.from_bytes(fb[4:8], "little") == 0x0108
     assert fb[16:24] == b"\xff" * 8
+
+
+def _spec_tag(key: bytes, body: bytes) -> bytes:
+    """docs/protocol.md: HMAC-SHA256(K, every byte before the tag), its first 16 bytes."""
+    return hmac.new(key, body, hashlib.sha256).digest()[:16]
+
+
+def _spec_session_id(key: bytes, nonce_m: bytes, nonce_o: bytes) -> int:
+    """docs/protocol.md: the first 8 bytes, little-endian, of HMAC-SHA256(K, label || nonces)."""
+    mac = hmac.new(key, b"quadstep-link-v1 session" + nonce_m + nonce_o, hashlib.sha256)
+    return int.from_bytes(mac.digest()[:8], "little")
+
+
+def test_stateless_vectors_match_an_encoder_written_from_the_spec():
+    """Every packet and session id of the stateless vectors, rebuilt with struct and hmac
+    from docs/protocol.md's tables alone (the vectors' expected values come from the
+    Python protocol, and test_vectors_python replays them through it: this is the check
+    that does not go through teleop/protocol.py, on machines without libsodium too)."""
+    v = _load()
+    key = bytes.fromhex(v["key"])
+    assert v["version"] == 1
+    header = struct.Struct("<2sBBI")  # magic, version, type, word
+    steps = v["groups"]["stateless"]
+    built = 0
+    for step in steps:
+        want = step["expect"]
+        if step["op"] == "session":
+            nm, no = bytes.fromhex(step["nonce_m"]), bytes.fromhex(step["nonce_o"])
+            assert want["session_id"] == _spec_session_id(key, nm, no)
+        elif step["op"] == "hello":
+            body = header.pack(b"QS", 1, 1, 0) + bytes.fromhex(step["nonce_m"])
+            assert len(body) == 24
+            assert want["packet"] == (body + _spec_tag(key, body)).hex()
+        elif step["op"] == "ack":
+            nm, no = bytes.fromhex(step["nonce_m"]), bytes.fromhex(step["nonce_o"])
+            sid = _spec_session_id(key, nm, no)
+            body = header.pack(b"QS", 1, 2, 0) + struct.pack("<Q", sid) + nm + no
+            assert len(body) == 48
+            assert want["packet"] == (body + _spec_tag(key, body)).hex()
+        elif step["op"] == "data":
+            word = step["status"] if step["type"] == 4 else 0  # COMMAND: reserved, 0
+            body = header.pack(b"QS", 1, step["type"], word) + struct.pack(
+                "<QQQQ3d",
+                step["session_id"],
+                step["seq"],
+                step["t_send_ns"],
+                step["t_echo_ns"],
+                *step["v"],
+            )
+            assert len(body) == 64
+            assert want["packet"] == (body + _spec_tag(key, body)).hex()
+        elif step["op"] == "parse" and want["reason"] == "ok":
+            pkt = bytes.fromhex(step["packet"])
+            magic, version, kind, word = header.unpack_from(pkt)
+            assert (magic, version, kind) == (b"QS", 1, want["type"])
+            assert pkt[-16:] == _spec_tag(key, pkt[:-16])
+            if kind == 1:
+                assert want["nonce_m"] == pkt[8:24].hex()
+            elif kind == 2:
+                assert want["session_id"] == struct.unpack_from("<Q", pkt, 8)[0]
+                assert (want["nonce_m"], want["nonce_o"]) == (pkt[16:32].hex(), pkt[32:48].hex())
+            else:
+                sid, seq, t_send, t_echo, *q = struct.unpack_from("<QQQQ3d", pkt, 8)
+                assert (want["session_id"], want["seq"]) == (sid, seq)
+                assert (want["t_send_ns"], want["t_echo_ns"]) == (t_send, t_echo)
+                assert [math.copysign(1, x) for x in want["v"]] == [math.copysign(1, x) for x in q]
+                assert want["v"] == q and want["status"] == (word if kind == 4 else 0)
+        else:
+            continue
+        built += 1
+    assert built == 10  # two session ids, HELLO, HELLO_ACK, COMMAND, FEEDBACK, and their parses
 
 
 def test_docs_example_matches_vectors():
