@@ -16,12 +16,12 @@ Configuration objects are duck-typed: anything with the attributes of
 
 Interpretations where the specification leaves room (each one is marked ``SPEC:`` below):
 
-* ``QS_FLAG_LAW_INVALID`` is set for *any* saturation of the step -- thrust clamp (item 6)
-  or body-rate clamp (item 3) -- following the header ("any saturation: (7) does not hold
-  this step").
+* ``QS_FLAG_LAW_INVALID`` is set for a thrust clamp (item 6) or a clamp of ``w1`` or ``w2``
+  (item 3), following the header: ``w3`` does not enter (7)-(9), so clamping it alone
+  leaves (7) intact (``QS_FLAG_RATE_SATURATED`` still says it was clamped).
 * The fault path outputs exactly the fault flag (no other bit), counts ``faults``, leaves
-  ``lam``, filter, ``p`` and ``q_used`` untouched and advances ``time`` only for a finite
-  positive ``dt``; a non-positive finite ``dt`` is a ``QS_FLAG_FAULT_INPUT`` (invalid input).
+  ``lam``, filter, ``p`` and ``q_used`` untouched and advances ``time`` only for ``dt`` in
+  ``(0, QS_DT_MAX]``; any other ``dt`` is a ``QS_FLAG_FAULT_INPUT`` (invalid input).
 * A non-finite packet (``QS_ERR_INPUT``) is counted in ``mailbox.ignored``; the first packet is
   accepted whatever its sequence number (none was accepted before, so it is newer than all).
 * Init sets ``flags`` to the thrust clamp flag of ``lambda(0)`` (0 when inside the limits).
@@ -212,6 +212,12 @@ def first_failing_margin(cfg: Any, keys: tuple[str, ...]) -> int | None:
 # ---------------------------------------------------------------------------------------
 # the clock (docs/firmware.md "Clock")
 # ---------------------------------------------------------------------------------------
+
+
+def _dt_valid(dt: float, dt_max: float) -> bool:
+    """``dt`` in ``(0, dt_max]`` (``QS_DT_MAX``, the header's bound on a step; false for
+    NaN)."""
+    return bool(0.0 < float(dt) <= dt_max)
 
 
 def clock_advance(hi: Any, lo: Any, dt: Any) -> tuple[Any, Any]:
@@ -460,7 +466,7 @@ class OnboardReference:
     def _fault(self, flag: int, status: int, dt: float) -> OnboardOutputRef:
         c = self.cfg
         safe = min(max(c.m * c.g, c.thrust_min), c.thrust_max)
-        if math.isfinite(dt) and dt > 0:
+        if _dt_valid(dt, self.C.QS_DT_MAX):
             self.time, self.time_lo = clock_advance(self.time, self.time_lo, dt)
         self.faults += 1
         self.flags = flag
@@ -488,7 +494,7 @@ class OnboardReference:
         dt = float(dt)
 
         # 0. validate
-        if not (math.isfinite(dt) and dt > 0.0) or not _finite(x, xdot, R):
+        if not _dt_valid(dt, self.C.QS_DT_MAX) or not _finite(x, xdot, R):
             return self._fault(C.QS_FLAG_FAULT_INPUT, C.QS_ERR_INPUT, dt)
         ortho = float(np.max(np.abs(R.T @ R - np.eye(3))))
         if not (ortho <= c.orthonormality_tol and np.linalg.det(R) > 0.0):
@@ -533,12 +539,11 @@ class OnboardReference:
         w = np.array(w, dtype=float)
         for i in range(3):
             r = c.rate_max[i]
-            if w[i] > r:
-                w[i] = r
+            if abs(w[i]) > r:
+                w[i] = math.copysign(r, w[i])
                 flags |= C.QS_FLAG_RATE_SATURATED
-            elif w[i] < -r:
-                w[i] = -r
-                flags |= C.QS_FLAG_RATE_SATURATED
+                if i < 2:  # SPEC: w1, w2 enter (8)-(9); w3 does not
+                    flags |= C.QS_FLAG_LAW_INVALID
 
         # 4. haptic feedback
         y = pn.haptic(xdot, grad, c.eta)
@@ -600,8 +605,8 @@ class OnboardReference:
         # 6. thrust: forward Euler, clamped (anti-windup)
         lam_next, clamp_flag = self._clamp_thrust(self.lam + lamdot * dt)
         flags |= clamp_flag
-        # SPEC: any saturation (thrust or rate) invalidates (7) for this step
-        if flags & (C.QS_FLAG_THRUST_SATURATED | C.QS_FLAG_LAMBDA_FLOOR | C.QS_FLAG_RATE_SATURATED):
+        # SPEC: a thrust clamp invalidates (7) for this step (as a w1/w2 clamp, above)
+        if flags & (C.QS_FLAG_THRUST_SATURATED | C.QS_FLAG_LAMBDA_FLOOR):
             flags |= C.QS_FLAG_LAW_INVALID
         if not (finite and _finite(lam_next, p, qb, qbd)):
             return self._fault(C.QS_FLAG_FAULT_NUMERIC, C.QS_ERR_NUMERIC, dt)
@@ -720,7 +725,7 @@ class MasterReference:
         """``qs_master_step``: ``(status, tau)``."""
         q = np.asarray(q, dtype=float)
         qdot = np.asarray(qdot, dtype=float)
-        if not (_finite(q, qdot, dt) and dt > 0):
+        if not (_finite(q, qdot, dt) and _dt_valid(dt, self.C.QS_DT_MAX)):
             return self.C.QS_ERR_INPUT, np.zeros(3)
         self.q_hi = np.maximum(self.q_hi, q)
         self.q_lo = np.minimum(self.q_lo, q)

@@ -31,7 +31,7 @@
  * runtime calls the generated functions through their _direct entry points (one pointer per
  * argument: no pointer or work arrays); the obstacle sums, the VP evaluation and the step's
  * working copy of the state are not on the stack: they live in the caller-owned qs_onboard_t
- * (its `work` member: scratch without meaning between calls, 304 B of the 816 B of
+ * (its `work` member: scratch without meaning between calls, 304 B of the 864 B of
  * qs_onboard_t on the Cortex-M4F).
  *
  * Include path: include/ for this header; the runtime's sources also need generated/.
@@ -63,6 +63,13 @@ typedef float qs_real;
 #define QS_VP_MAX_SUBSTEPS 16
 /** Attempts of the reader of the command mailbox's sequence lock (docs/firmware.md). */
 #define QS_MAILBOX_READ_ATTEMPTS 4
+/** Longest step accepted by qs_onboard_step and qs_master_step, s.  No control or haptic
+ *  period is longer, and a master whose measured dt reports a longer stall has long lost
+ *  its session (the link re-handshakes after about a second without feedback).  It keeps a
+ *  finite but absurd dt out of the clock: two steps of 3e38 s overflowed it to NaN for good,
+ *  after which no command aged and no feedback was accepted.  (30 is a single-instruction
+ *  float constant on the Cortex-M4F.) */
+#define QS_DT_MAX 30
 
 /* ---- status codes ------------------------------------------------------------------ */
 typedef int qs_status;
@@ -83,14 +90,16 @@ typedef int qs_status;
 #define QS_FLAG_THRUST_SATURATED  (1u << 2)  /* lambda clamped at thrust_max (anti-windup) */
 #define QS_FLAG_LAMBDA_FLOOR      (1u << 3)  /* lambda clamped at thrust_min = eps_lambda > 0 */
 #define QS_FLAG_RATE_SATURATED    (1u << 4)  /* a body rate clamped at rate_max */
-#define QS_FLAG_LAW_INVALID       (1u << 5)  /* a rate or the thrust was clamped this step
-                                               (RATE_SATURATED, THRUST_SATURATED or
-                                               LAMBDA_FLOOR): (7) does not hold */
+#define QS_FLAG_LAW_INVALID       (1u << 5)  /* w1 or w2 (RATE_SATURATED on those axes) or
+                                               the thrust (THRUST_SATURATED, LAMBDA_FLOOR)
+                                               was clamped this step: (7) does not hold
+                                               (w3 does not enter (7)-(9)) */
 #define QS_FLAG_VP_SUBSTEPPED     (1u << 6)  /* the VP step was split near an obstacle */
 #define QS_FLAG_VP_STEP_LIMITED   (1u << 7)  /* a VP (sub-)step was longer than
                                                vp_step_fraction times the clearance to the
                                                nearest r_in: its displacement was limited */
-#define QS_FLAG_FAULT_INPUT       (1u << 8)  /* non-finite (or absurd) x, xdot, R or dt */
+#define QS_FLAG_FAULT_INPUT       (1u << 8)  /* non-finite x, xdot, R or dt, or dt not in
+                                               (0, QS_DT_MAX] */
 #define QS_FLAG_FAULT_ATTITUDE    (1u << 9)  /* R not orthonormal within orthonormality_tol */
 #define QS_FLAG_FAULT_NUMERIC     (1u << 10) /* a computed value was not finite */
 #define QS_FLAG_MAILBOX_BUSY      (1u << 11) /* command mailbox kept changing: previous command
@@ -246,6 +255,9 @@ typedef struct {
   qs_real filter_h;             /* s, valid if filter_valid */
   qs_real filter_transition[4]; /* column-major 2 x 2 (qs_filter_transition) */
   int filter_valid;             /* 0 until a finite transition is kept (init: 0) */
+  /* All zero (init's memset), never written: the sums the first active obstacle of a VP
+   * evaluation starts from (a constant in flash would cost its 52 bytes there). */
+  qs_vp_term_sums_t zero_terms;
   qs_onboard_work_t work; /* scratch of init and step (no meaning between calls) */
 } qs_onboard_t;
 
@@ -318,21 +330,21 @@ qs_status qs_onboard_on_command(qs_onboard_t* s, const qs_real q[3], uint64_t se
  *  only (not concurrently with qs_onboard_step). */
 qs_status qs_onboard_set_yaw_rate(qs_onboard_t* s, qs_real w3);
 
-/** One control period of length dt (s, finite, > 0), as specified in docs/firmware.md:
+/** One control period of length dt (s, in (0, QS_DT_MAX]), as specified in docs/firmware.md:
  *  command from the mailbox (with the link-timeout ramp), reference p and derivatives from
  *  qs_vp (11), (13), (14), controller (8)-(10) with heading law and rate limits, haptic
  *  feedback (18), VP Taylor step with obstacle-aware sub-steps and the exact filter step
  *  (12), forward-Euler lambda with thrust limits.  Measured x (m, NED), xdot (m/s),
  *  R (column-major, body to inertial).  Returns QS_OK.
- *  Fault path (docs/firmware.md item 8): on non-finite dt, x, xdot or R, or dt <= 0
- *  (QS_FLAG_FAULT_INPUT; finiteness is tested on sums, so finite values whose sum
+ *  Fault path (docs/firmware.md item 8): on non-finite dt, x, xdot or R, or dt not in
+ *  (0, QS_DT_MAX] (QS_FLAG_FAULT_INPUT; finiteness is tested on sums, so finite values whose sum
  *  overflows, |value| near FLT_MAX / 16 or DBL_MAX / 16, are refused too: docs/firmware.md
  *  "Finiteness"), or R not orthonormal (QS_FLAG_FAULT_ATTITUDE), returns
  *  QS_ERR_INPUT; if a computed value is not finite (QS_FLAG_FAULT_NUMERIC), QS_ERR_NUMERIC.
  *  Both output the safe command: lam = m g clamped to [thrust_min, thrust_max], w = y =
  *  v_e = pdot = 0, phi = 0, p = the unchanged VP position, flags = that one fault flag; the
  *  state (lambda, filter, p, q_used) is not advanced, s->faults is counted, and the clock
- *  (s->time, s->time_lo) advances by dt only if dt is finite and > 0.
+ *  (s->time, s->time_lo) advances by dt only if dt is in (0, QS_DT_MAX].
  *  Command age: (s->time - t) + s->time_lo (compensated clock, docs/firmware.md "Clock");
  *  a command stamped ahead of the clock (t > s->time when the step reads it) would not age,
  *  so it is aged from that step instead (counted in s->stamps_ahead).
@@ -404,11 +416,12 @@ qs_status qs_master_init(qs_master_t* s, const qs_master_config_t* cfg);
  *  Not reentrant: call from the haptic loop, between qs_master_step calls. */
 qs_status qs_master_on_feedback(qs_master_t* s, const qs_real y[3], qs_real t_k);
 
-/** Haptic-rate step of length dt (s, finite, > 0) with the device position q (m) and velocity
+/** Haptic-rate step of length dt (s, in (0, QS_DT_MAX]) with the device position q (m) and velocity
  *  qdot (m/s): q_hi = max(q_hi, q), q_lo = min(q_lo, q), q_last = q, the clock (time,
  *  time_lo) advances by dt (compensated, docs/firmware.md "Clock"), and
  *  tau = qs_master(q, qdot, ybar, B, K1, K) (N) of (19) with the current ybar.
- *  Non-finite q, qdot or dt, or dt <= 0: QS_ERR_INPUT, tau = 0, state unchanged; a
+ *  Non-finite q, qdot or dt, or dt not in (0, QS_DT_MAX]: QS_ERR_INPUT, tau = 0, state
+ *  unchanged; a
  *  non-finite tau (overflow): QS_ERR_NUMERIC, tau = 0 (q is recorded and the clock
  *  advances, as on success).  NULL s, q, qdot:
  *  QS_ERR_NULL (tau = 0 if tau is not NULL); NULL tau: QS_ERR_NULL, nothing done. */

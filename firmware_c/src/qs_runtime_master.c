@@ -85,7 +85,8 @@ qs_status qs_master_step(qs_master_t* s, const qs_real q[3], const qs_real qdot[
   if (s == NULL || q == NULL || qdot == NULL) {
     return QS_ERR_NULL;
   }
-  if (!(qs_finite((qs_sum_n(q, 3) + qs_sum_n(qdot, 3)) + dt) && dt > QS_R(0))) {
+  if (!(qs_finite((qs_sum_n(q, 3) + qs_sum_n(qdot, 3)) + dt) && dt > QS_R(0) &&
+        dt <= QS_R(QS_DT_MAX))) {
     return QS_ERR_INPUT;
   }
   for (i = 0; i < 3; ++i) {

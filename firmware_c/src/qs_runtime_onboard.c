@@ -199,9 +199,8 @@ static void qs_filter_accel(qs_real bp, const qs_real q[3], const qs_real qbar[3
 static int qs_eval_vp(qs_onboard_t* s, const qs_real p[3], const qs_real qbar[3],
                       const qs_real qbar_dot[3], const qs_real q[3], qs_vp_eval_t* o)
 {
-  static const qs_vp_term_sums_t no_terms = {0, {0, 0, 0}, {0, 0, 0, 0, 0, 0, 0, 0, 0}};
   qs_vp_sums_t* sum = &s->work.vp_sums;
-  const qs_vp_term_sums_t* terms = &no_terms; /* the sums so far (from zero, as qs_vp) */
+  const qs_vp_term_sums_t* terms = &s->zero_terms; /* the sums so far (from zero, as qs_vp) */
   qs_real clearance = QS_R(0);
   int has_obstacle = 0;
   int n_active = 0;
@@ -771,7 +770,7 @@ static qs_status qs_step(qs_onboard_t* s, const qs_real x[3], const qs_real xdot
   /* R by columns: short sums that the compiler unrolls. */
   if (!(qs_finite(((dt + qs_sum_n(x, 3)) + qs_sum_n(xdot, 3)) +
                   ((qs_sum_n(&R[0], 3) + qs_sum_n(&R[3], 3)) + qs_sum_n(&R[6], 3))) &&
-        dt > QS_R(0))) {
+        dt > QS_R(0) && dt <= QS_R(QS_DT_MAX))) {
     return qs_fault(s, QS_FLAG_FAULT_INPUT, QS_ERR_INPUT, out);
   }
   if (!qs_orthonormal(R, c->orthonormality_tol)) {
@@ -790,17 +789,20 @@ static qs_status qs_step(qs_onboard_t* s, const qs_real x[3], const qs_real xdot
   {
     qs_ctrl_eval_t ctl;
     qs_real y[3];
+    int law = 0;
     if (!qs_eval_controller(s, x, xdot, R, vp, qs_heading_w3(s, R), &ctl)) {
       goto numeric_fault;
     }
     for (i = 0; i < 3; ++i) {
-      if (ctl.w[i] > c->rate_max[i]) {
-        ctl.w[i] = c->rate_max[i];
+      const qs_real lim = c->rate_max[i];
+      if (!(qs_abs(ctl.w[i]) <= lim)) {
+        ctl.w[i] = (ctl.w[i] > QS_R(0)) ? lim : -lim;
         flags |= QS_FLAG_RATE_SATURATED;
-      } else if (ctl.w[i] < -c->rate_max[i]) {
-        ctl.w[i] = -c->rate_max[i];
-        flags |= QS_FLAG_RATE_SATURATED;
+        law |= i < 2;
       }
+    }
+    if (law) { /* w3 does not enter (7)-(9): (7) holds with it clamped */
+      flags |= QS_FLAG_LAW_INVALID;
     }
     if (!qs_eval_haptic(s, xdot, vp->grad_phi, y)) {
       goto numeric_fault;
@@ -895,7 +897,7 @@ static qs_status qs_step(qs_onboard_t* s, const qs_real x[3], const qs_real xdot
     goto numeric_fault;
   }
   lam_new = qs_clamp_thrust(c, lam_new, &flags);
-  if (flags & (QS_FLAG_RATE_SATURATED | QS_FLAG_THRUST_SATURATED | QS_FLAG_LAMBDA_FLOOR)) {
+  if (flags & (QS_FLAG_THRUST_SATURATED | QS_FLAG_LAMBDA_FLOOR)) {
     flags |= QS_FLAG_LAW_INVALID;
   }
 
@@ -933,7 +935,7 @@ qs_status qs_onboard_step(qs_onboard_t* s, const qs_real x[3], const qs_real xdo
   }
   st = qs_step(s, x, xdot, R, dt, out);
   /* Item 7 / 8: the clock advances by dt after a step and after a fault, if dt is valid. */
-  if (qs_finite(dt) && dt > QS_R(0)) {
+  if (dt > QS_R(0) && dt <= QS_R(QS_DT_MAX)) { /* false for NaN */
     qs_clock_advance(&s->time, &s->time_lo, dt);
   }
   return st;

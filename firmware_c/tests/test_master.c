@@ -114,6 +114,9 @@ static void test_master_step_tau_and_extremes(void)
     QS_CHECK(qs_master_step(&s, q1, bad, QS_R(0.001), tau) == QS_ERR_INPUT);
     QS_CHECK(qs_master_step(&s, q1, qd, 0, tau) == QS_ERR_INPUT);
     QS_CHECK(qs_master_step(&s, q1, qd, (qs_real)NAN, tau) == QS_ERR_INPUT);
+    /* finite but no haptic period: refused (two of 3e38 made the clock NaN for good) */
+    QS_CHECK(qs_master_step(&s, q1, qd, QS_R(QS_DT_MAX) * QS_R(1.001), tau) == QS_ERR_INPUT);
+    QS_CHECK(qs_master_step(&s, q1, qd, QS_R(3e38), tau) == QS_ERR_INPUT);
     QS_CHECK(memcmp(&before, &s, sizeof s) == 0);
     QS_CHECK(qs_master_step(NULL, q1, qd, QS_R(0.001), tau) == QS_ERR_NULL);
     QS_CHECK(qs_master_step(&s, q1, qd, QS_R(0.001), NULL) == QS_ERR_NULL);

@@ -1123,7 +1123,24 @@ static void test_input_finiteness_as_a_sum(void)
     QS_CHECK(qs_onboard_step(&s, x, ZERO3, I3, QS_R(0.01), &out) == QS_ERR_INPUT);
     check_safe_output(&s, &out, QS_FLAG_FAULT_INPUT);
   }
-  QS_CHECK(s.steps == 0u && s.faults == 16u * 3u + 2u);
+  { /* a finite dt longer than QS_DT_MAX is no control period: an input fault, and the clock
+     * does not advance (two steps of 3e38 made it NaN, and the link timeout never fired) */
+    const qs_real t0 = s.time;
+    const qs_real t0_lo = s.time_lo;
+    const qs_real long_dts[2] = {QS_R(QS_DT_MAX) * QS_R(1.001), QS_R(3e38)};
+    int k;
+    for (k = 0; k < 2; ++k) {
+      QS_CHECK(qs_onboard_step(&s, ZERO3, ZERO3, I3, long_dts[k], &out) == QS_ERR_INPUT);
+      check_safe_output(&s, &out, QS_FLAG_FAULT_INPUT);
+      QS_CHECK(s.time == t0 && s.time_lo == t0_lo);
+    }
+  }
+  QS_CHECK(s.steps == 0u && s.faults == 16u * 3u + 4u);
+  { /* QS_DT_MAX itself is a step */
+    const qs_real t0 = s.time;
+    QS_CHECK(qs_onboard_step(&s, ZERO3, ZERO3, I3, QS_R(QS_DT_MAX), &out) == QS_OK);
+    QS_CHECK(s.time == t0 + QS_R(QS_DT_MAX) && s.steps == 1u);
+  }
 }
 
 static void test_numeric_fault(void)
@@ -1315,6 +1332,10 @@ static void test_rate_limits_and_heading(void)
   QS_CHECK(qs_onboard_step(&s, ZERO3, ZERO3, I3, QS_R(0.01), &out) == QS_OK);
   QS_CHECK(out.w[2] == -c.rate_max[2]);
   QS_CHECK(out.flags & QS_FLAG_RATE_SATURATED);
+  /* w3 alone clamped, at hover: w3 does not enter (7)-(9), so the law still holds */
+  QS_CHECK(out.w[0] > -c.rate_max[0] && out.w[0] < c.rate_max[0]);
+  QS_CHECK(out.w[1] > -c.rate_max[1] && out.w[1] < c.rate_max[1]);
+  QS_CHECK(!(out.flags & (QS_FLAG_LAW_INVALID | QS_FLAG_THRUST_SATURATED | QS_FLAG_LAMBDA_FLOOR)));
 }
 
 /* ---- VP ---------------------------------------------------------------------------------------- */
