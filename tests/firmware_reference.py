@@ -431,7 +431,8 @@ class OnboardReference:
         """``qs_onboard_on_command``."""
         C, mb = self.C, self.mailbox
         q = np.asarray(q, dtype=float)
-        if not _finite(q, t):
+        # SPEC: a NaN or an infinity in q, or |q|_1 above QS_COMMAND_MAX, or t not finite
+        if not (math.isfinite(t) and float(np.sum(np.abs(q))) <= C.QS_COMMAND_MAX):
             mb.ignored += 1  # SPEC: "ignored and counted"
             return C.QS_ERR_INPUT
         if mb.has_command and not int(seq) > mb.seq:

@@ -70,6 +70,13 @@ typedef float qs_real;
  *  after which no command aged and no feedback was accepted.  (30 is a single-instruction
  *  float constant on the Cortex-M4F.) */
 #define QS_DT_MAX 30
+/** Largest command qs_onboard_on_command accepts, m, in |q|_1 = |q0| + |q1| + |q2|.  q(k) is
+ *  a master device position (a haptic workspace is well under a metre), and eta q is the
+ *  VP's velocity; a finite but absurd q (a buggy master) could otherwise drive the VP where
+ *  the float derivatives overflow near an obstacle, which faults every later step
+ *  (docs/firmware.md item 5).  (16 is a single-instruction float constant on the
+ *  Cortex-M4F.) */
+#define QS_COMMAND_MAX 16
 
 /* ---- status codes ------------------------------------------------------------------ */
 typedef int qs_status;
@@ -311,9 +318,9 @@ qs_status qs_onboard_init(qs_onboard_t* s, const qs_onboard_config_t* cfg, const
  *  resolves the clock to 2^-24 t, e.g. 3.9 ms at 18-36 h: the link timeout fires to within
  *  that, docs/firmware.md "Clock").  Accepted (QS_OK, mailbox.accepted counted) only if it
  *  is the first or seq is greater than every accepted one; else QS_ERR_STALE (older or duplicate,
- *  mailbox.ignored counted).  Non-finite q or t (tested as their sum: docs/firmware.md
- *  "Finiteness"): QS_ERR_INPUT, ignored and counted in mailbox.ignored.  NULL s or q:
- *  QS_ERR_NULL.
+ *  mailbox.ignored counted).  Non-finite t, or q not finite or above QS_COMMAND_MAX in
+ *  |q0| + |q1| + |q2| (a NaN or an infinity fails that test too): QS_ERR_INPUT, ignored and
+ *  counted in mailbox.ignored.  NULL s or q: QS_ERR_NULL.
  *  Concurrency: the single writer of the mailbox.  May run in an interrupt or another thread
  *  concurrently with qs_onboard_step; it is wait-free (no loop), touches only s->mailbox and
  *  publishes the command under the mailbox's sequence lock (generation odd while writing,

@@ -514,7 +514,9 @@ qs_status qs_onboard_on_command(qs_onboard_t* s, const qs_real q[3], uint64_t se
     return QS_ERR_NULL;
   }
   mb = &s->mailbox;
-  if (!qs_finite(qs_sum_n(q, 3) + t)) {
+  /* false for a NaN or an infinity in q (or a sum that overflows) and for t not finite */
+  if (!(qs_finite(t) &&
+        (qs_abs(q[0]) + qs_abs(q[1])) + qs_abs(q[2]) <= QS_R(QS_COMMAND_MAX))) {
     mb->ignored = mb->ignored + 1u;
     return QS_ERR_INPUT;
   }

@@ -494,9 +494,9 @@ static void test_config_finiteness_of_every_field(void)
   }
 }
 
-/* on_command tests q and t as one sum: a NaN or an infinity in any of the four, opposite
- * infinities, or a finite q whose sum overflows, are ignored as QS_ERR_INPUT and counted;
- * the mailbox keeps the last accepted command. */
+/* on_command refuses a NaN or an infinity in any of q and t, opposite infinities, a finite q
+ * whose sum overflows, and a finite q above QS_COMMAND_MAX in |q|_1, as QS_ERR_INPUT,
+ * counted; the mailbox keeps the last accepted command.  QS_COMMAND_MAX itself passes. */
 static void test_on_command_finiteness_of_every_value(void)
 {
   const qs_real q_ok[3] = {QS_R(0.1), QS_R(0.2), QS_R(0.3)};
@@ -519,12 +519,22 @@ static void test_on_command_finiteness_of_every_value(void)
   {
     const qs_real opposite[3] = {(qs_real)INFINITY, (qs_real)-INFINITY, 0};
     const qs_real huge[3] = {HUGE_FINITE, HUGE_FINITE, 0};
+    /* |q|_1 = 16.5 m and 1.2e5 m: a review's probe latched a numeric fault with the latter */
+    const qs_real far[3] = {QS_R(QS_COMMAND_MAX) / 2, QS_R(-8.25), 0};
+    const qs_real absurd[3] = {QS_R(-120033.891), QS_R(17205.0371), 0};
     QS_CHECK(qs_onboard_on_command(&s, opposite, seq++, 0) == QS_ERR_INPUT);
     QS_CHECK(qs_onboard_on_command(&s, huge, seq++, 0) == QS_ERR_INPUT);
-    ignored += 2u;
+    QS_CHECK(qs_onboard_on_command(&s, far, seq++, 0) == QS_ERR_INPUT);
+    QS_CHECK(qs_onboard_on_command(&s, absurd, seq++, 0) == QS_ERR_INPUT);
+    ignored += 4u;
   }
   QS_CHECK(s.mailbox.ignored == ignored && s.mailbox.accepted == 1u && s.mailbox.seq == 1u);
   QS_CHECK(s.mailbox.q[0] == q_ok[0] && s.mailbox.q[1] == q_ok[1] && s.mailbox.q[2] == q_ok[2]);
+  {
+    const qs_real edge[3] = {QS_R(QS_COMMAND_MAX) / 2, QS_R(-4), QS_R(4)}; /* |q|_1 = 16 */
+    QS_CHECK(qs_onboard_on_command(&s, edge, seq++, 0) == QS_OK);
+    QS_CHECK(s.mailbox.q[0] == edge[0] && s.mailbox.accepted == 2u);
+  }
 }
 
 /* The first non-positive margin of qs_gain_margins refuses the gains with QS_ERR_GAIN(i). */
@@ -1556,7 +1566,7 @@ static void test_vp_rounding_never_reaches_r_in(void)
       qs_onboard_t s;
       qs_onboard_output_t out;
       const qs_real x0[3] = {(qs_real)origins[o], 0, 0};
-      const qs_real q[3] = {QS_R(100.0), 0, 0};
+      const qs_real q[3] = {QS_R(QS_COMMAND_MAX), 0, 0}; /* the largest accepted */
       double min_clearance = 1e9;
       int faults = 0;
       int n;
