@@ -14,8 +14,10 @@ Exit codes: 0 the run completed and its sanity checks hold (fig1: the VP never i
 ``r_in``, ``int f_h' q_dot >= -(E0 + E_dev(0))``, no onboard fault, lambda > 0; track: the
 measured V2 decay rate at least the guaranteed one; adversarial: the bound holds with PSPM;
 sweep: every claim of :data:`quadstep.sim.sweep.SWEEP_CLAIMS` that counts held in every run);
-1 a sanity check failed (named on stderr); 2 an unreadable configuration, an ``--out`` that
-cannot take the output (checked before the run) or a failed run.
+1 a sanity check failed (named on stderr); 2 an unreadable configuration, a scenario the
+simulation refuses (:class:`quadstep.sim.scenarios.ScenarioError`, e.g. ``[master] rate_hz``,
+the tick rate, not a multiple of the 200 Hz control and 100 Hz command rates), an ``--out``
+that cannot take the output (checked before the run) or a failed run.
 """
 
 from __future__ import annotations
