@@ -302,13 +302,37 @@ def load(
 # --------------------------------------------------------------------------------------
 
 
-def _vec3(value: Any, name: str) -> tuple[float, float, float]:
-    arr = np.asarray(value, dtype=float).reshape(-1)
-    if arr.size == 1:
+def _numbers(value: Any, name: str, shapes: tuple[tuple[int, ...], ...]) -> np.ndarray:
+    """``value`` as an array of one of ``shapes`` (not copied when it is one); anything else
+    is refused naming ``name``: not numbers (``None`` would become NaN, a string would be
+    parsed, a complex value would lose its imaginary part) or another shape (numpy would
+    broadcast a scalar or a row into the C arrays).  On every step: kept to two tests."""
+    raw = value if type(value) is np.ndarray else np.asarray(value)
+    if raw.dtype.kind not in "biuf":
+        raise TypeError(
+            f"{name} must be real numbers, got {type(value).__name__} (dtype {raw.dtype})"
+        )
+    if raw.shape not in shapes:
+        want = " or ".join(str(s) for s in shapes)
+        raise ValueError(f"{name} must have shape {want}, got {raw.shape}")
+    return raw
+
+
+def _vec3(value: Any, name: str, per_axis: bool = True) -> tuple[float, float, float]:
+    """A configuration 3-vector as floats: 3 numbers, or (``per_axis``: a gain or limit per
+    axis) one number for all three axes; a position takes 3 numbers only."""
+    arr = _numbers(value, name, ((), (3,)) if per_axis else _SHAPE3).astype(float)
+    if arr.shape == ():
         arr = np.repeat(arr, 3)
-    if arr.size != 3:
-        raise ValueError(f"{name} must have 3 elements, got {np.shape(value)}")
     return (float(arr[0]), float(arr[1]), float(arr[2]))
+
+
+_SHAPE3 = ((3,),)
+
+
+def _point3(value: Any, name: str) -> np.ndarray:
+    """A 3-vector that is a point or a velocity (x, xdot, q, y): exactly 3 numbers."""
+    return _numbers(value, name, _SHAPE3)
 
 
 @dataclass(frozen=True)
@@ -389,7 +413,12 @@ class OnboardConfig:
         obstacles = tuple(
             o
             if isinstance(o, Obstacle)
-            else Obstacle(_vec3(o[0], "obstacle position"), float(o[1]), float(o[2]), float(o[3]))
+            else Obstacle(
+                _vec3(o[0], "obstacle position", per_axis=False),
+                float(o[1]),
+                float(o[2]),
+                float(o[3]),
+            )
             for o in self.obstacles
         )
         c, s = (float(v) for v in self.heading_ref)
@@ -451,7 +480,11 @@ class MasterConfig:
         values.update(overrides)
         v = cls(**values)
         return dataclasses.replace(
-            v, B=_vec3(v.B, "B"), K1=_vec3(v.K1, "K1"), K=_vec3(v.K, "K"), q0=_vec3(v.q0, "q0")
+            v,
+            B=_vec3(v.B, "B"),
+            K1=_vec3(v.K1, "K1"),
+            K=_vec3(v.K, "K"),
+            q0=_vec3(v.q0, "q0", per_axis=False),
         )
 
 
@@ -647,9 +680,9 @@ class FirmwareLibrary:
         """Call ``qs_onboard_init`` without raising: ``(status, qs_onboard_t*)``."""
         state = self.ffi.new("qs_onboard_t*")
         cfg = self.onboard_config_struct(config)
-        x = self.ffi.new("qs_real[3]", [float(v) for v in _vec3(x0, "x0")])
-        v = self.ffi.new("qs_real[3]", [float(u) for u in _vec3(xdot0, "xdot0")])
-        R = self.ffi.new("qs_real[9]", [float(u) for u in _column_major(R0)])
+        x = self.ffi.new("qs_real[3]", [float(v) for v in _point3(x0, "x0")])
+        v = self.ffi.new("qs_real[3]", [float(u) for u in _point3(xdot0, "xdot0")])
+        R = self.ffi.new("qs_real[9]", [float(u) for u in _column_major(R0, "R0")])
         return int(self.lib.qs_onboard_init(state, cfg, x, v, R)), state
 
     def master(self, config: MasterConfig) -> Master:
@@ -657,15 +690,15 @@ class FirmwareLibrary:
         return Master(self, config)
 
 
-def _column_major(R: Sequence[float] | np.ndarray | None) -> np.ndarray:
+_R_SHAPES = ((3, 3), (9,))
+
+
+def _column_major(R: Sequence[float] | np.ndarray | None, name: str = "R") -> np.ndarray:
+    """``R`` (3x3, or 9 numbers already column-major) as 9 column-major floats."""
     if R is None:
         return np.eye(3).ravel()
-    arr = np.asarray(R, dtype=float)
-    if arr.shape == (3, 3):
-        return arr.ravel(order="F")
-    if arr.size == 9:
-        return arr.reshape(9)
-    raise ValueError(f"R must be 3x3 or 9 column-major numbers, got shape {arr.shape}")
+    arr = _numbers(R, f"{name} (3x3, or 9 column-major numbers)", _R_SHAPES).astype(float)
+    return arr.ravel(order="F") if arr.shape == (3, 3) else arr
 
 
 class Onboard:
@@ -730,8 +763,14 @@ class Onboard:
     # ---- calls ------------------------------------------------------------------------
 
     def on_command(self, q: Sequence[float] | np.ndarray, seq: int, t: float) -> int:
-        """``qs_onboard_on_command``: returns ``QS_OK``, ``QS_ERR_STALE`` or ``QS_ERR_INPUT``."""
-        self._qv[:] = q
+        """``qs_onboard_on_command``: returns ``QS_OK``, ``QS_ERR_STALE`` or ``QS_ERR_INPUT``.
+
+        Raises
+        ------
+        TypeError, ValueError
+            If ``q`` is not 3 real numbers.
+        """
+        self._qv[:] = _point3(q, "q")
         return int(self._lib_cmd(self.state, self._q, int(seq), float(t)))
 
     def set_yaw_rate(self, w3: float) -> int:
@@ -752,10 +791,15 @@ class Onboard:
         OnboardOutput
             Status (``QS_OK``, ``QS_ERR_INPUT`` or ``QS_ERR_NUMERIC``) and the output struct.
             Faults do not raise: the output is then the safe command.
+
+        Raises
+        ------
+        TypeError, ValueError
+            If ``x`` or ``xdot`` is not 3 real numbers, or ``R`` not 3x3 or 9 of them.
         """
-        self._xv[:] = x
-        self._xdotv[:] = xdot
-        R = np.asarray(R)
+        self._xv[:] = _point3(x, "x")
+        self._xdotv[:] = _point3(xdot, "xdot")
+        R = _numbers(R, "R (3x3, or 9 column-major numbers)", _R_SHAPES)
         if R.ndim == 2:
             self._Rm[...] = R
         else:
@@ -904,15 +948,27 @@ class Master:
     def step(
         self, q: Sequence[float] | np.ndarray, qdot: Sequence[float] | np.ndarray, dt: float
     ) -> MasterStep:
-        """``qs_master_step``: records ``q`` and returns ``tau`` of (19)."""
-        self._qv[:] = q
-        self._qdotv[:] = qdot
+        """``qs_master_step``: records ``q`` and returns ``tau`` of (19).
+
+        Raises
+        ------
+        TypeError, ValueError
+            If ``q`` or ``qdot`` is not 3 real numbers.
+        """
+        self._qv[:] = _point3(q, "q")
+        self._qdotv[:] = _point3(qdot, "qdot")
         status = int(self.fw.lib.qs_master_step(self.state, self._q, self._qdot, dt, self._tau))
         return MasterStep(status, self._tauv.copy())
 
     def on_feedback(self, y: Sequence[float] | np.ndarray, t_k: float) -> int:
-        """``qs_master_on_feedback``: PSPM over the interval closed at ``t_k``."""
-        self._yv[:] = y
+        """``qs_master_on_feedback``: PSPM over the interval closed at ``t_k``.
+
+        Raises
+        ------
+        TypeError, ValueError
+            If ``y`` is not 3 real numbers.
+        """
+        self._yv[:] = _point3(y, "y")
         return int(self.fw.lib.qs_master_on_feedback(self.state, self._y, float(t_k)))
 
     @property

@@ -546,6 +546,40 @@ def test_cdef_covers_every_header_declaration(fw):
     assert fw.ffi.sizeof("qs_real") == fw.dtype.itemsize
 
 
+def test_wrappers_refuse_inputs_that_are_not_their_numbers(fw, base_cfg):
+    """Each array goes to C as exactly its shape of real numbers: numpy would broadcast a
+    scalar position to (x, x, x) or a 1x3 R by rows, parse strings, turn None into NaN and
+    drop imaginary parts, and a (1, 3, 3) R0 was flattened row-major (transposed)."""
+    uav = fw.onboard(base_cfg)
+    master = fw.master(fb.MasterConfig.from_config(qconfig.load(HUMMINGBIRD)))
+    eye, zero = np.eye(3), np.zeros(3)
+    refused = [
+        (lambda: uav.step(0.3, zero, eye, 0.005), ValueError, r"x must have shape \(3,\)"),
+        (lambda: uav.step(zero, zero, eye[:1], 0.005), ValueError, r"R .* got \(1, 3\)"),
+        (lambda: uav.step(["0", "0", "0"], zero, eye, 0.005), TypeError, "x must be real"),
+        (lambda: uav.step(None, zero, eye, 0.005), TypeError, "x must be real numbers"),
+        (lambda: uav.step(zero, zero[:2], eye, 0.005), ValueError, "xdot must have shape"),
+        (lambda: uav.on_command(0.01, 1, 0.0), ValueError, r"q must have shape \(3,\)"),
+        (lambda: uav.on_command(np.array([1j, 0, 0]), 1, 0.0), TypeError, "complex128"),
+        (lambda: fw.onboard(base_cfg, 2.0), ValueError, r"x0 must have shape \(3,\)"),
+        (lambda: fw.onboard(base_cfg, zero, zero, eye[None]), ValueError, r"\(1, 3, 3\)"),
+        (lambda: master.step(0.01, zero, 1e-3), ValueError, r"q must have shape \(3,\)"),
+        (lambda: master.step(zero, "abc", 1e-3), TypeError, "qdot must be real"),
+        (lambda: master.on_feedback([0.0, 0.0], 0.0), ValueError, "y must have shape"),
+    ]
+    for call, kind, message in refused:
+        with pytest.raises(kind, match=message):
+            call()
+    assert uav.state.steps == 0 and uav.state.mailbox.accepted == 0  # nothing reached C
+    # what they take: 3 numbers (lists, ints, arrays), R as 3x3 or 9 column-major numbers
+    tilted = np.array([[1.0, 0, 0], [0, 0.8, -0.6], [0, 0.6, 0.8]])
+    a = fw.onboard(base_cfg).step([0, 0, 0], (0, 0, 0), tilted, 0.005)
+    b = fw.onboard(base_cfg).step(zero, zero, tilted.ravel(order="F"), 0.005)
+    assert a.status == b.status == fw.lib.QS_OK
+    np.testing.assert_array_equal(a.w, b.w)
+    assert uav.on_command([0, 0, 0], 1, 0.0) == fw.lib.QS_OK
+
+
 def test_constants_match_header_text(fw, C):
     for name, value in C.values.items():
         if hasattr(fw.lib, name):
