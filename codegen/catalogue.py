@@ -47,7 +47,7 @@ __all__ = ["DEFAULT_OBSTACLES", "catalogue", "margin_names"]
 DEFAULT_OBSTACLES = 4
 
 _GAINS_DOC = (
-    "(m [kg], g [m/s^2], b [N s/m], k [N/m], gamma [N/s^2 per m/s], alpha [1/s], eps [1/s])"
+    "(m [kg], g [m/s^2], b [N s/m], k [N/m], gamma [N/m: N/s per m/s], alpha [1/s], eps [1/s])"
 )
 
 
@@ -185,7 +185,7 @@ def _build_filter() -> casadi.Function:
 
 
 _FILTER_TRANSITION = Arg(
-    "transition", 2, 2, "-, s, 1/s, -", "(12)", "exp(A dt) of one axis (column-major)"
+    "transition", 2, 2, "-, 1/s, s, -", "(12)", "exp(A dt) of one axis (column-major)"
 )
 _FILTER_TRANSITION_IN = (_FILTER_IN[3], _FILTER_IN[4])
 _FILTER_APPLY_IN = (*_FILTER_IN[0:3], _FILTER_TRANSITION)

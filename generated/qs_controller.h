@@ -46,7 +46,7 @@ extern "C" {
  *   arg[6]  xd_ddot   3x1   3      m/s^2  (3)          second derivative of x_d
  *   arg[7]  xd_dddot  3x1   3      m/s^3  (10)         third derivative of x_d
  *   arg[8]  w3        1x1   1      rad/s  (9)          yaw rate command, passed through to w[2]
- *   arg[9]  gains     7x1   7      mixed  (3),(5),(7)  gains (m [kg], g [m/s^2], b [N s/m], k [N/m], gamma [N/s^2 per m/s], alpha [1/s], eps [1/s])
+ *   arg[9]  gains     7x1   7      mixed  (3),(5),(7)  gains (m [kg], g [m/s^2], b [N s/m], k [N/m], gamma [N/m: N/s per m/s], alpha [1/s], eps [1/s])
  *
  * Outputs: res[i] receives a dense, column-major array of numel reals (every entry
  * is written, structural zeros included); a NULL res[i] is skipped.

@@ -39,7 +39,7 @@ extern "C" {
  *   arg[0]  qbar        3x1   3      q units       (12)  filter output qbar at t
  *   arg[1]  qbar_dot    3x1   3      q units/s     (12)  qbar_dot at t
  *   arg[2]  q           3x1   3      q units       (12)  received master command q(k), held over the step
- *   arg[3]  transition  2x2   4      -, s, 1/s, -  (12)  exp(A dt) of one axis (column-major)
+ *   arg[3]  transition  2x2   4      -, 1/s, s, -  (12)  exp(A dt) of one axis (column-major)
  *
  * Outputs: res[i] receives a dense, column-major array of numel reals (every entry
  * is written, structural zeros included); a NULL res[i] is skipped.

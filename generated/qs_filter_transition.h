@@ -42,7 +42,7 @@ extern "C" {
  * Outputs: res[i] receives a dense, column-major array of numel reals (every entry
  * is written, structural zeros included); a NULL res[i] is skipped.
  *           name        size  numel  units         eq.   meaning
- *   res[0]  transition  2x2   4      -, s, 1/s, -  (12)  exp(A dt) of one axis (column-major)
+ *   res[0]  transition  2x2   4      -, 1/s, s, -  (12)  exp(A dt) of one axis (column-major)
  *
  * Work arrays: arg[] and res[] need QS_FILTER_TRANSITION_SZ_ARG and QS_FILTER_TRANSITION_SZ_RES pointers,
  * iw[] QS_FILTER_TRANSITION_SZ_IW casadi_ints and w[] QS_FILTER_TRANSITION_SZ_W reals; a size of 0 allows NULL.

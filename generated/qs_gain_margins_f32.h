@@ -34,7 +34,7 @@ extern "C" {
  * Inputs: arg[i] points to a dense, column-major array of numel reals; a NULL
  * arg[i] reads as all zeros.
  *           name    size  numel  units           eq.          meaning
- *   arg[0]  gains   7x1   7      mixed           (3),(5),(7)  gains (m [kg], g [m/s^2], b [N s/m], k [N/m], gamma [N/s^2 per m/s], alpha [1/s], eps [1/s])
+ *   arg[0]  gains   7x1   7      mixed           (3),(5),(7)  gains (m [kg], g [m/s^2], b [N s/m], k [N/m], gamma [N/m: N/s per m/s], alpha [1/s], eps [1/s])
  *   arg[1]  eta     1x1   1      m/s per q unit  (11)         velocity scale
  *   arg[2]  bp      1x1   1      1/s             (12)         filter b' (k' = b'^2)
  *   arg[3]  epsbar  1x1   1      1/s             (15)         V_p cross-term weight eps_bar

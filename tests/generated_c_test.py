@@ -7,6 +7,7 @@ users compile into flight code.
 from __future__ import annotations
 
 import json
+import math
 import re
 from pathlib import Path
 
@@ -109,6 +110,27 @@ def test_argument_order_is_the_contract():
         by_name["qs_controller"]["inputs"][2]["rows"],
         by_name["qs_controller"]["inputs"][9]["rows"],
     ) == (3, 7)
+
+
+def test_transition_units_are_in_its_column_major_order():
+    """The header's units of exp(A dt), in the column-major order it documents: scaling time
+    by a (b' -> b'/a, dt -> a dt) keeps the state's [m, m/s] transfer dimensionless on the
+    diagonal and scales T10 [1/s] by 1/a and T01 [s] by a (the closed form of the critically
+    damped axis; the header said "-, s, 1/s, -", the row-major order)."""
+    header = (GENERATED / "qs_filter_transition.h").read_text()
+    row = re.search(r"res\[0\]\s+transition\s+2x2\s+4\s+(.+?)\s+\(12\)", header)
+    assert row, "the transition's row of the argument table"
+    exponent = {"-": 0, "s": 1, "1/s": -1}
+    documented = [exponent[u.strip()] for u in row.group(1).split(",")]
+
+    def column_major(bp: float, h: float) -> list[float]:
+        e = math.exp(-bp * h)
+        return [e * (1 + bp * h), -(bp**2) * h * e, h * e, e * (1 - bp * h)]
+
+    a = 3.0
+    base, scaled = column_major(2.0, 0.1), column_major(2.0 / a, 0.1 * a)
+    ratios = [s / b for s, b in zip(scaled, base, strict=True)]
+    assert [round(math.log(r) / math.log(a)) for r in ratios] == documented
 
 
 @pytest.fixture(scope="module")
