@@ -24,6 +24,7 @@ import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from functools import cache
+from typing import Any
 
 import sympy as sp
 
@@ -445,6 +446,10 @@ def _level_u(log_phi: Callable[[float, float], float], gain: float, M_bar: float
 _RAYS = 2000
 _SAMPLES_OUT = 400  # from the obstacle's own level u_M to r_out
 _SAMPLES_IN = 40  # geometric, from 1e-3 u_M to u_M (the own set, near r_in)
+#: Sampled points per obstacle from which the overlapping case's minimum is polished, and
+#: the half-width of the box the polish may move in (relative to the narrowest width).
+_POLISH_STARTS = 8
+_POLISH_BOX = 0.05
 #: The nearest an overlapping-case sample comes to r_in (relative to the width): closer
 #: points are not resolved by the coordinates; the own slope there exceeds M_bar 1e12/width.
 _U_FLOOR = 1e-12
@@ -460,7 +465,10 @@ def _sampled_min_gradient(
     """``min ||grad Phi||`` over ``{Phi >= M_bar}`` (outside every ``r_in``) for
     overlapping influence regions, on rays from each obstacle centre: the set's interior at
     the samples, and its boundary ``Phi = M_bar`` where a ray leaves it, located by
-    bisection (the minimum of a rising slope sits there, between grid points).  The set is
+    bisection (the minimum of a rising slope sits there, between grid points).  Besides
+    ``_RAYS`` random rays, each obstacle casts one towards every other centre (a saddle of
+    two obstacles lies on their line of centres), and the smallest samples are polished by
+    :func:`_polished_min_gradient` (a critical point lies between samples).  The set is
     never empty (phi_o grows without bound at ``r_in``), so the result is finite."""
     import numpy as np
 
@@ -483,12 +491,21 @@ def _sampled_min_gradient(
         return phi, grad, inside
 
     rng = np.random.default_rng(0)
-    directions = rng.normal(size=(_RAYS, 3))
-    directions /= np.linalg.norm(directions, axis=1, keepdims=True)
+    random_directions = rng.normal(size=(_RAYS, 3))
+    random_directions /= np.linalg.norm(random_directions, axis=1, keepdims=True)
+    centres = [np.asarray(o[0], dtype=float) for o in active]
     best = float("inf")
-    for (centre, r_in, r_out, _), u_M, slope_M in zip(active, level_u, level_slopes, strict=True):
-        c = np.asarray(centre, dtype=float)
+    starts: list[np.ndarray] = []  # the smallest sampled gradients: where the polish starts
+    for i, ((_, r_in, r_out, _), u_M, slope_M) in enumerate(
+        zip(active, level_u, level_slopes, strict=True)
+    ):
+        c = centres[i]
         width = r_out - r_in
+        # the rays towards every other centre: where two radial slopes can cancel (a saddle
+        # of Phi on the line of centres, ||grad Phi|| = 0 there), which random rays miss
+        towards = [cj - c for j, cj in enumerate(centres) if j != i]
+        towards = [v / np.linalg.norm(v) for v in towards if np.linalg.norm(v) > 0.0]
+        directions = np.concatenate([random_directions, np.reshape(towards, (-1, 3))])
         u_start = max(u_M, _U_FLOOR)
         if u_M < _U_FLOOR:
             # the own set is thinner than the coordinates resolve: its boundary slope is
@@ -504,12 +521,20 @@ def _sampled_min_gradient(
         )
         radii = r_in + u * width
         pts = c[None, None, :] + radii[None, :, None] * directions[:, None, :]
+        n_rays = len(directions)
         phi, grad, inside = total(pts.reshape(-1, 3))
-        phi, inside = phi.reshape(_RAYS, -1), inside.reshape(_RAYS, -1)
-        norm = np.linalg.norm(grad, axis=1).reshape(_RAYS, -1)
+        phi, inside = phi.reshape(n_rays, -1), inside.reshape(n_rays, -1)
+        norm = np.linalg.norm(grad, axis=1).reshape(n_rays, -1)
         in_set = (phi >= M_bar) & ~inside
         if in_set.any():
             best = min(best, float(norm[in_set].min()))
+            flat = np.flatnonzero(in_set.ravel())
+            smallest = flat[np.argsort(norm.ravel()[flat])[:_POLISH_STARTS]]
+            starts.extend(pts.reshape(-1, 3)[smallest])
+            for ray in range(_RAYS, n_rays):  # and the best of each ray towards a centre
+                if in_set[ray].any():
+                    k = np.flatnonzero(in_set[ray])[np.argmin(norm[ray][in_set[ray]])]
+                    starts.append(pts[ray, k])
         # where a ray leaves the set (in the set at sample k, out of it and not inside an
         # r_in at k + 1): bisect Phi = M_bar between the two radii
         leave = in_set[:, :-1] & ~in_set[:, 1:] & ~inside[:, 1:]
@@ -523,6 +548,41 @@ def _sampled_min_gradient(
                 lo, hi = np.where(up, mid, lo), np.where(up, hi, mid)
             _, grad_b, _ = total(c + lo[:, None] * directions[ray])
             best = min(best, float(np.linalg.norm(grad_b, axis=1).min()))
+    return min(best, _polished_min_gradient(total, starts, M_bar, active))
+
+
+def _polished_min_gradient(
+    total: Callable[[Any], tuple[Any, Any, Any]],
+    starts: Sequence[Any],
+    M_bar: float,
+    active: Sequence[tuple[Sequence[float], float, float, float]],
+) -> float:
+    """``min ||grad Phi||`` over the local least-squares solutions of ``grad Phi = 0`` near
+    the sampled points of smallest gradient (trust region within a box of
+    ``_POLISH_BOX`` of the narrowest influence width around each), where they lie in
+    ``{Phi >= M_bar}`` outside every ``r_in``.  A critical point of ``Phi`` in the set (a
+    saddle between two obstacles, ``||grad Phi|| = 0``: (17) fails for any bound) lies
+    between samples, and the sampled minimum next to it can lie above the bound; an
+    unconstrained minimiser of ``||grad Phi||^2`` steps out of the support (gradient 0
+    there) instead."""
+    import numpy as np
+    import scipy.optimize
+
+    box = _POLISH_BOX * min(r_out - r_in for _, r_in, r_out, _ in active)
+    best = float("inf")
+    for p0 in starts:
+        p0 = np.asarray(p0, dtype=float)
+        res = scipy.optimize.least_squares(
+            lambda p: total(np.reshape(p, (1, 3)))[1][0],
+            p0,
+            bounds=(p0 - box, p0 + box),
+            xtol=1e-15,
+            ftol=1e-15,
+            gtol=1e-15,
+        )
+        phi, grad, inside = total(np.reshape(res.x, (1, 3)))
+        if phi[0] >= M_bar and not inside[0] and np.all(np.isfinite(grad)):
+            best = min(best, float(np.linalg.norm(grad[0])))
     return best
 
 

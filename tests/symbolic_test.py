@@ -275,6 +275,26 @@ def test_prop1_overlapping_regions_find_the_level_set_boundary():
     assert res.min_gradient < 0.7 * alone.min_gradient  # the overlap lowers it: not a no-op
 
 
+def test_prop1_overlapping_regions_find_the_saddle_between_two_obstacles():
+    """Two equal obstacles 1.1 m apart (r_in 0.5): the midpoint is a saddle of Phi, where the
+    two radial slopes cancel (||grad Phi|| = 0, from the independent numpy potential) inside
+    {Phi >= M_bar}, so (17) fails for any bound.  The sampled rays passed next to it and
+    reported 12.90 > 12.81, "holds" (a review's case); the polish finds the zero."""
+    one, two = ((3.0, 0.0, -1.0), 0.5, 1.5, 1.0), ((4.1, 0.0, -1.0), 0.5, 1.5, 1.0)
+    cols = np.array([[*o[0], o[1], o[2], o[3]] for o in (one, two)]).T
+    phi, grad, _ = paper_numpy.potential(np.array([3.55, 0.0, -1.0]), cols)
+    M_bar = 2.0
+    assert phi >= M_bar and np.linalg.norm(grad) < 1e-12  # the saddle, in the set
+    res = conditions.prop1_evaluation([one, two], 10.0, 4.0, 3.0, 0.12, M_bar)
+    assert res.method == "sampled"
+    assert res.min_gradient < 1e-9 and res.margin < 0.0
+    # a saddle outside the set does not count: centres 1.6 apart, Phi < M_bar at the midpoint
+    two = ((4.6, 0.0, -1.0), 0.5, 1.5, 1.0)
+    cols = np.array([[*o[0], o[1], o[2], o[3]] for o in (one, two)]).T
+    assert paper_numpy.potential(np.array([3.8, 0.0, -1.0]), cols)[0] < M_bar
+    assert conditions.prop1_evaluation([one, two], 10.0, 4.0, 3.0, 0.12, M_bar).min_gradient > 1.0
+
+
 @pytest.mark.parametrize(
     "obstacle",
     [
