@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+import numpy as np
 import sympy as sp
 
 from .codegen.firmware_bindings import header_constants
@@ -174,6 +175,7 @@ def run_checks(config: Config) -> CheckReport:
     # divide by, or take roots of, the gains): with one failing (a derived row above, an
     # error) they are not evaluated.
     not_positive = [n for n in conditions.margin_symbols() if not values[n] > 0.0]
+    prop1: conditions.Prop1Result | None = None
     slots = int(header_constants()["QS_MAX_OBSTACLES"])
     if len(config.obstacles) > slots:
         report.warnings.append(
@@ -190,9 +192,31 @@ def run_checks(config: Config) -> CheckReport:
         )
     else:
         obstacles = [(o.position, o.r_in, o.r_out, o.gain) for o in config.obstacles]
-        prop1 = conditions.prop1_evaluation(
-            obstacles, config.eta, config.bp, config.epsbar, config.q_max, config.M_bar
-        )
+        try:
+            prop1 = conditions.prop1_evaluation(
+                obstacles, config.eta, config.bp, config.epsbar, config.q_max, config.M_bar
+            )
+        except (ArithmeticError, np.linalg.LinAlgError) as exc:
+            # values so extreme that the evaluation over- or underflows (e.g. bp = 1e155:
+            # k' = bp^2 is inf): what cannot be evaluated is not shown to hold
+            prop1 = None
+            report.derived.append(
+                CheckRow(
+                    group="Prop. 1 (17)",
+                    name="min ||grad Phi|| on Phi >= M_bar",
+                    formula="min ||grad Phi|| >= k' q_max sqrt(1 + epsbar^2) / sigma_min[Q_bar]",
+                    value="not evaluable",
+                    holds=False,
+                    margin=float("nan"),
+                    message=(
+                        f"(17) could not be evaluated ({type(exc).__name__}: {exc}): the "
+                        f"values (eta = {config.eta:g}, bp = {config.bp:g}, epsbar = "
+                        f"{config.epsbar:g}, q_max = {config.q_max:g}, M_bar = "
+                        f"{config.M_bar:g}, the obstacles) are beyond double precision's reach"
+                    ),
+                )
+            )
+    if prop1 is not None:
         holds = prop1.margin >= 0.0
         report.derived.append(
             CheckRow(
@@ -267,9 +291,17 @@ def run_checks(config: Config) -> CheckReport:
         report.rate = tracking_lyapunov.guaranteed_rate(
             config.m, config.b, config.k, config.gamma, config.alpha, config.eps
         )
-    except ValueError as exc:
+    except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
         report.rate = float("nan")
         report.warnings.append(str(exc))
+    else:
+        if not (math.isfinite(report.rate) and report.rate > 0.0):
+            report.warnings.append(
+                f"Theorem 1's rate c = {report.rate:g} 1/s is not a positive number: the gains "
+                f"(m = {config.m:g}, b = {config.b:g}, k = {config.k:g}, gamma = "
+                f"{config.gamma:g}, alpha = {config.alpha:g}, eps = {config.eps:g}) are "
+                f"beyond double precision's reach of P2 and Q2"
+            )
     return report
 
 

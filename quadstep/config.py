@@ -466,7 +466,13 @@ def _link(data: dict[str, Any], haptic_rate_hz: float, source: str) -> LinkConfi
     """Validate the optional ``[link]`` table (see :class:`LinkConfig`)."""
     if "link" not in data:
         # the defaults are checked as a table's values would be (against [master] rate_hz)
-        check_link(LinkConfig(), haptic_rate_hz, simulated_plant=False)
+        try:
+            check_link(LinkConfig(), haptic_rate_hz, simulated_plant=False)
+        except ConfigError as exc:
+            raise ConfigError(
+                f"{exc} -- the value is [link]'s default (the configuration has no [link] "
+                f"table): add one that sets it"
+            ) from None
         return LinkConfig()
     table = data["link"]
     if not isinstance(table, dict):

@@ -76,7 +76,7 @@ import scipy.optimize
 import sympy as sp
 
 from .check import CheckReport, format_report, run_checks
-from .config import Config, ConfigError, parse
+from .config import Config, ConfigError, LinkConfig, parse
 from .symbolic import conditions, potential, teleop_lyapunov, tracking_lyapunov
 from .symbolic import filter as filter_
 
@@ -113,6 +113,8 @@ EPSBAR_MIN_RATIO = 4.0
 #: Required agreement of the exact step of (12) with ``control.c2d`` (max difference, see
 #: :func:`filter_discretisation`).
 C2D_TOLERANCE = 1e-12
+#: Largest b' dt of the discretisation analysed (exp(-700) ~ 1e-304, near the double range).
+_BP_DT_MAX = 700.0
 
 #: Relative tolerance of the placed eigenvalues for simple and double eigenvalues (a double
 #: eigenvalue, ``zeta = 1``, is defective and numerically only known to about
@@ -245,6 +247,12 @@ class TuneRequest:
             f"finite and > 0",
         )
         _require(self.E_max >= self.E0, f"--E-max = {self.E_max:g} must be >= --E0 = {self.E0:g}")
+        bp_dt = self.bp / self.vp_rate_hz
+        _require(
+            bp_dt <= _BP_DT_MAX,
+            f"--vp-rate = {self.vp_rate_hz:g} Hz: b' dt = {bp_dt:g} must be <= {_BP_DT_MAX:g} "
+            f"(the filter's exact step exp(-b' dt) underflows beyond; b' = {self.bp:g} 1/s)",
+        )
         for j, (_, r_in, r_out) in enumerate(self.obstacles):
             _require(r_in > 0.0, f"--obstacle {j}: R_IN = {r_in:g} must be > 0")
             _require(r_out > r_in, f"--obstacle {j}: R_OUT = {r_out:g} must exceed R_IN = {r_in:g}")
@@ -1054,6 +1062,13 @@ def to_toml(request: TuneRequest, tracking: TrackingDesign, teleop: TeleopDesign
         f"E0 = {_num(r.E0)}  # J",
         f"E_max = {_num(r.E_max)}  # J",
     ]
+    if r.rate_hz < LinkConfig().command_rate_hz:  # one COMMAND per haptic tick at most
+        lines += [
+            "",
+            "[link]",
+            f"command_rate_hz = {_num(r.rate_hz)}  # Hz, the haptic rate (default "
+            f"{LinkConfig().command_rate_hz:g} Hz is above it)",
+        ]
     for (position, r_in, r_out), d_M in zip(r.obstacles, p.levels, strict=True):
         lines += [
             "",
@@ -1065,6 +1080,16 @@ def to_toml(request: TuneRequest, tracking: TrackingDesign, teleop: TeleopDesign
             f"phi_o = M_bar at d = {d_M:.6g} m",
         ]
     return "\n".join(lines) + "\n"
+
+
+def _design_options(r: TuneRequest) -> str:
+    """The options the design is computed from, for a refusal's message."""
+    return (
+        f"--mass = {r.m:g}, --omega-n = {r.omega_n:g}, --zeta = {r.zeta:g}, --tau-ve = "
+        f"{r.tau_ve:g}, --coupling = {r.coupling:g}, b' (--filter-tau, --filter-bandwidth) = "
+        f"{r.bp:g}, --q-max = {r.q_max:g}, --v-max = {r.v_max:g}, --level-depth = "
+        f"{r.level_depth:g}, --prop1-safety = {r.safety:g}"
+    )
 
 
 def propose(request: TuneRequest, source: str = "<quadstep tune>") -> Proposal:
@@ -1100,20 +1125,21 @@ def propose(request: TuneRequest, source: str = "<quadstep tune>") -> Proposal:
             request.level_depth,
             request.safety,
         )
-    except (ArithmeticError, np.linalg.LinAlgError) as exc:
+    except (ArithmeticError, np.linalg.LinAlgError, RuntimeError) as exc:
         # every input is finite and in range (validate), but so extreme that the design's
-        # arithmetic over- or underflows (e.g. --mass 1e-300): a named refusal, not a crash
+        # arithmetic over- or underflows, or its own consistency checks fail (e.g. --mass
+        # 1e-300, --zeta 1e-300, --coupling 1e-16): a named refusal, not a crash
         raise TuneError(
             f"the request is numerically out of reach ({type(exc).__name__}: {exc}): "
-            f"--mass = {request.m:g}, --omega-n = {request.omega_n:g}, --tau-ve = "
-            f"{request.tau_ve:g}, --q-max = {request.q_max:g}, --v-max = {request.v_max:g}; "
-            f"use values of a physical quadrotor"
+            f"{_design_options(request)}; use values of a physical quadrotor"
         ) from None
     text = to_toml(request, tracking, teleop)
     try:
         config = parse(tomllib.loads(text), source=source)
-    except ConfigError as exc:  # the proposal must always be a valid configuration
-        raise RuntimeError(f"proposed TOML is invalid: {exc}") from exc
+    except ConfigError as exc:  # options each in range whose design is no configuration
+        raise TuneError(
+            f"the options give no valid configuration ({exc}): {_design_options(request)}"
+        ) from None
     error_system = analyse_error_system(request.m, tracking)
     filter_analysis = analyse_filter(teleop.bp, 1.0 / request.vp_rate_hz)
     report = run_checks(config)

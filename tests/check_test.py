@@ -63,6 +63,33 @@ def test_prop1_failure_is_named(tmp_path, capsys):
     assert "(17) fails" in capsys.readouterr().out
 
 
+def test_values_beyond_double_precision_fail_prop1_named_not_a_traceback(tmp_path, capsys):
+    """bp = 1e155 (k' = bp^2 overflows): (17) cannot be evaluated, so it is not shown to
+    hold: a failing row that says so, exit 1 (it was a LinAlgError traceback)."""
+    path = _variant(tmp_path, "bp = 4.0", "bp = 1e155")
+    path.write_text(path.read_text().replace("epsbar = 3.0", "epsbar = 1.0", 1))
+    assert main(["check-gains", str(path)]) == 1
+    out = capsys.readouterr().out
+    assert "(17) could not be evaluated (" in out and "bp = 1e+155" in out
+
+
+def test_rate_beyond_double_precision_is_a_warning(tmp_path, capsys):
+    path = _variant(tmp_path, "b = 2.0 ", "b = 1e300 ")
+    main(["check-gains", str(path)])
+    assert "Theorem 1's rate c = 0 1/s is not a positive number" in capsys.readouterr().out
+
+
+def test_link_defaults_against_the_haptic_rate_say_they_are_defaults(tmp_path, capsys):
+    """Without a [link] table its defaults are checked: the refusal says the value is one."""
+    text = EXAMPLE.read_text().replace("rate_hz = 1000.0", "rate_hz = 50.0", 1)
+    path = tmp_path / "nolink.toml"
+    path.write_text(text[: text.index("[link]")])
+    assert main(["check-gains", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert "[link] command_rate_hz = 100.0 must not exceed the haptic rate 50.0 Hz" in err
+    assert "the value is [link]'s default (the configuration has no [link] table)" in err
+
+
 def test_sampled_passivity_failure_is_named(tmp_path, capsys):
     path = _variant(tmp_path, "D_device = [1.2, 1.2, 1.2]", "D_device = [0.5, 1.2, 1.2]")
     assert main(["check-gains", str(path)]) == 1

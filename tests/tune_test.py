@@ -168,6 +168,16 @@ def test_cli_writes_a_config_that_check_gains_accepts(tmp_path, capsys):
     assert matched_distance(np.linalg.eigvals(A), expected_eigenvalues(2.5, 0.8, 1 / 8)) < 1e-8
 
 
+def test_haptic_rate_below_the_default_command_rate_writes_the_link_rate(tmp_path, capsys):
+    """--haptic-rate 50: [link]'s default command rate (100 Hz) exceeds it, so the proposal
+    sets [link] command_rate_hz to the haptic rate (it was a RuntimeError traceback)."""
+    out = tmp_path / "slow.toml"
+    assert cli.main(["tune", "--haptic-rate", "50", "--out", str(out)]) in (0, 1)
+    assert "Traceback" not in capsys.readouterr().err
+    loaded = config.load(out)
+    assert loaded.rate_hz == 50.0 and loaded.link.command_rate_hz == 50.0
+
+
 def test_cli_failing_condition_exits_1(capsys):
     # D_device below (K1 + K) T/2 + B = 1.02 N s/m: sampled passivity fails.
     assert cli.main(["tune", "--device-damping", "0.5"]) == 1
@@ -190,6 +200,13 @@ def test_cli_failing_condition_exits_1(capsys):
         (["--obstacle", "0", "0", "0", "1", "0.5"], "R_OUT = 0.5 must exceed R_IN = 1"),
         (["--E0", "1", "--E-max", "0.5"], "--E-max = 0.5 must be >= --E0 = 1"),
         (["--prop1-safety", "1"], "--prop1-safety = 1 must be > 1"),
+        # each in range, but their design out of reach: these were RuntimeError tracebacks
+        (["--prop1-safety", "1e308"], "no valid configuration ([teleop] M_bar must be finite"),
+        (["--zeta", "1e-300"], "out of reach (RuntimeError: placement family not positive"),
+        (["--coupling", "1e-16"], "out of reach (RuntimeError: placement gave non-positive"),
+        (["--v-max", "1e-300"], "out of reach (RuntimeError: eps_bar interval"),
+        (["--filter-tau", "1e300"], "b' (--filter-tau, --filter-bandwidth) = "),
+        (["--vp-rate", "1e-300"], "--vp-rate = 1e-300 Hz: b' dt = 4e+300 must be <= 700"),
     ],
 )
 def test_cli_bad_option_exits_2(argv, needle, capsys):
