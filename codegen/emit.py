@@ -794,24 +794,44 @@ def _check_against_spec(spec: FunctionSpec, fun: casadi.Function) -> casadi.Func
     return fun
 
 
+#: C99's keywords (6.4.1): not usable as the parameter names of the _direct prototype.
+_C_KEYWORDS = frozenset(
+    "auto break case char const continue default do double else enum extern float for goto "
+    "if inline int long register restrict return short signed sizeof static struct switch "
+    "typedef union unsigned void volatile while _Bool _Complex _Imaginary".split()
+)
+
+
 def _validate_spec(spec: FunctionSpec) -> None:
     ident = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
     if not ident.fullmatch(spec.name) or not spec.name.startswith("qs_"):
         raise EmitError(f"spec name {spec.name!r} is not a C identifier starting with 'qs_'")
-    seen: dict[str, str] = {}
+    seen: dict[str, str] = {}  # every macro suffix of the header -> the argument it names
+    params: dict[str, str] = {}  # every parameter name of the _direct prototype
     for kind, args in (("ARG", spec.inputs), ("RES", spec.outputs)):
         for arg in args:
-            if not ident.fullmatch(arg.name):
-                raise EmitError(f"{spec.name}: argument name {arg.name!r} is not a C identifier")
+            if not ident.fullmatch(arg.name) or arg.name in _C_KEYWORDS:
+                raise EmitError(
+                    f"{spec.name}: argument name {arg.name!r} is not a C identifier (or is a "
+                    f"C keyword)"
+                )
             if arg.rows < 0 or arg.cols < 0:
                 raise EmitError(f"{spec.name}: {arg.name!r} has a negative dimension")
             macro = f"{kind}_{arg.name.upper()}"
-            if macro in seen:
+            for suffix in (macro, f"{macro}_NUMEL"):
+                if suffix in seen:
+                    raise EmitError(
+                        f"{spec.name}: arguments {seen[suffix]!r} and {arg.name!r} "
+                        f"both map to the macro suffix {suffix}"
+                    )
+                seen[suffix] = arg.name
+            param = arg.name if kind == "ARG" else f"{arg.name}_out"
+            if param in params:
                 raise EmitError(
-                    f"{spec.name}: arguments {seen[macro]!r} and {arg.name!r} "
-                    f"both map to the macro suffix {macro}"
+                    f"{spec.name}: the _direct prototype would have two parameters {param!r} "
+                    f"({params[param]!r} and {arg.name!r}; outputs are named NAME_out)"
                 )
-            seen[macro] = arg.name
+            params[param] = arg.name
     for src in spec.sources:
         if Path(src).is_absolute() or "\\" in src:
             raise EmitError(f"{spec.name}: source {src!r} must be a repository-relative path")

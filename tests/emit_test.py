@@ -321,6 +321,33 @@ def test_spec_mismatch_is_reported(tmp_path):
         emit.generate([absolute], tmp_path)
 
 
+@pytest.mark.parametrize(
+    ("inputs", "outputs", "needle"),
+    [
+        (("int",), ("u",), "argument name 'int' is not a C identifier (or is a C keyword)"),
+        (("y_out",), ("y",), "two parameters 'y_out'"),
+        (("x", "x_numel"), ("u",), "both map to the macro suffix ARG_X_NUMEL"),
+    ],
+)
+def test_argument_names_that_would_not_compile_are_refused(tmp_path, inputs, outputs, needle):
+    """Names that give a header that does not compile (a C keyword; an input equal to an
+    output's _direct parameter NAME_out; two arguments' NUMEL macros) are an EmitError, not
+    a header that fails in the user's build."""
+
+    def arg(name: str) -> Arg:
+        return Arg(name, 1, 1, "-", "", "")
+
+    spec = FunctionSpec(
+        **{
+            **SPEC_SCALAR.__dict__,
+            "inputs": tuple(arg(n) for n in inputs),
+            "outputs": tuple(arg(n) for n in outputs),
+        }
+    )
+    with pytest.raises(emit.EmitError, match=re.escape(needle)):
+        emit.generate([spec], tmp_path)
+
+
 def test_erfinv_expression_is_refused(tmp_path):
     def build():
         t = ca.SX.sym("t")
