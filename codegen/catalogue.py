@@ -778,6 +778,7 @@ def catalogue(n_obstacles: int = DEFAULT_OBSTACLES) -> list[FunctionSpec]:
             _VP_OUT,
             lambda: _build_vp(n_obstacles),
             _sources("potential", "virtual_point"),
+            regenerate=f"quadstep generate --obstacles {n_obstacles}",
         ),
         FunctionSpec(
             "qs_haptic",

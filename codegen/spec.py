@@ -71,6 +71,10 @@ class FunctionSpec:
         Optional C text (e.g. ``#define`` index constants) placed in both headers, before the
         prototypes; for the float header every ``QS_`` macro name gets no suffix change, so it
         must be guarded with ``#ifndef`` by the spec author when shared.
+    regenerate : str
+        The command that writes this function again, named in the banner: with the
+        generation options it depends on (e.g. ``quadstep generate --obstacles 4`` for
+        ``qs_vp``), so that re-running it does not quietly change the function.
     """
 
     name: str
@@ -81,3 +85,4 @@ class FunctionSpec:
     build: Callable[[], casadi.Function]
     sources: tuple[str, ...]
     header_extra: str = ""
+    regenerate: str = "quadstep generate"

@@ -112,6 +112,22 @@ def test_argument_order_is_the_contract():
     ) == (3, 7)
 
 
+def test_banners_name_the_command_that_regenerates_them():
+    """Every file says how to regenerate it; qs_vp's with the obstacle count it was
+    generated for (its table's columns), so that re-running the command keeps them."""
+    vp = next(f for f in MANIFEST["functions"] if f["name"] == "qs_vp")
+    columns = next(a["cols"] for a in vp["inputs"] if a["name"] == "obstacles")
+    for name in NAMES:
+        for ext in (".c", ".h"):
+            head = (GENERATED / f"{name}{ext}").read_text()[:800]
+            want = (
+                f"--obstacles {columns}`"
+                if name in ("qs_vp", "qs_vp_f32")
+                else "`quadstep generate`"
+            )
+            assert "DO NOT EDIT BY HAND" in head and want in head, (name, ext)
+
+
 def test_transition_units_are_in_its_column_major_order():
     """The header's units of exp(A dt), in the column-major order it documents: scaling time
     by a (b' -> b'/a, dt -> a dt) keeps the state's [m, m/s] transfer dimensionless on the
