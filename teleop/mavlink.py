@@ -2,8 +2,10 @@
 
 The onboard runtime (``firmware_c/include/qs_runtime.h``) outputs the collective thrust
 ``lambda`` [N] and the body rates ``w`` [rad/s] in the body NED (FRD: x forward, y right,
-z down) frame.  An autopilot in offboard mode (PX4 ``OFFBOARD``, ArduPilot ``GUIDED``)
-accepts exactly this pair as a SET_ATTITUDE_TARGET message with
+z down) frame.  An autopilot in offboard mode (PX4 ``OFFBOARD``, ArduPilot ``GUIDED`` with
+``GUID_OPTIONS`` bit 3 set -- by default ArduCopter reads ``thrust`` as a climb-rate
+demand, 0.5 holding altitude) accepts exactly this pair as a SET_ATTITUDE_TARGET message
+with
 
 * ``type_mask = 128`` (``ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE``): the quaternion is
   ignored, the body rates and the thrust are used;

@@ -249,8 +249,12 @@ class AutopilotState:
     local NED frame) and ATTITUDE_QUATERNION (``q1..q4``: body FRD to NED) received.  The
     autopilot must be configured to stream both (PX4: ``mavlink stream -d <dev> -s
     LOCAL_POSITION_NED -r 50`` and the same for ATTITUDE_QUATERNION, or the onboard link's
-    default set; ArduPilot: ``SRn_POSITION`` / ``SRn_EXTRA1``), at no less than the rate the
-    state must be fresh at.  Incoming frames are not required to be signed (the autopilot
+    default set; ArduPilot: ``SRn_POSITION`` and a message interval for
+    ATTITUDE_QUATERNION, which no ``SRn_*`` group contains), at no less than the rate the
+    state must be fresh at.  Only messages from the autopilot (``system``, ``component``:
+    the ``--mavlink-target-*`` the setpoints go to) are taken, so that another vehicle or a
+    ground station on a shared link cannot feed its state to the controller; the others are
+    counted in ``foreign``.  Incoming frames are not required to be signed (the autopilot
     link is the vehicle's own serial or local UDP link).
 
     Parameters
@@ -261,14 +265,24 @@ class AutopilotState:
         A state older than this (or missing) is stale.
     clock : callable, optional
         Monotonic time [s].
+    system, component : int
+        MAVLink system and component id of the autopilot (default 1, 1).
     """
 
     TYPES = ("LOCAL_POSITION_NED", "ATTITUDE_QUATERNION")
 
     def __init__(
-        self, conn: Any, timeout_s: float, clock: Callable[[], float] = time.monotonic
+        self,
+        conn: Any,
+        timeout_s: float,
+        clock: Callable[[], float] = time.monotonic,
+        *,
+        system: int = 1,
+        component: int = 1,
     ) -> None:
         self.conn, self.timeout, self._clock = conn, float(timeout_s), clock
+        self.source = (int(system), int(component))
+        self.foreign = 0  # state messages from another system or component, not taken
         self.x = (math.nan,) * 3
         self.v = (math.nan,) * 3
         self.R = (math.nan,) * 9
@@ -282,6 +296,9 @@ class AutopilotState:
             msg = self.conn.recv_match(type=list(self.TYPES), blocking=False)
             if msg is None:
                 return
+            if (msg.get_srcSystem(), msg.get_srcComponent()) != self.source:
+                self.foreign += 1
+                continue
             now = self._clock()
             kind = msg.get_type()
             if kind == "LOCAL_POSITION_NED":
@@ -572,6 +589,7 @@ class OnboardLoop(LinkEndpoint):
             out["mav_thrust_clamped"] = int(self.mavlink.thrust_clamped_count)
         if self.autopilot is not None:
             out["autopilot_received"] = dict(self.autopilot.received)
+            out["autopilot_foreign"] = int(self.autopilot.foreign)
         return out
 
 
@@ -684,7 +702,12 @@ def main(args: argparse.Namespace, stop: threading.Event | None = None) -> int:
                 core, config, _plant_model(args), x0, 1.0 / link.plant_rate_hz, seed=args.seed
             )
         else:
-            autopilot = AutopilotState(conn, args.state_timeout_s)
+            autopilot = AutopilotState(
+                conn,
+                args.state_timeout_s,
+                system=args.mavlink_target_system,
+                component=args.mavlink_target_component,
+            )
             state = _wait_for_state(autopilot, stop)
             if state is None:  # stopped (SIGTERM / SIGINT) while waiting: a clean exit
                 say("onboard stopped before the autopilot's state arrived")

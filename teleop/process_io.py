@@ -33,6 +33,7 @@ import argparse
 import contextlib
 import dataclasses
 import gc
+import itertools
 import json
 import math
 import mmap
@@ -89,6 +90,11 @@ __all__ = [
 
 KEY_BYTES = 32
 SOCKET_BUFFER_BYTES = 1 << 20  # requested SO_RCVBUF / SO_SNDBUF
+
+#: Datagrams a link process reads per tick (LinkEndpoint._accepted): a tick receives at most
+#: one or two in normal operation and a few dozen after a stall; the rest of a flood stays
+#: queued (and the kernel drops what its buffer cannot hold) instead of stopping the loop.
+RX_PER_TICK = 32
 
 EXIT_OK = 0
 EXIT_RUNTIME = 1
@@ -309,7 +315,9 @@ def enlarge_buffers(sock: socket.socket, size: int = SOCKET_BUFFER_BYTES) -> Non
             pass
 
 
-def datagrams(sock: socket.socket, size: int) -> Iterator[tuple[bytes, Any]]:
+def datagrams(
+    sock: socket.socket, size: int, limit: int | None = None
+) -> Iterator[tuple[bytes, Any]]:
     """The datagrams waiting on a non-blocking socket, and their sources, without blocking.
 
     Parameters
@@ -320,13 +328,16 @@ def datagrams(sock: socket.socket, size: int) -> Iterator[tuple[bytes, Any]]:
         Receive buffer [bytes] (one more than the largest valid datagram, so that an
         oversized one is seen as such).
 
+    limit : int or None
+        Most datagrams to read (the rest stay queued on the socket); None: no limit.
+
     Yields
     ------
     tuple of (bytes, address)
-        ``sock.recvfrom(size)``, until the socket has nothing more; an ICMP error of an
-        earlier send (``ConnectionRefusedError``) is skipped.
+        ``sock.recvfrom(size)``, until the socket has nothing more or ``limit`` were read;
+        an ICMP error of an earlier send (``ConnectionRefusedError``) is skipped.
     """
-    while True:
+    for _ in itertools.count() if limit is None else range(limit):
         try:
             item = sock.recvfrom(size)
         except (BlockingIOError, InterruptedError):
@@ -986,10 +997,12 @@ class LinkEndpoint:
         tuple of (Packet, bytes, address)
             The packet, the reply to send (a HELLO's HELLO_ACK, else empty) and the
             datagram's source.  Every datagram is counted in ``rx``, a refused one in
-            ``rejected`` and not yielded.
+            ``rejected`` and not yielded.  At most :data:`RX_PER_TICK` datagrams are read
+            per call: a flood (no key needed: a refused datagram costs ~4.5 us) would
+            otherwise hold the tick for as long as it lasts.
         """
         proto = self.proto
-        for data, addr in datagrams(self.sock, protocol.MAX_SIZE + 1):
+        for data, addr in datagrams(self.sock, protocol.MAX_SIZE + 1, RX_PER_TICK):
             self.rx += 1
             rx = proto.receive(data)
             if rx.reason != protocol.Reason.OK:

@@ -669,6 +669,16 @@ def test_autopilot_state_in_signed_setpoints_out(config, tmp_path):
         assert state.fresh()
         np.testing.assert_array_equal(state.x, np.float32(x_ap))  # MAVLink floats are float32
         np.testing.assert_array_equal(state.v, np.float32(v_ap))
+        # another system on the link (a second vehicle, a ground station) is not taken
+        other = mavlink.mavlink2.MAVLink(None, srcSystem=2, srcComponent=1)
+        rogue = mavlink.mavlink2.MAVLink_local_position_ned_message(1, 50.0, 0, -1, 0, 0, 0)
+        ap.sendto(rogue.pack(other), ("127.0.0.1", port))
+        deadline = time.monotonic() + 2.0
+        while state.foreign == 0 and time.monotonic() < deadline:
+            state.poll()
+            time.sleep(0.005)
+        assert state.foreign == 1
+        np.testing.assert_array_equal(state.x, np.float32(x_ap))
         loop = op.OnboardLoop(
             fw,
             config,
@@ -1262,6 +1272,37 @@ def test_sigterm_stops_cleanly_and_writes_the_log(tmp_path):
     assert data.complete and data.meta["exit_code"] == 0 and len(data["t"]) >= 50
     assert np.all(data["flags"].astype(int) & 1)  # QS_FLAG_NO_COMMAND: nobody commanded
     np.testing.assert_allclose(data["x"][-1], (0.5, 0.0, -1.0), atol=0.05)  # hover at x0
+
+
+def test_a_flood_of_refused_datagrams_does_not_hold_the_tick():
+    """A link process reads at most RX_PER_TICK datagrams per tick: a flood (no key needed,
+    each refused datagram costs microseconds) held one tick for as long as it lasted.  The
+    rest stays queued and is read by the next ticks, a valid packet among it too."""
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        process_io.enlarge_buffers(rx)
+        rx.bind(("127.0.0.1", 0))
+        rx.setblocking(False)
+        onboard = protocol.Onboard(bytes(32))
+        ep = process_io.LinkEndpoint(rx, onboard)
+        forged = bytes.fromhex("5153010100000000") + bytes(32)  # a HELLO with a wrong tag
+        n_forged = 3 * process_io.RX_PER_TICK + 5
+        for _ in range(n_forged):
+            tx.sendto(forged, rx.getsockname())
+        tx.sendto(protocol.Master(bytes(32)).hello(), rx.getsockname())
+        time.sleep(0.05)  # all queued
+        accepted, ticks = [], 0
+        while not accepted and ticks < 10:
+            before = ep.rx
+            accepted = list(ep._accepted())
+            assert ep.rx - before <= process_io.RX_PER_TICK
+            ticks += 1
+        assert ticks == 4 and ep.rejected == n_forged  # the HELLO is read at the 4th tick
+        assert accepted[0][0].type == protocol.PacketType.HELLO
+    finally:
+        rx.close()
+        tx.close()
 
 
 def test_say_to_a_closed_pipe_silences_the_stream_instead_of_raising():
