@@ -387,6 +387,22 @@ class SimCore:
 
         ffi = self.ffi
         keep: list[Any] = []
+        # C reads n entries of each paired array: a shorter one would be read past its end
+        for what, (packets, ticks) in (("cmd", cmd_arrivals), ("fb", fb_arrivals)):
+            if np.shape(packets) != np.shape(ticks) or np.ndim(packets) != 1:
+                raise ValueError(
+                    f"{what}_arrivals: packet and tick arrays must be 1-D of one length, got "
+                    f"shapes {np.shape(packets)} and {np.shape(ticks)}"
+                )
+        if segments is not None:
+            seg_ticks, seg_modes, seg_qs = segments
+            n_seg = np.shape(seg_ticks)[0] if np.ndim(seg_ticks) == 1 else -1
+            if np.shape(seg_modes) != (n_seg,) or np.shape(seg_qs) != (n_seg, 3):
+                raise ValueError(
+                    f"segments: start ticks (n,), modes (n,) and intended q (n, 3) must agree, "
+                    f"got shapes {np.shape(seg_ticks)}, {np.shape(seg_modes)}, "
+                    f"{np.shape(seg_qs)}"
+                )
 
         def i64(a: np.ndarray) -> Any:
             arr = np.ascontiguousarray(a, dtype=np.int64)
@@ -420,6 +436,9 @@ class SimCore:
             cfg.seg_tick = i64(ticks)
             cfg.seg_mode = ffi.from_buffer("int32_t[]", mode_arr)
             cfg.seg_q = self._dbl(q_arr)
+        else:  # no pointer of an earlier call's (freed) arrays stays in cfg
+            cfg.n_segments = 0
+            cfg.seg_tick, cfg.seg_mode, cfg.seg_q = ffi.NULL, ffi.NULL, ffi.NULL
         cfg.log_rows, cfg.log = log_rows, self._dbl(log)
         # `keep` holds every buffer the config points to until the call returns
         res = ffi.new("qs_sim_result_t*")

@@ -25,6 +25,7 @@ import dataclasses
 import functools
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -70,6 +71,17 @@ HUMAN_MODES = {"impedance": 0, "damper": 1, "free": 2}
 TRAJECTORIES = {"circle": 0, "figure8": 1}
 
 
+def _require_range(
+    owner: str, name: str, value: Any, ok: Callable[[float], bool], bound: str
+) -> None:
+    """Refuse ``owner.name`` (every entry of a vector) unless finite and ``ok``: a
+    ScenarioError naming the field and ``bound``."""
+    for v in np.atleast_1d(np.asarray(value, dtype=float)):
+        if not (math.isfinite(float(v)) and ok(float(v))):
+            tail = f" and {bound}" if bound else ""
+            raise ScenarioError(f"{owner}.{name} = {value!r} must be finite{tail}")
+
+
 def _vec3(value: float | Any) -> Vec3:
     arr = np.broadcast_to(np.asarray(value, dtype=float), (3,))
     return (float(arr[0]), float(arr[1]), float(arr[2]))
@@ -106,6 +118,11 @@ class PlantModel:
     n_gusts: int = 8
     gust_band_hz: tuple[float, float] = (0.1, 2.0)
 
+    def __post_init__(self) -> None:
+        _require_range("PlantModel", "rate_tau", self.rate_tau, lambda v: v >= 0.0, ">= 0")
+        _require_range("PlantModel", "wind", self.wind, lambda v: True, "")
+        _require_range("PlantModel", "gust_sigma", self.gust_sigma, lambda v: v >= 0.0, ">= 0")
+
     def gusts(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Draw ``(omega (n,), amplitude (n, 3), phase (n, 3))`` of the gust sinusoids."""
         sigma = np.asarray(_vec3(self.gust_sigma))
@@ -140,6 +157,10 @@ class MocapModel:
     sigma_v: float = 5e-3
     sigma_att: float = math.radians(0.2)
 
+    def __post_init__(self) -> None:
+        for name in ("sigma_x", "sigma_v", "sigma_att"):
+            _require_range("MocapModel", name, getattr(self, name), lambda v: v >= 0.0, ">= 0")
+
 
 @dataclass(frozen=True)
 class DeviceModel:
@@ -165,6 +186,14 @@ class DeviceModel:
     wall_k: float = 2000.0
     wall_b: float = 5.0
     tau_max: Vec3 = (3.3, 3.3, 3.3)
+
+    def __post_init__(self) -> None:
+        for name in ("M", "q_lim", "tau_max"):
+            _require_range("DeviceModel", name, getattr(self, name), lambda v: v > 0.0, "> 0")
+        if self.D is not None:
+            _require_range("DeviceModel", "D", self.D, lambda v: v >= 0.0, ">= 0")
+        for name in ("wall_k", "wall_b"):  # a negative wall would push outwards
+            _require_range("DeviceModel", name, getattr(self, name), lambda v: v >= 0.0, ">= 0")
 
 
 @dataclass(frozen=True)
@@ -314,6 +343,15 @@ def _divisor(tick_hz: float, rate_hz: float, what: str, tick: str = "the tick ra
     return div
 
 
+def _require_steps(duration: float, n_ticks: int, control_div: int, dt: float) -> None:
+    """Refuse a run shorter than one control step (no step: no metric to compute)."""
+    if not (math.isfinite(duration) and n_ticks >= control_div):
+        raise ScenarioError(
+            f"duration = {duration!r} s must be finite and at least one control step "
+            f"({control_div * dt:g} s)"
+        )
+
+
 def _log_div(value: Any) -> int:
     """A scenario's ``log_div``, refused unless an integer >= 1 (the metrics index rows by it)."""
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
@@ -384,10 +422,21 @@ def _initial_state(cfg: Any, x0: Vec3, v0: Vec3 = (0.0, 0.0, 0.0)) -> None:
         cfg.R0[i] = R0[i]
 
 
+#: Arrival ticks beyond this are "never" (a delay of ~1e17 s at 1 kHz wrapped int64 and was
+#: delivered one tick after the send); every run ends long before it.
+_NEVER_TICK = np.int64(2**62)
+
+
 def _arrivals(sched: network.Schedule, send_div: int, dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """Arrival ticks: the first tick at or after the arrival, at least one after the send."""
+    """Arrival ticks: the first tick at or after the arrival, at least one after the send.
+
+    "At" allows for the rounding of ``arrival / dt``, which grows with the time: 1e-9 ticks
+    plus 4 ulps of the quotient (an absolute 1e-9 alone made a 40 ms delay at 1 kHz arrive
+    one tick late after 2.3 h).  Arrivals beyond ``_NEVER_TICK`` ticks never arrive."""
     pkt = sched.packet
-    tick = np.ceil(sched.arrival / dt - 1e-9).astype(np.int64)
+    at = sched.arrival / dt
+    tick_f = np.ceil(at - (1e-9 + 4.0 * np.finfo(float).eps * np.abs(at)))
+    tick = np.where(tick_f < _NEVER_TICK, tick_f, _NEVER_TICK).astype(np.int64)
     tick = np.maximum(tick, pkt * send_div + 1)
     order = np.argsort(tick, kind="stable")
     return pkt[order], tick[order]
@@ -479,9 +528,10 @@ def run_teleop(
     tick_hz = float(sc.tick_hz or config.rate_hz)
     tick = "the tick rate" if sc.tick_hz else "[master] rate_hz (the tick rate)"
     dt = 1.0 / tick_hz
-    n_ticks = int(round(sc.duration * tick_hz))
+    n_ticks = int(round(sc.duration * tick_hz)) if math.isfinite(sc.duration) else -1
     control_div = _divisor(tick_hz, sc.control_rate_hz, "control rate", tick)
     cmd_div = _divisor(tick_hz, sc.network.cmd_rate_hz, "command rate", tick)
+    _require_steps(sc.duration, n_ticks, control_div, dt)
     rng_up, rng_down, rng_gust, mocap_seed = _seeds(seed)
 
     obstacles = tuple(config.obstacles if sc.obstacles is None else sc.obstacles)
@@ -785,6 +835,8 @@ def adversarial_scenario(
         ``push_every`` not above 0.3 s (they would overlap, or never end).
     """
     duration = float(changes.get("duration", 10.0))
+    if not math.isfinite(duration):  # the pushes are laid out up to it
+        raise ScenarioError(f"duration = {duration!r} s must be finite")
     if not (math.isfinite(push_amplitude) and push_amplitude >= 0.0):
         raise ScenarioError(f"push_amplitude = {push_amplitude!r} m must be finite and >= 0")
     if push_amplitude > 0.0 and not (math.isfinite(push_every) and push_every > _PUSH_S):
@@ -977,8 +1029,9 @@ def run_track(
     t_start = time.perf_counter()
     tick_hz = float(sc.tick_hz)
     dt = 1.0 / tick_hz
-    n_ticks = int(round(sc.duration * tick_hz))
+    n_ticks = int(round(sc.duration * tick_hz)) if math.isfinite(sc.duration) else -1
     control_div = _divisor(tick_hz, sc.control_rate_hz, "control rate")
+    _require_steps(sc.duration, n_ticks, control_div, dt)
     log_div = control_div if sc.log_div is None else _log_div(sc.log_div)
     _, _, rng_gust, mocap_seed = _seeds(seed)
 

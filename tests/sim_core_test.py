@@ -242,6 +242,23 @@ def _arrival_ticks(sched, send_div: int, dt: float, n_ticks: int):
     return pkt[keep], tick[keep]
 
 
+def test_arrival_ticks_stay_exact_hours_into_a_run_and_a_dead_link_delivers_nothing(sim):
+    """A 40 ms delay at 1 kHz is 40 ticks at any time: with an absolute 1e-9-tick allowance
+    for the rounding of arrival / dt, packets sent after 2.3 h arrived one tick late (the
+    quotient's rounding grows with the time).  And a delay so long it overflowed int64
+    ticks (1e17 s) made a dead link perfect: delivered one tick after the send."""
+    dt, div = 1e-3, 10
+    pkt = np.arange(819_204, 819_204 + 2000, dtype=np.int64)  # sends from 8192.04 s on
+    sched = network.Schedule(pkt, pkt * div * dt + 0.04, len(pkt), 0, 0)
+    got_pkt, got_tick = sc._arrivals(sched, div, dt)
+    np.testing.assert_array_equal(got_pkt, pkt)
+    np.testing.assert_array_equal(got_tick, pkt * div + 40)
+    dead = network.LinkModel(delay=1e17)
+    net = sc.NetworkModel(uplink=dead, downlink=dead, cmd_rate_hz=100.0)
+    run = sc.run_teleop(CONFIG, _short(duration=0.5, network=net), seed=0, core=sim)
+    assert run.result["cmd_delivered"] == 0 and run.result["fb_delivered"] == 0
+
+
 def test_network_delivery_matches_schedule(sim):
     link = network.LinkModel(
         delay=0.03,
@@ -577,6 +594,35 @@ def test_adversarial_pushes_that_would_overlap_or_never_end_are_refused(kwargs, 
     pushes = sc.adversarial_scenario(push_amplitude=0.05, push_every=0.31).human.segments
     starts = [s.t for s in pushes]
     assert starts[:5] == pytest.approx([0.0, 1.0, 1.3, 1.31, 1.61])  # pushes back to back
+
+
+@pytest.mark.parametrize(
+    ("make", "needle"),
+    [
+        (lambda: sc.DeviceModel(tau_max=-1.0), "DeviceModel.tau_max = -1.0 must be finite and > 0"),
+        (lambda: sc.DeviceModel(tau_max=math.nan), "DeviceModel.tau_max = nan must be finite"),
+        (lambda: sc.DeviceModel(wall_k=-2000.0), "DeviceModel.wall_k = -2000.0 must be finite"),
+        (lambda: sc.DeviceModel(D=(1.0, -1.0, 1.0)), "DeviceModel.D = (1.0, -1.0, 1.0) must be"),
+        (lambda: sc.MocapModel(sigma_x=math.nan), "MocapModel.sigma_x = nan must be finite"),
+        (lambda: sc.PlantModel(rate_tau=math.inf), "PlantModel.rate_tau = inf must be finite"),
+        (lambda: sc.PlantModel(wind=(0.0, math.nan, 0.0)), "PlantModel.wind = (0.0, nan, 0.0)"),
+        (lambda: sc.adversarial_scenario(push_amplitude=0.05, duration=math.inf), "duration = inf"),
+    ],
+)
+def test_model_values_the_core_would_misbehave_on_are_refused(make, needle):
+    """Each of these was accepted: tau_max = -1 clamped every force to -1 N, NaN switched the
+    saturation off, a negative wall pushed outwards, sigma_x = NaN sent every step down the
+    firmware's fault path in a run reported as fine, rate_tau = inf "diverged"."""
+    with pytest.raises(sc.ScenarioError) as exc:
+        make()
+    assert needle in str(exc.value)
+
+
+@pytest.mark.parametrize("duration", [0.0005, math.inf, math.nan])
+def test_a_run_without_one_control_step_is_refused(sim, duration):
+    """0.5 ms rounded to 0 ticks, and the metrics failed on empty arrays (a traceback)."""
+    with pytest.raises(sc.ScenarioError, match="must be finite and at least one control step"):
+        sc.run_teleop(CONFIG, _short(duration=duration), seed=0, core=sim)
 
 
 def test_longest_mocap_latency_the_buffer_holds_runs(sim):

@@ -326,7 +326,7 @@ static void rate_integral(const double w0[3], const double wc[3], double tau, do
 {
   int i;
   if (tau > 0.0) {
-    const double f = tau * (1.0 - exp(-s / tau));
+    const double f = -tau * expm1(-s / tau); /* tau (1 - e^(-s/tau)), no cancellation */
     for (i = 0; i < 3; ++i) {
       th[i] = wc[i] * s + (w0[i] - wc[i]) * f;
     }

@@ -212,8 +212,11 @@ int qs_sim_run(const qs_sim_config_t* cfg, qs_sim_result_t* res);
 
 /** One plant tick of length h from time t with the held thrust lam (N) and body-rate
  *  command w_cmd (rad/s): translation (1) by RK4 with R(s) = R exp(S(theta(s))) at the
- *  stages (theta = integral of the lagged rate), attitude (2) by that exact exponential,
- *  then one Newton-Schulz re-orthonormalisation.  delta(t) from the plant parameters. */
+ *  stages (theta = integral of the lagged rate), attitude (2) by that exponential, then one
+ *  Newton-Schulz re-orthonormalisation.  The exponential is exact while the rate keeps its
+ *  direction over the tick (no lag, rate_tau = 0); with the lag the rate turns within a
+ *  tick and the attitude step is second order in h (measured: halving h quarters the
+ *  error).  delta(t) from the plant parameters. */
 void qs_sim_plant_step(qs_sim_plant_t* s, const qs_sim_plant_params_t* p, double lam,
                        const double w_cmd[3], double t, double h);
 
