@@ -35,13 +35,51 @@ def test_reordering_happens_and_blackouts_drop_everything():
     assert s.lost == 200
 
 
+def _loss_runs(delivered: np.ndarray) -> np.ndarray:
+    """Lengths of the runs of consecutive lost packets (a second implementation: a loop)."""
+    runs, length = [], 0
+    for ok in delivered:
+        if ok:
+            if length:
+                runs.append(length)
+            length = 0
+        else:
+            length += 1
+    if length:
+        runs.append(length)
+    return np.array(runs)
+
+
 def test_bursts_cluster_losses():
+    """Gilbert-Elliott with burst_loss = 1 and no loss in the good state: the loss runs are
+    the bad state's sojourns, geometric with mean 1/burst_exit = 5, and the lost fraction is
+    the chain's stationary P(bad) = enter/(enter + exit) = 0.0909.  (Independent loss at the
+    same rate gives runs of mean 1.1: it fails here.  The test used to measure the delivered
+    runs, which any loss model passed.)"""
     model = LinkModel(burst_enter=0.02, burst_exit=0.2, burst_loss=1.0)
     s = schedule(SEND, model, np.random.default_rng(3))
     delivered = np.zeros(len(SEND), dtype=bool)
     delivered[s.packet] = True
-    runs = np.diff(np.flatnonzero(np.diff(np.concatenate([[1], delivered.astype(int), [1]]))))
-    assert s.lost > 0 and runs[1::2].mean() > 2  # mean burst length ~ 1/burst_exit = 5
+    runs = _loss_runs(delivered)
+    assert runs.sum() == s.lost
+    # ~364 bursts: the mean's standard error is sqrt(0.8)/0.2/sqrt(364) = 0.23
+    assert abs(runs.mean() - 1 / 0.2) < 0.8, runs.mean()
+    assert abs(s.lost / s.sent - 0.02 / 0.22) < 0.02, s.lost / s.sent
+
+
+def test_jitter_is_uniform_and_reordering_holds_its_share_back():
+    """Latency = delay + U(0, jitter) (+ reorder_delay for a held-back packet): mean, spread
+    and the held-back share against the model's parameters."""
+    model = LinkModel(delay=0.05, jitter=0.04, reorder=0.1, reorder_delay=0.2)
+    s = schedule(SEND, model, np.random.default_rng(4))
+    latency = s.arrival - SEND[s.packet]
+    held = latency >= 0.05 + 0.2  # jitter < reorder_delay: the two sets do not overlap
+    plain = latency[~held] - 0.05
+    assert abs(held.mean() - 0.1) < 0.01  # binomial: 3 sigma = 0.0064 of 20000
+    assert np.all(latency[held] <= 0.05 + 0.2 + 0.04 + 1e-12)
+    assert abs(plain.mean() - 0.02) < 0.001  # U(0, 0.04): mean 0.02, std 0.0115
+    assert abs(plain.std() - 0.04 / np.sqrt(12)) < 0.0006
+    assert plain.min() >= 0.0 and plain.max() <= 0.04
 
 
 def test_seed_reproducibility():

@@ -615,6 +615,50 @@ def test_vectors_c(c_link, group):
         assert res == step["expect"], step
 
 
+def _fresh_nonce_steps() -> list[dict]:
+    """Two HELLOs (different nonce_m) answered with nonces the onboard side draws itself."""
+    steps: list[dict] = [{"op": "reset"}]  # the endpoints, with KEY
+    for nm in (NM, NM2):
+        hello = PyRunner().run({"op": "mhello", "nonce_m": nm.hex()})["packet"]
+        steps.append({"op": "orx", "packet": hello})
+    return steps
+
+
+def _drawn_nonces(results: list[dict]) -> list[bytes]:
+    acks = [bytes.fromhex(r["reply"]) for r in results[1:]]  # after the reset
+    assert all(len(a) == 64 and a[3] == int(proto.PacketType.HELLO_ACK) for a in acks)
+    return [a[32:48] for a in acks]  # nonce_o, docs/protocol.md HELLO_ACK offsets 32..47
+
+
+def _check_fresh(nonces: list[bytes]) -> None:
+    assert len(set(nonces)) == len(nonces), nonces
+    assert all(n != bytes(proto.NONCE_BYTES) for n in nonces)
+
+
+def test_onboard_draws_a_fresh_nonce_per_handshake_python():
+    """nonce_o must be fresh randomness: a constant one (e.g. zeros) gives the same session
+    id for a replayed HELLO, and a replayed COMMAND of that old session is accepted again
+    (a review's mutation of the nonce passed every other test)."""
+    r = PyRunner()
+    _check_fresh(_drawn_nonces([r.run(step) for step in _fresh_nonce_steps()]))
+    # the replay: session 1's HELLO and then its COMMAND, after session 2 started
+    master, onboard = proto.Master(KEY), proto.Onboard(KEY)
+    hello1 = master.hello()
+    ack1 = onboard.receive(hello1).reply
+    assert master.receive(ack1).reason == proto.Reason.OK
+    cmd1 = master.command(1, 0, (5.0, 0.0, 0.0))
+    assert onboard.receive(cmd1).reason == proto.Reason.OK
+    ack2 = onboard.receive(master.hello()).reply
+    assert master.receive(ack2).reason == proto.Reason.OK
+    assert onboard.receive(master.command(2, 0, (0.0, 0.0, 0.0))).reason == proto.Reason.OK
+    onboard.receive(hello1)  # replayed: a new pending session with a fresh nonce_o
+    assert onboard.receive(cmd1).reason == proto.Reason.OLD_SESSION
+
+
+def test_onboard_draws_a_fresh_nonce_per_handshake_c(c_link):
+    _check_fresh(_drawn_nonces(run_c(_fresh_nonce_steps())))
+
+
 if __name__ == "__main__":
     if sys.argv[1:] == ["--write-vectors"]:
         VECTORS.write_text(json.dumps(_build_vectors(), indent=1) + "\n")

@@ -1103,7 +1103,11 @@ def test_keys(tmp_path):
     assert process_io.read_key(path) == path.read_bytes()
     with pytest.raises(process_io.SetupError, match="refusing to overwrite"):
         process_io.write_key(path)
-    assert process_io.write_key(path, force=True).read_bytes() != b""
+    first = path.read_bytes()
+    second = process_io.write_key(path, force=True).read_bytes()
+    other = process_io.write_key(tmp_path / "k2").read_bytes()
+    # fresh randomness each time: an all-zero or repeated key passed the length checks
+    assert len({first, second, other}) == 3 and bytes(32) not in (first, second, other)
     hexkey = tmp_path / "h"
     hexkey.write_text(KEY.hex() + "\n")
     os.chmod(hexkey, 0o600)
