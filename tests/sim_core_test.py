@@ -548,6 +548,13 @@ def test_clearance_counts_an_inactive_obstacle(sim):
     metric = run.metrics["min_obstacle_clearance_m"]
     assert metric is not None and metric <= logged.min() + 1e-9
     assert cli._fig1_failures(run.metrics)  # and the fig1 check reports it
+    # the UAV's clearance (tracked every plant tick) against the logged UAV positions: at
+    # most their minimum, and close to it (the log has a row per control step; a review's
+    # mutation computing it from the VP instead passed every test)
+    uav_logged, _, _ = claims.obstacle_levels(run.log["x"], inactive)
+    uav = run.metrics["min_uav_clearance_m"]
+    assert uav is not None and uav <= uav_logged.min() + 1e-9
+    assert uav >= uav_logged.min() - 0.005  # 5 ms between rows at < 1 m/s (the VP's: -0.013)
 
 
 @pytest.mark.parametrize(
