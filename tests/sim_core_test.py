@@ -554,7 +554,7 @@ def test_clearance_counts_an_inactive_obstacle(sim):
     uav_logged, _, _ = claims.obstacle_levels(run.log["x"], inactive)
     uav = run.metrics["min_uav_clearance_m"]
     assert uav is not None and uav <= uav_logged.min() + 1e-9
-    assert uav >= uav_logged.min() - 0.005  # 5 ms between rows at < 1 m/s (the VP's: -0.013)
+    assert uav >= uav_logged.min() - 0.008  # 5 ms between rows at <= 1.6 m/s (the VP: -0.013)
 
 
 @pytest.mark.parametrize(
