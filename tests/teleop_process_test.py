@@ -614,6 +614,46 @@ def test_onboard_sends_set_attitude_target_at_its_rate(core, config):
         assert max(abs(msg.body_roll_rate), abs(msg.body_pitch_rate)) < 1e-3
 
 
+def test_setpoints_carry_the_steps_body_rates_and_thrust(core, config):
+    """Away from hover (a wind pushes the UAV off its VP), each SET_ATTITUDE_TARGET carries
+    the body rates w of the step that sent it, axis for axis and as float32, and the thrust
+    of its lambda through the thrust model: checked against the runtime's own output of that
+    step (only hover, or all-zero rates, were checked before, and a mutation that swapped
+    the roll and pitch rates passed)."""
+    clock = Clock()
+    sink = mavlink.BytesSink()
+    model = mavlink.ThrustModel(mass=config.m, hover_thrust=0.4, g=config.g)
+    out = mavlink.MavlinkOutput(sink, model, rate_hz=50.0)
+    so = process_io.bind_udp(("127.0.0.1", 0))
+    windy = sc.PlantModel(rate_tau=0.0, wind=(1.5, -1.0, 0.0))
+    plant = op.SimulatedPlant(core, config, windy, X0, 1e-3)
+    loop = op.OnboardLoop(
+        core.firmware, config, KEY, so, control_rate_hz=200.0, feedback_rate_hz=200.0,
+        x0=X0, plant=plant, plant_div=5, mavlink=out, clock=clock,
+    )  # fmt: skip
+    checked = 0
+    try:
+        for k in range(200):  # 1 s
+            clock.t = k * 0.005
+            before = len(sink.frames)
+            loop.tick()
+            if len(sink.frames) == before:
+                continue
+            msg = _frames(sink.frames[-1])[0]
+            w = np.float32([loop._out.w[0], loop._out.w[1], loop._out.w[2]])
+            got = np.float32([msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate])
+            np.testing.assert_array_equal(got, w)
+            hover_ratio = float(loop._out.lam) / (config.m * config.g)  # linear: 0.4 r
+            assert msg.thrust == pytest.approx(min(1.0, max(0.0, 0.4 * hover_ratio)), abs=1e-6)
+            checked += 1
+    finally:
+        so.close()
+    assert checked == 50
+    rates = np.array([[m.body_roll_rate, m.body_pitch_rate] for m in map(
+        lambda f: _frames(f)[0], sink.frames)])  # fmt: skip
+    assert np.abs(rates).max(axis=0).min() > 0.05  # both axes really move
+
+
 def test_quaternion_to_matrix_matches_scipy():
     from scipy.spatial.transform import Rotation
 
