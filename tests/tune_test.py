@@ -172,8 +172,12 @@ def test_haptic_rate_below_the_default_command_rate_writes_the_link_rate(tmp_pat
     """--haptic-rate 50: [link]'s default command rate (100 Hz) exceeds it, so the proposal
     sets [link] command_rate_hz to the haptic rate (it was a RuntimeError traceback)."""
     out = tmp_path / "slow.toml"
-    assert cli.main(["tune", "--haptic-rate", "50", "--out", str(out)]) in (0, 1)
-    assert "Traceback" not in capsys.readouterr().err
+    # exit 1: at 50 Hz the default device damping no longer makes the sampled coupling
+    # passive, (K1 + K) T/2 + |B| = 1.4 > 1.2 N s/m -- a verdict, not a crash
+    assert cli.main(["tune", "--haptic-rate", "50", "--out", str(out)]) == 1
+    captured = capsys.readouterr()
+    assert "Traceback" not in captured.err
+    assert "sampled passivity fails on axis x: D_device = 1.2 N s/m" in captured.out
     loaded = config.load(out)
     assert loaded.rate_hz == 50.0 and loaded.link.command_rate_hz == 50.0
 
