@@ -563,15 +563,11 @@ class Journal:
         except OSError as exc:
             raise SetupError(f"--log: cannot create the journal {str(self.dir)!r}: {exc}") from None
         self.channels = [(str(n), int(w)) for n, w in channels]
-        self.slices: dict[str, slice] = {}
-        col = 0
-        for name, width in self.channels:
-            self.slices[name] = slice(col, col + width)
-            col += width
-        self.ncols = col
+        self.slices = _slices(self.channels)
+        self.ncols = sum(w for _, w in self.channels)
         self.segment_rows = int(segment_rows)
         self.meta = dict(meta)
-        self._full = 0  # segments 0 .. _full - 1 are written to the end: unmapped, read at close
+        self._full = 0  # segments 0 .. _full - 1 are written to the end and unmapped
         try:
             self._write_layout()
             self._count = np.memmap(self.dir / "rows", dtype=np.int64, mode="w+", shape=(1,))
@@ -601,7 +597,7 @@ class Journal:
         self._worker.start()
 
     def _segment_path(self, index: int) -> Path:
-        return self.dir / f"seg-{index:06d}.f64"
+        return _segment_file(self.dir, index)
 
     def _map_segment(self, index: int) -> _Segment:
         """Create and map segment ``index`` (sparse, ``MADV_RANDOM``): its rows and mapping.
@@ -687,12 +683,8 @@ class Journal:
 
     def arrays(self) -> dict[str, np.ndarray]:
         """The committed rows per channel (copies; width-1 channels as 1-D arrays)."""
-        rows = np.empty((self.rows, self.ncols))
-        for k in range(self._full):  # read into place: one copy of the log
-            with self._segment_path(k).open("rb") as f:
-                f.readinto(memoryview(rows[k * self.segment_rows : (k + 1) * self.segment_rows]))
-        start = self._full * self.segment_rows
-        rows[start:] = self._seg[: self.rows - start]
+        # the files hold every committed row: the current segment's mapping is shared
+        rows = _read_segments(self.dir, self.rows, self.segment_rows, self.ncols)
         return _split(rows, self.channels, self.slices)
 
     def close(self, **meta: Any) -> Path:
@@ -773,6 +765,34 @@ def _json(value: Any, **kw: Any) -> str:
     return json.dumps(_jsonable(value), **kw)
 
 
+def _segment_file(directory: Path, index: int) -> Path:
+    """Segment ``index`` of the journal in ``directory``."""
+    return directory / f"seg-{index:06d}.f64"
+
+
+def _read_segments(directory: Path, rows: int, segment_rows: int, ncols: int) -> np.ndarray:
+    """The first ``rows`` rows of the journal in ``directory``, read from its segment files
+    into one array (a single copy of the log); the rows up to a missing segment file, if
+    one is missing."""
+    out = np.empty((rows, ncols))
+    for k, start in enumerate(range(0, rows, segment_rows)):
+        path = _segment_file(directory, k)
+        if not path.exists():
+            return out[:start]
+        with path.open("rb") as f:
+            f.readinto(memoryview(out[start : start + segment_rows]))
+    return out
+
+
+def _slices(channels: Sequence[tuple[str, int]]) -> dict[str, slice]:
+    """Each channel's columns in a row, in order."""
+    slices, col = {}, 0
+    for name, width in channels:
+        slices[name] = slice(col, col + width)
+        col += width
+    return slices
+
+
 def _split(
     full: np.ndarray, channels: Sequence[tuple[str, int]], slices: dict[str, slice]
 ) -> dict[str, np.ndarray]:
@@ -837,22 +857,11 @@ def read_log(path: str | os.PathLike[str]) -> LogData:
         raise FileNotFoundError(f"no log {p} and no journal {d}")
     layout = json.loads((d / "layout.json").read_text())
     channels = [(str(n), int(w)) for n, w in layout["channels"]]
-    ncols = int(layout["ncols"])
-    seg_rows = int(layout["segment_rows"])
     rows = int(np.fromfile(d / "rows", dtype=np.int64, count=1)[0])
-    slices, col = {}, 0
-    for name, width in channels:
-        slices[name] = slice(col, col + width)
-        col += width
-    segs = []
-    k = 0
-    while (d / f"seg-{k:06d}.f64").exists() and k * seg_rows < rows:
-        segs.append(np.fromfile(d / f"seg-{k:06d}.f64", dtype=np.float64).reshape(-1, ncols))
-        k += 1
-    full = np.concatenate(segs, axis=0)[:rows] if segs else np.zeros((0, ncols))
+    full = _read_segments(d, rows, int(layout["segment_rows"]), int(layout["ncols"]))
     meta = dict(layout["meta"])
     meta["complete"] = False
-    return LogData(_split(full, channels, slices), meta)
+    return LogData(_split(full, channels, _slices(channels)), meta)
 
 
 # --------------------------------------------------------------------------------------
