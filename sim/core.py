@@ -394,15 +394,6 @@ class SimCore:
                     f"{what}_arrivals: packet and tick arrays must be 1-D of one length, got "
                     f"shapes {np.shape(packets)} and {np.shape(ticks)}"
                 )
-        if segments is not None:
-            seg_ticks, seg_modes, seg_qs = segments
-            n_seg = np.shape(seg_ticks)[0] if np.ndim(seg_ticks) == 1 else -1
-            if np.shape(seg_modes) != (n_seg,) or np.shape(seg_qs) != (n_seg, 3):
-                raise ValueError(
-                    f"segments: start ticks (n,), modes (n,) and intended q (n, 3) must agree, "
-                    f"got shapes {np.shape(seg_ticks)}, {np.shape(seg_modes)}, "
-                    f"{np.shape(seg_qs)}"
-                )
 
         def i64(a: np.ndarray) -> Any:
             arr = np.ascontiguousarray(a, dtype=np.int64)
@@ -429,6 +420,12 @@ class SimCore:
         cfg.fb_arr_status = ffi.from_buffer("int32_t[]", fb_status)
         if segments is not None:
             ticks, modes, qs = segments
+            n_seg = np.shape(ticks)[0] if np.ndim(ticks) == 1 else -1
+            if np.shape(modes) != (n_seg,) or np.shape(qs) != (n_seg, 3):
+                raise ValueError(
+                    f"segments: start ticks (n,), modes (n,) and intended q (n, 3) must agree, "
+                    f"got shapes {np.shape(ticks)}, {np.shape(modes)}, {np.shape(qs)}"
+                )
             mode_arr = np.ascontiguousarray(modes, dtype=np.int32)
             q_arr = np.ascontiguousarray(qs, dtype=float).reshape(-1)
             keep += [mode_arr, q_arr]

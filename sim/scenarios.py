@@ -343,13 +343,16 @@ def _divisor(tick_hz: float, rate_hz: float, what: str, tick: str = "the tick ra
     return div
 
 
-def _require_steps(duration: float, n_ticks: int, control_div: int, dt: float) -> None:
-    """Refuse a run shorter than one control step (no step: no metric to compute)."""
-    if not (math.isfinite(duration) and n_ticks >= control_div):
+def _n_ticks(duration: float, tick_hz: float, control_div: int) -> int:
+    """Ticks of a run of ``duration`` s; refused unless finite and at least one control
+    step (no step: no metric to compute)."""
+    n_ticks = int(round(duration * tick_hz)) if math.isfinite(duration) else -1
+    if n_ticks < control_div:
         raise ScenarioError(
             f"duration = {duration!r} s must be finite and at least one control step "
-            f"({control_div * dt:g} s)"
+            f"({control_div / tick_hz:g} s)"
         )
+    return n_ticks
 
 
 def _log_div(value: Any) -> int:
@@ -528,10 +531,9 @@ def run_teleop(
     tick_hz = float(sc.tick_hz or config.rate_hz)
     tick = "the tick rate" if sc.tick_hz else "[master] rate_hz (the tick rate)"
     dt = 1.0 / tick_hz
-    n_ticks = int(round(sc.duration * tick_hz)) if math.isfinite(sc.duration) else -1
     control_div = _divisor(tick_hz, sc.control_rate_hz, "control rate", tick)
     cmd_div = _divisor(tick_hz, sc.network.cmd_rate_hz, "command rate", tick)
-    _require_steps(sc.duration, n_ticks, control_div, dt)
+    n_ticks = _n_ticks(sc.duration, tick_hz, control_div)
     rng_up, rng_down, rng_gust, mocap_seed = _seeds(seed)
 
     obstacles = tuple(config.obstacles if sc.obstacles is None else sc.obstacles)
@@ -1029,9 +1031,8 @@ def run_track(
     t_start = time.perf_counter()
     tick_hz = float(sc.tick_hz)
     dt = 1.0 / tick_hz
-    n_ticks = int(round(sc.duration * tick_hz)) if math.isfinite(sc.duration) else -1
     control_div = _divisor(tick_hz, sc.control_rate_hz, "control rate")
-    _require_steps(sc.duration, n_ticks, control_div, dt)
+    n_ticks = _n_ticks(sc.duration, tick_hz, control_div)
     log_div = control_div if sc.log_div is None else _log_div(sc.log_div)
     _, _, rng_gust, mocap_seed = _seeds(seed)
 

@@ -259,6 +259,29 @@ def test_arrival_ticks_stay_exact_hours_into_a_run_and_a_dead_link_delivers_noth
     assert run.result["cmd_delivered"] == 0 and run.result["fb_delivered"] == 0
 
 
+def test_core_refuses_paired_arrays_of_different_lengths(sim):
+    """C reads n entries of each paired array: a tick array shorter than its packet array
+    was read past its end (a review's probe delivered ticks it was never given)."""
+    none = (np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64))
+    short = (np.array([5, 6, 7]), np.array([51]))
+    with pytest.raises(
+        ValueError, match=r"cmd_arrivals: packet and tick arrays .* \(3,\) and \(1,\)"
+    ):
+        sim.run(
+            sim.ffi.new("qs_sim_config_t*"), n_cmd=8, n_fb=0, cmd_arrivals=short,
+            fb_arrivals=none, segments=None, log_rows=1,
+        )  # fmt: skip
+    cfg = sim.ffi.new("qs_sim_config_t*")
+    segments = (np.array([0, 100, 200]), np.array([0, 1, 2], dtype=np.int32), np.zeros((1, 3)))
+    with pytest.raises(
+        ValueError, match=r"segments: .* must agree, got shapes \(3,\), \(3,\), \(1, 3\)"
+    ):
+        sim.run(
+            cfg, n_cmd=0, n_fb=0, cmd_arrivals=none, fb_arrivals=none, segments=segments,
+            log_rows=1,
+        )  # fmt: skip
+
+
 def test_network_delivery_matches_schedule(sim):
     link = network.LinkModel(
         delay=0.03,
