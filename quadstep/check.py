@@ -87,6 +87,10 @@ def _margin_message(margin: conditions.Margin, values: dict[str, float], value: 
     return f"{tag} fails: {best}"
 
 
+#: The row of Prop. 1's hypothesis (17), evaluated or not.
+_PROP1_FORMULA = "min ||grad Phi|| >= k' q_max sqrt(1 + epsbar^2) / sigma_min[Q_bar]"
+
+
 def _prop1_message(prop1: conditions.Prop1Result) -> str:
     if prop1.bound == float("inf"):
         return "(17) cannot hold: Q_bar is not positive definite (see the (16) rows)"
@@ -204,7 +208,7 @@ def run_checks(config: Config) -> CheckReport:
                 CheckRow(
                     group="Prop. 1 (17)",
                     name="min ||grad Phi|| on Phi >= M_bar",
-                    formula="min ||grad Phi|| >= k' q_max sqrt(1 + epsbar^2) / sigma_min[Q_bar]",
+                    formula=_PROP1_FORMULA,
                     value="not evaluable",
                     holds=False,
                     margin=float("nan"),
@@ -222,7 +226,7 @@ def run_checks(config: Config) -> CheckReport:
             CheckRow(
                 group="Prop. 1 (17)",
                 name=f"min ||grad Phi|| on Phi >= M_bar ({prop1.method})",
-                formula="min ||grad Phi|| >= k' q_max sqrt(1 + epsbar^2) / sigma_min[Q_bar]",
+                formula=_PROP1_FORMULA,
                 value=f"{prop1.min_gradient:.6g} vs {prop1.bound:.6g} m/s",
                 holds=holds,
                 margin=prop1.margin,
