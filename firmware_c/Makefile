@@ -112,7 +112,19 @@ $(HOST_F64)/qs_tests: $(HOST_F64_OBJS)
 host-test: host-test-c
 	+@$(MAKE) --no-print-directory host-test-py
 
+# Every tests/test_NAME.c is a suite the runner calls: the wildcard compiles each file, but
+# only the suites of QS_TEST_SUITES in tests/qs_test.h run, so one left out of the list
+# would pass unnoticed.
+TEST_SUITE_FILES := $(sort $(patsubst tests/test_%.c,%,$(wildcard tests/test_*.c)))
+
 host-test-c: $(HOST_F32)/qs_tests $(HOST_F64)/qs_tests
+	@listed=$$(sed -n 's/^#define QS_TEST_SUITES(X) *//p' tests/qs_test.h | \
+	  grep -o 'X([a-z0-9_]*)' | sed 's/X(\(.*\))/\1/' | sort | tr '\n' ' '); \
+	files="$(TEST_SUITE_FILES) "; \
+	if [ "$$listed" != "$$files" ]; then \
+	  echo "error: tests/test_*.c suites ($$files) differ from QS_TEST_SUITES in" \
+	       "tests/qs_test.h ($$listed): a suite that is not listed never runs"; exit 1; \
+	fi
 	@echo "== float build (qs_*_f32, qs_math_f32) =="
 	./$(HOST_F32)/qs_tests
 	@echo "== double build (QS_REAL_DOUBLE=1, qs_*) =="
@@ -148,7 +160,9 @@ $(ARM_LIB): $(ARM_OBJS)
 	$(ARM_AR) rcs $@ $^
 
 arm: $(ARM_LIB)
-	@bad=$$($(ARM_NM) -u $(ARM_LIB) | awk '{print $$NF}' | grep -E $(ARM_FORBIDDEN) | sort -u); \
+	@undef=$$($(ARM_NM) -u $(ARM_LIB)) || { \
+	  echo "error: $(ARM_NM) -u $(ARM_LIB) failed: the symbol check cannot run"; exit 1; }; \
+	bad=$$(printf '%s\n' "$$undef" | awk '{print $$NF}' | grep -E $(ARM_FORBIDDEN) | sort -u); \
 	if [ -n "$$bad" ]; then \
 	  echo "error: $(ARM_LIB) references double-precision or libm symbols:"; echo "$$bad"; exit 1; \
 	fi; \

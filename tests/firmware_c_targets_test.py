@@ -85,7 +85,7 @@ def test_bench_instruction_counts_within_budget():
     assert fields[2] == fields[4], fields
 
 
-def test_size_flash_ram_and_stack_within_budget():
+def test_size_flash_ram_and_stack_within_budget(tmp_path: Path):
     rc, out = _make("size")
     assert rc == 0, _tail(out)
     assert "SIZE PASS" in out and "STACK PASS" in out, _tail(out)
@@ -96,3 +96,21 @@ def test_size_flash_ram_and_stack_within_budget():
     for name in ("qs_onboard_step", "qs_master_on_feedback", "qs_controller_f32", "qs_vp_f32"):
         fields = _row(out, name)
         assert int(fields[3]) >= int(fields[2]) >= 0, fields  # worst >= own frame
+    for image in ("onboard", "master", "onboard_flight", "master_flight"):  # none parsed as 0 B
+        flash = re.search(rf"size: {image} image: runtime \+ generated flash (\d+) B", out)
+        assert flash and int(flash.group(1)) > 0, image
+
+    # The report refuses a map it cannot read instead of passing every module as 0 B: the
+    # map of the run above, cut after its memory-map header.
+    full = (FIRMWARE / "build" / "targets" / "size" / "size.map").read_text()
+    cut = full[: full.index("Linker script and memory map")] + "Linker script and memory map\n"
+    (tmp_path / "cut.map").write_text(cut)
+    objects = " ".join(re.findall(r"^(qs_\w+\.o) +\d+", out, re.M))  # the module table
+    assert "qs_runtime_onboard.o" in objects, _tail(out)
+    for image in ((), ("--image", "onboard_flight")):
+        proc = subprocess.run(
+            [sys.executable, str(FIRMWARE / "tools" / "size_report.py"), str(tmp_path / "cut.map"),
+             "--objects", objects, "--budget", str(FIRMWARE / "budget.json"), *image],
+            capture_output=True, text=True, timeout=60,
+        )  # fmt: skip
+        assert proc.returncode == 1 and "lists no code of qs_runtime_" in proc.stdout, proc

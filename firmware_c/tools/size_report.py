@@ -144,6 +144,17 @@ def main(argv: list[str]) -> int:
     def ram(v: dict[str, int]) -> int:
         return v["data"] + v["bss"]
 
+    # A truncated or unparsable map yields no sections: every module would be 0 B and pass
+    # every budget.  The runtime's modules (qs_runtime_*.o) always have code where they are
+    # linked: in an image at least one of them, in the whole firmware each.
+    runtime = sorted(n for n in fw_names if n.startswith("qs_runtime_"))
+    empty = [n for n in runtime if n not in rows or not flash(rows[n])]
+    if empty and (not args.image or len(empty) == len(runtime)):
+        print(
+            f"size: FAIL: {args.map} lists no code of {', '.join(empty)}: a truncated map, or "
+            "not the linker map of an image with the firmware"
+        )
+        return 1
     if args.image:
         image = dict.fromkeys(KINDS, 0)
         for v in rows.values():
@@ -238,6 +249,10 @@ def main(argv: list[str]) -> int:
         f"one image: the goal of {goal} B applies to each side's image, below), "
         f"RAM {ram(total)} B (budget {rb})"
     )
+    for key, value in (("flash_bytes", fb), ("ram_bytes", rb)):
+        if value is None:  # as the image, bench and stack budgets: no entry is a failure
+            print(f"size: OVER BUDGET: no {key}.firmware budget in {args.budget}")
+            ok = False
     if fb is not None and flash(total) > fb:
         print(f"size: OVER BUDGET: flash {flash(total)} B > {fb} B")
         ok = False
