@@ -1114,17 +1114,20 @@ def propose(request: TuneRequest, source: str = "<quadstep tune>") -> Proposal:
     """
     request.validate()
     try:
-        tracking = propose_tracking(
-            request.m, request.omega_n, request.zeta, request.tau_ve, request.coupling
-        )
-        teleop = propose_teleop(
-            request.bp,
-            request.q_max,
-            request.v_max,
-            request.obstacles,
-            request.level_depth,
-            request.safety,
-        )
+        # numpy's overflow is raised (FloatingPointError, an ArithmeticError) rather than
+        # warned on the way to the refusal below
+        with np.errstate(over="raise", divide="raise", invalid="raise"):
+            tracking = propose_tracking(
+                request.m, request.omega_n, request.zeta, request.tau_ve, request.coupling
+            )
+            teleop = propose_teleop(
+                request.bp,
+                request.q_max,
+                request.v_max,
+                request.obstacles,
+                request.level_depth,
+                request.safety,
+            )
     except (ArithmeticError, np.linalg.LinAlgError, RuntimeError) as exc:
         # every input is finite and in range (validate), but so extreme that the design's
         # arithmetic over- or underflows, or its own consistency checks fail (e.g. --mass

@@ -639,7 +639,8 @@ def run(args: argparse.Namespace) -> int:
     -------
     int
         0 after a normal stop, 2 on bad input (message on stderr; also when ``--stats``
-        cannot be written at the end), 1 when the sockets cannot be set up.
+        cannot be written at the end, and when the sockets cannot be set up, e.g. an
+        address already in use: nothing ran, as for the master and the onboard process).
     """
     try:
         up, down = impairments_from_args(args)
@@ -655,8 +656,7 @@ def run(args: argparse.Namespace) -> int:
         return _error(str(e))
     except OSError as e:
         where = f"--listen {format_address(args.listen)}, --onboard {format_address(args.onboard)}"
-        print(f"relay: error: cannot set up the sockets ({where}): {e}", file=sys.stderr)
-        return 1
+        return _error(f"cannot set up the sockets ({where}): {e}")
     stop = threading.Event()
 
     def _on_signal(signum: int, frame: FrameType | None) -> None:

@@ -539,7 +539,7 @@ def test_cli_bad_addresses_exit_2(listen, onboard, option, why):
     assert f"argument {option}:" in err and why in err, err
 
 
-def test_cli_address_in_use_exits_1_naming_the_addresses():
+def test_cli_address_in_use_exits_2_naming_the_addresses():
     busy = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     busy.bind(("127.0.0.1", 0))
     try:
@@ -548,7 +548,7 @@ def test_cli_address_in_use_exits_1_naming_the_addresses():
         _, err = proc.communicate(timeout=10)
     finally:
         busy.close()
-    assert proc.returncode == 1
+    assert proc.returncode == 2  # as the master and the onboard process: nothing ran
     assert f"cannot set up the sockets (--listen 127.0.0.1:{port}, --onboard 127.0.0.1:9)" in err
 
 

@@ -7,6 +7,7 @@ import inspect
 import math
 import re
 import tomllib
+import warnings
 
 import numpy as np
 import pytest
@@ -214,7 +215,9 @@ def test_cli_failing_condition_exits_1(capsys):
     ],
 )
 def test_cli_bad_option_exits_2(argv, needle, capsys):
-    assert cli.main(["tune", *argv]) == 2
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # refused with a message, not after a numpy warning
+        assert cli.main(["tune", *argv]) == 2
     captured = capsys.readouterr()
     assert needle in captured.err
     assert "Traceback" not in captured.err and captured.out == ""
