@@ -14,7 +14,8 @@
 #   make expf-exhaustive  qs_expf against double exp() on all 2^32 inputs (~2 min, 2 jobs)
 #   make clean
 #
-# Variables below are exported for the targets in mk/*.mk (pil, bench, size, ...).
+# Some of the variables below are exported to the targets in mk/*.mk (pil, bench, size; the
+# list is in mk/targets.mk).
 
 # ---- sources ----------------------------------------------------------------------------
 GEN_DIR      := ../generated
