@@ -78,10 +78,6 @@ QS_STATIC_ASSERT(vp_substeps, QS_VP_MAX_SUBSTEPS >= 1);
 
 /* ---- small helpers ------------------------------------------------------------------- */
 
-
-/* Zeros: the filter state at init and the start of the obstacle sums (qs_eval_vp). */
-static const qs_real qs_zero3[3] = {0, 0, 0};
-
 /* |x|.  GCC's builtin is one instruction (vabs.f32, andpd) and no libm call; the portable
  * form costs a compare and a conditional negate.  Both are exact. */
 static qs_real qs_abs(qs_real x)
@@ -244,7 +240,8 @@ static int qs_eval_vp(qs_onboard_t* s, const qs_real p[3], const qs_real qbar[3]
     o->grad_phi[0] = o->grad_phi[1] = o->grad_phi[2] = QS_R(0);
     o->phi = QS_R(0);
   } else {
-    const qs_real* hess_dot_pdot = qs_zero3; /* the sum so far (from zero) */
+    /* the sum so far, from zero (s->zero_terms is all zero: no constant in flash) */
+    const qs_real* hess_dot_pdot = s->zero_terms.grad_phi;
     (void)QS_GEN_DIRECT(qs_vp_velocity)(qbar, &s->cfg.eta, terms->grad_phi, o->pdot);
     for (j = 0; j < n_active; ++j) {
       qs_real* next = &sum->hess_dot_pdot[3 * (j & 1)];
@@ -448,7 +445,8 @@ QS_COLD static qs_status qs_onboard_start(qs_onboard_t* s, const qs_real x0[3],
                       c->vp_step_fraction; /* the constant folded: a threshold, not a bound */
   s->vp_check_offset = (QS_R(3) * QS_VP_ROUNDING_UNIT) * scale;
   /* Reference at the initial state: p = x0, qbar = qbar_dot = 0 under q = 0 (qbar_ddot = 0). */
-  if (!qs_eval_vp(s, x0, qs_zero3, qs_zero3, qs_zero3, vp)) {
+  if (!qs_eval_vp(s, x0, s->zero_terms.grad_phi, s->zero_terms.grad_phi,
+                  s->zero_terms.grad_phi, vp)) { /* three zero vectors (init's memset) */
     return QS_ERR_NUMERIC;
   }
   /* v(0) = -m pddot(0) + m g e3 + b (xdot0 - pdot(0)), evaluated per component as
