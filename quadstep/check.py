@@ -272,6 +272,12 @@ def run_checks(config: Config) -> CheckReport:
     if not_positive:
         report.rate = float("nan")
         return report
+    # The derived margins that fail, by equation: the printed forms of (6) and (16) are
+    # compared with Q > 0 (and P > 0) and with V_p > 0, Q_bar > 0, and Theorem 1's rate
+    # needs P2 > 0 and Q2 > 0, i.e. the derived P > 0 and (6).
+    margins, _ = conditions.derive_margins()
+    failing = {m.key[:2] for m in margins if not conditions.evaluate(m.expr, values) > 0.0}
+    counterparts = {"P6": {"P_", "Q_"}, "P1": {"VP", "QB"}, "PV": {"VP", "QB"}}
     for printed in conditions.PRINTED:
         value = conditions.evaluate(printed.expr, values)
         ok = value > 0.0
@@ -285,12 +291,19 @@ def run_checks(config: Config) -> CheckReport:
                 margin=value,
             )
         )
-        if not ok:
+        if not ok and not counterparts.get(printed.key[:2], set()) & failing:
             report.warnings.append(
                 f"printed {printed.label} fails (margin {value:.4g}) while the derived "
-                "conditions decide admissibility; see docs/errata.md"
+                "conditions hold, and decide admissibility; see docs/errata.md"
             )
 
+    if failing & {"P_", "Q_"}:  # a failing derived row says why; c < 0 would mean nothing
+        report.rate = float("nan")
+        report.warnings.append(
+            "Theorem 1's rate is not evaluated: it needs P > 0 and (6) (Q > 0), and a derived "
+            "row of theirs fails"
+        )
+        return report
     try:
         report.rate = tracking_lyapunov.guaranteed_rate(
             config.m, config.b, config.k, config.gamma, config.alpha, config.eps
@@ -340,7 +353,9 @@ def format_report(report: CheckReport, config: Config) -> str:
         "",
         "Theorem 1 guaranteed rate: V2(t) <= V2(0) exp(-c t)",
         f"  {report.rate_formula}",
-        f"  c = {report.rate:.6g} 1/s",
+        f"  c = {report.rate:.6g} 1/s"
+        if math.isfinite(report.rate)
+        else "  c: not evaluated (see the warnings)",
     ]
     if report.warnings:
         lines += ["", "Warnings:"] + [f"  - {w}" for w in report.warnings]

@@ -276,13 +276,13 @@ def radial_profile(
     r_in, r_out : float
         Inner (collision) and outer (influence) radii, ``r_in < r_out``.
     gain : float
-        ``G >= 0``.
+        ``G >= 0`` (``G <= 0``: an unused slot, as in the generated code).
 
     Returns
     -------
     phi, dphi, d2phi, d3phi : float
         ``phi(d)``, ``phi'(d)``, ``phi''(d)``, ``phi'''(d)``.  ``phi = 0`` (and all
-        derivatives 0) if ``G == 0`` or ``d >= r_out``; ``phi = inf`` and the derivatives
+        derivatives 0) if ``G <= 0`` or ``d >= r_out``; ``phi = inf`` and the derivatives
         NaN if ``d <= r_in``.
 
     Notes
@@ -304,7 +304,7 @@ def radial_profile(
     r_in = float(r_in)
     r_out = float(r_out)
     G = float(gain)
-    if G == 0.0 or d >= r_out:
+    if G <= 0.0 or d >= r_out:
         return 0.0, 0.0, 0.0, 0.0
     if d <= r_in:
         return math.inf, math.nan, math.nan, math.nan
@@ -357,7 +357,7 @@ def potential(p: np.ndarray, obstacles: np.ndarray) -> tuple[float, np.ndarray, 
         r_in, r_out, G = obs[3, j], obs[4, j], obs[5, j]
         diff = p - po
         d = float(np.sqrt(diff @ diff))
-        if G == 0.0 or d >= r_out:
+        if G <= 0.0 or d >= r_out:
             continue  # phi_o identically zero here (also avoids 0/0 at d == 0)
         f0, f1, f2, _ = radial_profile(d, r_in, r_out, G)
         phi += f0
@@ -406,7 +406,7 @@ def potential_hess_dot(p: np.ndarray, pdot: np.ndarray, obstacles: np.ndarray) -
         r_in, r_out, G = obs[3, j], obs[4, j], obs[5, j]
         diff = p - po
         d = float(np.sqrt(diff @ diff))
-        if G == 0.0 or d >= r_out:
+        if G <= 0.0 or d >= r_out:
             continue
         if d <= r_in:
             hdot = hdot + np.nan

@@ -341,7 +341,8 @@ def prop1_evaluation(
     ------
     ValueError
         If ``M_bar`` is not positive and finite (phi_o takes every level in ``(0, inf)`` on
-        ``(r_in, r_out)`` exactly once), if an active obstacle has not ``0 < r_in < r_out``,
+        ``(r_in, r_out)`` exactly once), if a gain is not finite and >= 0, if an active
+        obstacle has not ``0 < r_in < r_out``,
         or as :func:`~quadstep.symbolic.teleop_lyapunov.prop1_gradient_bound`.
     """
     import numpy as np
@@ -349,6 +350,8 @@ def prop1_evaluation(
     if not (math.isfinite(M_bar) and M_bar > 0.0):
         raise ValueError(f"M_bar = {M_bar!r}: the level of Prop. 1 must be positive and finite")
     for j, (_, r_in, r_out, gain) in enumerate(obstacles):
+        if not (math.isfinite(gain) and gain >= 0.0):  # NaN would pass as inactive
+            raise ValueError(f"obstacle {j}: gain = {gain!r} must be finite and >= 0 (0: unused)")
         if gain > 0.0 and not 0.0 < r_in < r_out:
             raise ValueError(
                 f"obstacle {j}: r_in = {r_in:g}, r_out = {r_out:g}: need 0 < r_in < r_out"
@@ -649,10 +652,20 @@ def sampled_coupling_passivity(
     Raises
     ------
     ValueError
-        If ``rate_hz`` is not positive and finite.
+        If ``rate_hz`` is not positive and finite, a value of ``B`` is not finite, or one of
+        ``K1``, ``K``, ``D`` is not finite and >= 0.
     """
     if not (math.isfinite(rate_hz) and rate_hz > 0.0):
         raise ValueError(f"rate_hz = {rate_hz!r}: the haptic rate must be positive and finite")
+    # The criterion takes |B| (any sign) and a stiffness K1 + K >= 0: a negative spring is
+    # active, and no damping D < 0 is physical.
+    for name, values, low in (("B", B, None), ("K1", K1, 0.0), ("K", K, 0.0), ("D", D, 0.0)):
+        if len(values) != 3:
+            raise ValueError(f"{name} = {values!r}: a diagonal of 3 values")
+        for i, v in enumerate(values):
+            if not (math.isfinite(v) and (low is None or v >= low)):
+                bound = "finite" if low is None else "finite and >= 0"
+                raise ValueError(f"{name}[{i}] = {v!r} must be {bound}")
     T = 1.0 / rate_hz
     required = tuple((K1[i] + K[i]) * T / 2 + abs(B[i]) for i in range(3))
     margin = tuple(D[i] - required[i] for i in range(3))

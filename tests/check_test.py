@@ -79,6 +79,19 @@ def test_rate_beyond_double_precision_is_a_warning(tmp_path, capsys):
     assert "Theorem 1's rate c = 0 1/s is not a positive number" in capsys.readouterr().out
 
 
+def test_failing_6_is_named_not_blamed_on_precision(tmp_path, capsys):
+    # eps in (b/m, (b + sqrt(b^2 + 4 k m))/(2 m)) = (4, 4.83): P2 > 0 but Q2 is not, so
+    # Theorem 1's c would be negative; the derived (6) row is the reason, and the printed
+    # (6), failing with it, is no contrast to it.
+    path = _variant(tmp_path, "eps = 2.0 ", "eps = 4.5 ")
+    assert main(["check-gains", str(path)]) == 1
+    out = capsys.readouterr().out
+    assert "[FAILS] Q of (5), cf. printed (6)" in out and "eps = 4.5 is not below" in out
+    assert "c: not evaluated" in out and "Theorem 1's rate is not evaluated" in out
+    assert "double precision" not in out
+    assert "printed (6): eps < b/m fails" not in out.split("Warnings")[-1]
+
+
 def test_link_defaults_against_the_haptic_rate_say_they_are_defaults(tmp_path, capsys):
     """Without a [link] table its defaults are checked: the refusal says the value is one."""
     text = EXAMPLE.read_text().replace("rate_hz = 1000.0", "rate_hz = 50.0", 1)

@@ -751,6 +751,21 @@ def test_vp_obstacle_terms_vanish_exactly_where_inactive(library, suffix):
     assert np.all(gap_err <= 4 * np.finfo(dtype).eps * (d + obstacle[:, 3]))
 
 
+def test_negative_gain_is_an_unused_slot_in_the_oracle_as_in_the_code(library):
+    """gain <= 0 marks an unused slot (qs_vp's header): the generated code and the numpy
+    oracle both give no potential for a negative gain, where the formula would attract."""
+    column = np.array([[0.0], [0.0], [0.0], [0.5], [1.5], [-1.0]])  # p_o, r_in, r_out, gain
+    p = np.array([1.0, 0.0, 0.0])  # inside r_out
+    phi, grad, hess = paper_numpy.potential(p, column)
+    assert phi == 0.0 and not grad.any() and not hess.any()
+    active, _gap = _c_batch(library, "qs_vp_obstacle_active", {"p": p[None], "obstacle": column.T})
+    assert np.asarray(active).item() == 0.0
+    # and a positive gain there is active in both (the case is inside the support)
+    column[5, 0] = 1.0
+    active, _gap = _c_batch(library, "qs_vp_obstacle_active", {"p": p[None], "obstacle": column.T})
+    assert np.asarray(active).item() == 1.0 and paper_numpy.potential(p, column)[0] > 0.0
+
+
 @pytest.mark.parametrize("suffix", ["", "_f32"])
 def test_vp_obstacle_support_is_qs_vp_obstacle_in_the_support(library, suffix):
     """In the support that qs_vp_obstacle_active reports (active, gap > 0), the select-free

@@ -370,6 +370,14 @@ def test_E11_sign_of_u():
     lin = kp * q @ (epsbar * qbar + qbar_dot)  # u^T xi with the printed u
     assert abs(fd - (-quad + lin)) < 1e-7  # dV/dt = -xi'Q xi - u'xi needs u = -k' q [0; e; 1]
     assert abs(fd - (-quad - lin)) > 1e-2
+    # ... and the u quadstep derives (per axis, xi = (g, qbar, qbar_dot) with g = 0 here) is
+    # that one: its linear term -u'xi matches the finite difference, the printed sign's not.
+    tel = teleop_lyapunov.cached()
+    u_axis = sp.lambdify((tel.q, tel.kp, tel.epsbar), list(tel.u), "math")
+    code_lin = sum(
+        -np.dot(u_axis(q[i], kp, epsbar), (g[i], qbar[i], qbar_dot[i])) for i in range(3)
+    )
+    assert abs(fd - (-quad + code_lin)) < 1e-7, tel.u
 
 
 # --- E8, E9, E10: the conditions on eps_bar ---------------------------------------------------

@@ -523,5 +523,11 @@ def test_public_condition_functions_name_a_bad_argument():
         teleop_lyapunov.prop1_gradient_bound(10.0, 4.0, 3.0, -0.12)
     with pytest.raises(ValueError, match=r"rate_hz = 0: the haptic rate must be positive"):
         conditions.sampled_coupling_passivity([1] * 3, [10] * 3, [30] * 3, [1.2] * 3, 0)
+    with pytest.raises(ValueError, match=r"K1\[0\] = -1000000\.0 must be finite and >= 0"):
+        conditions.sampled_coupling_passivity([1] * 3, [-1e6] * 3, [30] * 3, [0] * 3, 1000)
+    with pytest.raises(ValueError, match=r"D\[2\] = nan must be finite and >= 0"):
+        conditions.sampled_coupling_passivity([1] * 3, [10] * 3, [30] * 3, [1, 1, math.nan], 1e3)
+    with pytest.raises(ValueError, match=r"obstacle 0: gain = nan must be finite and >= 0"):
+        conditions.prop1_evaluation([((0, 0, 0), 0.5, 1.5, math.nan)], 10.0, 4.0, 3.0, 0.12, 2.0)
     with pytest.raises(ValueError, match=r"gamma = 0\.0 is not positive and finite"):
         tracking_lyapunov.guaranteed_rate(0.5, 2.0, 2.0, 0.0, 6.0, 2.0)
