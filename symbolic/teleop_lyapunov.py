@@ -160,6 +160,13 @@ def cached() -> TeleopLyapunov:
     return derive_teleop_lyapunov()
 
 
+def _require_finite(**values: float) -> None:
+    """A ValueError naming the first of ``values`` that is not a finite number."""
+    for name, value in values.items():
+        if not math.isfinite(value):
+            raise ValueError(f"{name} = {value!r} is not finite")
+
+
 def q_bar_min_eigenvalue(eta: float, bp: float, epsbar: float) -> float:
     """Minimum eigenvalue (= singular value, Q_bar symmetric) of the derived Q_bar, k' = b'^2.
 
@@ -172,7 +179,13 @@ def q_bar_min_eigenvalue(eta: float, bp: float, epsbar: float) -> float:
     -------
     float
         ``sigma_min[Q_bar]`` of (15) (negative when Q_bar is not positive definite).
+
+    Raises
+    ------
+    ValueError
+        If an argument is not finite.
     """
+    _require_finite(eta=eta, bp=bp, epsbar=epsbar)
     t = cached()
     values = {t.eta: eta, t.bp: bp, t.kp: bp * bp, t.epsbar: epsbar}
     return float(np.linalg.eigvalsh(np.array(t.Qbar.subs(values), dtype=float)).min())
@@ -240,8 +253,9 @@ def filter_energy_bound(eta: float, bp: float, epsbar: float, radius: float) -> 
     Raises
     ------
     ValueError
-        If ``radius`` is negative or NaN.
+        If ``radius`` is negative or NaN, or ``eta``, ``bp``, ``epsbar`` not finite.
     """
+    _require_finite(eta=eta, bp=bp, epsbar=epsbar)
     if not radius >= 0.0:
         raise ValueError(f"radius = {radius!r} must be >= 0")
     if radius == 0.0:

@@ -531,3 +531,25 @@ def test_public_condition_functions_name_a_bad_argument():
         conditions.prop1_evaluation([((0, 0, 0), 0.5, 1.5, math.nan)], 10.0, 4.0, 3.0, 0.12, 2.0)
     with pytest.raises(ValueError, match=r"gamma = 0\.0 is not positive and finite"):
         tracking_lyapunov.guaranteed_rate(0.5, 2.0, 2.0, 0.0, 6.0, 2.0)
+
+
+def test_filter_energy_bound_is_the_largest_filter_part_on_the_ball():
+    """F_r of Prop. 1 (errata E18) against V_p itself: the largest filter part of the derived
+    V_p on a circle of radius r (one axis; the other axes only share the same ball) found by
+    dense sampling, not by the eigenvalues of its matrix."""
+    from quadstep.symbolic import teleop_lyapunov
+
+    t = teleop_lyapunov.cached()
+    eta, bp, epsbar, r = 10.0, 4.0, 3.0, 0.37  # examples/hummingbird.toml
+    vp = sp.lambdify(
+        (t.qbar, t.qbar_dot),
+        t.Vp.subs({t.eta: eta, t.bp: bp, t.kp: bp * bp, t.epsbar: epsbar, t.g: 0}),
+        "numpy",
+    )
+    angle = np.linspace(0.0, 2.0 * np.pi, 200_001)
+    sampled = np.max(vp(r * np.cos(angle), r * np.sin(angle)))
+    bound = teleop_lyapunov.filter_energy_bound(eta, bp, epsbar, r)
+    assert sampled <= bound * (1 + 1e-12)
+    assert sampled >= bound * (1 - 1e-9)  # the bound is attained: not a loose bound
+    with pytest.raises(ValueError, match=r"epsbar = nan is not finite"):
+        teleop_lyapunov.filter_energy_bound(eta, bp, math.nan, r)
