@@ -157,7 +157,9 @@ def derive_margins() -> tuple[list[Margin], list[tuple[str, sp.Expr]]]:
     margins : list of Margin
         In the documented order of ``qs_gain_margins``.
     implied : list of (str, sympy.Expr)
-        Minors proved positive by SymPy under the positivity hypotheses (not margins).
+        Minors that need no margin of their own (not margins): proved positive by SymPy
+        under the positivity hypotheses, or an earlier margin times such factors (e.g.
+        ``Q_MINOR2 = eps k (b - eps m)``, positive exactly where the (6) margin is).
     """
     s = margin_symbols()
     trk, to_trk, tel, to_tel = _lyapunov_in_margin_symbols()
