@@ -339,11 +339,13 @@ def _point3(value: Any, name: str) -> np.ndarray:
 class OnboardConfig:
     """Python twin of ``qs_onboard_config_t`` (SI units; see qs_runtime.h).
 
-    Build it from a project configuration with :meth:`from_config`; runtime-only fields
-    default to: ``thrust_min = 0.1 m g``, ``thrust_max = 2.5 m g``, ``rate_max = 3 rad/s``
-    per axis, ``command_timeout = 0.5 s``, ``command_ramp = 1 s``, heading hold with gain
-    ``1 /s`` towards ``psi_ref = 0`` (``heading_ref = (1, 0)``), ``orthonormality_tol =
-    1e-3``, ``vp_step_fraction = 0.25``, ``vp_max_substeps = 8``.
+    Build it from a project configuration with :meth:`from_config`: ``command_norm_max``
+    (the bound on ``||q(k)||`` the onboard enforces) is the configuration's ``[teleop]
+    q_max``, the one Prop. 1 (17) was checked with; runtime-only fields default to:
+    ``thrust_min = 0.1 m g``, ``thrust_max = 2.5 m g``, ``rate_max = 3 rad/s`` per axis,
+    ``command_timeout = 0.5 s``, ``command_ramp = 1 s``, heading hold with gain ``1 /s``
+    towards ``psi_ref = 0`` (``heading_ref = (1, 0)``), ``orthonormality_tol = 1e-3``,
+    ``vp_step_fraction = 0.25``, ``vp_max_substeps = 8``.
 
     ``heading_mode`` is ``"hold"`` or ``"external"`` (mapped to ``QS_HEADING_HOLD`` /
     ``QS_HEADING_EXTERNAL`` of the header), or a raw ``int`` passed through unchanged (to
@@ -362,6 +364,7 @@ class OnboardConfig:
     epsbar: float
     thrust_min: float
     thrust_max: float
+    command_norm_max: float
     obstacles: tuple[Obstacle, ...] = ()
     rate_max: tuple[float, float, float] = (3.0, 3.0, 3.0)
     command_timeout: float = 0.5
@@ -403,6 +406,7 @@ class OnboardConfig:
             epsbar=config.epsbar,
             thrust_min=0.1 * mg,
             thrust_max=2.5 * mg,
+            command_norm_max=config.q_max,
             obstacles=tuple(config.obstacles),
         )
         values.update(overrides)
@@ -629,6 +633,7 @@ class FirmwareLibrary:
         for i in range(3):
             c.rate_max[i] = config.rate_max[i]
         c.command_timeout, c.command_ramp = config.command_timeout, config.command_ramp
+        c.command_norm_max = config.command_norm_max
         mode = config.heading_mode
         if isinstance(mode, str):
             modes = {"hold": self.lib.QS_HEADING_HOLD, "external": self.lib.QS_HEADING_EXTERNAL}

@@ -66,7 +66,13 @@ def test_pil_host_and_cortex_m4_bit_identical():
     cats = re.search(r"pil: host: categories (.*)", out)
     assert cats, _tail(out)
     counts = dict(kv.split("=") for kv in cats.group(1).split())
-    assert set(counts) == {"near_r_in", "pspm_projected", "lambda_floor", "fault"}
+    assert set(counts) == {
+        "near_r_in",
+        "pspm_projected",
+        "lambda_floor",
+        "fault",
+        "command_limited",
+    }
     assert all(int(v) > 0 for v in counts.values()), counts
     assert "nan_in_onboard_outputs 0" in out, _tail(out)
 

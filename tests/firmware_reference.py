@@ -92,6 +92,13 @@ def _eval_int(expr: str, names: Mapping[str, int]) -> int:
     return ev(tree)
 
 
+def orthonormality_error(R: np.ndarray) -> float:
+    """SPEC (qs_runtime.h, ``orthonormality_tol``): the Euclidean length of the upper triangle
+    (6 values, the diagonal included) of ``R^T R - I``."""
+    err = R.T @ R - np.eye(3)
+    return float(np.linalg.norm(err[np.triu_indices(3)]))
+
+
 @dataclass(frozen=True)
 class HeaderConstants:
     """Integer macros of qs_runtime.h and the gain-condition table of qs_gain_margins.h."""
@@ -360,6 +367,7 @@ class OnboardReference:
         reals = [
             c.m, c.g, c.b, c.k, c.gamma, c.alpha, c.eps, c.eta, c.bp, c.epsbar,
             c.thrust_min, c.thrust_max, *c.rate_max, c.command_timeout, c.command_ramp,
+            c.command_norm_max,
             c.heading_gain, *c.heading_ref, c.orthonormality_tol, c.vp_step_fraction,
         ]  # fmt: skip
         if not _finite(reals, self.obs):
@@ -377,6 +385,8 @@ class OnboardReference:
             return "rate_max"
         if not (c.command_timeout >= 0 and c.command_ramp > 0):
             return "command_timeout/ramp"
+        if not 0 < c.command_norm_max <= self.C.QS_COMMAND_MAX:
+            return "command_norm_max"
         if c.heading_mode not in ("hold", "external"):
             return "heading_mode"
         if not c.heading_gain >= 0:
@@ -402,10 +412,7 @@ class OnboardReference:
         # qs_runtime.h: invalid initial measurements are QS_ERR_INPUT (the checks of item 0)
         if not _finite(x0, xdot0, R0):
             return C.QS_ERR_INPUT
-        if not (
-            float(np.max(np.abs(R0.T @ R0 - np.eye(3)))) <= c.orthonormality_tol
-            and np.linalg.det(R0) > 0.0
-        ):
+        if not (orthonormality_error(R0) <= c.orthonormality_tol and np.linalg.det(R0) > 0.0):
             return C.QS_ERR_INPUT
         zero = np.zeros(3)
         pdot, pddot, *_ = pn.vp(x0, zero, zero, zero, c.eta, self.obs)
@@ -431,16 +438,22 @@ class OnboardReference:
         """``qs_onboard_on_command``."""
         C, mb = self.C, self.mailbox
         q = np.asarray(q, dtype=float)
-        # SPEC: a NaN or an infinity in q, or |q|_1 above QS_COMMAND_MAX, or t not finite
-        if not (math.isfinite(t) and float(np.sum(np.abs(q))) <= C.QS_COMMAND_MAX):
+        norm = float(np.linalg.norm(q))
+        # SPEC: a NaN or an infinity in q or t (or q . q overflowing) is refused
+        if not (math.isfinite(t) and math.isfinite(norm)):
             mb.ignored += 1  # SPEC: "ignored and counted"
             return C.QS_ERR_INPUT
         if mb.has_command and not int(seq) > mb.seq:
             mb.ignored += 1
             return C.QS_ERR_STALE
+        # SPEC: ||q|| > command_norm_max (Prop. 1's q_max): scaled along q to that norm,
+        # and flagged in has_command
+        limited = norm > self.cfg.command_norm_max
+        if limited:
+            q = q * (self.cfg.command_norm_max / norm)
         mb.q, mb.t, mb.seq = q.copy(), float(t), int(seq)
         mb.accepted += 1
-        mb.has_command = 1
+        mb.has_command = 1 | (C.QS_FLAG_COMMAND_LIMITED if limited else 0)
         return C.QS_OK
 
     def set_yaw_rate(self, w3: float) -> int:
@@ -497,7 +510,7 @@ class OnboardReference:
         # 0. validate
         if not _dt_valid(dt, self.C.QS_DT_MAX) or not _finite(x, xdot, R):
             return self._fault(C.QS_FLAG_FAULT_INPUT, C.QS_ERR_INPUT, dt)
-        ortho = float(np.max(np.abs(R.T @ R - np.eye(3))))
+        ortho = orthonormality_error(R)
         if not (ortho <= c.orthonormality_tol and np.linalg.det(R) > 0.0):
             return self._fault(C.QS_FLAG_FAULT_ATTITUDE, C.QS_ERR_INPUT, dt)
 
@@ -507,7 +520,11 @@ class OnboardReference:
         mb = self.mailbox
         if self.mailbox_busy:
             flags |= C.QS_FLAG_MAILBOX_BUSY  # keep the previous command
-        elif mb.has_command and not (self.cmd_valid and mb.seq == self.cmd_seq):
+        else:  # SPEC: a read step reports the last accepted command's limit
+            flags |= mb.has_command & C.QS_FLAG_COMMAND_LIMITED
+        if not self.mailbox_busy and (
+            mb.has_command and not (self.cmd_valid and mb.seq == self.cmd_seq)
+        ):
             # a new command; one stamped ahead of the clock is aged from this step, counted
             self.cmd_q, self.cmd_seq, self.cmd_valid = mb.q.copy(), mb.seq, True
             self.cmd_t = mb.t

@@ -149,7 +149,7 @@ def round_config(cfg: fb.OnboardConfig, dtype: np.dtype) -> fb.OnboardConfig:
     changes: dict[str, Any] = {}
     for f in (
         "m g b k gamma alpha eps eta bp epsbar thrust_min thrust_max command_timeout "
-        "command_ramp heading_gain orthonormality_tol vp_step_fraction"
+        "command_ramp command_norm_max heading_gain orthonormality_tol vp_step_fraction"
     ).split():
         changes[f] = r(getattr(cfg, f))
     changes["rate_max"] = tuple(r(v) for v in cfg.rate_max)
@@ -310,6 +310,8 @@ def make_scenario(dt: float = DT, steps: int = STEPS) -> Scenario:
             continue
         seq += 1
         q = q_profile(t)
+        if 10.0 <= t < 10.6:  # the device beyond its workspace (q_max = 0.12 m): scaled
+            q = q + np.array([0.0, -0.2, 0.05])
         if seq == 300:
             q = np.array([np.nan, 0.0, 0.0])  # corrupt packet: QS_ERR_INPUT
         sends.append((s + latency, q, seq))
@@ -621,6 +623,7 @@ def _scenario_coverage(res: RunResult, C: ref.HeaderConstants) -> None:
     for name in (
         "QS_FLAG_NO_COMMAND", "QS_FLAG_LINK_TIMEOUT", "QS_FLAG_FAULT_INPUT",
         "QS_FLAG_FAULT_ATTITUDE", "QS_FLAG_RATE_SATURATED", "QS_FLAG_LAW_INVALID",
+        "QS_FLAG_COMMAND_LIMITED",
     ):  # fmt: skip
         assert res.flag_counts.get(name, 0) > 0, f"scenario never raised {name}"
     assert res.statuses.get(C.QS_ERR_INPUT, 0) == 6

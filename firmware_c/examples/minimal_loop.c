@@ -44,6 +44,7 @@ int main(void)
   cfg.thrust_min = (qs_real)0.49; cfg.thrust_max = (qs_real)12.3;
   cfg.rate_max[0] = cfg.rate_max[1] = cfg.rate_max[2] = 3;
   cfg.command_timeout = (qs_real)0.5; cfg.command_ramp = 1;
+  cfg.command_norm_max = (qs_real)0.12; /* [teleop] q_max: the bound Prop. 1 was checked with */
   cfg.heading_mode = QS_HEADING_HOLD; cfg.heading_gain = 1;
   cfg.heading_ref_cos = 1; cfg.heading_ref_sin = 0;
   cfg.orthonormality_tol = (qs_real)1e-3; cfg.vp_step_fraction = (qs_real)0.25;

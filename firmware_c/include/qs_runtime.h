@@ -27,7 +27,7 @@
  * qs_onboard_step 432 B (its own frame + qs_vp_move_near_r_in + qs_eval_vp +
  * qs_vp_obstacle_support_f32_direct),
  * qs_onboard_init 248 B, qs_master_on_feedback 272 B (168 B of it inside qs_pspm_f32_direct),
- * qs_master_step 60 B, qs_onboard_on_command 16 B, the string functions <= 16 B.  The
+ * qs_master_step 60 B, qs_onboard_on_command 32 B, the string functions <= 16 B.  The
  * runtime calls the generated functions through their _direct entry points (one pointer per
  * argument: no pointer or work arrays); the obstacle sums, the VP evaluation and the step's
  * working copy of the state are not on the stack: they live in the caller-owned qs_onboard_t
@@ -70,11 +70,11 @@ typedef float qs_real;
  *  after which no command aged and no feedback was accepted.  (30 is a single-instruction
  *  float constant on the Cortex-M4F.) */
 #define QS_DT_MAX 30
-/** Largest command qs_onboard_on_command accepts, m, in |q|_1 = |q0| + |q1| + |q2|.  q(k) is
- *  a master device position (a haptic workspace is well under a metre), and eta q is the
- *  VP's velocity; a finite but absurd q (a buggy master) could otherwise drive the VP where
- *  the float derivatives overflow near an obstacle, which faults every later step
- *  (docs/firmware.md item 5).  (16 is a single-instruction float constant on the
+/** Upper bound of command_norm_max, m.  q(k) is a master device position (a haptic workspace
+ *  is well under a metre) and eta q the VP's velocity: qs_onboard_on_command scales every q
+ *  to ||q|| <= command_norm_max, so a finite but absurd q (a buggy master) cannot drive the
+ *  VP where the float derivatives overflow near an obstacle, which would fault every later
+ *  step (docs/firmware.md item 5).  (16 is a single-instruction float constant on the
  *  Cortex-M4F.) */
 #define QS_COMMAND_MAX 16
 
@@ -113,6 +113,8 @@ typedef int qs_status;
                                                used this step */
 #define QS_FLAG_PSPM_PROJECTED    (1u << 12) /* master: last y(k) was modulated (constraint
                                                active) */
+#define QS_FLAG_COMMAND_LIMITED   (1u << 13) /* the command in use had ||q|| > command_norm_max
+                                               (Prop. 1's q_max): scaled to that norm */
 #define QS_FLAG_FAULT (QS_FLAG_FAULT_INPUT | QS_FLAG_FAULT_ATTITUDE | QS_FLAG_FAULT_NUMERIC)
 
 /* ---- onboard (slave) side ---------------------------------------------------------- */
@@ -149,13 +151,18 @@ typedef struct {
   /* Link supervision. */
   qs_real command_timeout; /* s, >= 0: silence after which q(k) ramps to zero */
   qs_real command_ramp;    /* s, > 0: duration of that ramp */
+  qs_real command_norm_max; /* m, in (0, QS_COMMAND_MAX]: the bound q_max on ||q(k)|| that
+                               Prop. 1 (17) assumes; an accepted q above it is scaled along
+                               its direction to that norm (QS_FLAG_COMMAND_LIMITED) */
   /* Heading. */
   int heading_mode;        /* QS_HEADING_HOLD or QS_HEADING_EXTERNAL */
   qs_real heading_gain;    /* 1/s, >= 0 */
   qs_real heading_ref_cos; /* cos(psi_ref) } a unit vector: no trigonometry on board */
   qs_real heading_ref_sin; /* sin(psi_ref) } */
   /* Numerical safeguards. */
-  qs_real orthonormality_tol; /* max |(R^T R - I)_ij| accepted, in (0, 0.1] */
+  qs_real orthonormality_tol; /* in (0, 0.1]: R is accepted if the upper triangle of
+                                 R^T R - I (6 values) has Euclidean length <= it (so each
+                                 |(R^T R - I)_ij| <= it) and det R > 0 */
   qs_real vp_step_fraction;   /* (0, 1): max VP displacement per sub-step as a fraction of the
                                  distance to the nearest active r_in */
   int vp_max_substeps;        /* 1 .. QS_VP_MAX_SUBSTEPS */
@@ -178,7 +185,9 @@ typedef struct {
   volatile uint64_t seq;        /* its sequence number */
   volatile uint32_t accepted;   /* packets accepted */
   volatile uint32_t ignored;    /* older or duplicate packets ignored */
-  volatile int has_command;
+  volatile int has_command;     /* 0 until a command is accepted; then 1, with the bit
+                                   QS_FLAG_COMMAND_LIMITED set if that q was scaled to
+                                   command_norm_max */
 } qs_command_mailbox_t;
 
 /** The outputs of one qs_vp evaluation that the onboard loop uses (docs/firmware.md item 2),
@@ -286,11 +295,12 @@ typedef struct {
  *    m, g, b, k, gamma, alpha, eps, eta, bp, epsbar finite;
  *    every obstacle slot: all fields finite, gain >= 0, and if gain > 0: r_in > 0,
  *      r_out > r_in;
- *    thrust_min > 0;  thrust_max > thrust_min and thrust_max > m*g;  rate_max[i] > 0;
- *    command_timeout >= 0;  command_ramp > 0;
- *    heading_mode is QS_HEADING_HOLD or QS_HEADING_EXTERNAL;  heading_gain >= 0;
- *    |heading_ref_cos^2 + heading_ref_sin^2 - 1| <= 1e-3 (checked in both modes);
+ *    thrust_min > 0;  command_timeout >= 0;  command_ramp > 0;
+ *    0 < command_norm_max <= QS_COMMAND_MAX;  heading_gain >= 0;
  *    0 < orthonormality_tol <= 0.1;  0 < vp_step_fraction < 1;
+ *    thrust_max > thrust_min and thrust_max > m*g;  rate_max[i] > 0;
+ *    heading_mode is QS_HEADING_HOLD or QS_HEADING_EXTERNAL;
+ *    |heading_ref_cos^2 + heading_ref_sin^2 - 1| <= 1e-3 (checked in both modes);
  *    1 <= vp_max_substeps <= QS_VP_MAX_SUBSTEPS.
  *  cfg NULL: returns "cfg is NULL".  Pure, reentrant. */
 const char* qs_onboard_config_problem(const qs_onboard_config_t* cfg);
@@ -318,11 +328,17 @@ qs_status qs_onboard_init(qs_onboard_t* s, const qs_onboard_config_t* cfg, const
  *  resolves the clock to 2^-24 t, e.g. 3.9 ms at 18-36 h: the link timeout fires to within
  *  that, docs/firmware.md "Clock").  Accepted (QS_OK, mailbox.accepted counted) only if it
  *  is the first or seq is greater than every accepted one; else QS_ERR_STALE (older or duplicate,
- *  mailbox.ignored counted).  Non-finite t, or q not finite or above QS_COMMAND_MAX in
- *  |q0| + |q1| + |q2| (a NaN or an infinity fails that test too): QS_ERR_INPUT, ignored and
- *  counted in mailbox.ignored.  NULL s or q: QS_ERR_NULL.
+ *  mailbox.ignored counted).  Non-finite t or q (or q . q overflowing, ||q|| above about
+ *  1.8e19 in the float build): QS_ERR_INPUT, ignored and counted in mailbox.ignored.  An
+ *  accepted q with ||q|| > cfg.command_norm_max (q_max, the bound Prop. 1 (17) assumes) is
+ *  stored scaled along its direction to that norm, q * (command_norm_max / ||q||) (to
+ *  within rounding: ||stored q|| <= command_norm_max (1 + 3 epsilon)), and
+ *  QS_FLAG_COMMAND_LIMITED is set in mailbox.has_command; every step that reads the
+ *  mailbox while that command is the last accepted one reports QS_FLAG_COMMAND_LIMITED.
+ *  NULL s or q: QS_ERR_NULL.
  *  Concurrency: the single writer of the mailbox.  May run in an interrupt or another thread
- *  concurrently with qs_onboard_step; it is wait-free (no loop), touches only s->mailbox and
+ *  concurrently with qs_onboard_step; it is wait-free (no loop), writes only s->mailbox (and
+ *  reads s->cfg, constant after init) and
  *  publishes the command under the mailbox's sequence lock (generation odd while writing,
  *  a QS_BARRIER() memory barrier around the writes; without GCC builtins, define QS_BARRIER()
  *  or QS_SINGLE_CORE_ISR_WRITER).  Must not run concurrently with itself or with

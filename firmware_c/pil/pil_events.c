@@ -97,7 +97,8 @@ static int get_i(pil_cursor* c) { return (int)c->r[c->n++]; }
     R(cfg->obstacles[j].r_out) R(cfg->obstacles[j].gain)                                \
   }                                                                                     \
   R(cfg->thrust_min) R(cfg->thrust_max) R(cfg->rate_max[0]) R(cfg->rate_max[1])         \
-  R(cfg->rate_max[2]) R(cfg->command_timeout) R(cfg->command_ramp) I(cfg->heading_mode) \
+  R(cfg->rate_max[2]) R(cfg->command_timeout) R(cfg->command_ramp)                       \
+  R(cfg->command_norm_max) I(cfg->heading_mode)                                         \
   R(cfg->heading_gain) R(cfg->heading_ref_cos) R(cfg->heading_ref_sin)                  \
   R(cfg->orthonormality_tol) R(cfg->vp_step_fraction) I(cfg->vp_max_substeps)
 
@@ -170,7 +171,7 @@ const char* pil_event_name(uint32_t kind) {
 /* ---- categories --------------------------------------------------------------------- */
 
 const char* const pil_cat_names[PIL_CAT_COUNT] = {"near_r_in", "pspm_projected", "lambda_floor",
-                                                  "fault"};
+                                                  "fault", "command_limited"};
 
 int pil_is_near_rin(const qs_onboard_config_t* cfg, const qs_onboard_output_t* out) {
   if (out->flags & QS_FLAG_VP_SUBSTEPPED) return 1;

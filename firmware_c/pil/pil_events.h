@@ -34,7 +34,7 @@ enum {
                                 concatenated in argument order (numel words each) */
 };
 
-#define PIL_ONBOARD_CFG_WORDS 48
+#define PIL_ONBOARD_CFG_WORDS 49
 #define PIL_MASTER_CFG_WORDS 14
 #define PIL_INIT_ONBOARD_WORDS (PIL_ONBOARD_CFG_WORDS + 15)
 #define PIL_ONBOARD_STEP_WORDS 16
@@ -123,6 +123,8 @@ enum {
   PIL_CAT_PSPM_PROJECTED, /* master feedback with QS_FLAG_PSPM_PROJECTED */
   PIL_CAT_LAMBDA_FLOOR,   /* onboard step with QS_FLAG_LAMBDA_FLOOR */
   PIL_CAT_FAULT,          /* onboard step with a QS_FLAG_FAULT bit (safe command) */
+  PIL_CAT_COMMAND_LIMITED, /* onboard step with QS_FLAG_COMMAND_LIMITED (||q|| above
+                              command_norm_max, scaled to it) */
   PIL_CAT_COUNT
 };
 extern const char* const pil_cat_names[PIL_CAT_COUNT];

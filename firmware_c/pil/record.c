@@ -248,6 +248,7 @@ static qs_status rec_onboard_step(const float x[3], const float xdot[3], const f
   if (pil_is_near_rin(&onboard_cfg, out)) counts[PIL_CAT_NEAR_RIN]++;
   if (out->flags & QS_FLAG_LAMBDA_FLOOR) counts[PIL_CAT_LAMBDA_FLOOR]++;
   if (out->flags & QS_FLAG_FAULT) counts[PIL_CAT_FAULT]++;
+  if (out->flags & QS_FLAG_COMMAND_LIMITED) counts[PIL_CAT_COMMAND_LIMITED]++;
   if (direct_calls_due && st == QS_OK) {
     /* the arguments from the state before the step, with the q_used of this step */
     qs_onboard_t after = onboard;
@@ -483,6 +484,7 @@ static void base_config(qs_onboard_config_t* c, qs_master_config_t* mc) {
   c->rate_max[2] = 2.0f;
   c->command_timeout = 0.25f;
   c->command_ramp = 0.5f;
+  c->command_norm_max = 0.12f; /* [teleop] q_max */
   c->heading_mode = QS_HEADING_HOLD;
   c->heading_gain = 1.0f;
   c->heading_ref_cos = 0.8660254f; /* psi_ref = 30 deg */

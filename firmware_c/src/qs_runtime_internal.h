@@ -26,8 +26,10 @@
  * dependence on the target's headers). */
 #if QS_REAL_IS_DOUBLE
 #define QS_REAL_EPSILON 2.220446049250313e-16
+#define QS_REAL_MAX 1.7976931348623157e308 /* DBL_MAX: x <= it is "finite" for x > -inf */
 #else
 #define QS_REAL_EPSILON 1.1920929e-7f
+#define QS_REAL_MAX 3.40282347e38f /* FLT_MAX */
 #endif
 
 /* docs/firmware.md item 5: a VP move keeps a computed clearance D > 0 as long as the part
@@ -46,6 +48,14 @@
 #define QS_COLD __attribute__((cold, noinline))
 #else
 #define QS_COLD
+#endif
+
+/* Keeps the next loop rolled (GCC 8+ and Clang read "GCC unroll"; others: nothing) where
+ * its unrolled copies would cost more flash than the few instructions they save. */
+#if defined(__GNUC__) && (defined(__clang__) || __GNUC__ >= 8)
+#define QS_NO_UNROLL _Pragma("GCC unroll 1")
+#else
+#define QS_NO_UNROLL
 #endif
 
 /* Finite (not NaN, not +-inf): x - x is 0 exactly for finite x and NaN otherwise.  (No
@@ -115,16 +125,17 @@ static inline void qs_clock_advance(qs_real* hi, qs_real* lo, qs_real dt)
   X(QS_ONBOARD_CFG_OBSTACLE_R_IN, "obstacles[].r_in > 0 (active obstacle)") \
   X(QS_ONBOARD_CFG_OBSTACLE_R_OUT, "obstacles[].r_out > r_in (active obstacle)") \
   X(QS_ONBOARD_CFG_THRUST_MIN, "thrust_min: finite and > 0") \
-  X(QS_ONBOARD_CFG_THRUST_MAX, "thrust_max: finite and > max(thrust_min, m*g)") \
-  X(QS_ONBOARD_CFG_RATE_MAX, "rate_max[i]: finite and > 0") \
   X(QS_ONBOARD_CFG_COMMAND_TIMEOUT, "command_timeout: finite and >= 0") \
   X(QS_ONBOARD_CFG_COMMAND_RAMP, "command_ramp: finite and > 0") \
-  X(QS_ONBOARD_CFG_HEADING_MODE, "heading_mode: QS_HEADING_HOLD or QS_HEADING_EXTERNAL") \
+  X(QS_ONBOARD_CFG_COMMAND_NORM_MAX, "command_norm_max in (0, QS_COMMAND_MAX]") \
   X(QS_ONBOARD_CFG_HEADING_GAIN, "heading_gain: finite and >= 0") \
-  X(QS_ONBOARD_CFG_HEADING_REF,                                                                 \
-    "heading_ref_cos, heading_ref_sin: a unit vector (|c^2 + s^2 - 1| <= 1e-3)")                 \
   X(QS_ONBOARD_CFG_ORTHONORMALITY_TOL, "orthonormality_tol in (0, 0.1]") \
   X(QS_ONBOARD_CFG_VP_STEP_FRACTION, "vp_step_fraction in (0, 1)") \
+  X(QS_ONBOARD_CFG_THRUST_MAX, "thrust_max: finite and > max(thrust_min, m*g)") \
+  X(QS_ONBOARD_CFG_RATE_MAX, "rate_max[i]: finite and > 0") \
+  X(QS_ONBOARD_CFG_HEADING_MODE, "heading_mode: QS_HEADING_HOLD or QS_HEADING_EXTERNAL") \
+  X(QS_ONBOARD_CFG_HEADING_REF,                                                                 \
+    "heading_ref_cos, heading_ref_sin: a unit vector (|c^2 + s^2 - 1| <= 1e-3)")                 \
   X(QS_ONBOARD_CFG_VP_MAX_SUBSTEPS, "vp_max_substeps in [1, QS_VP_MAX_SUBSTEPS]")
 #define QS_MASTER_CONFIG_RULES(X) \
   X(QS_MASTER_CFG_NULL, "cfg is NULL") \

@@ -101,24 +101,27 @@ static qs_real qs_norm3(const qs_real v[3])
   return QS_SQRT(qs_dot3(v, v));
 }
 
-/* R (column-major) orthonormal within tol: max_ij |(R^T R - I)_ij| <= tol and det R > 0.
- * (R^T R)_ij is the dot product of columns i and j, symmetric, so its upper triangle
- * decides; det R = c0 . (c1 x c2).  Unrolled: it runs on every step. */
+/* R (column-major) orthonormal within tol: the upper triangle of R^T R - I (the dot
+ * products of columns i <= j, less 1 on the diagonal; R^T R is symmetric), as a vector of
+ * 6, has length <= tol, and det R = c0 . (c1 x c2) > 0.  Branch-free up to one test: it
+ * runs on every step. */
 static int qs_orthonormal(const qs_real R[9], qs_real tol)
 {
-  qs_real cross[3];
   const qs_real* c0 = &R[0];
   const qs_real* c1 = &R[3];
   const qs_real* c2 = &R[6];
-  if (!(qs_abs(qs_dot3(c0, c0) - QS_R(1)) <= tol && qs_abs(qs_dot3(c1, c1) - QS_R(1)) <= tol &&
-        qs_abs(qs_dot3(c2, c2) - QS_R(1)) <= tol && qs_abs(qs_dot3(c0, c1)) <= tol &&
-        qs_abs(qs_dot3(c0, c2)) <= tol && qs_abs(qs_dot3(c1, c2)) <= tol)) {
-    return 0;
-  }
+  const qs_real d0 = qs_dot3(c0, c0) - QS_R(1);
+  const qs_real d1 = qs_dot3(c1, c1) - QS_R(1);
+  const qs_real d2 = qs_dot3(c2, c2) - QS_R(1);
+  const qs_real o01 = qs_dot3(c0, c1);
+  const qs_real o02 = qs_dot3(c0, c2);
+  const qs_real o12 = qs_dot3(c1, c2);
+  const qs_real sq = ((d0 * d0 + d1 * d1) + d2 * d2) + ((o01 * o01 + o02 * o02) + o12 * o12);
+  qs_real cross[3];
   cross[0] = R[4] * R[8] - R[5] * R[7];
   cross[1] = R[5] * R[6] - R[3] * R[8];
   cross[2] = R[3] * R[7] - R[4] * R[6];
-  return qs_dot3(c0, cross) > QS_R(0);
+  return sq <= tol * tol && qs_dot3(c0, cross) > QS_R(0);
 }
 
 static void qs_pack_gains(const qs_onboard_config_t* c, qs_real g[7])
@@ -334,8 +337,35 @@ QS_COLD static int qs_first_failed_margin(const qs_onboard_config_t* c)
 /* The first rule of QS_ONBOARD_CONFIG_RULES (qs_runtime_internal.h) that c breaks, or
  * QS_CFG_OK; the texts are in qs_onboard_config_text.c (qs_onboard_config_problem), so an
  * image that only initialises and steps carries none of them. */
+/* The range checks of one qs_real each, lo < x <= hi (lo <= x where lo_closed): the first
+ * rules of QS_ONBOARD_CONFIG_RULES after the obstacles, in their order.  A table and one
+ * loop, for flash (each check written out took some 28 B).  hi = QS_REAL_MAX: finite. */
+typedef struct {
+  unsigned short offset; /* offsetof(qs_onboard_config_t, the field) */
+  unsigned char rule;    /* QS_ONBOARD_CFG_* */
+  unsigned char lo_closed;
+  qs_real lo;
+  qs_real hi;
+} qs_range_rule_t;
+
+#define QS_RANGE(field, rule, lo_closed, lo, hi) \
+  {offsetof(qs_onboard_config_t, field), rule, lo_closed, QS_R(lo), hi}
+static const qs_range_rule_t qs_onboard_ranges[] = {
+    QS_RANGE(thrust_min, QS_ONBOARD_CFG_THRUST_MIN, 0, 0, QS_REAL_MAX),
+    QS_RANGE(command_timeout, QS_ONBOARD_CFG_COMMAND_TIMEOUT, 1, 0, QS_REAL_MAX),
+    QS_RANGE(command_ramp, QS_ONBOARD_CFG_COMMAND_RAMP, 0, 0, QS_REAL_MAX),
+    QS_RANGE(command_norm_max, QS_ONBOARD_CFG_COMMAND_NORM_MAX, 0, 0, QS_R(QS_COMMAND_MAX)),
+    QS_RANGE(heading_gain, QS_ONBOARD_CFG_HEADING_GAIN, 1, 0, QS_REAL_MAX),
+    QS_RANGE(orthonormality_tol, QS_ONBOARD_CFG_ORTHONORMALITY_TOL, 0, 0, QS_R(0.1)),
+    /* < 1: the largest qs_real below 1 is 1 - epsilon/2 */
+    QS_RANGE(vp_step_fraction, QS_ONBOARD_CFG_VP_STEP_FRACTION, 0, 0,
+             QS_R(1) - QS_R(QS_REAL_EPSILON) / QS_R(2)),
+};
+#undef QS_RANGE
+
 QS_COLD int qs_onboard_config_check(const qs_onboard_config_t* c)
 {
+  size_t k;
   int j;
   qs_real hn;
   if (c == NULL) {
@@ -362,38 +392,27 @@ QS_COLD int qs_onboard_config_check(const qs_onboard_config_t* c)
       }
     }
   }
-  if (!(qs_finite(c->thrust_min) && c->thrust_min > QS_R(0))) {
-    return QS_ONBOARD_CFG_THRUST_MIN;
+  for (k = 0; k < sizeof qs_onboard_ranges / sizeof qs_onboard_ranges[0]; ++k) {
+    const qs_range_rule_t* r = &qs_onboard_ranges[k];
+    const qs_real x = *(const qs_real*)((const char*)c + r->offset);
+    if (!((r->lo_closed ? x >= r->lo : x > r->lo) && x <= r->hi)) { /* false for NaN */
+      return r->rule;
+    }
   }
-  if (!(qs_finite(c->thrust_max) && c->thrust_max > c->thrust_min &&
-        c->thrust_max > c->m * c->g)) {
+  if (!(c->thrust_max > c->thrust_min && c->thrust_max > c->m * c->g &&
+        c->thrust_max <= QS_REAL_MAX)) {
     return QS_ONBOARD_CFG_THRUST_MAX;
   }
   if (!qs_positive3(c->rate_max)) {
     return QS_ONBOARD_CFG_RATE_MAX;
   }
-  if (!(qs_finite(c->command_timeout) && c->command_timeout >= QS_R(0))) {
-    return QS_ONBOARD_CFG_COMMAND_TIMEOUT;
-  }
-  if (!(qs_finite(c->command_ramp) && c->command_ramp > QS_R(0))) {
-    return QS_ONBOARD_CFG_COMMAND_RAMP;
-  }
   if (c->heading_mode != QS_HEADING_HOLD && c->heading_mode != QS_HEADING_EXTERNAL) {
     return QS_ONBOARD_CFG_HEADING_MODE;
-  }
-  if (!(qs_finite(c->heading_gain) && c->heading_gain >= QS_R(0))) {
-    return QS_ONBOARD_CFG_HEADING_GAIN;
   }
   hn = (c->heading_ref_cos * c->heading_ref_cos + c->heading_ref_sin * c->heading_ref_sin) -
        QS_R(1);
   if (!(qs_abs(hn) <= QS_R(1e-3))) {
     return QS_ONBOARD_CFG_HEADING_REF;
-  }
-  if (!(c->orthonormality_tol > QS_R(0) && c->orthonormality_tol <= QS_R(0.1))) {
-    return QS_ONBOARD_CFG_ORTHONORMALITY_TOL;
-  }
-  if (!(c->vp_step_fraction > QS_R(0) && c->vp_step_fraction < QS_R(1))) {
-    return QS_ONBOARD_CFG_VP_STEP_FRACTION;
   }
   if (!(c->vp_max_substeps >= 1 && c->vp_max_substeps <= QS_VP_MAX_SUBSTEPS)) {
     return QS_ONBOARD_CFG_VP_MAX_SUBSTEPS;
@@ -508,13 +527,17 @@ QS_COLD qs_status qs_onboard_init(qs_onboard_t* s, const qs_onboard_config_t* cf
 qs_status qs_onboard_on_command(qs_onboard_t* s, const qs_real q[3], uint64_t seq, qs_real t)
 {
   qs_command_mailbox_t* mb;
+  qs_real norm2;
+  qs_real bound;
+  qs_real scale = QS_R(1);
+  uint32_t q_flags = 0u;
   if (s == NULL || q == NULL) {
     return QS_ERR_NULL;
   }
   mb = &s->mailbox;
-  /* false for a NaN or an infinity in q (or a sum that overflows) and for t not finite */
-  if (!(qs_finite(t) &&
-        (qs_abs(q[0]) + qs_abs(q[1])) + qs_abs(q[2]) <= QS_R(QS_COMMAND_MAX))) {
+  norm2 = qs_dot3(q, q);
+  /* false for a NaN or an infinity in q or t (and for a q whose square overflows) */
+  if (!(qs_finite(t) && qs_finite(norm2))) {
     mb->ignored = mb->ignored + 1u;
     return QS_ERR_INPUT;
   }
@@ -522,14 +545,23 @@ qs_status qs_onboard_on_command(qs_onboard_t* s, const qs_real q[3], uint64_t se
     mb->ignored = mb->ignored + 1u;
     return QS_ERR_STALE;
   }
+  /* Prop. 1 (17) holds for ||q(k)|| <= q_max: a longer q keeps its direction at that norm (a
+   * scale of 1 is exact).  It also keeps a finite but absurd q (a buggy master) from driving
+   * the VP where the float derivatives overflow near an obstacle, which would fault every
+   * later step (docs/firmware.md item 5).  cfg is constant after init: no lock. */
+  bound = s->cfg.command_norm_max;
+  if (norm2 > bound * bound) {
+    scale = bound / QS_SQRT(norm2);
+    q_flags = QS_FLAG_COMMAND_LIMITED;
+  }
   mb->generation = mb->generation + 1u; /* odd: write in progress */
   QS_BARRIER();
-  mb->q[0] = q[0];
-  mb->q[1] = q[1];
-  mb->q[2] = q[2];
+  mb->q[0] = q[0] * scale;
+  mb->q[1] = q[1] * scale;
+  mb->q[2] = q[2] * scale;
   mb->t = t;
   mb->seq = seq;
-  mb->has_command = 1;
+  mb->has_command = (int)(1u | q_flags);
   QS_BARRIER();
   mb->generation = mb->generation + 1u; /* even: consistent */
   mb->accepted = mb->accepted + 1u;
@@ -539,7 +571,7 @@ qs_status qs_onboard_on_command(qs_onboard_t* s, const qs_real q[3], uint64_t se
 /* Reader side of the sequence lock; 1 and the command on a consistent read, 0 if the writer
  * kept the mailbox busy for QS_MAILBOX_READ_ATTEMPTS attempts. */
 static int qs_read_mailbox(const qs_command_mailbox_t* mb, qs_real q[3], qs_real* t,
-                           uint64_t* seq, int* has)
+                           uint64_t* seq, uint32_t* has)
 {
   int attempt;
   for (attempt = 0; attempt < QS_MAILBOX_READ_ATTEMPTS; ++attempt) {
@@ -547,7 +579,7 @@ static int qs_read_mailbox(const qs_command_mailbox_t* mb, qs_real q[3], qs_real
     qs_real qq[3];
     qs_real tt;
     uint64_t ss;
-    int hh;
+    uint32_t hh;
     QS_BARRIER();
     if (g1 & 1u) {
       continue;
@@ -557,7 +589,7 @@ static int qs_read_mailbox(const qs_command_mailbox_t* mb, qs_real q[3], qs_real
     qq[2] = mb->q[2];
     tt = mb->t;
     ss = mb->seq;
-    hh = mb->has_command;
+    hh = (uint32_t)mb->has_command;
     QS_BARRIER();
     if (mb->generation == g1) {
       q[0] = qq[0];
@@ -676,9 +708,10 @@ static uint32_t qs_command(qs_onboard_t* s, qs_real q_used[3])
   qs_real q_cmd[3];
   qs_real t_cmd;
   uint64_t seq;
-  int has;
+  uint32_t has;
   int i;
   if (qs_read_mailbox(&s->mailbox, q_cmd, &t_cmd, &seq, &has)) {
+    flags |= has & QS_FLAG_COMMAND_LIMITED;
     if (has && !(s->cmd_valid && seq == s->cmd_seq)) { /* a command not read before */
       s->cmd_q[0] = q_cmd[0];
       s->cmd_q[1] = q_cmd[1];

@@ -71,6 +71,7 @@ static qs_onboard_config_t default_cfg(void)
   c.rate_max[2] = QS_R(1.5);
   c.command_timeout = QS_R(0.2);
   c.command_ramp = QS_R(0.5);
+  c.command_norm_max = QS_R(0.12);
   c.heading_mode = QS_HEADING_HOLD;
   c.heading_gain = QS_R(1.0);
   c.heading_ref_cos = QS_R(1.0);
@@ -312,7 +313,7 @@ static void test_vp_pieces_equal_qs_vp_bitwise(void)
        * evaluation (at the state its start) against qs_vp there.  Without an active
        * obstacle qs_vp_free gives pddot, pdddot: equal as values (qs_vp subtracts a +0 pdot
        * term, which can only change the sign of an exact zero). */
-      const qs_real q[3] = {QS_R(0.4), QS_R(-0.3), QS_R(0.2)};
+      const qs_real q[3] = {QS_R(0.08), QS_R(-0.06), QS_R(0.04)}; /* within command_norm_max */
       qs_real p0[3], qb0[3], qbd0[3], qbdd[3];
       qs_onboard_output_t out;
       const qs_real dt = QS_R(0.005);
@@ -411,6 +412,10 @@ static const char* mutate_config(qs_onboard_config_t* c, int which)
   case 27: c->vp_step_fraction = 0; return "vp_step_fraction in (0, 1)";
   case 28: c->vp_max_substeps = 0; return "vp_max_substeps in [1, QS_VP_MAX_SUBSTEPS]";
   case 29: c->vp_max_substeps = QS_VP_MAX_SUBSTEPS + 1; return "vp_max_substeps in [1, QS_VP_MAX_SUBSTEPS]";
+  case 30: c->command_norm_max = 0; return "command_norm_max in (0, QS_COMMAND_MAX]";
+  case 31: c->command_norm_max = QS_R(QS_COMMAND_MAX) + QS_R(0.5); return "command_norm_max in (0, QS_COMMAND_MAX]";
+  case 32: c->command_norm_max = nan; return "command_norm_max in (0, QS_COMMAND_MAX]";
+  case 33: c->command_norm_max = -inf; return "command_norm_max in (0, QS_COMMAND_MAX]";
   default: return NULL;
   }
 }
@@ -436,7 +441,7 @@ static void test_init_every_config_check(void)
     QS_CHECK(init_default(&s, &c) == QS_ERR_CONFIG);
     QS_CHECK(all_zero(&s, sizeof s));
   }
-  QS_CHECK(count == 30);
+  QS_CHECK(count == 34);
   {
     /* Valid corner cases: inactive slots need no radii; timeout 0; tol 0.1; one sub-step. */
     qs_onboard_config_t c = default_cfg();
@@ -494,12 +499,12 @@ static void test_config_finiteness_of_every_field(void)
   }
 }
 
-/* on_command refuses a NaN or an infinity in any of q and t, opposite infinities, a finite q
- * whose sum overflows, and a finite q above QS_COMMAND_MAX in |q|_1, as QS_ERR_INPUT,
- * counted; the mailbox keeps the last accepted command.  QS_COMMAND_MAX itself passes. */
+/* on_command refuses a NaN or an infinity in any of q and t, opposite infinities and a finite
+ * q whose square overflows as QS_ERR_INPUT, counted; the mailbox keeps the last accepted
+ * command.  (A finite q beyond command_norm_max is accepted, scaled: the next test.) */
 static void test_on_command_finiteness_of_every_value(void)
 {
-  const qs_real q_ok[3] = {QS_R(0.1), QS_R(0.2), QS_R(0.3)};
+  const qs_real q_ok[3] = {QS_R(0.01), QS_R(0.02), QS_R(0.03)}; /* within command_norm_max */
   qs_onboard_config_t c = default_cfg();
   qs_onboard_t s;
   uint32_t ignored = 0u;
@@ -519,21 +524,74 @@ static void test_on_command_finiteness_of_every_value(void)
   {
     const qs_real opposite[3] = {(qs_real)INFINITY, (qs_real)-INFINITY, 0};
     const qs_real huge[3] = {HUGE_FINITE, HUGE_FINITE, 0};
-    /* |q|_1 = 16.5 m and 1.2e5 m: a review's probe latched a numeric fault with the latter */
-    const qs_real far[3] = {QS_R(QS_COMMAND_MAX) / 2, QS_R(-8.25), 0};
-    const qs_real absurd[3] = {QS_R(-120033.891), QS_R(17205.0371), 0};
     QS_CHECK(qs_onboard_on_command(&s, opposite, seq++, 0) == QS_ERR_INPUT);
     QS_CHECK(qs_onboard_on_command(&s, huge, seq++, 0) == QS_ERR_INPUT);
-    QS_CHECK(qs_onboard_on_command(&s, far, seq++, 0) == QS_ERR_INPUT);
-    QS_CHECK(qs_onboard_on_command(&s, absurd, seq++, 0) == QS_ERR_INPUT);
-    ignored += 4u;
+    ignored += 2u;
   }
   QS_CHECK(s.mailbox.ignored == ignored && s.mailbox.accepted == 1u && s.mailbox.seq == 1u);
   QS_CHECK(s.mailbox.q[0] == q_ok[0] && s.mailbox.q[1] == q_ok[1] && s.mailbox.q[2] == q_ok[2]);
+  QS_CHECK(s.mailbox.has_command == 1); /* not limited */
+}
+
+/* A command beyond command_norm_max (Prop. 1's q_max) keeps its direction at that norm: the
+ * stored q against q * bound / ||q|| in double, to the header's 3 epsilon; the flag rides in
+ * has_command and every step that reads it reports QS_FLAG_COMMAND_LIMITED, until a command
+ * within the bound (kept exactly, flag clear) arrives.  The 1.2e5 m command of a review's
+ * probe, which latched a numeric fault before the bound, flies. */
+static void test_on_command_limits_the_norm(void)
+{
+  const qs_real cases[4][3] = {
+      {QS_R(0.3), QS_R(-0.2), QS_R(0.1)},
+      {QS_R(-120033.891), QS_R(17205.0371), 0},
+      {QS_R(QS_COMMAND_MAX) / 2, QS_R(-8.25), 0},
+      {QS_R(1e-3), QS_R(0.12), QS_R(-2e-3)},
+  };
+  qs_onboard_config_t c = default_cfg();
+  const double bound = (double)c.command_norm_max;
+  const double eps = QS_REAL_IS_DOUBLE ? 2.220446049250313e-16 : 1.1920929e-7;
+  qs_onboard_t s;
+  qs_onboard_output_t out;
+  qs_real R[9];
+  int k;
+  int i;
+  rot_x(0.0, R);
+  c.obstacles[0].gain = 0; /* free flight: the command alone moves the VP */
+  QS_CHECK(init_default(&s, &c) == QS_OK);
+  for (k = 0; k < 4; ++k) {
+    double norm = 0;
+    double stored = 0;
+    for (i = 0; i < 3; ++i) {
+      norm += (double)cases[k][i] * (double)cases[k][i];
+    }
+    norm = sqrt(norm);
+    QS_CHECK(qs_onboard_on_command(&s, cases[k], (uint64_t)k + 1u, s.time) == QS_OK);
+    QS_CHECK(s.mailbox.has_command == (int)(1u | QS_FLAG_COMMAND_LIMITED));
+    for (i = 0; i < 3; ++i) {
+      const double want = (double)cases[k][i] * (bound / norm);
+      QS_CHECK_NEAR((double)s.mailbox.q[i], want, 3 * eps * bound);
+      stored += (double)s.mailbox.q[i] * (double)s.mailbox.q[i];
+    }
+    QS_CHECK(sqrt(stored) <= bound * (1 + 3 * eps));
+    QS_CHECK(qs_onboard_step(&s, s.p, ZERO3, R, QS_R(0.005), &out) == QS_OK);
+    QS_CHECK((out.flags & QS_FLAG_COMMAND_LIMITED) != 0u);
+    QS_CHECK(s.q_used[0] == s.mailbox.q[0] && s.q_used[2] == s.mailbox.q[2]);
+  }
   {
-    const qs_real edge[3] = {QS_R(QS_COMMAND_MAX) / 2, QS_R(-4), QS_R(4)}; /* |q|_1 = 16 */
-    QS_CHECK(qs_onboard_on_command(&s, edge, seq++, 0) == QS_OK);
-    QS_CHECK(s.mailbox.q[0] == edge[0] && s.mailbox.accepted == 2u);
+    const qs_real inside[3] = {QS_R(0.06), QS_R(-0.05), QS_R(0.04)}; /* 0.088 m */
+    QS_CHECK(qs_onboard_on_command(&s, inside, 9u, s.time) == QS_OK);
+    QS_CHECK(s.mailbox.has_command == 1);
+    QS_CHECK(s.mailbox.q[0] == inside[0] && s.mailbox.q[1] == inside[1] &&
+             s.mailbox.q[2] == inside[2]);
+    QS_CHECK(qs_onboard_step(&s, s.p, ZERO3, R, QS_R(0.005), &out) == QS_OK);
+    QS_CHECK((out.flags & QS_FLAG_COMMAND_LIMITED) == 0u);
+  }
+  for (k = 0; k < 400; ++k) { /* the absurd command, held 2 s: finite VP speed eta q_max */
+    const qs_real p0 = s.p[0];
+    if (k == 0) {
+      QS_CHECK(qs_onboard_on_command(&s, cases[1], 10u, s.time) == QS_OK);
+    }
+    QS_CHECK(qs_onboard_step(&s, s.p, ZERO3, R, QS_R(0.005), &out) == QS_OK);
+    QS_CHECK(fabs((double)(s.p[0] - p0)) <= (double)c.eta * bound * 0.005 * 1.001);
   }
 }
 
@@ -1456,6 +1514,7 @@ static uint32_t run_at_obstacle(int max_substeps, double fraction, double dt_d, 
   c.obstacles[0].r_in = QS_R(0.5);
   c.obstacles[0].r_out = QS_R(1.0);
   c.obstacles[0].gain = QS_R(0.2);
+  c.command_norm_max = QS_R(QS_COMMAND_MAX); /* the 3 m/s approach, not Prop. 1's bound */
   c.vp_max_substeps = max_substeps;
   c.vp_step_fraction = (qs_real)fraction;
   c.thrust_max = QS_R(1000.0);
@@ -1578,6 +1637,7 @@ static void test_vp_rounding_never_reaches_r_in(void)
       c.obstacles[0].gain = QS_R(1e-6);
       c.vp_step_fraction = fraction;
       c.vp_max_substeps = substeps[k];
+      c.command_norm_max = QS_R(QS_COMMAND_MAX); /* q at that norm: not scaled */
       c.command_timeout = QS_R(1e9);
       c.thrust_max = QS_R(1000.0);
       c.rate_max[0] = c.rate_max[1] = c.rate_max[2] = QS_R(1000.0);
@@ -1813,6 +1873,7 @@ void qs_suite_onboard(void)
   QS_RUN(test_init_every_config_check);
   QS_RUN(test_config_finiteness_of_every_field);
   QS_RUN(test_on_command_finiteness_of_every_value);
+  QS_RUN(test_on_command_limits_the_norm);
   QS_RUN(test_vp_exactly_on_r_in);
   QS_RUN(test_init_gain_refusal_names_condition);
   QS_RUN(test_init_input_errors);
