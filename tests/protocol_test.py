@@ -528,8 +528,13 @@ def test_docs_example_matches_vectors():
 
 def test_status_mask_matches_runtime_flags():
     header = (ROOT / "firmware_c" / "include" / "qs_runtime.h").read_text()
-    bits = [int(b) for b in re.findall(r"#define QS_FLAG_\w+\s+\(1u << (\d+)\)", header)]
-    assert sum(1 << b for b in set(bits)) == proto.STATUS_MASK
+    flags = dict(re.findall(r"#define (QS_FLAG_\w+)\s+\(1u << (\d+)\)", header))
+    # version 1 carries the flags of bits 0..12; a flag added later is above the mask, and
+    # the onboard masks it out (teleop/onboard_process.py, qs_link.h)
+    later = {"QS_FLAG_COMMAND_LIMITED"}
+    carried = {int(b) for name, b in flags.items() if name not in later}
+    assert sum(1 << b for b in carried) == proto.STATUS_MASK
+    assert all((1 << int(flags[name])) & proto.STATUS_MASK == 0 for name in later)
     c_header = (LINK_DIR / "qs_link.h").read_text()
     assert f"QS_LINK_STATUS_MASK 0x{proto.STATUS_MASK:08X}u" in c_header
     for name, size in proto.SIZES.items():

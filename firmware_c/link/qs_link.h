@@ -41,7 +41,9 @@ extern "C" {
 #define QS_LINK_MAX_SIZE 80 /* receive into >= QS_LINK_MAX_SIZE + 1 bytes to see oversize */
 
 /** Status bits a FEEDBACK may carry: the QS_FLAG_* bits 0..12 of qs_runtime.h (checked
- *  against it by tests/protocol_test.py); any other bit set is QS_LINK_E_MALFORMED. */
+ *  against it by tests/protocol_test.py); any other bit set is QS_LINK_E_MALFORMED.  Later
+ *  flags (QS_FLAG_COMMAND_LIMITED, bit 13) are not part of version 1: pass
+ *  out.flags & QS_LINK_STATUS_MASK to qs_link_onboard_feedback. */
 #define QS_LINK_STATUS_MASK 0x00001FFFu
 
 /** Replay window: the highest sequence number seen and the 63 below it. */
@@ -151,7 +153,8 @@ int qs_link_endpoint_init(qs_link_endpoint_t* e, const uint8_t key[QS_LINK_KEY_B
 int qs_link_onboard_receive(qs_link_endpoint_t* e, const uint8_t* pkt, size_t len,
                             const uint8_t* nonce_o, qs_link_packet_t* out, uint8_t* reply,
                             size_t reply_cap, size_t* reply_len);
-/** Onboard: FEEDBACK y(k) with the status word in the current session (seq = ++tx_seq). */
+/** Onboard: FEEDBACK y(k) with the status word in the current session (seq = ++tx_seq).
+ *  status: the step's flags & QS_LINK_STATUS_MASK (another bit: QS_LINK_E_ARG). */
 int qs_link_onboard_feedback(qs_link_endpoint_t* e, uint8_t* buf, size_t cap,
                              uint64_t t_send_ns, uint64_t t_echo_ns, uint32_t status,
                              const double y[3]);
