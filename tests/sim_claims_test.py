@@ -256,6 +256,21 @@ def test_gust_error_stays_within_the_linear_l1_bound(sim):
         assert case.measured > 0.2
 
 
+def test_tracking_bound_holds_for_its_disturbance_fails_beyond_it_and_is_not_vacuous(sim):
+    """The sweep's bounded-tracking claim (``max |x - p| <= ||g||_1 ||sup delta|| + 0.1 m``)
+    under a 2 N steady wind: it holds with the bound of that wind, the bound of Fig. 1's
+    disturbance (0.06 N wind) is exceeded -- the check can fail -- and the measured error
+    uses most of its own bound (at Fig. 1's wind the 0.1 m allowance dominates and the bound
+    is loose: 0.037 m of 0.196 m)."""
+    fig = sc.fig1_scenario()
+    strong = dataclasses.replace(fig, plant=dataclasses.replace(fig.plant, wind=(2.0, 0.0, 0.0)))
+    err = sc.run_teleop(CONFIG, strong, 0, core=sim).metrics["tracking_max_m"]
+    own = claims.tracking_error_bound(CONFIG, strong.plant)
+    assert err <= own
+    assert err > claims.tracking_error_bound(CONFIG, fig.plant)  # negative control
+    assert err > 0.75 * own  # not vacuous where the disturbance dominates
+
+
 # --------------------------------------------------------------------------------------
 # sweep
 # --------------------------------------------------------------------------------------
