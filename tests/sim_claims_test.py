@@ -10,6 +10,7 @@ from __future__ import annotations
 import concurrent.futures as cf
 import dataclasses
 import json
+import math
 import threading
 import time
 
@@ -361,3 +362,44 @@ def test_sweep_cli_runs_in_parallel_and_writes_json(tmp_path, capsys):
     assert run["metrics"]["fig1"]["passivity_min_J"] >= run["metrics"]["fig1"]["passivity_bound_J"]
     # the same seed drawn in-process gives the same conditions
     assert [r["params"] for r in data["runs"]] == [c.describe() for c in sweep.draw_cases(4, 3)]
+
+
+def test_perception_figures_against_a_naive_computation():
+    """fig1/sweep's ``perception_rms_N`` and ``perception_rel`` (Theorem 2.2: ``f_h -> K1 y``
+    where the stylus is still) against a loop-by-loop moving average and mask: a known
+    constant error on the still rows, moving and pushing rows excluded."""
+    rows, rows_per_s = 1000, 100.0  # 0.5 s windows of 50 rows
+    K1 = np.array([10.0, 12.0, 8.0])
+    y = np.tile([0.1, 0.2, -0.1], (rows, 1))
+    f_h = K1 * y + np.array([0.3, 0.0, -0.4])
+    qdot = np.zeros((rows, 3))
+    qdot[600:, 1] = 0.05  # the stylus moves from row 600
+    mode = np.zeros(rows, dtype=int)
+    mode[100:150] = 1  # the operator pushes (not a still row either)
+    log = {"f_h": f_h, "y_recv": y, "qdot": qdot, "human_mode": mode}
+    got = sc._perception(log, K1, rows_per_s)
+
+    def naive_average(x: np.ndarray, n: int) -> np.ndarray:
+        out = np.empty_like(x)
+        for i in range(len(x)):
+            lo, hi = max(0, i - n // 2), min(len(x), i - n // 2 + n)
+            out[i] = x[lo:hi].mean(axis=0)
+        return out
+
+    n = 50
+    still = [
+        bool(np.all(np.abs(naive_average(qdot, n)[i]) < 2e-3)) and mode[i] == 0 for i in range(rows)
+    ]
+    diff = naive_average(f_h, n) - K1 * naive_average(y, n)
+    ref = K1 * naive_average(y, n)
+    idx = np.flatnonzero(still)
+    rms = math.sqrt(np.mean(np.sum(diff[idx] ** 2, axis=1)))
+    scale = math.sqrt(np.mean(np.sum(ref[idx] ** 2, axis=1)))
+    # rows 0..576 (row 576's window holds one moving row: 1e-3 < 2e-3), less the push
+    assert got["perception_samples"] == len(idx) == 577 - 50
+    assert got["perception_rms_N"] == pytest.approx(rms, rel=1e-12) == pytest.approx(0.5)
+    assert got["perception_rel"] == pytest.approx(rms / scale, rel=1e-12)
+    # nothing still: no figure rather than a number
+    moving = {**log, "qdot": np.full((rows, 3), 0.05)}
+    none = sc._perception(moving, K1, rows_per_s)
+    assert none["perception_samples"] == 0 and none["perception_rms_N"] is None
