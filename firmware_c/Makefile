@@ -102,11 +102,23 @@ $(HOST_F64)/tests/%.o: tests/%.c $(HDRS) $(TEST_HDRS)
 	@mkdir -p $(@D)
 	$(HOST_F64_CC) -c $< -o $@
 
-$(HOST_F32)/qs_tests: $(HOST_F32_OBJS)
-	$(HOST_CC) $(SAN_FLAGS) $^ $(HOST_LDLIBS) -o $@
+# A link or an archive is newer than its objects even after a source was removed: each also
+# depends on a file holding its object list, rewritten only when the list changes, so a
+# removed source (a test suite, a generated function) leaves no stale member behind.
+%/objects.list: FORCE
+	@mkdir -p $(@D)
+	@printf '%s\n' $(OBJS_OF_$(@D)) | cmp -s - $@ || printf '%s\n' $(OBJS_OF_$(@D)) > $@
+.PHONY: FORCE
+FORCE:
+OBJS_OF_$(HOST_F32) = $(HOST_F32_OBJS)
+OBJS_OF_$(HOST_F64) = $(HOST_F64_OBJS)
+OBJS_OF_$(ARM_DIR) = $(ARM_OBJS)
 
-$(HOST_F64)/qs_tests: $(HOST_F64_OBJS)
-	$(HOST_CC) $(SAN_FLAGS) $^ $(HOST_LDLIBS) -o $@
+$(HOST_F32)/qs_tests: $(HOST_F32_OBJS) $(HOST_F32)/objects.list
+	$(HOST_CC) $(SAN_FLAGS) $(HOST_F32_OBJS) $(HOST_LDLIBS) -o $@
+
+$(HOST_F64)/qs_tests: $(HOST_F64_OBJS) $(HOST_F64)/objects.list
+	$(HOST_CC) $(SAN_FLAGS) $(HOST_F64_OBJS) $(HOST_LDLIBS) -o $@
 
 # The cffi tests after the C tests, never concurrently (-j): the bindings build their own
 # copy of the runtime, and the two together would oversubscribe small machines.
@@ -156,9 +168,9 @@ $(ARM_DIR)/gen/%.o: $(GEN_DIR)/%.c $(HDRS)
 	@mkdir -p $(@D)
 	$(ARM_F32_CC) -c $< -o $@
 
-$(ARM_LIB): $(ARM_OBJS)
+$(ARM_LIB): $(ARM_OBJS) $(ARM_DIR)/objects.list
 	rm -f $@
-	$(ARM_AR) rcs $@ $^
+	$(ARM_AR) rcs $@ $(ARM_OBJS)
 
 arm: $(ARM_LIB)
 	@undef=$$($(ARM_NM) -u $(ARM_LIB)) || { \
