@@ -187,6 +187,14 @@ def run_checks(config: Config) -> CheckReport:
             f"QS_MAX_OBSTACLES = {slots} slots: `quadstep sim` and `quadstep teleop onboard` "
             "refuse this configuration (the conditions below hold for any number)"
         )
+    command_max = float(header_constants()["QS_COMMAND_MAX"])
+    if not 1e-3 <= config.q_max <= command_max:
+        report.warnings.append(
+            f"[teleop] q_max = {config.q_max:g} m is outside the firmware runtime's range "
+            f"[1e-3, QS_COMMAND_MAX = {command_max:g}] m of command_norm_max, the bound it "
+            "enforces on ||q(k)||: `quadstep sim` and `quadstep teleop onboard` refuse this "
+            "configuration"
+        )
     if not_positive:
         report.warnings.append(
             "Prop. 1 (17), the printed conditions and Theorem 1's rate assume positive "

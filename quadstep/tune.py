@@ -1116,7 +1116,7 @@ def propose(request: TuneRequest, source: str = "<quadstep tune>") -> Proposal:
     try:
         # numpy's overflow is raised (FloatingPointError, an ArithmeticError) rather than
         # warned on the way to the refusal below
-        with np.errstate(over="raise", divide="raise", invalid="raise"):
+        with np.errstate(over="raise"):
             tracking = propose_tracking(
                 request.m, request.omega_n, request.zeta, request.tau_ve, request.coupling
             )

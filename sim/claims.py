@@ -61,6 +61,7 @@ __all__ = [
     "PERCEPTION_ATOL_N",
     "PERCEPTION_RTOL",
     "PROP1_CLEARANCE_TOL_M",
+    "Q_MAX_FLOAT_ROUNDING",
     "STEADY_QDOT_MAX",
     "THEOREM1_FINAL_REL",
     "THEOREM1_RATE_RTOL",
@@ -117,6 +118,12 @@ GUST_LINEAR_ATOL_M = 1e-3
 initial error has decayed (``t >=`` :data:`GUST_LINEAR_AFTER_S`; during the first second the
 0.6 m initial error's transient deviates by up to ~3 mm, 0.5 %, reported)."""
 GUST_LINEAR_AFTER_S = 2.0
+Q_MAX_FLOAT_ROUNDING = 3 * float(np.finfo(np.float32).eps)
+"""Relative rounding of the onboard's limit ``||q(k)|| <= q_max`` in the float build:
+``command_norm_max`` is ``q_max`` rounded to float, and a scaled command's norm is within
+``(1 + 1.5 eps)`` of it (docs/firmware.md "Command limit"): the hypothesis is judged to
+within that, not against the double ``q_max`` exactly."""
+
 TRACKING_ALLOWANCE_M = 0.1
 """Teleoperation: ``max |x - p| <= ||g||_1 ||sup delta|| + 0.1 m`` (rate lag, mocap latency
 and noise, the VP's accelerations are outside the linear error model)."""
@@ -754,7 +761,7 @@ def prop1_checks(
     checks = {
         "clearance > 0": min_clearance > PROP1_CLEARANCE_TOL_M,
         "phi_o <= max(V_p(0), M_bar + F_r) (E18)": phi_max <= level,
-        "hypothesis |q(k)| <= q_max": q_k_max <= config.q_max,
+        "hypothesis |q(k)| <= q_max": q_k_max <= config.q_max * (1.0 + Q_MAX_FLOAT_ROUNDING),
         "hypothesis (17)": hypothesis.margin >= 0.0,
     }
     details = {

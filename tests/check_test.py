@@ -73,6 +73,14 @@ def test_values_beyond_double_precision_fail_prop1_named_not_a_traceback(tmp_pat
     assert "(17) could not be evaluated (" in out and "bp = 1e+155" in out
 
 
+def test_q_max_beyond_the_runtime_range_is_a_warning(tmp_path, capsys):
+    path = _variant(tmp_path, "q_max = 0.12 ", "q_max = 20.0 ")
+    main(["check-gains", str(path)])
+    out = capsys.readouterr().out
+    assert "[teleop] q_max = 20 m is outside the firmware runtime's range" in out
+    assert "QS_COMMAND_MAX = 16] m" in out
+
+
 def test_rate_beyond_double_precision_is_a_warning(tmp_path, capsys):
     path = _variant(tmp_path, "b = 2.0 ", "b = 1e300 ")
     main(["check-gains", str(path)])

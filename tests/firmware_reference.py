@@ -325,6 +325,8 @@ class OnboardReference:
     ) -> None:
         self.cfg, self.C = cfg, constants
         self.epsilon = epsilon  # of the build mirrored: step item 5's rounding bound
+        # qs_real of that build, for the decisions the C makes in it (on_command's limit)
+        self.real = np.float32 if epsilon > 1e-10 else np.float64
         self.slots = constants.QS_MAX_OBSTACLES
         self.obs = obstacle_matrix(cfg, self.slots)
         # step item 5's check near r_in, as init precomputes it: slope D > offset, with
@@ -385,7 +387,7 @@ class OnboardReference:
             return "rate_max"
         if not (c.command_timeout >= 0 and c.command_ramp > 0):
             return "command_timeout/ramp"
-        if not 0 < c.command_norm_max <= self.C.QS_COMMAND_MAX:
+        if not 1e-3 <= c.command_norm_max <= self.C.QS_COMMAND_MAX:
             return "command_norm_max"
         if c.heading_mode not in ("hold", "external"):
             return "heading_mode"
@@ -437,20 +439,24 @@ class OnboardReference:
     def on_command(self, q: Any, seq: int, t: float) -> int:
         """``qs_onboard_on_command``."""
         C, mb = self.C, self.mailbox
-        q = np.asarray(q, dtype=float)
-        norm = float(np.linalg.norm(q))
-        # SPEC: a NaN or an infinity in q or t (or q . q overflowing) is refused
-        if not (math.isfinite(t) and math.isfinite(norm)):
+        # SPEC (qs_runtime.h): the decisions are made in qs_real, as the C makes them:
+        # n2 = (q0 q0 + q1 q1) + q2 q2; refused if not finite (a NaN or an infinity in q, or
+        # q . q overflowing: ||q|| above ~1.8e19 in float); limited if n2 > bound * bound,
+        # then q * (bound / sqrt(n2)), each operation rounded to qs_real
+        real = self.real
+        qr = [real(v) for v in np.asarray(q, dtype=float)]
+        with np.errstate(over="ignore", invalid="ignore"):
+            n2 = (qr[0] * qr[0] + qr[1] * qr[1]) + qr[2] * qr[2]
+        if not (math.isfinite(t) and math.isfinite(float(n2))):
             mb.ignored += 1  # SPEC: "ignored and counted"
             return C.QS_ERR_INPUT
         if mb.has_command and not int(seq) > mb.seq:
             mb.ignored += 1
             return C.QS_ERR_STALE
-        # SPEC: ||q|| > command_norm_max (Prop. 1's q_max): scaled along q to that norm,
-        # and flagged in has_command
-        limited = norm > self.cfg.command_norm_max
-        if limited:
-            q = q * (self.cfg.command_norm_max / norm)
+        bound = real(self.cfg.command_norm_max)
+        limited = bool(n2 > bound * bound)
+        scale = bound / np.sqrt(n2) if limited else real(1.0)
+        q = np.array([float(v * scale) for v in qr])
         mb.q, mb.t, mb.seq = q.copy(), float(t), int(seq)
         mb.accepted += 1
         mb.has_command = 1 | (C.QS_FLAG_COMMAND_LIMITED if limited else 0)

@@ -934,6 +934,41 @@ def test_command_stamped_ahead_is_aged_from_its_step(fw, C, base_cfg):
     assert rows[-1][2]["stamps_ahead"] == 1
 
 
+def test_command_limit_matches_reference_at_the_bound_and_beyond(fw, C, base_cfg):
+    """qs_onboard_on_command against the reference (which decides in the build's precision,
+    as the header specifies): commands within a few ulps of command_norm_max either side,
+    far beyond it and beyond q . q overflow; status, flag and stored q agree exactly, and a
+    stored norm stays within command_norm_max (1 + 3 eps)."""
+    dtype = fw.dtype.type
+    cfg = base_cfg if fw.precision == "double" else round_config(base_cfg, fw.dtype)
+    uav = fw.onboard(cfg, np.zeros(3), np.zeros(3), np.eye(3))
+    r = ref.OnboardReference(cfg, C, np.zeros(3), np.zeros(3), np.eye(3), epsilon=_epsilon(fw))
+    rng = np.random.default_rng(17)
+    bound = float(dtype(cfg.command_norm_max))
+    eps = float(np.finfo(dtype).eps)
+    limited = 0
+    for k in range(3000):
+        d = rng.normal(size=3)
+        d /= np.linalg.norm(d)
+        if k % 3 == 0:
+            scale = bound * (1.0 + eps * rng.integers(-8, 9))  # at the bound
+        elif k % 3 == 1:
+            scale = bound * 10.0 ** rng.uniform(-2.0, 6.0)
+        else:
+            scale = 10.0 ** rng.uniform(18.0, 30.0) if fw.precision == "float" else 1e200
+        q = (d * scale).astype(dtype).astype(float)
+        sc_c, sc_r = uav.on_command(q, k + 1, 0.0), r.on_command(q, k + 1, 0.0)
+        assert sc_c == sc_r, (k, q)
+        mb = uav.snapshot()["mailbox"]
+        assert mb["has_command"] == r.mailbox.has_command, (k, q)
+        assert np.array_equal(mb["q"].astype(float), r.mailbox.q), (k, q)
+        if sc_c == C.QS_OK:
+            assert np.linalg.norm(mb["q"].astype(float)) <= bound * (1 + 3 * eps)
+            limited += bool(mb["has_command"] & C.QS_FLAG_COMMAND_LIMITED)
+    assert 1200 < limited < 3000  # both sides of the bound, and refusals, were exercised
+    assert uav.snapshot()["mailbox"]["ignored"] > 0 or fw.precision == "double"
+
+
 def test_stale_packets_ignored_and_counted(fw, C, base_cfg):
     uav = fw.onboard(base_cfg)
     r = ref.OnboardReference(base_cfg, C)

@@ -72,10 +72,11 @@ typedef float qs_real;
 #define QS_DT_MAX 30
 /** Upper bound of command_norm_max, m.  q(k) is a master device position (a haptic workspace
  *  is well under a metre) and eta q the VP's velocity: qs_onboard_on_command scales every q
- *  to ||q|| <= command_norm_max, so a finite but absurd q (a buggy master) cannot drive the
- *  VP where the float derivatives overflow near an obstacle, which would fault every later
- *  step (docs/firmware.md item 5).  (16 is a single-instruction float constant on the
- *  Cortex-M4F.) */
+ *  to ||q|| <= command_norm_max, so a finite but absurd q (a buggy master) moves the VP at
+ *  no more than eta command_norm_max; a review's probe had such a q drive the VP where the
+ *  float derivatives overflowed near an obstacle, faulting every later step (docs/firmware.md
+ *  item 5, which is no proof for every configuration).  (16 is a single-instruction float
+ *  constant on the Cortex-M4F.) */
 #define QS_COMMAND_MAX 16
 
 /* ---- status codes ------------------------------------------------------------------ */
@@ -151,7 +152,7 @@ typedef struct {
   /* Link supervision. */
   qs_real command_timeout; /* s, >= 0: silence after which q(k) ramps to zero */
   qs_real command_ramp;    /* s, > 0: duration of that ramp */
-  qs_real command_norm_max; /* m, in (0, QS_COMMAND_MAX]: the bound q_max on ||q(k)|| that
+  qs_real command_norm_max; /* m, in [1e-3, QS_COMMAND_MAX]: the bound q_max on ||q(k)|| that
                                Prop. 1 (17) assumes; an accepted q above it is scaled along
                                its direction to that norm (QS_FLAG_COMMAND_LIMITED) */
   /* Heading. */
@@ -296,7 +297,7 @@ typedef struct {
  *    every obstacle slot: all fields finite, gain >= 0, and if gain > 0: r_in > 0,
  *      r_out > r_in;
  *    thrust_min > 0;  command_timeout >= 0;  command_ramp > 0;
- *    0 < command_norm_max <= QS_COMMAND_MAX;  heading_gain >= 0;
+ *    1e-3 <= command_norm_max <= QS_COMMAND_MAX;  heading_gain >= 0;
  *    0 < orthonormality_tol <= 0.1;  0 < vp_step_fraction < 1;
  *    thrust_max > thrust_min and thrust_max > m*g;  rate_max[i] > 0;
  *    heading_mode is QS_HEADING_HOLD or QS_HEADING_EXTERNAL;
@@ -334,7 +335,8 @@ qs_status qs_onboard_init(qs_onboard_t* s, const qs_onboard_config_t* cfg, const
  *  stored scaled along its direction to that norm, q * (command_norm_max / ||q||) (to
  *  within rounding: ||stored q|| <= command_norm_max (1 + 3 epsilon)), and
  *  QS_FLAG_COMMAND_LIMITED is set in mailbox.has_command; every step that reads the
- *  mailbox while that command is the last accepted one reports QS_FLAG_COMMAND_LIMITED.
+ *  mailbox while that command is the last accepted one, and does not fault (a fault's flags
+ *  are the fault flag alone), reports QS_FLAG_COMMAND_LIMITED.
  *  NULL s or q: QS_ERR_NULL.
  *  Concurrency: the single writer of the mailbox.  May run in an interrupt or another thread
  *  concurrently with qs_onboard_step; it is wait-free (no loop), writes only s->mailbox (and

@@ -50,14 +50,6 @@
 #define QS_COLD
 #endif
 
-/* Keeps the next loop rolled (GCC 8+ and Clang read "GCC unroll"; others: nothing) where
- * its unrolled copies would cost more flash than the few instructions they save. */
-#if defined(__GNUC__) && (defined(__clang__) || __GNUC__ >= 8)
-#define QS_NO_UNROLL _Pragma("GCC unroll 1")
-#else
-#define QS_NO_UNROLL
-#endif
-
 /* Finite (not NaN, not +-inf): x - x is 0 exactly for finite x and NaN otherwise.  (No
  * math.h isfinite: the float build must not depend on libm, and this is type-generic.) */
 static inline int qs_finite(qs_real x)
@@ -127,7 +119,7 @@ static inline void qs_clock_advance(qs_real* hi, qs_real* lo, qs_real dt)
   X(QS_ONBOARD_CFG_THRUST_MIN, "thrust_min: finite and > 0") \
   X(QS_ONBOARD_CFG_COMMAND_TIMEOUT, "command_timeout: finite and >= 0") \
   X(QS_ONBOARD_CFG_COMMAND_RAMP, "command_ramp: finite and > 0") \
-  X(QS_ONBOARD_CFG_COMMAND_NORM_MAX, "command_norm_max in (0, QS_COMMAND_MAX]") \
+  X(QS_ONBOARD_CFG_COMMAND_NORM_MAX, "command_norm_max (Prop. 1's q_max) in [1e-3, QS_COMMAND_MAX]") \
   X(QS_ONBOARD_CFG_HEADING_GAIN, "heading_gain: finite and >= 0") \
   X(QS_ONBOARD_CFG_ORTHONORMALITY_TOL, "orthonormality_tol in (0, 0.1]") \
   X(QS_ONBOARD_CFG_VP_STEP_FRACTION, "vp_step_fraction in (0, 1)") \

@@ -412,10 +412,10 @@ static const char* mutate_config(qs_onboard_config_t* c, int which)
   case 27: c->vp_step_fraction = 0; return "vp_step_fraction in (0, 1)";
   case 28: c->vp_max_substeps = 0; return "vp_max_substeps in [1, QS_VP_MAX_SUBSTEPS]";
   case 29: c->vp_max_substeps = QS_VP_MAX_SUBSTEPS + 1; return "vp_max_substeps in [1, QS_VP_MAX_SUBSTEPS]";
-  case 30: c->command_norm_max = 0; return "command_norm_max in (0, QS_COMMAND_MAX]";
-  case 31: c->command_norm_max = QS_R(QS_COMMAND_MAX) + QS_R(0.5); return "command_norm_max in (0, QS_COMMAND_MAX]";
-  case 32: c->command_norm_max = nan; return "command_norm_max in (0, QS_COMMAND_MAX]";
-  case 33: c->command_norm_max = -inf; return "command_norm_max in (0, QS_COMMAND_MAX]";
+  case 30: c->command_norm_max = 0; return "command_norm_max (Prop. 1's q_max) in [1e-3, QS_COMMAND_MAX]";
+  case 31: c->command_norm_max = QS_R(QS_COMMAND_MAX) + QS_R(0.5); return "command_norm_max (Prop. 1's q_max) in [1e-3, QS_COMMAND_MAX]";
+  case 32: c->command_norm_max = nan; return "command_norm_max (Prop. 1's q_max) in [1e-3, QS_COMMAND_MAX]";
+  case 33: c->command_norm_max = -inf; return "command_norm_max (Prop. 1's q_max) in [1e-3, QS_COMMAND_MAX]";
   default: return NULL;
   }
 }
@@ -585,13 +585,44 @@ static void test_on_command_limits_the_norm(void)
     QS_CHECK(qs_onboard_step(&s, s.p, ZERO3, R, QS_R(0.005), &out) == QS_OK);
     QS_CHECK((out.flags & QS_FLAG_COMMAND_LIMITED) == 0u);
   }
-  for (k = 0; k < 400; ++k) { /* the absurd command, held 2 s: finite VP speed eta q_max */
+  for (k = 0; k < 400; ++k) { /* the absurd command, re-sent every step for 2 s */
     const qs_real p0 = s.p[0];
-    if (k == 0) {
-      QS_CHECK(qs_onboard_on_command(&s, cases[1], 10u, s.time) == QS_OK);
-    }
+    QS_CHECK(qs_onboard_on_command(&s, cases[1], 10u + (uint64_t)k, s.time) == QS_OK);
     QS_CHECK(qs_onboard_step(&s, s.p, ZERO3, R, QS_R(0.005), &out) == QS_OK);
+    QS_CHECK((out.flags & (QS_FLAG_COMMAND_LIMITED | QS_FLAG_LINK_TIMEOUT)) ==
+             QS_FLAG_COMMAND_LIMITED);
+    /* free flight: |pdot| = eta |qbar| <= eta q_max (the filter does not overshoot) */
     QS_CHECK(fabs((double)(s.p[0] - p0)) <= (double)c.eta * bound * 0.005 * 1.001);
+  }
+  {
+    /* The review's probe: vp_step_fraction = 0.999 and that command, towards an obstacle it
+     * starts 0.3 m from (before the limit, one move ended where the float derivatives
+     * overflowed and every later step faulted).  No fault; the VP stays out of r_in. */
+    qs_onboard_config_t c2 = default_cfg();
+    const qs_real towards[3] = {QS_R(120033.891), QS_R(-1720.50371), 0}; /* at its centre */
+    const qs_real x0[3] = {QS_R(1.6), QS_R(0.0201), QS_R(-1.0)}; /* obstacle 0 at (3, 0, -1) */
+    double min_clearance = 1e9;
+    c2.vp_step_fraction = QS_R(0.999);
+    c2.obstacles[0].gain = QS_R(1e-4); /* weak: the command balances it close to r_in */
+    c2.command_timeout = QS_R(1e9);
+    c2.thrust_max = QS_R(1000.0);
+    c2.rate_max[0] = c2.rate_max[1] = c2.rate_max[2] = QS_R(1000.0);
+    QS_CHECK(qs_onboard_init(&s, &c2, x0, ZERO3, R) == QS_OK);
+    for (k = 0; k < 400; ++k) {
+      double d = 0;
+      QS_CHECK(qs_onboard_on_command(&s, towards, 1u + (uint64_t)k, s.time) == QS_OK);
+      QS_CHECK(qs_onboard_step(&s, s.p, ZERO3, R, QS_R(0.005), &out) == QS_OK);
+      for (i = 0; i < 3; ++i) {
+        const double di = (double)s.p[i] - (double)c2.obstacles[0].position[i];
+        d += di * di;
+      }
+      d = sqrt(d) - (double)c2.obstacles[0].r_in;
+      min_clearance = d < min_clearance ? d : min_clearance;
+    }
+    QS_CHECK(s.faults == 0u && min_clearance > 0.0);
+    printf("  absurd command towards an obstacle (fraction 0.999): min clearance %.3g m "
+           "(from 0.9 m)\n", min_clearance);
+    QS_CHECK(min_clearance < 0.05); /* it was pushed close to r_in, not held off */
   }
 }
 
