@@ -19,7 +19,14 @@ from .config import Config
 from .symbolic import conditions, tracking_lyapunov
 from .symbolic import filter as filter_
 
-__all__ = ["CheckRow", "CheckReport", "gain_failures", "run_checks", "format_report"]
+__all__ = [
+    "CheckRow",
+    "CheckReport",
+    "gain_failures",
+    "gain_failure_detail",
+    "run_checks",
+    "format_report",
+]
 
 
 @dataclass(frozen=True)
@@ -141,6 +148,30 @@ def gain_failures(config: Config) -> list[str]:
         One message per failing condition (empty when every one holds).
     """
     return [row.message or f"{row.name} fails" for row in _margin_rows(config) if not row.holds]
+
+
+def gain_failure_detail(config: Config, separator: str) -> str:
+    """:func:`gain_failures`, each message after ``separator``: the words for a refusal by the
+    firmware's init, which names only the condition's index.  A courtesy: ``""`` when the
+    conditions cannot be evaluated (the refusal stands without it, and must not become a
+    traceback).
+
+    Parameters
+    ----------
+    config : Config
+        A validated configuration.
+    separator : str
+        Put before each message (e.g. ``"; "`` or ``"\\n  "``).
+
+    Returns
+    -------
+    str
+        The joined messages, or ``""``.
+    """
+    try:
+        return "".join(f"{separator}{m}" for m in gain_failures(config))
+    except Exception:  # noqa: BLE001 - see above: a courtesy never raises
+        return ""
 
 
 def run_checks(config: Config) -> CheckReport:

@@ -327,15 +327,15 @@ def _gain_detail(args: argparse.Namespace, exc: Exception) -> str:
 
     if not (isinstance(exc, SimError) and exc.status == -2):
         return ""
-    from quadstep.check import gain_failures
+    from quadstep.check import gain_failure_detail
 
     from .experiments import default_config
 
     try:
-        failures = gain_failures(default_config(args.config))
+        config = default_config(args.config)
     except Exception:  # noqa: BLE001 - the detail is a courtesy; the error stands without it
         return ""
-    return "".join(f"\n  {m}" for m in failures)
+    return gain_failure_detail(config, "\n  ")
 
 
 def _out_problem(path: Path, *, is_file: bool) -> str | None:

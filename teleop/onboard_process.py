@@ -732,12 +732,9 @@ def main(args: argparse.Namespace, stop: threading.Event | None = None) -> int:
                 command_ramp_s=link.command_ramp_s,
             )
         except fb.FirmwareError as exc:
-            from quadstep.check import gain_failures
+            from quadstep.check import gain_failure_detail
 
-            try:  # check-gains' words for why; the firmware's message stands without them
-                detail = "".join(f"; {m}" for m in gain_failures(config))
-            except Exception:  # noqa: BLE001 - a courtesy must not turn exit 2 into a traceback
-                detail = ""
+            detail = gain_failure_detail(config, "; ")  # check-gains' words for why
             raise SetupError(
                 f"the onboard runtime refuses the configuration: {exc}{detail}"
             ) from None
