@@ -21,16 +21,13 @@ from __future__ import annotations
 import argparse
 import sys
 import timeit
-from pathlib import Path
 
 import numpy as np
+from quadstep.codegen import bindings
+from quadstep.codegen.catalogue import catalogue
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
-import random_inputs  # noqa: E402
-from quadstep.codegen import bindings  # noqa: E402
-from quadstep.codegen.catalogue import catalogue  # noqa: E402
-
-from quadstep import paper_numpy  # noqa: E402
+from quadstep import paper_numpy
+from quadstep import verify as random_inputs
 
 
 def _ns(fn, budget_s: float = 0.4) -> float:

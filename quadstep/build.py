@@ -5,22 +5,26 @@
 3. generate C99 into ``generated/`` (double and float);
 4. compile the cffi bindings over it;
 5. evaluate the compiled controller (double and float) on random admissible inputs against
-   the independent numpy implementation :mod:`quadstep.paper_numpy`;
+   the independent numpy implementation :mod:`quadstep.paper_numpy`, and every other
+   generated function that has one there (filter, VP, haptic feedback, master coupling, PSPM,
+   D_min: :mod:`quadstep.verify`'s inputs with their hard cases), the double to 1e-12 and
+   the float variant within the bound stated for it;
 6. print a short report of what was verified.  Exit 0 when everything holds.
 """
 
 from __future__ import annotations
 
+import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-from . import paper_numpy
+from . import paper_numpy, verify
 from .check import run_checks
 from .config import ConfigError, load
 
-__all__ = ["run_build", "controller_agreement"]
+__all__ = ["run_build", "controller_agreement", "function_agreement"]
 
 #: Double: per-element error relative to max(1, |reference|); float: stated bound.
 DOUBLE_TOLERANCE = 1e-12
@@ -98,6 +102,42 @@ def controller_agreement(library: object, n: int = 2000, seed: int = 0) -> dict[
     return result
 
 
+#: The generated functions :func:`function_agreement` checks (qs_controller has its own check;
+#: qs_gain_margins, which has no numpy twin, is checked against SymPy and eigenvalues by
+#: tests/equivalence_test.py, and the VP's pieces against qs_vp there).
+CHECKED_FUNCTIONS = ("qs_filter_step", "qs_vp", "qs_haptic", "qs_master", "qs_pspm", "qs_dmin")
+
+
+def function_agreement(library: object, name: str, n: int = 1000, seed: int = 1) -> dict:
+    """Compiled ``name`` (double) against :func:`quadstep.verify.numpy_reference`, and its
+    ``_f32`` variant against the double.
+
+    Parameters
+    ----------
+    library : quadstep.codegen.bindings.Library
+        Loaded bindings.
+    name : str
+        One of :data:`CHECKED_FUNCTIONS`.
+    n : int
+        Number of random inputs (:data:`quadstep.verify.GENERATORS`).
+    seed : int
+        Random seed.
+
+    Returns
+    -------
+    dict
+        ``double`` (vs numpy) and ``float`` (vs the double): the largest error relative to
+        ``max(1, |reference|)`` (normwise in :data:`quadstep.verify.NORMWISE_BLOCKS`).
+    """
+    inputs = verify.GENERATORS[name](np.random.default_rng(seed), n)
+    double = verify.flat_outputs(verify.c_batch(library, name, inputs))
+    single = verify.flat_outputs(verify.c_batch(library, name + "_f32", inputs))
+    return {
+        "double": verify.relative_error(double, verify.numpy_reference(name, inputs), name),
+        "float": verify.relative_error(single, double, name),
+    }
+
+
 def run_build(config_path: Path, out: Path) -> int:
     """Run the main job and print its report.
 
@@ -121,7 +161,7 @@ def run_build(config_path: Path, out: Path) -> int:
     try:
         config = load(config_path)
     except ConfigError as exc:
-        print(f"quadstep build: {exc}")
+        print(f"quadstep build: {exc}", file=sys.stderr)
         return 2
 
     t0 = time.perf_counter()
@@ -167,6 +207,16 @@ def run_build(config_path: Path, out: Path) -> int:
         f"(<= {DOUBLE_TOLERANCE:g}: {'ok' if double_ok else 'FAIL'}), float "
         f"{agreement['float']:.2e} (<= {FLOAT_TOLERANCE:g}: {'ok' if float_ok else 'FAIL'})"
     )
+    for name in CHECKED_FUNCTIONS:
+        got = function_agreement(library, name)
+        bound = verify.FLOAT_BOUNDS[name]
+        d_ok, f_ok = got["double"] <= DOUBLE_TOLERANCE, got["float"] <= bound
+        ok = ok and d_ok and f_ok
+        lines.append(
+            f"[verified]  {name} vs independent numpy, 1000 random admissible inputs: double "
+            f"{got['double']:.2e} (<= {DOUBLE_TOLERANCE:g}: {'ok' if d_ok else 'FAIL'}), float "
+            f"vs double {got['float']:.2e} (<= {bound:g}: {'ok' if f_ok else 'FAIL'})"
+        )
     lines += ["", "RESULT: " + ("verified" if ok else "FAILED")]
     print("\n".join(lines))
     return 0 if ok else 1

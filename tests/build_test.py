@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from quadstep import build, paper_numpy
+from quadstep import build, cli, paper_numpy, verify
 
 
 def test_controller_agreement_is_within_the_tolerances_it_reports(library):
@@ -34,6 +34,39 @@ def test_controller_agreement_sees_a_wrong_reference(library, monkeypatch):
     assert agreement["double"] > 1e-3 and agreement["float"] > 1e-3
 
 
+def test_every_checked_function_agrees_within_its_stated_bounds(library):
+    for name in build.CHECKED_FUNCTIONS:
+        got = build.function_agreement(library, name, n=300)
+        assert got["double"] <= build.DOUBLE_TOLERANCE, name
+        assert got["float"] <= verify.FLOAT_BOUNDS[name], name
+
+
+@pytest.mark.parametrize("name", build.CHECKED_FUNCTIONS)
+def test_function_agreement_sees_a_wrong_reference(library, monkeypatch, name):
+    """One output column off by 1e-6 relative (a transcription-sized error) is seen: the
+    double check of every function the build reports is not a formality."""
+    real = verify.numpy_reference
+
+    def nudged(fn_name, inputs):
+        ref = real(fn_name, inputs)
+        ref[:, 0] = ref[:, 0] * (1 + 1e-6) + 1e-6
+        return ref
+
+    monkeypatch.setattr(verify, "numpy_reference", nudged)
+    assert build.function_agreement(library, name, n=50)["double"] > 1e-7
+
+
+@pytest.mark.parametrize("command", ["build", "generate"])
+def test_out_that_cannot_be_the_output_directory_exits_2_before_any_work(tmp_path, capsys, command):
+    a_file = tmp_path / "afile"
+    a_file.write_text("")
+    for out, needle in ((a_file, "exists and is not a directory"), (a_file / "x", "is not a dir")):
+        assert cli.main([command, "--out", str(out)]) == 2
+        assert needle in capsys.readouterr().err
+    assert cli.main(["generate", "--check", "--out", str(tmp_path / "none")]) == 2
+    assert "no such directory" in capsys.readouterr().err
+
+
 @pytest.mark.parametrize(
     ("text", "needle"),
     [("[uav]\nm = 1\n", "missing table [controller]"), ("not toml [", "quadstep build: ")],
@@ -42,5 +75,5 @@ def test_unreadable_configuration_exits_2_before_any_work(tmp_path, capsys, text
     path = tmp_path / "bad.toml"
     path.write_text(text)
     assert build.run_build(path, tmp_path / "out") == 2
-    assert needle in capsys.readouterr().out
+    assert needle in capsys.readouterr().err
     assert not (tmp_path / "out").exists()  # nothing generated

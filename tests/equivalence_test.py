@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-import random_inputs
 import scipy.linalg
 import sympy as sp
 from quadstep.symbolic import (
@@ -27,70 +26,14 @@ from quadstep.symbolic import filter as filter_
 from scipy.integrate import solve_ivp
 
 from quadstep import paper_numpy
+from quadstep import verify as random_inputs
+from quadstep.verify import FLOAT_BOUNDS, numpy_reference
+from quadstep.verify import c_batch as _c_batch
+from quadstep.verify import flat_outputs as _flat
+from quadstep.verify import relative_error as _rel_err
 
 N = 10_000
 DOUBLE_TOLERANCE = 1e-12
-#: Float variant vs double: max |f32 - f64| / max(1, |f64|).  Stated in advance: 4x the
-#: maximum observed on the calibration seed 777 (N = 10 000), then tested on the fresh seed
-#: 12345.  The largest are driven by conditioning, not by the generator: small lambda in
-#: w = c/lambda (controller), k' = b'^2 up to 400 in qbar_ddot (filter), and (r_in/gap)^2
-#: amplification near an obstacle (vp).
-FLOAT_BOUNDS = {
-    "qs_controller": 5e-4,
-    "qs_filter_step": 3e-4,
-    "qs_vp": 4e-3,
-    "qs_haptic": 2e-6,
-    "qs_master": 6e-6,
-    "qs_pspm": 2e-6,
-    "qs_dmin": 2e-6,
-    "qs_gain_margins": 2e-4,
-}
-
-
-#: Output columns compared normwise (relative to max(1, largest entry of the block)):
-#: qs_vp's pdddot (cols 6-8), hess (13-21) and hess_dot (22-30).  Single entries of these are
-#: sums of terms up to ~1e4 times larger than themselves (e.g. H_ii = phi'' n_i^2 +
-#: (phi'/d)(1 - n_i^2) near r_in), so *any* two correct double implementations differ there by
-#: that factor times the unit roundoff; every other output is compared entry by entry.
-NORMWISE_BLOCKS = {
-    "qs_vp": [(6, 9), (13, 22), (22, 31)],
-    # qs_vp's layout without hess_dot: what the onboard runtime's pieces compute
-    "qs_vp_pieces": [(6, 9), (13, 22)],
-}
-
-
-def _rel_err(got: np.ndarray, ref: np.ndarray, name: str = "") -> float:
-    got = np.asarray(got, dtype=float).reshape(len(ref), -1)
-    ref = np.asarray(ref, dtype=float).reshape(len(ref), -1)
-    both_nan = np.isnan(got) & np.isnan(ref)
-    scale = np.maximum(1.0, np.abs(ref))
-    for lo, hi in NORMWISE_BLOCKS.get(name, []):
-        scale[:, lo:hi] = np.maximum(1.0, np.max(np.abs(ref[:, lo:hi]), axis=1, keepdims=True))
-    err = np.abs(got - ref) / scale
-    err[both_nan] = 0.0
-    return float(np.max(err)) if err.size else 0.0
-
-
-def _flat(outputs) -> np.ndarray:
-    n = len(outputs[0])
-    return np.concatenate(
-        [
-            np.asarray(o, dtype=float).reshape(n, -1, order="C")
-            if np.ndim(o) < 3
-            else np.asarray(o, dtype=float).transpose(0, 2, 1).reshape(n, -1)
-            for o in outputs
-        ],
-        axis=1,
-    )
-
-
-def _c_batch(library, name, inputs):
-    fn = library.function(name)
-    args = []
-    for arg in fn.input_names:
-        value = np.asarray(inputs[arg], dtype=float)
-        args.append(value)
-    return fn.batch(*args)
 
 
 # --- SymPy evaluation paths (lambdify, vectorised) ------------------------------------------
@@ -266,80 +209,6 @@ SYMPY = {
 
 
 # --- numpy reference paths (per record) ----------------------------------------------------
-
-
-def numpy_reference(name, inp):
-    n = len(next(iter(inp.values())))
-    rows = []
-    for i in range(n):
-        rec = {k: v[i] for k, v in inp.items()}
-        if name == "qs_controller":
-            lamdot, w, v_e = paper_numpy.controller(
-                rec["x"],
-                rec["xdot"],
-                rec["R"],
-                rec["lam"],
-                rec["xd"],
-                rec["xd_dot"],
-                rec["xd_ddot"],
-                rec["xd_dddot"],
-                rec["w3"],
-                tuple(rec["gains"]),
-            )
-            rows.append(np.concatenate([[lamdot], w, v_e]))
-        elif name == "qs_filter_step":
-            rows.append(
-                np.concatenate(
-                    paper_numpy.filter_step(
-                        rec["qbar"], rec["qbar_dot"], rec["q"], rec["bp"], rec["dt"]
-                    )
-                )
-            )
-        elif name == "qs_vp":
-            out = paper_numpy.vp(
-                rec["p"],
-                rec["qbar"],
-                rec["qbar_dot"],
-                rec["qbar_ddot"],
-                rec["eta"],
-                rec["obstacles"],
-            )
-            pdot, pddot, pdddot, grad, phi, hess, hdot = out
-            rows.append(
-                np.concatenate(
-                    [
-                        pdot,
-                        pddot,
-                        pdddot,
-                        grad,
-                        [phi],
-                        np.ravel(hess, order="F"),
-                        np.ravel(hdot, order="F"),
-                    ]
-                )
-            )
-        elif name == "qs_haptic":
-            rows.append(paper_numpy.haptic(rec["xdot"], rec["grad_phi"], rec["eta"]))
-        elif name == "qs_master":
-            rows.append(
-                paper_numpy.master(
-                    rec["q"], rec["qdot"], rec["ybar"], rec["B"], rec["K1"], rec["K"]
-                )
-            )
-        elif name == "qs_pspm":
-            ybar, E, projected, disc = paper_numpy.pspm(
-                rec["E_prev"],
-                rec["Dmin_prev"],
-                rec["q_tk"],
-                rec["y_k"],
-                rec["ybar_prev"],
-                rec["K"],
-                rec["E_max"],
-            )
-            rows.append(np.concatenate([ybar, [E, projected, disc]]))
-        elif name == "qs_dmin":
-            rows.append([paper_numpy.dmin(rec["B"], rec["q_hi"], rec["q_lo"], rec["T"])])
-    return np.array(rows)
 
 
 def _inputs(name, seed, n=N):

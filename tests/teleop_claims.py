@@ -4,7 +4,7 @@ Shared by ``teleop_integration_test.py`` (onboard, relay and master over 127.0.0
 ``teleop_netem_test.py`` (onboard and master in a network namespace whose loopback carries
 Linux netem): starting a ``quadstep teleop`` process and reading its readiness line, and the
 checks both make.  Not a test module itself (no ``_test`` suffix); the tests import it as a
-sibling (pytest puts ``tests/`` on ``sys.path``, as for ``random_inputs``).
+sibling (pytest puts ``tests/`` on ``sys.path``).
 
 * **Passivity** (Theorem 2.1, as ``sim/claims.py`` and ``teleop_metrics`` define it), per
   master run: ``min_T int_0^T f_h' q_dot dt >= -(E0 + E_dev(0))`` with the integral summed

@@ -1,12 +1,17 @@
-"""Random admissible inputs for every generated function (shared by tests and bench/).
+"""Verification data for the generated functions: random admissible inputs, the independent
+numpy reference outputs (:mod:`quadstep.paper_numpy`) and how they are compared (shared by
+``quadstep build``, tests/equivalence_test.py and bench/).
 
-Each generator returns a dict input-name -> array with a leading axis ``n`` (matrices as
+Inputs: each generator returns a dict input-name -> array with a leading axis ``n`` (matrices as
 ``(n, rows, cols)``), drawn inside the admissible region: rotations from random unit
 quaternions, gains inside their derived conditions, and a share of hard cases (VP near an
 obstacle's ``r_in``, PSPM constraint active, small ``lambda``).
 """
 
 from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
@@ -180,3 +185,148 @@ GENERATORS = {
     "qs_dmin": dmin,
     "qs_gain_margins": gain_margins,
 }
+
+
+# ---- references and comparison -------------------------------------------------------
+
+#: Float variant vs double (tests/equivalence_test.py): max |f32 - f64| / max(1, |f64|).
+#: Stated in advance: 4x the maximum observed on the calibration seed 777 (N = 10 000),
+#: then tested on the fresh seed 12345.  The largest are driven by conditioning, not by the
+#: generator: small lambda in w = c/lambda (controller), k' = b'^2 up to 400 in qbar_ddot
+#: (filter), and (r_in/gap)^2 amplification near an obstacle (vp).
+FLOAT_BOUNDS = {
+    "qs_controller": 5e-4,
+    "qs_filter_step": 3e-4,
+    "qs_vp": 4e-3,
+    "qs_haptic": 2e-6,
+    "qs_master": 6e-6,
+    "qs_pspm": 2e-6,
+    "qs_dmin": 2e-6,
+    "qs_gain_margins": 2e-4,
+}
+
+
+#: Output columns compared normwise (relative to max(1, largest entry of the block)):
+#: qs_vp's pdddot (cols 6-8), hess (13-21) and hess_dot (22-30).  Single entries of these are
+#: sums of terms up to ~1e4 times larger than themselves (e.g. H_ii = phi'' n_i^2 +
+#: (phi'/d)(1 - n_i^2) near r_in), so *any* two correct double implementations differ there by
+#: that factor times the unit roundoff; every other output is compared entry by entry.
+NORMWISE_BLOCKS = {
+    "qs_vp": [(6, 9), (13, 22), (22, 31)],
+    # qs_vp's layout without hess_dot: what the onboard runtime's pieces compute
+    "qs_vp_pieces": [(6, 9), (13, 22)],
+}
+
+
+def relative_error(got: np.ndarray, ref: np.ndarray, name: str = "") -> float:
+    """Largest error per element relative to ``max(1, |ref|)`` (normwise in the
+    :data:`NORMWISE_BLOCKS` of ``name``); NaN where both are NaN counts as 0."""
+    got = np.asarray(got, dtype=float).reshape(len(ref), -1)
+    ref = np.asarray(ref, dtype=float).reshape(len(ref), -1)
+    both_nan = np.isnan(got) & np.isnan(ref)
+    scale = np.maximum(1.0, np.abs(ref))
+    for lo, hi in NORMWISE_BLOCKS.get(name, []):
+        scale[:, lo:hi] = np.maximum(1.0, np.max(np.abs(ref[:, lo:hi]), axis=1, keepdims=True))
+    err = np.abs(got - ref) / scale
+    err[both_nan] = 0.0
+    return float(np.max(err)) if err.size else 0.0
+
+
+def flat_outputs(outputs: Sequence[np.ndarray]) -> np.ndarray:
+    """A batch's outputs as one ``(n, columns)`` array (matrices column-major, as the C)."""
+    n = len(outputs[0])
+    return np.concatenate(
+        [
+            np.asarray(o, dtype=float).reshape(n, -1, order="C")
+            if np.ndim(o) < 3
+            else np.asarray(o, dtype=float).transpose(0, 2, 1).reshape(n, -1)
+            for o in outputs
+        ],
+        axis=1,
+    )
+
+
+def c_batch(library: Any, name: str, inputs: dict[str, np.ndarray]) -> list[np.ndarray]:
+    """The compiled ``name`` (:mod:`quadstep.codegen.bindings`) on a batch of ``inputs``."""
+    fn = library.function(name)
+    args = []
+    for arg in fn.input_names:
+        value = np.asarray(inputs[arg], dtype=float)
+        args.append(value)
+    return fn.batch(*args)
+
+
+def numpy_reference(name: str, inp: dict[str, np.ndarray]) -> np.ndarray:
+    """The independent :mod:`quadstep.paper_numpy` outputs of ``name`` for the batch ``inp``
+    (the layout of :func:`flat_outputs`), record by record."""
+    n = len(next(iter(inp.values())))
+    rows = []
+    for i in range(n):
+        rec = {k: v[i] for k, v in inp.items()}
+        if name == "qs_controller":
+            lamdot, w, v_e = paper_numpy.controller(
+                rec["x"],
+                rec["xdot"],
+                rec["R"],
+                rec["lam"],
+                rec["xd"],
+                rec["xd_dot"],
+                rec["xd_ddot"],
+                rec["xd_dddot"],
+                rec["w3"],
+                tuple(rec["gains"]),
+            )
+            rows.append(np.concatenate([[lamdot], w, v_e]))
+        elif name == "qs_filter_step":
+            rows.append(
+                np.concatenate(
+                    paper_numpy.filter_step(
+                        rec["qbar"], rec["qbar_dot"], rec["q"], rec["bp"], rec["dt"]
+                    )
+                )
+            )
+        elif name == "qs_vp":
+            out = paper_numpy.vp(
+                rec["p"],
+                rec["qbar"],
+                rec["qbar_dot"],
+                rec["qbar_ddot"],
+                rec["eta"],
+                rec["obstacles"],
+            )
+            pdot, pddot, pdddot, grad, phi, hess, hdot = out
+            rows.append(
+                np.concatenate(
+                    [
+                        pdot,
+                        pddot,
+                        pdddot,
+                        grad,
+                        [phi],
+                        np.ravel(hess, order="F"),
+                        np.ravel(hdot, order="F"),
+                    ]
+                )
+            )
+        elif name == "qs_haptic":
+            rows.append(paper_numpy.haptic(rec["xdot"], rec["grad_phi"], rec["eta"]))
+        elif name == "qs_master":
+            rows.append(
+                paper_numpy.master(
+                    rec["q"], rec["qdot"], rec["ybar"], rec["B"], rec["K1"], rec["K"]
+                )
+            )
+        elif name == "qs_pspm":
+            ybar, E, projected, disc = paper_numpy.pspm(
+                rec["E_prev"],
+                rec["Dmin_prev"],
+                rec["q_tk"],
+                rec["y_k"],
+                rec["ybar_prev"],
+                rec["K"],
+                rec["E_max"],
+            )
+            rows.append(np.concatenate([ybar, [E, projected, disc]]))
+        elif name == "qs_dmin":
+            rows.append([paper_numpy.dmin(rec["B"], rec["q_hi"], rec["q_lo"], rec["T"])])
+    return np.array(rows)
