@@ -28,6 +28,7 @@ from quadstep.codegen.catalogue import catalogue
 
 from quadstep import paper_numpy
 from quadstep import verify as random_inputs
+from quadstep.argtypes import int_at_least
 
 
 def _ns(fn, budget_s: float = 0.4) -> float:
@@ -77,9 +78,17 @@ def _numpy_call(name: str, rec: dict):
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("names", nargs="*")
-    parser.add_argument("--batch", type=int, default=20000)
+    parser.add_argument(
+        "names",
+        nargs="*",
+        metavar="NAME",
+        help=f"functions to time (default all): {', '.join(random_inputs.GENERATORS)}",
+    )
+    parser.add_argument("--batch", type=int_at_least(1), default=20000)
     args = parser.parse_args(argv)
+    unknown = [n for n in args.names if n not in random_inputs.GENERATORS]
+    if unknown:  # the double variants (the README's table)
+        parser.error(f"unknown function(s) {unknown}: choose from {list(random_inputs.GENERATORS)}")
     library = bindings.load()
     specs = {s.name: s for s in catalogue()}
     names = args.names or list(random_inputs.GENERATORS)

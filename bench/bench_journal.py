@@ -34,6 +34,8 @@ from pathlib import Path
 import numpy as np
 from quadstep.teleop.process_io import Journal
 
+from quadstep.argtypes import finite_float, int_at_least
+
 COLUMNS = 35  # the master's row (quadstep.teleop.master_process channels)
 
 
@@ -84,11 +86,11 @@ def memmap_rows(directory: Path, rows: int, segment_rows: int, pause_s: float) -
 def main() -> None:
     """Print the table."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--rows", type=int, default=2000)
-    ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--rows", type=int_at_least(1), default=2000)
+    ap.add_argument("--repeat", type=int_at_least(1), default=5)
     ap.add_argument("--dir", type=Path, default=None)
-    ap.add_argument("--segment-rows", type=int, default=65536)
-    ap.add_argument("--pause-ms", type=float, default=0.0)
+    ap.add_argument("--segment-rows", type=int_at_least(1), default=65536)
+    ap.add_argument("--pause-ms", type=finite_float(0.0, unit=" ms"), default=0.0)
     args = ap.parse_args()
     print(
         f"{'log':<10} {'first row ms':>13} {'worst boundary ms':>18} {'worst other ms':>15} "

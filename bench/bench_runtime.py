@@ -6,8 +6,9 @@ Usage::
 
 Times, through :mod:`quadstep.codegen.firmware_bindings` (the wrappers the simulation and
 the link processes use), ``Onboard.step`` (``qs_onboard_step``: the 200 Hz onboard step of
-the example configuration, a command received, the VP far from the obstacle and starting
-5 cm outside its ``r_in``)
+the example configuration, a command received, the VP far from the obstacle, and the VP
+5 cm outside its ``r_in``: that state restored before every timed step, the restore's own
+time subtracted, since the obstacle pushes the VP away within a few steps)
 and ``Master.step`` / ``Master.on_feedback`` (``qs_master_step`` at 1 kHz, PSPM).  The
 instruction counts of the same C on the Cortex-M4F are ``make -C firmware_c bench``; this
 is the host cost of the Python loop around it (a 1 kHz master has 1000 us per tick).
@@ -25,6 +26,7 @@ import numpy as np
 from quadstep.codegen import firmware_bindings as fb
 from quadstep.sim.core import REPO_CONFIG
 
+from quadstep.argtypes import int_at_least
 from quadstep.config import load
 
 
@@ -42,8 +44,8 @@ def best_us(fn: Callable[[], object], steps: int, repeat: int) -> float:
 def main() -> None:
     """Print the table."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--steps", type=int, default=3000)
-    ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--steps", type=int_at_least(1), default=3000)
+    ap.add_argument("--repeat", type=int_at_least(1), default=5)
     ap.add_argument("--precision", choices=fb.PRECISIONS, default="float")
     args = ap.parse_args()
     config = load(REPO_CONFIG)
@@ -52,12 +54,31 @@ def main() -> None:
     rows = []
     obstacle = np.array(config.obstacles[0].position, dtype=float)
     near = obstacle - np.array([config.obstacles[0].r_in + 0.05, 0.0, 0.0])
-    for label, x0 in (("VP far from the obstacle", np.zeros(3)), ("VP from 5 cm off r_in", near)):
-        uav = fw.onboard(fb.OnboardConfig.from_config(config), x0=x0)
-        uav.on_command([0.0, 0.0, 0.0], 1, 0.0)
-        v = np.zeros(3)
-        us = best_us(lambda: uav.step(x0, v, R, 0.005), args.steps, args.repeat)  # noqa: B023
-        rows.append((f"Onboard.step, {label}", us))
+    v = np.zeros(3)
+    uav = fw.onboard(fb.OnboardConfig.from_config(config), x0=np.zeros(3))
+    uav.on_command([0.0, 0.0, 0.0], 1, 0.0)
+    far = best_us(lambda: uav.step(np.zeros(3), v, R, 0.005), args.steps, args.repeat)
+    rows.append(("Onboard.step, VP far from the obstacle", far))
+    # 5 cm off r_in the obstacle pushes the VP away within a few steps: each timed step
+    # starts from the same state (restored by a memmove, whose own time is subtracted)
+    uav = fw.onboard(fb.OnboardConfig.from_config(config), x0=near)
+    uav.on_command([0.0, 0.0, 0.0], 1, 0.0)
+    uav.step(near, v, R, 0.005)  # the filter's transition kept, as in a running loop
+    size = fw.ffi.sizeof("qs_onboard_t")
+    saved = fw.ffi.new("qs_onboard_t*")
+    fw.ffi.memmove(saved, uav.state, size)
+
+    def restore() -> None:
+        fw.ffi.memmove(uav.state, saved, size)
+
+    def restored_step() -> None:
+        restore()
+        uav.step(near, v, R, 0.005)
+
+    held = best_us(restored_step, args.steps, args.repeat) - best_us(
+        restore, args.steps, args.repeat
+    )
+    rows.append(("Onboard.step, VP held 5 cm off r_in", held))
     master = fw.master(fb.MasterConfig.from_config(config))
     q, qd = np.array([0.01, 0.0, 0.0]), np.zeros(3)
     rows.append(("Master.step", best_us(lambda: master.step(q, qd, 1e-3), args.steps, args.repeat)))

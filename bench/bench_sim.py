@@ -18,10 +18,12 @@ import time
 from quadstep.sim import core, experiments
 from quadstep.sim import scenarios as sc
 
+from quadstep.argtypes import int_at_least
+
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--repeat", type=int, default=7)
+    parser.add_argument("--repeat", type=int_at_least(1), default=7)
     parser.add_argument("--precision", choices=("float", "double"), default="float")
     args = parser.parse_args()
     if hasattr(os, "sched_setaffinity"):

@@ -214,8 +214,14 @@ class Config:
         }
 
 
+#: The largest finite float32 (FLT_MAX): the flight build's qs_real holds no larger value.
+FLOAT32_MAX = 3.4028234663852886e38
+
+
 def _finite_float(value: int | float, what: str) -> float:
-    """A TOML number as a finite float (a huge integer overflows: named, not a traceback)."""
+    """A TOML number as a finite float (a huge integer overflows: named, not a traceback),
+    and within the float range of the flight build (``|value| <= FLT_MAX``: a larger one is
+    infinite there, and the firmware refuses it as not finite)."""
     try:
         out = float(value)
     except OverflowError:
@@ -225,6 +231,11 @@ def _finite_float(value: int | float, what: str) -> float:
         if len(text) > 24:
             text = f"{text[:20]}... ({len(text)} digits)"
         raise ConfigError(f"{what} must be finite, got {text}")
+    if abs(out) > FLOAT32_MAX:
+        raise ConfigError(
+            f"{what} = {out:g} is beyond the float range (|x| <= {FLOAT32_MAX:.8g}) of the "
+            "flight build, where it would be infinite"
+        )
     return out
 
 

@@ -343,16 +343,40 @@ def _divisor(tick_hz: float, rate_hz: float, what: str, tick: str = "the tick ra
     return div
 
 
+#: The most a run may log [bytes] (its log is one array in memory): a longer run is refused,
+#: naming the duration and rate, instead of failing in the allocation.
+MAX_LOG_BYTES = 2 * 1024**3
+#: The C core counts ticks in int32.
+MAX_TICKS = 2**31 - 1
+
+
 def _n_ticks(duration: float, tick_hz: float, control_div: int) -> int:
     """Ticks of a run of ``duration`` s; refused unless finite and at least one control
-    step (no step: no metric to compute)."""
-    n_ticks = int(round(duration * tick_hz)) if math.isfinite(duration) else -1
+    step (no step: no metric to compute), and at most :data:`MAX_TICKS`."""
+    ticks = duration * tick_hz if math.isfinite(duration) else -1.0
+    if not ticks <= MAX_TICKS:
+        raise ScenarioError(
+            f"duration = {duration:g} s at {tick_hz:g} Hz is {ticks:.3g} ticks, more than the "
+            f"simulation counts ({MAX_TICKS})"
+        )
+    n_ticks = int(round(ticks))
     if n_ticks < control_div:
         raise ScenarioError(
             f"duration = {duration!r} s must be finite and at least one control step "
             f"({control_div / tick_hz:g} s)"
         )
     return n_ticks
+
+
+def _require_log_fits(columns: int, n_ticks: int, log_div: int, duration: float, hz: float) -> None:
+    """Refuse a run whose log would exceed :data:`MAX_LOG_BYTES` (named, before allocating)."""
+    size = (n_ticks // log_div + 1) * columns * 8
+    if size > MAX_LOG_BYTES:
+        raise ScenarioError(
+            f"duration = {duration:g} s at {hz:g} Hz (a log row every {log_div} ticks) needs a "
+            f"{size / 1024**3:.3g} GiB log, more than {MAX_LOG_BYTES / 1024**3:g} GiB: shorten "
+            "the run"
+        )
 
 
 def _log_div(value: Any) -> int:
@@ -539,12 +563,18 @@ def run_teleop(
     obstacles = tuple(config.obstacles if sc.obstacles is None else sc.obstacles)
     ob_cfg = fb.OnboardConfig.from_config(config, obstacles=obstacles, **sc.onboard)
     m_cfg = fb.MasterConfig.from_config(config)
+    for side, runtime_cfg in (("onboard", ob_cfg), ("master", m_cfg)):
+        # the runtime's own words for a range it refuses (its init in C gives only a code)
+        problem = core.firmware.config_problem(runtime_cfg)
+        if problem:
+            raise ScenarioError(f"the {side} runtime refuses the configuration: {problem}")
 
     cfg = core.new_config()
     _fill_timing_mocap(
         cfg, dt, n_ticks, control_div, sc.mocap, tick_hz, mocap_seed, core.lib.QS_SIM_MOCAP_RING
     )
     cfg.cmd_div, cfg.log_div = cmd_div, _log_div(sc.log_div)
+    _require_log_fits(core.ncols, n_ticks, cfg.log_div, sc.duration, tick_hz)
     cfg.mode = int(core.lib.QS_SIM_MODE_TELEOP)
     cfg.pspm_off = int(bool(sc.pspm_off))
     _fill_plant(core, cfg, config, sc.plant, rng_gust)
@@ -1041,6 +1071,7 @@ def run_track(
         cfg, dt, n_ticks, control_div, sc.mocap, tick_hz, mocap_seed, core.lib.QS_SIM_MOCAP_RING
     )
     cfg.cmd_div, cfg.log_div = 1, log_div
+    _require_log_fits(core.ncols, n_ticks, log_div, sc.duration, tick_hz)
     cfg.mode = int(core.lib.QS_SIM_MODE_TRACK)
     _fill_plant(core, cfg, config, sc.plant, rng_gust)
     cfg.traj = TRAJECTORIES[sc.trajectory]

@@ -2,13 +2,16 @@
 
 from __future__ import annotations
 
+import dataclasses
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 
+from quadstep.check import format_report, run_checks
 from quadstep.cli import main
+from quadstep.config import load
 
 EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "hummingbird.toml"
 
@@ -63,14 +66,20 @@ def test_prop1_failure_is_named(tmp_path, capsys):
     assert "(17) fails" in capsys.readouterr().out
 
 
-def test_values_beyond_double_precision_fail_prop1_named_not_a_traceback(tmp_path, capsys):
+def test_values_beyond_double_precision_fail_prop1_named_not_a_traceback():
     """bp = 1e155 (k' = bp^2 overflows): (17) cannot be evaluated, so it is not shown to
-    hold: a failing row that says so, exit 1 (it was a LinAlgError traceback)."""
-    path = _variant(tmp_path, "bp = 4.0", "bp = 1e155")
-    path.write_text(path.read_text().replace("epsbar = 3.0", "epsbar = 1.0", 1))
-    assert main(["check-gains", str(path)]) == 1
-    out = capsys.readouterr().out
-    assert "(17) could not be evaluated (" in out and "bp = 1e+155" in out
+    hold: a failing row that says so (it was a LinAlgError traceback).  A configuration file
+    cannot carry it (config.parse keeps every value in the float range of the flight build,
+    below), so the checks get it from the library API."""
+    config = dataclasses.replace(load(EXAMPLE), bp=1e155, epsbar=1.0)
+    text = format_report(run_checks(config), config)
+    assert "(17) could not be evaluated (" in text and "bp = 1e+155" in text
+
+
+def test_a_value_beyond_the_float_range_is_refused_by_the_file(tmp_path, capsys):
+    path = _variant(tmp_path, "bp = 4.0", "bp = 1e39")
+    assert main(["check-gains", str(path)]) == 2
+    assert "[teleop] bp = 1e+39 is beyond the float range" in capsys.readouterr().err
 
 
 def test_q_max_beyond_the_runtime_range_is_a_warning(tmp_path, capsys):
@@ -81,10 +90,10 @@ def test_q_max_beyond_the_runtime_range_is_a_warning(tmp_path, capsys):
     assert "QS_COMMAND_MAX = 16] m" in out
 
 
-def test_rate_beyond_double_precision_is_a_warning(tmp_path, capsys):
-    path = _variant(tmp_path, "b = 2.0 ", "b = 1e300 ")
-    main(["check-gains", str(path)])
-    assert "Theorem 1's rate c = 0 1/s is not a positive number" in capsys.readouterr().out
+def test_rate_beyond_double_precision_is_a_warning():
+    config = dataclasses.replace(load(EXAMPLE), b=1e300)
+    report = run_checks(config)
+    assert any("Theorem 1's rate c = 0 1/s is not a positive number" in w for w in report.warnings)
 
 
 def test_failing_6_is_named_not_blamed_on_precision(tmp_path, capsys):

@@ -247,3 +247,19 @@ def test_protocol_doc_session_timers_are_the_link_defaults():
     for default, option, key in rows:
         assert float(default) == getattr(defaults, key), key
         assert option == "--" + key.replace("_", "-")
+
+
+def test_values_beyond_the_float_range_of_the_flight_build_are_refused(tmp_path):
+    """|x| > FLT_MAX is finite in double but infinite in the float firmware, which refused
+    it with "finite" in its message (e.g. E_max = 1e39): the file is refused, naming it."""
+    text = EXAMPLE.read_text()
+    for old, new, key in (
+        ("E_max = 0.2 ", "E_max = 1e39 ", "[pspm] E_max = 1e+39"),
+        ("command_ramp_s = 1.0 ", "command_ramp_s = -3.5e38 ", "command_ramp_s = -3.5e+38"),
+    ):
+        path = tmp_path / "f.toml"
+        path.write_text(text.replace(old, new, 1))
+        with pytest.raises(ConfigError, match=re.escape(key) + " is beyond the float"):
+            load(path)
+    path.write_text(text.replace("E_max = 0.2 ", "E_max = 3.4e38 ", 1))  # FLT_MAX itself: ok
+    assert load(path).E_max == 3.4e38

@@ -483,6 +483,12 @@ def test_double_build_runs_fig1_close_to_float():
 def test_cli_track_and_bad_config(tmp_path, capsys):
     assert cli.main(["track", "--trajectory", "figure8", "--duration", "6"]) == 0
     assert "measured_rate_V2" in capsys.readouterr().out
+    # runs too long to count or to log are refused, named, before any allocation (were
+    # a MemoryError or an int32 OverflowError traceback)
+    assert cli.main(["track", "--duration", "3e6"]) == 2
+    assert "more than the simulation counts (2147483647)" in capsys.readouterr().err
+    assert cli.main(["track", "--duration", "2e6"]) == 2
+    assert "GiB log, more than 2 GiB: shorten the run" in capsys.readouterr().err
     bad = tmp_path / "bad.toml"
     bad.write_text("[uav]\nm = 1\n")
     assert cli.main(["fig1", "--out", str(tmp_path / "x"), "--config", str(bad)]) == 2
