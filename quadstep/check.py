@@ -107,14 +107,34 @@ def _prop1_message(prop1: conditions.Prop1Result) -> str:
     )
 
 
+def _float32_margin(expr: sp.Expr, values: dict[str, float]) -> float:
+    """``expr`` evaluated in float32 arithmetic from float32 parameters: what the float
+    flight build's ``qs_gain_margins_f32`` sees, up to its order of operations."""
+    s = conditions.margin_symbols()
+    names = sorted(n for n in values if n in s and s[n] in expr.free_symbols)
+    fn = sp.lambdify([s[n] for n in names], expr, "numpy")
+    with np.errstate(all="ignore"):
+        return float(fn(*(np.float32(values[n]) for n in names)))
+
+
 def _margin_rows(config: Config) -> list[CheckRow]:
-    """The rows of the derived gain margins (what ``qs_gain_margins`` evaluates)."""
+    """The rows of the derived gain margins (what ``qs_gain_margins`` evaluates).  A margin
+    that holds in double but not in float32 holds with a message: the float firmware, which
+    evaluates it in float, may refuse the gains (e.g. ``eps = 3.9999999`` against ``b/m = 4``
+    rounds to 4)."""
     values = config.parameter_values()
     margins, _ = conditions.derive_margins()
     rows = []
     for margin in margins:
         value = conditions.evaluate(margin.expr, values)
         holds = value > 0.0
+        single = _float32_margin(margin.expr, values) if holds else value
+        float_note = (
+            ""
+            if not holds or single > 0.0
+            else f"holds in double ({value:.3g}) but not in float32 ({single:.3g}): the float "
+            "flight build's init (qs_gain_margins_f32) may refuse these gains"
+        )
         rows.append(
             CheckRow(
                 group=margin.source,
@@ -123,7 +143,7 @@ def _margin_rows(config: Config) -> list[CheckRow]:
                 value=f"{value:.6g}",
                 holds=holds,
                 margin=value,
-                message="" if holds else _margin_message(margin, values, value),
+                message=float_note if holds else _margin_message(margin, values, value),
             )
         )
     return rows
@@ -191,6 +211,9 @@ def run_checks(config: Config) -> CheckReport:
     values = config.parameter_values()
     report = CheckReport()
     report.derived.extend(_margin_rows(config))
+    report.warnings.extend(
+        f"{r.name}: {r.message}" for r in report.derived if r.message and r.holds
+    )
 
     f = filter_.derive_filter()
     kp = float(f.critical_kp.subs(f.bp, config.bp))

@@ -82,6 +82,15 @@ def test_a_value_beyond_the_float_range_is_refused_by_the_file(tmp_path, capsys)
     assert "[teleop] bp = 1e+39 is beyond the float range" in capsys.readouterr().err
 
 
+def test_margin_that_holds_only_in_double_is_a_warning(tmp_path, capsys):
+    # eps = 3.9999999 rounds to 4 = b/m in float32: the float firmware's (6) margin is 0
+    path = _variant(tmp_path, "eps = 2.0 ", "eps = 3.9999999 ")
+    assert main(["check-gains", str(path)]) == 0  # the derived conditions hold (in double)
+    out = capsys.readouterr().out
+    assert "but not in float32 (0): the float flight build's init" in out
+    assert "Q > 0 (V1_dot < 0): b - eps*m > 0: holds in double" in out  # in the warnings
+
+
 def test_q_max_beyond_the_runtime_range_is_a_warning(tmp_path, capsys):
     path = _variant(tmp_path, "q_max = 0.12 ", "q_max = 20.0 ")
     main(["check-gains", str(path)])
