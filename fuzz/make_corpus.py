@@ -80,6 +80,8 @@ def _signed_seeds(vectors: dict) -> list[bytes]:
         hs + run,
         hs + run + data(3, 3, [0.0, 0.0, 0.0]),  # replay
         hs + data(3, 200, [1.0, 2.0, 3.0]) + data(3, 100, [1.0, 2.0, 3.0]),  # too old
+        # the window's edge: 65 then 1 (64 below the top: too old) and 2 (63 below: accepted)
+        hs + data(3, 65, [1.0] * 3) + data(3, 1, [1.0] * 3) + data(3, 2, [1.0] * 3),
         hs + data(3, 5, [1.0] * 3) + data(3, 2, [1.0] * 3) + data(3, 4, [1.0] * 3),  # reorder
         hs + data(3, 0, [1.0] * 3),  # seq 0
         hs + data(3, 1, [nan, 0.0, 0.0]),

@@ -91,6 +91,40 @@ def raw_one_input(data: bytes) -> None:
     _check(master.receive(data), master, 1)
 
 
+WINDOW_VERDICTS = (R.OK, R.REPLAY, R.TOO_OLD)
+
+
+class _WindowModel:
+    """An endpoint's replay window, modelled independently of protocol.ReplayWindow
+    (docs/protocol.md: the highest accepted sequence number and the 63 below it): the set
+    of accepted numbers of the current session.  Reset when the endpoint starts a session
+    (its window object is replaced)."""
+
+    def __init__(self) -> None:
+        self.window: object = None
+        self.top = 0
+        self.accepted: set[int] = set()
+
+    def follow(self, endpoint: protocol._Endpoint) -> None:
+        if endpoint.window is not self.window:  # a session (re)started: a fresh window
+            self.window, self.top, self.accepted = endpoint.window, 0, set()
+
+    def judge(self, got: protocol.Received, seq: int) -> None:
+        """The verdict of an authentic data packet of the session, and the model's update."""
+        if got.reason not in WINDOW_VERDICTS:
+            return
+        if seq > self.top:
+            want = R.OK
+        elif self.top - seq >= protocol.WINDOW_BITS:
+            want = R.TOO_OLD
+        else:
+            want = R.REPLAY if seq in self.accepted else R.OK
+        assert got.reason == want, (got.reason, want, seq, self.top)
+        if want == R.OK:
+            self.accepted.add(seq)
+            self.top = max(self.top, seq)
+
+
 class _Signed:
     """State of one ``signed`` input: both endpoints and their receive counts."""
 
@@ -100,16 +134,40 @@ class _Signed:
         self.n_onboard = 0
         self.n_master = 0
         self.master_nonce: bytes | None = None
+        self.models = {"onboard": _WindowModel(), "master": _WindowModel()}
+
+    def _data(
+        self,
+        name: str,
+        endpoint: protocol._Endpoint,
+        receive: Callable[[bytes], protocol.Received],
+        pkt: bytes,
+        seq: int,
+    ) -> protocol.Received:
+        model = self.models[name]
+        model.follow(endpoint)
+        got = receive(pkt)
+        model.follow(endpoint)  # this packet may have started the session (the onboard's)
+        model.judge(got, seq)
+        return got
 
     def to_onboard(self, pkt: bytes, nonce_o: bytes | None = None) -> protocol.Received:
         self.n_onboard += 1
-        got = self.onboard.receive(pkt, nonce_o)
+        if nonce_o is None and pkt[3] == PT.COMMAND and len(pkt) == SIZES[3]:
+            seq = struct.unpack_from("<Q", pkt, 16)[0]
+            got = self._data("onboard", self.onboard, self.onboard.receive, pkt, seq)
+        else:
+            got = self.onboard.receive(pkt, nonce_o)
         _check(got, self.onboard, self.n_onboard)
         return got
 
     def to_master(self, pkt: bytes) -> protocol.Received:
         self.n_master += 1
-        got = self.master.receive(pkt)
+        if pkt[3] == PT.FEEDBACK and len(pkt) == SIZES[4]:
+            seq = struct.unpack_from("<Q", pkt, 16)[0]
+            got = self._data("master", self.master, self.master.receive, pkt, seq)
+        else:
+            got = self.master.receive(pkt)
         _check(got, self.master, self.n_master)
         if got.reason == R.OK and got.packet.type == PT.HELLO_ACK:
             self.master_nonce = None
