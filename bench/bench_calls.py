@@ -26,7 +26,6 @@ import numpy as np
 from quadstep.codegen import bindings
 from quadstep.codegen.catalogue import catalogue
 
-from quadstep import paper_numpy
 from quadstep import verify as random_inputs
 from quadstep.argtypes import int_at_least
 
@@ -36,44 +35,6 @@ def _ns(fn, budget_s: float = 0.4) -> float:
     n, t = timer.autorange()
     reps = max(1, int(budget_s / max(t, 1e-9) * n / 3))
     return min(timer.repeat(3, reps)) / reps * 1e9
-
-
-def _numpy_call(name: str, rec: dict):
-    table = {
-        "qs_controller": lambda: paper_numpy.controller(
-            rec["x"],
-            rec["xdot"],
-            rec["R"],
-            rec["lam"],
-            rec["xd"],
-            rec["xd_dot"],
-            rec["xd_ddot"],
-            rec["xd_dddot"],
-            rec["w3"],
-            tuple(rec["gains"]),
-        ),
-        "qs_filter_step": lambda: paper_numpy.filter_step(
-            rec["qbar"], rec["qbar_dot"], rec["q"], rec["bp"], rec["dt"]
-        ),
-        "qs_vp": lambda: paper_numpy.vp(
-            rec["p"], rec["qbar"], rec["qbar_dot"], rec["qbar_ddot"], rec["eta"], rec["obstacles"]
-        ),
-        "qs_haptic": lambda: paper_numpy.haptic(rec["xdot"], rec["grad_phi"], rec["eta"]),
-        "qs_master": lambda: paper_numpy.master(
-            rec["q"], rec["qdot"], rec["ybar"], rec["B"], rec["K1"], rec["K"]
-        ),
-        "qs_pspm": lambda: paper_numpy.pspm(
-            rec["E_prev"],
-            rec["Dmin_prev"],
-            rec["q_tk"],
-            rec["y_k"],
-            rec["ybar_prev"],
-            rec["K"],
-            rec["E_max"],
-        ),
-        "qs_dmin": lambda: paper_numpy.dmin(rec["B"], rec["q_hi"], rec["q_lo"], rec["T"]),
-    }
-    return table.get(name)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -117,7 +78,7 @@ def main(argv: list[str] | None = None) -> int:
         casadi_fn = specs[name].build()
         record = [np.asarray(a[0]) for a in arrays]
         t_casadi = _ns(lambda f=casadi_fn, r=record: f(*r))
-        numpy_fn = _numpy_call(name, {k: v[0] for k, v in inputs.items()})
+        numpy_fn = random_inputs.numpy_twin(name, {k: v[0] for k, v in inputs.items()})
         t_numpy = _ns(numpy_fn) if numpy_fn else float("nan")
         print(f"{name:18} {t_single:12.0f} {t_batch:14.1f} {t_casadi:16.0f} {t_numpy:10.0f}")
     return 0

@@ -10,7 +10,7 @@ obstacle's ``r_in``, PSPM constraint active, small ``lambda``).
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -256,77 +256,64 @@ def c_batch(library: Any, name: str, inputs: dict[str, np.ndarray]) -> list[np.n
     return fn.batch(*args)
 
 
+def numpy_twin(name: str, rec: dict[str, Any]) -> Callable[[], Any] | None:
+    """The :mod:`quadstep.paper_numpy` twin of ``name`` bound to one record (input name ->
+    value): a call without arguments returning that function's outputs; ``None`` for a
+    function without a twin (``qs_gain_margins``)."""
+    calls = {
+        "qs_controller": lambda: paper_numpy.controller(
+            rec["x"], rec["xdot"], rec["R"], rec["lam"], rec["xd"], rec["xd_dot"],
+            rec["xd_ddot"], rec["xd_dddot"], rec["w3"], tuple(rec["gains"]),
+        ),
+        "qs_filter_step": lambda: paper_numpy.filter_step(
+            rec["qbar"], rec["qbar_dot"], rec["q"], rec["bp"], rec["dt"]
+        ),
+        "qs_vp": lambda: paper_numpy.vp(
+            rec["p"], rec["qbar"], rec["qbar_dot"], rec["qbar_ddot"], rec["eta"], rec["obstacles"]
+        ),
+        "qs_haptic": lambda: paper_numpy.haptic(rec["xdot"], rec["grad_phi"], rec["eta"]),
+        "qs_master": lambda: paper_numpy.master(
+            rec["q"], rec["qdot"], rec["ybar"], rec["B"], rec["K1"], rec["K"]
+        ),
+        "qs_pspm": lambda: paper_numpy.pspm(
+            rec["E_prev"], rec["Dmin_prev"], rec["q_tk"], rec["y_k"], rec["ybar_prev"],
+            rec["K"], rec["E_max"],
+        ),
+        "qs_dmin": lambda: paper_numpy.dmin(rec["B"], rec["q_hi"], rec["q_lo"], rec["T"]),
+    }  # fmt: skip
+    return calls.get(name)
+
+
+def numpy_call(name: str, rec: dict[str, Any]) -> Any:
+    """:func:`numpy_twin` of ``name`` on ``rec``, called (``None`` without a twin)."""
+    twin = numpy_twin(name, rec)
+    return None if twin is None else twin()
+
+
+def _flat_row(name: str, out: Any) -> np.ndarray:
+    """One :func:`numpy_call` result in the column layout of :func:`flat_outputs`."""
+    if name == "qs_controller":
+        lamdot, w, v_e = out
+        return np.concatenate([[lamdot], w, v_e])
+    if name == "qs_vp":
+        pdot, pddot, pdddot, grad, phi, hess, hdot = out
+        return np.concatenate(
+            [pdot, pddot, pdddot, grad, [phi], np.ravel(hess, order="F"), np.ravel(hdot, order="F")]
+        )
+    if name == "qs_pspm":
+        ybar, E, projected, disc = out
+        return np.concatenate([ybar, [E, projected, disc]])
+    if name == "qs_filter_step":
+        return np.concatenate(out)
+    if name == "qs_dmin":
+        return np.array([out])
+    return np.asarray(out, dtype=float)  # qs_haptic, qs_master: one vector
+
+
 def numpy_reference(name: str, inp: dict[str, np.ndarray]) -> np.ndarray:
     """The independent :mod:`quadstep.paper_numpy` outputs of ``name`` for the batch ``inp``
     (the layout of :func:`flat_outputs`), record by record."""
     n = len(next(iter(inp.values())))
-    rows = []
-    for i in range(n):
-        rec = {k: v[i] for k, v in inp.items()}
-        if name == "qs_controller":
-            lamdot, w, v_e = paper_numpy.controller(
-                rec["x"],
-                rec["xdot"],
-                rec["R"],
-                rec["lam"],
-                rec["xd"],
-                rec["xd_dot"],
-                rec["xd_ddot"],
-                rec["xd_dddot"],
-                rec["w3"],
-                tuple(rec["gains"]),
-            )
-            rows.append(np.concatenate([[lamdot], w, v_e]))
-        elif name == "qs_filter_step":
-            rows.append(
-                np.concatenate(
-                    paper_numpy.filter_step(
-                        rec["qbar"], rec["qbar_dot"], rec["q"], rec["bp"], rec["dt"]
-                    )
-                )
-            )
-        elif name == "qs_vp":
-            out = paper_numpy.vp(
-                rec["p"],
-                rec["qbar"],
-                rec["qbar_dot"],
-                rec["qbar_ddot"],
-                rec["eta"],
-                rec["obstacles"],
-            )
-            pdot, pddot, pdddot, grad, phi, hess, hdot = out
-            rows.append(
-                np.concatenate(
-                    [
-                        pdot,
-                        pddot,
-                        pdddot,
-                        grad,
-                        [phi],
-                        np.ravel(hess, order="F"),
-                        np.ravel(hdot, order="F"),
-                    ]
-                )
-            )
-        elif name == "qs_haptic":
-            rows.append(paper_numpy.haptic(rec["xdot"], rec["grad_phi"], rec["eta"]))
-        elif name == "qs_master":
-            rows.append(
-                paper_numpy.master(
-                    rec["q"], rec["qdot"], rec["ybar"], rec["B"], rec["K1"], rec["K"]
-                )
-            )
-        elif name == "qs_pspm":
-            ybar, E, projected, disc = paper_numpy.pspm(
-                rec["E_prev"],
-                rec["Dmin_prev"],
-                rec["q_tk"],
-                rec["y_k"],
-                rec["ybar_prev"],
-                rec["K"],
-                rec["E_max"],
-            )
-            rows.append(np.concatenate([ybar, [E, projected, disc]]))
-        elif name == "qs_dmin":
-            rows.append([paper_numpy.dmin(rec["B"], rec["q_hi"], rec["q_lo"], rec["T"])])
-    return np.array(rows)
+    return np.array(
+        [_flat_row(name, numpy_call(name, {k: v[i] for k, v in inp.items()})) for i in range(n)]
+    )
