@@ -110,11 +110,42 @@ int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
   return 0;
 }
 #else
+/* An endpoint's replay window modelled independently of qs_link_window_t (docs/protocol.md:
+ * the highest accepted sequence number and the 63 below it): the list of the sequence
+ * numbers accepted in the current session, emptied when the endpoint starts a session. */
+#define MODEL_MAX 4096
+typedef struct {
+  uint64_t top;
+  size_t n;
+  uint64_t accepted[MODEL_MAX];
+} window_model_t;
+
+static void model_judge(window_model_t* m, int r, uint64_t seq) {
+  int want;
+  size_t k;
+  if (r != QS_LINK_OK && r != QS_LINK_E_REPLAY && r != QS_LINK_E_TOO_OLD) return;
+  if (seq > m->top) {
+    want = QS_LINK_OK;
+  } else if (m->top - seq >= QS_LINK_WINDOW_BITS) {
+    want = QS_LINK_E_TOO_OLD;
+  } else {
+    want = QS_LINK_OK;
+    for (k = 0; k < m->n; ++k)
+      if (m->accepted[k] == seq) want = QS_LINK_E_REPLAY;
+  }
+  CHECK(r == want);
+  if (want == QS_LINK_OK && m->n < MODEL_MAX) {
+    m->accepted[m->n++] = seq;
+    if (seq > m->top) m->top = seq;
+  }
+}
+
 typedef struct {
   qs_link_endpoint_t onboard, master;
   uint32_t n_onboard, n_master;
   int has_master_nonce;
   uint8_t master_nonce[16];
+  window_model_t model_onboard, model_master;
 } state_t;
 
 static void put_u64(uint8_t* p, uint64_t v) {
@@ -131,7 +162,12 @@ static uint64_t get_u64(const uint8_t* p) {
 static int to_master(state_t* s, const uint8_t* pkt, size_t len, qs_link_packet_t* out) {
   int r = qs_link_master_receive(&s->master, pkt, len, out);
   check_verdict(r, out, &s->master, ++s->n_master);
-  if (r == QS_LINK_OK && out->type == QS_LINK_TYPE_HELLO_ACK) s->has_master_nonce = 0;
+  if (r == QS_LINK_OK && out->type == QS_LINK_TYPE_HELLO_ACK) {
+    s->has_master_nonce = 0;
+    memset(&s->model_master, 0, sizeof s->model_master); /* the master's new session */
+  }
+  if (len == QS_LINK_FEEDBACK_SIZE && pkt[3] == QS_LINK_TYPE_FEEDBACK)
+    model_judge(&s->model_master, r, get_u64(pkt + 16));
   return r;
 }
 
@@ -192,10 +228,14 @@ static size_t record(state_t* s, const uint8_t* data, size_t size, size_t i) {
                                 &reply_len);
     check_verdict(r, &out, &s->onboard, ++s->n_onboard);
   } else if (type == 3u) {
+    const int had_pending = s->onboard.has_pending;
     r = qs_link_onboard_receive(&s->onboard, pkt, psize, NULL, &out, reply, sizeof reply,
                                 &reply_len);
     check_verdict(r, &out, &s->onboard, ++s->n_onboard);
     CHECK(reply_len == 0u);
+    if (had_pending && !s->onboard.has_pending) /* this COMMAND started the session */
+      memset(&s->model_onboard, 0, sizeof s->model_onboard);
+    model_judge(&s->model_onboard, r, get_u64(pkt + 16));
   } else {
     r = to_master(s, pkt, psize, &out);
   }
