@@ -1,6 +1,6 @@
 """Compiled C (through cffi) against SymPy (lambdify) and the independent numpy reference.
 
-Per function: >= 10 000 random admissible inputs (tests/random_inputs.py, including VP near
+Per function: >= 10 000 random admissible inputs (quadstep/verify.py, including VP near
 r_in, active PSPM constraints and small lambda); the double C agrees with both references to
 1e-12 per element relative to max(1, |reference|).  The float variants agree with double
 within bounds stated in FLOAT_BOUNDS (fixed on a calibration seed before the fresh-seed run).
