@@ -458,6 +458,12 @@ def check_link(
             f"{name('control_rate_hz')} = {link.control_rate_hz} (one FEEDBACK per control "
             f"step at most)"
         )
+    if not link.feedback_rate_hz * link.rehandshake_after_s > 1.0:
+        raise ConfigError(
+            f"{name('feedback_rate_hz')} = {link.feedback_rate_hz:g}: one FEEDBACK every "
+            f"{1.0 / link.feedback_rate_hz:g} s, not within {name('rehandshake_after_s')} = "
+            f"{link.rehandshake_after_s:g} s: the master would re-handshake between any two"
+        )
     if link.command_rate_hz > haptic_rate_hz:
         raise ConfigError(
             f"{name('command_rate_hz')} = {link.command_rate_hz} must not exceed the haptic "

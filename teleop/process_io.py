@@ -543,7 +543,9 @@ class Journal:
     ) -> None:
         self.path = Path(path)
         if not self.path.parent.is_dir():
-            raise SetupError(f"--log: directory {str(self.path.parent)!r} does not exist")
+            parent = self.path.parent
+            why = "is not a directory" if parent.exists() else "does not exist"
+            raise SetupError(f"--log: directory {str(parent)!r} {why}")
         if self.path.is_dir():
             raise SetupError(f"--log: {str(self.path)!r} is a directory, not a file name")
         self.dir = journal_dir(self.path)

@@ -146,6 +146,19 @@ def test_mavlink_rate_is_checked_only_where_mavlink_runs():
         check_link(slow, 1000.0, mavlink=True)
 
 
+def test_feedback_must_come_more_often_than_the_master_rehandshakes():
+    """A FEEDBACK interval of rehandshake_after_s or more (e.g. --feedback-rate-hz 1e-300,
+    which ran without ever sending one) makes the master re-handshake between any two."""
+    link = parse(_example()).link
+    for rate, ok in ((1.0, False), (1e-300, False), (1.5, True)):
+        candidate = dataclasses.replace(link, feedback_rate_hz=rate, rehandshake_after_s=1.0)
+        if ok:
+            check_link(candidate, 1000.0)
+        else:
+            with pytest.raises(ConfigError, match=r"the master would re-handshake between"):
+                check_link(candidate, 1000.0)
+
+
 def test_link_defaults_are_checked_with_or_without_the_table():
     """[master] rate_hz = 50 against the default command rate (100 Hz): refused whether the
     [link] table is absent or empty (it used to pass without the table)."""
