@@ -48,7 +48,9 @@ step [s], as the link-timeout ramp sees it), ``session`` (index, 0 before
 the first), and the cumulative counts ``rx``, ``rejected``, ``hello_acks``,
 ``cmd_newest``, ``cmd_accepted``, ``cmd_ignored`` (firmware mailbox), ``fb_sent``,
 ``mav_sent``, plus ``thrust_norm`` (the last MAVLink thrust, NaN without MAVLink).  ``meta``
-has the per-reason counters of the protocol and the list of session changes.
+has the per-reason counters of the protocol, the list of session changes and
+``limited_steps`` (steps whose command the firmware scaled to ``[teleop] q_max``,
+``QS_FLAG_COMMAND_LIMITED``; also in the summary line).
 """
 
 from __future__ import annotations
@@ -425,6 +427,8 @@ class OnboardLoop(LinkEndpoint):
         self.n = 0
         self.hello_acks = self.cmd_newest = 0
         self.fb_sent = 0
+        self.limited_steps = 0  # steps whose command was scaled to q_max (COMMAND_LIMITED)
+        self._limited_bit = int(fw.lib.QS_FLAG_COMMAND_LIMITED)
         self.mav_sent = 0
         self.mav_errors = 0
         self.thrust_norm = math.nan
@@ -474,6 +478,7 @@ class OnboardLoop(LinkEndpoint):
         w = (float(out.w[0]), float(out.w[1]), float(out.w[2]))
         y = (float(out.y[0]), float(out.y[1]), float(out.y[2]))
         flags = int(out.flags)
+        self.limited_steps += bool(flags & self._limited_bit)
         # 4. feedback
         if self.proto.session is not None and self.n >= self._next_fb:
             self._next_fb += self.fb_every
@@ -577,6 +582,7 @@ class OnboardLoop(LinkEndpoint):
             "cmd_accepted": int(mb.accepted),
             "cmd_ignored": int(mb.ignored),
             "fb_sent": self.fb_sent,
+            "limited_steps": self.limited_steps,
             "send_errors": self.send_errors,
             "mav_sent": self.mav_sent,
             "mav_errors": self.mav_errors,
@@ -781,7 +787,8 @@ def main(args: argparse.Namespace, stop: threading.Event | None = None) -> int:
                 f"onboard done: {loop.n} steps, overruns {rate.overruns}, skipped "
                 f"{rate.skipped}, sessions {loop.session_index}, commands {loop.cmd_newest}, "
                 f"feedback {loop.fb_sent}, rejected {loop.rejected}, faults "
-                f"{int(loop.ob.state.faults)}"
+                f"{int(loop.ob.state.faults)}, steps with the command limited to q_max "
+                f"{loop.limited_steps}"
             ),
         )
     finally:

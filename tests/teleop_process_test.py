@@ -17,6 +17,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import hashlib
 import json
 import math
@@ -411,6 +412,21 @@ X0 = (0.5, 0.0, -1.0)
 PUSH = sc.HumanModel(
     segments=(sc.HumanSegment(0.0), sc.HumanSegment(0.2, "impedance", (0.0, 0.03, 0.0)))
 )
+
+
+def test_lockstep_command_beyond_q_max_is_limited_and_counted(core, config):
+    """[teleop] q_max = 1 cm while the operator holds the device 3 cm out: the onboard
+    scales the command to q_max (Prop. 1's hypothesis), flags it and counts the steps."""
+    small = dataclasses.replace(config, q_max=0.01)
+    pair = Pair(core, small, PUSH)
+    try:
+        pair.run(2.0)
+        stats = pair.ob.stats()
+        assert stats["limited_steps"] > 100
+        q_used = np.array(list(pair.ob.ob.state.q_used), dtype=float)
+        assert 0.0099 < np.linalg.norm(q_used) <= 0.01 * (1 + 3 * np.finfo(np.float32).eps)
+    finally:
+        pair.close()
 
 
 def test_lockstep_handshake_command_feedback_and_vp_velocity(core, config):
