@@ -8,9 +8,11 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 from collections.abc import Callable
+from pathlib import Path
 
-__all__ = ["SEED", "finite_float", "int_at_least"]
+__all__ = ["SEED", "finite_float", "int_at_least", "output_problem"]
 
 
 def int_at_least(minimum: int, note: str = "") -> Callable[[str], int]:
@@ -81,3 +83,36 @@ def finite_float(
 
 #: Seeds of NumPy's generators (negative ones are refused there).
 SEED = int_at_least(0, " (a NumPy seed)")
+
+
+def output_problem(path: Path, *, is_file: bool = False) -> str | None:
+    """Why ``--out`` cannot take a command's output (``None`` if it can), before any work.
+
+    A directory (``quadstep build``/``generate``, ``sim fig1``/``track``/``adversarial``) is
+    created here; for a file (sweep's JSON) its parent directory is, and the file must not be
+    a directory.
+
+    Parameters
+    ----------
+    path : pathlib.Path
+        The output directory, or file with ``is_file``.
+    is_file : bool, optional
+        ``path`` names a file to write.
+
+    Returns
+    -------
+    str or None
+        What is wrong with it.
+    """
+    directory = path.parent if is_file else path
+    if is_file and path.is_dir():
+        return "is a directory; give the name of the JSON file to write"
+    if directory.exists() and not directory.is_dir():
+        return f"{directory} exists and is not a directory"
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        return f"cannot create the directory {directory}: {exc.strerror or exc}"
+    if not os.access(directory, os.W_OK | os.X_OK):
+        return f"the directory {directory} is not writable"
+    return None

@@ -10,12 +10,11 @@ of ``check-gains``: 0 every derived condition holds, 1 a derived condition fails
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from .argtypes import int_at_least
+from .argtypes import int_at_least, output_problem
 
 __all__ = ["main"]
 
@@ -36,31 +35,17 @@ def _check_gains(args: argparse.Namespace) -> int:
     return 1 if report.failures else 0
 
 
-def _out_dir_problem(outdir: Path, *, must_exist: bool) -> str | None:
-    """Why ``--out`` cannot be the output directory (``None`` if it can), checked before the
-    derivation: a file in its place, a path through a file, or (``--check``) no directory."""
-    if outdir.exists() and not outdir.is_dir():
-        return f"--out {outdir}: exists and is not a directory"
-    if must_exist and not outdir.is_dir():
-        return f"--out {outdir}: no such directory (nothing to check)"
-    for parent in outdir.parents:
-        if parent.exists():
-            if not parent.is_dir():
-                return f"--out {outdir}: {parent} is not a directory"
-            if not outdir.exists() and not os.access(parent, os.W_OK | os.X_OK):
-                return f"--out {outdir}: cannot create it in {parent} (not writable)"
-            break
-    return None
-
-
 def _generate(args: argparse.Namespace) -> int:
     from .codegen import emit
     from .codegen.catalogue import catalogue
 
     outdir = Path(args.out)
-    problem = _out_dir_problem(outdir, must_exist=args.check)
+    if args.check:  # nothing to create: a directory to compare with
+        problem = None if outdir.is_dir() else "no such directory (nothing to check)"
+    else:
+        problem = output_problem(outdir)
     if problem:
-        print(f"quadstep generate: {problem}", file=sys.stderr)
+        print(f"quadstep generate: --out {outdir}: {problem}", file=sys.stderr)
         return 2
     specs = catalogue(args.obstacles)
     if args.check:
@@ -83,9 +68,9 @@ def _generate(args: argparse.Namespace) -> int:
 def _build(args: argparse.Namespace) -> int:
     from .build import run_build
 
-    problem = _out_dir_problem(Path(args.out), must_exist=False)
+    problem = output_problem(Path(args.out))
     if problem:
-        print(f"quadstep build: {problem}", file=sys.stderr)
+        print(f"quadstep build: --out {args.out}: {problem}", file=sys.stderr)
         return 2
     return run_build(Path(args.config), Path(args.out))
 

@@ -23,13 +23,12 @@ that cannot take the output (checked before the run) or a failed run.
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from ..argtypes import SEED, finite_float, int_at_least
+from ..argtypes import SEED, finite_float, int_at_least, output_problem
 
 __all__ = ["add_arguments", "main", "run"]
 
@@ -306,7 +305,7 @@ def run(args: argparse.Namespace) -> int:
     }
     out = getattr(args, "out", None)
     if out is not None:  # before the run: a run of minutes must not end in a write error
-        problem = _out_problem(Path(out), is_file=args.sim_command == "sweep")
+        problem = output_problem(Path(out), is_file=args.sim_command == "sweep")
         if problem:
             print(f"quadstep sim {args.sim_command}: --out {out}: {problem}", file=sys.stderr)
             return 2
@@ -336,26 +335,6 @@ def _gain_detail(args: argparse.Namespace, exc: Exception) -> str:
     except Exception:  # noqa: BLE001 - the detail is a courtesy; the error stands without it
         return ""
     return gain_failure_detail(config, "\n  ")
-
-
-def _out_problem(path: Path, *, is_file: bool) -> str | None:
-    """Why ``--out`` cannot take the output (``None`` if it can).
-
-    A directory (fig1, track, adversarial) is created here; for a file (sweep's JSON) its
-    parent directory is, and the file must not be a directory.
-    """
-    directory = path.parent if is_file else path
-    if is_file and path.is_dir():
-        return "is a directory; give the name of the JSON file to write"
-    if directory.exists() and not directory.is_dir():
-        return f"{directory} exists and is not a directory"
-    try:
-        directory.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        return f"cannot create the directory {directory}: {exc.strerror or exc}"
-    if not os.access(directory, os.W_OK | os.X_OK):
-        return f"the directory {directory} is not writable"
-    return None
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -60,7 +60,10 @@ def test_function_agreement_sees_a_wrong_reference(library, monkeypatch, name):
 def test_out_that_cannot_be_the_output_directory_exits_2_before_any_work(tmp_path, capsys, command):
     a_file = tmp_path / "afile"
     a_file.write_text("")
-    for out, needle in ((a_file, "exists and is not a directory"), (a_file / "x", "is not a dir")):
+    for out, needle in (
+        (a_file, "exists and is not a directory"),
+        (a_file / "x", "cannot create the directory"),  # as quadstep sim says it
+    ):
         assert cli.main([command, "--out", str(out)]) == 2
         assert needle in capsys.readouterr().err
     assert cli.main(["generate", "--check", "--out", str(tmp_path / "none")]) == 2
