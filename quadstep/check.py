@@ -40,6 +40,7 @@ class CheckRow:
     holds: bool
     margin: float
     message: str = ""
+    key: str = ""  # a derived gain margin's key (conditions.Margin.key), else ""
 
 
 @dataclass
@@ -144,6 +145,7 @@ def _margin_rows(config: Config) -> list[CheckRow]:
                 holds=holds,
                 margin=value,
                 message=float_note if holds else _margin_message(margin, values, value),
+                key=margin.key,
             )
         )
     return rows
@@ -334,11 +336,10 @@ def run_checks(config: Config) -> CheckReport:
     if not_positive:
         report.rate = float("nan")
         return report
-    # The derived margins that fail, by equation: the printed forms of (6) and (16) are
-    # compared with Q > 0 (and P > 0) and with V_p > 0, Q_bar > 0, and Theorem 1's rate
-    # needs P2 > 0 and Q2 > 0, i.e. the derived P > 0 and (6).
-    margins, _ = conditions.derive_margins()
-    failing = {m.key[:2] for m in margins if not conditions.evaluate(m.expr, values) > 0.0}
+    # The derived margins that fail (their rows above), by equation: the printed forms of (6)
+    # and (16) are compared with Q > 0 (and P > 0) and with V_p > 0, Q_bar > 0, and Theorem
+    # 1's rate needs P2 > 0 and Q2 > 0, i.e. the derived P > 0 and (6).
+    failing = {row.key[:2] for row in report.derived if row.key and not row.holds}
     counterparts = {"P6": {"P_", "Q_"}, "P1": {"VP", "QB"}, "PV": {"VP", "QB"}}
     for printed in conditions.PRINTED:
         value = conditions.evaluate(printed.expr, values)
