@@ -236,18 +236,20 @@ def run_checks(config: Config) -> CheckReport:
     # error) they are not evaluated.
     not_positive = [n for n in conditions.margin_symbols() if not values[n] > 0.0]
     prop1: conditions.Prop1Result | None = None
-    slots = int(header_constants()["QS_MAX_OBSTACLES"])
+    header = header_constants()
+    slots = int(header["QS_MAX_OBSTACLES"])
     if len(config.obstacles) > slots:
         report.warnings.append(
             f"{len(config.obstacles)} obstacles configured, more than the firmware runtime's "
             f"QS_MAX_OBSTACLES = {slots} slots: `quadstep sim` and `quadstep teleop onboard` "
             "refuse this configuration (the conditions below hold for any number)"
         )
-    command_max = float(header_constants()["QS_COMMAND_MAX"])
-    if not 1e-3 <= config.q_max <= command_max:
+    q_low = float(header["QS_COMMAND_NORM_MIN_MM"]) / 1000.0
+    q_high = float(header["QS_COMMAND_MAX"])
+    if not q_low <= config.q_max <= q_high:
         report.warnings.append(
             f"[teleop] q_max = {config.q_max:g} m is outside the firmware runtime's range "
-            f"[1e-3, QS_COMMAND_MAX = {command_max:g}] m of command_norm_max, the bound it "
+            f"[{q_low:g}, QS_COMMAND_MAX = {q_high:g}] m of command_norm_max, the bound it "
             "enforces on ||q(k)||: `quadstep sim` and `quadstep teleop onboard` refuse this "
             "configuration"
         )

@@ -78,6 +78,9 @@ typedef float qs_real;
  *  item 5, which is no proof for every configuration).  (16 is a single-instruction float
  *  constant on the Cortex-M4F.) */
 #define QS_COMMAND_MAX 16
+/** Lower bound of command_norm_max, in mm (1 mm = 1e-3 m; an integer, as the header's
+ *  other constants): bound * bound must stay a normal number (the limit compares squares). */
+#define QS_COMMAND_NORM_MIN_MM 1
 
 /* ---- status codes ------------------------------------------------------------------ */
 typedef int qs_status;
@@ -152,9 +155,10 @@ typedef struct {
   /* Link supervision. */
   qs_real command_timeout; /* s, >= 0: silence after which q(k) ramps to zero */
   qs_real command_ramp;    /* s, > 0: duration of that ramp */
-  qs_real command_norm_max; /* m, in [1e-3, QS_COMMAND_MAX]: the bound q_max on ||q(k)|| that
-                               Prop. 1 (17) assumes; an accepted q above it is scaled along
-                               its direction to that norm (QS_FLAG_COMMAND_LIMITED) */
+  qs_real command_norm_max; /* m, in [QS_COMMAND_NORM_MIN_MM / 1000, QS_COMMAND_MAX]: the
+                               bound q_max on ||q(k)|| that Prop. 1 (17) assumes; an
+                               accepted q above it is scaled along its direction to that
+                               norm (QS_FLAG_COMMAND_LIMITED) */
   /* Heading. */
   int heading_mode;        /* QS_HEADING_HOLD or QS_HEADING_EXTERNAL */
   qs_real heading_gain;    /* 1/s, >= 0 */

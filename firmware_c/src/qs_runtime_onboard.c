@@ -354,8 +354,8 @@ static const qs_range_rule_t qs_onboard_ranges[] = {
     QS_RANGE(thrust_min, QS_ONBOARD_CFG_THRUST_MIN, 0, 0, QS_REAL_MAX),
     QS_RANGE(command_timeout, QS_ONBOARD_CFG_COMMAND_TIMEOUT, 1, 0, QS_REAL_MAX),
     QS_RANGE(command_ramp, QS_ONBOARD_CFG_COMMAND_RAMP, 0, 0, QS_REAL_MAX),
-    /* >= 1 mm: bound * bound must stay a normal number (the limit compares squares) */
-    QS_RANGE(command_norm_max, QS_ONBOARD_CFG_COMMAND_NORM_MAX, 1, 1e-3, QS_R(QS_COMMAND_MAX)),
+    QS_RANGE(command_norm_max, QS_ONBOARD_CFG_COMMAND_NORM_MAX, 1,
+             QS_R(QS_COMMAND_NORM_MIN_MM) / QS_R(1000), QS_R(QS_COMMAND_MAX)),
     QS_RANGE(heading_gain, QS_ONBOARD_CFG_HEADING_GAIN, 1, 0, QS_REAL_MAX),
     QS_RANGE(orthonormality_tol, QS_ONBOARD_CFG_ORTHONORMALITY_TOL, 0, 0, QS_R(0.1)),
     /* < 1: the largest qs_real below 1 is 1 - epsilon/2 */
