@@ -334,9 +334,6 @@ QS_COLD static int qs_first_failed_margin(const qs_onboard_config_t* c)
 
 /* ---- configuration ------------------------------------------------------------------- */
 
-/* The first rule of QS_ONBOARD_CONFIG_RULES (qs_runtime_internal.h) that c breaks, or
- * QS_CFG_OK; the texts are in qs_onboard_config_text.c (qs_onboard_config_problem), so an
- * image that only initialises and steps carries none of them. */
 /* The range checks of one qs_real each, lo < x <= hi (lo <= x where lo_closed): the first
  * rules of QS_ONBOARD_CONFIG_RULES after the obstacles, in their order.  A table and one
  * loop, for flash (each check written out took some 28 B).  hi = QS_REAL_MAX: finite. */
@@ -364,6 +361,9 @@ static const qs_range_rule_t qs_onboard_ranges[] = {
 };
 #undef QS_RANGE
 
+/* The first rule of QS_ONBOARD_CONFIG_RULES (qs_runtime_internal.h) that c breaks, or
+ * QS_CFG_OK; the texts are in qs_onboard_config_text.c (qs_onboard_config_problem), so an
+ * image that only initialises and steps carries none of them. */
 QS_COLD int qs_onboard_config_check(const qs_onboard_config_t* c)
 {
   size_t k;
