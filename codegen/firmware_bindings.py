@@ -762,7 +762,7 @@ class Onboard:
         self._sv = {n: view(ffi.addressof(s[0], n), 3) for n in ("qbar", "qbar_dot", "p", "q_used")}
         fields = {name for name, _ in ffi.typeof("qs_onboard_t").fields}
         self._has_reader_copy = {
-            "cmd_q", "cmd_t", "cmd_seq", "cmd_valid", "stamps_ahead"
+            "cmd_q", "cmd_t", "cmd_seq", "cmd_valid", "cmd_limited", "stamps_ahead"
         } <= fields  # fmt: skip
 
     # ---- calls ------------------------------------------------------------------------
@@ -885,8 +885,8 @@ class Onboard:
 
         Keys: ``time lam qbar qbar_dot p q_used w3_external flags steps faults`` and
         ``mailbox`` (a dict of its fields); the reader's copy of the last command
-        (``cmd_q``, ``cmd_t``, ``cmd_seq``, ``cmd_valid``, ``stamps_ahead``) when the
-        struct has it.
+        (``cmd_q``, ``cmd_t``, ``cmd_seq``, ``cmd_valid``, ``cmd_limited``,
+        ``stamps_ahead``) when the struct has it.
         """
         s, mb = self.state, self.state.mailbox
         extra: dict[str, Any] = {}
@@ -896,6 +896,7 @@ class Onboard:
                 "cmd_t": float(s.cmd_t),
                 "cmd_seq": int(s.cmd_seq),
                 "cmd_valid": int(s.cmd_valid),
+                "cmd_limited": int(s.cmd_limited),
                 "stamps_ahead": int(s.stamps_ahead),
             }
         return {

@@ -359,6 +359,7 @@ class OnboardReference:
         self.mailbox_busy = False
         # reader's copy
         self.cmd_q, self.cmd_t, self.cmd_valid = np.zeros(3), 0.0, False
+        self.cmd_limited = 0  # QS_FLAG_COMMAND_LIMITED of the command in cmd_q, else 0
         self.cmd_seq, self.stamps_ahead = 0, 0
 
     # ---- init --------------------------------------------------------------------------
@@ -526,17 +527,17 @@ class OnboardReference:
         mb = self.mailbox
         if self.mailbox_busy:
             flags |= C.QS_FLAG_MAILBOX_BUSY  # keep the previous command
-        else:  # SPEC: a read step reports the last accepted command's limit
-            flags |= mb.has_command & C.QS_FLAG_COMMAND_LIMITED
-        if not self.mailbox_busy and (
-            mb.has_command and not (self.cmd_valid and mb.seq == self.cmd_seq)
-        ):
+        elif mb.has_command and not (self.cmd_valid and mb.seq == self.cmd_seq):
             # a new command; one stamped ahead of the clock is aged from this step, counted
             self.cmd_q, self.cmd_seq, self.cmd_valid = mb.q.copy(), mb.seq, True
+            self.cmd_limited = mb.has_command & C.QS_FLAG_COMMAND_LIMITED
             self.cmd_t = mb.t
             if mb.t > self.time:
                 self.cmd_t = self.time
                 self.stamps_ahead += 1
+        # SPEC: every step reports the limit of the command it uses (read now, or kept
+        # while the mailbox is busy)
+        flags |= self.cmd_limited
         if not self.cmd_valid:
             q_used = np.zeros(3)
             flags |= C.QS_FLAG_NO_COMMAND
@@ -663,6 +664,7 @@ class OnboardReference:
             self.cmd_q = np.asarray(snap["cmd_q"], dtype=float).copy()
             self.cmd_t, self.cmd_valid = float(snap["cmd_t"]), bool(snap["cmd_valid"])
             self.cmd_seq = int(snap["cmd_seq"])
+            self.cmd_limited = int(snap["cmd_limited"])
             self.stamps_ahead = int(snap["stamps_ahead"])
         mb = snap["mailbox"]
         self.mailbox = Mailbox(
@@ -690,6 +692,7 @@ class OnboardReference:
             "cmd_t": self.cmd_t,
             "cmd_seq": self.cmd_seq,
             "cmd_valid": self.cmd_valid,
+            "cmd_limited": self.cmd_limited,
             "stamps_ahead": self.stamps_ahead,
             "mailbox": {
                 "q": mb.q.copy(),

@@ -258,7 +258,7 @@ def compare_step(
         cmp.status_mismatch.append((n, out_c.status, out_r.status))
     if out_c.flags != out_r.flags or snap_c["flags"] != snap_r["flags"]:
         cmp.flag_mismatch.append((n, out_c.flags, out_r.flags))
-    for f in ("steps", "faults", "cmd_seq", "cmd_valid", "stamps_ahead"):
+    for f in ("steps", "faults", "cmd_seq", "cmd_valid", "cmd_limited", "stamps_ahead"):
         if snap_c[f] != snap_r[f]:
             cmp.int_mismatch.append((n, f, snap_c[f], snap_r[f]))
     for f in MAILBOX_FIELDS:
@@ -1405,6 +1405,21 @@ def test_mailbox_busy_keeps_previous_command(fw, C, base_cfg):
     out = both(False)
     assert not out.flags & C.QS_FLAG_MAILBOX_BUSY
     assert np.allclose(uav.q_used, q2, rtol=1e-6)
+    # a command scaled to command_norm_max: a busy step still uses it, and reports its limit
+    far = np.array([0.0, 0.0, 3.0 * cfg.command_norm_max])
+    uav.on_command(far, 3, uav.time)
+    r.on_command(far.astype(fw.dtype).astype(float), 3, uav.time)
+    out = both(False)
+    assert out.flags & C.QS_FLAG_COMMAND_LIMITED and not out.flags & C.QS_FLAG_MAILBOX_BUSY
+    uav.state.mailbox.generation += 1
+    out = both(True)
+    assert out.flags & C.QS_FLAG_MAILBOX_BUSY and out.flags & C.QS_FLAG_COMMAND_LIMITED
+    assert abs(np.linalg.norm(uav.q_used) - cfg.command_norm_max) <= 4 * np.finfo(fw.dtype).eps
+    uav.state.mailbox.generation += 1
+    uav.on_command(q1, 4, uav.time)
+    r.on_command(q1.astype(fw.dtype).astype(float), 4, uav.time)
+    out = both(False)
+    assert not out.flags & (C.QS_FLAG_COMMAND_LIMITED | C.QS_FLAG_MAILBOX_BUSY)
 
 
 def test_external_heading_and_yaw_rate_clamp(fw, C, base_cfg):

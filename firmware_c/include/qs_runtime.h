@@ -276,6 +276,9 @@ typedef struct {
   qs_real filter_h;             /* s, valid if filter_valid */
   qs_real filter_transition[4]; /* column-major 2 x 2 (qs_filter_transition) */
   int filter_valid;             /* 0 until a finite transition is kept (init: 0) */
+  /* QS_FLAG_COMMAND_LIMITED if the reader's copy cmd_q was scaled to the bound by
+   * qs_onboard_on_command, else 0: reported by every step that uses cmd_q. */
+  uint32_t cmd_limited;
   /* All zero (init's memset), never written: the sums the first active obstacle of a VP
    * evaluation starts from (a constant in flash would cost its 52 bytes there). */
   qs_vp_term_sums_t zero_terms;
@@ -338,9 +341,10 @@ qs_status qs_onboard_init(qs_onboard_t* s, const qs_onboard_config_t* cfg, const
  *  accepted q with ||q|| > cfg.command_norm_max (q_max, the bound Prop. 1 (17) assumes) is
  *  stored scaled along its direction to that norm, q * (command_norm_max / ||q||) (to
  *  within rounding: ||stored q|| <= command_norm_max (1 + 3 epsilon)), and
- *  QS_FLAG_COMMAND_LIMITED is set in mailbox.has_command; every step that reads the
- *  mailbox while that command is the last accepted one, and does not fault (a fault's flags
- *  are the fault flag alone), reports QS_FLAG_COMMAND_LIMITED.
+ *  QS_FLAG_COMMAND_LIMITED is set in mailbox.has_command; every step that uses that
+ *  command (read from the mailbox, or kept as the reader's copy while the mailbox is busy,
+ *  QS_FLAG_MAILBOX_BUSY) and does not fault (a fault's flags are the fault flag alone)
+ *  reports QS_FLAG_COMMAND_LIMITED.
  *  NULL s or q: QS_ERR_NULL.
  *  Concurrency: the single writer of the mailbox.  May run in an interrupt or another thread
  *  concurrently with qs_onboard_step; it is wait-free (no loop), writes only s->mailbox (and

@@ -705,20 +705,21 @@ static qs_real qs_allowed_step(const qs_onboard_config_t* c, qs_real D)
 static uint32_t qs_command(qs_onboard_t* s, qs_real q_used[3])
 {
   const qs_onboard_config_t* c = &s->cfg;
-  uint32_t flags = 0;
+  uint32_t flags = s->cmd_limited; /* of the command in use (kept while the mailbox is busy) */
   qs_real q_cmd[3];
   qs_real t_cmd;
   uint64_t seq;
   uint32_t has;
   int i;
   if (qs_read_mailbox(&s->mailbox, q_cmd, &t_cmd, &seq, &has)) {
-    flags |= has & QS_FLAG_COMMAND_LIMITED;
     if (has && !(s->cmd_valid && seq == s->cmd_seq)) { /* a command not read before */
       s->cmd_q[0] = q_cmd[0];
       s->cmd_q[1] = q_cmd[1];
       s->cmd_q[2] = q_cmd[2];
       s->cmd_seq = seq;
       s->cmd_valid = 1;
+      flags = has & QS_FLAG_COMMAND_LIMITED; /* flags was cmd_limited alone */
+      s->cmd_limited = flags;
       s->cmd_t = t_cmd;
       /* A stamp ahead of the clock would not age (the link timeout could not fire): such a
        * command is aged from this step instead, and counted. */

@@ -875,6 +875,27 @@ static void test_mailbox_busy_keeps_previous_command(void)
   QS_CHECK(qs_onboard_step(&s, ZERO3, ZERO3, I3, QS_R(0.01), &out) == QS_OK);
   QS_CHECK(!(out.flags & QS_FLAG_MAILBOX_BUSY));
   QS_CHECK(s.q_used[0] == QS_R(0.09));
+  /* A command scaled to command_norm_max: the steps that keep using it while the mailbox
+   * is busy report the limit too (it is the command in use), until a command within the
+   * bound is read. */
+  {
+    const qs_real far[3] = {QS_R(4) * c.command_norm_max, 0, 0};
+    const qs_real near[3] = {QS_R(0.5) * c.command_norm_max, 0, 0};
+    QS_CHECK(qs_onboard_on_command(&s, far, 3u, s.time) == QS_OK);
+    QS_CHECK(qs_onboard_step(&s, ZERO3, ZERO3, I3, QS_R(0.01), &out) == QS_OK);
+    QS_CHECK((out.flags & (QS_FLAG_COMMAND_LIMITED | QS_FLAG_MAILBOX_BUSY)) ==
+             QS_FLAG_COMMAND_LIMITED);
+    s.mailbox.generation = s.mailbox.generation + 1u; /* a write in progress */
+    QS_CHECK(qs_onboard_step(&s, ZERO3, ZERO3, I3, QS_R(0.01), &out) == QS_OK);
+    QS_CHECK(out.flags & QS_FLAG_MAILBOX_BUSY);
+    QS_CHECK(out.flags & QS_FLAG_COMMAND_LIMITED);
+    QS_CHECK(s.q_used[0] == c.command_norm_max);
+    s.mailbox.generation = s.mailbox.generation + 1u;
+    QS_CHECK(qs_onboard_on_command(&s, near, 4u, s.time) == QS_OK);
+    QS_CHECK(qs_onboard_step(&s, ZERO3, ZERO3, I3, QS_R(0.01), &out) == QS_OK);
+    QS_CHECK(!(out.flags & (QS_FLAG_COMMAND_LIMITED | QS_FLAG_MAILBOX_BUSY)));
+    QS_CHECK(s.q_used[0] == near[0]);
+  }
 }
 
 static void test_link_timeout_ramp_and_clearing(void)
