@@ -330,7 +330,7 @@ def run_checks(config: Config) -> CheckReport:
             )
         )
 
-    trk = tracking_lyapunov.derive_tracking_lyapunov()
+    trk = tracking_lyapunov.cached()
     report.rate_formula = (
         f"c = 2 lambda_min(P2^-1 Q2), V2 = z'P2 z/2, V2_dot = -z'Q2 z, "
         f"P2 = {sp.sstr(trk.P2.tolist())}, Q2 = {sp.sstr(trk.Q2.tolist())}"

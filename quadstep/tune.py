@@ -351,7 +351,7 @@ _PLACEMENT: list[_Placement] = []
 def _placement() -> _Placement:
     if _PLACEMENT:
         return _PLACEMENT[0]
-    trk = tracking_lyapunov.derive_tracking_lyapunov()
+    trk = tracking_lyapunov.cached()
     s = sp.Symbol("s")
     c2, c1, c0 = sp.symbols("c2 c1 c0", positive=True)
     A = trk.A.subs(trk.eps, trk.b / (2 * trk.m))
@@ -609,7 +609,7 @@ _POTENTIAL: list[tuple[Callable[..., float], Callable[..., float]]] = []
 
 def _potential() -> tuple[Callable[..., float], Callable[..., float]]:
     if not _POTENTIAL:
-        pot = potential.derive_potential()
+        pot = potential.derive_profile()
         _POTENTIAL.append((pot.lambdify_profile(), pot.lambdify_slope()))
     return _POTENTIAL[0]
 

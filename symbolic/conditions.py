@@ -135,7 +135,7 @@ def _lyapunov_in_margin_symbols() -> tuple[
     """The derived V1 and V_p matrices and the maps of their symbols to :func:`margin_symbols`
     (``k' = b'^2``: the critical damping of (12), derived in ``quadstep.symbolic.filter``)."""
     s = margin_symbols()
-    trk = tracking_lyapunov.derive_tracking_lyapunov()
+    trk = tracking_lyapunov.cached()
     tel = teleop_lyapunov.cached()
     to_trk = {
         trk.m: s["m"],
@@ -293,7 +293,7 @@ def potential_slope_is_monotone() -> sp.Expr:
         An expression SymPy proves positive: ``|d phi_o / d d|`` increases towards ``r_in``,
         so on ``{phi_o >= M_bar}`` (``d <= d_M``) the slope is smallest at ``d_M``.
     """
-    pot = potential.derive_potential()
+    pot = potential.derive_profile()
     u = sp.Symbol("u", positive=True)
     second = sp.diff(pot.phi_d, pot.d, 2)
     sigma_u = u / (1 + u)
@@ -360,7 +360,7 @@ def prop1_evaluation(
             )
     bound = teleop_lyapunov.prop1_gradient_bound(eta, bp, epsbar, q_max)
     level_bound = M_bar + teleop_lyapunov.filter_energy_bound(eta, bp, epsbar, bound)
-    pot = potential.derive_potential()
+    pot = potential.derive_profile()
     active = [o for o in obstacles if o[3] > 0.0]
     if not active:
         return Prop1Result(bound, float("inf"), float("inf"), "exact", (), level_bound)
@@ -400,7 +400,7 @@ def _profile_in_u() -> tuple[Callable[[float, float], float], Callable[[float], 
     ``u = (d - r_in)/(r_out - r_in)`` in ``(0, 1)``: derived from the profile of
     :func:`~quadstep.symbolic.potential.radial_profile` (it depends on d, r_in, r_out through
     u alone)."""
-    pot = potential.derive_potential()
+    pot = potential.derive_profile()
     u = sp.Symbol("u", positive=True)
     g = sp.Symbol("G", positive=True)
     width = sp.Symbol("w", positive=True)  # r_out - r_in
@@ -465,7 +465,7 @@ def _sampled_min_gradient(
     level_u: Sequence[float],
     level_slopes: Sequence[float],
     M_bar: float,
-    pot: potential.ObstaclePotential,
+    pot: potential.ObstacleProfile,
 ) -> float:
     """``min ||grad Phi||`` over ``{Phi >= M_bar}`` (outside every ``r_in``) for
     overlapping influence regions, on rays from each obstacle centre: the set's interior at

@@ -54,7 +54,9 @@ from .calculus import vector
 __all__ = [
     "RATE_RADIAL_SIZE",
     "ObstaclePotential",
+    "ObstacleProfile",
     "derive_potential",
+    "derive_profile",
     "hess_dot_from_radial",
     "hess_dot_pdot_from_radial",
     "radial_assembly",
@@ -165,6 +167,45 @@ class ObstaclePotential:
         """``value`` where ``r_in < d < r_out`` and gain > 0; 0 where inactive, NaN inside."""
         return _piecewise(value, self.inactive, self.inside, sp.nan)
 
+
+@dataclass(frozen=True)
+class ObstacleProfile:
+    """phi_o and its gradient alone: what Prop. 1 (17) and the tuner need.
+
+    The same symbols and expressions as the fields of the same names of
+    :class:`ObstaclePotential` (:func:`derive_potential` starts from them), without the
+    Hessian, its rate and the region branches, which take most of the derivation's time.
+
+    Attributes
+    ----------
+    p, p_o : sympy.Matrix
+        VP position and obstacle centre.
+    r_in, r_out, gain, d : sympy.Symbol
+        Obstacle parameters; ``d`` stands for ``||p - p_o||`` (:attr:`d_value`).
+    d_value : sympy.Expr
+        ``sqrt((p - p_o)^T (p - p_o))``.
+    r : sympy.Matrix
+        Free symbols standing for ``p - p_o`` in :attr:`grad_r`.
+    phi_d : sympy.Expr
+        Formula branch of phi_o as a function of ``d`` (valid for ``r_in < d < r_out``).
+    grad_r : sympy.Matrix
+        Its gradient in :attr:`r` and ``d``.
+    grad_formula : sympy.Matrix
+        The same in ``p``, ``p_o`` and ``d``.
+    """
+
+    p: sp.Matrix
+    p_o: sp.Matrix
+    r_in: sp.Symbol
+    r_out: sp.Symbol
+    gain: sp.Symbol
+    d: sp.Symbol
+    d_value: sp.Expr
+    r: sp.Matrix
+    phi_d: sp.Expr
+    grad_r: sp.Matrix
+    grad_formula: sp.Matrix
+
     def lambdify_profile(self) -> Callable[..., float]:
         """Numeric ``phi(d, r_in, r_out, gain)`` of the formula branch."""
         return sp.lambdify((self.d, self.r_in, self.r_out, self.gain), self.phi_d, "math")
@@ -174,6 +215,41 @@ class ObstaclePotential:
         return sp.lambdify(
             (self.d, self.r_in, self.r_out, self.gain), sp.diff(self.phi_d, self.d), "math"
         )
+
+
+@cache
+def derive_profile() -> ObstacleProfile:
+    """Derive phi_o (formula branch) and its gradient for one obstacle.
+
+    Computed once per process (shared: do not modify its matrices).
+
+    Returns
+    -------
+    ObstacleProfile
+        Expressions in the symbols ``p``, ``p_o``, ``r_in``, ``r_out``, ``gain``, ``d``.
+    """
+    p, p_o = vector("p"), vector("p_o")
+    r_in, r_out = sp.symbols("r_in r_out", positive=True)
+    gain = sp.Symbol("gain", real=True)
+    d = sp.Symbol("d", positive=True)
+    r = p - p_o
+    # Differentiate in r (equivalently p, since p_o is constant) with r as free symbols.
+    r_sym = vector("r")
+    phi_d = radial_profile(d, r_in, r_out, gain)
+    grad_r = _radial_gradient(phi_d, r_sym, d)
+    return ObstacleProfile(
+        p=p,
+        p_o=p_o,
+        r_in=r_in,
+        r_out=r_out,
+        gain=gain,
+        d=d,
+        d_value=sp.sqrt((r.T * r)[0, 0]),
+        r=r_sym,
+        phi_d=phi_d,
+        grad_r=grad_r,
+        grad_formula=grad_r.subs(dict(zip(r_sym, r, strict=True))),
+    )
 
 
 def _radial_gradient(expr: sp.Expr, r: sp.Matrix, d: sp.Symbol) -> sp.Matrix:
@@ -333,23 +409,21 @@ def derive_potential() -> ObstaclePotential:
         Expressions in the symbols ``p``, ``p_o``, ``pdot``, ``r_in``, ``r_out``, ``gain``
         and ``d``.
     """
-    p, p_o, pdot = vector("p"), vector("p_o"), vector("pdot_dir")
-    r_in, r_out = sp.symbols("r_in r_out", positive=True)
-    gain = sp.Symbol("gain", real=True)
-    d = sp.Symbol("d", positive=True)
+    prof = derive_profile()
+    p, p_o, pdot = prof.p, prof.p_o, vector("pdot_dir")
+    r_in, r_out, gain, d = prof.r_in, prof.r_out, prof.gain, prof.d
     r = p - p_o
-    # Differentiate in r (equivalently p, since p_o is constant) with r as free symbols.
-    r_sym = vector("r")
+    r_sym = prof.r
     to_p = dict(zip(r_sym, r, strict=True))
 
-    phi_d = radial_profile(d, r_in, r_out, gain)
-    grad_r = _radial_gradient(phi_d, r_sym, d)
+    phi_d = prof.phi_d
+    grad_r = prof.grad_r
     hess_r = sp.Matrix.hstack(*[_radial_gradient(grad_r[j], r_sym, d) for j in range(3)])
     hess_dot_r = sp.zeros(3, 3)
     for k in range(3):
         hess_dot_r += hess_r.applyfunc(lambda h, k=k: _radial_gradient(h, r_sym, d)[k]) * pdot[k]
 
-    grad_f = grad_r.subs(to_p)
+    grad_f = prof.grad_formula
     hess_f = hess_r.subs(to_p)
     hess_dot_f = hess_dot_r.subs(to_p)
 
@@ -376,7 +450,7 @@ def derive_potential() -> ObstaclePotential:
         r_out=r_out,
         gain=gain,
         d=d,
-        d_value=sp.sqrt((r.T * r)[0, 0]),
+        d_value=prof.d_value,
         sigma=sigma,
         sigma_value=(r_out - d) / (r_out - r_in),
         phi_d=phi_d,

@@ -23,6 +23,7 @@ from .calculus import leading_principal_minors, quadratic_form_matrix, time_deri
 
 __all__ = [
     "TrackingLyapunov",
+    "cached",
     "derive_tracking_lyapunov",
     "error_system_matrix",
     "guaranteed_rate",
@@ -162,7 +163,7 @@ def error_system_matrix(
     numpy.ndarray
         3x3 matrix ``A`` with ``d/dt (e, e_dot, v_e) = A (e, e_dot, v_e)`` on each axis.
     """
-    ly = _cached()
+    ly = cached()
     values = {ly.m: m, ly.b: b, ly.k: k, ly.gamma: gamma, ly.alpha: alpha, ly.eps: eps}
     return np.array(ly.A.subs(values), dtype=float)
 
@@ -201,7 +202,7 @@ def guaranteed_rate(m: float, b: float, k: float, gamma: float, alpha: float, ep
     ):
         if not (math.isfinite(value) and value > 0.0):
             raise ValueError(f"{name} = {value!r} is not positive and finite: no guaranteed rate")
-    ly = _cached()
+    ly = cached()
     values = {ly.m: m, ly.b: b, ly.k: k, ly.gamma: gamma, ly.alpha: alpha, ly.eps: eps}
     P2 = np.array(ly.P2.subs(values), dtype=float)
     Q2 = np.array(ly.Q2.subs(values), dtype=float)
@@ -212,7 +213,8 @@ def guaranteed_rate(m: float, b: float, k: float, gamma: float, alpha: float, ep
 
 
 @cache
-def _cached() -> TrackingLyapunov:
+def cached() -> TrackingLyapunov:
+    """The derivation, computed once per process (shared: do not modify its matrices)."""
     return derive_tracking_lyapunov()
 
 
@@ -265,7 +267,7 @@ def derive_disturbance_response() -> DisturbanceResponse:
     # v_e = lam R e3 - v and the decoding makes d/dt(lam R e3) = vdot_law + alpha v +
     # gamma (e_dot + eps e) - alpha lam R e3, so v_e_dot = (7) + (vdot_law - vdot_true).
     mismatch = sp.simplify(law.vdot[0] - vdot_true[0])
-    ly = _cached()
+    ly = cached()
     delta = sp.Symbol("delta", real=True)
     mismatch_axis = mismatch.subs({u.delta[0]: delta, u.m: ly.m, law.b: ly.b})
     B = sp.Matrix([0, 1 / ly.m, mismatch_axis / delta])
