@@ -44,6 +44,7 @@ Examples
 from __future__ import annotations
 
 import dataclasses
+import numbers
 import os
 import re
 import shlex
@@ -330,6 +331,35 @@ def _vec3(value: Any, name: str, per_axis: bool = True) -> tuple[float, float, f
 _SHAPE3 = ((3,),)
 
 
+def _real(value: Any, name: str) -> float:
+    """A scalar argument or field as a float: a real number, not a bool, a string or
+    ``None`` (``float()`` would parse a string, and a bool is no quantity).  Its range is
+    the runtime's to check (it names the bound it breaks)."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise TypeError(f"{name} must be a real number, got {type(value).__name__} {value!r}")
+    return float(value)
+
+
+def _integer(value: Any, name: str, lo: int, hi: int, bound: str = "its C type") -> int:
+    """An integer argument or field in ``[lo, hi]`` (``bound``: the C type's range):
+    ``int()`` would truncate 2.9 to 2 and parse "8"."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+        raise TypeError(f"{name} must be an integer, got {type(value).__name__} {value!r}")
+    if not lo <= int(value) <= hi:
+        raise ValueError(f"{name} = {int(value)} is outside [{lo}, {hi}] ({bound})")
+    return int(value)
+
+
+_INT_MIN, _INT_MAX = -(2**31), 2**31 - 1  # C int, of the targets quadstep builds for
+_SEQ_MAX = 2**64 - 1  # uint64_t
+
+_ONBOARD_REALS = (
+    "m", "g", "b", "k", "gamma", "alpha", "eps", "eta", "bp", "epsbar", "thrust_min",
+    "thrust_max", "command_norm_max", "command_timeout", "command_ramp", "heading_gain",
+    "orthonormality_tol", "vp_step_fraction",
+)  # fmt: skip
+
+
 def _point3(value: Any, name: str) -> np.ndarray:
     """A 3-vector that is a point or a velocity (x, xdot, q, y): exactly 3 numbers."""
     return _numbers(value, name, _SHAPE3)
@@ -350,6 +380,12 @@ class OnboardConfig:
     ``heading_mode`` is ``"hold"`` or ``"external"`` (mapped to ``QS_HEADING_HOLD`` /
     ``QS_HEADING_EXTERNAL`` of the header), or a raw ``int`` passed through unchanged (to
     exercise the range check).  Unused obstacle slots are written with ``gain = 0``.
+
+    Construction checks the types (the runtime's init checks the ranges, naming the bound):
+    every scalar a real number, ``vp_max_substeps`` an integer, vectors of 3 numbers (a limit
+    or gain per axis may be one number for all three), ``heading_ref`` 2 numbers, each
+    obstacle ``(position, r_in, r_out, gain)``; a ``TypeError`` or ``ValueError`` names the
+    field otherwise.
     """
 
     m: float
@@ -412,27 +448,35 @@ class OnboardConfig:
         values.update(overrides)
         return cls(**values).normalised()
 
-    def normalised(self) -> OnboardConfig:
-        """Vectors as float tuples, obstacles as :class:`quadstep.config.Obstacle`."""
-        obstacles = tuple(
-            o
-            if isinstance(o, Obstacle)
-            else Obstacle(
-                _vec3(o[0], "obstacle position", per_axis=False),
-                float(o[1]),
-                float(o[2]),
-                float(o[3]),
+    def __post_init__(self) -> None:
+        """Check the field types and store scalars as floats, vectors as float tuples and
+        obstacles as :class:`quadstep.config.Obstacle`."""
+        put = object.__setattr__  # frozen
+        for name in _ONBOARD_REALS:
+            put(self, name, _real(getattr(self, name), f"OnboardConfig.{name}"))
+        put(self, "obstacles", tuple(_obstacle(o, j) for j, o in enumerate(self.obstacles)))
+        put(self, "rate_max", _vec3(self.rate_max, "OnboardConfig.rate_max"))
+        ref = _numbers(self.heading_ref, "OnboardConfig.heading_ref (cos, sin)", ((2,),))
+        put(self, "heading_ref", (float(ref[0]), float(ref[1])))
+        if not isinstance(self.heading_mode, str):
+            put(
+                self,
+                "heading_mode",
+                _integer(self.heading_mode, "OnboardConfig.heading_mode", _INT_MIN, _INT_MAX),
             )
-            for o in self.obstacles
+        put(
+            self,
+            "vp_max_substeps",
+            _integer(self.vp_max_substeps, "OnboardConfig.vp_max_substeps", _INT_MIN, _INT_MAX),
         )
-        c, s = (float(v) for v in self.heading_ref)
-        return dataclasses.replace(
-            self, obstacles=obstacles, rate_max=_vec3(self.rate_max, "rate_max"), heading_ref=(c, s)
-        )
+
+    def normalised(self) -> OnboardConfig:
+        """This configuration (construction normalises it already; kept for callers)."""
+        return self
 
     def replace(self, **changes: Any) -> OnboardConfig:
         """A copy with some fields changed (see :func:`dataclasses.replace`)."""
-        return dataclasses.replace(self, **changes).normalised()
+        return dataclasses.replace(self, **changes)
 
     @property
     def gains(self) -> tuple[float, float, float, float, float, float, float]:
@@ -464,9 +508,28 @@ class OnboardConfig:
         return mat
 
 
+def _obstacle(o: Any, j: int) -> Obstacle:
+    """Obstacle ``j`` of a configuration as :class:`quadstep.config.Obstacle`."""
+    if isinstance(o, Obstacle):
+        return o
+    if isinstance(o, str) or not isinstance(o, Sequence) or len(o) != 4:
+        raise ValueError(f"OnboardConfig.obstacles[{j}] must be (position, r_in, r_out, gain)")
+    name = f"OnboardConfig.obstacles[{j}]"
+    return Obstacle(
+        _vec3(o[0], f"{name} position", per_axis=False),
+        _real(o[1], f"{name} r_in"),
+        _real(o[2], f"{name} r_out"),
+        _real(o[3], f"{name} gain"),
+    )
+
+
 @dataclass(frozen=True)
 class MasterConfig:
-    """Python twin of ``qs_master_config_t`` (diagonal gains of (19), PSPM reservoir)."""
+    """Python twin of ``qs_master_config_t`` (diagonal gains of (19), PSPM reservoir).
+
+    Construction checks the types (``B``, ``K1``, ``K``: 3 numbers or one for every axis;
+    ``q0``: 3 numbers; ``E0``, ``E_max``: real numbers); ``qs_master_init`` checks the ranges.
+    """
 
     B: tuple[float, float, float]
     K1: tuple[float, float, float]
@@ -482,14 +545,16 @@ class MasterConfig:
             B=config.B, K1=config.K1, K=config.K, E0=config.E0, E_max=config.E_max
         )
         values.update(overrides)
-        v = cls(**values)
-        return dataclasses.replace(
-            v,
-            B=_vec3(v.B, "B"),
-            K1=_vec3(v.K1, "K1"),
-            K=_vec3(v.K, "K"),
-            q0=_vec3(v.q0, "q0", per_axis=False),
-        )
+        return cls(**values)
+
+    def __post_init__(self) -> None:
+        """Check the field types; store vectors as float tuples."""
+        put = object.__setattr__  # frozen
+        for name in ("B", "K1", "K"):
+            put(self, name, _vec3(getattr(self, name), f"MasterConfig.{name}"))
+        put(self, "q0", _vec3(self.q0, "MasterConfig.q0", per_axis=False))
+        put(self, "E0", _real(self.E0, "MasterConfig.E0"))
+        put(self, "E_max", _real(self.E_max, "MasterConfig.E_max"))
 
 
 # --------------------------------------------------------------------------------------
@@ -659,7 +724,24 @@ class FirmwareLibrary:
         return c
 
     def array_view(self, cdata: Any, count: int) -> np.ndarray:
-        """A writable numpy view of ``count`` ``qs_real`` starting at ``cdata`` (a pointer)."""
+        """A writable numpy view of the first ``count`` ``qs_real`` of ``cdata``.
+
+        ``cdata`` is a ``qs_real[N]`` array or a pointer to one (e.g. ``ffi.addressof(s,
+        "p")``), so that its extent is known.
+
+        Raises
+        ------
+        TypeError
+            If ``cdata`` is neither (a bare ``qs_real*`` has no known extent).
+        ValueError
+            If ``count`` is not in ``[0, N]`` (a longer view would read past the array).
+        """
+        ctype = self.ffi.typeof(cdata)
+        array = ctype.item if ctype.kind == "pointer" else ctype
+        real = self.ffi.typeof("qs_real")
+        if array.kind != "array" or array.item != real or array.length is None:
+            raise TypeError(f"array_view needs a qs_real[N] array or a pointer to one, got {ctype}")
+        count = _integer(count, "array_view count", 0, array.length, f"the extent of {array}")
         size = self.dtype.itemsize * count
         return np.frombuffer(self.ffi.buffer(cdata, size), dtype=self.dtype)
 
@@ -773,14 +855,22 @@ class Onboard:
         Raises
         ------
         TypeError, ValueError
-            If ``q`` is not 3 real numbers.
+            If ``q`` is not 3 real numbers, ``seq`` not an integer in ``[0, 2**64 - 1]``
+            (``uint64_t``) or ``t`` not a real number.
         """
         self._qv[:] = _point3(q, "q")
-        return int(self._lib_cmd(self.state, self._q, int(seq), float(t)))
+        seq = _integer(seq, "seq", 0, _SEQ_MAX)
+        return int(self._lib_cmd(self.state, self._q, seq, _real(t, "t")))
 
     def set_yaw_rate(self, w3: float) -> int:
-        """``qs_onboard_set_yaw_rate`` (used with ``heading_mode = "external"``)."""
-        return int(self.fw.lib.qs_onboard_set_yaw_rate(self.state, float(w3)))
+        """``qs_onboard_set_yaw_rate`` (used with ``heading_mode = "external"``).
+
+        Raises
+        ------
+        TypeError
+            If ``w3`` is not a real number.
+        """
+        return int(self.fw.lib.qs_onboard_set_yaw_rate(self.state, _real(w3, "w3")))
 
     def step(
         self,
@@ -800,7 +890,8 @@ class Onboard:
         Raises
         ------
         TypeError, ValueError
-            If ``x`` or ``xdot`` is not 3 real numbers, or ``R`` not 3x3 or 9 of them.
+            If ``x`` or ``xdot`` is not 3 real numbers, ``R`` not 3x3 or 9 of them, or ``dt``
+            not a real number.
         """
         self._xv[:] = _point3(x, "x")
         self._xdotv[:] = _point3(xdot, "xdot")
@@ -809,7 +900,8 @@ class Onboard:
             self._Rm[...] = R
         else:
             self._Rv[:] = R
-        status = int(self._lib_step(self.state, self._x, self._xdot, self._R, float(dt), self._out))
+        dt = _real(dt, "dt")
+        status = int(self._lib_step(self.state, self._x, self._xdot, self._R, dt, self._out))
         o, ov = self._out, self._ov
         return OnboardOutput(
             status,
@@ -959,10 +1051,11 @@ class Master:
         Raises
         ------
         TypeError, ValueError
-            If ``q`` or ``qdot`` is not 3 real numbers.
+            If ``q`` or ``qdot`` is not 3 real numbers, or ``dt`` not a real number.
         """
         self._qv[:] = _point3(q, "q")
         self._qdotv[:] = _point3(qdot, "qdot")
+        dt = _real(dt, "dt")
         status = int(self.fw.lib.qs_master_step(self.state, self._q, self._qdot, dt, self._tau))
         return MasterStep(status, self._tauv.copy())
 
@@ -972,10 +1065,10 @@ class Master:
         Raises
         ------
         TypeError, ValueError
-            If ``y`` is not 3 real numbers.
+            If ``y`` is not 3 real numbers, or ``t_k`` not a real number.
         """
         self._yv[:] = _point3(y, "y")
-        return int(self.fw.lib.qs_master_on_feedback(self.state, self._y, float(t_k)))
+        return int(self.fw.lib.qs_master_on_feedback(self.state, self._y, _real(t_k, "t_k")))
 
     @property
     def E(self) -> float:

@@ -45,6 +45,7 @@ every declaration of qs_runtime.h.  A missing runtime fails these tests (never s
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import re
 import time
@@ -568,6 +569,32 @@ def test_wrappers_refuse_inputs_that_are_not_their_numbers(fw, base_cfg):
         (lambda: master.step(0.01, zero, 1e-3), ValueError, r"q must have shape \(3,\)"),
         (lambda: master.step(zero, "abc", 1e-3), TypeError, "qdot must be real"),
         (lambda: master.on_feedback([0.0, 0.0], 0.0), ValueError, "y must have shape"),
+        # scalars: int() truncated 2.7 to 2 and parsed "5", float() parsed "0.005"
+        (lambda: uav.on_command(zero, 2.7, 0.0), TypeError, "seq must be an integer"),
+        (lambda: uav.on_command(zero, True, 0.0), TypeError, "seq must be an integer, got bool"),
+        (lambda: uav.on_command(zero, -1, 0.0), ValueError, r"seq = -1 is outside \[0, 1844"),
+        (lambda: uav.on_command(zero, 2**64, 0.0), ValueError, "seq = 18446744073709551616"),
+        (lambda: uav.on_command(zero, 1, "1.0"), TypeError, "t must be a real number"),
+        (lambda: uav.step(zero, zero, eye, "0.005"), TypeError, "dt must be a real number"),
+        (lambda: uav.step(zero, zero, eye, None), TypeError, "dt must be a real number"),
+        (lambda: uav.set_yaw_rate(np.zeros(2)), TypeError, "w3 must be a real number"),
+        (lambda: master.step(zero, zero, None), TypeError, "dt must be a real number"),
+        (lambda: master.on_feedback(zero, "0"), TypeError, "t_k must be a real number"),
+        # configurations, also when built directly (not through from_config)
+        (lambda: base_cfg.replace(vp_max_substeps=2.9), TypeError, "vp_max_substeps must be an"),
+        (lambda: base_cfg.replace(vp_max_substeps="8"), TypeError, "vp_max_substeps must be an"),
+        (lambda: base_cfg.replace(heading_mode=1.5), TypeError, "heading_mode must be an int"),
+        (lambda: base_cfg.replace(heading_mode=True), TypeError, "heading_mode must be an int"),
+        (lambda: base_cfg.replace(m="0.5"), TypeError, "OnboardConfig.m must be a real number"),
+        (lambda: base_cfg.replace(eta=None), TypeError, "OnboardConfig.eta must be a real"),
+        (lambda: base_cfg.replace(heading_ref=(1.0, 0.0, 0.0)), ValueError, "heading_ref"),
+        (lambda: base_cfg.replace(obstacles=((0, 0, 0),)), ValueError, r"obstacles\[0\] must be"),
+        (lambda: dataclasses.replace(master.config, B=(1.0, 1.0)), ValueError, "MasterConfig.B"),
+        (lambda: fb.MasterConfig((1, 1, 1, 1), 1.0, 1.0, 0.1, 1.0), ValueError, "MasterConfig.B"),
+        (lambda: dataclasses.replace(master.config, E0="0.1"), TypeError, "MasterConfig.E0"),
+        # a view longer than its array read past it (a segfault, not an error)
+        (lambda: fw.array_view(fw.ffi.new("qs_real[3]"), 4), ValueError, r"outside \[0, 3\]"),
+        (lambda: fw.array_view(fw.ffi.new("qs_real*"), 1), TypeError, "qs_real\\[N\\] array"),
     ]
     for call, kind, message in refused:
         with pytest.raises(kind, match=message):
