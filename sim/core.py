@@ -446,7 +446,7 @@ class SimCore:
         if status != 0:
             detail = ""
             if result["init_status"]:
-                detail = self.firmware.status_string(result["init_status"])
+                detail = self.firmware.status_format(result["init_status"])
             raise SimError(status, int(result["init_status"]), detail)
         rows = int(result["log_rows_written"])
         channels: dict[str, np.ndarray] = {}

@@ -24,6 +24,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+import numbers
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -35,7 +36,7 @@ from quadstep.codegen import firmware_bindings as fb
 from quadstep.config import Config, Obstacle
 
 from . import network
-from .core import CoreRun, SimCore, load_core
+from .core import SIM_HEADER, CoreRun, SimCore, load_core
 
 __all__ = [
     "DeviceModel",
@@ -60,6 +61,10 @@ __all__ = [
 Vec3 = tuple[float, float, float]
 
 
+MAX_GUSTS = int(fb.header_constants(SIM_HEADER)["QS_SIM_MAX_GUSTS"])
+"""Gust sinusoids the core takes (``QS_SIM_MAX_GUSTS`` of sim/csrc/qs_sim.h)."""
+
+
 class ScenarioError(ValueError):
     """A scenario the simulation refuses (a rate that is not a divisor of the tick rate, a
     mocap latency its buffer cannot hold, malformed operator segments, ...): the message
@@ -80,6 +85,24 @@ def _require_range(
         if not (math.isfinite(float(v)) and ok(float(v))):
             tail = f" and {bound}" if bound else ""
             raise ScenarioError(f"{owner}.{name} = {value!r} must be finite{tail}")
+
+
+def _require_vec3(
+    owner: str, name: str, value: Any, ok: Callable[[float], bool], bound: str
+) -> None:
+    """``owner.name`` is one number (for every axis) or 3, each finite and ``ok``."""
+    if np.shape(value) not in ((), (3,)):
+        raise ScenarioError(
+            f"{owner}.{name} = {value!r} must be 3 numbers (or one for every axis), "
+            f"got shape {np.shape(value)}"
+        )
+    _require_range(owner, name, value, ok, bound)
+
+
+def _require_real(value: Any, what: str) -> None:
+    """A scalar field is a real number (not a string, None or a bool)."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise ScenarioError(f"{what} = {value!r} must be a real number")
 
 
 def _vec3(value: float | Any) -> Vec3:
@@ -119,9 +142,25 @@ class PlantModel:
     gust_band_hz: tuple[float, float] = (0.1, 2.0)
 
     def __post_init__(self) -> None:
+        _require_real(self.rate_tau, "PlantModel.rate_tau")
         _require_range("PlantModel", "rate_tau", self.rate_tau, lambda v: v >= 0.0, ">= 0")
-        _require_range("PlantModel", "wind", self.wind, lambda v: True, "")
-        _require_range("PlantModel", "gust_sigma", self.gust_sigma, lambda v: v >= 0.0, ">= 0")
+        _require_vec3("PlantModel", "wind", self.wind, lambda v: True, "")
+        _require_vec3("PlantModel", "gust_sigma", self.gust_sigma, lambda v: v >= 0.0, ">= 0")
+        n = self.n_gusts
+        if isinstance(n, bool) or not isinstance(n, numbers.Integral) or not 0 <= n <= MAX_GUSTS:
+            raise ScenarioError(
+                f"PlantModel.n_gusts = {n!r} must be an integer in [0, {MAX_GUSTS}] "
+                "(QS_SIM_MAX_GUSTS)"
+            )
+        band = self.gust_band_hz
+        if np.shape(band) != (2,) or not all(
+            isinstance(f, numbers.Real) and math.isfinite(f) for f in band
+        ):
+            raise ScenarioError(f"PlantModel.gust_band_hz = {band!r} must be 2 finite numbers")
+        if not 0.0 < band[0] <= band[1]:
+            raise ScenarioError(
+                f"PlantModel.gust_band_hz = {band!r} must have 0 < low <= high [Hz]"
+            )
 
     def gusts(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Draw ``(omega (n,), amplitude (n, 3), phase (n, 3))`` of the gust sinusoids."""
@@ -189,9 +228,9 @@ class DeviceModel:
 
     def __post_init__(self) -> None:
         for name in ("M", "q_lim", "tau_max"):
-            _require_range("DeviceModel", name, getattr(self, name), lambda v: v > 0.0, "> 0")
+            _require_vec3("DeviceModel", name, getattr(self, name), lambda v: v > 0.0, "> 0")
         if self.D is not None:
-            _require_range("DeviceModel", "D", self.D, lambda v: v >= 0.0, ">= 0")
+            _require_vec3("DeviceModel", "D", self.D, lambda v: v >= 0.0, ">= 0")
         for name in ("wall_k", "wall_b"):  # a negative wall would push outwards
             _require_range("DeviceModel", name, getattr(self, name), lambda v: v >= 0.0, ">= 0")
 
@@ -208,6 +247,11 @@ class HumanSegment:
     t: float
     mode: str = "impedance"
     q: Vec3 = (0.0, 0.0, 0.0)
+
+    def __post_init__(self) -> None:
+        _require_real(self.t, "HumanSegment.t")
+        _require_range("HumanSegment", "t", self.t, lambda v: v >= 0.0, ">= 0 [s]")
+        _require_vec3("HumanSegment", "q", self.q, lambda v: True, "")
 
 
 @dataclass(frozen=True)
@@ -233,6 +277,12 @@ class HumanModel:
     move_time: float = 0.4
     segments: tuple[HumanSegment, ...] = (HumanSegment(0.0),)
 
+    def __post_init__(self) -> None:
+        for name in ("K_h", "B_h", "B_adv"):  # a negative gain would feed energy in
+            _require_vec3("HumanModel", name, getattr(self, name), lambda v: v >= 0.0, ">= 0")
+        _require_real(self.move_time, "HumanModel.move_time")
+        _require_range("HumanModel", "move_time", self.move_time, lambda v: v >= 0.0, ">= 0")
+
 
 @dataclass(frozen=True)
 class NetworkModel:
@@ -252,6 +302,10 @@ class NetworkModel:
     uplink: network.LinkModel = field(default_factory=network.LinkModel)
     downlink: network.LinkModel = field(default_factory=network.LinkModel)
     cmd_rate_hz: float = 100.0
+
+    def __post_init__(self) -> None:
+        _require_real(self.cmd_rate_hz, "NetworkModel.cmd_rate_hz")
+        _require_range("NetworkModel", "cmd_rate_hz", self.cmd_rate_hz, lambda v: v > 0.0, "> 0")
 
     @classmethod
     def internet(
@@ -316,6 +370,12 @@ class TeleopScenario:
     obstacles: tuple[Obstacle, ...] | None = None
     onboard: dict[str, Any] = field(default_factory=dict)
     log_div: int = 1
+
+    def __post_init__(self) -> None:
+        if self.tick_hz is not None:  # None: [master] rate_hz; 0 is not "unset"
+            _require_real(self.tick_hz, "TeleopScenario.tick_hz")
+            _require_range("TeleopScenario", "tick_hz", self.tick_hz, lambda v: v > 0.0, "> 0")
+        _require_vec3("TeleopScenario", "x0", self.x0, lambda v: True, "")
 
     def replace(self, **changes: Any) -> TeleopScenario:
         """A copy with some fields changed."""
@@ -552,8 +612,8 @@ def run_teleop(
     core = core or load_core(precision)
     t_start = time.perf_counter()
     sc = scenario
-    tick_hz = float(sc.tick_hz or config.rate_hz)
-    tick = "the tick rate" if sc.tick_hz else "[master] rate_hz (the tick rate)"
+    tick_hz = float(config.rate_hz if sc.tick_hz is None else sc.tick_hz)
+    tick = "[master] rate_hz (the tick rate)" if sc.tick_hz is None else "the tick rate"
     dt = 1.0 / tick_hz
     control_div = _divisor(tick_hz, sc.control_rate_hz, "control rate", tick)
     cmd_div = _divisor(tick_hz, sc.network.cmd_rate_hz, "command rate", tick)
@@ -957,6 +1017,15 @@ class TrackScenario:
         )
     )
     log_div: int | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("radius", "period", "tick_hz"):
+            _require_real(getattr(self, name), f"TrackScenario.{name}")
+        _require_range("TrackScenario", "radius", self.radius, lambda v: v >= 0.0, ">= 0 [m]")
+        _require_range("TrackScenario", "period", self.period, lambda v: v > 0.0, "> 0 [s]")
+        _require_range("TrackScenario", "tick_hz", self.tick_hz, lambda v: v > 0.0, "> 0")
+        for name in ("center", "offset"):
+            _require_vec3("TrackScenario", name, getattr(self, name), lambda v: True, "")
 
     def replace(self, **changes: Any) -> TrackScenario:
         """A copy with some fields changed."""

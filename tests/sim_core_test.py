@@ -643,6 +643,25 @@ def test_adversarial_pushes_that_would_overlap_or_never_end_are_refused(kwargs, 
         (lambda: sc.PlantModel(rate_tau=math.inf), "PlantModel.rate_tau = inf must be finite"),
         (lambda: sc.PlantModel(wind=(0.0, math.nan, 0.0)), "PlantModel.wind = (0.0, nan, 0.0)"),
         (lambda: sc.adversarial_scenario(push_amplitude=0.05, duration=math.inf), "duration = inf"),
+        # a review's probes: tick_hz = 0 ran at [master] rate_hz ("0 or default"), period 0
+        # divided by zero, a negative arm stiffness fed energy in, 100 gusts failed in the core
+        (lambda: sc.TeleopScenario(tick_hz=0.0), "TeleopScenario.tick_hz = 0.0 must be finite"),
+        (lambda: sc.TeleopScenario(x0=(0.0, 1.0)), "TeleopScenario.x0 = (0.0, 1.0) must be 3"),
+        (lambda: sc.TrackScenario(period=0.0), "TrackScenario.period = 0.0 must be finite and >"),
+        (lambda: sc.TrackScenario(radius=-1.0), "TrackScenario.radius = -1.0 must be finite"),
+        (lambda: sc.TrackScenario(radius="1"), "TrackScenario.radius = '1' must be a real"),
+        (lambda: sc.HumanModel(K_h=(200.0, -1.0, 200.0)), "HumanModel.K_h = (200.0, -1.0, 200"),
+        (lambda: sc.HumanModel(move_time=math.nan), "HumanModel.move_time = nan must be finite"),
+        (lambda: sc.HumanSegment(math.nan), "HumanSegment.t = nan must be finite"),
+        (lambda: sc.HumanSegment(0.0, q=(0.0, 0.1)), "HumanSegment.q = (0.0, 0.1) must be 3"),
+        (
+            lambda: sc.PlantModel(n_gusts=100),
+            "n_gusts = 100 must be an integer in [0, 16]",
+        ),
+        (lambda: sc.PlantModel(n_gusts=2.5), "PlantModel.n_gusts = 2.5 must be an integer"),
+        (lambda: sc.PlantModel(gust_band_hz=(2.0, 0.1)), "must have 0 < low <= high"),
+        (lambda: sc.DeviceModel(M=(0.08, 0.08)), "DeviceModel.M = (0.08, 0.08) must be 3 numbers"),
+        (lambda: sc.NetworkModel(cmd_rate_hz=-100.0), "NetworkModel.cmd_rate_hz = -100.0 must be"),
     ],
 )
 def test_model_values_the_core_would_misbehave_on_are_refused(make, needle):
