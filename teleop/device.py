@@ -261,6 +261,10 @@ class SimulatedDevice:
         for name, vec in (("M", self.M), ("q_lim", self.q_lim), ("tau_max", self.tau_max)):
             if not all(math.isfinite(v) and v > 0.0 for v in vec):
                 raise ValueError(f"device {name} must be finite and > 0 per axis, got {vec}")
+        # a negative damping or wall would push energy into the device
+        for name, vec in (("D", self.D), ("wall_k", (self.wall_k,)), ("wall_b", (self.wall_b,))):
+            if not all(math.isfinite(v) and v >= 0.0 for v in vec):
+                raise ValueError(f"device {name} must be finite and >= 0, got {vec}")
         self._params = ffi.new("qs_sim_device_params_t*")
         for i in range(3):
             self._params.M[i], self._params.D[i] = self.M[i], self.D[i]
@@ -274,6 +278,9 @@ class SimulatedDevice:
         self.K_h = _vec3(human.K_h, "human K_h")
         self.B_h = _vec3(human.B_h, "human B_h")
         self.B_adv = _vec3(human.B_adv, "human B_adv")
+        for name, vec in (("K_h", self.K_h), ("B_h", self.B_h), ("B_adv", self.B_adv)):
+            if not all(math.isfinite(v) and v >= 0.0 for v in vec):
+                raise ValueError(f"human {name} must be finite and >= 0 per axis, got {vec}")
         self.move_time = float(human.move_time)
         if not (math.isfinite(self.move_time) and self.move_time >= 0.0):
             raise ValueError(f"human move_time must be finite and >= 0, got {human.move_time!r}")

@@ -15,6 +15,7 @@ from __future__ import annotations
 import hashlib
 import hmac
 import math
+import numbers
 import secrets
 import struct
 from collections.abc import Iterable, Sequence
@@ -113,13 +114,26 @@ class Packet:
 
 
 def _check_key(key: bytes) -> None:
+    if not isinstance(key, (bytes, bytearray)):  # a str of 32 characters failed in hmac
+        raise TypeError(f"key must be {KEY_BYTES} bytes, got {type(key).__name__}")
     if len(key) != KEY_BYTES:
         raise ValueError(f"key must be {KEY_BYTES} bytes, got {len(key)}")
 
 
 def _check_nonce(nonce: bytes) -> None:
+    if not isinstance(nonce, (bytes, bytearray)):
+        raise TypeError(f"nonce must be {NONCE_BYTES} bytes, got {type(nonce).__name__}")
     if len(nonce) != NONCE_BYTES:
         raise ValueError(f"nonce must be {NONCE_BYTES} bytes, got {len(nonce)}")
+
+
+def _check_u64(value: int, name: str) -> None:
+    if (
+        isinstance(value, bool)
+        or not isinstance(value, numbers.Integral)
+        or not 0 <= value <= _U64_MAX
+    ):
+        raise ValueError(f"{name} = {value!r} must be an integer in [0, 2**64 - 1] (ns)")
 
 
 def _tag(key: bytes, body: bytes) -> bytes:
@@ -248,6 +262,8 @@ def parse(
         The verdict and, if ``Reason.OK``, the packet.
     """
     _check_key(key)
+    if not isinstance(data, (bytes, bytearray, memoryview)):  # bytes(80) is 80 zero bytes
+        raise TypeError(f"data must be a datagram (bytes), got {type(data).__name__}")
     data = bytes(data)
     if len(data) < 4:
         return Reason.TRUNCATED, None
@@ -413,19 +429,28 @@ class _Endpoint:
             raise LinkStateError("no session: complete the handshake first")
         if self.tx_seq >= _U64_MAX:
             raise LinkStateError("sequence numbers exhausted: start a new session")
-        if len(v) != 3:
-            raise ValueError("need 3 components")
-        self.tx_seq += 1
+        # Checked before a sequence number is used: the receiver would drop the packet as
+        # malformed (non-finite) or it could not be packed.
+        name = "q" if ptype == PacketType.COMMAND else "y"
+        if isinstance(v, (str, bytes)) or len(v) != 3:
+            raise ValueError(f"{name} must have 3 components")
+        values = tuple(float(x) for x in v)
+        if not all(math.isfinite(x) for x in values):
+            raise ValueError(f"{name} = {values} must be finite (the receiver drops it)")
+        _check_u64(t_send_ns, "t_send_ns")
+        _check_u64(t_echo_ns, "t_echo_ns")
         packet = Packet(
             type=ptype,
             status=status,
             session_id=self.session,
-            seq=self.tx_seq,
-            t_send_ns=t_send_ns,
-            t_echo_ns=t_echo_ns,
-            v=(float(v[0]), float(v[1]), float(v[2])),
+            seq=self.tx_seq + 1,
+            t_send_ns=int(t_send_ns),
+            t_echo_ns=int(t_echo_ns),
+            v=values,
         )
-        return encode_data(self.key, packet)
+        data = encode_data(self.key, packet)
+        self.tx_seq += 1
+        return data
 
 
 @dataclass
@@ -511,6 +536,14 @@ class Onboard(_Endpoint):
         -------
         bytes
             The packet.
+
+        Raises
+        ------
+        ValueError
+            If ``status`` has bits outside ``STATUS_MASK``, ``y`` is not 3 finite numbers, or
+            a time is not an integer in ``[0, 2**64 - 1]`` (no sequence number is used then).
+        LinkStateError
+            Without a session, or with the sequence numbers exhausted.
         """
         if status & ~STATUS_MASK:
             raise ValueError(f"status {status:#x} has bits outside {STATUS_MASK:#x}")
@@ -548,7 +581,9 @@ class Master(_Endpoint):
         bytes
             The packet.
         """
-        self.pending_nonce = secrets.token_bytes(NONCE_BYTES) if nonce_m is None else nonce_m
+        nonce = secrets.token_bytes(NONCE_BYTES) if nonce_m is None else nonce_m
+        _check_nonce(nonce)  # before it becomes the pending one
+        self.pending_nonce = bytes(nonce)
         return encode_hello(self.key, self.pending_nonce)
 
     def receive(self, data: bytes) -> Received:
@@ -597,5 +632,13 @@ class Master(_Endpoint):
         -------
         bytes
             The packet.
+
+        Raises
+        ------
+        ValueError
+            If ``q`` is not 3 finite numbers, or a time is not an integer in ``[0, 2**64 -
+            1]`` (no sequence number is used then).
+        LinkStateError
+            Without a session, or with the sequence numbers exhausted.
         """
         return self._send(PacketType.COMMAND, t_send_ns, t_echo_ns, 0, q)

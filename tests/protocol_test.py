@@ -566,6 +566,38 @@ def test_round_trip_and_window_python():
         proto.Master(KEY).command(0, 0, [0, 0, 0])
 
 
+def test_sender_refuses_what_it_cannot_send_before_using_a_sequence_number():
+    """A review's probes: a NaN q was encoded and sent (the onboard side dropped it as
+    malformed) and used up seq; a float time raised struct.error after seq += 1; a str key
+    of 32 characters failed inside hmac; parse(key, 80) read 80 zero bytes; a short test
+    nonce became the pending one."""
+    m, o = proto.Master(KEY), proto.Onboard(KEY)
+    assert m.receive(o.receive(m.hello()).reply).reason == proto.Reason.OK
+    for q, t, needle in (
+        ([math.nan, 0.0, 0.0], 1, r"q = \(nan, 0.0, 0.0\) must be finite"),
+        ([math.inf, 0.0, 0.0], 1, "must be finite"),
+        ([0.0, 0.0], 1, "q must have 3 components"),
+        ([0.0, 0.0, 0.0], 0.5, r"t_send_ns = 0.5 must be an integer in \[0, 2\*\*64 - 1\]"),
+        ([0.0, 0.0, 0.0], -1, "t_send_ns = -1 must be an integer"),
+    ):
+        with pytest.raises(ValueError, match=needle):
+            m.command(t, 0, q)
+        assert m.tx_seq == 0
+    first = o.receive(m.command(1, 0, [0.0, 0.0, 0.0]))
+    assert first.reason == proto.Reason.OK and first.packet.seq == 1  # no gap
+    with pytest.raises(ValueError, match="y = "):
+        o.feedback(1, 1, 0, [0.0, math.nan, 0.0])
+    assert o.tx_seq == 0
+    with pytest.raises(TypeError, match="key must be 32 bytes, got str"):
+        proto.Master("k" * 32)
+    with pytest.raises(TypeError, match="data must be a datagram"):
+        proto.parse(KEY, 80)
+    pending = m.pending_nonce
+    with pytest.raises(ValueError, match="nonce must be"):
+        m.hello(b"short")
+    assert m.pending_nonce == pending
+
+
 def test_window_large_jump_and_u64_edge():
     w = proto.ReplayWindow()
     assert w.check(2**64 - 1) == proto.Reason.OK and w.update(2**64 - 1)

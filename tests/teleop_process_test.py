@@ -118,6 +118,42 @@ def test_simulated_device_saturates_and_energy_matches_sim(core, config):
         dev.command((math.nan, 0.0, 0.0))
 
 
+@dataclasses.dataclass
+class _Human:
+    """A human model that is not :class:`quadstep.sim.scenarios.HumanModel` (no checks)."""
+
+    K_h: tuple[float, ...] = (200.0, 200.0, 200.0)
+    B_h: tuple[float, ...] = (2.0, 2.0, 2.0)
+    B_adv: tuple[float, ...] = (20.0, 20.0, 20.0)
+    move_time: float = 0.4
+    segments: tuple[sc.HumanSegment, ...] = (sc.HumanSegment(0.0),)
+
+
+@dataclasses.dataclass
+class _Device:
+    """A device model that is not :class:`quadstep.sim.scenarios.DeviceModel` (no checks)."""
+
+    M: tuple[float, ...] = (0.08, 0.08, 0.08)
+    D: tuple[float, ...] | None = None
+    q_lim: tuple[float, ...] = (0.08, 0.06, 0.035)
+    wall_k: float = 2000.0
+    wall_b: float = 5.0
+    tau_max: tuple[float, ...] = (3.3, 3.3, 3.3)
+
+
+@pytest.mark.parametrize(
+    ("device_model", "message"),
+    [
+        (_Device(D=(1.0, -1.0, 1.0)), "device D must be finite and >= 0"),
+        (_Device(wall_k=-2000.0), "device wall_k must be finite and >= 0"),
+        (_Device(wall_b=math.nan), "device wall_b must be finite and >= 0"),
+    ],
+)
+def test_simulated_device_rejects_bad_device(core, config, device_model, message):
+    with pytest.raises(ValueError, match=message):
+        device.SimulatedDevice(core, config, device_model, sc.HumanModel(), 1e-3)
+
+
 @pytest.mark.parametrize(
     ("human", "message"),
     [
@@ -127,7 +163,9 @@ def test_simulated_device_saturates_and_energy_matches_sim(core, config):
             "increasing times",
         ),
         (sc.HumanModel(segments=(sc.HumanSegment(0.0, "wild"),)), "not one of"),
-        (sc.HumanModel(move_time=-1.0), "move_time"),
+        # duck-typed models (the scenario's own dataclasses refuse these when built)
+        (_Human(move_time=-1.0), "move_time"),
+        (_Human(K_h=(200.0, -1.0, 200.0)), "human K_h must be finite and >= 0"),
     ],
 )
 def test_simulated_device_rejects_bad_scripts(core, config, human, message):
