@@ -319,11 +319,15 @@ def radial_profile(
 
 
 def _obstacle_columns(obstacles: np.ndarray) -> np.ndarray:
+    """``(6, N)`` columns ``(p_o, r_in, r_out, G)``; a flat ``(6 N,)`` array is taken
+    column-major, one obstacle after the other, as the generated ``qs_vp`` stores it."""
     obs = np.asarray(obstacles, dtype=float)
-    if obs.ndim == 1:
-        obs = obs.reshape(6, -1)
-    if obs.shape[0] != 6:
-        raise ValueError(f"obstacles must have shape (6, N), got {obs.shape}")
+    if obs.ndim == 1 and obs.size % 6 == 0:
+        obs = obs.reshape((6, -1), order="F")
+    if obs.ndim != 2 or obs.shape[0] != 6:
+        raise ValueError(
+            f"obstacles must have shape (6, N), or (6 N,) column-major, got {obs.shape}"
+        )
     return obs
 
 
@@ -334,8 +338,9 @@ def potential(p: np.ndarray, obstacles: np.ndarray) -> tuple[float, np.ndarray, 
     ----------
     p : ndarray, shape (3,)
         Virtual point position.
-    obstacles : ndarray, shape (6, N)
-        Columns ``(p_o (3), r_in, r_out, G)``.
+    obstacles : ndarray, shape (6, N) or (6 N,)
+        Columns ``(p_o (3), r_in, r_out, G)``; flat: column-major (one obstacle after the
+        other), as ``qs_vp`` takes them.
 
     Returns
     -------
@@ -379,8 +384,9 @@ def potential_hess_dot(p: np.ndarray, pdot: np.ndarray, obstacles: np.ndarray) -
     ----------
     p, pdot : ndarray, shape (3,)
         Position and velocity of the virtual point.
-    obstacles : ndarray, shape (6, N)
-        Columns ``(p_o (3), r_in, r_out, G)``.
+    obstacles : ndarray, shape (6, N) or (6 N,)
+        Columns ``(p_o (3), r_in, r_out, G)``; flat: column-major (one obstacle after the
+        other), as ``qs_vp`` takes them.
 
     Returns
     -------
@@ -439,8 +445,9 @@ def vp(
         Filter output of (12) and its derivatives.
     eta : float
         Velocity scale ``eta > 0`` of (11).
-    obstacles : ndarray, shape (6, N)
-        Columns ``(p_o (3), r_in, r_out, G)``.
+    obstacles : ndarray, shape (6, N) or (6 N,)
+        Columns ``(p_o (3), r_in, r_out, G)``; flat: column-major (one obstacle after the
+        other), as ``qs_vp`` takes them.
 
     Returns
     -------

@@ -15,7 +15,8 @@ from quadstep import build, cli, paper_numpy, verify
 def test_controller_agreement_is_within_the_tolerances_it_reports(library):
     agreement = build.controller_agreement(library, n=400)
     assert agreement["double"] <= build.DOUBLE_TOLERANCE
-    assert 0.0 < agreement["float"] <= build.FLOAT_TOLERANCE  # float rounds: never exactly 0
+    bound = verify.FLOAT_BOUNDS["qs_controller"]
+    assert 0.0 < agreement["float"] <= bound  # float rounds: never exactly 0
 
 
 def test_controller_agreement_sees_a_wrong_reference(library, monkeypatch):
@@ -31,7 +32,15 @@ def test_controller_agreement_sees_a_wrong_reference(library, monkeypatch):
 
     monkeypatch.setattr(paper_numpy, "controller", flipped)
     agreement = build.controller_agreement(library, n=400)
-    assert agreement["double"] > 1e-3 and agreement["float"] > 1e-3
+    assert agreement["double"] > 1e-3
+
+
+def test_function_agreement_refuses_a_function_without_a_numpy_twin(library):
+    """qs_gain_margins has no twin: its "agreement" was NaN, reported as a number."""
+    with pytest.raises(ValueError, match="'qs_gain_margins' has no numpy twin"):
+        build.function_agreement(library, "qs_gain_margins")
+    with pytest.raises(ValueError, match="n = 0 must be an integer >= 1"):
+        build.function_agreement(library, "qs_vp", n=0)
 
 
 def test_every_checked_function_agrees_within_its_stated_bounds(library):

@@ -156,6 +156,21 @@ def test_potential_outside_zero_and_inside_nan():
     assert phi == 0.0 and not grad.any()
 
 
+def test_flat_obstacles_are_column_major_as_qs_vp_takes_them():
+    """A flat array was reshaped row-major: two obstacles flattened as qs_vp stores them
+    (column after column) gave phi = 0 instead of the pair's potential (a review's probe)."""
+    obs = np.array([[0.0, 1.0], [0.0, 0.0], [0.0, 0.0], [0.5, 0.5], [1.5, 1.5], [1.0, 2.0]])
+    p = np.array([0.5, 0.0, 0.7])
+    phi_2d, grad_2d, _ = pn.potential(p, obs)
+    # each column on its own (the sum is the definition) and the flat column-major layout
+    phi_sum = sum(pn.potential(p, obs[:, [j]])[0] for j in range(2))
+    assert phi_2d > 0.0 and phi_2d == pytest.approx(phi_sum, rel=1e-15)
+    phi_flat, grad_flat, _ = pn.potential(p, obs.ravel(order="F"))
+    assert phi_flat == phi_2d and np.array_equal(grad_flat, grad_2d)
+    with pytest.raises(ValueError, match=r"\(6, N\), or \(6 N,\) column-major, got \(7,\)"):
+        pn.potential(p, np.zeros(7))
+
+
 # ---------------------------------------------------------------------------------------
 # filter (12)
 # ---------------------------------------------------------------------------------------
