@@ -139,6 +139,8 @@ class ThrustModel:
             raise ValueError(f"mass must be finite and > 0, got {self.mass!r}")
         if not (math.isfinite(self.g) and self.g > 0.0):
             raise ValueError(f"g must be finite and > 0, got {self.g!r}")
+        if not math.isfinite(self.mass * self.g):  # every thrust would normalise to 0
+            raise ValueError(f"mass * g = {self.mass!r} * {self.g!r} overflows")
         if not (0.0 < self.hover_thrust < 1.0):
             raise ValueError(f"hover_thrust must lie in (0, 1), got {self.hover_thrust!r}")
         if self.model not in ("linear", "quadratic"):
@@ -270,6 +272,9 @@ class RateScheduler:
         self._n = 0
 
 
+_FLOAT32_MAX = 3.4028234663852886e38
+
+
 def signing_timestamp(unix_time_s: float) -> int:
     """MAVLink 2 signing timestamp for a Unix time: 10 us units since 2015-01-01 GMT.
 
@@ -281,7 +286,8 @@ def signing_timestamp(unix_time_s: float) -> int:
     Returns
     -------
     int
-        The 48-bit timestamp (clamped at 0 before the epoch).
+        The 48-bit timestamp, clamped to ``[0, 2^48 - 1]`` (0 before the epoch; the top
+        value after about the year 2104).
     """
     ticks = int((unix_time_s - MAVLINK_EPOCH_UNIX_S) * 100_000)
     return min(max(ticks, 0), _SIGNING_TIMESTAMP_MAX)
@@ -459,8 +465,16 @@ class MavlinkOutput:
         return self.scheduler.rate_hz
 
     def time_boot_ms(self, t: float | None = None) -> int:
-        """Milliseconds since construction at monotonic time ``t`` (now), modulo 2^32."""
+        """Milliseconds since construction at monotonic time ``t`` (now), modulo 2^32.
+
+        Raises
+        ------
+        ValueError
+            If ``t`` is not finite.
+        """
         t = self._clock() if t is None else t
+        if not math.isfinite(t):
+            raise ValueError(f"t = {t!r} s must be finite (time_boot_ms)")
         return int((t - self._t0) * 1000.0) & 0xFFFFFFFF
 
     def encode(self, lam: float, w: Sequence[float], *, time_boot_ms: int) -> SendResult:
@@ -483,13 +497,22 @@ class MavlinkOutput:
         Raises
         ------
         ValueError
-            Non-finite ``lam`` or ``w``, wrong length of ``w``.
+            Non-finite ``lam`` or ``w``, wrong length of ``w``, a rate beyond float32 (the
+            message's type), or ``time_boot_ms`` not an integer in ``[0, 2^32 - 1]``.
         ThrustSaturationError
             Thrust out of ``[0, 1]`` with a ``saturation="raise"`` model.
         """
         rates = [float(x) for x in w]
         if len(rates) != 3 or not all(math.isfinite(x) for x in rates):
             raise ValueError(f"w must be 3 finite body rates, got {w!r}")
+        if not all(abs(x) <= _FLOAT32_MAX for x in rates):
+            raise ValueError(f"w = {w!r} rad/s: beyond float32, the message's type")
+        if (
+            isinstance(time_boot_ms, bool)
+            or not isinstance(time_boot_ms, int)
+            or not 0 <= time_boot_ms <= 0xFFFFFFFF
+        ):
+            raise ValueError(f"time_boot_ms = {time_boot_ms!r} must be an integer in [0, 2^32 - 1]")
         thrust = self.thrust_model.normalise(float(lam))
         if thrust.clamped:
             self.thrust_clamped_count += 1

@@ -228,7 +228,7 @@ def quaternion_to_matrix(q: Sequence[float]) -> tuple[float, ...]:
         ``R`` column-major (all NaN for a zero or non-finite quaternion).
     """
     w, x, y, z = (float(v) for v in q)
-    n = math.sqrt(w * w + x * x + y * y + z * z)
+    n = math.hypot(w, x, y, z)  # scaled: no overflow at 1e200, no underflow at 1e-200
     if not (math.isfinite(n) and n > 0.0):
         return (math.nan,) * 9
     w, x, y, z = w / n, x / n, y / n, z / n

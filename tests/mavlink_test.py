@@ -418,10 +418,26 @@ def test_clamped_thrust_counted_by_output_and_sent_as_one():
         out.send(M * G, (0.0, math.inf, 0.0))
     with pytest.raises(ValueError):
         out.send(M * G, (0.0, 0.0))
+    # a review's probes: struct.error / "cannot convert float NaN" instead of a ValueError
+    with pytest.raises(ValueError, match="beyond float32"):
+        out.send(M * G, (1e300, 0.0, 0.0))
+    with pytest.raises(ValueError, match=r"time_boot_ms = -1 must be an integer in \[0, 2\^32"):
+        out.encode(M * G, (0.0, 0.0, 0.0), time_boot_ms=-1)
+    with pytest.raises(ValueError, match="time_boot_ms = 1.5 must be an integer"):
+        out.encode(M * G, (0.0, 0.0, 0.0), time_boot_ms=1.5)
+    with pytest.raises(ValueError, match="t = nan s must be finite"):
+        out.send(M * G, (0.0, 0.0, 0.0), t=math.nan)
 
 
 @pytest.mark.parametrize(
-    "kw", [dict(mass=0.0), dict(hover_thrust=0.0), dict(hover_thrust=1.0), dict(model="cubic")]
+    "kw",
+    [
+        dict(mass=0.0),
+        dict(hover_thrust=0.0),
+        dict(hover_thrust=1.0),
+        dict(model="cubic"),
+        dict(mass=1e200, g=1e200),  # m g = inf: every thrust normalised to 0, unflagged
+    ],
 )
 def test_thrust_model_validation(kw):
     args = dict(mass=M, g=G, hover_thrust=HOVER) | kw

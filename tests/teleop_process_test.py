@@ -717,6 +717,10 @@ def test_quaternion_to_matrix_matches_scipy():
         R = np.array(op.quaternion_to_matrix(q)).reshape(3, 3, order="F")
         ref = Rotation.from_quat([q[1], q[2], q[3], q[0]]).as_matrix()  # scipy: (x, y, z, w)
         np.testing.assert_allclose(R, ref, atol=1e-12)
+        # the same rotation at any scale: the norm neither overflows nor underflows
+        for scale in (1e200, 1e-200):
+            big = np.array(op.quaternion_to_matrix(q * scale)).reshape(3, 3, order="F")
+            np.testing.assert_allclose(big, ref, atol=1e-12)
     assert all(math.isnan(v) for v in op.quaternion_to_matrix((0, 0, 0, 0)))
 
 
