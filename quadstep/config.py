@@ -326,8 +326,13 @@ def parse(data: dict[str, Any], source: str = "<memory>") -> Config:
     Raises
     ------
     ConfigError
-        Naming the table and key that is missing, mistyped or out of range.
+        Naming the table and key that is missing, mistyped or out of range (or that
+        ``data`` is not a table at all).
     """
+    if not isinstance(data, Mapping):  # a str would be "unknown keys ['a', 'b', 'c']"
+        raise ConfigError(
+            f"{source}: a configuration is a table of tables, got {type(data).__name__}"
+        )
     _refuse_unknown(data)
     uav, ctl = _table(data, "uav"), _table(data, "controller")
     tel, mst, psp = _table(data, "teleop"), _table(data, "master"), _table(data, "pspm")
@@ -432,6 +437,8 @@ def check_link(
     def name(key: str) -> str:
         return (names or {}).get(key, f"[link] {key}")
 
+    if not (math.isfinite(haptic_rate_hz) and haptic_rate_hz > 0.0):  # NaN compares false
+        raise ConfigError(f"the haptic rate {haptic_rate_hz} Hz must be finite and > 0")
     for key in _LINK_NUMBERS:
         value = getattr(link, key)
         if not math.isfinite(value):

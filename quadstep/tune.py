@@ -65,6 +65,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import numbers
 import sys
 import tomllib
 from collections.abc import Callable, Mapping, Sequence
@@ -211,7 +212,13 @@ class TuneRequest:
             "--device-damping": self.D_device,
         }
         for option, vector in vectors.items():
+            _require(len(vector) == 3, f"{option} = {vector!r} must have 3 components")
             scalars.update({f"{option}[{i}]": v for i, v in enumerate(vector)})
+        for j, obstacle in enumerate(self.obstacles):
+            _require(
+                len(obstacle) == 3 and len(obstacle[0]) == 3,
+                f"--obstacle {j} = {obstacle!r} must be (position (3), R_IN, R_OUT)",
+            )
         for j, (position, r_in, r_out) in enumerate(self.obstacles):
             scalars.update({f"--obstacle {j}: R_IN": r_in, f"--obstacle {j}: R_OUT": r_out})
             scalars.update({f"--obstacle {j}: position[{i}]": x for i, x in enumerate(position)})
@@ -228,6 +235,10 @@ class TuneRequest:
             "--vp-rate": self.vp_rate_hz,
         }
         for option, value in {**scalars, **positive}.items():
+            _require(
+                isinstance(value, numbers.Real) and not isinstance(value, bool),
+                f"{option} = {value!r} must be a real number",
+            )
             _require(math.isfinite(value), f"{option} = {value} must be finite")
         for option, value in positive.items():
             _require(value > 0.0, f"{option} = {value:g} must be > 0")
@@ -485,11 +496,14 @@ def _interval_polynomials(
     if key not in _INTERVAL_CACHE:
         symbols = conditions.margin_symbols()
         x = symbols[subject]
-        relevant = [
-            mg.expr
-            for mg in _margins()
-            if x in mg.expr.free_symbols and {str(v) for v in mg.expr.free_symbols} <= known
-        ]
+        involving = [mg.expr for mg in _margins() if x in mg.expr.free_symbols]
+        missing = set().union(*({str(v) for v in e.free_symbols} for e in involving)) - known
+        if missing:  # a margin left out would widen the interval (epsbar alone: (0, inf))
+            raise ValueError(
+                f"the derived margins in {subject} also involve {sorted(missing)}: give their "
+                "values"
+            )
+        relevant = involving
         if not relevant:
             raise RuntimeError(f"no derived margin constrains {subject}")
         others = tuple(sorted(known - {subject}))
@@ -503,7 +517,8 @@ def derived_interval(subject: str, values: Mapping[str, float]) -> tuple[float, 
     """Where one parameter satisfies every derived margin, the others fixed.
 
     The margins of :func:`quadstep.symbolic.conditions.derive_margins` that involve
-    ``subject`` (and only parameters in ``values``) are polynomials in it; their positive real
+    ``subject`` (every other parameter in them given in ``values``) are polynomials in it;
+    their positive real
     roots split ``(0, inf)`` into segments, each tested at an interior point.
 
     Parameters
@@ -521,6 +536,9 @@ def derived_interval(subject: str, values: Mapping[str, float]) -> tuple[float, 
 
     Raises
     ------
+    ValueError
+        If ``subject`` is not a margin parameter, a value is not finite and > 0, or a
+        margin in ``subject`` involves a parameter ``values`` does not give.
     RuntimeError
         If the feasible set is not one interval (the derivation changed shape).
 
@@ -533,6 +551,13 @@ def derived_interval(subject: str, values: Mapping[str, float]) -> tuple[float, 
     symbols = conditions.margin_symbols()
     if subject not in symbols:
         raise ValueError(f"{subject!r} is not a margin parameter")
+    for name, value in values.items():
+        if (
+            isinstance(value, bool)
+            or not isinstance(value, numbers.Real)
+            or not (math.isfinite(value) and value > 0.0)
+        ):
+            raise ValueError(f"{name} = {value!r} must be a finite number > 0")
     known = frozenset(n for n in values if n in symbols) | {subject}
     others, functions = _interval_polynomials(subject, known)
     polys = [

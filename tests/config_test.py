@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 import re
 import tomllib
 from pathlib import Path
@@ -144,6 +145,18 @@ def test_mavlink_rate_is_checked_only_where_mavlink_runs():
     slow = dataclasses.replace(link, mavlink_rate_hz=20.0)
     with pytest.raises(ConfigError, match=r"mavlink_rate_hz = 20.0 must be >= 50"):
         check_link(slow, 1000.0, mavlink=True)
+
+
+def test_haptic_rate_and_document_that_are_not_numbers_or_tables_are_named():
+    """A NaN haptic rate passed every comparison with it; a str document was read as the
+    keys 'a', 'b', 'c' and None gave an AttributeError (a review's probes)."""
+    link = parse(_example()).link
+    for rate in (math.nan, 0.0, -1000.0):
+        with pytest.raises(ConfigError, match="the haptic rate .* Hz must be finite and > 0"):
+            check_link(link, rate)
+    for data in ("abc", None, [1, 2]):
+        with pytest.raises(ConfigError, match="a configuration is a table of tables, got"):
+            parse(data)  # type: ignore[arg-type]
 
 
 def test_feedback_must_come_more_often_than_the_master_rehandshakes():

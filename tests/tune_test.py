@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import doctest
 import inspect
 import math
@@ -113,6 +114,11 @@ def test_epsbar_inside_derived_interval_and_bp_raised_when_empty():
 
     # eta = 10, b' = 1: eta^2/(4k') = 25 > 2b' = 2, the derived interval is empty.
     assert tune.derived_interval("epsbar", {"eta": 10.0, "bp": 1.0}) is None
+    # a margin left out widened the interval: epsbar alone was (0, inf) (a review's probe)
+    with pytest.raises(ValueError, match=r"also involve \['bp', 'eta'\]: give their values"):
+        tune.derived_interval("epsbar", {})
+    with pytest.raises(ValueError, match="eta = nan must be a finite number > 0"):
+        tune.derived_interval("epsbar", {"eta": math.nan, "bp": 1.0})
     r = tune.propose_teleop(1.0, 0.12, 1.2, [((3.0, 0.0, -1.0), 0.5, 1.5)])
     assert r.bp > 1.0 and "raised" in r.notes[0] and "is empty" in r.notes[0]
     lo, hi = r.epsbar_interval
@@ -221,6 +227,20 @@ def test_cli_bad_option_exits_2(argv, needle, capsys):
     captured = capsys.readouterr()
     assert needle in captured.err
     assert "Traceback" not in captured.err and captured.out == ""
+
+
+def test_request_fields_of_the_wrong_type_or_length_are_named():
+    """Built in Python (not through the CLI): a str gave a raw TypeError and a 2-vector of B
+    failed later, inside propose."""
+    base = tune.TuneRequest()
+    for changes, needle in (
+        (dict(m="0.5"), "--mass = '0.5' must be a real number"),
+        (dict(B=(1.0, 1.0)), "--master-B = (1.0, 1.0) must have 3 components"),
+        (dict(obstacles=(((0.0, 0.0), 0.5, 1.5),)), "--obstacle 0 = "),
+    ):
+        with pytest.raises(tune.TuneError, match=re.escape(needle)):
+            dataclasses.replace(base, **changes).validate()
+    base.validate()
 
 
 def test_doctests():
