@@ -701,8 +701,9 @@ class CompiledFunction:
         Returns
         -------
         tuple of numpy.ndarray
-            One fresh array per output, shaped ``(rows,)`` for columns and
-            ``(rows, cols)`` otherwise, of :attr:`dtype`.
+            One array per output, shaped ``(rows,)`` for columns and ``(rows, cols)``
+            otherwise, of :attr:`dtype`: views into one buffer allocated for this call
+            (never reused by a later call, so they stay valid).
 
         Raises
         ------
@@ -776,6 +777,10 @@ class CompiledFunction:
         if any(arr.ndim == 0 for arr in arrays):
             bad = next(a.name for arr, a in zip(arrays, info.inputs, strict=True) if arr.ndim == 0)
             raise ValueError(f"{self.name}: batched input {bad!r} needs a leading N axis")
+        lengths = {a.name: arr.shape[0] for arr, a in zip(arrays, info.inputs, strict=True)}
+        if len(set(lengths.values())) > 1:  # name every length: the first may be the odd one
+            listed = ", ".join(f"{k} {v}" for k, v in lengths.items())
+            raise ValueError(f"{self.name}: batched inputs differ in their leading N: {listed}")
         n = arrays[0].shape[0] if arrays else 0
         buf_in = np.empty((n, info.n_in), dtype=self.dtype)
         for arr, a in zip(arrays, info.inputs, strict=True):

@@ -788,6 +788,14 @@ def _column_major(R: Sequence[float] | np.ndarray | None, name: str = "R") -> np
     return arr.ravel(order="F") if arr.shape == (3, 3) else arr
 
 
+_INIT_CAUSES = {  # qs_onboard_init's documented causes of these codes (qs_runtime.h)
+    "QS_ERR_INPUT": "the initial state: x0, xdot0 or R0 not finite, or R0 not orthonormal within "
+    "orthonormality_tol with det R0 > 0",
+    "QS_ERR_NUMERIC": "the VP's derivatives or lambda(0) at the initial state are not "
+    "finite (e.g. x0 on or inside an active obstacle's r_in)",
+}
+
+
 class Onboard:
     """A ``qs_onboard_t`` (the slave/UAV side) with ``qs_onboard_init`` done.
 
@@ -827,6 +835,9 @@ class Onboard:
             message = fw.status_format(status)
             if status == fw.lib.QS_ERR_CONFIG:
                 message += f" ({fw.config_problem(config)})"
+            for code, cause in _INIT_CAUSES.items():  # the step's wording is not init's
+                if status == getattr(fw.lib, code):
+                    message = cause
             raise FirmwareError("qs_onboard_init", status, message)
         ffi = fw.ffi
         self._lib_step = fw.lib.qs_onboard_step

@@ -15,6 +15,8 @@ stale and duplicate packets themselves (firmware_c does, for the onboard side).
 
 from __future__ import annotations
 
+import math
+import numbers
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -60,15 +62,27 @@ class LinkModel:
     blackouts: tuple[tuple[float, float], ...] = field(default_factory=tuple)
 
     def __post_init__(self) -> None:
+        probabilities = ("loss", "burst_enter", "burst_exit", "burst_loss", "duplicate", "reorder")
+        for name in ("delay", "jitter", "reorder_delay", *probabilities):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, numbers.Real):
+                raise ValueError(f"LinkModel.{name} = {value!r} must be a real number")
         for name in ("delay", "jitter", "reorder_delay"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value >= 0.0):
                 raise ValueError(f"LinkModel.{name} = {value} must be finite and >= 0")
-        for name in ("loss", "burst_enter", "burst_exit", "burst_loss", "duplicate", "reorder"):
+        for name in probabilities:
             value = getattr(self, name)
             if not 0.0 <= value <= 1.0:
                 raise ValueError(f"LinkModel.{name} = {value} must be in [0, 1]")
-        for start, end in self.blackouts:
+        for window in self.blackouts:
+            if np.shape(window) != (2,):  # (0.0, 1.0) instead of ((0.0, 1.0),)
+                raise ValueError(
+                    f"LinkModel.blackouts must be (start, end) pairs [s], got {self.blackouts!r}"
+                )
+            start, end = window
+            if not (math.isfinite(start) and math.isfinite(end)):
+                raise ValueError(f"LinkModel blackout ({start}, {end}) must be finite")
             if not end >= start:
                 raise ValueError(f"LinkModel blackout ({start}, {end}) ends before it starts")
 

@@ -172,8 +172,13 @@ def test_size_errors_name_the_argument(toy_lib):
         f(q, A, [1.0, 2.0])
     with pytest.raises(TypeError, match=r"takes 3 inputs \(q, A, s\), got 2"):
         f(q, A)
-    with pytest.raises(ValueError, match=r"batched input 'A' must have shape \(N, 6\)"):
+    with pytest.raises(ValueError, match="differ in their leading N: q 5, A 4, s 5"):
         f.batch(np.zeros((5, 3)), np.zeros((4, 2, 3)), np.zeros(5))
+    # the first input the odd one: it was taken as N and the next one blamed
+    with pytest.raises(ValueError, match="differ in their leading N: q 5, A 4, s 4"):
+        f.batch(np.zeros((5, 3)), np.zeros((4, 2, 3)), np.zeros(4))
+    with pytest.raises(ValueError, match=r"batched input 'A' must have shape \(N, 6\)"):
+        f.batch(np.zeros((5, 3)), np.zeros((5, 2, 2)), np.zeros(5))
     with pytest.raises(ValueError, match="batched input 's' needs a leading N axis"):
         f.batch(np.zeros((5, 3)), np.zeros((5, 2, 3)), 1.0)
     # a column is taken as (3,), (3, 1) or (1, 3) only; no other 2-D shape is reordered

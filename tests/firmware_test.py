@@ -1485,6 +1485,10 @@ def test_init_refuses_bad_initial_state(fw, C, base_cfg):
         st, state = fw.init_status(base_cfg, **kw)
         assert st == r.init_status, (name, st, fw.status_string(st))
         assert bytes(fw.ffi.buffer(state)) == bytes(fw.ffi.sizeof("qs_onboard_t")), name
+        # the wrapper names the initial state, not the step's "safe command output"
+        with pytest.raises(fb.FirmwareError, match="initial state") as info:
+            fw.onboard(base_cfg, **kw)
+        assert "safe command" not in str(info.value), name
 
 
 @pytest.mark.parametrize("yaw", [0.0, 0.3, -2.5, 3.1])

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 from quadstep.sim.network import LinkModel, schedule
@@ -91,7 +93,18 @@ def test_seed_reproducibility():
     assert np.array_equal(a.packet, b.packet) and np.array_equal(a.arrival, b.arrival)
 
 
-@pytest.mark.parametrize("kwargs", [{"delay": -1.0}, {"loss": 1.5}, {"blackouts": ((2.0, 1.0),)}])
-def test_bad_parameters_are_named(kwargs):
-    with pytest.raises(ValueError, match="LinkModel"):
+@pytest.mark.parametrize(
+    ("kwargs", "needle"),
+    [
+        ({"delay": -1.0}, "LinkModel.delay = -1.0 must be finite and >= 0"),
+        ({"loss": 1.5}, r"LinkModel.loss = 1.5 must be in \[0, 1\]"),
+        ({"blackouts": ((2.0, 1.0),)}, "ends before it starts"),
+        # a review's probes: a numpy ufunc TypeError and "cannot unpack non-iterable float"
+        ({"delay": "0.1"}, "LinkModel.delay = '0.1' must be a real number"),
+        ({"blackouts": (0.0, 1.0)}, "LinkModel.blackouts must be .start, end. pairs"),
+        ({"blackouts": ((0.0, math.inf),)}, "must be finite"),
+    ],
+)
+def test_bad_parameters_are_named(kwargs, needle):
+    with pytest.raises(ValueError, match=needle):
         LinkModel(**kwargs)
