@@ -249,11 +249,9 @@ def flat_outputs(outputs: Sequence[np.ndarray]) -> np.ndarray:
 def c_batch(library: Any, name: str, inputs: dict[str, np.ndarray]) -> list[np.ndarray]:
     """The compiled ``name`` (:mod:`quadstep.codegen.bindings`) on a batch of ``inputs``."""
     fn = library.function(name)
-    args = []
-    for arg in fn.input_names:
-        value = np.asarray(inputs[arg], dtype=float)
-        args.append(value)
-    return fn.batch(*args)
+    # as given: the bindings refuse what is not real numbers (a cast here would drop the
+    # imaginary part of a complex input with only a warning)
+    return fn.batch(*(inputs[arg] for arg in fn.input_names))
 
 
 def numpy_twin(name: str, rec: dict[str, Any]) -> Callable[[], Any] | None:

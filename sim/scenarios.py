@@ -456,6 +456,8 @@ def gust_rng(seed: int) -> np.random.Generator:
 
 
 def _seeds(seed: int) -> tuple[np.random.Generator, np.random.Generator, np.random.Generator, int]:
+    if isinstance(seed, bool) or not isinstance(seed, numbers.Integral) or seed < 0:
+        raise ScenarioError(f"seed = {seed!r} must be an integer >= 0")
     up, down, gust, mocap = np.random.SeedSequence(seed).spawn(4)
     return (
         np.random.default_rng(up),

@@ -673,6 +673,13 @@ def test_model_values_the_core_would_misbehave_on_are_refused(make, needle):
     assert needle in str(exc.value)
 
 
+@pytest.mark.parametrize("seed", [-1, 1.5, "0"])
+def test_a_seed_that_is_not_a_nonnegative_integer_is_named(sim, seed):
+    """numpy's "expected non-negative integer" did not say which argument."""
+    with pytest.raises(sc.ScenarioError, match=f"seed = {seed!r} must be an integer >= 0"):
+        sc.run_teleop(CONFIG, _short(duration=0.1), seed=seed, core=sim)
+
+
 @pytest.mark.parametrize("duration", [0.0005, math.inf, math.nan])
 def test_a_run_without_one_control_step_is_refused(sim, duration):
     """0.5 ms rounded to 0 ticks, and the metrics failed on empty arrays (a traceback)."""
