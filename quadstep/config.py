@@ -447,6 +447,12 @@ def check_link(
             raise ConfigError(f"{name(key)} = {value} must be > 0")
     if link.command_timeout_s < 0.0:
         raise ConfigError(f"{name('command_timeout_s')} = {link.command_timeout_s} must be >= 0")
+    if not link.command_timeout_s > 1.0 / link.command_rate_hz:
+        # else every gap between two COMMANDs is a timeout: the flag flickers and q(k) dips
+        raise ConfigError(
+            f"{name('command_timeout_s')} = {link.command_timeout_s:g} s must exceed one command "
+            f"period, 1 / {name('command_rate_hz')} = {1.0 / link.command_rate_hz:g} s"
+        )
     for key in _LINK_ADDRESSES:
         try:
             # a destination needs a port; a listen address may take any free one (0)

@@ -106,6 +106,9 @@ def test_link_key_file_is_relative_to_the_config(tmp_path):
     [
         ("control_rate_hz", 0.0, r"\[link\] control_rate_hz = 0.0 must be > 0"),
         ("command_timeout_s", -1.0, r"\[link\] command_timeout_s = -1.0 must be >= 0"),
+        # 0 (or below one command period) made every gap between two COMMANDs a timeout
+        ("command_timeout_s", 0.0, r"command_timeout_s = 0 s must exceed one command period"),
+        ("command_timeout_s", 0.01, r"= 0.01 s must exceed one command period, 1 / \[link\]"),
         ("feedback_rate_hz", 400.0, r"feedback_rate_hz = 400.0 must not exceed"),
         ("command_rate_hz", 2000.0, r"command_rate_hz = 2000.0 must not exceed the haptic rate"),
         ("hello_period_s", "1", r"\[link\] hello_period_s must be a number"),
