@@ -127,7 +127,10 @@ def _load_config(args: argparse.Namespace) -> Any:
         return None
 
 
-def _fig1_failures(m: dict[str, Any]) -> list[str]:
+def _fig1_failures(m: dict[str, Any], tracking_bound: float | None = None) -> list[str]:
+    """What makes a Fig. 1 run a failure: the paper's claims for it (collision avoidance,
+    passivity, no fault, positive thrust), Theorem 1's hypothesis that (7) holds (no thrust
+    or rate saturation) and the sweep's tracking bound (``tracking_bound``, [m])."""
     bad = []
     clear = m["min_obstacle_clearance_m"]
     if clear is not None and not clear > 0.0:
@@ -141,6 +144,16 @@ def _fig1_failures(m: dict[str, Any]) -> list[str]:
         bad.append(f"{m['onboard_faults']} onboard steps took the fault path")
     if not m["lambda_min_N"] > 0.0:
         bad.append(f"thrust reached {m['lambda_min_N']:.3f} N")
+    if m["law_invalid_steps"]:
+        bad.append(
+            f"(7) did not hold on {m['law_invalid_steps']} of {m['onboard_steps']} onboard steps "
+            "(thrust or body-rate limits saturated: Theorem 1 does not apply)"
+        )
+    if tracking_bound is not None and not m["tracking_max_m"] <= tracking_bound:
+        bad.append(
+            f"tracking: max |x - p| = {m['tracking_max_m']:.4f} m above the bound "
+            f"{tracking_bound:.4f} m (the sweep's bounded_tracking: L1 bound + allowance)"
+        )
     return bad
 
 
@@ -178,7 +191,9 @@ def _run_fig1(args: argparse.Namespace) -> int:
             )
         ]
     )
-    bad = _fig1_failures(m)
+    from .claims import tracking_error_bound
+
+    bad = _fig1_failures(m, tracking_error_bound(config, run.scenario.plant))
     for b in bad:
         print(f"quadstep sim fig1: {b}", file=sys.stderr)
     return 1 if bad else 0
@@ -323,8 +338,9 @@ def _gain_detail(args: argparse.Namespace, exc: Exception) -> str:
     """For an onboard init that refused the gains: check-gains' words for why (the firmware
     names only the condition's index)."""
     from .core import SimError
+    from .scenarios import GainError
 
-    if not (isinstance(exc, SimError) and exc.status == -2):
+    if not (isinstance(exc, SimError) and exc.status == -2) and not isinstance(exc, GainError):
         return ""
     from quadstep.check import gain_failure_detail
 

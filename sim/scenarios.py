@@ -45,6 +45,7 @@ __all__ = [
     "MocapModel",
     "NetworkModel",
     "PlantModel",
+    "GainError",
     "ScenarioError",
     "TeleopRun",
     "TeleopScenario",
@@ -70,6 +71,10 @@ class ScenarioError(ValueError):
     mocap latency its buffer cannot hold, malformed operator segments, ...): the message
     names the field and the bound it breaks.  ``quadstep sim`` reports it with exit status 2.
     """
+
+
+class GainError(ScenarioError):
+    """Gains a run refuses because a derived condition fails (check-gains names which)."""
 
 
 HUMAN_MODES = {"impedance": 0, "damper": 1, "free": 2}
@@ -1122,12 +1127,27 @@ def run_track(
     -------
     TrackRun
         With ``metrics`` (:func:`track_metrics`).
+
+    Raises
+    ------
+    GainError
+        If the gains admit no guaranteed rate of Theorem 1 (V2 not positive definite or
+        V2_dot not negative definite: a derived condition fails; the onboard runtime, which
+        this run does not go through, would refuse them).
+    ScenarioError
+        For a scenario out of range.
     """
     sc = scenario or TrackScenario()
     if sc.trajectory not in TRAJECTORIES:
         raise ScenarioError(
             f"trajectory must be one of {sorted(TRAJECTORIES)}, got {sc.trajectory!r}"
         )
+    from quadstep.symbolic import tracking_lyapunov as tl
+
+    try:  # what the metrics measure against; refused before flying, not after
+        tl.guaranteed_rate(config.m, config.b, config.k, config.gamma, config.alpha, config.eps)
+    except ValueError as exc:
+        raise GainError(f"the gains admit no guaranteed rate of Theorem 1: {exc}") from None
     core = core or load_core(precision)
     t_start = time.perf_counter()
     tick_hz = float(sc.tick_hz)

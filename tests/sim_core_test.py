@@ -505,6 +505,12 @@ def test_cli_track_and_bad_config(tmp_path, capsys):
     gains.write_text(text.replace("b = 2.0 ", "b = 4.0 ", 1).replace("eps = 2.0", "eps = 9.0", 1))
     assert cli.main(["fig1", "--out", str(tmp_path / "z"), "--config", str(gains)]) == 2
     assert "(6) fails: eps = 9 is not below b/m = 8" in capsys.readouterr().err
+    # track flies the controller without the onboard init: the same gains were a ValueError
+    # traceback from its metrics after the run
+    assert cli.main(["track", "--duration", "1", "--config", str(gains)]) == 2
+    err = capsys.readouterr().err
+    assert "no guaranteed rate of Theorem 1" in err and "(6) fails: eps = 9" in err
+    assert "Traceback" not in err
     # a tick rate ([master] rate_hz) the control rate does not divide: exit 2, named, for
     # every teleoperation command (it was a ValueError traceback)
     for rate, needle in (
@@ -560,6 +566,24 @@ def test_cli_refuses_an_unusable_out_before_running(tmp_path, capsys, monkeypatc
     with pytest.raises(AssertionError, match="the run started"):
         cli.main(["fig1", "--out", str(made)])
     assert made.is_dir()
+
+
+def test_fig1_fails_where_theorem_1_does_not_apply_or_tracking_is_unbounded():
+    """A review's probe: gains from `tune --tau-ve 1e-9` saturated every step (lambda at its
+    floor, |x - p| = 2 m) and `sim fig1` exited 0."""
+    ok = {
+        "min_obstacle_clearance_m": 0.6, "passivity_holds": True, "pspm_off": False,
+        "onboard_faults": 0, "lambda_min_N": 4.8, "law_invalid_steps": 0,
+        "onboard_steps": 3000, "tracking_max_m": 0.04,
+    }  # fmt: skip
+    assert cli._fig1_failures(ok, tracking_bound=0.25) == []
+    bad = cli._fig1_failures(ok | {"law_invalid_steps": 3000}, tracking_bound=0.25)
+    assert bad == [
+        "(7) did not hold on 3000 of 3000 onboard steps (thrust or body-rate limits "
+        "saturated: Theorem 1 does not apply)"
+    ]
+    bad = cli._fig1_failures(ok | {"tracking_max_m": 2.04}, tracking_bound=0.2544)
+    assert len(bad) == 1 and "max |x - p| = 2.0400 m above the bound 0.2544 m" in bad[0]
 
 
 def test_clearance_counts_an_inactive_obstacle(sim):
