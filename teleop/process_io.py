@@ -96,6 +96,12 @@ SOCKET_BUFFER_BYTES = 1 << 20  # requested SO_RCVBUF / SO_SNDBUF
 #: queued (and the kernel drops what its buffer cannot hold) instead of stopping the loop.
 RX_PER_TICK = 32
 
+#: Highest rate of a process's own timed loop (the master's haptic loop, the onboard control
+#: loop): 0.1 ms periods, where sleeping to an absolute deadline still keeps time on a
+#: general-purpose OS; above it every tick overran (a review's --rate-hz 1e6 logged
+#: 999 999 overruns in a run reported as fine).
+LOOP_RATE_MAX_HZ = 10_000.0
+
 EXIT_OK = 0
 EXIT_RUNTIME = 1
 EXIT_BAD_INPUT = 2
@@ -935,6 +941,17 @@ def resolve_settings(
             changes["master_peer"] = format_address(args.peer)
             names["master_peer"] = "--peer"
     link = dataclasses.replace(link, **changes)
+    if role == "master":
+        loop_rate = haptic
+        loop_name = "--rate-hz" if args.rate_hz is not None else "[master] rate_hz"
+    else:
+        loop_rate = link.control_rate_hz
+        loop_name = names.get("control_rate_hz", "[link] control_rate_hz")
+    if loop_rate > LOOP_RATE_MAX_HZ:
+        raise SetupError(
+            f"{loop_name} = {loop_rate:g} Hz is above {LOOP_RATE_MAX_HZ:g} Hz, the fastest loop "
+            "this process keeps time for"
+        )
     simulated_plant = role == "onboard" and getattr(args, "plant", "sim") != "none"
     mavlink = role == "onboard" and getattr(args, "mavlink", None) is not None
     try:

@@ -1256,6 +1256,12 @@ def test_keygen_cli(tmp_path, capsys):
         (("master", "--key", "{key}", "--command-rate-hz", "2000"), "--command-rate-hz = 2000"),
         (("master", "--key", "{key}", "--human", "nobody.json"), "not fig1, hold or a readable"),
         (("master", "--key", "{key}", "--rate-hz", "-5"), "must be finite and > 0"),
+        # every tick overran (a review's probe logged 999 999 overruns, exit 0)
+        (("master", "--key", "{key}", "--rate-hz", "1e6"), "--rate-hz = 1e+06 Hz is above 10000"),
+        (
+            ("onboard", "--key", "{key}", "--rate-hz", "20000", "--plant-rate-hz", "20000"),
+            "--rate-hz = 20000 Hz is above 10000 Hz, the fastest loop",
+        ),
         (("onboard", "--key", "{key}", "--seed", "-1"), "--seed: must be >= 0"),
         (
             ("master", "--key", "{key}", "--rate-hz", "100"),
