@@ -254,16 +254,16 @@ def _run_adversarial(args: argparse.Namespace) -> int:
     for name, run in runs.items():
         m = run.metrics
         print(name)
+        # with PSPM off the master still runs PSPM in the shadow (ybar = y(k) is applied):
+        # its counts say what PSPM would have done, not what was applied
+        shadow = " (shadow)" if m["pspm_off"] else ""
         _print(
             [
-                (k, m[k])
-                for k in (
-                    "passivity_min_J",
-                    "passivity_bound_J",
-                    "passivity_holds",
-                    "pspm_projections",
-                    "E_min_J",
-                )
+                ("passivity_min_J", m["passivity_min_J"]),
+                ("passivity_bound_J", m["passivity_bound_J"]),
+                ("passivity_holds", m["passivity_holds"]),
+                (f"pspm_projections{shadow}", m["pspm_projections"]),
+                (f"E_min_J{shadow}", m["E_min_J"]),
             ]
         )
     if not runs["pspm_on"].metrics["passivity_holds"]:

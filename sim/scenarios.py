@@ -930,14 +930,23 @@ def adversarial_scenario(
     Raises
     ------
     ScenarioError
-        If ``push_amplitude`` is negative or not finite, or pushes are asked for with
-        ``push_every`` not above 0.3 s (they would overlap, or never end).
+        If ``push_amplitude`` is negative, not finite or beyond the device's workspace
+        (``q_lim[0]``), or pushes are asked for with ``push_every`` not above 0.3 s (they
+        would overlap, or never end).
     """
     duration = float(changes.get("duration", 10.0))
     if not math.isfinite(duration):  # the pushes are laid out up to it
         raise ScenarioError(f"duration = {duration!r} s must be finite")
     if not (math.isfinite(push_amplitude) and push_amplitude >= 0.0):
         raise ScenarioError(f"push_amplitude = {push_amplitude!r} m must be finite and >= 0")
+    wall = _vec3(changes.get("device", DeviceModel()).q_lim)[0]
+    if push_amplitude > wall:
+        # beyond the wall the intent only presses the stylus into it, with forces (K_h times
+        # the distance) that nothing bounds: at 1e9 m the energies reached 6e19 J
+        raise ScenarioError(
+            f"push_amplitude = {push_amplitude!r} m must be at most the device's workspace "
+            f"half-width north, DeviceModel.q_lim[0] = {wall:g} m"
+        )
     if push_amplitude > 0.0 and not (math.isfinite(push_every) and push_every > _PUSH_S):
         raise ScenarioError(
             f"push_every = {push_every!r} s must be finite and above the push's {_PUSH_S} s"

@@ -643,6 +643,11 @@ def test_scenario_values_out_of_range_are_named(sim, changes, needle):
         (dict(push_amplitude=0.05, push_every=math.nan), "push_every = nan s"),
         (dict(push_amplitude=-0.05), "push_amplitude = -0.05 m must be finite and >= 0"),
         (dict(push_amplitude=math.inf), "push_amplitude = inf m must be finite and >= 0"),
+        (dict(push_amplitude=1e9), "push_amplitude = 1000000000.0 m must be at most the devic"),
+        (
+            dict(push_amplitude=0.05, device=sc.DeviceModel(q_lim=(0.04, 0.06, 0.035))),
+            "DeviceModel.q_lim[0] = 0.04 m",
+        ),
     ],
 )
 def test_adversarial_pushes_that_would_overlap_or_never_end_are_refused(kwargs, needle):
