@@ -674,6 +674,33 @@ class FirmwareLibrary:
             n for n, v in sorted(self.flag_bits.items(), key=lambda kv: kv[1]) if flags & v
         )
 
+    def onboard_init_message(self, status: int, config: OnboardConfig | None = None) -> str:
+        """Why ``qs_onboard_init`` returned ``status``, in init's terms.
+
+        ``qs_status_format`` words ``QS_ERR_INPUT`` and ``QS_ERR_NUMERIC`` for the step
+        ("safe command output"); init's causes are its initial state (qs_runtime.h).
+        ``QS_ERR_CONFIG`` is followed by the failing range check of ``config`` if given.
+
+        Parameters
+        ----------
+        status : int
+            The return value of ``qs_onboard_init``.
+        config : OnboardConfig, optional
+            The configuration it was given.
+
+        Returns
+        -------
+        str
+            The message.
+        """
+        for code, cause in _INIT_CAUSES.items():
+            if status == getattr(self.lib, code):
+                return cause
+        message = self.status_format(status)
+        if status == self.lib.QS_ERR_CONFIG and config is not None:
+            message += f" ({self.config_problem(config)})"
+        return message
+
     def gain_condition(self, code: int) -> int | None:
         """``i`` if ``code == QS_ERR_GAIN(i)``, else ``None``."""
         return -100 - int(code) if int(code) <= -100 else None
@@ -832,13 +859,7 @@ class Onboard:
         self.fw, self.config = fw, config
         status, self.state = fw.init_status(config, x0, xdot0, R0)
         if status != fw.lib.QS_OK:
-            message = fw.status_format(status)
-            if status == fw.lib.QS_ERR_CONFIG:
-                message += f" ({fw.config_problem(config)})"
-            for code, cause in _INIT_CAUSES.items():  # the step's wording is not init's
-                if status == getattr(fw.lib, code):
-                    message = cause
-            raise FirmwareError("qs_onboard_init", status, message)
+            raise FirmwareError("qs_onboard_init", status, fw.onboard_init_message(status, config))
         ffi = fw.ffi
         self._lib_step = fw.lib.qs_onboard_step
         self._lib_cmd = fw.lib.qs_onboard_on_command

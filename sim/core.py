@@ -53,7 +53,7 @@ _CORES: dict[str, SimCore] = {}
 _STATUS = {
     0: "ok",
     -1: "invalid configuration or buffer",
-    -2: "qs_onboard_init refused the configuration",
+    -2: "qs_onboard_init refused the configuration or the initial state",
     -3: "qs_master_init refused the configuration",
     -4: "arrival schedule inconsistent (arrival before send, unsorted or out of range)",
     -5: "the plant or device state became non-finite",
@@ -446,7 +446,7 @@ class SimCore:
         if status != 0:
             detail = ""
             if result["init_status"]:
-                detail = self.firmware.status_format(result["init_status"])
+                detail = self.firmware.onboard_init_message(result["init_status"])
             raise SimError(status, int(result["init_status"]), detail)
         rows = int(result["log_rows_written"])
         channels: dict[str, np.ndarray] = {}

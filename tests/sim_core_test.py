@@ -702,6 +702,17 @@ def test_model_values_the_core_would_misbehave_on_are_refused(make, needle):
     assert needle in str(exc.value)
 
 
+def test_a_start_inside_an_obstacle_is_named_as_the_initial_state(sim):
+    """The step's wording ("a computed value was not finite: safe command output") was
+    reported for an init refusal (a review's probe)."""
+    x_in = tuple(CONFIG.obstacles[0].position)  # the centre: inside r_in
+    with pytest.raises(core.SimError) as exc:
+        sc.run_teleop(CONFIG, _short(duration=0.1, x0=x_in), seed=0, core=sim)
+    text = str(exc.value)
+    assert "initial state" in text and "x0 on or inside an active obstacle's r_in" in text
+    assert "safe command" not in text
+
+
 @pytest.mark.parametrize("seed", [-1, 1.5, "0"])
 def test_a_seed_that_is_not_a_nonnegative_integer_is_named(sim, seed):
     """numpy's "expected non-negative integer" did not say which argument."""
