@@ -10,6 +10,7 @@ of ``check-gains``: 0 every derived condition holds, 1 a derived condition fails
 from __future__ import annotations
 
 import argparse
+import shlex
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -19,6 +20,10 @@ from .argtypes import int_at_least, output_problem
 __all__ = ["main"]
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
+
+
+#: Obstacle columns of the committed generated/qs_vp (QS_MAX_OBSTACLES of the runtime).
+DEFAULT_OBSTACLE_COLUMNS = 4
 
 
 def _check_gains(args: argparse.Namespace) -> int:
@@ -52,9 +57,17 @@ def _generate(args: argparse.Namespace) -> int:
         diff = emit.check(specs, outdir)
         if diff:
             sys.stdout.write(diff)
+            # the command that regenerates this directory, with these options
+            committed = outdir.resolve() == (REPO_ROOT / "generated").resolve()
+            rerun = "quadstep generate" + (
+                "" if committed else f" --out {shlex.quote(str(outdir))}"
+            )
+            if args.obstacles != DEFAULT_OBSTACLE_COLUMNS:
+                rerun += f" --obstacles {args.obstacles}"
             print(
-                f"quadstep generate --check: {outdir} is out of date; run "
-                f"'quadstep generate' and commit",
+                f"quadstep generate --check: {outdir} is out of date, or was generated with "
+                f"other options; '{rerun}' regenerates it"
+                + (" (then commit it)" if committed else ""),
                 file=sys.stderr,
             )
             return 1
@@ -92,7 +105,10 @@ def _parser() -> argparse.ArgumentParser:
     p = sub.add_parser("generate", help="generate C99 into generated/")
     p.add_argument("--out", default=str(REPO_ROOT / "generated"), help="output directory")
     p.add_argument(
-        "--obstacles", type=int_at_least(1), default=4, help="obstacle columns of qs_vp (>= 1)"
+        "--obstacles",
+        type=int_at_least(1),
+        default=DEFAULT_OBSTACLE_COLUMNS,
+        help="obstacle columns of qs_vp (>= 1)",
     )
     p.add_argument("--check", action="store_true", help="fail if the output would change")
     p.set_defaults(func=_generate)

@@ -79,6 +79,18 @@ def test_out_that_cannot_be_the_output_directory_exits_2_before_any_work(tmp_pat
     assert "no such directory" in capsys.readouterr().err
 
 
+def test_generate_check_names_the_command_that_regenerates_that_directory(tmp_path, capsys):
+    """--check of a directory generated with other options said "run 'quadstep generate'",
+    which regenerates generated/ with the default options instead."""
+    out = tmp_path / "gen2"
+    assert cli.main(["generate", "--out", str(out), "--obstacles", "2"]) == 0
+    assert cli.main(["generate", "--check", "--out", str(out), "--obstacles", "2"]) == 0
+    capsys.readouterr()
+    assert cli.main(["generate", "--check", "--out", str(out)]) == 1
+    err = capsys.readouterr().err
+    assert f"'quadstep generate --out {out}' regenerates it" in err and "commit" not in err
+
+
 @pytest.mark.parametrize(
     ("text", "needle"),
     [("[uav]\nm = 1\n", "missing table [controller]"), ("not toml [", "quadstep build: ")],
