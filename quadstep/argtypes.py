@@ -85,7 +85,7 @@ def finite_float(
 SEED = int_at_least(0, " (a NumPy seed)")
 
 
-def output_problem(path: Path, *, is_file: bool = False) -> str | None:
+def output_problem(path: str | os.PathLike[str], *, is_file: bool = False) -> str | None:
     """Why ``--out`` cannot take a command's output (``None`` if it can), before any work.
 
     A directory (``quadstep build``/``generate``, ``sim fig1``/``track``/``adversarial``) is
@@ -94,8 +94,9 @@ def output_problem(path: Path, *, is_file: bool = False) -> str | None:
 
     Parameters
     ----------
-    path : pathlib.Path
-        The output directory, or file with ``is_file``.
+    path : str or path-like
+        The output directory, or file with ``is_file`` (as given: ``""`` is refused, where
+        ``Path("")`` would be the current directory).
     is_file : bool, optional
         ``path`` names a file to write.
 
@@ -104,9 +105,12 @@ def output_problem(path: Path, *, is_file: bool = False) -> str | None:
     str or None
         What is wrong with it.
     """
+    if not os.fspath(path).strip():
+        return "is empty: give a directory" + (" and file name" if is_file else "")
+    path = Path(path)
     directory = path.parent if is_file else path
     if is_file and path.is_dir():
-        return "is a directory; give the name of the JSON file to write"
+        return "is a directory; give the name of the file to write"
     if directory.exists() and not directory.is_dir():
         return f"{directory} exists and is not a directory"
     try:

@@ -48,9 +48,9 @@ def _generate(args: argparse.Namespace) -> int:
     if args.check:  # nothing to create: a directory to compare with
         problem = None if outdir.is_dir() else "no such directory (nothing to check)"
     else:
-        problem = output_problem(outdir)
+        problem = output_problem(args.out)
     if problem:
-        print(f"quadstep generate: --out {outdir}: {problem}", file=sys.stderr)
+        print(f"quadstep generate: --out {args.out}: {problem}", file=sys.stderr)
         return 2
     specs = catalogue(args.obstacles)
     if args.check:
@@ -81,7 +81,7 @@ def _generate(args: argparse.Namespace) -> int:
 def _build(args: argparse.Namespace) -> int:
     from .build import run_build
 
-    problem = output_problem(Path(args.out))
+    problem = output_problem(args.out)
     if problem:
         print(f"quadstep build: --out {args.out}: {problem}", file=sys.stderr)
         return 2

@@ -76,6 +76,7 @@ import numpy as np
 import scipy.optimize
 import sympy as sp
 
+from .argtypes import output_problem
 from .check import CheckReport, format_report, run_checks
 from .config import Config, ConfigError, LinkConfig, parse
 from .symbolic import conditions, potential, teleop_lyapunov, tracking_lyapunov
@@ -1480,6 +1481,11 @@ def run(args: argparse.Namespace) -> int:
         0 every derived condition and cross-check holds, 1 one fails (named), 2 an invalid
         option (named, with its bound) or an unwritable ``--out``.
     """
+    if args.out is not None:  # before the work: the report must not end in a write error
+        problem = output_problem(args.out, is_file=True)
+        if problem:
+            print(f"quadstep tune: --out {args.out}: {problem}", file=sys.stderr)
+            return 2
     try:
         request = request_from_args(args)
         proposal = propose(request, source=args.out or "<quadstep tune>")

@@ -25,7 +25,6 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Sequence
-from pathlib import Path
 from typing import Any
 
 from ..argtypes import SEED, finite_float, int_at_least, output_problem
@@ -320,7 +319,7 @@ def run(args: argparse.Namespace) -> int:
     }
     out = getattr(args, "out", None)
     if out is not None:  # before the run: a run of minutes must not end in a write error
-        problem = output_problem(Path(out), is_file=args.sim_command == "sweep")
+        problem = output_problem(out, is_file=args.sim_command == "sweep")
         if problem:
             print(f"quadstep sim {args.sim_command}: --out {out}: {problem}", file=sys.stderr)
             return 2

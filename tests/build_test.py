@@ -77,6 +77,8 @@ def test_out_that_cannot_be_the_output_directory_exits_2_before_any_work(tmp_pat
         assert needle in capsys.readouterr().err
     assert cli.main(["generate", "--check", "--out", str(tmp_path / "none")]) == 2
     assert "no such directory" in capsys.readouterr().err
+    assert cli.main([command, "--out", ""]) == 2  # Path("") is the current directory
+    assert "--out : is empty: give a directory" in capsys.readouterr().err
 
 
 def test_generate_check_names_the_command_that_regenerates_that_directory(tmp_path, capsys):

@@ -557,6 +557,8 @@ def test_cli_refuses_an_unusable_out_before_running(tmp_path, capsys, monkeypatc
         (["adversarial", "--out", str(a_file)], "exists and is not a directory"),
         (["sweep", "--runs", "1", "--out", str(tmp_path)], "is a directory"),
         (["sweep", "--runs", "1", "--out", str(a_file / "x.json")], "is not a directory"),
+        (["fig1", "--out", ""], "is empty: give a directory"),  # was the current directory
+        (["sweep", "--runs", "1", "--out", " "], "is empty"),
     ):
         assert cli.main(argv) == 2, argv
         err = capsys.readouterr().err

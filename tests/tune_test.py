@@ -243,6 +243,20 @@ def test_request_fields_of_the_wrong_type_or_length_are_named():
     base.validate()
 
 
+def test_unwritable_out_exits_2_before_the_report(tmp_path, capsys):
+    """The whole report was printed before a write error ended the run with exit 2."""
+    a_file = tmp_path / "a_file"
+    a_file.write_text("x")
+    for out, needle in (
+        (str(a_file / "x.toml"), "is not a directory"),
+        (str(tmp_path), "is a directory; give the name of the file to write"),
+        ("", "is empty"),
+    ):
+        assert cli.main(["tune", "--out", out]) == 2
+        captured = capsys.readouterr()
+        assert needle in captured.err and captured.out == "", out
+
+
 def test_doctests():
     result = doctest.testmod(tune, optionflags=doctest.NORMALIZE_WHITESPACE)
     assert result.attempted > 0 and result.failed == 0
