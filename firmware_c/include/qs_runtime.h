@@ -87,8 +87,11 @@ typedef int qs_status;
 #define QS_OK 0
 #define QS_ERR_NULL (-1)          /* a required pointer was NULL */
 #define QS_ERR_CONFIG (-2)        /* a configuration value is out of range (see qs_status_string) */
-#define QS_ERR_INPUT (-3)         /* non-finite input or R not orthonormal: safe command output */
-#define QS_ERR_NUMERIC (-4)       /* a computed value was not finite: safe command output */
+#define QS_ERR_INPUT (-3)         /* an input out of range (not finite, dt outside (0,
+                                     QS_DT_MAX], R not orthonormal): safe command output
+                                     from qs_onboard_step, ignored by the others */
+#define QS_ERR_NUMERIC (-4)       /* a computed value was not finite: safe command output
+                                     from qs_onboard_step, init refused */
 #define QS_ERR_STALE (-5)         /* on_command: sequence number not newer (ignored, counted) */
 /** Gains refused by the derived condition with index i of qs_gain_margins (QS_GAIN_MARGIN_*):
  *  QS_ERR_GAIN(i) = -100 - i.  qs_status_string() names the condition. */

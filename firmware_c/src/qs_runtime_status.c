@@ -55,9 +55,9 @@ const char* qs_status_string(qs_status code)
     return "a configuration value is out of range (see qs_onboard_config_problem / "
            "qs_master_config_problem)";
   case QS_ERR_INPUT:
-    return "non-finite input or R not orthonormal: safe command output";
+    return "an input is not finite or out of range (dt, R not orthonormal)";
   case QS_ERR_NUMERIC:
-    return "a computed value was not finite: safe command output";
+    return "a computed value was not finite";
   case QS_ERR_STALE:
     return "sequence number not newer than the last accepted one: ignored";
   default:
