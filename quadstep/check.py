@@ -330,6 +330,36 @@ def run_checks(config: Config) -> CheckReport:
             )
         )
 
+    rate = config.link.control_rate_hz
+    sampled = None
+    if not not_positive:  # the sampled error system needs positive parameters
+        try:
+            sampled = tracking_lyapunov.sampled_tracking(
+                config.m, config.b, config.k, config.gamma, config.alpha, config.eps, rate
+            )
+        except ArithmeticError as exc:
+            report.warnings.append(f"control sampling at {rate:g} Hz not evaluated: {exc}")
+    if sampled is not None:
+        for axis, radius in (("horizontal", sampled.horizontal), ("vertical", sampled.vertical)):
+            ok = radius < 1.0
+            report.derived.append(
+                CheckRow(
+                    group="control sampling ((4)+(7) held for a step, linearised)",
+                    name=f"{axis} axis at {rate:g} Hz",
+                    formula="spectral radius of the one-step map < 1",
+                    value=f"{radius:.6g} (per step; decay {-math.log(radius) * rate:.4g} 1/s)"
+                    if 0.0 < radius < 1.0
+                    else f"{radius:.6g}",
+                    holds=ok,
+                    margin=1.0 - radius,
+                    message=""
+                    if ok
+                    else f"the {axis} error system sampled at [link] control_rate_hz = {rate:g} "
+                    f"Hz is unstable (spectral radius {radius:.4g} >= 1): lower alpha or gamma, "
+                    "or raise the control rate",
+                )
+            )
+
     trk = tracking_lyapunov.cached()
     report.rate_formula = (
         f"c = 2 lambda_min(P2^-1 Q2), V2 = z'P2 z/2, V2_dot = -z'Q2 z, "

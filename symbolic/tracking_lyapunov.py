@@ -22,11 +22,13 @@ import sympy as sp
 from .calculus import leading_principal_minors, quadratic_form_matrix, time_derivative
 
 __all__ = [
+    "SampledTracking",
     "TrackingLyapunov",
     "cached",
     "derive_tracking_lyapunov",
     "error_system_matrix",
     "guaranteed_rate",
+    "sampled_tracking",
     "DisturbanceResponse",
     "derive_disturbance_response",
 ]
@@ -210,6 +212,93 @@ def guaranteed_rate(m: float, b: float, k: float, gamma: float, alpha: float, ep
         raise ValueError("V2 is not positive definite for these gains: no guaranteed rate")
     eig = scipy.linalg.eigh(Q2, P2, eigvals_only=True)
     return float(2.0 * eig.min())
+
+
+@dataclass(frozen=True)
+class SampledTracking:
+    """The error system (4)+(7) as the onboard runtime samples it (:func:`sampled_tracking`).
+
+    Attributes
+    ----------
+    dt : float
+        Control period [s].
+    horizontal, vertical : float
+        Spectral radius of the one-step map of a horizontal axis (body rates held: the
+        acceleration ramps) and of the vertical axis (thrust held: the acceleration steps).
+    """
+
+    dt: float
+    horizontal: float
+    vertical: float
+
+    @property
+    def radius(self) -> float:
+        """The larger of the two: the sampled loop is stable iff it is below 1."""
+        return max(self.horizontal, self.vertical)
+
+
+def sampled_tracking(
+    m: float, b: float, k: float, gamma: float, alpha: float, eps: float, rate_hz: float
+) -> SampledTracking:
+    """Stability of the error system (4)+(7) sampled at the control rate, as the runtime runs it.
+
+    Theorem 1 is continuous-time: (6) says nothing about the rate.  The runtime evaluates
+    the law at ``t_n`` and holds it for ``dt`` (docs/firmware.md items 3, 6, 7): the body
+    rates ``w`` over the step, and the thrust ``lambda_n`` (the ``lamdot`` of the law takes
+    effect at the next step, ``lambda_(n+1) = lambda_n + lamdot dt``).  Linearised about
+    hover, in ``y = (e, e_dot, e_ddot)`` per axis (``e_ddot`` from (4), the second row of
+    :func:`error_system_matrix` ``A``): the law asks for the jerk ``J y_n``, the last row of
+    ``L A L^-1`` with ``y = L z``.  A horizontal axis accelerates with the tilt, which the held
+    rates turn at a constant rate: the jerk is held, ``y_(n+1) = (exp(N dt) + g J) y_n`` with
+    ``N`` the chain ``e -> e_dot -> e_ddot`` and ``g = (dt^3/6, dt^2/2, dt)``.  The vertical
+    axis accelerates with the held thrust, which steps at the end: ``y_(n+1) = (exp(N dt) +
+    (0, 0, dt) J) y_n``.  Both tend to ``exp(A dt)`` as ``dt -> 0``.  The model is (1)-(2)
+    with ideal body rates (a real rate loop adds lag) and exact measurements.
+
+    Parameters
+    ----------
+    m, b, k, gamma, alpha, eps : float
+        Mass and gains.
+    rate_hz : float
+        Control rate [Hz] (``[link] control_rate_hz``).
+
+    Returns
+    -------
+    SampledTracking
+        The spectral radii (stable iff :attr:`SampledTracking.radius` ``< 1``).
+
+    Raises
+    ------
+    ValueError
+        If a parameter or the rate is not positive and finite.
+    ArithmeticError
+        If the one-step map overflows double precision (gains near its range).
+    """
+    for name, value in (
+        ("m", m), ("b", b), ("k", k), ("gamma", gamma), ("alpha", alpha), ("eps", eps),
+        ("rate_hz", rate_hz),
+    ):  # fmt: skip
+        if not (math.isfinite(value) and value > 0.0):
+            raise ValueError(f"{name} = {value!r} must be positive and finite")
+    dt = 1.0 / rate_hz
+    A = error_system_matrix(m, b, k, gamma, alpha, eps)
+    L = np.vstack([np.eye(3)[:2], A[1]])  # (e, e_dot, v_e) -> (e, e_dot, e_ddot), by (4)
+    with np.errstate(over="ignore", invalid="ignore"):
+        jerk = (L @ A @ np.linalg.inv(L))[2]  # the law's e_dddot as a function of y
+    if not np.all(np.isfinite(jerk)):
+        raise ArithmeticError("the sampled error system overflows double precision")
+    chain = np.diag([1.0, 1.0], 1)  # d/dt (e, e_dot, e_ddot) = (e_dot, e_ddot, jerk)
+    augmented = np.zeros((4, 4))
+    augmented[:3, :3], augmented[2, 3] = chain, 1.0
+    held = scipy.linalg.expm(augmented * dt)  # [[exp(N dt), int_0^dt exp(N s) ds e3], [0, 1]]
+    step, ramp = held[:3, :3], held[:3, 3]
+    horizontal = step + np.outer(ramp, jerk)
+    vertical = step + np.outer([0.0, 0.0, dt], jerk)
+    return SampledTracking(
+        dt,
+        float(max(abs(np.linalg.eigvals(horizontal)))),
+        float(max(abs(np.linalg.eigvals(vertical)))),
+    )
 
 
 @cache

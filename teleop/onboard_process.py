@@ -659,6 +659,34 @@ def _mavlink_output(
     return conn, out
 
 
+def _check_sampled_tracking(config: Config, rate_hz: float) -> None:
+    """Refuse gains whose error system (4)+(7), held for a control step as the runtime runs
+    it, is unstable at ``rate_hz`` (:func:`quadstep.symbolic.tracking_lyapunov.
+    sampled_tracking`; ``--rate-hz`` may differ from the file's ``control_rate_hz``, which
+    ``quadstep check-gains`` checks).  Gains the runtime's init refuses are left to it.
+
+    Raises
+    ------
+    SetupError
+        Naming the axis, its spectral radius and the rate.
+    """
+    from ..symbolic.tracking_lyapunov import sampled_tracking
+
+    try:
+        sampled = sampled_tracking(
+            config.m, config.b, config.k, config.gamma, config.alpha, config.eps, rate_hz
+        )
+    except (ValueError, ArithmeticError):  # a gain init refuses, or out of double's range
+        return
+    for axis, radius in (("horizontal", sampled.horizontal), ("vertical", sampled.vertical)):
+        if not radius < 1.0:
+            raise SetupError(
+                f"the {axis} error system (4)+(7) sampled at {rate_hz:g} Hz is unstable "
+                f"(spectral radius {radius:.4g} >= 1): lower alpha or gamma, or raise the "
+                "control rate"
+            )
+
+
 def main(args: argparse.Namespace, stop: threading.Event | None = None) -> int:
     """Run ``quadstep teleop onboard`` with parsed options (:mod:`quadstep.teleop.cli`).
 
@@ -677,10 +705,13 @@ def main(args: argparse.Namespace, stop: threading.Event | None = None) -> int:
     Raises
     ------
     SetupError
-        Bad input (exit status 2 in the CLI).
+        Bad input (exit status 2 in the CLI), including gains whose error system (4)+(7) is
+        unstable when sampled at the control rate in use (as the master refuses a coupling
+        that is not passive at its rate).
     """
     stop = stop if stop is not None else install_stop_handlers()
     config, link, key, _ = resolve_settings(args, "onboard")
+    _check_sampled_tracking(config, link.control_rate_hz)
     listen = parse_address(link.onboard_listen)
     peer = None if args.peer is None else resolve_peer(listen, args.peer)
     plant_div = int(round(link.plant_rate_hz / link.control_rate_hz))

@@ -105,6 +105,24 @@ def test_rate_beyond_double_precision_is_a_warning():
     assert any("Theorem 1's rate c = 0 1/s is not a positive number" in w for w in report.warnings)
 
 
+def test_gains_unstable_at_the_control_rate_fail_although_theorem_1_holds(tmp_path, capsys):
+    """A review's probe: `tune --tau-ve 1e-9` proposed alpha = 1e9, which every continuous-time
+    condition accepts and no 200 Hz loop can fly.  alpha = 420 is unstable sampled at 200 Hz
+    (tests/sim_core_test.py shows it in the simulation), and stable at 400 Hz."""
+    path = _variant(tmp_path, "alpha = 6.0 ", "alpha = 420.0 ")
+    assert main(["check-gains", str(path)]) == 1
+    out = capsys.readouterr().out
+    assert "[FAILS] control sampling ((4)+(7) held for a step, linearised): horizontal" in out
+    assert "sampled at [link] control_rate_hz = 200 Hz is unstable (spectral radius 1.121" in out
+    assert "[FAILS] Q of (5)" not in out  # the continuous-time conditions hold
+    text = path.read_text().replace("control_rate_hz = 200.0", "control_rate_hz = 400.0", 1)
+    text = text.replace("feedback_rate_hz = 200.0", "feedback_rate_hz = 400.0", 1)
+    faster = tmp_path / "faster.toml"
+    faster.write_text(text)
+    assert main(["check-gains", str(faster)]) == 0
+    assert "[holds] control sampling" in capsys.readouterr().out
+
+
 def test_failing_6_is_named_not_blamed_on_precision(tmp_path, capsys):
     # eps in (b/m, (b + sqrt(b^2 + 4 k m))/(2 m)) = (4, 4.83): P2 > 0 but Q2 is not, so
     # Theorem 1's c would be negative; the derived (6) row is the reason, and the printed

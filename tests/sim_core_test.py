@@ -570,6 +570,39 @@ def test_cli_refuses_an_unusable_out_before_running(tmp_path, capsys, monkeypatc
     assert made.is_dir()
 
 
+def test_sampled_tracking_radius_predicts_the_simulated_loop(sim):
+    """The sampled error system (tracking_lyapunov.sampled_tracking) against the C simulation
+    of the nonlinear UAV under the generated controller, held for each 200 Hz step as the
+    runtime holds it: alpha = 380 (radius 0.991) settles, alpha = 420 (radius 1.12) grows
+    although every continuous-time condition holds; on the vertical axis (no tilt: the
+    linearisation is exact there up to the plant's integration) the growth per step is the
+    predicted radius."""
+    from dataclasses import replace
+
+    from quadstep.symbolic import tracking_lyapunov as tl
+
+    growth = {}
+    for alpha in (380.0, 420.0):
+        cfg = replace(CONFIG, alpha=alpha)
+        gains = (cfg.m, cfg.b, cfg.k, cfg.gamma, cfg.alpha, cfg.eps)
+        assert tl.guaranteed_rate(*gains) > 0.0  # Theorem 1 holds in continuous time
+        radius = tl.sampled_tracking(*gains, 200.0)
+        for axis, offset in ((0, (1e-3, 0.0, 0.0)), (2, (0.0, 0.0, 1e-3))):
+            scenario = sc.TrackScenario(
+                radius=0.0, offset=offset, duration=3.0, tick_hz=2000.0, log_div=10
+            )
+            run = sc.run_track(cfg, scenario, precision="double", core=sim)
+            e = (run.log["x"] - run.log["p"])[:, axis]  # one row per control step
+            growth[alpha, axis] = abs(e[-1]) / 1e-3
+            if alpha == 420.0 and axis == 2:
+                step = np.abs(np.diff(e))  # the growing mode alternates in sign
+                per_step = (step[200] / step[150]) ** (1.0 / 50)
+                assert per_step == pytest.approx(radius.vertical, rel=2e-3)
+        assert (radius.radius < 1.0) == (alpha == 380.0)
+    assert growth[380.0, 0] < 1.0 and growth[380.0, 2] < 1.0
+    assert growth[420.0, 0] > 100.0 and growth[420.0, 2] > 100.0
+
+
 def test_fig1_fails_where_theorem_1_does_not_apply_or_tracking_is_unbounded():
     """A review's probe: gains from `tune --tau-ve 1e-9` saturated every step (lambda at its
     floor, |x - p| = 2 m) and `sim fig1` exited 0."""

@@ -1294,6 +1294,10 @@ def test_keygen_cli(tmp_path, capsys):
             ("onboard", "--key", "{key}", "--listen", "127.0.0.1:0", "--config", "{eps9}"),
             "(6) fails: eps = 9 is not below b/m = 8",
         ),
+        (  # Theorem 1 holds, but the loop sampled at the control rate in use is unstable
+            ("onboard", "--key", "{key}", "--listen", "127.0.0.1:0", "--config", "{alpha420}"),
+            "the horizontal error system (4)+(7) sampled at 200 Hz is unstable (spectral",
+        ),
         (("onboard", "--key", "{short}"), "exactly 32 raw bytes"),
         (
             ("onboard", "--key", "{key}", "--listen", "127.0.0.1:0", "--hover-thrust", "1.5")
@@ -1313,7 +1317,12 @@ def test_cli_bad_input_exits_2_and_names_it(tmp_path, capsys, argv, message):
     eps9 = tmp_path / "eps9.toml"
     text = CONFIG.read_text().replace("b = 2.0 ", "b = 4.0 ", 1)
     eps9.write_text(text.replace("eps = 2.0", "eps = 9.0", 1))
-    argv = tuple(a.format(key=key, short=short, plant1100=plant1100, eps9=eps9) for a in argv)
+    alpha420 = tmp_path / "alpha420.toml"
+    alpha420.write_text(text.replace("alpha = 6.0", "alpha = 420.0", 1))
+    argv = tuple(
+        a.format(key=key, short=short, plant1100=plant1100, eps9=eps9, alpha420=alpha420)
+        for a in argv
+    )
     code, err = _cli(capsys, *argv)
     assert code == 2, err
     assert message in err
