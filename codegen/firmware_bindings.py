@@ -335,6 +335,8 @@ def _real(value: Any, name: str) -> float:
     """A scalar argument or field as a float: a real number, not a bool, a string or
     ``None`` (``float()`` would parse a string, and a bool is no quantity).  Its range is
     the runtime's to check (it names the bound it breaks)."""
+    if isinstance(value, np.ndarray) and value.ndim == 0 and value.dtype.kind in "iuf":
+        value = value.item()  # a 0-d array, as numpy reductions give
     if isinstance(value, bool) or not isinstance(value, numbers.Real):
         raise TypeError(f"{name} must be a real number, got {type(value).__name__} {value!r}")
     return float(value)

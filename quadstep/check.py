@@ -332,19 +332,31 @@ def run_checks(config: Config) -> CheckReport:
 
     rate = config.link.control_rate_hz
     sampled = None
+    group = "control sampling ((4)+(7) held for a step, linearised)"
     if not not_positive:  # the sampled error system needs positive parameters
         try:
             sampled = tracking_lyapunov.sampled_tracking(
                 config.m, config.b, config.k, config.gamma, config.alpha, config.eps, rate
             )
-        except ArithmeticError as exc:
-            report.warnings.append(f"control sampling at {rate:g} Hz not evaluated: {exc}")
+        except (ArithmeticError, ValueError) as exc:  # overflow; expm of an absurd dt
+            report.derived.append(  # not shown to hold: a failure, as Prop. 1's
+                CheckRow(
+                    group=group,
+                    name=f"at {rate:g} Hz",
+                    formula="spectral radius of the one-step map < 1",
+                    value="not evaluable",
+                    holds=False,
+                    margin=float("nan"),
+                    message=f"the error system sampled at {rate:g} Hz could not be evaluated "
+                    f"({exc}): its stability is not shown",
+                )
+            )
     if sampled is not None:
         for axis, radius in (("horizontal", sampled.horizontal), ("vertical", sampled.vertical)):
             ok = radius < 1.0
             report.derived.append(
                 CheckRow(
-                    group="control sampling ((4)+(7) held for a step, linearised)",
+                    group=group,
                     name=f"{axis} axis at {rate:g} Hz",
                     formula="spectral radius of the one-step map < 1",
                     value=f"{radius:.6g} (per step; decay {-math.log(radius) * rate:.4g} 1/s)"
@@ -355,8 +367,10 @@ def run_checks(config: Config) -> CheckReport:
                     message=""
                     if ok
                     else f"the {axis} error system sampled at [link] control_rate_hz = {rate:g} "
-                    f"Hz is unstable (spectral radius {radius:.4g} >= 1): lower alpha or gamma, "
-                    "or raise the control rate",
+                    f"Hz is unstable (spectral radius {radius:.4g} >= 1): "
+                    + tracking_lyapunov.sampled_tracking_advice(
+                        config.alpha, config.k, config.m, rate
+                    ),
                 )
             )
 

@@ -145,8 +145,9 @@ class LinkConfig:
         The master starts a new handshake after this long without an accepted FEEDBACK
         (default 1 s), > 0 (docs/protocol.md: a rebooted onboard computer has no session).
     command_timeout_s : float
-        Onboard ``command_timeout`` (qs_runtime.h, default 0.5 s), >= 0: after this silence
-        q(k) ramps to zero and QS_FLAG_LINK_TIMEOUT is raised.
+        Onboard ``command_timeout`` (qs_runtime.h, default 0.5 s), above one command period
+        ``1 / command_rate_hz``: after this silence q(k) ramps to zero and
+        QS_FLAG_LINK_TIMEOUT is raised.
     command_ramp_s : float
         Onboard ``command_ramp`` (default 1 s), > 0: duration of that ramp.
     """
@@ -445,8 +446,6 @@ def check_link(
             raise ConfigError(f"{name(key)} must be finite, got {value}")
         if key != "command_timeout_s" and not value > 0.0:
             raise ConfigError(f"{name(key)} = {value} must be > 0")
-    if link.command_timeout_s < 0.0:
-        raise ConfigError(f"{name('command_timeout_s')} = {link.command_timeout_s} must be >= 0")
     if not link.command_timeout_s > 1.0 / link.command_rate_hz:
         # else every gap between two COMMANDs is a timeout: the flag flickers and q(k) dips
         raise ConfigError(

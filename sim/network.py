@@ -81,6 +81,8 @@ class LinkModel:
                     f"LinkModel.blackouts must be (start, end) pairs [s], got {self.blackouts!r}"
                 )
             start, end = window
+            if not all(isinstance(v, numbers.Real) and not isinstance(v, bool) for v in window):
+                raise ValueError(f"LinkModel blackout {window!r} must be two real numbers [s]")
             if not (math.isfinite(start) and math.isfinite(end)):
                 raise ValueError(f"LinkModel blackout ({start}, {end}) must be finite")
             if not end >= start:

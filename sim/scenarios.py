@@ -1154,9 +1154,14 @@ def run_track(
     from quadstep.symbolic import tracking_lyapunov as tl
 
     try:  # what the metrics measure against; refused before flying, not after
-        tl.guaranteed_rate(config.m, config.b, config.k, config.gamma, config.alpha, config.eps)
+        c = tl.guaranteed_rate(config.m, config.b, config.k, config.gamma, config.alpha, config.eps)
     except ValueError as exc:
         raise GainError(f"the gains admit no guaranteed rate of Theorem 1: {exc}") from None
+    if not c > 0.0:  # Q2 not positive definite: V2 need not decay, the bound means nothing
+        raise GainError(
+            f"the gains admit no guaranteed rate of Theorem 1: c = {c:.4g} 1/s is not positive "
+            "(V2_dot is not negative definite)"
+        )
     core = core or load_core(precision)
     t_start = time.perf_counter()
     tick_hz = float(sc.tick_hz)

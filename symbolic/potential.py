@@ -88,8 +88,28 @@ def radial_profile(d: sp.Expr, r_in: sp.Expr, r_out: sp.Expr, gain: sp.Expr) -> 
     return gain * sigma**4 / (1 - sigma)
 
 
+class _Profile:
+    """The numeric profile of a dataclass with fields ``d, r_in, r_out, gain, phi_d``."""
+
+    d: sp.Symbol
+    r_in: sp.Symbol
+    r_out: sp.Symbol
+    gain: sp.Symbol
+    phi_d: sp.Expr
+
+    def lambdify_profile(self) -> Callable[..., float]:
+        """Numeric ``phi(d, r_in, r_out, gain)`` of the formula branch."""
+        return sp.lambdify((self.d, self.r_in, self.r_out, self.gain), self.phi_d, "math")
+
+    def lambdify_slope(self) -> Callable[..., float]:
+        """Numeric ``d phi / d d (d, r_in, r_out, gain)`` of the formula branch."""
+        return sp.lambdify(
+            (self.d, self.r_in, self.r_out, self.gain), sp.diff(self.phi_d, self.d), "math"
+        )
+
+
 @dataclass(frozen=True)
-class ObstaclePotential:
+class ObstaclePotential(_Profile):
     """One obstacle's potential and derivatives as SymPy expressions.
 
     Attributes
@@ -169,7 +189,7 @@ class ObstaclePotential:
 
 
 @dataclass(frozen=True)
-class ObstacleProfile:
+class ObstacleProfile(_Profile):
     """phi_o and its gradient alone: what Prop. 1 (17) and the tuner need.
 
     The same symbols and expressions as the fields of the same names of
@@ -205,16 +225,6 @@ class ObstacleProfile:
     phi_d: sp.Expr
     grad_r: sp.Matrix
     grad_formula: sp.Matrix
-
-    def lambdify_profile(self) -> Callable[..., float]:
-        """Numeric ``phi(d, r_in, r_out, gain)`` of the formula branch."""
-        return sp.lambdify((self.d, self.r_in, self.r_out, self.gain), self.phi_d, "math")
-
-    def lambdify_slope(self) -> Callable[..., float]:
-        """Numeric ``d phi / d d (d, r_in, r_out, gain)`` of the formula branch."""
-        return sp.lambdify(
-            (self.d, self.r_in, self.r_out, self.gain), sp.diff(self.phi_d, self.d), "math"
-        )
 
 
 @cache

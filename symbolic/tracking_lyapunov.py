@@ -29,6 +29,7 @@ __all__ = [
     "error_system_matrix",
     "guaranteed_rate",
     "sampled_tracking",
+    "sampled_tracking_advice",
     "DisturbanceResponse",
     "derive_disturbance_response",
 ]
@@ -253,7 +254,9 @@ def sampled_tracking(
     ``N`` the chain ``e -> e_dot -> e_ddot`` and ``g = (dt^3/6, dt^2/2, dt)``.  The vertical
     axis accelerates with the held thrust, which steps at the end: ``y_(n+1) = (exp(N dt) +
     (0, 0, dt) J) y_n``.  Both tend to ``exp(A dt)`` as ``dt -> 0``.  The model is (1)-(2)
-    with ideal body rates (a real rate loop adds lag) and exact measurements.
+    with ideal body rates (a real rate loop adds lag) and exact measurements; the maps are
+    the homogeneous part (a reference with jerk adds a forcing term that does not depend on
+    the state, so the spectral radii are the same).
 
     Parameters
     ----------
@@ -298,6 +301,33 @@ def sampled_tracking(
         dt,
         float(max(abs(np.linalg.eigvals(horizontal)))),
         float(max(abs(np.linalg.eigvals(vertical)))),
+    )
+
+
+def sampled_tracking_advice(alpha: float, k: float, m: float, rate_hz: float) -> str:
+    """What to change when :func:`sampled_tracking` finds the sampled loop unstable.
+
+    The usual cause is the decay ``alpha`` of (7): held for a step it behaves as forward
+    Euler, stable only for ``alpha dt < 2`` when it is the fastest pole (the example at
+    200 Hz turns unstable near ``alpha = 400``); a stiff ``k`` (``sqrt(k/m) dt``) is the
+    other.  Lowering ``gamma`` does not help there.
+
+    Parameters
+    ----------
+    alpha, k, m : float
+        Gains and mass.
+    rate_hz : float
+        Control rate [Hz].
+
+    Returns
+    -------
+    str
+        The advice, with ``alpha dt`` and ``sqrt(k/m) dt``.
+    """
+    dt = 1.0 / rate_hz
+    return (
+        f"raise the control rate or slow the law: alpha dt = {alpha * dt:.3g} (a decay held "
+        f"for a step needs alpha dt < 2), sqrt(k/m) dt = {math.sqrt(k / m) * dt:.3g}"
     )
 
 

@@ -31,6 +31,7 @@ setpoint stream; PX4 itself leaves offboard mode only below about 2 Hz).
 from __future__ import annotations
 
 import math
+import numbers
 import socket
 import time
 from collections.abc import Callable, Sequence
@@ -509,7 +510,7 @@ class MavlinkOutput:
             raise ValueError(f"w = {w!r} rad/s: beyond float32, the message's type")
         if (
             isinstance(time_boot_ms, bool)
-            or not isinstance(time_boot_ms, int)
+            or not isinstance(time_boot_ms, numbers.Integral)
             or not 0 <= time_boot_ms <= 0xFFFFFFFF
         ):
             raise ValueError(f"time_boot_ms = {time_boot_ms!r} must be an integer in [0, 2^32 - 1]")

@@ -670,20 +670,22 @@ def _check_sampled_tracking(config: Config, rate_hz: float) -> None:
     SetupError
         Naming the axis, its spectral radius and the rate.
     """
-    from ..symbolic.tracking_lyapunov import sampled_tracking
+    from ..symbolic.tracking_lyapunov import sampled_tracking, sampled_tracking_advice
 
     try:
         sampled = sampled_tracking(
             config.m, config.b, config.k, config.gamma, config.alpha, config.eps, rate_hz
         )
-    except (ValueError, ArithmeticError):  # a gain init refuses, or out of double's range
+    except ValueError:  # a gain init refuses (with check-gains' words)
         return
+    except ArithmeticError as exc:  # not shown stable: refused, as check-gains fails it
+        raise SetupError(f"the error system sampled at {rate_hz:g} Hz: {exc}") from None
     for axis, radius in (("horizontal", sampled.horizontal), ("vertical", sampled.vertical)):
         if not radius < 1.0:
             raise SetupError(
                 f"the {axis} error system (4)+(7) sampled at {rate_hz:g} Hz is unstable "
-                f"(spectral radius {radius:.4g} >= 1): lower alpha or gamma, or raise the "
-                "control rate"
+                f"(spectral radius {radius:.4g} >= 1): "
+                + sampled_tracking_advice(config.alpha, config.k, config.m, rate_hz)
             )
 
 
@@ -706,12 +708,17 @@ def main(args: argparse.Namespace, stop: threading.Event | None = None) -> int:
     ------
     SetupError
         Bad input (exit status 2 in the CLI), including gains whose error system (4)+(7) is
-        unstable when sampled at the control rate in use (as the master refuses a coupling
-        that is not passive at its rate).
+        unstable when sampled at the rate the law is held at (the control rate, or the
+        MAVLink setpoint rate when an autopilot flies), as the master refuses a coupling that
+        is not passive at its rate.
     """
     stop = stop if stop is not None else install_stop_handlers()
     config, link, key, _ = resolve_settings(args, "onboard")
-    _check_sampled_tracking(config, link.control_rate_hz)
+    # the rate the law is held at: the autopilot holds each MAVLink setpoint until the next
+    hold_rate = link.control_rate_hz
+    if args.plant == "none" and args.mavlink is not None:
+        hold_rate = min(hold_rate, link.mavlink_rate_hz)
+    _check_sampled_tracking(config, hold_rate)
     listen = parse_address(link.onboard_listen)
     peer = None if args.peer is None else resolve_peer(listen, args.peer)
     plant_div = int(round(link.plant_rate_hz / link.control_rate_hz))

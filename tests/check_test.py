@@ -123,6 +123,16 @@ def test_gains_unstable_at_the_control_rate_fail_although_theorem_1_holds(tmp_pa
     assert "[holds] control sampling" in capsys.readouterr().out
 
 
+def test_sampled_check_that_cannot_be_evaluated_fails(tmp_path, capsys):
+    """m = 1e-300 overflows the one-step map: that was a warning and exit 0 (not shown stable
+    is no pass, as for Prop. 1)."""
+    path = _variant(tmp_path, "\nm = 0.5 ", "\nm = 1e-300 ")
+    assert main(["check-gains", str(path)]) == 1
+    out = capsys.readouterr().out
+    assert "[FAILS] control sampling ((4)+(7) held for a step, linearised): at 200 Hz" in out
+    assert "could not be evaluated (the sampled error system overflows" in out
+
+
 def test_failing_6_is_named_not_blamed_on_precision(tmp_path, capsys):
     # eps in (b/m, (b + sqrt(b^2 + 4 k m))/(2 m)) = (4, 4.83): P2 > 0 but Q2 is not, so
     # Theorem 1's c would be negative; the derived (6) row is the reason, and the printed

@@ -105,7 +105,7 @@ def test_link_key_file_is_relative_to_the_config(tmp_path):
     ("key", "value", "message"),
     [
         ("control_rate_hz", 0.0, r"\[link\] control_rate_hz = 0.0 must be > 0"),
-        ("command_timeout_s", -1.0, r"\[link\] command_timeout_s = -1.0 must be >= 0"),
+        ("command_timeout_s", -1.0, r"\[link\] command_timeout_s = -1 s must exceed one"),
         # 0 (or below one command period) made every gap between two COMMANDs a timeout
         ("command_timeout_s", 0.0, r"command_timeout_s = 0 s must exceed one command period"),
         ("command_timeout_s", 0.01, r"= 0.01 s must exceed one command period, 1 / \[link\]"),

@@ -511,6 +511,13 @@ def test_cli_track_and_bad_config(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "no guaranteed rate of Theorem 1" in err and "(6) fails: eps = 9" in err
     assert "Traceback" not in err
+    # P2 > 0 but Q2 not (eps between b/m and the P bound): c < 0, and the run's "bound" was
+    # met by any decay at all
+    q2 = tmp_path / "eps45.toml"
+    q2.write_text(text.replace("eps = 2.0", "eps = 4.5", 1))
+    assert cli.main(["track", "--duration", "1", "--config", str(q2)]) == 2
+    err = capsys.readouterr().err
+    assert "c = -2.047 1/s is not positive" in err and "(6) fails: eps = 4.5" in err
     # a tick rate ([master] rate_hz) the control rate does not divide: exit 2, named, for
     # every teleoperation command (it was a ValueError traceback)
     for rate, needle in (

@@ -1296,7 +1296,13 @@ def test_keygen_cli(tmp_path, capsys):
         ),
         (  # Theorem 1 holds, but the loop sampled at the control rate in use is unstable
             ("onboard", "--key", "{key}", "--listen", "127.0.0.1:0", "--config", "{alpha420}"),
-            "the horizontal error system (4)+(7) sampled at 200 Hz is unstable (spectral",
+            "the horizontal error system (4)+(7) sampled at 200 Hz is unstable (spectral "
+            "radius 1.121 >= 1): raise the control rate or slow the law: alpha dt = 2.1",
+        ),
+        (  # stable at 200 Hz; an autopilot holds each setpoint for the 50 Hz MAVLink period
+            ("onboard", "--key", "{key}", "--plant", "none", "--config", "{alpha150}")
+            + ("--mavlink", "udpin:127.0.0.1:0", "--mavlink-rate-hz", "50"),
+            "sampled at 50 Hz is unstable",
         ),
         (("onboard", "--key", "{short}"), "exactly 32 raw bytes"),
         (
@@ -1317,12 +1323,17 @@ def test_cli_bad_input_exits_2_and_names_it(tmp_path, capsys, argv, message):
     eps9 = tmp_path / "eps9.toml"
     text = CONFIG.read_text().replace("b = 2.0 ", "b = 4.0 ", 1)
     eps9.write_text(text.replace("eps = 2.0", "eps = 9.0", 1))
-    alpha420 = tmp_path / "alpha420.toml"
-    alpha420.write_text(text.replace("alpha = 6.0", "alpha = 420.0", 1))
+    alpha = {}  # the example with alpha alone changed
+    for value in (150, 420):
+        alpha[value] = tmp_path / f"alpha{value}.toml"
+        alpha[value].write_text(CONFIG.read_text().replace("alpha = 6.0", f"alpha = {value}.0", 1))
     argv = tuple(
-        a.format(key=key, short=short, plant1100=plant1100, eps9=eps9, alpha420=alpha420)
+        a.format(
+            key=key, short=short, plant1100=plant1100, eps9=eps9, alpha420=alpha[420],
+            alpha150=alpha[150],
+        )
         for a in argv
-    )
+    )  # fmt: skip
     code, err = _cli(capsys, *argv)
     assert code == 2, err
     assert message in err
