@@ -498,7 +498,9 @@ class Onboard(_Endpoint):
             if self.answered is not None and self.answered[0] == packet.nonce_m:
                 nonce = self.answered[1]
             else:
-                nonce = secrets.token_bytes(NONCE_BYTES) if nonce_o is None else bytes(nonce_o)
+                nonce = secrets.token_bytes(NONCE_BYTES) if nonce_o is None else nonce_o
+                _check_nonce(nonce)  # before it becomes the answered one
+                nonce = bytes(nonce)
                 self.answered = (packet.nonce_m, nonce)
             reply = encode_hello_ack(self.key, packet.nonce_m, nonce)
             sid = session_id(self.key, packet.nonce_m, nonce)

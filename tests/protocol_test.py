@@ -596,6 +596,14 @@ def test_sender_refuses_what_it_cannot_send_before_using_a_sequence_number():
     with pytest.raises(ValueError, match="nonce must be"):
         m.hello(b"short")
     assert m.pending_nonce == pending
+    # the onboard side's test nonce_o: a short one became the answered one, and a genuine
+    # copy of the same HELLO raised from then on
+    m2, o2 = proto.Master(KEY), proto.Onboard(KEY)
+    hello = m2.hello()
+    with pytest.raises(ValueError, match="nonce must be"):
+        o2.receive(hello, b"short")
+    assert o2.answered is None
+    assert m2.receive(o2.receive(hello).reply).reason == proto.Reason.OK
 
 
 def test_window_large_jump_and_u64_edge():

@@ -311,6 +311,11 @@ static int send_data(qs_link_endpoint_t* e, uint8_t* buf, size_t cap, unsigned t
   unsigned i;
   if (!e || !buf || !v || cap < QS_LINK_COMMAND_SIZE) return QS_LINK_E_ARG;
   if (!e->has_session || e->tx_seq == UINT64_MAX) return QS_LINK_E_STATE;
+  /* Refused before a sequence number is used: the receiver drops a non-finite value as
+   * malformed (x - x is NaN for an infinite or NaN x). */
+  for (i = 0; i < 3u; ++i) {
+    if (!(v[i] - v[i] == 0.0)) return QS_LINK_E_ARG;
+  }
   memset(&p, 0, sizeof p);
   p.type = type;
   p.status = status;

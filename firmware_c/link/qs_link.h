@@ -66,7 +66,8 @@ typedef int qs_link_reason;
 #define QS_LINK_E_UNSOLICITED 12 /* HELLO_ACK that answers no pending HELLO of this master */
 #define QS_LINK_REASON_COUNT 13
 /* API errors (not packet verdicts, never counted). */
-#define QS_LINK_E_ARG (-1)   /* NULL pointer or buffer too small */
+#define QS_LINK_E_ARG (-1)   /* NULL pointer, buffer too small, or a value not sent (a
+                                non-finite q or y, a status bit outside the mask) */
 #define QS_LINK_E_STATE (-2) /* no session to send in, or sequence numbers exhausted */
 #define QS_LINK_E_CRYPTO (-3) /* libsodium failed (sodium_init) */
 
@@ -154,7 +155,9 @@ int qs_link_onboard_receive(qs_link_endpoint_t* e, const uint8_t* pkt, size_t le
                             const uint8_t* nonce_o, qs_link_packet_t* out, uint8_t* reply,
                             size_t reply_cap, size_t* reply_len);
 /** Onboard: FEEDBACK y(k) with the status word in the current session (seq = ++tx_seq).
- *  status: the step's flags & QS_LINK_STATUS_MASK (another bit: QS_LINK_E_ARG). */
+ *  status: the step's flags & QS_LINK_STATUS_MASK (another bit: QS_LINK_E_ARG).  A
+ *  non-finite y: QS_LINK_E_ARG, no sequence number used (the receiver would drop it as
+ *  malformed). */
 int qs_link_onboard_feedback(qs_link_endpoint_t* e, uint8_t* buf, size_t cap,
                              uint64_t t_send_ns, uint64_t t_echo_ns, uint32_t status,
                              const double y[3]);
@@ -167,7 +170,8 @@ int qs_link_master_hello(qs_link_endpoint_t* e, uint8_t* buf, size_t cap,
  *  pending nonce_m makes its session current (fresh window, tx_seq 0). */
 int qs_link_master_receive(qs_link_endpoint_t* e, const uint8_t* pkt, size_t len,
                            qs_link_packet_t* out);
-/** Master: COMMAND q(k) in the current session (seq = ++tx_seq). */
+/** Master: COMMAND q(k) in the current session (seq = ++tx_seq).  A non-finite q:
+ *  QS_LINK_E_ARG, no sequence number used (the receiver would drop it as malformed). */
 int qs_link_master_command(qs_link_endpoint_t* e, uint8_t* buf, size_t cap, uint64_t t_send_ns,
                            uint64_t t_echo_ns, const double q[3]);
 

@@ -1,5 +1,6 @@
 /* test_link.c -- unit tests of qs_link (make test).  The cross-language vectors are checked
  * by tests/protocol_test.py through qs_link_cli. */
+#include <math.h>
 #include <stdio.h>
 #include <string.h>
 
@@ -58,6 +59,17 @@ int main(void) {
   CHECK(handshake(&m, &o, nm));
   CHECK(m.has_session && o.has_session && m.session_id == o.session_id);
   sid1 = m.session_id;
+
+  /* A non-finite q or y is refused before a sequence number is used (the receiver would
+   * drop it as malformed; the Python sender refuses it too). */
+  {
+    const double nan_q[3] = {0.0, NAN, 0.0};
+    const double inf_y[3] = {HUGE_VAL, 0.0, 0.0};
+    const uint64_t seq_m = m.tx_seq, seq_o = o.tx_seq;
+    CHECK(qs_link_master_command(&m, pkt, sizeof pkt, 1, 0, nan_q) == QS_LINK_E_ARG);
+    CHECK(qs_link_onboard_feedback(&o, fb, sizeof fb, 1, 0, 0u, inf_y) == QS_LINK_E_ARG);
+    CHECK(m.tx_seq == seq_m && o.tx_seq == seq_o);
+  }
 
   /* Round trip of COMMAND and FEEDBACK. */
   n = qs_link_master_command(&m, pkt, sizeof pkt, 123456789u, 42u, q);
