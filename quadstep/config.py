@@ -145,7 +145,8 @@ class LinkConfig:
         The master starts a new handshake after this long without an accepted FEEDBACK
         (default 1 s), > 0 (docs/protocol.md: a rebooted onboard computer has no session).
     command_timeout_s : float
-        Onboard ``command_timeout`` (qs_runtime.h, default 0.5 s), above one command period
+        Onboard ``command_timeout`` (qs_runtime.h; this table's default 0.5 s), above one
+        command period
         ``1 / command_rate_hz``: after this silence q(k) ramps to zero and
         QS_FLAG_LINK_TIMEOUT is raised.
     command_ramp_s : float

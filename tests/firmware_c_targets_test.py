@@ -120,3 +120,31 @@ def test_size_flash_ram_and_stack_within_budget(tmp_path: Path):
             capture_output=True, text=True, timeout=60,
         )  # fmt: skip
         assert proc.returncode == 1 and "lists no code of qs_runtime_" in proc.stdout, proc
+
+
+def test_quoted_state_sizes_are_the_cortex_m4_sizeof(tmp_path: Path):
+    """README and qs_runtime.h quote sizeof(qs_onboard_t) and of its scratch on the target;
+    a field added to the state (cmd_limited) moved them and the text stayed behind."""
+    _require_tools()
+    probe = tmp_path / "sizes.c"
+    probe.write_text(
+        '#include "qs_runtime.h"\n'
+        "char size_state[sizeof(qs_onboard_t)];\n"
+        "char size_work[sizeof(((qs_onboard_t*)0)->work)];\n"
+    )
+    obj = tmp_path / "sizes.o"
+    cc = ["arm-none-eabi-gcc", "-std=c99", "-mcpu=cortex-m4", "-mthumb", "-mfloat-abi=hard"]
+    include = [f"-I{FIRMWARE / 'include'}", f"-I{FIRMWARE.parent / 'generated'}"]
+    subprocess.run(
+        [*cc, "-mfpu=fpv4-sp-d16", *include, "-c", str(probe), "-o", str(obj)],
+        check=True, timeout=60,
+    )  # fmt: skip
+    nm = subprocess.run(
+        ["arm-none-eabi-nm", "-S", str(obj)], capture_output=True, text=True, check=True
+    ).stdout
+    sizes = {p[3]: int(p[1], 16) for p in (line.split() for line in nm.splitlines()) if len(p) == 4}
+    state, work = sizes["size_state"], sizes["size_work"]
+    header = (FIRMWARE / "include" / "qs_runtime.h").read_text()
+    readme = (FIRMWARE.parent / "README.md").read_text()
+    assert f"{work} B of the {state} B of" in " ".join(header.split()), (state, work)
+    assert f"`qs_onboard_t` is {state} B including the step's scratch" in " ".join(readme.split())

@@ -31,10 +31,12 @@
  * runtime calls the generated functions through their _direct entry points (one pointer per
  * argument: no pointer or work arrays); the obstacle sums, the VP evaluation and the step's
  * working copy of the state are not on the stack: they live in the caller-owned qs_onboard_t
- * (its `work` member: scratch without meaning between calls, 304 B of the 864 B of
+ * (its `work` member: scratch without meaning between calls, 304 B of the 872 B of
  * qs_onboard_t on the Cortex-M4F).
  *
- * Include path: include/ for this header; the runtime's sources also need generated/.
+ * Include path: include/ for this header; the runtime's sources also need generated/, as
+ * does a caller that names a gain condition by its index macro (QS_GAIN_MARGIN_*, in the
+ * generated qs_gain_margins_f32.h or qs_gain_margins.h).
  */
 #ifndef QS_RUNTIME_H
 #define QS_RUNTIME_H
@@ -89,9 +91,12 @@ typedef int qs_status;
 #define QS_ERR_CONFIG (-2)        /* a configuration value is out of range (see qs_status_string) */
 #define QS_ERR_INPUT (-3)         /* an input out of range (not finite, dt outside (0,
                                      QS_DT_MAX], R not orthonormal): safe command output
-                                     from qs_onboard_step, ignored by the others */
+                                     from qs_onboard_step, init refused (s zeroed), the
+                                     others ignore it (see each function) */
 #define QS_ERR_NUMERIC (-4)       /* a computed value was not finite: safe command output
-                                     from qs_onboard_step, init refused */
+                                     from qs_onboard_step, init refused, tau = 0 from
+                                     qs_master_step, feedback ignored by
+                                     qs_master_on_feedback (see each function) */
 #define QS_ERR_STALE (-5)         /* on_command: sequence number not newer (ignored, counted) */
 /** Gains refused by the derived condition with index i of qs_gain_margins (QS_GAIN_MARGIN_*):
  *  QS_ERR_GAIN(i) = -100 - i.  qs_status_string() names the condition. */
@@ -111,9 +116,13 @@ typedef int qs_status;
 #define QS_FLAG_VP_SUBSTEPPED     (1u << 6)  /* the VP step was split near an obstacle */
 #define QS_FLAG_VP_STEP_LIMITED   (1u << 7)  /* a VP (sub-)step was longer than
                                                vp_step_fraction times the clearance to the
-                                               nearest r_in: its displacement was limited */
+                                               nearest r_in: its displacement was limited; or
+                                               the move was checked within rounding of r_in
+                                               (docs/firmware.md item 5: with
+                                               vp_step_fraction near 1, on every step) */
 #define QS_FLAG_FAULT_INPUT       (1u << 8)  /* non-finite x, xdot, R or dt, or dt not in
-                                               (0, QS_DT_MAX] */
+                                               (0, QS_DT_MAX]; a NULL pointer or a state
+                                               never initialised */
 #define QS_FLAG_FAULT_ATTITUDE    (1u << 9)  /* R not orthonormal within orthonormality_tol */
 #define QS_FLAG_FAULT_NUMERIC     (1u << 10) /* a computed value was not finite */
 #define QS_FLAG_MAILBOX_BUSY      (1u << 11) /* command mailbox kept changing: previous command
@@ -258,7 +267,8 @@ typedef struct {
   uint32_t flags;    /* flags of the last step (after init: LAMBDA_FLOOR / THRUST_SATURATED
                         if lambda(0) was clamped) */
   uint32_t steps;    /* qs_onboard_step calls that completed without fault */
-  uint32_t faults;   /* qs_onboard_step calls that returned a safe command */
+  uint32_t faults;   /* qs_onboard_step calls that took the fault path (item 8; a NULL
+                        pointer or a state never initialised leaves s untouched) */
   qs_command_mailbox_t mailbox;
   /* Reader's copy of the last command read consistently from the mailbox (control loop
    * only); used again when the mailbox is busy (QS_FLAG_MAILBOX_BUSY). */
@@ -386,7 +396,7 @@ qs_status qs_onboard_set_yaw_rate(qs_onboard_t* s, qs_real w3);
  *  so it is aged from that step instead (counted in s->stamps_ahead).
  *  Uses s->work as scratch.
  *  NULL s, x, xdot or R: QS_ERR_NULL; out (if not NULL) gets the safe command (all zeros if
- *  s is NULL) and s is not touched.  NULL out: QS_ERR_NULL, nothing done (the clock does
+ *  s is NULL) with flags = QS_FLAG_FAULT_INPUT, and s is not touched.  NULL out: QS_ERR_NULL, nothing done (the clock does
  *  not advance).  A zeroed state (its init failed, or a zero-initialised s never initialised;
  *  recognised by m = 0, which init refuses): QS_ERR_CONFIG, out gets all zeros with
  *  flags = QS_FLAG_FAULT_INPUT, s is not touched.  Otherwise out is always
