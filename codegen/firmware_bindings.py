@@ -335,6 +335,8 @@ def _real(value: Any, name: str) -> float:
     """A scalar argument or field as a float: a real number, not a bool, a string or
     ``None`` (``float()`` would parse a string, and a bool is no quantity).  Its range is
     the runtime's to check (it names the bound it breaks)."""
+    if type(value) is float:  # the common case first: the ABC check below costs ~0.6 us
+        return value
     if isinstance(value, np.ndarray) and value.ndim == 0 and value.dtype.kind in "iuf":
         value = value.item()  # a 0-d array, as numpy reductions give
     if isinstance(value, bool) or not isinstance(value, numbers.Real):
@@ -345,6 +347,8 @@ def _real(value: Any, name: str) -> float:
 def _integer(value: Any, name: str, lo: int, hi: int, bound: str = "its C type") -> int:
     """An integer argument or field in ``[lo, hi]`` (``bound``: the C type's range):
     ``int()`` would truncate 2.9 to 2 and parse "8"."""
+    if type(value) is int and lo <= value <= hi:  # the common case, without the ABC check
+        return value
     if isinstance(value, bool) or not isinstance(value, numbers.Integral):
         raise TypeError(f"{name} must be an integer, got {type(value).__name__} {value!r}")
     if not lo <= int(value) <= hi:
