@@ -38,7 +38,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from quadstep.argtypes import SEED, finite_float
+from quadstep.argtypes import SEED, finite_float, int_at_least
 from quadstep.config import parse_address
 
 from .process_io import (
@@ -63,6 +63,14 @@ DEFAULT_CONFIG = REPO_ROOT / "examples" / "hummingbird.toml"
 
 _positive_float = finite_float(0.0, strict=True)
 _nonnegative_float = finite_float(0.0)
+_priority_at_least_1 = int_at_least(1)
+
+
+def _realtime_priority(text: str) -> int:
+    value = _priority_at_least_1(text)
+    if value > 99:
+        raise argparse.ArgumentTypeError(f"must be <= 99 (SCHED_FIFO priorities), got {value}")
+    return value
 
 
 def _address(text: str) -> tuple[str, int]:
@@ -109,6 +117,13 @@ def _common(p: argparse.ArgumentParser) -> None:
         "--quiet",
         action="store_true",
         help="no summary line after a clean run (the readiness line and errors still print)",
+    )
+    p.add_argument(
+        "--realtime-priority",
+        type=_realtime_priority,
+        default=None,
+        help="run the loop under SCHED_FIFO at this priority (1-99; needs root or "
+        "CAP_SYS_NICE), as a deployed control or haptic loop runs",
     )
 
 

@@ -66,6 +66,7 @@ from .process_io import (
     Journal,
     LinkEndpoint,
     SetupError,
+    apply_realtime_priority,
     bind_udp,
     format_address,
     install_stop_handlers,
@@ -368,6 +369,7 @@ def _meta(config: Config, loop: MasterLoop, device: HapticDevice, args: Any) -> 
         "command_rate_hz": (1.0 / loop.dt) / loop.cmd_every,
         "hello_period_s": loop.hello_period,
         "rehandshake_after_s": loop.rehandshake_after,
+        "realtime_priority": getattr(args, "realtime_priority", None),
         "B": m.B,
         "K1": m.K1,
         "K": m.K,
@@ -479,6 +481,8 @@ def main(args: argparse.Namespace, stop: threading.Event | None = None) -> int:
             raise SetupError(f"the master runtime refuses the configuration: {exc}") from None
         except DeviceError as exc:  # the first read of the device (stopped below)
             return device_fault(exc)
+        # the loop alone, not the set-up (a compiler it may start)
+        apply_realtime_priority(getattr(args, "realtime_priority", None))
         return run_loop(
             loop,
             "master",

@@ -75,6 +75,7 @@ from .process_io import (
     Journal,
     LinkEndpoint,
     SetupError,
+    apply_realtime_priority,
     bind_udp,
     format_address,
     install_stop_handlers,
@@ -803,9 +804,12 @@ def main(args: argparse.Namespace, stop: threading.Event | None = None) -> int:
             "mavlink": args.mavlink,
             "mavlink_rate_hz": link.mavlink_rate_hz if mav is not None else None,
             "mavlink_signed": args.mavlink_signing_key is not None,
+            "realtime_priority": getattr(args, "realtime_priority", None),
         }
         rate_hz = link.control_rate_hz
         peer_text = "newest COMMAND's source" if peer is None else format_address(peer)
+        # the loop alone, not the set-up (a compiler it may start)
+        apply_realtime_priority(getattr(args, "realtime_priority", None))
         return run_loop(
             loop,
             "onboard",

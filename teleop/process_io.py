@@ -111,6 +111,32 @@ class SetupError(ValueError):
     """Bad input found before a process starts (exit status 2); the message names it."""
 
 
+def apply_realtime_priority(priority: int | None) -> None:
+    """Run this process (and the threads it starts later) under ``SCHED_FIFO`` at
+    ``priority`` (``None``: leave the scheduling as it is).
+
+    A loop that sleeps to absolute deadlines is then not preempted by ordinary processes:
+    the priority a haptic or control loop is deployed with.
+
+    Raises
+    ------
+    SetupError
+        If the system refuses it (naming why: without root or ``CAP_SYS_NICE``, or on a
+        platform without ``SCHED_FIFO``).
+    """
+    if priority is None:
+        return
+    if not hasattr(os, "sched_setscheduler"):
+        raise SetupError("--realtime-priority: this platform has no SCHED_FIFO")
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except OSError as exc:
+        raise SetupError(
+            f"--realtime-priority {priority}: cannot set SCHED_FIFO ({exc.strerror}; it needs "
+            "root or CAP_SYS_NICE, and a container may withhold it)"
+        ) from None
+
+
 def say(text: str, stream: TextIO | None = None) -> None:
     """Print ``text`` as a line to ``stream`` (default ``sys.stdout``) and flush it.
 

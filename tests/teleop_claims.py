@@ -31,6 +31,7 @@ sibling (pytest puts ``tests/`` on ``sys.path``).
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import select
@@ -117,17 +118,33 @@ def ready(proc: subprocess.Popen[str], marker: str, tmp: Path, name: str) -> str
     return line.split(marker, 1)[1].split()[0].rstrip(",")
 
 
+@functools.cache
+def realtime_args() -> tuple[str, ...]:
+    """``--realtime-priority 20`` where this machine lets a process run under SCHED_FIFO
+    (root or CAP_SYS_NICE: the priority a haptic or control loop is deployed with, so that
+    the loops' timing is the deployment's, not that of whatever else the host runs), else
+    nothing (the loops then run at normal priority)."""
+    probe = subprocess.run(
+        [sys.executable, "-c", "import os; os.sched_setscheduler(0, os.SCHED_FIFO, "
+         "os.sched_param(20))"],
+        capture_output=True, timeout=30,
+    )  # fmt: skip
+    return ("--realtime-priority", "20") if probe.returncode == 0 else ()
+
+
 def start_onboard(
     key: str, log: Path, tmp: Path, wrap: Callable[[list[str]], list[str]] = list
 ) -> tuple[subprocess.Popen[str], str]:
     """The onboard process on 127.0.0.1 (any port; Fig. 1's plant, gust seed 3), ready; and
-    the address it listens on."""
+    the address it listens on.  At SCHED_FIFO priority where the machine allows it
+    (:func:`realtime_args`)."""
     ob = start(
-        ["onboard", "--key", key, "--listen", "127.0.0.1:0", "--log", str(log), "--seed", "3"],
+        ["onboard", "--key", key, "--listen", "127.0.0.1:0", "--log", str(log), "--seed", "3",
+         *realtime_args()],
         "onboard",
         tmp,
         wrap,
-    )
+    )  # fmt: skip
     return ob, ready(ob, "listening on ", tmp, "onboard")
 
 

@@ -28,6 +28,9 @@ Every claim is computed from the logs, with its own formula (not the processes' 
 * **Timing and link**: the master's 1 kHz loop keeps a median period within 10 % of 1 ms and
   fewer than 2 % of its periods above 2 ms (both runs), the onboard's 200 Hz loop within
   10 % of 5 ms; the relay dropped 5-15 % each way; B's measured round trip is 200-240 ms.
+  Master and onboard run under SCHED_FIFO (``--realtime-priority``) where the machine allows
+  it, as such loops are deployed, so that what the test suite runs beside them does not
+  preempt them.
 """
 
 from __future__ import annotations
@@ -71,7 +74,7 @@ def test_real_link_delay_loss_kill_and_restart(tmp_path):
         )
         procs.append(relay)
         relay_addr = tc.ready(relay, "listening on ", tmp_path, "relay")
-        master_args = ["master", "--key", key, "--peer", relay_addr, "--quiet"]
+        master_args = ["master", "--key", key, "--peer", relay_addr, "--quiet", *tc.realtime_args()]
         a = tc.start(
             master_args
             + ["--listen", "127.0.0.1:0", "--human", str(tmp_path / "a.json")]

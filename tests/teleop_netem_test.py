@@ -56,7 +56,7 @@ def test_real_link_over_netem_in_a_network_namespace(tmp_path, require_netem):
             m = tc.start(
                 ["master", "--key", key, "--peer", ob_addr, "--listen", "127.0.0.1:0"]
                 + ["--human", str(tmp_path / "human.json"), "--duration", str(RUN_S)]
-                + ["--log", str(logs["m"]), "--quiet"],
+                + ["--log", str(logs["m"]), "--quiet", *tc.realtime_args()],
                 "master",
                 tmp_path,
                 wrap=ns.argv,

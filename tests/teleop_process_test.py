@@ -1256,6 +1256,8 @@ def test_keygen_cli(tmp_path, capsys):
         (("master", "--key", "{key}", "--command-rate-hz", "2000"), "--command-rate-hz = 2000"),
         (("master", "--key", "{key}", "--human", "nobody.json"), "not fig1, hold or a readable"),
         (("master", "--key", "{key}", "--rate-hz", "-5"), "must be finite and > 0"),
+        (("master", "--key", "{key}", "--realtime-priority", "100"), "must be <= 99 (SCHED_FIFO"),
+        (("onboard", "--key", "{key}", "--realtime-priority", "0"), "must be >= 1, got 0"),
         # every tick overran (a review's probe logged 999 999 overruns, exit 0)
         (("master", "--key", "{key}", "--rate-hz", "1e6"), "--rate-hz = 1e+06 Hz is above 10000"),
         (
@@ -1337,6 +1339,27 @@ def test_cli_bad_input_exits_2_and_names_it(tmp_path, capsys, argv, message):
     code, err = _cli(capsys, *argv)
     assert code == 2, err
     assert message in err
+
+
+def test_realtime_priority_is_set_or_refused_with_the_reason(monkeypatch):
+    """SCHED_FIFO at the priority asked for; a system that refuses it is a setup error that
+    says why (not a silent run at normal priority)."""
+    calls = []
+
+    def refuse(pid, policy, param):
+        calls.append((pid, policy, param.sched_priority))
+        raise PermissionError(1, "Operation not permitted")
+
+    monkeypatch.setattr(process_io.os, "sched_setscheduler", refuse)
+    with pytest.raises(
+        process_io.SetupError,
+        match=r"--realtime-priority 20: cannot set "
+        r"SCHED_FIFO \(Operation not permitted; it needs root or CAP_SYS_NICE",
+    ):
+        process_io.apply_realtime_priority(20)
+    assert calls == [(0, process_io.os.SCHED_FIFO, 20)]
+    process_io.apply_realtime_priority(None)  # nothing asked: nothing called
+    assert len(calls) == 1
 
 
 def test_cli_address_in_use_exits_2(tmp_path, capsys):
