@@ -78,6 +78,18 @@ E3 = np.array([0.0, 0.0, 1.0])
 # ---------------------------------------------------------------------------------------
 
 
+def _array(value: object, name: str, shape: tuple[int, ...] = (3,)) -> np.ndarray:
+    """``value`` as a float array of exactly ``shape``: numpy would broadcast a scalar to
+    ``(x, x, x)``, parse strings and turn ``None`` into NaN, so this reference of the
+    generated code takes nothing but real numbers of the documented shape."""
+    arr = np.asarray(value)
+    if arr.dtype.kind not in "biuf":
+        raise TypeError(f"{name} must be real numbers, got {type(value).__name__}")
+    if arr.shape != shape:
+        raise ValueError(f"{name} must have shape {shape}, got {arr.shape}")
+    return arr.astype(float)
+
+
 def skew(a: np.ndarray) -> np.ndarray:
     """Skew-symmetric operator ``S(a)`` of (2), with ``S(a) b = a x b``.
 
@@ -91,7 +103,7 @@ def skew(a: np.ndarray) -> np.ndarray:
     ndarray, shape (3, 3)
         ``S(a)``.
     """
-    a = np.asarray(a, dtype=float)
+    a = _array(a, "a")
     return np.array(
         [
             [0.0, -a[2], a[1]],
@@ -151,15 +163,15 @@ def controller(
     v_bar``, i.e. (9).
     """
     m, g, b, k, gamma, alpha, eps = (float(c) for c in gains)
-    x = np.asarray(x, dtype=float)
-    xdot = np.asarray(xdot, dtype=float)
-    R = np.asarray(R, dtype=float)
-    xd_ddot = np.asarray(xd_ddot, dtype=float)
-    xd_dddot = np.asarray(xd_dddot, dtype=float)
+    x = _array(x, "x")
+    xdot = _array(xdot, "xdot")
+    R = _array(R, "R", (3, 3))
+    xd_ddot = _array(xd_ddot, "xd_ddot")
+    xd_dddot = _array(xd_dddot, "xd_dddot")
     lam = float(lam)
 
-    e = x - np.asarray(xd, dtype=float)
-    edot = xdot - np.asarray(xd_dot, dtype=float)
+    e = x - _array(xd, "xd")
+    edot = xdot - _array(xd_dot, "xd_dot")
     thrust = lam * (R @ E3)  # lambda R e3
     v = -m * xd_ddot + m * g * E3 + b * edot + k * e  # (3)
     v_e = thrust - v  # (3)
@@ -242,9 +254,9 @@ def filter_step(
     this is deliberately a different computation than the closed form
     ``(c1 + c2 t) exp(-b' t)``.
     """
-    qbar = np.asarray(qbar, dtype=float)
-    qbar_dot = np.asarray(qbar_dot, dtype=float)
-    q = np.asarray(q, dtype=float)
+    qbar = _array(qbar, "qbar")
+    qbar_dot = _array(qbar_dot, "qbar_dot")
+    q = _array(q, "q")
     bp = float(bp)
     # PAPER ERRATUM (12): "critically damped" is left implicit; for s^2 + 2 b' s + k' it
     # means a double pole at -b', i.e. k' = b'^2.
@@ -351,7 +363,7 @@ def potential(p: np.ndarray, obstacles: np.ndarray) -> tuple[float, np.ndarray, 
     hess : ndarray, shape (3, 3)
         ``H_phi_o(p)`` of (13): ``sum phi'' n n' + (phi'/d)(I - n n')``.
     """
-    p = np.asarray(p, dtype=float)
+    p = _array(p, "p")
     obs = _obstacle_columns(obstacles)
     phi = 0.0
     grad = np.zeros(3)
@@ -402,8 +414,8 @@ def potential_hess_dot(p: np.ndarray, pdot: np.ndarray, obstacles: np.ndarray) -
 
     (from ``d/dt (phi'/d) = (phi'' - phi'/d) s / d`` and ``d/dt (n n') = -d/dt P``).
     """
-    p = np.asarray(p, dtype=float)
-    u = np.asarray(pdot, dtype=float)
+    p = _array(p, "p")
+    u = _array(pdot, "pdot")
     obs = _obstacle_columns(obstacles)
     hdot = np.zeros((3, 3))
     eye = np.eye(3)
@@ -469,12 +481,12 @@ def vp(
     """
     eta = float(eta)
     phi, grad, hess = potential(p, obstacles)
-    pdot = eta * np.asarray(qbar, dtype=float) - grad  # (11)
-    pddot = eta * np.asarray(qbar_dot, dtype=float) - hess @ pdot  # (13)
+    pdot = eta * _array(qbar, "qbar") - grad  # (11)
+    pddot = eta * _array(qbar_dot, "qbar_dot") - hess @ pdot  # (13)
     # PAPER ERRATUM (14): the doubled double dot means the third derivative; dH/dt is the
     # third-derivative tensor of phi_o contracted with pdot, derived by hand.
     hess_dot = potential_hess_dot(p, pdot, obstacles)
-    pdddot = eta * np.asarray(qbar_ddot, dtype=float) - hess @ pddot - hess_dot @ pdot  # (14)
+    pdddot = eta * _array(qbar_ddot, "qbar_ddot") - hess @ pddot - hess_dot @ pdot  # (14)
     return pdot, pddot, pdddot, grad, phi, hess, hess_dot
 
 
@@ -500,7 +512,7 @@ def haptic(xdot: np.ndarray, grad_phi: np.ndarray, eta: float) -> np.ndarray:
     ndarray, shape (3,)
         ``y(t)``.
     """
-    return (np.asarray(xdot, dtype=float) + np.asarray(grad_phi, dtype=float)) / float(eta)
+    return (_array(xdot, "xdot") + _array(grad_phi, "grad_phi")) / float(eta)
 
 
 def master(
@@ -527,11 +539,11 @@ def master(
     ndarray, shape (3,)
         ``tau``.
     """
-    q = np.asarray(q, dtype=float)
+    q = _array(q, "q")
     return (
-        -np.asarray(B, dtype=float) * np.asarray(qdot, dtype=float)
-        - np.asarray(K1, dtype=float) * q
-        - np.asarray(K, dtype=float) * (q - np.asarray(ybar, dtype=float))
+        -_array(B, "B") * _array(qdot, "qdot")
+        - _array(K1, "K1") * q
+        - _array(K, "K") * (q - _array(ybar, "ybar"))
     )
 
 
@@ -555,11 +567,12 @@ def dmin(B: np.ndarray, q_hi: np.ndarray, q_lo: np.ndarray, T: float) -> float:
     """
     # PAPER ERRATUM (PSPM): the print names the per-axis max q_bar_i(k), clashing with the
     # filter output q_bar of (12); it is the maximum of q_i(t) over [t_k, t_k+1).
+    dq = _array(q_hi, "q_hi") - _array(q_lo, "q_lo")
+    B = _array(B, "B")
     T = float(T)
     if T <= 0.0:
         return 0.0
-    dq = np.asarray(q_hi, dtype=float) - np.asarray(q_lo, dtype=float)
-    return float(np.sum(np.asarray(B, dtype=float) * dq * dq) / T)
+    return float(np.sum(B * dq * dq) / T)
 
 
 def _pspm_energy(
@@ -634,10 +647,10 @@ def pspm(
     """
     E_prev = float(E_prev)
     Dmin_prev = float(Dmin_prev)
-    q = np.asarray(q_tk, dtype=float)
-    y = np.asarray(y_k, dtype=float)
-    yp = np.asarray(ybar_prev, dtype=float)
-    Kd = np.asarray(K, dtype=float)
+    q = _array(q_tk, "q_tk")
+    y = _array(y_k, "y_k")
+    yp = _array(ybar_prev, "ybar_prev")
+    Kd = _array(K, "K")
 
     def energy(yb: np.ndarray) -> float:
         return _pspm_energy(E_prev, Dmin_prev, q, yb, yp, Kd)

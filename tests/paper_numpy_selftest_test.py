@@ -156,6 +156,31 @@ def test_potential_outside_zero_and_inside_nan():
     assert phi == 0.0 and not grad.any()
 
 
+def test_inputs_that_are_not_their_numbers_are_refused():
+    """A review's probes: controller(x=1.0) broadcast x to (1, 1, 1), skew([1, 2, 3, 4])
+    ignored the 4, x=None gave NaN and ["1", "2", "3"] was parsed; the reference of the
+    generated code takes the documented shapes of real numbers only."""
+    z, eye, gains = np.zeros(3), np.eye(3), (0.5, 9.81, 2.0, 2.0, 10.0, 6.0, 2.0)
+    refused = [
+        (lambda: pn.controller(1.0, z, eye, 5.0, z, z, z, z, 0.0, gains), ValueError,
+         r"x must have shape \(3,\), got \(\)"),
+        (lambda: pn.controller(None, z, eye, 5.0, z, z, z, z, 0.0, gains), TypeError,
+         "x must be real numbers, got NoneType"),
+        (lambda: pn.controller(z, z, eye[:2], 5.0, z, z, z, z, 0.0, gains), ValueError,
+         r"R must have shape \(3, 3\)"),
+        (lambda: pn.skew([1, 2, 3, 4]), ValueError, r"a must have shape \(3,\), got \(4,\)"),
+        (lambda: pn.filter_step(z, z, ["1", "2", "3"], 2.0, 0.01), TypeError, "q must be real"),
+        (lambda: pn.haptic(z, 1.0, 1.0), ValueError, "grad_phi must have shape"),
+        (lambda: pn.master(z, z, z, 2.0, z, z), ValueError, "B must have shape"),
+        (lambda: pn.dmin(z, z, z[:2], -1.0), ValueError, "q_lo must have shape"),
+        (lambda: pn.pspm(0.1, 0.0, z, z, z, 1.0, 1.0), ValueError, "K must have shape"),
+        (lambda: pn.potential(z[:2], np.zeros((6, 0))), ValueError, "p must have shape"),
+    ]  # fmt: skip
+    for call, kind, needle in refused:
+        with pytest.raises(kind, match=needle):
+            call()
+
+
 def test_flat_obstacles_are_column_major_as_qs_vp_takes_them():
     """A flat array was reshaped row-major: two obstacles flattened as qs_vp stores them
     (column after column) gave phi = 0 instead of the pair's potential (a review's probe)."""
