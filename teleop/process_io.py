@@ -118,6 +118,11 @@ def apply_realtime_priority(priority: int | None) -> None:
     A loop that sleeps to absolute deadlines is then not preempted by ordinary processes:
     the priority a haptic or control loop is deployed with.
 
+    Parameters
+    ----------
+    priority : int or None
+        ``SCHED_FIFO`` priority, 1-99 (``--realtime-priority``).
+
     Raises
     ------
     SetupError
