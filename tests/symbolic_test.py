@@ -151,11 +151,11 @@ def test_filter_critical_damping_and_exact_step():
         qb, qbd, q = rng.normal(size=3)
         bp, dt = rng.uniform(0.5, 10), rng.uniform(0, 0.2)
         ours = np.array(step(qb, qbd, q, bp, dt), dtype=float)
-        ref = np.array(
+        ref = np.array(  # the scalar filter on every axis of the reference's 3-vectors
             [
                 r[0]
                 for r in paper_numpy.filter_step(
-                    np.array([qb]), np.array([qbd]), np.array([q]), bp, dt
+                    np.full(3, qb), np.full(3, qbd), np.full(3, q), bp, dt
                 )
             ]
         )
