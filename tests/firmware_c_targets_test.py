@@ -7,6 +7,7 @@ reason, except with ``CI=true``, where it fails (CI installs everything).
 
 from __future__ import annotations
 
+import json
 import re
 import shutil
 import subprocess
@@ -89,6 +90,22 @@ def test_bench_instruction_counts_within_budget():
     # straight-line generated code: the same count on every call
     fields = _row(out, "qs_controller_f32")
     assert fields[2] == fields[4], fields
+
+
+def test_bench_lto_measures_the_whole_program_inlined_build():
+    """make bench-lto: the same brackets with the runtime and generated code built and linked
+    with -flto.  Reported, not budgeted; inlining across the generated functions makes no
+    path dearer than the budgeted build (the per-obstacle calls are what it saves)."""
+    _require_tools()
+    rc, out = _make("bench-lto")
+    assert rc == 0, _tail(out)
+    assert "BENCH REPORT (not budgeted)" in out and "self-test 10 -> [10]" in out, _tail(out)
+    budget = json.loads((FIRMWARE / "budget.json").read_text())["instructions_max"]
+    for label in ("nominal", "near_obstacle", "near_two_obstacles", "three_obstacles",
+                  "four_obstacles", "substepped"):  # fmt: skip
+        name = f"qs_onboard_step:{label}"
+        hi = int(_row(out, name)[4])
+        assert 0 < hi <= budget[name], (name, hi, budget[name])
 
 
 def test_size_flash_ram_and_stack_within_budget(tmp_path: Path):

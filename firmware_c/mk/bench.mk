@@ -8,6 +8,11 @@
 #                calls of bench_mark(), and print the table (tools/bench_report.py); fails if
 #                a maximum exceeds budget.json
 #   bench-build  build without running
+#   bench-lto    the same bench with the runtime and generated code compiled with -flto and
+#                the image linked with -flto (whole-program inlining across the generated
+#                functions; the harness objects are the plain ones): the table is printed
+#                against the goals, not budgeted (QS_BENCH_REPORT_ONLY=1); make bench, size
+#                and pil measure the build without LTO that the budgets hold
 
 ifeq ($(QS_IMPL),1)
 
@@ -24,8 +29,33 @@ $(QS_BENCH_ELF): $(call qs_obj,$(QS_ARM_OBJ),$(QS_BENCH_SRCS)) pil/mps2_an386.ld
 	$(ARM_CC) $(QS_ARM_LDFLAGS) -Wl,-Map=$(QS_BENCH_DIR)/bench.map \
 	  $(call qs_obj,$(QS_ARM_OBJ),$(QS_BENCH_SRCS)) -o $@
 
-.PHONY: bench bench-build
+.PHONY: bench bench-build bench-lto
 bench-build: $(QS_BENCH_ELF) $(QS_ICOUNT)
+
+QS_ARM_LTO_OBJ := $(QS_T)/arm-lto
+QS_ARM_LTO_FLAGS = $(QS_ARM_FLAGS) -flto
+QS_BENCH_HARNESS = pil/pil_events.c pil/vectors.c pil/startup.c bench/bench_main.c \
+                   bench/bench_mark.c
+QS_BENCH_LTO_ELF := $(QS_BENCH_DIR)/bench_lto.elf
+$(call qs_compile_rules,$(QS_ARM_LTO_OBJ),$(ARM_CC),QS_ARM_LTO_FLAGS,$(QS_FW_SRCS))
+-include $(wildcard $(QS_ARM_LTO_OBJ)/*.d)
+
+$(QS_BENCH_LTO_ELF): $(call qs_obj,$(QS_ARM_LTO_OBJ),$(QS_FW_SRCS)) \
+                     $(call qs_obj,$(QS_ARM_OBJ),$(QS_BENCH_HARNESS)) pil/mps2_an386.ld | $(QS_BENCH_DIR)/.dir
+	$(ARM_CC) $(QS_ARM_LDFLAGS) -flto -Wl,-Map=$(QS_BENCH_DIR)/bench_lto.map \
+	  $(call qs_obj,$(QS_ARM_LTO_OBJ),$(QS_FW_SRCS)) $(call qs_obj,$(QS_ARM_OBJ),$(QS_BENCH_HARNESS)) -o $@
+
+bench-lto: $(QS_BENCH_LTO_ELF) $(QS_ICOUNT)
+	@mark=$$($(ARM_NM) $(QS_BENCH_LTO_ELF) | awk '$$3 == "bench_mark" { print "0x" $$1 }'); \
+	echo "== bench-lto: $(QS_QEMU_RUN) -kernel $(QS_BENCH_LTO_ELF) -plugin $(QS_ICOUNT),mark=$$mark,out=... </dev/null"; \
+	rm -f $(QS_BENCH_DIR)/icount_lto.txt; \
+	timeout 300 $(QS_QEMU_RUN) -kernel $(QS_BENCH_LTO_ELF) \
+	  -plugin $(abspath $(QS_ICOUNT)),mark=$$mark,out=$(abspath $(QS_BENCH_DIR))/icount_lto.txt \
+	  </dev/null > $(QS_BENCH_DIR)/guest_lto.out 2> $(QS_BENCH_DIR)/guest_lto.err; rc=$$?; \
+	if [ $$rc -ne 0 ]; then echo "bench-lto: QEMU exit status $$rc"; cat $(QS_BENCH_DIR)/guest_lto.err; \
+	  tail -n 5 $(QS_BENCH_DIR)/guest_lto.out; exit 1; fi
+	@echo "bench-lto: runtime and generated code compiled and linked with -flto"
+	@QS_BENCH_REPORT_ONLY=1 $(PYTHON) tools/bench_report.py $(QS_BENCH_DIR)/guest_lto.out $(QS_BENCH_DIR)/icount_lto.txt budget.json
 
 bench: bench-build
 	@mark=$$($(ARM_NM) $(QS_BENCH_ELF) | awk '$$3 == "bench_mark" { print "0x" $$1 }'); \

@@ -6,6 +6,8 @@
 #   make -C firmware_c pil-record   re-record pil/vectors.c (+ .h) with pil/record.c
 #   make -C firmware_c bench        instructions per call on the emulated Cortex-M4 (TCG
 #                                   plugin bench/qs_icount.c); fails over budget.json
+#   make -C firmware_c bench-lto    the same, runtime and generated code built and linked
+#                                   with -flto; printed against the goals, not budgeted
 #   make -C firmware_c size         flash/RAM per module and worst-case stack per function
 #                                   (tools/size_report.py, tools/stack_report.py); fails over
 #                                   budget.json
@@ -29,7 +31,7 @@ export RUNTIME_SRCS GEN_DIR GEN_F32_SRCS GEN_F64_SRCS INCLUDES WARN ARM_CFLAGS H
 QS_SUBMAKE = $(MAKE) --no-print-directory -f mk/qs_common.mk -f mk/pil.mk -f mk/bench.mk \
              -f mk/size.mk QS_IMPL=1
 
-QS_OWN_GOALS := pil pil-record pil-build bench bench-build size qs-targets-clean
+QS_OWN_GOALS := pil pil-record pil-build bench bench-build bench-lto size qs-targets-clean
 .PHONY: $(QS_OWN_GOALS) budget-update
 
 # All of these goals given on one command line run in ONE sub-make (started by the first),

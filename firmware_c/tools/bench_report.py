@@ -15,6 +15,9 @@ Fails (exit 1) if a function's or label's maximum exceeds "instructions_max" in 
 file, if a measured row has no budget entry or a budget entry no measured row (a new, renamed
 or vanished path must not pass unchecked), if the counting self-test (a known 10-instruction
 call) is off, or if the outputs are inconsistent.  "goals" are reported but not enforced.
+With QS_BENCH_REPORT_ONLY=1 (make -C firmware_c bench-lto: an image linked with -flto, a
+measurement beside the budgeted build) the table is printed against the goals only: no
+budget is read or written, and only the counting checks can fail.
 With QS_UPDATE_BUDGET=1 in the environment (make -C firmware_c budget-update) the measured
 maxima are written to "instructions_max" instead of being checked.  Python 3 standard library only.
 """
@@ -39,7 +42,12 @@ def main(argv: list[str]) -> int:
     budget_path = Path(argv[3])
     budget = json.loads(budget_path.read_text())
     update = os.environ.get("QS_UPDATE_BUDGET") == "1"
-    limits: dict[str, int] = {} if update else budget.get("instructions_max", {})
+    report_only = os.environ.get("QS_BENCH_REPORT_ONLY") == "1"
+    if report_only and update:
+        print("bench: FAIL: QS_BENCH_REPORT_ONLY and QS_UPDATE_BUDGET together")
+        return 1
+    unbudgeted = update or report_only  # no budget is checked
+    limits: dict[str, int] = {} if unbudgeted else budget.get("instructions_max", {})
     measured: dict[str, int] = {}
     goals: dict[str, int] = budget.get("goals", {}).get("instructions", {})
 
@@ -112,14 +120,14 @@ def main(argv: list[str]) -> int:
                 f"{goal if goal is not None else '-':>6}"
             )
             if lim is None:
-                if not update:  # a new or renamed path must get its own budget
+                if not unbudgeted:  # a new or renamed path must get its own budget
                     over.append(f"{name}: max {mx}, no budget entry")
             elif mx > lim:
                 over.append(f"{name}: max {mx} > budget {lim}")
             if goal is not None and mx > goal:
                 over_goal.append(f"{name}: max {mx} > goal {goal}")
     for key in limits:
-        if key not in measured and not update:  # a budget that checks nothing any more
+        if key not in measured and not unbudgeted:  # a budget that checks nothing any more
             over.append(f"{key}: budgeted but not measured")
     if update:
         budget["instructions_max"] = measured
@@ -131,6 +139,9 @@ def main(argv: list[str]) -> int:
         print(f"bench: OVER BUDGET: {o}")
     if over:
         ok = False
+    if report_only:
+        print("BENCH REPORT (not budgeted)" if ok else "BENCH FAIL")
+        return 0 if ok else 1
     print("BENCH PASS" if ok else "BENCH FAIL")
     return 0 if ok else 1
 
