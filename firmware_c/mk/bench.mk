@@ -29,6 +29,18 @@ $(QS_BENCH_ELF): $(call qs_obj,$(QS_ARM_OBJ),$(QS_BENCH_SRCS)) pil/mps2_an386.ld
 	$(ARM_CC) $(QS_ARM_LDFLAGS) -Wl,-Map=$(QS_BENCH_DIR)/bench.map \
 	  $(call qs_obj,$(QS_ARM_OBJ),$(QS_BENCH_SRCS)) -o $@
 
+# $(call qs_bench_run,TARGET,ELF,SUFFIX): run ELF on QEMU with the counting plugin (marks at
+# bench_mark) into $(QS_BENCH_DIR)/guest$(SUFFIX).out and icount$(SUFFIX).txt; fail naming
+# TARGET if QEMU does
+qs_bench_run = mark=$$($(ARM_NM) $(2) | awk '$$3 == "bench_mark" { print "0x" $$1 }'); \
+	echo "== $(1): $(QS_QEMU_RUN) -kernel $(2) -plugin $(QS_ICOUNT),mark=$$mark,out=... </dev/null"; \
+	rm -f $(QS_BENCH_DIR)/icount$(3).txt; \
+	timeout 300 $(QS_QEMU_RUN) -kernel $(2) \
+	  -plugin $(abspath $(QS_ICOUNT)),mark=$$mark,out=$(abspath $(QS_BENCH_DIR))/icount$(3).txt \
+	  </dev/null > $(QS_BENCH_DIR)/guest$(3).out 2> $(QS_BENCH_DIR)/guest$(3).err; rc=$$?; \
+	if [ $$rc -ne 0 ]; then echo "$(1): QEMU exit status $$rc"; cat $(QS_BENCH_DIR)/guest$(3).err; \
+	  tail -n 5 $(QS_BENCH_DIR)/guest$(3).out; exit 1; fi
+
 .PHONY: bench bench-build bench-lto
 bench-build: $(QS_BENCH_ELF) $(QS_ICOUNT)
 
@@ -46,26 +58,12 @@ $(QS_BENCH_LTO_ELF): $(call qs_obj,$(QS_ARM_LTO_OBJ),$(QS_FW_SRCS)) \
 	  $(call qs_obj,$(QS_ARM_LTO_OBJ),$(QS_FW_SRCS)) $(call qs_obj,$(QS_ARM_OBJ),$(QS_BENCH_HARNESS)) -o $@
 
 bench-lto: $(QS_BENCH_LTO_ELF) $(QS_ICOUNT)
-	@mark=$$($(ARM_NM) $(QS_BENCH_LTO_ELF) | awk '$$3 == "bench_mark" { print "0x" $$1 }'); \
-	echo "== bench-lto: $(QS_QEMU_RUN) -kernel $(QS_BENCH_LTO_ELF) -plugin $(QS_ICOUNT),mark=$$mark,out=... </dev/null"; \
-	rm -f $(QS_BENCH_DIR)/icount_lto.txt; \
-	timeout 300 $(QS_QEMU_RUN) -kernel $(QS_BENCH_LTO_ELF) \
-	  -plugin $(abspath $(QS_ICOUNT)),mark=$$mark,out=$(abspath $(QS_BENCH_DIR))/icount_lto.txt \
-	  </dev/null > $(QS_BENCH_DIR)/guest_lto.out 2> $(QS_BENCH_DIR)/guest_lto.err; rc=$$?; \
-	if [ $$rc -ne 0 ]; then echo "bench-lto: QEMU exit status $$rc"; cat $(QS_BENCH_DIR)/guest_lto.err; \
-	  tail -n 5 $(QS_BENCH_DIR)/guest_lto.out; exit 1; fi
+	@$(call qs_bench_run,bench-lto,$(QS_BENCH_LTO_ELF),_lto)
 	@echo "bench-lto: runtime and generated code compiled and linked with -flto"
 	@QS_BENCH_REPORT_ONLY=1 $(PYTHON) tools/bench_report.py $(QS_BENCH_DIR)/guest_lto.out $(QS_BENCH_DIR)/icount_lto.txt budget.json
 
 bench: bench-build
-	@mark=$$($(ARM_NM) $(QS_BENCH_ELF) | awk '$$3 == "bench_mark" { print "0x" $$1 }'); \
-	echo "== bench: $(QS_QEMU_RUN) -kernel $(QS_BENCH_ELF) -plugin $(QS_ICOUNT),mark=$$mark,out=... </dev/null"; \
-	rm -f $(QS_BENCH_DIR)/icount.txt; \
-	timeout 300 $(QS_QEMU_RUN) -kernel $(QS_BENCH_ELF) \
-	  -plugin $(abspath $(QS_ICOUNT)),mark=$$mark,out=$(abspath $(QS_BENCH_DIR))/icount.txt \
-	  </dev/null > $(QS_BENCH_DIR)/guest.out 2> $(QS_BENCH_DIR)/guest.err; rc=$$?; \
-	if [ $$rc -ne 0 ]; then echo "bench: QEMU exit status $$rc"; cat $(QS_BENCH_DIR)/guest.err; \
-	  tail -n 5 $(QS_BENCH_DIR)/guest.out; exit 1; fi
+	@$(call qs_bench_run,bench,$(QS_BENCH_ELF),)
 	@QS_UPDATE_BUDGET=$(QS_UPDATE_BUDGET) $(PYTHON) tools/bench_report.py $(QS_BENCH_DIR)/guest.out $(QS_BENCH_DIR)/icount.txt budget.json
 
 endif
