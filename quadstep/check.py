@@ -352,7 +352,7 @@ def run_checks(config: Config) -> CheckReport:
                 )
             )
     if sampled is not None:
-        for axis, radius in (("horizontal", sampled.horizontal), ("vertical", sampled.vertical)):
+        for axis, radius in sampled.axes:
             ok = radius < 1.0
             report.derived.append(
                 CheckRow(
@@ -366,11 +366,15 @@ def run_checks(config: Config) -> CheckReport:
                     margin=1.0 - radius,
                     message=""
                     if ok
-                    else f"the {axis} error system sampled at [link] control_rate_hz = {rate:g} "
-                    f"Hz is unstable (spectral radius {radius:.4g} >= 1): "
-                    + tracking_lyapunov.sampled_tracking_advice(
-                        config.alpha, config.k, config.m, rate
-                    ),
+                    else tracking_lyapunov.sampled_tracking_failure(
+                        axis,
+                        radius,
+                        rate,
+                        config.alpha,
+                        config.k,
+                        config.m,
+                        "[link] control_rate_hz = ",
+                    ),  # fmt: skip
                 )
             )
 

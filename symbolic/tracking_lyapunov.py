@@ -29,7 +29,7 @@ __all__ = [
     "error_system_matrix",
     "guaranteed_rate",
     "sampled_tracking",
-    "sampled_tracking_advice",
+    "sampled_tracking_failure",
     "DisturbanceResponse",
     "derive_disturbance_response",
 ]
@@ -237,6 +237,11 @@ class SampledTracking:
         """The larger of the two: the sampled loop is stable iff it is below 1."""
         return max(self.horizontal, self.vertical)
 
+    @property
+    def axes(self) -> tuple[tuple[str, float], tuple[str, float]]:
+        """``(("horizontal", radius), ("vertical", radius))``."""
+        return (("horizontal", self.horizontal), ("vertical", self.vertical))
+
 
 def sampled_tracking(
     m: float, b: float, k: float, gamma: float, alpha: float, eps: float, rate_hz: float
@@ -304,8 +309,10 @@ def sampled_tracking(
     )
 
 
-def sampled_tracking_advice(alpha: float, k: float, m: float, rate_hz: float) -> str:
-    """What to change when :func:`sampled_tracking` finds the sampled loop unstable.
+def sampled_tracking_failure(
+    axis: str, radius: float, rate_hz: float, alpha: float, k: float, m: float, where: str = ""
+) -> str:
+    """Why an axis of :func:`sampled_tracking` is unstable, and what to change.
 
     The usual cause is the decay ``alpha`` of (7): held for a step it behaves as forward
     Euler, stable only for ``alpha dt < 2`` when it is the fastest pole (the example at
@@ -314,20 +321,28 @@ def sampled_tracking_advice(alpha: float, k: float, m: float, rate_hz: float) ->
 
     Parameters
     ----------
-    alpha, k, m : float
-        Gains and mass.
+    axis : str
+        ``"horizontal"`` or ``"vertical"``.
+    radius : float
+        Its spectral radius (``>= 1``).
     rate_hz : float
         Control rate [Hz].
+    alpha, k, m : float
+        Gains and mass.
+    where : str, optional
+        Where the rate comes from, put before it (e.g. ``"[link] control_rate_hz = "``).
 
     Returns
     -------
     str
-        The advice, with ``alpha dt`` and ``sqrt(k/m) dt``.
+        The message, with ``alpha dt`` and ``sqrt(k/m) dt``.
     """
     dt = 1.0 / rate_hz
     return (
-        f"raise the control rate or slow the law: alpha dt = {alpha * dt:.3g} (a decay held "
-        f"for a step needs alpha dt < 2), sqrt(k/m) dt = {math.sqrt(k / m) * dt:.3g}"
+        f"the {axis} error system (4)+(7) sampled at {where}{rate_hz:g} Hz is unstable "
+        f"(spectral radius {radius:.4g} >= 1): raise the control rate or slow the law: "
+        f"alpha dt = {alpha * dt:.3g} (a decay held for a step needs alpha dt < 2), "
+        f"sqrt(k/m) dt = {math.sqrt(k / m) * dt:.3g}"
     )
 
 

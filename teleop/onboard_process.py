@@ -671,7 +671,7 @@ def _check_sampled_tracking(config: Config, rate_hz: float) -> None:
     SetupError
         Naming the axis, its spectral radius and the rate.
     """
-    from ..symbolic.tracking_lyapunov import sampled_tracking, sampled_tracking_advice
+    from ..symbolic.tracking_lyapunov import sampled_tracking, sampled_tracking_failure
 
     try:
         sampled = sampled_tracking(
@@ -681,12 +681,10 @@ def _check_sampled_tracking(config: Config, rate_hz: float) -> None:
         return
     except ArithmeticError as exc:  # not shown stable: refused, as check-gains fails it
         raise SetupError(f"the error system sampled at {rate_hz:g} Hz: {exc}") from None
-    for axis, radius in (("horizontal", sampled.horizontal), ("vertical", sampled.vertical)):
+    for axis, radius in sampled.axes:
         if not radius < 1.0:
             raise SetupError(
-                f"the {axis} error system (4)+(7) sampled at {rate_hz:g} Hz is unstable "
-                f"(spectral radius {radius:.4g} >= 1): "
-                + sampled_tracking_advice(config.alpha, config.k, config.m, rate_hz)
+                sampled_tracking_failure(axis, radius, rate_hz, config.alpha, config.k, config.m)
             )
 
 
