@@ -44,7 +44,6 @@ Examples
 from __future__ import annotations
 
 import dataclasses
-import numbers
 import os
 import re
 import shlex
@@ -57,6 +56,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from quadstep.argtypes import is_integer, is_real
 from quadstep.config import Config, Obstacle
 
 from . import bindings
@@ -339,7 +339,7 @@ def _real(value: Any, name: str) -> float:
         return value
     if isinstance(value, np.ndarray) and value.ndim == 0 and value.dtype.kind in "iuf":
         value = value.item()  # a 0-d array, as numpy reductions give
-    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+    if not is_real(value):
         raise TypeError(f"{name} must be a real number, got {type(value).__name__} {value!r}")
     return float(value)
 
@@ -349,7 +349,7 @@ def _integer(value: Any, name: str, lo: int, hi: int, bound: str = "its C type")
     ``int()`` would truncate 2.9 to 2 and parse "8"."""
     if type(value) is int and lo <= value <= hi:  # the common case, without the ABC check
         return value
-    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+    if not is_integer(value):
         raise TypeError(f"{name} must be an integer, got {type(value).__name__} {value!r}")
     if not lo <= int(value) <= hi:
         raise ValueError(f"{name} = {int(value)} is outside [{lo}, {hi}] ({bound})")

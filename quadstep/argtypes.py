@@ -8,11 +8,22 @@ from __future__ import annotations
 
 import argparse
 import math
+import numbers
 import os
 from collections.abc import Callable
 from pathlib import Path
 
 __all__ = ["SEED", "finite_float", "int_at_least", "output_problem"]
+
+
+def is_real(value: object) -> bool:
+    """A real number (Python or numpy) that is not a bool: a bool is no quantity."""
+    return isinstance(value, numbers.Real) and not isinstance(value, bool)
+
+
+def is_integer(value: object) -> bool:
+    """An integer (Python or numpy) that is not a bool."""
+    return isinstance(value, numbers.Integral) and not isinstance(value, bool)
 
 
 def int_at_least(minimum: int, note: str = "") -> Callable[[str], int]:

@@ -14,7 +14,6 @@
 
 from __future__ import annotations
 
-import numbers
 import sys
 import time
 from pathlib import Path
@@ -22,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from . import verify
+from .argtypes import is_integer
 from .check import run_checks
 from .config import ConfigError, load
 
@@ -93,7 +93,7 @@ def function_agreement(library: object, name: str, n: int = 1000, seed: int = 1)
         raise ValueError(
             f"{name!r} has no numpy twin to be checked against; one of {CHECKED_FUNCTIONS}"
         )
-    if isinstance(n, bool) or not isinstance(n, numbers.Integral) or n < 1:
+    if not is_integer(n) or n < 1:
         raise ValueError(f"n = {n!r} must be an integer >= 1 (random inputs)")
     inputs = verify.GENERATORS[name](np.random.default_rng(seed), n)
     double = verify.flat_outputs(verify.c_batch(library, name, inputs))

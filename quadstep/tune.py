@@ -65,7 +65,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import numbers
 import sys
 import tomllib
 from collections.abc import Callable, Mapping, Sequence
@@ -76,7 +75,7 @@ import numpy as np
 import scipy.optimize
 import sympy as sp
 
-from .argtypes import output_problem
+from .argtypes import is_real, output_problem
 from .check import CheckReport, format_report, run_checks
 from .config import Config, ConfigError, LinkConfig, parse
 from .symbolic import conditions, potential, teleop_lyapunov, tracking_lyapunov
@@ -236,10 +235,7 @@ class TuneRequest:
             "--vp-rate": self.vp_rate_hz,
         }
         for option, value in {**scalars, **positive}.items():
-            _require(
-                isinstance(value, numbers.Real) and not isinstance(value, bool),
-                f"{option} = {value!r} must be a real number",
-            )
+            _require(is_real(value), f"{option} = {value!r} must be a real number")
             _require(math.isfinite(value), f"{option} = {value} must be finite")
         for option, value in positive.items():
             _require(value > 0.0, f"{option} = {value:g} must be > 0")
@@ -553,11 +549,7 @@ def derived_interval(subject: str, values: Mapping[str, float]) -> tuple[float, 
     if subject not in symbols:
         raise ValueError(f"{subject!r} is not a margin parameter")
     for name, value in values.items():
-        if (
-            isinstance(value, bool)
-            or not isinstance(value, numbers.Real)
-            or not (math.isfinite(value) and value > 0.0)
-        ):
+        if not (is_real(value) and math.isfinite(value) and value > 0.0):
             raise ValueError(f"{name} = {value!r} must be a finite number > 0")
     known = frozenset(n for n in values if n in symbols) | {subject}
     others, functions = _interval_polynomials(subject, known)

@@ -16,10 +16,11 @@ stale and duplicate packets themselves (firmware_c does, for the onboard side).
 from __future__ import annotations
 
 import math
-import numbers
 from dataclasses import dataclass, field
 
 import numpy as np
+
+from quadstep.argtypes import is_real
 
 __all__ = ["LinkModel", "Schedule", "schedule"]
 
@@ -65,7 +66,7 @@ class LinkModel:
         probabilities = ("loss", "burst_enter", "burst_exit", "burst_loss", "duplicate", "reorder")
         for name in ("delay", "jitter", "reorder_delay", *probabilities):
             value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, numbers.Real):
+            if not is_real(value):
                 raise ValueError(f"LinkModel.{name} = {value!r} must be a real number")
         for name in ("delay", "jitter", "reorder_delay"):
             value = getattr(self, name)
@@ -81,7 +82,7 @@ class LinkModel:
                     f"LinkModel.blackouts must be (start, end) pairs [s], got {self.blackouts!r}"
                 )
             start, end = window
-            if not all(isinstance(v, numbers.Real) and not isinstance(v, bool) for v in window):
+            if not all(is_real(v) for v in window):
                 raise ValueError(f"LinkModel blackout {window!r} must be two real numbers [s]")
             if not (math.isfinite(start) and math.isfinite(end)):
                 raise ValueError(f"LinkModel blackout ({start}, {end}) must be finite")

@@ -24,7 +24,6 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
-import numbers
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -33,6 +32,7 @@ from typing import Any
 import numpy as np
 from quadstep.codegen import firmware_bindings as fb
 
+from quadstep.argtypes import is_integer, is_real
 from quadstep.config import Config, Obstacle
 
 from . import network
@@ -106,7 +106,7 @@ def _require_vec3(
 
 def _require_real(value: Any, what: str) -> None:
     """A scalar field is a real number (not a string, None or a bool)."""
-    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+    if not is_real(value):
         raise ScenarioError(f"{what} = {value!r} must be a real number")
 
 
@@ -152,15 +152,13 @@ class PlantModel:
         _require_vec3("PlantModel", "wind", self.wind, lambda v: True, "")
         _require_vec3("PlantModel", "gust_sigma", self.gust_sigma, lambda v: v >= 0.0, ">= 0")
         n = self.n_gusts
-        if isinstance(n, bool) or not isinstance(n, numbers.Integral) or not 0 <= n <= MAX_GUSTS:
+        if not (is_integer(n) and 0 <= n <= MAX_GUSTS):
             raise ScenarioError(
                 f"PlantModel.n_gusts = {n!r} must be an integer in [0, {MAX_GUSTS}] "
                 "(QS_SIM_MAX_GUSTS)"
             )
         band = self.gust_band_hz
-        if np.shape(band) != (2,) or not all(
-            isinstance(f, numbers.Real) and math.isfinite(f) for f in band
-        ):
+        if np.shape(band) != (2,) or not all(is_real(f) and math.isfinite(f) for f in band):
             raise ScenarioError(f"PlantModel.gust_band_hz = {band!r} must be 2 finite numbers")
         if not 0.0 < band[0] <= band[1]:
             raise ScenarioError(
@@ -461,7 +459,7 @@ def gust_rng(seed: int) -> np.random.Generator:
 
 
 def _seeds(seed: int) -> tuple[np.random.Generator, np.random.Generator, np.random.Generator, int]:
-    if isinstance(seed, bool) or not isinstance(seed, numbers.Integral) or seed < 0:
+    if not is_integer(seed) or seed < 0:
         raise ScenarioError(f"seed = {seed!r} must be an integer >= 0")
     up, down, gust, mocap = np.random.SeedSequence(seed).spawn(4)
     return (

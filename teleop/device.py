@@ -24,12 +24,12 @@ from __future__ import annotations
 import importlib
 import json
 import math
-import numbers
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
 
+from quadstep.argtypes import is_real
 from quadstep.config import Config
 
 __all__ = [
@@ -438,24 +438,19 @@ class SimulatedDevice:
 def _vec3(value: Any, name: str) -> Vec3:
     """``value`` (a number, or a sequence of 3 numbers) as 3 finite floats; anything else
     (a string, a bool, a wrong length, a non-finite entry) is a ValueError naming ``name``."""
-    if _is_number(value):
+    if is_real(value):
         value = (value, value, value)
     if (
         isinstance(value, str | bytes)
         or not hasattr(value, "__len__")
         or len(value) != 3
-        or not all(_is_number(v) for v in value)
+        or not all(is_real(v) for v in value)
     ):
         raise ValueError(f"{name} must be a number or 3 numbers, got {value!r}")
     out = tuple(float(v) for v in value)
     if not all(math.isfinite(v) for v in out):
         raise ValueError(f"{name} must be 3 finite numbers, got {value!r}")
     return (out[0], out[1], out[2])
-
-
-def _is_number(value: Any) -> bool:
-    """A real number that is not a bool (JSON's true/false are not gains)."""
-    return isinstance(value, numbers.Real) and not isinstance(value, bool)
 
 
 #: Latest segment time of a --human file [s] (its tick count must stay an integer).
@@ -536,7 +531,7 @@ def load_human(spec: str) -> Any:
             if extra:
                 raise ValueError(f"--human {spec}: segment {j} has unknown key(s) {extra}")
             t = seg["t"]
-            if not (_is_number(t) and 0.0 <= t <= _HUMAN_T_MAX_S):
+            if not (is_real(t) and 0.0 <= t <= _HUMAN_T_MAX_S):
                 raise ValueError(
                     f"--human {spec}: segment {j} t must be a number in [0, "
                     f"{_HUMAN_T_MAX_S:g}] s, got {t!r}"

@@ -31,7 +31,6 @@ setpoint stream; PX4 itself leaves offboard mode only below about 2 Hz).
 from __future__ import annotations
 
 import math
-import numbers
 import socket
 import time
 from collections.abc import Callable, Sequence
@@ -39,6 +38,8 @@ from dataclasses import dataclass, field
 from typing import Literal, Protocol
 
 from pymavlink.dialects.v20 import common as mavlink2
+
+from quadstep.argtypes import is_integer
 
 __all__ = [
     "ATTITUDE_IGNORE_TYPE_MASK",
@@ -508,11 +509,7 @@ class MavlinkOutput:
             raise ValueError(f"w must be 3 finite body rates, got {w!r}")
         if not all(abs(x) <= _FLOAT32_MAX for x in rates):
             raise ValueError(f"w = {w!r} rad/s: beyond float32, the message's type")
-        if (
-            isinstance(time_boot_ms, bool)
-            or not isinstance(time_boot_ms, numbers.Integral)
-            or not 0 <= time_boot_ms <= 0xFFFFFFFF
-        ):
+        if not (is_integer(time_boot_ms) and 0 <= time_boot_ms <= 0xFFFFFFFF):
             raise ValueError(f"time_boot_ms = {time_boot_ms!r} must be an integer in [0, 2^32 - 1]")
         thrust = self.thrust_model.normalise(float(lam))
         if thrust.clamped:

@@ -30,7 +30,6 @@ Semantics of the parameters, as mapped onto netem:
 from __future__ import annotations
 
 import math
-import numbers
 import os
 import re
 import secrets
@@ -39,6 +38,8 @@ import subprocess
 from collections.abc import Sequence
 from types import TracebackType
 from typing import Any
+
+from quadstep.argtypes import is_real
 
 __all__ = ["Namespace", "NetemError", "netem_arguments", "probe"]
 
@@ -61,7 +62,7 @@ def _said(result: subprocess.CompletedProcess[str]) -> str:
 
 
 def _check_probability(name: str, value: Any) -> float:
-    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+    if not is_real(value):
         raise ValueError(f"Namespace {name} = {value!r} must be a real number")
     if not 0.0 <= value <= 1.0:
         raise ValueError(f"Namespace {name} = {value!r} is a probability and must be in [0, 1]")
@@ -69,7 +70,7 @@ def _check_probability(name: str, value: Any) -> float:
 
 
 def _check_time(name: str, value: Any) -> float:
-    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+    if not is_real(value):
         raise ValueError(f"Namespace {name} = {value!r} must be a real number")
     if not (math.isfinite(value) and value >= 0.0):
         raise ValueError(f"Namespace {name} = {value!r} [ms] must be finite and >= 0")

@@ -15,12 +15,13 @@ from __future__ import annotations
 import hashlib
 import hmac
 import math
-import numbers
 import secrets
 import struct
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field, replace
 from enum import IntEnum
+
+from quadstep.argtypes import is_integer
 
 MAGIC = b"QS"
 VERSION = 1
@@ -128,11 +129,7 @@ def _check_nonce(nonce: bytes) -> None:
 
 
 def _check_u64(value: int, name: str) -> None:
-    if (
-        isinstance(value, bool)
-        or not isinstance(value, numbers.Integral)
-        or not 0 <= value <= _U64_MAX
-    ):
+    if not (is_integer(value) and 0 <= value <= _U64_MAX):
         raise ValueError(f"{name} = {value!r} must be an integer in [0, 2**64 - 1] (ns)")
 
 

@@ -45,7 +45,6 @@ import argparse
 import heapq
 import json
 import math
-import numbers
 import os
 import random
 import selectors
@@ -60,7 +59,7 @@ from pathlib import Path
 from types import FrameType, TracebackType
 from typing import Any
 
-from quadstep.argtypes import SEED, finite_float
+from quadstep.argtypes import SEED, finite_float, is_integer, is_real
 from quadstep.config import parse_address
 
 from .process_io import enlarge_buffers, format_address, resolve, say
@@ -122,7 +121,7 @@ class Impairment:
     def __post_init__(self) -> None:
         for f in fields(self):
             value = getattr(self, f.name)
-            if isinstance(value, bool) or not isinstance(value, numbers.Real):
+            if not is_real(value):
                 raise ValueError(
                     f"Impairment.{f.name} = {value!r} must be a real number (int or float)"
                 )
@@ -239,7 +238,7 @@ class Relay:
                 raise TypeError(f"Relay {name} must be an Impairment, not {type(value).__name__}")
         self.up = up
         self.down = down
-        if isinstance(seed, bool) or not isinstance(seed, numbers.Integral):
+        if not is_integer(seed):
             raise ValueError(f"Relay seed must be an integer, got {seed!r}")
         self.seed = int(seed)
         self._impairment = {"up": up, "down": down}
