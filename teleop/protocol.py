@@ -496,10 +496,9 @@ class Onboard(_Endpoint):
                 nonce = self.answered[1]
             else:
                 nonce = secrets.token_bytes(NONCE_BYTES) if nonce_o is None else nonce_o
-                _check_nonce(nonce)  # before it becomes the answered one
-                nonce = bytes(nonce)
-                self.answered = (packet.nonce_m, nonce)
-            reply = encode_hello_ack(self.key, packet.nonce_m, nonce)
+            reply = encode_hello_ack(self.key, packet.nonce_m, nonce)  # checks the nonce
+            nonce = bytes(nonce)
+            self.answered = (packet.nonce_m, nonce)  # only once the answer could be made
             sid = session_id(self.key, packet.nonce_m, nonce)
             if sid != self.session:  # a copy of the HELLO that made the current session: no-op
                 self.pending = sid
@@ -581,9 +580,9 @@ class Master(_Endpoint):
             The packet.
         """
         nonce = secrets.token_bytes(NONCE_BYTES) if nonce_m is None else nonce_m
-        _check_nonce(nonce)  # before it becomes the pending one
-        self.pending_nonce = bytes(nonce)
-        return encode_hello(self.key, self.pending_nonce)
+        packet = encode_hello(self.key, nonce)  # checks the nonce
+        self.pending_nonce = bytes(nonce)  # only once the HELLO could be made
+        return packet
 
     def receive(self, data: bytes) -> Received:
         """Verdict on one datagram from the onboard side.
