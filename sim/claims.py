@@ -447,7 +447,7 @@ def _error_system(gains: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray, np.
     from quadstep.symbolic import tracking_lyapunov as tl
 
     dr = tl.derive_disturbance_response()
-    ly = tl.derive_tracking_lyapunov()
+    ly = tl.cached()
     m, b, k, gamma, alpha, eps = gains
     values = {ly.m: m, ly.b: b, ly.k: k, ly.gamma: gamma, ly.alpha: alpha, ly.eps: eps}
     A = tl.error_system_matrix(*gains)

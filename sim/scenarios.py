@@ -22,7 +22,6 @@ in a loop.  Randomness (network, gusts, mocap noise) comes from one
 from __future__ import annotations
 
 import dataclasses
-import functools
 import math
 import time
 from collections.abc import Callable
@@ -1086,16 +1085,11 @@ class TrackRun:
     metrics: dict[str, Any] = field(default_factory=dict)
 
 
-@functools.lru_cache(maxsize=1)
-def _lyapunov() -> Any:
-    from quadstep.symbolic import tracking_lyapunov as tl
-
-    return tl.derive_tracking_lyapunov()
-
-
 def _p2_matrix(config: Config) -> np.ndarray:
     """``P2`` of ``V2 = z' P2 z / 2``, ``z = (e, e_dot, v_e)`` per axis (derived in SymPy)."""
-    ly = _lyapunov()
+    from quadstep.symbolic import tracking_lyapunov as tl
+
+    ly = tl.cached()
     values = {
         ly.m: config.m,
         ly.b: config.b,

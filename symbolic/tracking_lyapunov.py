@@ -374,8 +374,11 @@ class DisturbanceResponse:
     steady_state: sp.Matrix
 
 
+@cache
 def derive_disturbance_response() -> DisturbanceResponse:
     """Derive how a constant disturbance delta of (1) enters (4)+(7), and the offset it leaves.
+
+    Computed once per process (shared: do not modify its matrices).
 
     The controller computes ``v_dot`` along (1) with ``delta = 0``; along the true model the
     derivative of ``v`` differs by ``b delta/m`` (through ``b e_ddot``), so the decoded law
