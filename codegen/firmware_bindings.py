@@ -452,7 +452,7 @@ class OnboardConfig:
             obstacles=tuple(config.obstacles),
         )
         values.update(overrides)
-        return cls(**values).normalised()
+        return cls(**values)
 
     def __post_init__(self) -> None:
         """Check the field types and store scalars as floats, vectors as float tuples and
@@ -475,10 +475,6 @@ class OnboardConfig:
             "vp_max_substeps",
             _integer(self.vp_max_substeps, "OnboardConfig.vp_max_substeps", _INT_MIN, _INT_MAX),
         )
-
-    def normalised(self) -> OnboardConfig:
-        """This configuration (construction normalises it already; kept for callers)."""
-        return self
 
     def replace(self, **changes: Any) -> OnboardConfig:
         """A copy with some fields changed (see :func:`dataclasses.replace`)."""
