@@ -22,10 +22,6 @@ __all__ = ["main"]
 REPO_ROOT = Path(__file__).resolve().parent.parent
 
 
-#: Obstacle columns of the committed generated/qs_vp (QS_MAX_OBSTACLES of the runtime).
-DEFAULT_OBSTACLE_COLUMNS = 4
-
-
 def _check_gains(args: argparse.Namespace) -> int:
     from .check import format_report, run_checks
     from .config import ConfigError, load
@@ -42,7 +38,7 @@ def _check_gains(args: argparse.Namespace) -> int:
 
 def _generate(args: argparse.Namespace) -> int:
     from .codegen import emit
-    from .codegen.catalogue import catalogue
+    from .codegen.catalogue import DEFAULT_OBSTACLES, catalogue
 
     outdir = Path(args.out)
     if args.check:  # nothing to create: a directory to compare with
@@ -52,7 +48,8 @@ def _generate(args: argparse.Namespace) -> int:
     if problem:
         print(f"quadstep generate: --out {args.out}: {problem}", file=sys.stderr)
         return 2
-    specs = catalogue(args.obstacles)
+    columns = DEFAULT_OBSTACLES if args.obstacles is None else args.obstacles
+    specs = catalogue(columns)
     if args.check:
         diff = emit.check(specs, outdir)
         if diff:
@@ -62,8 +59,8 @@ def _generate(args: argparse.Namespace) -> int:
             rerun = "quadstep generate" + (
                 "" if committed else f" --out {shlex.quote(str(outdir))}"
             )
-            if args.obstacles != DEFAULT_OBSTACLE_COLUMNS:
-                rerun += f" --obstacles {args.obstacles}"
+            if columns != DEFAULT_OBSTACLES:
+                rerun += f" --obstacles {columns}"
             print(
                 f"quadstep generate --check: {outdir} is out of date, or was generated with "
                 f"other options; '{rerun}' regenerates it"
@@ -107,8 +104,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--obstacles",
         type=int_at_least(1),
-        default=DEFAULT_OBSTACLE_COLUMNS,
-        help="obstacle columns of qs_vp (>= 1)",
+        default=None,
+        help="obstacle columns of qs_vp (>= 1; default: those of the committed generated/, "
+        "codegen.catalogue.DEFAULT_OBSTACLES)",
     )
     p.add_argument("--check", action="store_true", help="fail if the output would change")
     p.set_defaults(func=_generate)
