@@ -381,7 +381,9 @@ class OnboardConfig:
     ``thrust_min = 0.1 m g``, ``thrust_max = 2.5 m g``, ``rate_max = 3 rad/s`` per axis,
     ``command_timeout = 0.5 s``, ``command_ramp = 1 s``, heading hold with gain ``1 /s``
     towards ``psi_ref = 0`` (``heading_ref = (1, 0)``), ``orthonormality_tol = 1e-3``,
-    ``vp_step_fraction = 0.25``, ``vp_max_substeps = 8``.
+    ``vp_step_fraction = 0.25``, ``vp_max_substeps = 1`` (the VP step near an obstacle is
+    limited, never split: one VP evaluation per step, the step's cost bound of the README;
+    at control rates below 200 Hz pass ``vp_max_substeps=8``, docs/firmware.md item 5).
 
     ``heading_mode`` is ``"hold"`` or ``"external"`` (mapped to ``QS_HEADING_HOLD`` /
     ``QS_HEADING_EXTERNAL`` of the header), or a raw ``int`` passed through unchanged (to
@@ -416,7 +418,7 @@ class OnboardConfig:
     heading_ref: tuple[float, float] = (1.0, 0.0)
     orthonormality_tol: float = 1e-3
     vp_step_fraction: float = 0.25
-    vp_max_substeps: int = 8
+    vp_max_substeps: int = 1
 
     @classmethod
     def from_config(cls, config: Config, **overrides: Any) -> OnboardConfig:

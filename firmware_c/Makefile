@@ -9,7 +9,11 @@
 #                       ".[test]"` at the repository root; default ../.venv/bin/python if it
 #                       exists, else python3)
 #   make arm            Cortex-M4F cross build -> build/arm/libquadstep.a, -Werror clean,
-#                       fails if any double-precision helper or libm symbol is referenced
+#                       fails if any double-precision helper or libm symbol is referenced;
+#                       fat LTO objects (-flto -ffat-lto-objects): a flight link with -flto
+#                       inlines the generated code into the runtime (the flight build that
+#                       make bench, size and pil measure), a link without it uses the
+#                       ordinary code in the same objects
 #   make all            host-test + arm
 #   make expf-exhaustive  qs_expf against double exp() on all 2^32 inputs (~2 min, 2 jobs)
 #   make clean
@@ -47,11 +51,14 @@ HOST_LDLIBS := -lm -pthread
 
 ARM_PREFIX  ?= arm-none-eabi-
 ARM_CC      := $(ARM_PREFIX)gcc
-ARM_AR      := $(ARM_PREFIX)ar
+ARM_AR      := $(ARM_PREFIX)gcc-ar
 ARM_NM      := $(ARM_PREFIX)nm
 ARM_OBJDUMP := $(ARM_PREFIX)objdump
 ARM_CFLAGS  := -mcpu=cortex-m4 -mthumb -mfloat-abi=hard -mfpu=fpv4-sp-d16 -O2 \
                -ffp-contract=off -ffunction-sections -fdata-sections -fno-math-errno
+
+# The library's objects carry both GCC's IR and ordinary code (see make arm above).
+ARM_LIB_LTO := -flto -ffat-lto-objects
 
 # ---- build layout -----------------------------------------------------------------------
 BUILD       := build
@@ -159,7 +166,7 @@ expf-exhaustive: $(BUILD)/host/expf_exhaustive
 	./$< 00000000 7fffffff & p=$$!; ./$< 80000000 ffffffff; r=$$?; wait $$p && exit $$r
 
 # ---- Cortex-M4F ---------------------------------------------------------------------------
-ARM_F32_CC = $(ARM_CC) $(ARM_CFLAGS) $(WARN) $(FLOAT_DEFS) $(INCLUDES)
+ARM_F32_CC = $(ARM_CC) $(ARM_CFLAGS) $(ARM_LIB_LTO) $(WARN) $(FLOAT_DEFS) $(INCLUDES)
 
 $(ARM_DIR)/rt/%.o: src/%.c $(HDRS)
 	@mkdir -p $(@D)
@@ -172,16 +179,40 @@ $(ARM_LIB): $(ARM_OBJS) $(ARM_DIR)/objects.list
 	rm -f $@
 	$(ARM_AR) rcs $@ $(ARM_OBJS)
 
-arm: $(ARM_LIB)
-	@undef=$$($(ARM_NM) -u $(ARM_LIB)) || { \
-	  echo "error: $(ARM_NM) -u $(ARM_LIB) failed: the symbol check cannot run"; exit 1; }; \
-	bad=$$(printf '%s\n' "$$undef" | awk '{print $$NF}' | grep -E $(ARM_FORBIDDEN) | sort -u); \
+# The symbol checks read the ELF symbol tables (readelf): the ordinary code of the fat
+# objects.  nm would read the IR's table through the LTO plugin, which lists the library
+# calls before GCC expands its builtins (sqrtf there is the vsqrt.f32 instruction here).
+ARM_READELF := $(ARM_PREFIX)readelf
+arm_undefined = $(ARM_READELF) -sW $(1) | awk '$$7 == "UND" && $$8 != "" { print $$8 }' | sort -u
+arm_defined = $(ARM_READELF) -sW $(1) | awk '$$7 != "UND" && $$5 == "GLOBAL" { print $$8 }' | sort -u
+
+# The whole archive linked with -flto into one relocatable object of ordinary code (as a
+# flight link's link-time code generation produces it): the archive works in a flight link,
+# and what that code references is checked too.
+ARM_LTO_CHECK := $(ARM_DIR)/check/lto_whole_archive.o
+$(ARM_LTO_CHECK): $(ARM_LIB)
+	@mkdir -p $(@D)
+	$(ARM_CC) $(ARM_CFLAGS) $(WARN) -flto -flto-partition=one -r -nostdlib \
+	  -flinker-output=nolto-rel -Wl,--whole-archive $(ARM_LIB) -Wl,--no-whole-archive -o $@
+
+arm: $(ARM_LIB) $(ARM_LTO_CHECK)
+	@$(ARM_READELF) -sW $(ARM_LIB) > /dev/null && $(ARM_READELF) -sW $(ARM_LTO_CHECK) > /dev/null || { \
+	  echo "error: $(ARM_READELF) -s failed: the symbol check cannot run"; exit 1; }; \
+	undef=$$($(call arm_undefined,$(ARM_LIB))); \
+	bad=$$(printf '%s\n' "$$undef" | grep -E $(ARM_FORBIDDEN) | sort -u); \
 	if [ -n "$$bad" ]; then \
 	  echo "error: $(ARM_LIB) references double-precision or libm symbols:"; echo "$$bad"; exit 1; \
 	fi; \
-	echo "$(ARM_LIB): no double-precision or libm symbol referenced; undefined symbols:"; \
-	$(ARM_NM) -u $(ARM_LIB) | awk '{print $$NF}' | grep -v ':$$' | sort -u | \
-	  while read s; do $(ARM_NM) --defined-only $(ARM_LIB) | awk '{print $$NF}' | grep -qx "$$s" || echo "  $$s"; done
+	lto=$$($(call arm_undefined,$(ARM_LTO_CHECK)) | grep -E $(ARM_FORBIDDEN)); \
+	if [ -n "$$lto" ]; then \
+	  echo "error: $(ARM_LTO_CHECK) (the archive linked with -flto) references" \
+	       "double-precision or libm symbols:"; echo "$$lto"; exit 1; \
+	fi; \
+	echo "$(ARM_LIB): no double-precision or libm symbol referenced, with or without -flto" \
+	  "($(ARM_LTO_CHECK)); undefined symbols:"; \
+	defined=$$($(call arm_defined,$(ARM_LIB))); \
+	printf '%s\n' "$$undef" | while read s; do \
+	  printf '%s\n' "$$defined" | grep -qx "$$s" || echo "  $$s"; done
 
 $(BUILD)/host:
 	mkdir -p $@

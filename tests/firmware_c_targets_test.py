@@ -56,12 +56,21 @@ def _row(out: str, name: str) -> list[str]:
     raise AssertionError(f"no table row {name!r} in:\n{_tail(out)}")
 
 
+def _tables(out: str, heading: str) -> list[str]:
+    """The output split at each line starting with ``heading`` (one part per table)."""
+    parts = re.split(rf"^(?={re.escape(heading)})", out, flags=re.M)
+    return [p for p in parts if p.startswith(heading)]
+
+
 def test_pil_host_and_cortex_m4_bit_identical():
+    """Both board builds -- the flight build (-flto) and the separately compiled one -- print
+    the host's bits."""
     rc, out = _make("pil")
     assert rc == 0, _tail(out)
-    assert "PIL PASS" in out, _tail(out)
-    assert re.search(r"outputs bit-identical: \d+ lines", out), _tail(out)
-    assert "arm (QEMU) exit status 0" in out, _tail(out)
+    for board in ("arm_lto", "arm"):
+        assert f"PIL PASS ({board})" in out, _tail(out)
+        assert re.search(rf"pil: {board}: outputs bit-identical: \d+ lines", out), _tail(out)
+        assert f"{board} (QEMU) exit status 0" in out, _tail(out)
     m = re.search(r"summary events \d+ input_vectors (\d+)", out)
     assert m and int(m.group(1)) >= 1000, _tail(out)
     cats = re.search(r"pil: host: categories (.*)", out)
@@ -79,39 +88,60 @@ def test_pil_host_and_cortex_m4_bit_identical():
 
 
 def test_bench_instruction_counts_within_budget():
+    """make bench: a table for the flight build (-flto) and one for separate compilation,
+    each within its budget."""
     rc, out = _make("bench")
     assert rc == 0, _tail(out)
-    assert "BENCH PASS" in out, _tail(out)
-    assert "self-test 10 -> [10]" in out, _tail(out)
-    for name in ("qs_controller_f32", "qs_onboard_step", "qs_master_step", "qs_master_on_feedback"):
-        fields = _row(out, name)
-        calls, lo, _median, hi = (int(x) for x in fields[1:5])
-        assert calls > 0 and 0 < lo <= hi, fields
-    # straight-line generated code: the same count on every call
-    fields = _row(out, "qs_controller_f32")
-    assert fields[2] == fields[4], fields
+    assert "BENCH PASS (instructions_max_lto)" in out, _tail(out)
+    assert "BENCH PASS (instructions_max)" in out, _tail(out)
+    tables = _tables(out, "bench: instructions per call")
+    assert len(tables) == 2 and "-flto" in tables[0].splitlines()[0], _tail(out)
+    assert out.count("self-test 10 -> [10]") == 2, _tail(out)
+    for table in tables:
+        for name in ("qs_controller_f32", "qs_onboard_step", "qs_master_step",
+                     "qs_master_on_feedback"):  # fmt: skip
+            fields = _row(table, name)
+            calls, lo, _median, hi = (int(x) for x in fields[1:5])
+            assert calls > 0 and 0 < lo <= hi, fields
+        # straight-line generated code: the same count on every call
+        fields = _row(table, "qs_controller_f32")
+        assert fields[2] == fields[4], fields
+        # the synthetic paths ran: the rounding guard (a second VP evaluation) with 1, 2
+        # and 4 active obstacles, and 4 obstacles limited and sub-stepped
+        synthetic = ("near_obstacle_guard", "near_two_obstacles_guard", "four_obstacles_guard",
+                     "three_obstacles", "four_obstacles", "four_obstacles_substepped")  # fmt: skip
+        for label in synthetic:
+            assert int(_row(table, f"qs_onboard_step:{label}")[1]) > 0, label
 
 
-def test_bench_lto_measures_the_whole_program_inlined_build():
-    """make bench-lto: the same brackets with the runtime and generated code built and linked
-    with -flto.  Reported, not budgeted; inlining across the generated functions makes no
-    path dearer than the budgeted build (the per-obstacle calls are what it saves)."""
-    _require_tools()
+def test_bench_lto_inlining_makes_no_onboard_path_dearer():
+    """make bench-lto (the flight build's half of make bench): inlining the generated
+    functions into the runtime makes no onboard path dearer than separate compilation (the
+    per-obstacle calls are what it saves)."""
     rc, out = _make("bench-lto")
     assert rc == 0, _tail(out)
-    assert "BENCH REPORT (not budgeted)" in out and "self-test 10 -> [10]" in out, _tail(out)
-    budget = json.loads((FIRMWARE / "budget.json").read_text())["instructions_max"]
-    for label in ("nominal", "near_obstacle", "near_two_obstacles", "three_obstacles",
-                  "four_obstacles", "substepped"):  # fmt: skip
-        name = f"qs_onboard_step:{label}"
+    assert "BENCH PASS (instructions_max_lto)" in out and "self-test 10 -> [10]" in out, _tail(out)
+    separate = json.loads((FIRMWARE / "budget.json").read_text())["instructions_max"]
+    paths = [k for k in separate if k.startswith("qs_onboard_step:")]
+    assert len(paths) >= 9, paths
+    for name in paths:
         hi = int(_row(out, name)[4])
-        assert 0 < hi <= budget[name], (name, hi, budget[name])
+        assert 0 < hi <= separate[name], (name, hi, separate[name])
 
 
 def test_size_flash_ram_and_stack_within_budget(tmp_path: Path):
     rc, out = _make("size")
     assert rc == 0, _tail(out)
-    assert "SIZE PASS" in out and "STACK PASS" in out, _tail(out)
+    assert "SIZE PASS" in out, _tail(out)
+    assert "STACK PASS (stack_bytes_lto)" in out and "STACK PASS (stack_bytes)" in out, _tail(out)
+    flight, separate = out.split("== size: separate compilation")
+    for image in ("onboard", "master", "onboard_flight", "master_flight"):  # -flto, enforced
+        flash = re.search(rf"size: {image}_lto image: runtime \+ generated flash (\d+) B", flight)
+        assert flash and int(flash.group(1)) > 0, image
+    for name in ("qs_onboard_step", "qs_master_on_feedback", "qs_controller_f32", "qs_vp_f32"):
+        fields = _row(flight, name)
+        assert int(fields[3]) >= int(fields[2]) >= 0, fields  # worst >= own frame
+    out = separate
     fields = _row(out, "firmware")
     assert int(fields[-2]) > 0, fields  # flash of runtime + generated code
     for image in ("onboard", "master", "onboard_flight", "master_flight"):  # each enforced

@@ -18,11 +18,15 @@
  * outside every obstacle's influence (phi = 0: no per-obstacle terms are evaluated),
  * ":near_obstacle" inside one obstacle's r_out (phi > 0), ":near_two_obstacles" inside two,
  * ":substepped" when the VP step was split,
- * ":fault" for the safe-command path; after the stream, ":three_obstacles" and
- * ":four_obstacles" (3 or 4 active, the VP step limited, not split) and
- * ":four_obstacles_substepped" (the synthetic worst case, bench_overlapping) and for
+ * ":fault" for the safe-command path; after the stream, synthetic steps of
+ * bench_overlapping: ":three_obstacles" and ":four_obstacles" (3 or 4 active, the VP step
+ * limited, not split: vp_max_substeps = 1), ":near_obstacle_guard",
+ * ":near_two_obstacles_guard" and ":four_obstacles_guard" (1, 2 or 4 active, the step taking
+ * item 5's rounding guard near r_in, which evaluates the VP a second time) and
+ * ":four_obstacles_substepped" (the synthetic worst case: 16 sub-steps); and for
  * qs_master_on_feedback ":projected" when the PSPM constraint was active.
  */
+#include <math.h>
 #include <stdio.h>
 #include <string.h>
 
@@ -108,13 +112,36 @@ static void call_generated(int g, const uint32_t* p) {
   label(pil_gen[g].name, 0);
 }
 
+/* Whether step item 5 takes its rounding guard (qs_vp_move_near_r_in: one more VP
+ * evaluation) from p: the runtime's test vp_check_slope * D > vp_check_offset failing, with D
+ * the least clearance ||p - p_o|| - r_in over the used slots (a label only). */
+static int takes_rounding_guard(const qs_onboard_t* s, const qs_real p[3]) {
+  qs_real least = 0;
+  int any = 0;
+  for (int j = 0; j < QS_MAX_OBSTACLES; j++) {
+    const qs_obstacle_t* ob = &s->cfg.obstacles[j];
+    qs_real d2 = 0;
+    for (int i = 0; i < 3; i++) d2 += (p[i] - ob->position[i]) * (p[i] - ob->position[i]);
+    const qs_real gap = sqrtf(d2) - ob->r_in;
+    if (ob->gain > (qs_real)0 && (!any || gap < least)) {
+      least = gap;
+      any = 1;
+    }
+  }
+  return any && !(s->vp_check_slope * least > s->vp_check_offset);
+}
+
 /* Steps the recorded stream does not reach: n_active (3 or 4) overlapping influence
  * regions, the VP a few cm from every r_in, a command pushing towards one obstacle, and
  * vp_max_substeps = max_substeps (1: the VP step is limited, never split; QS_VP_MAX_SUBSTEPS:
- * the synthetic worst case).  The configuration is the stream's last accepted one otherwise.
- * Labels: name for the steps that were not split, name_substepped for those that were. */
+ * the synthetic worst case).  step_fraction > 0 replaces vp_step_fraction (0.9999 puts the
+ * VP's few cm inside the band where every move takes item 5's rounding guard).  The
+ * configuration is the stream's last accepted one otherwise.  Labels: name for the steps
+ * that were not split, name_substepped for those that were, name_guard for those that took
+ * the rounding guard (and were not split). */
 static void bench_overlapping(const qs_onboard_config_t* base, int n_active, int max_substeps,
-                              const char* name, const char* name_substepped)
+                              qs_real step_fraction, const char* name,
+                              const char* name_substepped, const char* name_guard)
 {
   static qs_onboard_t s;
   qs_onboard_config_t c = *base;
@@ -133,16 +160,19 @@ static void bench_overlapping(const qs_onboard_config_t* base, int n_active, int
     c.obstacles[j].gain = (j < n_active) ? (qs_real)1.0 : (qs_real)0.0;
   }
   c.vp_max_substeps = max_substeps;
+  if (step_fraction > (qs_real)0) c.vp_step_fraction = step_fraction;
   if (qs_onboard_init(&s, &c, P, zero, R) != QS_OK) {
     fputs("error: an overlapping-obstacle bench configuration was refused\n", stdout);
     return;
   }
   (void)qs_onboard_on_command(&s, q, 1u, 0);
   for (int k = 0; k < 40; k++) {
+    const int guard = takes_rounding_guard(&s, s.p);
     BRACKET(st = qs_onboard_step(&s, P, zero, R, (qs_real)0.005, &out));
     sink = st;
     label("qs_onboard_step", (out.flags & QS_FLAG_FAULT)           ? ":fault"
                              : (out.flags & QS_FLAG_VP_SUBSTEPPED) ? name_substepped
+                             : guard                               ? name_guard
                                                                    : name);
   }
 }
@@ -261,10 +291,18 @@ int main(void) {
   if (have_accepted) {
     /* vp_max_substeps = 1 never splits: one label.  The worst-case run labels a step it
      * did not split apart from the step-limited run's. */
-    bench_overlapping(&accepted_cfg, 3, 1, ":three_obstacles", ":three_obstacles");
-    bench_overlapping(&accepted_cfg, 4, 1, ":four_obstacles", ":four_obstacles");
-    bench_overlapping(&accepted_cfg, 4, QS_VP_MAX_SUBSTEPS, ":four_obstacles_unsplit",
-                      ":four_obstacles_substepped");
+    bench_overlapping(&accepted_cfg, 1, 1, (qs_real)0.9999, ":near_obstacle", ":near_obstacle",
+                      ":near_obstacle_guard");
+    bench_overlapping(&accepted_cfg, 2, 1, (qs_real)0.9999, ":near_two_obstacles",
+                      ":near_two_obstacles", ":near_two_obstacles_guard");
+    bench_overlapping(&accepted_cfg, 3, 1, 0, ":three_obstacles", ":three_obstacles",
+                      ":three_obstacles_guard");
+    bench_overlapping(&accepted_cfg, 4, 1, 0, ":four_obstacles", ":four_obstacles",
+                      ":four_obstacles_guard");
+    bench_overlapping(&accepted_cfg, 4, 1, (qs_real)0.9999, ":four_obstacles", ":four_obstacles",
+                      ":four_obstacles_guard");
+    bench_overlapping(&accepted_cfg, 4, QS_VP_MAX_SUBSTEPS, 0, ":four_obstacles_unsplit",
+                      ":four_obstacles_substepped", ":four_obstacles_substepped_guard");
   }
   fputs("END\n", stdout);
   fflush(stdout);

@@ -2,17 +2,17 @@
 # Read by the sub-make of mk/targets.mk (QS_IMPL=1; inert when the Makefile includes it).
 #
 #   bench        build the TCG plugin bench/qs_icount.c (host gcc; QEMU plugin API v1,
-#                declared in the source: Debian ships no qemu-plugin.h) and the bench image
+#                declared in the source: Debian ships no qemu-plugin.h) and two bench images
 #                (bench/bench_main.c on the recorded stream pil/vectors.c, -O2 like the
-#                firmware), run it on QEMU with the plugin counting the instructions between
-#                calls of bench_mark(), and print the table (tools/bench_report.py); fails if
-#                a maximum exceeds budget.json
+#                firmware): the flight build (runtime and generated code compiled and linked
+#                with -flto, qs_common.mk) and the same sources compiled separately and
+#                linked without -flto; run each on QEMU with the plugin counting the
+#                instructions between calls of bench_mark(), and print a table per build
+#                (tools/bench_report.py); fails if a maximum exceeds budget.json
+#                ("instructions_max_lto" for the flight build, "instructions_max" for the
+#                separate one)
 #   bench-build  build without running
-#   bench-lto    the same bench with the runtime and generated code compiled with -flto and
-#                the image linked with -flto (whole-program inlining across the generated
-#                functions; the harness objects are the plain ones): the table is printed
-#                against the goals, not budgeted (QS_BENCH_REPORT_ONLY=1); make bench, size
-#                and pil measure the build without LTO that the budgets hold
+#   bench-lto    the flight build's half of bench alone
 
 ifeq ($(QS_IMPL),1)
 
@@ -44,26 +44,34 @@ qs_bench_run = mark=$$($(ARM_NM) $(2) | awk '$$3 == "bench_mark" { print "0x" $$
 .PHONY: bench bench-build bench-lto
 bench-build: $(QS_BENCH_ELF) $(QS_ICOUNT)
 
-QS_ARM_LTO_OBJ := $(QS_T)/arm-lto
-QS_ARM_LTO_FLAGS = $(QS_ARM_FLAGS) -flto
 QS_BENCH_HARNESS = pil/pil_events.c pil/vectors.c pil/startup.c bench/bench_main.c \
                    bench/bench_mark.c
 QS_BENCH_LTO_ELF := $(QS_BENCH_DIR)/bench_lto.elf
-$(call qs_compile_rules,$(QS_ARM_LTO_OBJ),$(ARM_CC),QS_ARM_LTO_FLAGS,$(QS_FW_SRCS))
--include $(wildcard $(QS_ARM_LTO_OBJ)/*.d)
 
-$(QS_BENCH_LTO_ELF): $(call qs_obj,$(QS_ARM_LTO_OBJ),$(QS_FW_SRCS)) \
-                     $(call qs_obj,$(QS_ARM_OBJ),$(QS_BENCH_HARNESS)) pil/mps2_an386.ld | $(QS_BENCH_DIR)/.dir
-	$(ARM_CC) $(QS_ARM_LDFLAGS) -flto -Wl,-Map=$(QS_BENCH_DIR)/bench_lto.map \
-	  $(call qs_obj,$(QS_ARM_LTO_OBJ),$(QS_FW_SRCS)) $(call qs_obj,$(QS_ARM_OBJ),$(QS_BENCH_HARNESS)) -o $@
+$(QS_BENCH_LTO_ELF): $(QS_LTO_FW_OBJS) $(call qs_obj,$(QS_ARM_OBJ),$(QS_BENCH_HARNESS)) \
+                     pil/mps2_an386.ld | $(QS_BENCH_DIR)/.dir
+	$(ARM_CC) $(QS_ARM_LTO_LDFLAGS) -Wl,-Map=$(QS_BENCH_DIR)/bench_lto.map \
+	  $(QS_LTO_FW_OBJS) $(call qs_obj,$(QS_ARM_OBJ),$(QS_BENCH_HARNESS)) -o $@
+
+bench-build: $(QS_BENCH_LTO_ELF)
+
+# $(call qs_bench_report,SUFFIX,BUDGET-KEY,TITLE)
+qs_bench_report = QS_UPDATE_BUDGET=$(QS_UPDATE_BUDGET) $(PYTHON) tools/bench_report.py \
+	$(QS_BENCH_DIR)/guest$(1).out $(QS_BENCH_DIR)/icount$(1).txt budget.json \
+	--budget-key $(2) --build "$(3)"
+
+QS_BENCH_TITLE_LTO = flight build: runtime and generated code compiled and linked with -flto
+QS_BENCH_TITLE_SEPARATE = separate compilation: the same objects linked without -flto
 
 bench-lto: $(QS_BENCH_LTO_ELF) $(QS_ICOUNT)
 	@$(call qs_bench_run,bench-lto,$(QS_BENCH_LTO_ELF),_lto)
-	@echo "bench-lto: runtime and generated code compiled and linked with -flto"
-	@QS_BENCH_REPORT_ONLY=1 $(PYTHON) tools/bench_report.py $(QS_BENCH_DIR)/guest_lto.out $(QS_BENCH_DIR)/icount_lto.txt budget.json
+	@$(call qs_bench_report,_lto,instructions_max_lto,$(QS_BENCH_TITLE_LTO))
 
 bench: bench-build
+	@$(call qs_bench_run,bench,$(QS_BENCH_LTO_ELF),_lto)
 	@$(call qs_bench_run,bench,$(QS_BENCH_ELF),)
-	@QS_UPDATE_BUDGET=$(QS_UPDATE_BUDGET) $(PYTHON) tools/bench_report.py $(QS_BENCH_DIR)/guest.out $(QS_BENCH_DIR)/icount.txt budget.json
+	@rc=0; $(call qs_bench_report,_lto,instructions_max_lto,$(QS_BENCH_TITLE_LTO)) || rc=1; \
+	echo; $(call qs_bench_report,,instructions_max,$(QS_BENCH_TITLE_SEPARATE)) || rc=1; \
+	exit $$rc
 
 endif

@@ -65,6 +65,17 @@ QS_QEMU_RUN = $(QEMU_ARM) -M mps2-an386 -nographic -semihosting-config enable=on
 # Runtime + generated float code: the firmware proper.
 QS_FW_SRCS = $(RUNTIME_SRCS) $(GEN_F32_SRCS)
 
+# The flight build: the firmware compiled to GCC's IR (-flto) and linked as one program
+# (-flto-partition=one: one link-time unit, so the generated functions inline into the
+# runtime's and the stack report reads one .su/.ci pair), the harness objects (startup,
+# PIL/bench/size mains) the plain ones.  -fstack-usage and -fcallgraph-info are not given
+# at compile time (an IR object has no code to measure): the size target gives them at
+# link time, where the code is generated.  Warnings found at link time are errors too.
+QS_ARM_LTO_OBJ := $(QS_T)/arm-lto
+QS_ARM_LTO_FLAGS = $(filter-out -fstack-usage -fcallgraph-info=su,$(QS_ARM_FLAGS)) -flto
+QS_ARM_LTO_LDFLAGS = $(QS_ARM_LDFLAGS) -flto -flto-partition=one $(WARN)
+QS_LTO_FW_OBJS = $(call qs_obj,$(QS_ARM_LTO_OBJ),$(QS_FW_SRCS))
+
 qs_obj = $(addprefix $(1)/,$(addsuffix .o,$(basename $(notdir $(2)))))
 
 # $(call qs_compile_rules,OBJDIR,CC,FLAGS-VARIABLE,SOURCES)
@@ -82,7 +93,8 @@ QS_HOST_ALL_SRCS = $(sort $(QS_FW_SRCS) pil/pil_events.c pil/vectors.c pil/pil_m
                    pil/record.c)
 $(call qs_compile_rules,$(QS_ARM_OBJ),$(ARM_CC),QS_ARM_FLAGS,$(QS_ARM_ALL_SRCS))
 $(call qs_compile_rules,$(QS_HOST_OBJ),$(HOST_CC),QS_HOST_FLAGS,$(QS_HOST_ALL_SRCS))
--include $(wildcard $(QS_ARM_OBJ)/*.d $(QS_HOST_OBJ)/*.d)
+$(call qs_compile_rules,$(QS_ARM_LTO_OBJ),$(ARM_CC),QS_ARM_LTO_FLAGS,$(QS_FW_SRCS))
+-include $(wildcard $(QS_ARM_OBJ)/*.d $(QS_HOST_OBJ)/*.d $(QS_ARM_LTO_OBJ)/*.d)
 
 %/.dir:
 	@mkdir -p $(@D) && touch $@

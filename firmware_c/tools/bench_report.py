@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Instruction counts per call from the bench run (make -C firmware_c bench).
 
-Usage: bench_report.py GUEST_OUT ICOUNT_OUT BUDGET_JSON
+Usage: bench_report.py GUEST_OUT ICOUNT_OUT BUDGET_JSON [--budget-key KEY] [--build TITLE]
 
 GUEST_OUT  the bench program's stdout (bench/bench_main.c): one "M <label>" line per
            measured bracket  bench_mark(); call; bench_mark();  then "END"
@@ -11,19 +11,21 @@ ICOUNT_OUT the plugin's output (bench/qs_icount.c): "total N", then one "mark C"
 A call's figure is (C_end - C_begin) minus the same for an empty bracket: the exact number
 of instructions the call executes (argument set-up, BL, callee and its callees, return).
 Prints a table per label (function[:path]) and per function: calls, min, median, max, mean.
-Fails (exit 1) if a function's or label's maximum exceeds "instructions_max" in the budget
-file, if a measured row has no budget entry or a budget entry no measured row (a new, renamed
-or vanished path must not pass unchecked), if the counting self-test (a known 10-instruction
-call) is off, or if the outputs are inconsistent.  "goals" are reported but not enforced.
-With QS_BENCH_REPORT_ONLY=1 (make -C firmware_c bench-lto: an image linked with -flto, a
-measurement beside the budgeted build) the table is printed against the goals only: no
-budget is read or written, and only the counting checks can fail.
-With QS_UPDATE_BUDGET=1 in the environment (make -C firmware_c budget-update) the measured
-maxima are written to "instructions_max" instead of being checked.  Python 3 standard library only.
+Fails (exit 1) if a function's or label's maximum exceeds its budget, the entry of
+BUDGET_JSON[KEY] (default "instructions_max"; make -C firmware_c bench checks the flight
+build, linked with -flto, against "instructions_max_lto" and the separately compiled one
+against "instructions_max"), if a measured row has no budget entry or a budget entry no
+measured row (a new, renamed or vanished path must not pass unchecked), if the counting
+self-test (a known 10-instruction call) is off, or if the outputs are inconsistent.  "goals"
+/ "instructions" are reported but not enforced.  TITLE names the build in the heading.  With
+QS_UPDATE_BUDGET=1 in the environment (make -C firmware_c budget-update) the measured
+maxima are written to BUDGET_JSON[KEY] instead of being checked.
+Python 3 standard library only.
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import statistics
@@ -34,20 +36,24 @@ PRIMARY = ["qs_controller_f32", "qs_onboard_step", "qs_master_step", "qs_master_
 
 
 def main(argv: list[str]) -> int:
-    if len(argv) != 4:
-        print(__doc__, file=sys.stderr)
-        return 2
-    guest = Path(argv[1]).read_text(errors="replace").splitlines()
-    counts = Path(argv[2]).read_text().splitlines()
-    budget_path = Path(argv[3])
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("guest", type=Path)
+    ap.add_argument("icount", type=Path)
+    ap.add_argument("budget", type=Path)
+    ap.add_argument("--budget-key", default="instructions_max")
+    ap.add_argument("--build", default="")
+    args = ap.parse_args(argv[1:])
+    guest = args.guest.read_text(errors="replace").splitlines()
+    counts = args.icount.read_text().splitlines()
+    budget_path = args.budget
     budget = json.loads(budget_path.read_text())
+    budget_key = args.budget_key
     update = os.environ.get("QS_UPDATE_BUDGET") == "1"
-    report_only = os.environ.get("QS_BENCH_REPORT_ONLY") == "1"
-    if report_only and update:
-        print("bench: FAIL: QS_BENCH_REPORT_ONLY and QS_UPDATE_BUDGET together")
+    unbudgeted = update  # no budget is checked
+    limits: dict[str, int] = {} if unbudgeted else budget.get(budget_key, {})
+    if not unbudgeted and not limits:
+        print(f"bench: FAIL: {budget_path} has no {budget_key!r} budgets")
         return 1
-    unbudgeted = update or report_only  # no budget is checked
-    limits: dict[str, int] = {} if unbudgeted else budget.get("instructions_max", {})
     measured: dict[str, int] = {}
     goals: dict[str, int] = budget.get("goals", {}).get("instructions", {})
 
@@ -91,7 +97,7 @@ def main(argv: list[str]) -> int:
     )
     print(
         "bench: instructions per call on the emulated Cortex-M4F (QEMU mps2-an386, -O2, "
-        "call included)"
+        f"call included){'; ' + args.build if args.build else ''}"
     )
     header = (
         f"{'function[:path]':<34} {'calls':>6} {'min':>7} {'median':>7} {'max':>7} "
@@ -130,19 +136,16 @@ def main(argv: list[str]) -> int:
         if key not in measured and not unbudgeted:  # a budget that checks nothing any more
             over.append(f"{key}: budgeted but not measured")
     if update:
-        budget["instructions_max"] = measured
+        budget[budget_key] = measured
         budget_path.write_text(json.dumps(budget, indent=2) + "\n")
-        print(f"bench: {budget_path}: instructions_max set to the measured maxima")
+        print(f"bench: {budget_path}: {budget_key} set to the measured maxima")
     for o in over_goal:
         print(f"bench: goal not met (not enforced): {o}")
     for o in over:
         print(f"bench: OVER BUDGET: {o}")
     if over:
         ok = False
-    if report_only:
-        print("BENCH REPORT (not budgeted)" if ok else "BENCH FAIL")
-        return 0 if ok else 1
-    print("BENCH PASS" if ok else "BENCH FAIL")
+    print(f"BENCH PASS ({budget_key})" if ok else f"BENCH FAIL ({budget_key})")
     return 0 if ok else 1
 
 

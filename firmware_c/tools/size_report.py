@@ -147,7 +147,8 @@ def main(argv: list[str]) -> int:
     # A truncated or unparsable map yields no sections: every module would be 0 B and pass
     # every budget.  The runtime's modules (qs_runtime_*.o) always have code where they are
     # linked: in an image at least one of them, in the whole firmware each.
-    runtime = sorted(n for n in fw_names if n.startswith("qs_runtime_"))
+    # The flight build's map has one firmware object, the link-time unit (*.ltrans*.o).
+    runtime = sorted(n for n in fw_names if n.startswith("qs_runtime_")) or sorted(fw_names)
     empty = [n for n in runtime if n not in rows or not flash(rows[n])]
     if empty and (not args.image or len(empty) == len(runtime)):
         print(
@@ -162,6 +163,8 @@ def main(argv: list[str]) -> int:
                 image[kd] += v[kd]
         goal = budget.get("goals", {}).get("flash_bytes")
         kept = ", ".join(sorted(n.removesuffix(".o") for n, v in rows.items() if flash(v)))
+        if all(".ltrans" in n for n in rows):
+            kept = f"one link-time unit ({kept}: -flto, the generated code inlined)"
         verdict = "" if goal is None else (": met" if flash(image) <= goal else ": not met")
         libs = sorted(
             (owner.split("(")[-1].rstrip(")").removeprefix("lib_a-").removesuffix(".o"), flash(v))

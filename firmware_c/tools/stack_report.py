@@ -16,7 +16,9 @@ are read: the firmware (runtime and generated float code).
 The frame of each function is taken from .su (cross-checked with the .ci label); the call
 graph from .ci (GCC titles a static function "file:name" there).  A call from unit U to a
 name resolves to U's own definition if there is one (static functions), else to the unique
-definition in another unit; otherwise it is an external function, a library routine such
+definition in another unit (in a link-time unit of -flto, a static copy NAME.lto_priv.K
+that was folded into another copy of the same source function resolves to that copy);
+otherwise it is an external function, a library routine such
 as memset or memcpy that the compiler may call for struct copies and initialisers.  Its
 stack is measured in the linked image (--elf): the function is disassembled and must be a
 leaf (no BL/BLX, no branch out of its body); its stack is the sum of every push, vpush,
@@ -53,6 +55,7 @@ QSTR = r'"((?:[^"\\]|\\.)*)"'  # a quoted VCG string
 NODE_RE = re.compile(r"node:\s*\{\s*title:\s*" + QSTR + r"\s*label:\s*" + QSTR)
 EDGE_RE = re.compile(r"edge:\s*\{\s*sourcename:\s*" + QSTR + r"\s*targetname:\s*" + QSTR)
 BYTES_RE = re.compile(r"(\d+) bytes \(([^)]*)\)")
+LTO_PRIV_RE = re.compile(r"\.lto_priv\.\d+$")
 
 
 @dataclass
@@ -164,6 +167,15 @@ def analyse(
         defs = g.by_name.get(name, [])
         if len(defs) == 1:
             return defs[0]
+        # A link-time unit (-flto) numbers the static copies of one source function
+        # (NAME.lto_priv.K) and may fold identical ones into one body (-fipa-icf): a call to a
+        # folded copy names a title with no node.  It resolves to a copy of the same source
+        # function (same name and location), the one with the largest frame.
+        base = LTO_PRIV_RE.sub("", name)
+        if base != name:
+            copies = [k for k in g.funcs if k[0] == unit and LTO_PRIV_RE.sub("", k[1]) == base]
+            if copies and len({g.funcs[k].loc for k in copies}) == 1:
+                return max(copies, key=lambda k: g.funcs[k].frame)
         return None
 
     def visit(key: tuple[str, str]) -> Result:
@@ -308,12 +320,15 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--elf", type=Path, help="linked image, for library leaf functions")
     ap.add_argument("--objdump", default="arm-none-eabi-objdump")
     ap.add_argument("--nm", default="arm-none-eabi-nm")
+    ap.add_argument("--budget-key", default="stack_bytes", help="the budget entry checked")
+    ap.add_argument("--build", default="", help="names the build in the heading")
     args = ap.parse_args(argv[1:])
 
     objects = [o for o in re.split(r"[,\s]+", args.objects) if o]
     budget = json.loads(args.budget.read_text()) if args.budget else {}
     update = os.environ.get("QS_UPDATE_BUDGET") == "1" and args.budget is not None
-    limits: dict[str, int] = {} if update else budget.get("stack_bytes", {})
+    budget_key = args.budget_key
+    limits: dict[str, int] = {} if update else budget.get(budget_key, {})
     measured: dict[str, int] = {}
     goal = budget.get("goals", {}).get("stack_bytes_per_function")
     external: dict[str, int] = {
@@ -341,7 +356,10 @@ def main(argv: list[str]) -> int:
         print(f"stack: ERROR: {e}")
     for name, (nbytes, how) in sorted(leaf.items()):
         print(f"stack: library function {name}: {nbytes} B ({how} in {args.elf.name})")
-    print("stack: worst-case stack per function (ARM float build, -fstack-usage + call graph)")
+    print(
+        "stack: worst-case stack per function (ARM float build, -fstack-usage + call graph)"
+        + (f"; {args.build}" if args.build else "")
+    )
     header = (
         f"{'function':<28} {'kind':<9} {'frame':>6} {'worst':>6} {'budget':>6} {'goal':>5}"
         "  deepest chain"
@@ -379,16 +397,16 @@ def main(argv: list[str]) -> int:
             over.append(f"{key}: budgeted but not a reported function")
     if update:
         budget = json.loads(args.budget.read_text())  # size_report.py may have just written it
-        budget["stack_bytes"] = measured
+        budget[budget_key] = measured
         args.budget.write_text(json.dumps(budget, indent=2) + "\n")
-        print(f"stack: {args.budget}: stack_bytes set to the measured worst cases")
+        print(f"stack: {args.budget}: {budget_key} set to the measured worst cases")
     for o in over_goal:
         print(f"stack: goal not met (not enforced): {o}")
     for o in over:
         print(f"stack: OVER BUDGET: {o}")
     if over:
         ok = False
-    print("STACK PASS" if ok else "STACK FAIL")
+    print(f"STACK PASS ({budget_key})" if ok else f"STACK FAIL ({budget_key})")
     return 0 if ok else 1
 
 
