@@ -28,12 +28,15 @@ INSTRUCTION_ROWS = {
     "nominal (VP outside every `r_out`)": ("qs_onboard_step:nominal", "qs_onboard_step"),
     "VP inside one obstacle's `r_out`": ("qs_onboard_step:near_obstacle", "qs_onboard_step"),
     "VP inside two obstacles' `r_out`": ("qs_onboard_step:near_two_obstacles", "qs_onboard_step"),
-    "sub-stepped near `r_in`": ("qs_onboard_step:substepped", "qs_onboard_step"),
     "three overlapping active obstacles": ("qs_onboard_step:three_obstacles", "qs_onboard_step"),
-    "four overlapping active obstacles, VP step limited": (
-        "qs_onboard_step:four_obstacles",
+    "four overlapping active obstacles": ("qs_onboard_step:four_obstacles", "qs_onboard_step"),
+    "rounding guard within rounding of `r_in`, one active": (
+        "qs_onboard_step:near_obstacle_guard",
         "qs_onboard_step",
     ),
+    "rounding guard, two active": ("qs_onboard_step:near_two_obstacles_guard", "qs_onboard_step"),
+    "rounding guard, four active": ("qs_onboard_step:four_obstacles_guard", "qs_onboard_step"),
+    "sub-stepped near `r_in`": ("qs_onboard_step:substepped", "qs_onboard_step"),
     "worst case: 4 overlapping obstacles, 16 sub-steps": (
         "qs_onboard_step:four_obstacles_substepped",
         "qs_onboard_step",
@@ -68,31 +71,55 @@ def _row(rows: list[list[str]], phrase: str) -> list[str]:
 
 @pytest.mark.parametrize("phrase", list(INSTRUCTION_ROWS))
 def test_readme_instruction_table_is_the_budget(phrase):
+    """Columns: the flight build (-flto), separate compilation, the stack of both, the goal."""
     label, function = INSTRUCTION_ROWS[phrase]
     row = _row(_table_rows(README), phrase)
-    m = re.fullmatch(r"(\d+) / (\d+)", row[1])
-    assert m, row
-    median, worst = int(m.group(1)), int(m.group(2))
-    assert worst == BUDGET["instructions_max"][label], (row, label)
-    assert median <= worst
-    assert row[2] == f"{BUDGET['stack_bytes'][function]} B", (row, function)
+    for cell, key in ((row[1], "instructions_max_lto"), (row[2], "instructions_max")):
+        m = re.fullmatch(r"(\d+) / (\d+)", cell)
+        assert m, row
+        median, worst = int(m.group(1)), int(m.group(2))
+        assert worst == BUDGET[key][label], (row, key, label)
+        assert median <= worst
+    stack = f"{BUDGET['stack_bytes_lto'][function]} B / {BUDGET['stack_bytes'][function]} B"
+    assert row[3] == stack, (row, function)
+    goal = BUDGET["goals"]["instructions"].get(label)
+    if goal is not None:  # the verdict is the flight build's (and says so where only it meets)
+        met_lto = BUDGET["instructions_max_lto"][label] <= goal
+        met_separate = BUDGET["instructions_max"][label] <= goal
+        verdict = row[4].split(":", 1)[1].strip()
+        if met_lto and met_separate:
+            assert verdict == "met", row
+        elif met_lto:
+            assert verdict == "met by the flight build", row
+        else:
+            assert verdict.startswith("not met"), row
 
 
 @pytest.mark.parametrize("phrase", list(FLASH_ROWS))
 def test_readme_flash_table_is_the_budget(phrase):
+    """Columns: the flight build (-flto), separately compiled, with newlib, the goal."""
     image = FLASH_ROWS[phrase]
     row = _row(_table_rows(README), phrase)
-    assert row[1] == f"{BUDGET['flash_bytes'][image]} B", (row, image)
+    assert row[2] == f"{BUDGET['flash_bytes'][image]} B", (row, image)
+    if image == "firmware":  # the both-sides total is not one image: no flight image, no verdict
+        return
+    assert row[1] == f"{BUDGET['flash_bytes'][image + '_lto']} B", (row, image)
     goal = BUDGET["goals"]["flash_bytes"]
-    if image != "firmware":  # the both-sides total is not one image: no verdict
-        verdict = "met" if BUDGET["flash_bytes"][image] <= goal else "not met"
-        assert row[3] == verdict, (row, goal)
+    lto = BUDGET["flash_bytes"][image + "_lto"]
+    verdict = "met" if lto <= goal and BUDGET["flash_bytes"][image] <= goal else "not met"
+    assert row[4] == verdict, (row, goal)
 
 
 def test_quoted_instruction_maxima_are_the_budget():
-    worst = re.search(r"four_obstacles_substepped`\): (\d+) instructions at most", FIRMWARE_MD)
-    assert worst, "docs/firmware.md: the worst-case figure is not where it was"
+    text = " ".join(FIRMWARE_MD.split())
+    worst = re.search(
+        r"four_obstacles_substepped`\): (\d+) instructions at most separately compiled, "
+        r"(\d+) in the flight build",
+        text,
+    )
+    assert worst, "docs/firmware.md: the worst-case figures are not where they were"
     assert int(worst.group(1)) == BUDGET["instructions_max"]["qs_onboard_step"]
+    assert int(worst.group(2)) == BUDGET["instructions_max_lto"]["qs_onboard_step"]
     whole = re.search(r"`qs_vp_f32` \((\d+) instructions at most", README)
     assert whole, "README: the qs_vp_f32 figure is not where it was"
     assert int(whole.group(1)) == BUDGET["instructions_max"]["qs_vp_f32"]

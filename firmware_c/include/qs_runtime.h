@@ -23,7 +23,9 @@
  * build: far outside any quantity of the model) are refused as not finite too.
  *
  * Stack (float build, arm-none-eabi-gcc 12.2 -O2 Cortex-M4F, -fstack-usage summed along the
- * deepest call chain; `make size` reports current figures): every public function <= 512 B:
+ * deepest call chain; `make size` reports current figures for both builds; linked with
+ * -flto, the flight build, qs_onboard_step 336 B, qs_onboard_init 184 B, qs_master_on_feedback
+ * 120 B): every public function <= 512 B, separately compiled:
  * qs_onboard_step 432 B (its own frame + qs_vp_move_near_r_in + qs_eval_vp +
  * qs_vp_obstacle_support_f32_direct),
  * qs_onboard_init 248 B, qs_master_on_feedback 272 B (168 B of it inside qs_pspm_f32_direct),
