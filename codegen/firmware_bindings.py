@@ -63,6 +63,7 @@ from . import bindings
 
 __all__ = [
     "PRECISIONS",
+    "SUBSTEP_RATE_HZ",
     "FirmwareError",
     "FirmwareLibrary",
     "Master",
@@ -371,6 +372,12 @@ def _point3(value: Any, name: str) -> np.ndarray:
     return _numbers(value, name, _SHAPE3)
 
 
+# Control rate (Hz) from which OnboardConfig.from_config limits the VP step near an
+# obstacle instead of splitting it (docs/firmware.md item 5: at 200 Hz the limit alone
+# follows the exact VP as closely as 8 sub-steps; at 100 Hz it lags by 2 cm, at 50 Hz 0.8 m).
+SUBSTEP_RATE_HZ = 200.0
+
+
 @dataclass(frozen=True)
 class OnboardConfig:
     """Python twin of ``qs_onboard_config_t`` (SI units; see qs_runtime.h).
@@ -382,8 +389,10 @@ class OnboardConfig:
     ``command_timeout = 0.5 s``, ``command_ramp = 1 s``, heading hold with gain ``1 /s``
     towards ``psi_ref = 0`` (``heading_ref = (1, 0)``), ``orthonormality_tol = 1e-3``,
     ``vp_step_fraction = 0.25``, ``vp_max_substeps = 1`` (the VP step near an obstacle is
-    limited, never split: one VP evaluation per step, the step's cost bound of the README;
-    at control rates below 200 Hz pass ``vp_max_substeps=8``, docs/firmware.md item 5).
+    limited, never split: one VP evaluation per step, the step's cost bound of the README).
+    :meth:`from_config` sets ``vp_max_substeps = 8`` where ``[link] control_rate_hz`` is
+    below 200 Hz: there the limit alone lags the exact VP near an obstacle and sub-steps
+    follow it (docs/firmware.md item 5, measured at 200, 100 and 50 Hz).
 
     ``heading_mode`` is ``"hold"`` or ``"external"`` (mapped to ``QS_HEADING_HOLD`` /
     ``QS_HEADING_EXTERNAL`` of the header), or a raw ``int`` passed through unchanged (to
@@ -452,6 +461,7 @@ class OnboardConfig:
             thrust_max=2.5 * mg,
             command_norm_max=config.q_max,
             obstacles=tuple(config.obstacles),
+            vp_max_substeps=1 if config.link.control_rate_hz >= SUBSTEP_RATE_HZ else 8,
         )
         values.update(overrides)
         return cls(**values)

@@ -121,6 +121,23 @@ def base_cfg() -> fb.OnboardConfig:
     return fb.OnboardConfig.from_config(qconfig.load(HUMMINGBIRD))
 
 
+def test_from_config_splits_the_vp_step_only_below_200_hz():
+    """docs/firmware.md item 5: at [link] control_rate_hz >= 200 Hz the VP step is limited
+    (vp_max_substeps = 1, one VP evaluation per step), below it split (8); an explicit value
+    wins."""
+    hb = qconfig.load(HUMMINGBIRD)
+    assert hb.link.control_rate_hz == fb.SUBSTEP_RATE_HZ == 200.0
+    assert fb.OnboardConfig.from_config(hb).vp_max_substeps == 1
+    slow = dataclasses.replace(
+        hb,
+        link=dataclasses.replace(
+            hb.link, control_rate_hz=100.0, feedback_rate_hz=100.0, mavlink_rate_hz=100.0
+        ),
+    )
+    assert fb.OnboardConfig.from_config(slow).vp_max_substeps == 8
+    assert fb.OnboardConfig.from_config(slow, vp_max_substeps=1).vp_max_substeps == 1
+
+
 # ---------------------------------------------------------------------------------------
 # helpers
 # ---------------------------------------------------------------------------------------
