@@ -389,7 +389,8 @@ class OnboardConfig:
     ``command_timeout = 0.5 s``, ``command_ramp = 1 s``, heading hold with gain ``1 /s``
     towards ``psi_ref = 0`` (``heading_ref = (1, 0)``), ``orthonormality_tol = 1e-3``,
     ``vp_step_fraction = 0.25``, ``vp_max_substeps = 1`` (the VP step near an obstacle is
-    limited, never split: one VP evaluation per step, the step's cost bound of the README).
+    limited, never split: one VP evaluation per step, two where item 5's rounding guard
+    checks a move within rounding of ``r_in``; the README's default rows).
     :meth:`from_config` sets ``vp_max_substeps = 8`` where ``[link] control_rate_hz`` is
     below 200 Hz: there the limit alone lags the exact VP near an obstacle and sub-steps
     follow it (docs/firmware.md item 5, measured at 200, 100 and 50 Hz).

@@ -168,10 +168,17 @@ expf-exhaustive: $(BUILD)/host/expf_exhaustive
 # ---- Cortex-M4F ---------------------------------------------------------------------------
 ARM_F32_CC = $(ARM_CC) $(ARM_CFLAGS) $(ARM_LIB_LTO) $(WARN) $(FLOAT_DEFS) $(INCLUDES)
 
-$(ARM_DIR)/rt/%.o: src/%.c $(HDRS)
+# The compile command, rewritten only when it changes: the objects depend on it, so a tree
+# built with other flags (e.g. before the objects were fat LTO objects) is rebuilt.
+$(ARM_DIR)/flags.txt: FORCE
+	@mkdir -p $(@D)
+	@printf '%s\n' '$(subst ','\'',$(ARM_F32_CC))' | cmp -s - $@ || \
+	  printf '%s\n' '$(subst ','\'',$(ARM_F32_CC))' > $@
+
+$(ARM_DIR)/rt/%.o: src/%.c $(HDRS) $(ARM_DIR)/flags.txt
 	@mkdir -p $(@D)
 	$(ARM_F32_CC) -c $< -o $@
-$(ARM_DIR)/gen/%.o: $(GEN_DIR)/%.c $(HDRS)
+$(ARM_DIR)/gen/%.o: $(GEN_DIR)/%.c $(HDRS) $(ARM_DIR)/flags.txt
 	@mkdir -p $(@D)
 	$(ARM_F32_CC) -c $< -o $@
 
@@ -198,6 +205,12 @@ $(ARM_LTO_CHECK): $(ARM_LIB)
 arm: $(ARM_LIB) $(ARM_LTO_CHECK)
 	@$(ARM_READELF) -sW $(ARM_LIB) > /dev/null && $(ARM_READELF) -sW $(ARM_LTO_CHECK) > /dev/null || { \
 	  echo "error: $(ARM_READELF) -s failed: the symbol check cannot run"; exit 1; }; \
+	members=$$($(ARM_AR) t $(ARM_LIB) | wc -l); \
+	fat=$$($(ARM_READELF) -SW $(ARM_LIB) | grep -c '\.gnu\.lto_\.opts'); \
+	if [ "$$members" -eq 0 ] || [ "$$fat" -ne "$$members" ]; then \
+	  echo "error: $(ARM_LIB): $$fat of $$members members carry LTO code (-flto" \
+	       "-ffat-lto-objects): the -flto link check would test ordinary code"; exit 1; \
+	fi; \
 	undef=$$($(call arm_undefined,$(ARM_LIB))); \
 	bad=$$(printf '%s\n' "$$undef" | grep -E $(ARM_FORBIDDEN) | sort -u); \
 	if [ -n "$$bad" ]; then \

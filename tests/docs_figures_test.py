@@ -97,17 +97,25 @@ def test_readme_instruction_table_is_the_budget(phrase):
 
 @pytest.mark.parametrize("phrase", list(FLASH_ROWS))
 def test_readme_flash_table_is_the_budget(phrase):
-    """Columns: the flight build (-flto), separately compiled, with newlib, the goal."""
+    """Columns: the flight build (-flto) without and with newlib's memcpy/memset, the same
+    separately compiled, the goal (on runtime + generated)."""
     image = FLASH_ROWS[phrase]
     row = _row(_table_rows(README), phrase)
-    assert row[2] == f"{BUDGET['flash_bytes'][image]} B", (row, image)
+    assert row[3] == f"{BUDGET['flash_bytes'][image]} B", (row, image)
     if image == "firmware":  # the both-sides total is not one image: no flight image, no verdict
         return
-    assert row[1] == f"{BUDGET['flash_bytes'][image + '_lto']} B", (row, image)
-    goal = BUDGET["goals"]["flash_bytes"]
     lto = BUDGET["flash_bytes"][image + "_lto"]
+    assert row[1] == f"{lto} B", (row, image)
+    newlib = {"memcpy": 308, "memset": 164}  # the figures the README's text quotes
+    assert "`memcpy` 308 B, `memset` 164 B" in README
+    # make size's lines: separately compiled, both sides call both; linked with -flto the
+    # master side's struct copies are inlined, and only its memset call is left
+    lto_extra = newlib["memset"] + (0 if image.startswith("master") else newlib["memcpy"])
+    assert row[2] == f"{lto + lto_extra} B", (row, image)
+    assert row[4] == f"{BUDGET['flash_bytes'][image] + sum(newlib.values())} B", (row, image)
+    goal = BUDGET["goals"]["flash_bytes"]
     verdict = "met" if lto <= goal and BUDGET["flash_bytes"][image] <= goal else "not met"
-    assert row[4] == verdict, (row, goal)
+    assert row[5] == verdict, (row, goal)
 
 
 def test_quoted_instruction_maxima_are_the_budget():
@@ -129,7 +137,12 @@ def test_header_stack_figures_are_the_budget():
     block = RUNTIME_H[RUNTIME_H.index(" * Stack (float build") :]
     block = block[: block.index("*/")]
     text = " ".join(line.lstrip(" *") for line in block.splitlines())
-    quoted = dict(re.findall(r"(qs_[a-z_]+) (\d+) B", text))
+    flight, separate = text.split("separately compiled:")
+    quoted_lto = dict(re.findall(r"(qs_[a-z_]+) (\d+) B", flight))
+    assert set(quoted_lto) == {"qs_onboard_step", "qs_onboard_init", "qs_master_on_feedback"}
+    for name, nbytes in quoted_lto.items():
+        assert int(nbytes) == BUDGET["stack_bytes_lto"][name], name
+    quoted = dict(re.findall(r"(qs_[a-z_]+) (\d+) B", separate))
     for name in (
         "qs_onboard_step",
         "qs_onboard_init",

@@ -95,7 +95,9 @@ def test_bench_instruction_counts_within_budget():
     assert "BENCH PASS (instructions_max_lto)" in out, _tail(out)
     assert "BENCH PASS (instructions_max)" in out, _tail(out)
     tables = _tables(out, "bench: instructions per call")
-    assert len(tables) == 2 and "-flto" in tables[0].splitlines()[0], _tail(out)
+    assert len(tables) == 2, _tail(out)
+    assert "flight build" in tables[0].splitlines()[0], tables[0].splitlines()[0]
+    assert "separate compilation" in tables[1].splitlines()[0], tables[1].splitlines()[0]
     assert out.count("self-test 10 -> [10]") == 2, _tail(out)
     for table in tables:
         for name in ("qs_controller_f32", "qs_onboard_step", "qs_master_step",
@@ -112,6 +114,10 @@ def test_bench_instruction_counts_within_budget():
                      "three_obstacles", "four_obstacles", "four_obstacles_substepped")  # fmt: skip
         for label in synthetic:
             assert int(_row(table, f"qs_onboard_step:{label}")[1]) > 0, label
+        # every step of the guard runs took the guard (40 each; none left its band)
+        for label in ("near_obstacle_guard", "near_two_obstacles_guard", "four_obstacles_guard"):
+            assert int(_row(table, f"qs_onboard_step:{label}")[1]) == 40, label
+        assert "qs_onboard_step:guard_run_unguarded" not in table, table
 
 
 def test_bench_lto_inlining_makes_no_onboard_path_dearer():
@@ -135,6 +141,10 @@ def test_size_flash_ram_and_stack_within_budget(tmp_path: Path):
     assert "SIZE PASS" in out, _tail(out)
     assert "STACK PASS (stack_bytes_lto)" in out and "STACK PASS (stack_bytes)" in out, _tail(out)
     flight, separate = out.split("== size: separate compilation")
+    # the image keeping every function, then each side's flight image as deployed
+    assert flight.count("STACK PASS (stack_bytes_lto)") == 3, _tail(flight)
+    for side in ("onboard_flight", "master_flight"):
+        assert f"flight build, -flto: the {side} image" in flight, side
     for image in ("onboard", "master", "onboard_flight", "master_flight"):  # -flto, enforced
         flash = re.search(rf"size: {image}_lto image: runtime \+ generated flash (\d+) B", flight)
         assert flash and int(flash.group(1)) > 0, image

@@ -134,8 +134,8 @@ static int takes_rounding_guard(const qs_onboard_t* s, const qs_real p[3]) {
 /* Steps the recorded stream does not reach: n_active (3 or 4) overlapping influence
  * regions, the VP a few cm from every r_in, a command pushing towards one obstacle, and
  * vp_max_substeps = max_substeps (1: the VP step is limited, never split; QS_VP_MAX_SUBSTEPS:
- * the synthetic worst case).  step_fraction > 0 replaces vp_step_fraction (0.9999 puts the
- * VP's few cm inside the band where every move takes item 5's rounding guard).  The
+ * the synthetic worst case).  step_fraction > 0 replaces vp_step_fraction (0.99999 puts the
+ * whole influence region inside the band where every move takes item 5's rounding guard).  The
  * configuration is the stream's last accepted one otherwise.  Labels: name for the steps
  * that were not split, name_substepped for those that were, name_guard for those that took
  * the rounding guard (and were not split). */
@@ -289,18 +289,21 @@ int main(void) {
     v = p + n;
   }
   if (have_accepted) {
-    /* vp_max_substeps = 1 never splits: one label.  The worst-case run labels a step it
-     * did not split apart from the step-limited run's. */
-    bench_overlapping(&accepted_cfg, 1, 1, (qs_real)0.9999, ":near_obstacle", ":near_obstacle",
-                      ":near_obstacle_guard");
-    bench_overlapping(&accepted_cfg, 2, 1, (qs_real)0.9999, ":near_two_obstacles",
-                      ":near_two_obstacles", ":near_two_obstacles_guard");
+    /* vp_max_substeps = 1 never splits (name_substepped = name); the worst-case run
+     * labels a step it did not split apart from the step-limited run's. */
+    /* The rounding guard: vp_step_fraction so close to 1 that the whole influence region
+     * is within the guard's band, so every step takes it (a step that does not would be
+     * labelled ":guard_run_unguarded", a row the bench is not meant to have). */
+    bench_overlapping(&accepted_cfg, 1, 1, (qs_real)0.99999, ":guard_run_unguarded",
+                      ":guard_run_unguarded", ":near_obstacle_guard");
+    bench_overlapping(&accepted_cfg, 2, 1, (qs_real)0.99999, ":guard_run_unguarded",
+                      ":guard_run_unguarded", ":near_two_obstacles_guard");
     bench_overlapping(&accepted_cfg, 3, 1, 0, ":three_obstacles", ":three_obstacles",
                       ":three_obstacles_guard");
     bench_overlapping(&accepted_cfg, 4, 1, 0, ":four_obstacles", ":four_obstacles",
                       ":four_obstacles_guard");
-    bench_overlapping(&accepted_cfg, 4, 1, (qs_real)0.9999, ":four_obstacles", ":four_obstacles",
-                      ":four_obstacles_guard");
+    bench_overlapping(&accepted_cfg, 4, 1, (qs_real)0.99999, ":guard_run_unguarded",
+                      ":guard_run_unguarded", ":four_obstacles_guard");
     bench_overlapping(&accepted_cfg, 4, QS_VP_MAX_SUBSTEPS, 0, ":four_obstacles_unsplit",
                       ":four_obstacles_substepped", ":four_obstacles_substepped_guard");
   }

@@ -63,13 +63,18 @@ qs_bench_report = QS_UPDATE_BUDGET=$(QS_UPDATE_BUDGET) $(PYTHON) tools/bench_rep
 QS_BENCH_TITLE_LTO = flight build: runtime and generated code compiled and linked with -flto
 QS_BENCH_TITLE_SEPARATE = separate compilation: the same objects linked without -flto
 
-bench-lto: $(QS_BENCH_LTO_ELF) $(QS_ICOUNT)
-	@$(call qs_bench_run,bench-lto,$(QS_BENCH_LTO_ELF),_lto)
+# Each run is a file target (the counts are deterministic: a run is repeated only when its
+# image or the plugin changes), so bench and bench-lto given together run it once.
+.DELETE_ON_ERROR:
+$(QS_BENCH_DIR)/icount_lto.txt: $(QS_BENCH_LTO_ELF) $(QS_ICOUNT)
+	@$(call qs_bench_run,bench,$(QS_BENCH_LTO_ELF),_lto)
+$(QS_BENCH_DIR)/icount.txt: $(QS_BENCH_ELF) $(QS_ICOUNT)
+	@$(call qs_bench_run,bench,$(QS_BENCH_ELF),)
+
+bench-lto: $(QS_BENCH_DIR)/icount_lto.txt
 	@$(call qs_bench_report,_lto,instructions_max_lto,$(QS_BENCH_TITLE_LTO))
 
-bench: bench-build
-	@$(call qs_bench_run,bench,$(QS_BENCH_LTO_ELF),_lto)
-	@$(call qs_bench_run,bench,$(QS_BENCH_ELF),)
+bench: $(QS_BENCH_DIR)/icount_lto.txt $(QS_BENCH_DIR)/icount.txt
 	@rc=0; $(call qs_bench_report,_lto,instructions_max_lto,$(QS_BENCH_TITLE_LTO)) || rc=1; \
 	echo; $(call qs_bench_report,,instructions_max,$(QS_BENCH_TITLE_SEPARATE)) || rc=1; \
 	exit $$rc

@@ -9,7 +9,8 @@
 #               every one exits 0 and each board output is byte-identical to the host's
 #               (tools/pil_compare.py)
 #   pil-record  rebuild pil/record.c (host, float runtime) and rewrite pil/vectors.c, .h
-#   pil-build   build both PIL programs without running them
+#   pil-build   build the three PIL programs (two board images, the host one) without running
+#               them
 
 ifeq ($(QS_IMPL),1)
 

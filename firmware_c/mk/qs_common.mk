@@ -37,6 +37,7 @@ endif
 
 ARM_CC ?= arm-none-eabi-gcc
 ARM_NM ?= arm-none-eabi-nm
+ARM_READELF ?= arm-none-eabi-readelf
 ARM_OBJDUMP ?= arm-none-eabi-objdump
 HOST_CC ?= gcc
 QEMU_ARM ?= qemu-system-arm

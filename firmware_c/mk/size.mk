@@ -78,8 +78,12 @@ size: $(QS_SIZE_ELF) $(foreach side,$(QS_SIZE_SIDES),$(QS_SIZE_DIR)/size_$(side)
 	echo "== size: flight build (runtime and generated code compiled and linked with -flto)"; \
 	for side in $(QS_SIZE_SIDES); do \
 	  d=$(QS_SIZE_DIR)/lto_size_$${side}_lto; \
+	  unit=$$d/size_$${side}_lto.elf.ltrans0.ltrans.o; \
+	  [ -s $$unit ] || { echo "size: FAIL: no link-time unit $$unit"; rc=1; }; \
+	  und=$$($(ARM_READELF) -sW $$unit | awk '$$7 == "UND" && $$8 != "" { print $$8 }' | tr '\n' ' ') || rc=1; \
 	  QS_UPDATE_BUDGET=$(QS_UPDATE_BUDGET) $(PYTHON) tools/size_report.py $$d/size_$${side}_lto.map \
-	    --objects size_$${side}_lto.elf.ltrans0.ltrans.o --budget budget.json --image $${side}_lto || rc=1; \
+	    --objects size_$${side}_lto.elf.ltrans0.ltrans.o --undefined "$$und" --budget budget.json \
+	    --image $${side}_lto || rc=1; \
 	done; \
 	echo; \
 	QS_UPDATE_BUDGET=$(QS_UPDATE_BUDGET) $(PYTHON) tools/stack_report.py --objdir $(QS_SIZE_DIR)/lto_size_lto \
@@ -87,6 +91,15 @@ size: $(QS_SIZE_ELF) $(foreach side,$(QS_SIZE_SIDES),$(QS_SIZE_DIR)/size_$(side)
 	  --generated "$(QS_GEN_ENTRY_POINTS)" --budget budget.json --budget-key stack_bytes_lto \
 	  --build "flight build, -flto: the one link-time unit" \
 	  --elf $(QS_SIZE_LTO_ELF) --objdump $(ARM_OBJDUMP) --nm $(ARM_NM) || rc=1; \
+	for side in onboard_flight master_flight; do \
+	  d=$(QS_SIZE_DIR)/lto_size_$${side}_lto; \
+	  case $$side in onboard_flight) funcs="$(QS_SIDE_FUNCS_onboard_flight)";; \
+	    *) funcs="$(QS_SIDE_FUNCS_master_flight)";; esac; \
+	  echo; $(PYTHON) tools/stack_report.py --objdir $$d --objects size_$${side}_lto.elf.ltrans0.ltrans.o \
+	    --header include/qs_runtime.h --functions "$$funcs" --budget budget.json \
+	    --budget-key stack_bytes_lto --build "flight build, -flto: the $$side image" \
+	    --elf $$d/size_$${side}_lto.elf --objdump $(ARM_OBJDUMP) --nm $(ARM_NM) || rc=1; \
+	done; \
 	echo; echo "== size: separate compilation (the same sources linked without -flto)"; \
 	QS_UPDATE_BUDGET=$(QS_UPDATE_BUDGET) $(PYTHON) tools/size_report.py $(QS_SIZE_DIR)/size.map --objects "$(notdir $(QS_FW_OBJS))" \
 	  --budget budget.json || rc=1; \

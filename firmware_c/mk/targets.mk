@@ -1,13 +1,14 @@
 # targets.mk -- entry points of the processor-in-the-loop, instruction-bench and size
 # targets of firmware_c (included by firmware_c/Makefile through `-include mk/*.mk`):
 #
-#   make -C firmware_c pil          PIL: replay pil/vectors.c on QEMU mps2-an386 (Cortex-M4F)
-#                                   and on the host; pass iff the outputs are bit-identical
+#   make -C firmware_c pil          PIL: replay pil/vectors.c on QEMU mps2-an386 (Cortex-M4F),
+#                                   flight build (-flto) and separately compiled, and on the
+#                                   host; pass iff every board output is bit-identical to it
 #   make -C firmware_c pil-record   re-record pil/vectors.c (+ .h) with pil/record.c
 #   make -C firmware_c bench        instructions per call on the emulated Cortex-M4 (TCG
-#                                   plugin bench/qs_icount.c); fails over budget.json
-#   make -C firmware_c bench-lto    the same, runtime and generated code built and linked
-#                                   with -flto; printed against the goals, not budgeted
+#                                   plugin bench/qs_icount.c), the flight build (-flto) and
+#                                   separate compilation; fails over budget.json
+#   make -C firmware_c bench-lto    the flight build's half of bench
 #   make -C firmware_c size         flash/RAM per module and worst-case stack per function
 #                                   (tools/size_report.py, tools/stack_report.py); fails over
 #                                   budget.json
@@ -26,7 +27,7 @@
 QS_TARGETS_SAVED_GOAL := $(.DEFAULT_GOAL)
 
 export RUNTIME_SRCS GEN_DIR GEN_F32_SRCS GEN_F64_SRCS INCLUDES WARN ARM_CFLAGS HOST_CFLAGS \
-       FLOAT_DEFS ARM_CC ARM_NM ARM_OBJDUMP HOST_CC
+       FLOAT_DEFS ARM_CC ARM_NM ARM_OBJDUMP ARM_READELF HOST_CC
 
 QS_SUBMAKE = $(MAKE) --no-print-directory -f mk/qs_common.mk -f mk/pil.mk -f mk/bench.mk \
              -f mk/size.mk QS_IMPL=1

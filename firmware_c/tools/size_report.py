@@ -65,11 +65,16 @@ def classify(sec: str) -> str | None:
     return None
 
 
+# Archive member -> the symbol whose reference pulled it in (filled by parse_map).
+pulled_by_symbol: dict[str, str] = {}
+
+
 def parse_map(text: str) -> tuple[dict[str, dict[str, int]], dict[str, str]]:
     """Sizes per input file and kind; and library member -> first referencing file."""
     lines = text.splitlines()
     # Archive members included, and by whom (the map's first section).
     needed_by: dict[str, str] = {}
+    pulled_by_symbol.clear()
     i = 0
     while i < len(lines) and not lines[i].startswith("Archive member included"):
         i += 1
@@ -79,6 +84,7 @@ def parse_map(text: str) -> tuple[dict[str, dict[str, int]], dict[str, str]]:
         if m and i + 1 < len(lines):
             ref = lines[i + 1].strip()
             needed_by[f"{m.group(1)}({m.group(2)})"] = ref.split(" (")[0]
+            pulled_by_symbol[f"{m.group(1)}({m.group(2)})"] = ref.rsplit(" (", 1)[-1].rstrip(")")
             i += 2
             continue
         i += 1
@@ -117,6 +123,13 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--objects", required=True)
     ap.add_argument("--budget", type=Path)
     ap.add_argument("--image", help="one line for this image (no table, no budget)")
+    ap.add_argument(
+        "--undefined",
+        default="",
+        help="symbols the firmware objects reference (readelf): the library members that "
+        "define them count as needed by the firmware even where the map credits another "
+        "file (a link-time unit of -flto is placed after the start-up code)",
+    )
     args = ap.parse_args(argv[1:])
     fw = [o for o in re.split(r"[,\s]+", args.objects) if o]
     fw_names = {Path(o).name for o in fw}
@@ -128,10 +141,13 @@ def main(argv: list[str]) -> int:
 
     rows = {Path(o).name: v for o, v in sizes.items() if is_fw(o)}
     lib_rows = {}
+    fw_undefined = {x for x in re.split(r"[,\s]+", args.undefined) if x}
     for owner, v in sizes.items():
         ref = needed_by.get(owner)
         if ref is not None and Path(ref).name in fw_names:
             lib_rows[owner] = (v, Path(ref).name)
+        elif ref is not None and pulled_by_symbol.get(owner) in fw_undefined:
+            lib_rows[owner] = (v, ", ".join(sorted(fw_names)))
     rest = dict.fromkeys(KINDS, 0)
     for owner, v in sizes.items():
         if not is_fw(owner) and owner not in lib_rows:

@@ -5,7 +5,15 @@ Usage:
   stack_report.py --list-public qs_runtime.h   (print the public function names)
   stack_report.py --objdir DIR --objects A.o,B.o,... --header qs_runtime.h
                   --generated NAME,... [--elf IMAGE --objdump OBJDUMP --nm NM]
-                  [--budget budget.json]
+                  [--budget budget.json] [--budget-key KEY] [--build TITLE]
+                  [--functions NAME,...]
+
+KEY: the budget entry checked and written (default "stack_bytes"; make size checks the
+separately compiled objects against it and the flight build's link-time unit, -flto,
+against "stack_bytes_lto").  --functions restricts the report to the functions of one
+deployed image (make size checks each side's flight image against the budget measured on
+the image that keeps every function: inlining may differ between them); it never writes the
+budget.
 
 DIR holds, for every object X.o compiled with -fstack-usage -fcallgraph-info=su, the files
 X.su (one line per function: "file:line:col:name<TAB>bytes<TAB>qualifier") and X.ci (the
@@ -16,8 +24,9 @@ are read: the firmware (runtime and generated float code).
 The frame of each function is taken from .su (cross-checked with the .ci label); the call
 graph from .ci (GCC titles a static function "file:name" there).  A call from unit U to a
 name resolves to U's own definition if there is one (static functions), else to the unique
-definition in another unit (in a link-time unit of -flto, a static copy NAME.lto_priv.K
-that was folded into another copy of the same source function resolves to that copy);
+definition in another unit (in a link-time unit of -flto, a call to a static copy
+NAME.lto_priv.K that was folded into another copy of the same source function resolves to
+every copy of it, and the deepest counts);
 otherwise it is an external function, a library routine such
 as memset or memcpy that the compiler may call for struct copies and initialisers.  Its
 stack is measured in the linked image (--elf): the function is disassembled and must be a
@@ -161,22 +170,24 @@ def analyse(
     memo: dict[tuple[str, str], Result] = {}
     on_stack: set[tuple[str, str]] = set()
 
-    def resolve(unit: str, name: str) -> tuple[str, str] | None:
+    def resolve(unit: str, name: str) -> list[tuple[str, str]]:
+        """The definition a call resolves to; several where any of them may be it."""
         if (unit, name) in g.funcs:
-            return (unit, name)
+            return [(unit, name)]
         defs = g.by_name.get(name, [])
         if len(defs) == 1:
-            return defs[0]
+            return defs
         # A link-time unit (-flto) numbers the static copies of one source function
         # (NAME.lto_priv.K) and may fold identical ones into one body (-fipa-icf): a call to a
-        # folded copy names a title with no node.  It resolves to a copy of the same source
-        # function (same name and location), the one with the largest frame.
+        # folded copy names a title with no node.  It resolves to one of the copies of the
+        # same source function (same name and location); each is analysed, and the deepest
+        # counts.
         base = LTO_PRIV_RE.sub("", name)
         if base != name:
             copies = [k for k in g.funcs if k[0] == unit and LTO_PRIV_RE.sub("", k[1]) == base]
             if copies and len({g.funcs[k].loc for k in copies}) == 1:
-                return max(copies, key=lambda k: g.funcs[k].frame)
-        return None
+                return copies
+        return []
 
     def visit(key: tuple[str, str]) -> Result:
         if key in memo:
@@ -192,8 +203,8 @@ def analyse(
             if callee == "__indirect_call":
                 errors.append(f"{fname}: indirect call (callee and its stack unknown)")
                 continue
-            target = resolve(f.unit, callee)
-            if target is None:
+            targets = resolve(f.unit, callee)
+            if not targets:
                 if len(g.by_name.get(callee, [])) > 1:
                     errors.append(f"{fname}: calls {callee}, defined in several units")
                     continue
@@ -209,11 +220,12 @@ def analyse(
                         "(or list it in stack_external_assumed of budget.json)"
                     )
                     continue
-            elif target in on_stack:
+            elif any(t in on_stack for t in targets):
                 errors.append(f"{fname}: recursion through {callee}")
                 continue
             else:
-                r = visit(target)
+                r = max((visit(t) for t in targets), key=lambda res: res.worst)
+                errors.extend(e for t in targets for e in visit(t).errors)
             errors.extend(r.errors)
             if r.worst > best.worst or not best.chain:
                 best = Result(r.worst, r.chain, [])
@@ -322,11 +334,18 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--nm", default="arm-none-eabi-nm")
     ap.add_argument("--budget-key", default="stack_bytes", help="the budget entry checked")
     ap.add_argument("--build", default="", help="names the build in the heading")
+    ap.add_argument(
+        "--functions",
+        default="",
+        help="report these functions only (of one deployed image), each checked against its "
+        "entry of the budget key; never writes the budget",
+    )
     args = ap.parse_args(argv[1:])
+    subset = [n for n in re.split(r"[,\s]+", args.functions) if n]
 
     objects = [o for o in re.split(r"[,\s]+", args.objects) if o]
     budget = json.loads(args.budget.read_text()) if args.budget else {}
-    update = os.environ.get("QS_UPDATE_BUDGET") == "1" and args.budget is not None
+    update = os.environ.get("QS_UPDATE_BUDGET") == "1" and args.budget is not None and not subset
     budget_key = args.budget_key
     limits: dict[str, int] = {} if update else budget.get(budget_key, {})
     measured: dict[str, int] = {}
@@ -350,6 +369,10 @@ def main(argv: list[str]) -> int:
     if args.header:
         wanted += [("runtime", n) for n in public_functions(args.header)]
     wanted += [("generated", n) for n in re.split(r"[,\s]+", args.generated) if n]
+    if subset:
+        known = {n for _kind, n in wanted}
+        wanted = [(k, n) for k, n in wanted if n in subset]
+        wanted += [("runtime", n) for n in subset if n not in known]
 
     ok = not g.errors
     for e in g.errors:
@@ -393,7 +416,7 @@ def main(argv: list[str]) -> int:
         if goal is not None and r.worst > goal:
             over_goal.append(f"{name}: {r.worst} B > goal {goal} B")
     for key in limits:
-        if key not in measured and not update:  # a budget that checks nothing any more
+        if key not in measured and not update and not subset:  # a budget that checks nothing
             over.append(f"{key}: budgeted but not a reported function")
     if update:
         budget = json.loads(args.budget.read_text())  # size_report.py may have just written it
