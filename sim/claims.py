@@ -700,8 +700,10 @@ def prop1_hypothesis(config: Config, obstacles: Sequence[Obstacle] | None = None
     :func:`quadstep.symbolic.conditions.prop1_evaluation` on ``obstacles`` (default the
     configured ones): ``margin >= 0`` when (17) holds; then ``phi_o(t) <= V_p(t) <=
     max(V_p(0), level_bound)`` with ``level_bound = M_bar + F_r`` (docs/errata.md E18), and a
-    run that starts at rest has ``V_p(0) = phi_o(p(0))``.  Where (17) fails, Prop. 1 says
-    nothing.
+    run that starts at rest outside every obstacle's influence has ``V_p(0) = phi_o(p(0))``
+    (the onboard's init leaves the filter at rest there, docs/firmware.md "Init"; elsewhere
+    its filter state adds to ``V_p(0)``, and ``phi_o(p(0))`` is a stricter level).  Where (17)
+    fails, Prop. 1 says nothing.
 
     Parameters
     ----------
@@ -791,7 +793,8 @@ def prop1_obstacle_avoidance(
     Per run, from the logged VP position at every tick (independently of the firmware's own
     ``phi``): min clearance to ``r_in`` > :data:`PROP1_CLEARANCE_TOL_M`, ``max phi_o <=
     max(V_p(0), M_bar + F_r)`` -- Prop. 1's level as corrected by docs/errata.md E18
-    (:func:`prop1_hypothesis`; ``V_p(0) = phi_o(p(0))``: every run starts at rest) -- and the
+    (:func:`prop1_hypothesis`; ``V_p(0) = phi_o(p(0))``: every run starts at rest outside
+    the obstacle's influence, where init leaves the filter at rest) -- and the
     hypotheses, (17) on the obstacles flown (as check-gains evaluates it) and
     ``max |q(k)| <= q_max`` (the onboard's ``q_used``).  The printed conclusion ``phi_o <=
     M_bar``, which E18 shows does not follow, is reported per run (``phi_le_M_bar``), not

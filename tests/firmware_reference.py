@@ -417,14 +417,23 @@ class OnboardReference:
             return C.QS_ERR_INPUT
         if not (orthonormality_error(R0) <= c.orthonormality_tol and np.linalg.det(R0) > 0.0):
             return C.QS_ERR_INPUT
+        # docs/firmware.md "Init": e(0) = 0, e_dot(0) = 0, v_e(0) = 0.  lambda(0) = m g (e3 .
+        # R0 e3), clamped; the filter state with pdot(0) = xdot0 by (11) and m pddot(0) =
+        # m g e3 - lambda(0) R0 e3 by (13), grad phi and H pdot from paper_numpy's (11)/(13).
         zero = np.zeros(3)
-        pdot, pddot, *_ = pn.vp(x0, zero, zero, zero, c.eta, self.obs)
-        v0 = -c.m * pddot + c.m * c.g * E3 + c.b * (xdot0 - pdot)
-        lam0 = float((R0 @ E3) @ v0)
-        if not _finite(pdot, pddot, lam0):
+        lam0, flags = self._clamp_thrust(float(c.m * c.g * (R0 @ E3)[2]))
+        pdot_rest, *_ = pn.vp(x0, zero, zero, zero, c.eta, self.obs)  # -grad phi
+        qbar0 = (xdot0 - pdot_rest) / c.eta
+        _pdot, pddot_h, *_ = pn.vp(x0, qbar0, zero, zero, c.eta, self.obs)  # -H xdot0
+        pddot0 = c.g * E3 - (lam0 / c.m) * (R0 @ E3)
+        qbar_dot0 = (pddot0 - pddot_h) / c.eta
+        qbar_ddot0 = self._qbar_ddot(qbar0, qbar_dot0, zero)
+        pdot, pddot, *_ = pn.vp(x0, qbar0, qbar_dot0, qbar_ddot0, c.eta, self.obs)
+        if not _finite(pdot_rest, pddot_h, pdot, pddot, qbar0, qbar_dot0):
             return C.QS_ERR_NUMERIC  # e.g. x0 inside an active r_in
         self.p = x0.copy()
-        self.lam, self.flags = self._clamp_thrust(lam0)
+        self.qbar, self.qbar_dot = qbar0, qbar_dot0
+        self.lam, self.flags = lam0, flags
         return C.QS_OK
 
     def _clamp_thrust(self, lam: float) -> tuple[float, int]:

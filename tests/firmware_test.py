@@ -714,7 +714,10 @@ def test_closed_loop_float_free_running(fw_float, C, base_cfg):
 # ---------------------------------------------------------------------------------------
 
 ORDER_T = 3.0
-ORDER_DTS = (0.04, 0.02, 0.01, 0.005)
+# 50 to 400 Hz.  With the start of docs/firmware.md "Init" (the VP starts with the
+# vehicle's velocity, v_e(0) = 0) lambda's observed order from 25 Hz (dt = 0.04) to 50 Hz is
+# 0.78: not yet asymptotic there (0.94, 0.98, 0.99 over these steps).
+ORDER_DTS = (0.02, 0.01, 0.005, 0.0025)
 ORDER_Q = np.array([0.05, 0.0, -0.01])
 ORDER_OBSTACLE = qconfig.Obstacle((1.6, 0.45, -0.3), 0.4, 1.2, 1.0)
 
@@ -754,9 +757,15 @@ def order_fine_reference(cfg: fb.OnboardConfig) -> tuple[np.ndarray, float, floa
     bp, eta, kp = cfg.bp, cfg.eta, cfg.bp**2
     x0, v0, R0 = measured(0.0)
     zero = np.zeros(3)
-    # lambda(0) as docs/firmware.md defines it (filter at rest, q not yet applied)
-    pd, pdd, *_ = pn.vp(x0, zero, zero, zero, eta, obs)
-    lam0 = float((R0 @ E3) @ (-cfg.m * pdd + cfg.m * cfg.g * E3 + cfg.b * (v0 - pd)))
+    # the start docs/firmware.md "Init" defines: lambda(0) = m g (e3 . R0 e3) (no clamp on
+    # this path), the filter state with pdot(0) = xdot0 (11), m pddot(0) = m g e3 -
+    # lambda(0) R0 e3 (13)
+    lam0 = float(cfg.m * cfg.g * (R0 @ E3)[2])
+    assert cfg.thrust_min < lam0 < cfg.thrust_max
+    pd_rest, *_ = pn.vp(x0, zero, zero, zero, eta, obs)
+    qb0 = (v0 - pd_rest) / eta
+    _, pdd_h, *_ = pn.vp(x0, qb0, zero, zero, eta, obs)
+    qbd0 = (cfg.g * E3 - (lam0 / cfg.m) * (R0 @ E3) - pdd_h) / eta
 
     def rhs(t, s):
         qb, qbd, p, lam = s[0:3], s[3:6], s[6:9], s[9]
@@ -766,7 +775,7 @@ def order_fine_reference(cfg: fb.OnboardConfig) -> tuple[np.ndarray, float, floa
         lamdot, _, _ = pn.controller(x, v, R, lam, p, pdot, pddot, pdddot, 0.0, cfg.gains)
         return np.concatenate([qbd, qbdd, pdot, [lamdot]])
 
-    s0 = np.concatenate([zero, zero, x0, [lam0]])
+    s0 = np.concatenate([qb0, qbd0, x0, [lam0]])
     sol = solve_ivp(rhs, (0.0, ORDER_T), s0, method="DOP853", rtol=1e-13, atol=1e-13)
     assert sol.success
     closest = float(np.min(np.linalg.norm(sol.y[6:9].T - ORDER_OBSTACLE.position, axis=1)))
@@ -868,19 +877,21 @@ def test_config_range_refusal(fw, C, base_cfg, case):
 
 
 def test_init_state_matches_reference(fw, C, base_cfg):
-    """p = x0, filter at rest, lambda(0) = (R0 e3)' v(0), clamped with its flag."""
+    """docs/firmware.md "Init": p = x0, lambda(0) = m g (e3 . R0 e3) clamped with its flag,
+    the filter state that gives pdot(0) = xdot0 and v_e(0) = 0."""
     tol = DOUBLE_TOL if fw.precision == "double" else 1e-5
     cfg = base_cfg if fw.precision == "double" else round_config(base_cfg, fw.dtype)
-    R0 = rot_z(0.4) @ rot_x(0.2)
-    for x0, v0 in (
-        ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0)),
-        ((2.0, 0.3, -0.4), (0.5, -0.2, 0.1)),  # inside r_out: the potential acts on pdot(0)
-        ((0.0, 0.0, 0.0), (0.0, 0.0, 30.0)),  # lambda(0) above thrust_max
-        ((0.0, 0.0, 0.0), (0.0, 0.0, -30.0)),  # below thrust_min
+    tilted = rot_z(0.4) @ rot_x(0.2)
+    for x0, v0, R0 in (
+        ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), np.eye(3)),  # at rest, level: lambda = m g, qbar = 0
+        ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), tilted),
+        ((2.0, 0.3, -0.4), (0.5, -0.2, 0.1), tilted),  # inside r_out: grad phi, H enter
+        ((0.0, 0.0, 0.0), (0.0, 0.0, 30.0), tilted),  # fast: the filter takes the velocity
+        ((0.0, 0.0, 0.0), (0.0, 0.0, -30.0), rot_x(2.0)),  # e3 . R0 e3 < 0: the thrust floor
     ):
         x0 = np.asarray(x0, dtype=fw.dtype).astype(float)
         v0 = np.asarray(v0, dtype=fw.dtype).astype(float)
-        R = R0.astype(fw.dtype).astype(float)
+        R = np.asarray(R0, dtype=fw.dtype).astype(float)
         uav = fw.onboard(base_cfg, x0, v0, R)
         r = ref.OnboardReference(cfg, C, x0, v0, R)
         snap, rs = uav.snapshot(), r.snapshot()

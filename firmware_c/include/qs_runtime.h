@@ -28,7 +28,7 @@
  * 120 B): every public function <= 512 B, separately compiled:
  * qs_onboard_step 432 B (its own frame + qs_vp_move_near_r_in + qs_eval_vp +
  * qs_vp_obstacle_support_f32_direct),
- * qs_onboard_init 248 B, qs_master_on_feedback 272 B (168 B of it inside qs_pspm_f32_direct),
+ * qs_onboard_init 264 B, qs_master_on_feedback 272 B (168 B of it inside qs_pspm_f32_direct),
  * qs_master_step 60 B, qs_onboard_on_command 32 B, the string functions <= 16 B.  The
  * runtime calls the generated functions through their _direct entry points (one pointer per
  * argument: no pointer or work arrays); the obstacle sums, the VP evaluation and the step's
@@ -328,13 +328,15 @@ typedef struct {
  *  cfg NULL: returns "cfg is NULL".  Pure, reentrant. */
 const char* qs_onboard_config_problem(const qs_onboard_config_t* cfg);
 
-/** Validate cfg (ranges, then gains with the generated qs_gain_margins) and start:
- *  p(0) = x0, filter at rest (qbar = qbar_dot = 0), mailbox empty, time = 0,
- *  lambda(0) = (R0 e3)^T v(0) with v(0) = -m pddot(0) + m g e3 + b (xdot0 - pdot(0)) and
- *  pdot(0), pddot(0) from qs_vp at p = x0 (the value that zeroes the component of v_e(0)
- *  along R0 e3; all of v_e(0) when R0 e3 is parallel to v(0), e.g. level hover), clamped
- *  to [thrust_min, thrust_max] (s->flags records QS_FLAG_LAMBDA_FLOOR /
- *  QS_FLAG_THRUST_SATURATED).
+/** Validate cfg (ranges, then gains with the generated qs_gain_margins) and start
+ *  consistently (docs/firmware.md "Init"): e(0) = 0, e_dot(0) = 0, v_e(0) = 0 for any
+ *  attitude and velocity.  p(0) = x0; lambda(0) = m g (e3 . R0 e3) clamped to
+ *  [thrust_min, thrust_max] (s->flags records QS_FLAG_LAMBDA_FLOOR; thrust_max > m g, so
+ *  only the floor can act, tilted past acos(thrust_min / (m g))); the filter state
+ *  qbar(0) = (xdot0 + grad phi(x0)) / eta (pdot(0) = xdot0 by (11)) and
+ *  qbar_dot(0) = (pddot(0) + H(x0) xdot0) / eta with m pddot(0) = m g e3 - lambda(0) R0 e3
+ *  (v(0) = lambda(0) R0 e3 by (13), (3)); at rest and level outside every obstacle's
+ *  influence: lambda(0) = m g, the filter at rest.  Mailbox empty, time = 0.
  *  Returns QS_OK; QS_ERR_NULL (a NULL pointer); QS_ERR_CONFIG (qs_onboard_config_problem
  *  names the check); QS_ERR_GAIN(i) (the first margin i of qs_gain_margins that is not > 0,
  *  NaN included); QS_ERR_INPUT (x0, xdot0 or R0 not finite, or R0 not orthonormal within

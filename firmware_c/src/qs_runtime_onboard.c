@@ -447,11 +447,12 @@ QS_COLD static qs_status qs_onboard_start(qs_onboard_t* s, const qs_real x0[3],
 {
   const qs_onboard_config_t* c = &s->cfg;
   qs_vp_eval_t* vp = &s->work.vp;
-  qs_real v[3];
   qs_real lam0;
+  qs_real thrust_acc; /* m/s^2, lambda(0) / m */
   qs_real mg;
   qs_real scale; /* m, S of step item 5's rounding bound */
   uint32_t flags = 0;
+  int k;
   int i;
 
   /* The configuration as the generated functions take it, packed once (cfg is fixed). */
@@ -464,22 +465,35 @@ QS_COLD static qs_status qs_onboard_start(qs_onboard_t* s, const qs_real x0[3],
   s->vp_check_slope = (QS_R(1) - QS_R(2) * QS_VP_ROUNDING_UNIT) -
                       c->vp_step_fraction; /* the constant folded: a threshold, not a bound */
   s->vp_check_offset = (QS_R(3) * QS_VP_ROUNDING_UNIT) * scale;
-  /* Reference at the initial state: p = x0, qbar = qbar_dot = 0 under q = 0 (qbar_ddot = 0). */
-  if (!qs_eval_vp(s, x0, s->zero_terms.grad_phi, s->zero_terms.grad_phi,
-                  s->zero_terms.grad_phi, vp)) { /* three zero vectors (init's memset) */
-    return QS_ERR_NUMERIC;
-  }
-  /* v(0) = -m pddot(0) + m g e3 + b (xdot0 - pdot(0)), evaluated per component as
-   * ((-m) * pddot_i + (i == 2 ? m * g : 0)) + b * (xdot0_i - pdot_i). */
+  /* A consistent start: e(0) = 0 (p = x0), e_dot(0) = 0 and v_e(0) = 0 (docs/firmware.md
+   * "Init").  lambda(0) = m g (e3 . R0 e3), clamped, and the filter state (qbar, qbar_dot) such
+   * that pdot(0) = xdot0 by (11) and m pddot(0) = m g e3 - lambda(0) R0 e3 by (13): then
+   * v(0) = -m pddot(0) + m g e3 + b e_dot(0) + k e(0) = lambda(0) R0 e3, v_e(0) = 0, and
+   * pddot(0) is the least acceleration with it (gravity's part across R0 e3).  The VP
+   * evaluation gives grad phi(x0) and H(x0) pdot: with qbar = qbar_dot = 0 it is pdot = -grad
+   * phi; with qbar = qbar0 = (xdot0 + grad phi) / eta it is pdot = xdot0, pddot = -H xdot0. */
   mg = c->m * c->g;
-  for (i = 0; i < 3; ++i) {
-    v[i] = ((-c->m) * vp->pddot[i] + ((i == 2) ? mg : QS_R(0))) + c->b * (xdot0[i] - vp->pdot[i]);
+  lam0 = qs_clamp_thrust(c, mg * R0[8], &flags); /* e3 . R0 e3 = R0[8] (column-major) */
+  /* Three evaluations at p = x0 under q = 0, on s->qbar and s->qbar_dot (zero from init's
+   * memset): at rest (grad phi), with qbar(0) (H xdot0), and the start state itself, which
+   * the first step evaluates, so it must be evaluable. */
+  thrust_acc = lam0 / c->m;
+  for (k = 0;; ++k) {
+    if (!qs_eval_vp(s, x0, s->qbar, s->qbar_dot, s->zero_terms.grad_phi, vp)) {
+      return QS_ERR_NUMERIC; /* e.g. x0 at or inside an active r_in */
+    }
+    if (k == 2) {
+      break;
+    }
+    for (i = 0; i < 3; ++i) {
+      if (k == 0) {
+        s->qbar[i] = (xdot0[i] + vp->grad_phi[i]) / c->eta; /* pdot(0) = xdot0 */
+      } else { /* eta qbar_dot(0) = pddot(0) + H xdot0, where vp->pddot = -H xdot0 */
+        const qs_real pddot0 = ((i == 2) ? c->g : QS_R(0)) - thrust_acc * R0[6 + i];
+        s->qbar_dot[i] = (pddot0 - vp->pddot[i]) / c->eta;
+      }
+    }
   }
-  lam0 = qs_dot3(&R0[6], v); /* (R0 e3)^T v(0): R0 e3 is the third column */
-  if (!qs_finite(lam0)) {
-    return QS_ERR_NUMERIC;
-  }
-  lam0 = qs_clamp_thrust(c, lam0, &flags);
 
   s->time = QS_R(0);
   s->time_lo = QS_R(0);

@@ -218,8 +218,30 @@ static void test_init_level_hover(void)
   QS_CHECK_NEAR(w[1], 0.0, 1e-6);
 }
 
-/* Tilted, moving, inside an obstacle's influence: the component of v_e(0) along R0 e3 is 0
- * and lambda(0) is (R0 e3)^T v(0) with v(0) from qs_vp. */
+/* The consistent start of docs/firmware.md "Init", checked through the generated qs_vp and
+ * qs_controller at the state init leaves: e(0) = 0, e_dot(0) = pdot(0) - xdot0 = 0 and
+ * v_e(0) = 0 (all three components), lambda(0) = clamp(m g (e3 . R0 e3)). */
+static void check_consistent_start(const qs_onboard_config_t* c, const qs_onboard_t* s,
+                                   const qs_real x0[3], const qs_real xdot0[3],
+                                   const qs_real R[9])
+{
+  qs_real pdot[3], pddot[3], pdddot[3], grad[3], qbdd[3], phi;
+  qs_real lamdot, w[3], v_e[3];
+  int i;
+  for (i = 0; i < 3; ++i) { /* (12) under q = 0: no command yet */
+    qbdd[i] = (c->bp * c->bp) * (QS_R(0) - s->qbar[i]) - (QS_R(2) * c->bp) * s->qbar_dot[i];
+  }
+  call_vp(c, x0, s->qbar, s->qbar_dot, qbdd, pdot, pddot, pdddot, grad, &phi);
+  call_controller(c, x0, xdot0, R, s->lam, x0, pdot, pddot, pdddot, 0, &lamdot, w, v_e);
+  for (i = 0; i < 3; ++i) {
+    QS_CHECK(s->p[i] == x0[i]);
+    QS_CHECK_NEAR(pdot[i], xdot0[i], 1e-5 * (1.0 + fabs((double)xdot0[i])));
+    QS_CHECK_NEAR(v_e[i], 0.0, 1e-4 * (double)c->m * (double)c->g);
+  }
+}
+
+/* Tilted, moving, inside an obstacle's influence: every component of v_e(0) is 0, the VP
+ * starts with the vehicle's velocity, lambda(0) = m g cos(tilt). */
 static void test_init_tilted_moving_near_obstacle(void)
 {
   qs_onboard_config_t c = default_cfg();
@@ -228,24 +250,13 @@ static void test_init_tilted_moving_near_obstacle(void)
   const qs_real x0[3] = {QS_R(2.0), QS_R(0.2), QS_R(-0.4)}; /* 1.1 m from the obstacle */
   const qs_real xdot0[3] = {QS_R(0.5), QS_R(-0.2), QS_R(0.1)};
   qs_real pdot[3], pddot[3], pdddot[3], grad[3], phi;
-  qs_real lamdot, w[3], v_e[3];
-  double v[3];
-  double lam_ref;
-  int i;
   rot_x(0.3, R);
   QS_CHECK(qs_onboard_init(&s, &c, x0, xdot0, R) == QS_OK);
   call_vp(&c, x0, ZERO3, ZERO3, ZERO3, pdot, pddot, pdddot, grad, &phi);
-  QS_CHECK(phi > 0); /* the obstacle is active here */
-  for (i = 0; i < 3; ++i) {
-    v[i] = -(double)c.m * (double)pddot[i] + (i == 2 ? (double)c.m * (double)c.g : 0.0) +
-           (double)c.b * ((double)xdot0[i] - (double)pdot[i]);
-  }
-  lam_ref = (double)R[6] * v[0] + (double)R[7] * v[1] + (double)R[8] * v[2];
-  QS_CHECK_NEAR(s.lam, lam_ref, 1e-5 * fabs(lam_ref) + 1e-6);
-  call_controller(&c, x0, xdot0, R, s.lam, x0, pdot, pddot, pdddot, 0, &lamdot, w, v_e);
-  QS_CHECK_NEAR((double)R[6] * (double)v_e[0] + (double)R[7] * (double)v_e[1] +
-                    (double)R[8] * (double)v_e[2],
-                0.0, 1e-5);
+  QS_CHECK(phi > 0 && !(grad[0] == 0)); /* the obstacle is active here */
+  QS_CHECK(s.lam == c.m * c.g * R[8] && s.flags == 0u);
+  check_consistent_start(&c, &s, x0, xdot0, R);
+  QS_CHECK(!(s.qbar[0] == 0) && !(s.qbar_dot[1] == 0)); /* the filter does the work */
 }
 
 /* The step's VP (the generated per-obstacle pieces summed over the active obstacles only) is
@@ -302,7 +313,13 @@ static void test_vp_pieces_equal_qs_vp_bitwise(void)
     }
     within[n_in > 2 ? 2 : n_in] += 1;
     QS_CHECK(qs_onboard_init(&s, &c, x0, ZERO3, R) == QS_OK);
-    call_vp(&c, x0, ZERO3, ZERO3, ZERO3, pdot, pddot, pdddot, grad, &phi);
+    { /* init's last evaluation: at its start state, under q = 0 */
+      qs_real qbdd0[3];
+      for (i = 0; i < 3; ++i) {
+        qbdd0[i] = (c.bp * c.bp) * (QS_R(0) - s.qbar[i]) - (QS_R(2) * c.bp) * s.qbar_dot[i];
+      }
+      call_vp(&c, x0, s.qbar, s.qbar_dot, qbdd0, pdot, pddot, pdddot, grad, &phi);
+    }
     QS_CHECK(memcmp(s.work.vp.pdot, pdot, sizeof pdot) == 0);
     QS_CHECK(memcmp(s.work.vp.pddot, pddot, sizeof pddot) == 0);
     QS_CHECK(memcmp(s.work.vp.pdddot, pdddot, sizeof pdddot) == 0);
@@ -353,15 +370,20 @@ static void test_init_clamps_lambda(void)
 {
   qs_onboard_config_t c = default_cfg();
   qs_onboard_t s;
+  qs_real R[9];
   const qs_real fast_up[3] = {0, 0, QS_R(-20.0)};
-  const qs_real fast_down[3] = {0, 0, QS_R(20.0)};
-  /* v(0)_z = m g + b xdot_z: climbing fast (xdot_z < 0) needs less than thrust_min. */
-  QS_CHECK(qs_onboard_init(&s, &c, ZERO3, fast_up, I3) == QS_OK);
+  /* lambda(0) = m g (e3 . R0 e3): below thrust_min when tilted past about 84 degrees (and
+   * negative upside down) -> the floor; thrust_max > m g (a configuration rule), so init
+   * never saturates.  v_e(0) = 0 with the clamped thrust too (the filter state takes it). */
+  rot_x(2.0, R); /* e3 . R0 e3 = cos 2 < 0 */
+  QS_CHECK(qs_onboard_init(&s, &c, ZERO3, fast_up, R) == QS_OK);
   QS_CHECK(s.lam == c.thrust_min);
   QS_CHECK(s.flags == QS_FLAG_LAMBDA_FLOOR);
-  QS_CHECK(qs_onboard_init(&s, &c, ZERO3, fast_down, I3) == QS_OK);
-  QS_CHECK(s.lam == c.thrust_max);
-  QS_CHECK(s.flags == QS_FLAG_THRUST_SATURATED);
+  check_consistent_start(&c, &s, ZERO3, fast_up, R);
+  /* level and climbing fast: m g, no clamp (e_dot(0) = 0, so xdot0 does not enter v(0)) */
+  QS_CHECK(qs_onboard_init(&s, &c, ZERO3, fast_up, I3) == QS_OK);
+  QS_CHECK(s.lam == c.m * c.g && s.flags == 0u);
+  check_consistent_start(&c, &s, ZERO3, fast_up, I3);
 }
 
 static int all_zero(const void* p, size_t n)
