@@ -47,7 +47,8 @@ INSTRUCTION_ROWS = {
 
 # README flash table: a phrase of the row's first cell -> image of budget "flash_bytes"
 FLASH_ROWS = {
-    "onboard flight": "onboard_flight",
+    "onboard flight (init": "onboard_flight",
+    "onboard flight + `qs_status_string`": "onboard_flight_status",
     "onboard with the diagnostic texts": "onboard",
     "master flight": "master_flight",
     "master with the diagnostic texts": "master",

@@ -44,7 +44,10 @@ QS_SIDE_FUNCS_onboard = $(filter qs_onboard_%,$(QS_PUBLIC_FUNCS)) $(QS_STATUS_FU
 QS_SIDE_FUNCS_master = $(filter qs_master_%,$(QS_PUBLIC_FUNCS)) $(QS_STATUS_FUNCS)
 QS_SIDE_FUNCS_onboard_flight = $(filter-out %_config_problem,$(filter qs_onboard_%,$(QS_PUBLIC_FUNCS)))
 QS_SIDE_FUNCS_master_flight = $(filter-out %_config_problem,$(filter qs_master_%,$(QS_PUBLIC_FUNCS)))
-QS_SIZE_SIDES = onboard master onboard_flight master_flight
+# The loop of examples/minimal_loop.c: the flight functions and qs_status_string (it prints
+# an init refusal).
+QS_SIDE_FUNCS_onboard_flight_status = $(QS_SIDE_FUNCS_onboard_flight) qs_status_string
+QS_SIZE_SIDES = onboard master onboard_flight master_flight onboard_flight_status
 
 $(QS_SIZE_DIR)/size_%.elf: $(call qs_obj,$(QS_ARM_OBJ),$(QS_SIZE_SRCS)) pil/mps2_an386.ld | $(QS_SIZE_DIR)/.dir
 	$(ARM_CC) $(QS_ARM_LDFLAGS) -Wl,-Map=$(QS_SIZE_DIR)/size_$*.map \

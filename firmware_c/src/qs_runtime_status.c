@@ -1,12 +1,13 @@
 /*
- * qs_runtime_status.c -- status codes and gain conditions as text.  The gain
- * conditions are named from the generated QS_GAIN_MARGIN_KEYS / QS_GAIN_MARGIN_LABELS
- * initializers (static const tables inside the functions: no mutable globals), so a new
- * condition in symbolic/conditions.py needs no change here.  The configuration problems
- * are in qs_onboard_config_text.c and qs_master_config_text.c.  The runtime's init and step
- * call none of these, so an image that does not print diagnostics links none of the texts
- * (each text file is its own translation unit: a linker drops unused sections, not unused
- * strings inside one).
+ * qs_runtime_status.c -- status codes as text (qs_status_string; a gain refusal by the
+ * condition's key, from the generated QS_GAIN_MARGIN_KEYS initializer: a static const table
+ * inside the function, no mutable global, and a new condition in symbolic/conditions.py needs
+ * no change here).  The conditions' labels and the formatted message are in
+ * qs_gain_condition_text.c, the configuration problems in qs_onboard_config_text.c and
+ * qs_master_config_text.c.  The runtime's init and step call none of these, so an image that
+ * does not print diagnostics links none of the texts, and one that prints only
+ * qs_status_string links only these (each text file is its own translation unit: a linker
+ * drops unused sections, not unused strings inside one).
  */
 #include "qs_runtime.h"
 
@@ -24,14 +25,6 @@ static const char* qs_gain_key(int i)
   typedef char keys_match_count[(QS_GAIN_COUNT_OF(keys) == QS_GAIN_MARGIN_COUNT) ? 1 : -1];
   (void)sizeof(keys_match_count);
   return (i >= 0 && i < QS_GAIN_COUNT_OF(keys)) ? keys[i] : NULL;
-}
-
-const char* qs_gain_condition_label(int i)
-{
-  static const char* const labels[] = QS_GAIN_MARGIN_LABELS;
-  typedef char labels_match_count[(QS_GAIN_COUNT_OF(labels) == QS_GAIN_MARGIN_COUNT) ? 1 : -1];
-  (void)sizeof(labels_match_count);
-  return (i >= 0 && i < QS_GAIN_COUNT_OF(labels)) ? labels[i] : NULL;
 }
 
 /* Index i of QS_ERR_GAIN(i) = -100 - i, or -1 if code is not a gain code. */
@@ -63,38 +56,5 @@ const char* qs_status_string(qs_status code)
   default:
     return "unknown status";
   }
-}
-
-/* Appends src to buf[0..size) at position *len (always counting the full length). */
-static void qs_append(char* buf, size_t size, size_t* len, const char* src)
-{
-  for (; *src != '\0'; ++src) {
-    if (*len + 1u < size) {
-      buf[*len] = *src;
-    }
-    ++*len;
-  }
-}
-
-size_t qs_status_format(qs_status code, char* buf, size_t size)
-{
-  size_t len = 0;
-  const int i = qs_gain_index(code);
-  const char* label = qs_gain_condition_label(i);
-  if (buf == NULL) {
-    size = 0;
-  }
-  if (label != NULL) {
-    qs_append(buf, size, &len, "gain condition ");
-    qs_append(buf, size, &len, qs_status_string(code));
-    qs_append(buf, size, &len, " fails: ");
-    qs_append(buf, size, &len, label);
-  } else {
-    qs_append(buf, size, &len, qs_status_string(code));
-  }
-  if (size > 0u) {
-    buf[(len < size) ? len : size - 1u] = '\0';
-  }
-  return len;
 }
 
