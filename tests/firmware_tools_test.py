@@ -48,21 +48,20 @@ def test_a_call_to_a_folded_lto_copy_counts_the_deepest_copy(tmp_path: Path):
     (tmp_path / "u.su").write_text(
         "a.c:1:1:qs_caller\t8\tstatic\nh.h:5:1:helper\t16\tstatic\nd.c:1:1:deep\t100\tstatic\n"
     )
-    budget = tmp_path / "budget.json"
-    budget.write_text(json.dumps({"stack_bytes": {"qs_caller": 124}}))
-    proc = subprocess.run(
-        [sys.executable, str(STACK_REPORT), "--objdir", str(tmp_path), "--objects", "u.o",
-         "--generated", "qs_caller", "--budget", str(budget)],
-        capture_output=True, text=True, timeout=60,
-    )  # fmt: skip
+    proc = _report(tmp_path, budget_bytes=124)
     assert _worst(proc.stdout, "qs_caller") == 124, proc.stdout
     assert proc.returncode == 0 and "STACK PASS (stack_bytes)" in proc.stdout, proc.stdout
-
     # One byte less of budget fails: the deep copy is what the budget is checked against.
-    budget.write_text(json.dumps({"stack_bytes": {"qs_caller": 123}}))
-    proc = subprocess.run(
-        [sys.executable, str(STACK_REPORT), "--objdir", str(tmp_path), "--objects", "u.o",
+    proc = _report(tmp_path, budget_bytes=123)
+    assert proc.returncode == 1 and "OVER BUDGET: qs_caller: 124 B > budget 123 B" in proc.stdout
+
+
+def _report(objdir: Path, budget_bytes: int) -> subprocess.CompletedProcess[str]:
+    """stack_report.py on objdir's u.su / u.ci with a budget of budget_bytes for qs_caller."""
+    budget = objdir / "budget.json"
+    budget.write_text(json.dumps({"stack_bytes": {"qs_caller": budget_bytes}}))
+    return subprocess.run(
+        [sys.executable, str(STACK_REPORT), "--objdir", str(objdir), "--objects", "u.o",
          "--generated", "qs_caller", "--budget", str(budget)],
         capture_output=True, text=True, timeout=60,
     )  # fmt: skip
-    assert proc.returncode == 1 and "OVER BUDGET: qs_caller: 124 B > budget 123 B" in proc.stdout
