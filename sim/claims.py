@@ -745,7 +745,8 @@ def prop1_checks(
         Smallest VP clearance to any ``r_in`` over the run [m] (``inf`` without obstacles).
     phi : numpy.ndarray
         phi_o of the logged VP at every tick (``phi[0]`` at the start: ``V_p(0) =
-        phi_o(p(0))``, the filter at rest).
+        phi_o(p(0))`` where the run starts at rest outside every ``r_out``: the filter at
+        rest; elsewhere ``phi[0]`` is a stricter level).
     q_k_max : float
         Largest ``|q(k)|`` the onboard used [m].
 

@@ -354,7 +354,8 @@ class OnboardLoop(LinkEndpoint):
     feedback_rate_hz : float
         FEEDBACK rate [Hz], at most ``control_rate_hz``.
     x0 : sequence of 3 float
-        Initial position [m] for ``qs_onboard_init`` (``p(0) = x0``).
+        Initial position [m] for ``qs_onboard_init`` (``p(0) = x0``); its velocity and
+        attitude are the plant's or the autopilot's (rest and level without either).
     plant : SimulatedPlant, optional
         The simulated UAV (with ``plant_div`` ticks per step).
     plant_div : int
@@ -416,7 +417,15 @@ class OnboardLoop(LinkEndpoint):
         self.ob_config = fb.OnboardConfig.from_config(
             config, command_timeout=command_timeout_s, command_ramp=command_ramp_s
         )
-        self.ob = fw.onboard(self.ob_config, x0, (0.0, 0.0, 0.0), np.eye(3))
+        # init starts consistently from the vehicle's velocity and attitude (docs/firmware.md
+        # "Init": v_e(0) = 0): the plant's or the autopilot's, at rest and level without one
+        source = plant if plant is not None else autopilot
+        v0: Sequence[float] = (0.0, 0.0, 0.0)
+        R0: Sequence[float] | np.ndarray = np.eye(3)
+        if source is not None:
+            _x, v, R = source.state()
+            v0, R0 = [float(v[i]) for i in range(3)], [float(R[i]) for i in range(9)]
+        self.ob = fw.onboard(self.ob_config, x0, v0, R0)
         ffi, lib = fw.ffi, fw.lib
         self._step = lib.qs_onboard_step
         self._state = self.ob.state

@@ -425,11 +425,11 @@ class OnboardReference:
         pdot_rest, *_ = pn.vp(x0, zero, zero, zero, c.eta, self.obs)  # -grad phi
         qbar0 = (xdot0 - pdot_rest) / c.eta
         _pdot, pddot_h, *_ = pn.vp(x0, qbar0, zero, zero, c.eta, self.obs)  # -H xdot0
-        pddot0 = c.g * E3 - (lam0 / c.m) * (R0 @ E3)
+        pddot0 = (c.m * c.g * E3 - lam0 * (R0 @ E3)) / c.m  # 0 when level and unclamped
         qbar_dot0 = (pddot0 - pddot_h) / c.eta
         qbar_ddot0 = self._qbar_ddot(qbar0, qbar_dot0, zero)
-        pdot, pddot, *_ = pn.vp(x0, qbar0, qbar_dot0, qbar_ddot0, c.eta, self.obs)
-        if not _finite(pdot_rest, pddot_h, pdot, pddot, qbar0, qbar_dot0):
+        pdot, pddot, pdddot, *_ = pn.vp(x0, qbar0, qbar_dot0, qbar_ddot0, c.eta, self.obs)
+        if not _finite(pdot_rest, pddot_h, pdot, pddot, pdddot, qbar0, qbar_dot0):
             return C.QS_ERR_NUMERIC  # e.g. x0 inside an active r_in
         self.p = x0.copy()
         self.qbar, self.qbar_dot = qbar0, qbar_dot0

@@ -765,7 +765,7 @@ def order_fine_reference(cfg: fb.OnboardConfig) -> tuple[np.ndarray, float, floa
     pd_rest, *_ = pn.vp(x0, zero, zero, zero, eta, obs)
     qb0 = (v0 - pd_rest) / eta
     _, pdd_h, *_ = pn.vp(x0, qb0, zero, zero, eta, obs)
-    qbd0 = (cfg.g * E3 - (lam0 / cfg.m) * (R0 @ E3) - pdd_h) / eta
+    qbd0 = ((cfg.m * cfg.g * E3 - lam0 * (R0 @ E3)) / cfg.m - pdd_h) / eta
 
     def rhs(t, s):
         qb, qbd, p, lam = s[0:3], s[3:6], s[6:9], s[9]

@@ -1599,3 +1599,31 @@ def test_simulated_plant_draws_the_simulations_gusts_for_a_seed(core, config):
             core.lib.qs_sim_disturbance(plant.params, float(run.log["t"][i]), out)
             got.append(delta.copy())
         assert np.array_equal(np.array(got), run.log["delta"][rows]) == same, seed
+
+
+def test_onboard_init_starts_from_the_autopilots_velocity_and_attitude(core, config):
+    """With --plant none the first state is the autopilot's: init gets its velocity and
+    attitude (not rest and level), so the start is consistent in flight too
+    (docs/firmware.md "Init": the VP with the vehicle's velocity, v_e(0) = 0)."""
+    moving = (0.4, -0.3, 0.1)
+    tilted = op.quaternion_to_matrix((math.cos(0.1), math.sin(0.1), 0.0, 0.0))  # 0.2 rad roll
+
+    class Autopilot:
+        def state(self):
+            return X0, moving, tilted
+
+    so = process_io.bind_udp(("127.0.0.1", 0))
+    try:
+        loop = op.OnboardLoop(
+            core.firmware, config, KEY, so, control_rate_hz=200.0, feedback_rate_hz=200.0,
+            x0=X0, autopilot=Autopilot(), clock=Clock(),
+        )  # fmt: skip
+    finally:
+        so.close()
+    fw = core.firmware
+    direct = fw.onboard(loop.ob_config, X0, moving, tilted).snapshot()
+    got = loop.ob.snapshot()
+    for field in ("lam", "qbar", "qbar_dot", "p"):
+        np.testing.assert_array_equal(got[field], direct[field])
+    assert got["lam"] == pytest.approx(config.m * config.g * math.cos(0.2), rel=1e-5)
+    assert np.linalg.norm(got["qbar"]) > 0.01  # the velocity arrived (at rest it is 0)

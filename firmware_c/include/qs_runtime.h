@@ -24,11 +24,11 @@
  *
  * Stack (float build, arm-none-eabi-gcc 12.2 -O2 Cortex-M4F, -fstack-usage summed along the
  * deepest call chain; `make size` reports current figures for both builds; linked with
- * -flto, the flight build, qs_onboard_step 336 B, qs_onboard_init 184 B, qs_master_on_feedback
+ * -flto, the flight build, qs_onboard_step 336 B, qs_onboard_init 192 B, qs_master_on_feedback
  * 120 B): every public function <= 512 B, separately compiled:
  * qs_onboard_step 432 B (its own frame + qs_vp_move_near_r_in + qs_eval_vp +
  * qs_vp_obstacle_support_f32_direct),
- * qs_onboard_init 264 B, qs_master_on_feedback 272 B (168 B of it inside qs_pspm_f32_direct),
+ * qs_onboard_init 272 B, qs_master_on_feedback 272 B (168 B of it inside qs_pspm_f32_direct),
  * qs_master_step 60 B, qs_onboard_on_command 32 B, the string functions <= 16 B.  The
  * runtime calls the generated functions through their _direct entry points (one pointer per
  * argument: no pointer or work arrays); the obstacle sums, the VP evaluation and the step's
@@ -331,8 +331,9 @@ const char* qs_onboard_config_problem(const qs_onboard_config_t* cfg);
 /** Validate cfg (ranges, then gains with the generated qs_gain_margins) and start
  *  consistently (docs/firmware.md "Init"): e(0) = 0, e_dot(0) = 0, v_e(0) = 0 for any
  *  attitude and velocity.  p(0) = x0; lambda(0) = m g (e3 . R0 e3) clamped to
- *  [thrust_min, thrust_max] (s->flags records QS_FLAG_LAMBDA_FLOOR; thrust_max > m g, so
- *  only the floor can act, tilted past acos(thrust_min / (m g))); the filter state
+ *  [thrust_min, thrust_max] (s->flags records QS_FLAG_LAMBDA_FLOOR, tilted past
+ *  acos(thrust_min / (m g)), or QS_FLAG_THRUST_SATURATED: thrust_max > m g, so only where
+ *  e3 . R0 e3 > 1, an R0 orthonormal only within orthonormality_tol); the filter state
  *  qbar(0) = (xdot0 + grad phi(x0)) / eta (pdot(0) = xdot0 by (11)) and
  *  qbar_dot(0) = (pddot(0) + H(x0) xdot0) / eta with m pddot(0) = m g e3 - lambda(0) R0 e3
  *  (v(0) = lambda(0) R0 e3 by (13), (3)); at rest and level outside every obstacle's

@@ -448,7 +448,7 @@ QS_COLD static qs_status qs_onboard_start(qs_onboard_t* s, const qs_real x0[3],
   const qs_onboard_config_t* c = &s->cfg;
   qs_vp_eval_t* vp = &s->work.vp;
   qs_real lam0;
-  qs_real thrust_acc; /* m/s^2, lambda(0) / m */
+  qs_real inv_m; /* 1/kg */
   qs_real mg;
   qs_real scale; /* m, S of step item 5's rounding bound */
   uint32_t flags = 0;
@@ -477,7 +477,7 @@ QS_COLD static qs_status qs_onboard_start(qs_onboard_t* s, const qs_real x0[3],
   /* Three evaluations at p = x0 under q = 0, on s->qbar and s->qbar_dot (zero from init's
    * memset): at rest (grad phi), with qbar(0) (H xdot0), and the start state itself, which
    * the first step evaluates, so it must be evaluable. */
-  thrust_acc = lam0 / c->m;
+  inv_m = QS_R(1) / c->m;
   for (k = 0;; ++k) {
     if (!qs_eval_vp(s, x0, s->qbar, s->qbar_dot, s->zero_terms.grad_phi, vp)) {
       return QS_ERR_NUMERIC; /* e.g. x0 at or inside an active r_in */
@@ -489,7 +489,8 @@ QS_COLD static qs_status qs_onboard_start(qs_onboard_t* s, const qs_real x0[3],
       if (k == 0) {
         s->qbar[i] = (xdot0[i] + vp->grad_phi[i]) / c->eta; /* pdot(0) = xdot0 */
       } else { /* eta qbar_dot(0) = pddot(0) + H xdot0, where vp->pddot = -H xdot0 */
-        const qs_real pddot0 = ((i == 2) ? c->g : QS_R(0)) - thrust_acc * R0[6 + i];
+        /* (m g e3 - lambda(0) R0 e3) / m: exactly 0 when level and unclamped, any m */
+        const qs_real pddot0 = (((i == 2) ? mg : QS_R(0)) - lam0 * R0[6 + i]) * inv_m;
         s->qbar_dot[i] = (pddot0 - vp->pddot[i]) / c->eta;
       }
     }

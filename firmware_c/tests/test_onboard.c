@@ -192,6 +192,28 @@ static qs_status init_default(qs_onboard_t* s, const qs_onboard_config_t* c)
 
 /* ---- init ------------------------------------------------------------------------------ */
 
+/* At rest and level outside every obstacle's influence init leaves the filter exactly at
+ * rest and lambda(0) = m g, whatever m (m = 0.83: lambda(0) / m is not g in float; the start
+ * divides m g - lambda(0) by m, which is exactly 0). */
+static void test_init_at_rest_leaves_the_filter_at_rest(void)
+{
+  qs_onboard_config_t c = default_cfg();
+  qs_onboard_t s;
+  static const double masses[3] = {0.5, 0.83, 0.61};
+  int k;
+  int i;
+  for (k = 0; k < 3; ++k) {
+    c.m = (qs_real)masses[k];
+    c.thrust_min = QS_R(0.1) * c.m * c.g;
+    c.thrust_max = QS_R(2.5) * c.m * c.g; /* > m g, a configuration rule */
+    QS_CHECK(qs_onboard_init(&s, &c, ZERO3, ZERO3, I3) == QS_OK);
+    QS_CHECK(s.lam == c.m * c.g && s.flags == 0u);
+    for (i = 0; i < 3; ++i) {
+      QS_CHECK(s.qbar[i] == 0 && s.qbar_dot[i] == 0);
+    }
+  }
+}
+
 static void test_init_level_hover(void)
 {
   qs_onboard_config_t c = default_cfg();
@@ -247,7 +269,7 @@ static void test_init_tilted_moving_near_obstacle(void)
   qs_onboard_config_t c = default_cfg();
   qs_onboard_t s;
   qs_real R[9];
-  const qs_real x0[3] = {QS_R(2.0), QS_R(0.2), QS_R(-0.4)}; /* 1.1 m from the obstacle */
+  const qs_real x0[3] = {QS_R(2.0), QS_R(0.2), QS_R(-0.4)}; /* 1.18 m from the obstacle */
   const qs_real xdot0[3] = {QS_R(0.5), QS_R(-0.2), QS_R(0.1)};
   qs_real pdot[3], pddot[3], pdddot[3], grad[3], phi;
   rot_x(0.3, R);
@@ -373,8 +395,9 @@ static void test_init_clamps_lambda(void)
   qs_real R[9];
   const qs_real fast_up[3] = {0, 0, QS_R(-20.0)};
   /* lambda(0) = m g (e3 . R0 e3): below thrust_min when tilted past about 84 degrees (and
-   * negative upside down) -> the floor; thrust_max > m g (a configuration rule), so init
-   * never saturates.  v_e(0) = 0 with the clamped thrust too (the filter state takes it). */
+   * negative upside down) -> the floor; thrust_max > m g (a configuration rule), so the
+   * ceiling needs e3 . R0 e3 > 1 (below).  v_e(0) = 0 with the clamped thrust too (the
+   * filter state takes it). */
   rot_x(2.0, R); /* e3 . R0 e3 = cos 2 < 0 */
   QS_CHECK(qs_onboard_init(&s, &c, ZERO3, fast_up, R) == QS_OK);
   QS_CHECK(s.lam == c.thrust_min);
@@ -384,6 +407,15 @@ static void test_init_clamps_lambda(void)
   QS_CHECK(qs_onboard_init(&s, &c, ZERO3, fast_up, I3) == QS_OK);
   QS_CHECK(s.lam == c.m * c.g && s.flags == 0u);
   check_consistent_start(&c, &s, ZERO3, fast_up, I3);
+  /* thrust_max just above m g and an R0 within orthonormality_tol of I with R0[8] > 1: the
+   * ceiling, flagged */
+  c.thrust_max = QS_R(1.001) * c.m * c.g;
+  c.orthonormality_tol = QS_R(0.05);
+  memcpy(R, I3, sizeof R);
+  R[8] = QS_R(1.01);
+  QS_CHECK(qs_onboard_init(&s, &c, ZERO3, ZERO3, R) == QS_OK);
+  QS_CHECK(s.lam == c.thrust_max && s.flags == QS_FLAG_THRUST_SATURATED);
+  check_consistent_start(&c, &s, ZERO3, ZERO3, R);
 }
 
 static int all_zero(const void* p, size_t n)
@@ -740,6 +772,18 @@ static void test_init_input_errors(void)
   x[2] = QS_R(-1.2);
   QS_CHECK(qs_onboard_init(&s, &c, x, ZERO3, I3) == QS_ERR_NUMERIC);
   QS_CHECK(all_zero(&s, sizeof s));
+  { /* A finite but absurd velocity: the filter state init computes from it (qbar = xdot0 /
+     * eta, written before the last evaluation) makes that evaluation overflow: refused, and
+     * the state is zeroed again. */
+#if QS_REAL_IS_DOUBLE
+    const qs_real huge = 3e307;
+#else
+    const qs_real huge = 3e37f;
+#endif
+    const qs_real xdot0[3] = {0, 0, huge};
+    QS_CHECK(qs_onboard_init(&s, &c, ZERO3, xdot0, I3) == QS_ERR_NUMERIC);
+    QS_CHECK(all_zero(&s, sizeof s));
+  }
 }
 
 /* ---- command mailbox --------------------------------------------------------------------- */
@@ -1941,6 +1985,7 @@ static void test_closed_loop_tracks_vp(void)
 void qs_suite_onboard(void)
 {
   QS_RUN(test_init_level_hover);
+  QS_RUN(test_init_at_rest_leaves_the_filter_at_rest);
   QS_RUN(test_init_tilted_moving_near_obstacle);
   QS_RUN(test_vp_pieces_equal_qs_vp_bitwise);
   QS_RUN(test_init_clamps_lambda);
