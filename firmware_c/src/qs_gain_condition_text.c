@@ -6,14 +6,13 @@
  * qs_status_string does not link them.
  */
 #include "qs_runtime.h"
+#include "qs_runtime_internal.h"
 
 #if QS_REAL_IS_DOUBLE
 #include "qs_gain_margins.h"
 #else
 #include "qs_gain_margins_f32.h"
 #endif
-
-#define QS_GAIN_COUNT_OF(table) ((int)(sizeof(table) / sizeof((table)[0])))
 
 const char* qs_gain_condition_label(int i)
 {
@@ -37,7 +36,7 @@ static void qs_append(char* buf, size_t size, size_t* len, const char* src)
 size_t qs_status_format(qs_status code, char* buf, size_t size)
 {
   size_t len = 0;
-  const int i = QS_ERR_IS_GAIN(code) ? (-100 - code) : -1; /* i of QS_ERR_GAIN(i) */
+  const int i = QS_GAIN_INDEX(code);
   const char* label = qs_gain_condition_label(i);
   if (buf == NULL) {
     size = 0;
@@ -55,4 +54,3 @@ size_t qs_status_format(qs_status code, char* buf, size_t size)
   }
   return len;
 }
-

@@ -1,5 +1,5 @@
 /*
- * qs_runtime_internal.h -- helpers shared by qs_runtime_onboard.c and qs_runtime_master.c.
+ * qs_runtime_internal.h -- helpers shared by the runtime's sources (the .c files of src/).
  *
  * Not part of the public API.  Include after qs_runtime.h (which fixes qs_real).
  */
@@ -49,6 +49,12 @@
 #else
 #define QS_COLD
 #endif
+
+/* The text units (qs_runtime_status.c, qs_gain_condition_text.c): the entries of a generated
+ * per-condition table (QS_GAIN_MARGIN_KEYS, _LABELS), and the index i of QS_ERR_GAIN(i) =
+ * -100 - i, or -1 if code is not a gain code (QS_GAIN_INDEX). */
+#define QS_GAIN_COUNT_OF(table) ((int)(sizeof(table) / sizeof((table)[0])))
+#define QS_GAIN_INDEX(code) (QS_ERR_IS_GAIN(code) ? (-100 - (code)) : -1)
 
 /* Finite (not NaN, not +-inf): x - x is 0 exactly for finite x and NaN otherwise.  (No
  * math.h isfinite: the float build must not depend on libm, and this is type-generic.) */

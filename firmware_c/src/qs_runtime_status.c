@@ -10,14 +10,13 @@
  * drops unused sections, not unused strings inside one).
  */
 #include "qs_runtime.h"
+#include "qs_runtime_internal.h"
 
 #if QS_REAL_IS_DOUBLE
 #include "qs_gain_margins.h"
 #else
 #include "qs_gain_margins_f32.h"
 #endif
-
-#define QS_GAIN_COUNT_OF(table) ((int)(sizeof(table) / sizeof((table)[0])))
 
 static const char* qs_gain_key(int i)
 {
@@ -27,16 +26,10 @@ static const char* qs_gain_key(int i)
   return (i >= 0 && i < QS_GAIN_COUNT_OF(keys)) ? keys[i] : NULL;
 }
 
-/* Index i of QS_ERR_GAIN(i) = -100 - i, or -1 if code is not a gain code. */
-static int qs_gain_index(qs_status code)
-{
-  return QS_ERR_IS_GAIN(code) ? (-100 - code) : -1;
-}
-
 const char* qs_status_string(qs_status code)
 {
   if (QS_ERR_IS_GAIN(code)) {
-    const char* key = qs_gain_key(qs_gain_index(code));
+    const char* key = qs_gain_key(QS_GAIN_INDEX(code));
     return key != NULL ? key : "unknown gain condition";
   }
   switch (code) {
@@ -57,4 +50,3 @@ const char* qs_status_string(qs_status code)
     return "unknown status";
   }
 }
-
