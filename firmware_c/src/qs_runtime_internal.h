@@ -50,9 +50,9 @@
 #define QS_COLD
 #endif
 
-/* The text units (qs_runtime_status.c, qs_gain_condition_text.c): the entries of a generated
- * per-condition table (QS_GAIN_MARGIN_KEYS, _LABELS), and the index i of QS_ERR_GAIN(i) =
- * -100 - i, or -1 if code is not a gain code (QS_GAIN_INDEX). */
+/* For the text units (qs_runtime_status.c, qs_gain_condition_text.c): the number of entries
+ * of a generated per-condition table (QS_GAIN_MARGIN_KEYS, _LABELS), and the index i of
+ * QS_ERR_GAIN(i) = -100 - i, or -1 if code is not a gain code (QS_GAIN_INDEX). */
 #define QS_GAIN_COUNT_OF(table) ((int)(sizeof(table) / sizeof((table)[0])))
 #define QS_GAIN_INDEX(code) (QS_ERR_IS_GAIN(code) ? (-100 - (code)) : -1)
 

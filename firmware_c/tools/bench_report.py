@@ -49,9 +49,8 @@ def main(argv: list[str]) -> int:
     budget = json.loads(budget_path.read_text())
     budget_key = args.budget_key
     update = os.environ.get("QS_UPDATE_BUDGET") == "1"
-    unbudgeted = update  # no budget is checked
-    limits: dict[str, int] = {} if unbudgeted else budget.get(budget_key, {})
-    if not unbudgeted and not limits:
+    limits: dict[str, int] = {} if update else budget.get(budget_key, {})
+    if not update and not limits:
         print(f"bench: FAIL: {budget_path} has no {budget_key!r} budgets")
         return 1
     measured: dict[str, int] = {}
@@ -126,14 +125,14 @@ def main(argv: list[str]) -> int:
                 f"{goal if goal is not None else '-':>6}"
             )
             if lim is None:
-                if not unbudgeted:  # a new or renamed path must get its own budget
+                if not update:  # a new or renamed path must get its own budget
                     over.append(f"{name}: max {mx}, no budget entry")
             elif mx > lim:
                 over.append(f"{name}: max {mx} > budget {lim}")
             if goal is not None and mx > goal:
                 over_goal.append(f"{name}: max {mx} > goal {goal}")
     for key in limits:
-        if key not in measured and not unbudgeted:  # a budget that checks nothing any more
+        if key not in measured and not update:  # a budget that checks nothing any more
             over.append(f"{key}: budgeted but not measured")
     if update:
         budget[budget_key] = measured

@@ -65,16 +65,12 @@ def classify(sec: str) -> str | None:
     return None
 
 
-# Archive member -> the symbol whose reference pulled it in (filled by parse_map).
-pulled_by_symbol: dict[str, str] = {}
-
-
-def parse_map(text: str) -> tuple[dict[str, dict[str, int]], dict[str, str]]:
-    """Sizes per input file and kind; and library member -> first referencing file."""
+def parse_map(text: str) -> tuple[dict[str, dict[str, int]], dict[str, tuple[str, str]]]:
+    """Sizes per input file and kind; and library member -> (the first file referencing it,
+    the symbol whose reference pulled it in)."""
     lines = text.splitlines()
     # Archive members included, and by whom (the map's first section).
-    needed_by: dict[str, str] = {}
-    pulled_by_symbol.clear()
+    needed_by: dict[str, tuple[str, str]] = {}
     i = 0
     while i < len(lines) and not lines[i].startswith("Archive member included"):
         i += 1
@@ -83,8 +79,10 @@ def parse_map(text: str) -> tuple[dict[str, dict[str, int]], dict[str, str]]:
         m = MEMBER_RE.match(lines[i].strip()) if not lines[i].startswith(" ") else None
         if m and i + 1 < len(lines):
             ref = lines[i + 1].strip()
-            needed_by[f"{m.group(1)}({m.group(2)})"] = ref.split(" (")[0]
-            pulled_by_symbol[f"{m.group(1)}({m.group(2)})"] = ref.rsplit(" (", 1)[-1].rstrip(")")
+            file, sep, symbol = ref.rpartition(" (")
+            if not sep:  # no "(symbol)" on the line
+                file, symbol = ref, ""
+            needed_by[f"{m.group(1)}({m.group(2)})"] = (file, symbol.rstrip(")"))
             i += 2
             continue
         i += 1
@@ -143,10 +141,10 @@ def main(argv: list[str]) -> int:
     lib_rows = {}
     fw_undefined = {x for x in re.split(r"[,\s]+", args.undefined) if x}
     for owner, v in sizes.items():
-        ref = needed_by.get(owner)
+        ref, symbol = needed_by.get(owner, (None, None))
         if ref is not None and Path(ref).name in fw_names:
             lib_rows[owner] = (v, Path(ref).name)
-        elif ref is not None and pulled_by_symbol.get(owner) in fw_undefined:
+        elif ref is not None and symbol in fw_undefined:
             lib_rows[owner] = (v, ", ".join(sorted(fw_names)))
     rest = dict.fromkeys(KINDS, 0)
     for owner, v in sizes.items():

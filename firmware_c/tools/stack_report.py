@@ -223,9 +223,10 @@ def analyse(
             elif any(t in on_stack for t in targets):
                 errors.append(f"{fname}: recursion through {callee}")
                 continue
-            else:
-                r = max((visit(t) for t in targets), key=lambda res: res.worst)
-                errors.extend(e for t in targets for e in visit(t).errors)
+            else:  # the deepest of the copies a call may reach; the errors of every one
+                results = [visit(t) for t in targets]
+                r = max(results, key=lambda res: res.worst)
+                errors.extend(e for res in results if res is not r for e in res.errors)
             errors.extend(r.errors)
             if r.worst > best.worst or not best.chain:
                 best = Result(r.worst, r.chain, [])
