@@ -29,20 +29,19 @@ $(QS_BENCH_ELF): $(call qs_obj,$(QS_ARM_OBJ),$(QS_BENCH_SRCS)) pil/mps2_an386.ld
 	$(ARM_CC) $(QS_ARM_LDFLAGS) -Wl,-Map=$(QS_BENCH_DIR)/bench.map \
 	  $(call qs_obj,$(QS_ARM_OBJ),$(QS_BENCH_SRCS)) -o $@
 
-# $(call qs_bench_run,TARGET,ELF,SUFFIX): run ELF on QEMU with the counting plugin (marks at
-# bench_mark) into $(QS_BENCH_DIR)/guest$(SUFFIX).out and icount$(SUFFIX).txt; fail naming
-# TARGET if QEMU does
-qs_bench_run = mark=$$($(ARM_NM) $(2) | awk '$$3 == "bench_mark" { print "0x" $$1 }'); \
-	echo "== $(1): $(QS_QEMU_RUN) -kernel $(2) -plugin $(QS_ICOUNT),mark=$$mark,out=... </dev/null"; \
-	rm -f $(QS_BENCH_DIR)/icount$(3).txt; \
-	timeout 300 $(QS_QEMU_RUN) -kernel $(2) \
-	  -plugin $(abspath $(QS_ICOUNT)),mark=$$mark,out=$(abspath $(QS_BENCH_DIR))/icount$(3).txt \
-	  </dev/null > $(QS_BENCH_DIR)/guest$(3).out 2> $(QS_BENCH_DIR)/guest$(3).err; rc=$$?; \
-	if [ $$rc -ne 0 ]; then echo "$(1): QEMU exit status $$rc"; cat $(QS_BENCH_DIR)/guest$(3).err; \
-	  tail -n 5 $(QS_BENCH_DIR)/guest$(3).out; exit 1; fi
+# $(call qs_bench_run,ELF,SUFFIX): run ELF on QEMU with the counting plugin (marks at
+# bench_mark) into $(QS_BENCH_DIR)/guest$(SUFFIX).out and icount$(SUFFIX).txt; fail if QEMU
+# does
+qs_bench_run = mark=$$($(ARM_NM) $(1) | awk '$$3 == "bench_mark" { print "0x" $$1 }'); \
+	echo "== bench: $(QS_QEMU_RUN) -kernel $(1) -plugin $(QS_ICOUNT),mark=$$mark,out=... </dev/null"; \
+	rm -f $(QS_BENCH_DIR)/icount$(2).txt; \
+	timeout 300 $(QS_QEMU_RUN) -kernel $(1) \
+	  -plugin $(abspath $(QS_ICOUNT)),mark=$$mark,out=$(abspath $(QS_BENCH_DIR))/icount$(2).txt \
+	  </dev/null > $(QS_BENCH_DIR)/guest$(2).out 2> $(QS_BENCH_DIR)/guest$(2).err; rc=$$?; \
+	if [ $$rc -ne 0 ]; then echo "bench: QEMU exit status $$rc"; cat $(QS_BENCH_DIR)/guest$(2).err; \
+	  tail -n 5 $(QS_BENCH_DIR)/guest$(2).out; exit 1; fi
 
 .PHONY: bench bench-build bench-lto
-bench-build: $(QS_BENCH_ELF) $(QS_ICOUNT)
 
 QS_BENCH_HARNESS = pil/pil_events.c pil/vectors.c pil/startup.c bench/bench_main.c \
                    bench/bench_mark.c
@@ -53,7 +52,7 @@ $(QS_BENCH_LTO_ELF): $(QS_LTO_FW_OBJS) $(call qs_obj,$(QS_ARM_OBJ),$(QS_BENCH_HA
 	$(ARM_CC) $(QS_ARM_LTO_LDFLAGS) -Wl,-Map=$(QS_BENCH_DIR)/bench_lto.map \
 	  $(QS_LTO_FW_OBJS) $(call qs_obj,$(QS_ARM_OBJ),$(QS_BENCH_HARNESS)) -o $@
 
-bench-build: $(QS_BENCH_LTO_ELF)
+bench-build: $(QS_BENCH_LTO_ELF) $(QS_BENCH_ELF) $(QS_ICOUNT)
 
 # $(call qs_bench_report,SUFFIX,BUDGET-KEY,TITLE)
 qs_bench_report = QS_UPDATE_BUDGET=$(QS_UPDATE_BUDGET) $(PYTHON) tools/bench_report.py \
@@ -67,9 +66,9 @@ QS_BENCH_TITLE_SEPARATE = separate compilation: the same objects linked without 
 # image or the plugin changes), so bench and bench-lto given together run it once.
 .DELETE_ON_ERROR:
 $(QS_BENCH_DIR)/icount_lto.txt: $(QS_BENCH_LTO_ELF) $(QS_ICOUNT)
-	@$(call qs_bench_run,bench,$(QS_BENCH_LTO_ELF),_lto)
+	@$(call qs_bench_run,$(QS_BENCH_LTO_ELF),_lto)
 $(QS_BENCH_DIR)/icount.txt: $(QS_BENCH_ELF) $(QS_ICOUNT)
-	@$(call qs_bench_run,bench,$(QS_BENCH_ELF),)
+	@$(call qs_bench_run,$(QS_BENCH_ELF),)
 
 bench-lto: $(QS_BENCH_DIR)/icount_lto.txt
 	@$(call qs_bench_report,_lto,instructions_max_lto,$(QS_BENCH_TITLE_LTO))

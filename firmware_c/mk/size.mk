@@ -57,17 +57,17 @@ $(QS_SIZE_DIR)/size_%.elf: $(call qs_obj,$(QS_ARM_OBJ),$(QS_SIZE_SRCS)) pil/mps2
 # The flight build's images: size_lto.elf (every public and generated function kept) and
 # size_SIDE_lto.elf, each linked in $(QS_SIZE_DIR)/lto_NAME/ (-save-temps writes the
 # link-time unit NAME.elf.ltrans0.ltrans.{o,su,ci} into the working directory).
-QS_SIZE_LTO_HARNESS = $(abspath $(call qs_obj,$(QS_ARM_OBJ),tools/size_main.c pil/startup.c))
+QS_SIZE_HARNESS_OBJS = $(call qs_obj,$(QS_ARM_OBJ),tools/size_main.c pil/startup.c)
 QS_SIZE_LTO_LDFLAGS = $(subst -T pil/,-T $(abspath pil)/,$(QS_ARM_LTO_LDFLAGS)) \
                       -fstack-usage -fcallgraph-info=su -save-temps
 QS_SIDE_FUNCS_all = $(QS_PUBLIC_FUNCS) $(QS_GEN_ENTRY_POINTS)
 QS_LTO_UNIT = $(1).elf.ltrans0.ltrans
 # $(call qs_size_lto_image,NAME,FUNCS-VARIABLE): the rule of $(QS_SIZE_DIR)/lto_NAME/NAME.elf
 define qs_size_lto_image
-$(QS_SIZE_DIR)/lto_$(1)/$(1).elf: $(QS_LTO_FW_OBJS) $(call qs_obj,$(QS_ARM_OBJ),tools/size_main.c pil/startup.c) pil/mps2_an386.ld | $(QS_SIZE_DIR)/lto_$(1)/.dir
+$(QS_SIZE_DIR)/lto_$(1)/$(1).elf: $(QS_LTO_FW_OBJS) $(QS_SIZE_HARNESS_OBJS) pil/mps2_an386.ld | $(QS_SIZE_DIR)/lto_$(1)/.dir
 	cd $$(@D) && $(ARM_CC) $$(QS_SIZE_LTO_LDFLAGS) -Wl,-Map=$(1).map \
 	  $$(addprefix -Wl$$(qs_comma)-u$$(qs_comma),$$($(2))) \
-	  $$(abspath $$(QS_LTO_FW_OBJS)) $$(QS_SIZE_LTO_HARNESS) -o $(1).elf
+	  $$(abspath $$(QS_LTO_FW_OBJS) $$(QS_SIZE_HARNESS_OBJS)) -o $(1).elf
 endef
 QS_SIZE_LTO_ELF := $(QS_SIZE_DIR)/lto_size_lto/size_lto.elf
 $(eval $(call qs_size_lto_image,size_lto,QS_SIDE_FUNCS_all))
@@ -94,15 +94,13 @@ size: $(QS_SIZE_ELF) $(foreach side,$(QS_SIZE_SIDES),$(QS_SIZE_DIR)/size_$(side)
 	  --generated "$(QS_GEN_ENTRY_POINTS)" --budget budget.json --budget-key stack_bytes_lto \
 	  --build "flight build, -flto: the one link-time unit" \
 	  --elf $(QS_SIZE_LTO_ELF) --objdump $(ARM_OBJDUMP) --nm $(ARM_NM) || rc=1; \
-	for side in onboard_flight master_flight; do \
-	  d=$(QS_SIZE_DIR)/lto_size_$${side}_lto; \
-	  case $$side in onboard_flight) funcs="$(QS_SIDE_FUNCS_onboard_flight)";; \
-	    *) funcs="$(QS_SIDE_FUNCS_master_flight)";; esac; \
-	  echo; $(PYTHON) tools/stack_report.py --objdir $$d --objects size_$${side}_lto.elf.ltrans0.ltrans.o \
-	    --header include/qs_runtime.h --functions "$$funcs" --budget budget.json \
-	    --budget-key stack_bytes_lto --build "flight build, -flto: the $$side image" \
-	    --elf $$d/size_$${side}_lto.elf --objdump $(ARM_OBJDUMP) --nm $(ARM_NM) || rc=1; \
-	done; \
+	$(foreach side,onboard_flight master_flight,echo; \
+	  $(PYTHON) tools/stack_report.py --objdir $(QS_SIZE_DIR)/lto_size_$(side)_lto \
+	    --objects $(call QS_LTO_UNIT,size_$(side)_lto).o --header include/qs_runtime.h \
+	    --functions "$(QS_SIDE_FUNCS_$(side))" --budget budget.json \
+	    --budget-key stack_bytes_lto --build "flight build, -flto: the $(side) image" \
+	    --elf $(QS_SIZE_DIR)/lto_size_$(side)_lto/size_$(side)_lto.elf \
+	    --objdump $(ARM_OBJDUMP) --nm $(ARM_NM) || rc=1;) \
 	echo; echo "== size: separate compilation (the same sources linked without -flto)"; \
 	QS_UPDATE_BUDGET=$(QS_UPDATE_BUDGET) $(PYTHON) tools/size_report.py $(QS_SIZE_DIR)/size.map --objects "$(notdir $(QS_FW_OBJS))" \
 	  --budget budget.json || rc=1; \
