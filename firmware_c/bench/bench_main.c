@@ -59,15 +59,20 @@ static void label(const char* name, const char* suffix) {
   fputc('\n', stdout);
 }
 
+/* ||p - p_o||^2 (the labels' distance, not the runtime's). */
+static qs_real distance2(const qs_obstacle_t* ob, const qs_real p[3]) {
+  qs_real d2 = 0;
+  for (int i = 0; i < 3; i++) d2 += (p[i] - ob->position[i]) * (p[i] - ob->position[i]);
+  return d2;
+}
+
 /* Obstacles (gain > 0) whose influence region ||p - p_o|| < r_out contains p (compared
  * squared: a label only, not the runtime's test). */
 static int influencing(const qs_onboard_config_t* c, const qs_real p[3]) {
   int count = 0;
   for (int j = 0; j < QS_MAX_OBSTACLES; j++) {
     const qs_obstacle_t* ob = &c->obstacles[j];
-    qs_real d2 = 0;
-    for (int i = 0; i < 3; i++) d2 += (p[i] - ob->position[i]) * (p[i] - ob->position[i]);
-    if (ob->gain > (qs_real)0 && d2 < ob->r_out * ob->r_out) count++;
+    if (ob->gain > (qs_real)0 && distance2(ob, p) < ob->r_out * ob->r_out) count++;
   }
   return count;
 }
@@ -120,9 +125,7 @@ static int takes_rounding_guard(const qs_onboard_t* s, const qs_real p[3]) {
   int any = 0;
   for (int j = 0; j < QS_MAX_OBSTACLES; j++) {
     const qs_obstacle_t* ob = &s->cfg.obstacles[j];
-    qs_real d2 = 0;
-    for (int i = 0; i < 3; i++) d2 += (p[i] - ob->position[i]) * (p[i] - ob->position[i]);
-    const qs_real gap = sqrtf(d2) - ob->r_in;
+    const qs_real gap = sqrtf(distance2(ob, p)) - ob->r_in;
     if (ob->gain > (qs_real)0 && (!any || gap < least)) {
       least = gap;
       any = 1;
