@@ -139,6 +139,17 @@ static void pack_obstacles(const qs_onboard_config_t* c, qs_real o[24])
 }
 
 /* Independent calls of the generated functions. */
+/* qbar_ddot of the filter (12) under the command q, in the runtime's order of operations
+ * (k' = b'^2): (b'^2) (q - qbar) - (2 b') qbar_dot. */
+static void filter_accel(const qs_onboard_config_t* c, const qs_real q[3], const qs_real qb[3],
+                         const qs_real qbd[3], qs_real qbdd[3])
+{
+  int i;
+  for (i = 0; i < 3; ++i) {
+    qbdd[i] = (c->bp * c->bp) * (q[i] - qb[i]) - (QS_R(2) * c->bp) * qbd[i];
+  }
+}
+
 static void call_vp(const qs_onboard_config_t* c, const qs_real p[3], const qs_real qb[3],
                     const qs_real qbd[3], const qs_real qbdd[3], qs_real pdot[3],
                     qs_real pddot[3], qs_real pdddot[3], qs_real grad[3], qs_real* phi)
@@ -250,9 +261,7 @@ static void check_consistent_start(const qs_onboard_config_t* c, const qs_onboar
   qs_real pdot[3], pddot[3], pdddot[3], grad[3], qbdd[3], phi;
   qs_real lamdot, w[3], v_e[3];
   int i;
-  for (i = 0; i < 3; ++i) { /* (12) under q = 0: no command yet */
-    qbdd[i] = (c->bp * c->bp) * (QS_R(0) - s->qbar[i]) - (QS_R(2) * c->bp) * s->qbar_dot[i];
-  }
+  filter_accel(c, ZERO3, s->qbar, s->qbar_dot, qbdd); /* (12) under q = 0: no command yet */
   call_vp(c, x0, s->qbar, s->qbar_dot, qbdd, pdot, pddot, pdddot, grad, &phi);
   call_controller(c, x0, xdot0, R, s->lam, x0, pdot, pddot, pdddot, 0, &lamdot, w, v_e);
   for (i = 0; i < 3; ++i) {
@@ -337,9 +346,7 @@ static void test_vp_pieces_equal_qs_vp_bitwise(void)
     QS_CHECK(qs_onboard_init(&s, &c, x0, ZERO3, R) == QS_OK);
     { /* init's last evaluation: at its start state, under q = 0 */
       qs_real qbdd0[3];
-      for (i = 0; i < 3; ++i) {
-        qbdd0[i] = (c.bp * c.bp) * (QS_R(0) - s.qbar[i]) - (QS_R(2) * c.bp) * s.qbar_dot[i];
-      }
+      filter_accel(&c, ZERO3, s.qbar, s.qbar_dot, qbdd0);
       call_vp(&c, x0, s.qbar, s.qbar_dot, qbdd0, pdot, pddot, pdddot, grad, &phi);
     }
     QS_CHECK(memcmp(s.work.vp.pdot, pdot, sizeof pdot) == 0);
@@ -362,8 +369,8 @@ static void test_vp_pieces_equal_qs_vp_bitwise(void)
         p0[i] = s.p[i];
         qb0[i] = s.qbar[i];
         qbd0[i] = s.qbar_dot[i];
-        qbdd[i] = (c.bp * c.bp) * (q[i] - qb0[i]) - (QS_R(2) * c.bp) * qbd0[i];
       }
+      filter_accel(&c, q, qb0, qbd0, qbdd);
       QS_CHECK(qs_onboard_step(&s, x0, ZERO3, R, dt, &out) == QS_OK);
       QS_CHECK(!(qb0[0] == QS_R(0)) && !(qbd0[0] == QS_R(0)));
       if (out.flags & QS_FLAG_VP_SUBSTEPPED) {
@@ -1812,9 +1819,7 @@ static int expected_substeps(const qs_onboard_config_t* c, const qs_onboard_t* s
   qs_real qbdd[3], pdot[3], pddot[3], pdddot[3], grad[3], phi, d[3], nd, allowed;
   int n;
   int i;
-  for (i = 0; i < 3; ++i) {
-    qbdd[i] = (c->bp * c->bp) * (0 - s->qbar[i]) - (QS_R(2) * c->bp) * s->qbar_dot[i];
-  }
+  filter_accel(c, ZERO3, s->qbar, s->qbar_dot, qbdd);
   call_vp(c, s->p, s->qbar, s->qbar_dot, qbdd, pdot, pddot, pdddot, grad, &phi);
   for (i = 0; i < 3; ++i) {
     d[i] = (pdot[i] * dt + (pddot[i] * (dt * dt)) / QS_R(2)) + (pdddot[i] * (dt * dt * dt)) / QS_R(6);
