@@ -260,6 +260,25 @@ def obstacle_matrix(cfg: Any, slots: int) -> np.ndarray:
     return mat
 
 
+def start_filter_state(
+    cfg: Any, obs: np.ndarray, x0: np.ndarray, xdot0: np.ndarray, R0: np.ndarray, lam0: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """docs/firmware.md "Init": the filter state (qbar, qbar_dot) with pdot(0) = xdot0 by (11)
+    and m pddot(0) = m g e3 - lam0 R0 e3 by (13) at p = x0, grad phi and H xdot0 from
+    paper_numpy's (11)/(13) (a non-finite one makes the state non-finite).
+
+    Returns
+    -------
+    qbar0, qbar_dot0 : numpy.ndarray
+    """
+    zero = np.zeros(3)
+    pdot_rest, *_ = pn.vp(x0, zero, zero, zero, cfg.eta, obs)  # -grad phi
+    qbar0 = (xdot0 - pdot_rest) / cfg.eta
+    _pdot, pddot_h, *_ = pn.vp(x0, qbar0, zero, zero, cfg.eta, obs)  # -H xdot0
+    pddot0 = (cfg.m * cfg.g * E3 - lam0 * (R0 @ E3)) / cfg.m  # 0 when level and unclamped
+    return qbar0, (pddot0 - pddot_h) / cfg.eta
+
+
 def _finite(*arrays: Any) -> bool:
     return all(bool(np.all(np.isfinite(np.asarray(a, dtype=float)))) for a in arrays)
 
@@ -418,18 +437,12 @@ class OnboardReference:
         if not (orthonormality_error(R0) <= c.orthonormality_tol and np.linalg.det(R0) > 0.0):
             return C.QS_ERR_INPUT
         # docs/firmware.md "Init": e(0) = 0, e_dot(0) = 0, v_e(0) = 0.  lambda(0) = m g (e3 .
-        # R0 e3), clamped; the filter state with pdot(0) = xdot0 by (11) and m pddot(0) =
-        # m g e3 - lambda(0) R0 e3 by (13), grad phi and H pdot from paper_numpy's (11)/(13).
-        zero = np.zeros(3)
+        # R0 e3), clamped; the filter state of start_filter_state.
         lam0, flags = self._clamp_thrust(float(c.m * c.g * (R0 @ E3)[2]))
-        pdot_rest, *_ = pn.vp(x0, zero, zero, zero, c.eta, self.obs)  # -grad phi
-        qbar0 = (xdot0 - pdot_rest) / c.eta
-        _pdot, pddot_h, *_ = pn.vp(x0, qbar0, zero, zero, c.eta, self.obs)  # -H xdot0
-        pddot0 = (c.m * c.g * E3 - lam0 * (R0 @ E3)) / c.m  # 0 when level and unclamped
-        qbar_dot0 = (pddot0 - pddot_h) / c.eta
-        qbar_ddot0 = self._qbar_ddot(qbar0, qbar_dot0, zero)
+        qbar0, qbar_dot0 = start_filter_state(c, self.obs, x0, xdot0, R0, lam0)
+        qbar_ddot0 = self._qbar_ddot(qbar0, qbar_dot0, np.zeros(3))
         pdot, pddot, pdddot, *_ = pn.vp(x0, qbar0, qbar_dot0, qbar_ddot0, c.eta, self.obs)
-        if not _finite(pdot_rest, pddot_h, pdot, pddot, pdddot, qbar0, qbar_dot0):
+        if not _finite(qbar0, qbar_dot0, pdot, pddot, pdddot):
             return C.QS_ERR_NUMERIC  # e.g. x0 inside an active r_in
         self.p = x0.copy()
         self.qbar, self.qbar_dot = qbar0, qbar_dot0

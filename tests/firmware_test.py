@@ -756,16 +756,12 @@ def order_fine_reference(cfg: fb.OnboardConfig) -> tuple[np.ndarray, float, floa
     obs = ref.obstacle_matrix(cfg, 4)
     bp, eta, kp = cfg.bp, cfg.eta, cfg.bp**2
     x0, v0, R0 = measured(0.0)
-    zero = np.zeros(3)
     # the start docs/firmware.md "Init" defines: lambda(0) = m g (e3 . R0 e3) (no clamp on
     # this path), the filter state with pdot(0) = xdot0 (11), m pddot(0) = m g e3 -
-    # lambda(0) R0 e3 (13)
+    # lambda(0) R0 e3 (13) (firmware_reference.start_filter_state)
     lam0 = float(cfg.m * cfg.g * (R0 @ E3)[2])
     assert cfg.thrust_min < lam0 < cfg.thrust_max
-    pd_rest, *_ = pn.vp(x0, zero, zero, zero, eta, obs)
-    qb0 = (v0 - pd_rest) / eta
-    _, pdd_h, *_ = pn.vp(x0, qb0, zero, zero, eta, obs)
-    qbd0 = ((cfg.m * cfg.g * E3 - lam0 * (R0 @ E3)) / cfg.m - pdd_h) / eta
+    qb0, qbd0 = ref.start_filter_state(cfg, obs, x0, v0, R0, lam0)
 
     def rhs(t, s):
         qb, qbd, p, lam = s[0:3], s[3:6], s[6:9], s[9]
