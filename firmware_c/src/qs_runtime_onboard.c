@@ -476,7 +476,8 @@ QS_COLD static qs_status qs_onboard_start(qs_onboard_t* s, const qs_real x0[3],
   lam0 = qs_clamp_thrust(c, mg * R0[8], &flags); /* e3 . R0 e3 = R0[8] (column-major) */
   /* Three evaluations at p = x0 under q = 0, on s->qbar and s->qbar_dot (zero from init's
    * memset): at rest (grad phi), with qbar(0) (H xdot0), and the start state itself, which
-   * the first step evaluates, so it must be evaluable. */
+   * the first step evaluates, so it must be evaluable.  A loop with one call site, not three
+   * calls written out: less flash (the separately compiled onboard image is at its goal). */
   inv_m = QS_R(1) / c->m;
   for (k = 0;; ++k) {
     if (!qs_eval_vp(s, x0, s->qbar, s->qbar_dot, s->zero_terms.grad_phi, vp)) {
