@@ -389,8 +389,7 @@ class OnboardConfig:
     ``command_timeout = 0.5 s``, ``command_ramp = 1 s``, heading hold with gain ``1 /s``
     towards ``psi_ref = 0`` (``heading_ref = (1, 0)``), ``orthonormality_tol = 1e-3``,
     ``vp_step_fraction = 0.25``, ``vp_max_substeps = 1`` (the VP step near an obstacle is
-    limited, never split: one VP evaluation per step, two where item 5's rounding guard
-    checks a move within rounding of ``r_in``; the README's default rows).
+    limited, never split: one VP evaluation per step; the README's default rows).
     :meth:`from_config` sets ``vp_max_substeps = 8`` where ``[link] control_rate_hz`` is
     below 200 Hz: there the limit alone lags the exact VP near an obstacle and sub-steps
     follow it (docs/firmware.md item 5, measured at 200, 100 and 50 Hz).
@@ -919,6 +918,19 @@ class Onboard:
         """
         return int(self.fw.lib.qs_onboard_set_yaw_rate(self.state, _real(w3, "w3")))
 
+    def set_period(self, dt: float) -> int:
+        """``qs_onboard_set_period``: keep the filter transition for steps of ``dt`` s.
+
+        Optional, for a fixed-rate loop: no step of that length evaluates the exponential
+        of the filter (12); results are bit for bit those without the call.
+
+        Raises
+        ------
+        TypeError
+            If ``dt`` is not a real number.
+        """
+        return int(self.fw.lib.qs_onboard_set_period(self.state, _real(dt, "dt")))
+
     def step(
         self,
         x: Sequence[float] | np.ndarray,
@@ -1025,9 +1037,16 @@ class Onboard:
         Keys: ``time lam qbar qbar_dot p q_used w3_external flags steps faults`` and
         ``mailbox`` (a dict of its fields); the reader's copy of the last command
         (``cmd_q``, ``cmd_t``, ``cmd_seq``, ``cmd_valid``, ``cmd_limited``,
-        ``stamps_ahead``) when the struct has it.
+        ``stamps_ahead``) when the struct has it; step item 5's provisional move
+        (``vp_pending``, ``vp_pending_floor``, ``vp_move_start`` and ``vp_move_start_eval``,
+        a dict ``pdot pddot pdddot grad_phi phi`` of the evaluation at its start).
         """
         s, mb = self.state, self.state.mailbox
+        ev = s.vp_move_start_eval
+
+        def vec(v: Any) -> np.ndarray:
+            return np.array([v[0], v[1], v[2]], dtype=self.fw.dtype)
+
         extra: dict[str, Any] = {}
         if self._has_reader_copy:
             extra = {
@@ -1050,6 +1069,16 @@ class Onboard:
             "flags": int(s.flags),
             "steps": int(s.steps),
             "faults": int(s.faults),
+            "vp_pending": int(s.vp_pending),
+            "vp_pending_floor": float(s.vp_pending_floor),
+            "vp_move_start": vec(s.vp_move_start),
+            "vp_move_start_eval": {
+                "pdot": vec(ev.pdot),
+                "pddot": vec(ev.pddot),
+                "pdddot": vec(ev.pdddot),
+                "grad_phi": vec(ev.grad_phi),
+                "phi": float(ev.phi),
+            },
             "mailbox": {
                 "generation": int(mb.generation),
                 "q": np.array([mb.q[0], mb.q[1], mb.q[2]], dtype=self.fw.dtype),

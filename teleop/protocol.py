@@ -30,7 +30,8 @@ TAG_BYTES = 16
 NONCE_BYTES = 16
 WINDOW_BITS = 64
 #: Status bits a FEEDBACK may carry: QS_FLAG_* bits 0..12 of firmware_c/include/qs_runtime.h
-#: (version 1; the later QS_FLAG_COMMAND_LIMITED, bit 13, is not carried).
+#: (version 1; the later QS_FLAG_COMMAND_LIMITED, bit 13, and QS_FLAG_VP_MOVE_REFUSED, bit 14,
+#: are not carried).
 STATUS_MASK = 0x00001FFF
 SESSION_LABEL = b"quadstep-link-v1 session"
 _U64_MAX = (1 << 64) - 1

@@ -30,12 +30,20 @@ INSTRUCTION_ROWS = {
     "VP inside two obstacles' `r_out`": ("qs_onboard_step:near_two_obstacles", "qs_onboard_step"),
     "three overlapping active obstacles": ("qs_onboard_step:three_obstacles", "qs_onboard_step"),
     "four overlapping active obstacles": ("qs_onboard_step:four_obstacles", "qs_onboard_step"),
-    "rounding guard within rounding of `r_in`, one active": (
+    "provisional move within rounding of `r_in` (item 5's rounding guard), one active": (
         "qs_onboard_step:near_obstacle_guard",
         "qs_onboard_step",
     ),
-    "rounding guard, two active": ("qs_onboard_step:near_two_obstacles_guard", "qs_onboard_step"),
-    "rounding guard, four active": ("qs_onboard_step:four_obstacles_guard", "qs_onboard_step"),
+    "provisional move, two active": ("qs_onboard_step:near_two_obstacles_guard", "qs_onboard_step"),
+    "provisional move, four active": ("qs_onboard_step:four_obstacles_guard", "qs_onboard_step"),
+    "move within 2B of `r_in`": (
+        "qs_onboard_step:four_obstacles_guard_within_2b",
+        "qs_onboard_step",
+    ),
+    "refusal of the last step's provisional move": (
+        "qs_onboard_step:four_obstacles_refused",
+        "qs_onboard_step",
+    ),
     "sub-stepped near `r_in`": ("qs_onboard_step:substepped", "qs_onboard_step"),
     "worst case: 4 overlapping obstacles, 16 sub-steps": (
         "qs_onboard_step:four_obstacles_substepped",
@@ -115,7 +123,12 @@ def test_readme_flash_table_is_the_budget(phrase):
     assert row[2] == f"{lto + lto_extra} B", (row, image)
     assert row[4] == f"{BUDGET['flash_bytes'][image] + sum(newlib.values())} B", (row, image)
     goal = BUDGET["goals"]["flash_bytes"]
-    verdict = "met" if lto <= goal and BUDGET["flash_bytes"][image] <= goal else "not met"
+    if lto <= goal and BUDGET["flash_bytes"][image] <= goal:
+        verdict = "met"
+    elif lto <= goal:  # as the instruction table: the flight build's, saying so
+        verdict = "met by the flight build"
+    else:
+        verdict = "not met"
     assert row[5] == verdict, (row, goal)
 
 

@@ -108,15 +108,22 @@ def test_bench_instruction_counts_within_budget():
         # straight-line generated code: the same count on every call
         fields = _row(table, "qs_controller_f32")
         assert fields[2] == fields[4], fields
-        # the synthetic paths ran: the rounding guard (a second VP evaluation) with 1, 2
-        # and 4 active obstacles, and 4 obstacles limited and sub-stepped
+        # the synthetic paths ran: the rounding guard (provisional moves) with 1, 2 and 4
+        # active obstacles, within 2B of r_in, refusing a move, and 4 obstacles limited and
+        # sub-stepped
         synthetic = ("near_obstacle_guard", "near_two_obstacles_guard", "four_obstacles_guard",
+                     "four_obstacles_guard_within_2b", "four_obstacles_refused",
                      "three_obstacles", "four_obstacles", "four_obstacles_substepped")  # fmt: skip
         for label in synthetic:
             assert int(_row(table, f"qs_onboard_step:{label}")[1]) > 0, label
-        # every step of the guard runs took the guard (40 each; none left its band)
-        for label in ("near_obstacle_guard", "near_two_obstacles_guard", "four_obstacles_guard"):
-            assert int(_row(table, f"qs_onboard_step:{label}")[1]) == 40, label
+        # every step of the guard runs took the guard (none left its band): 40 steps each,
+        # and the refusing run's 40 are 20 refusals and the 20 moves they refused; the run
+        # 5 km from the origin is within 2B of r_in at every one of its 200 steps
+        guard_calls = {"near_obstacle_guard": 40, "near_two_obstacles_guard": 40,
+                       "four_obstacles_guard": 60, "four_obstacles_refused": 20,
+                       "four_obstacles_guard_within_2b": 200}  # fmt: skip
+        for label, calls in guard_calls.items():
+            assert int(_row(table, f"qs_onboard_step:{label}")[1]) == calls, label
         assert "qs_onboard_step:guard_run_unguarded" not in table, table
 
 

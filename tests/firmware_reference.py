@@ -380,6 +380,11 @@ class OnboardReference:
         self.cmd_q, self.cmd_t, self.cmd_valid = np.zeros(3), 0.0, False
         self.cmd_limited = 0  # QS_FLAG_COMMAND_LIMITED of the command in cmd_q, else 0
         self.cmd_seq, self.stamps_ahead = 0, 0
+        # item 5's provisional move: p is its end until the next step's evaluation checks it
+        self.vp_pending = False
+        self.vp_pending_floor = 0.0
+        self.vp_move_start = np.zeros(3)
+        self.vp_move_start_eval: tuple[Any, ...] = (np.zeros(3),) * 4 + (0.0,)
 
     # ---- init --------------------------------------------------------------------------
 
@@ -492,6 +497,12 @@ class OnboardReference:
         self.w3_external = float(w3)
         return self.C.QS_OK
 
+    def set_period(self, dt: float) -> int:
+        """``qs_onboard_set_period`` (the reference keeps no transition: its checks only)."""
+        if self.init_status != self.C.QS_OK:  # zeroed: the C reads cfg.m = 0
+            return self.C.QS_ERR_CONFIG
+        return self.C.QS_OK if _dt_valid(dt, self.C.QS_DT_MAX) else self.C.QS_ERR_INPUT
+
     # ---- step ---------------------------------------------------------------------------
 
     def _gap(self, p: np.ndarray) -> float:
@@ -514,9 +525,8 @@ class OnboardReference:
         self.faults += 1
         self.flags = flag
         z = np.zeros(3)
-        return OnboardOutputRef(
-            status, safe, z, z.copy(), z.copy(), self.p.copy(), z.copy(), 0.0, flag
-        )
+        p = self.vp_move_start if self.vp_pending else self.p  # the last evaluated position
+        return OnboardOutputRef(status, safe, z, z.copy(), z.copy(), p.copy(), z.copy(), 0.0, flag)
 
     def heading_w3(self, R: np.ndarray) -> float:
         """Item 3: heading hold or the external yaw rate."""
@@ -577,11 +587,22 @@ class OnboardReference:
         pdot, pddot, pdddot, grad, phi, _, _ = pn.vp(
             self.p, self.qbar, self.qbar_dot, qbar_ddot, c.eta, self.obs
         )
+        p_ref, holds = self.p, False
+        # SPEC: a provisional move (item 5) is refused where the evaluation at its end is not
+        # finite or leaves less clearance than it had to; then the reference is the moving
+        # step's evaluation at its start, and the VP holds
+        if self.vp_pending and not (
+            _finite(pdot, pddot, pdddot, grad, phi) and self._gap(self.p) >= self.vp_pending_floor
+        ):
+            p_ref, holds = self.vp_move_start, True
+            pdot, pddot, pdddot, grad, phi = (np.array(v, float) for v in self.vp_move_start_eval)
+            phi = float(phi)
+            flags |= C.QS_FLAG_VP_MOVE_REFUSED | C.QS_FLAG_VP_STEP_LIMITED
 
         # 3. controller
         w3 = self.heading_w3(R)
         lamdot, w, v_e = pn.controller(
-            x, xdot, R, self.lam, self.p, pdot, pddot, pdddot, w3, self.gains
+            x, xdot, R, self.lam, p_ref, pdot, pddot, pdddot, w3, self.gains
         )
         w = np.array(w, dtype=float)
         for i in range(3):
@@ -599,54 +620,63 @@ class OnboardReference:
         frac = c.vp_step_fraction
         finite = _finite(pdot, pddot, pdddot, grad, phi, lamdot, w, v_e, y)
         full = pdot * dt + pddot * dt**2 / 2.0 + pdddot * dt**3 / 6.0
-        allowed = max(0.0, frac * self._gap(self.p))
+        allowed = max(0.0, frac * self._gap(p_ref))
         nrm = float(np.linalg.norm(full))
-        n = int(c.vp_max_substeps)
-        for cand in range(1, int(c.vp_max_substeps) + 1):
+        n = 1 if holds else int(c.vp_max_substeps)  # SPEC: a VP that holds is not split
+        for cand in range(1, n + 1):
             if nrm / cand <= allowed:
                 n = cand
                 break
         if n > 1:
             flags |= C.QS_FLAG_VP_SUBSTEPPED
         h = dt / n
-        p, qb, qbd = self.p.copy(), self.qbar.copy(), self.qbar_dot.copy()
+        p, qb, qbd = p_ref.copy(), self.qbar.copy(), self.qbar_dot.copy()
         d1, d2, d3 = pdot, pddot, pdddot
         min_gap = math.inf
+        provisional = None  # (start, floor, evaluation there) of a provisional move
         for i in range(n):
             if not finite:
                 break
-            if i > 0:
-                d1, d2, d3, *_ = pn.vp(
-                    p, qb, qbd, self._qbar_ddot(qb, qbd, q_used), c.eta, self.obs
+            if not holds:
+                if i > 0:
+                    d1, d2, d3, g1, ph1, _, _ = pn.vp(
+                        p, qb, qbd, self._qbar_ddot(qb, qbd, q_used), c.eta, self.obs
+                    )
+                    finite = _finite(d1, d2, d3)
+                    if not finite:
+                        break
+                else:
+                    g1, ph1 = grad, phi
+                gap_i = self._gap(p)
+                allowed_i = max(0.0, frac * gap_i)
+                delta = d1 * h + d2 * h**2 / 2.0 + d3 * h**3 / 6.0
+                nd = float(np.linalg.norm(delta))
+                # within rounding of r_in (B with the mirrored build's epsilon): also cut to
+                # D - 2B where that is positive; the move is provisional (the next step's
+                # evaluation checks its end), and where D <= 2B taken only if it keeps min(D, B)
+                near = (
+                    math.isfinite(gap_i)
+                    and not self.vp_check_slope * gap_i > self.vp_check_offset
+                    and math.isfinite(nd)
                 )
-                finite = _finite(d1, d2, d3)
-                if not finite:
-                    break
-            gap_i = self._gap(p)
-            allowed_i = max(0.0, frac * gap_i)
-            delta = d1 * h + d2 * h**2 / 2.0 + d3 * h**3 / 6.0
-            nd = float(np.linalg.norm(delta))
-            if nd > allowed_i:
-                delta = delta * (allowed_i / nd)
-                flags |= C.QS_FLAG_VP_STEP_LIMITED
-            # filter first (as the runtime: a move near r_in is checked with the new state)
-            qb, qbd, _ = pn.filter_step(qb, qbd, q_used, c.bp, h)
-            # within rounding of r_in (B with the mirrored build's epsilon): cut and check
-            nd = float(np.linalg.norm(delta))
-            near = not self.vp_check_slope * gap_i > self.vp_check_offset
-            if math.isfinite(gap_i) and near and math.isfinite(nd):
                 bound = 32 * self.epsilon * gap_i + self.vp_check_offset
                 cap = gap_i - 2.0 * bound
-                if cap > 0 and nd > cap:
-                    delta = delta * (cap / nd)
-                moved = p + delta
-                derivs = pn.vp(moved, qb, qbd, self._qbar_ddot(qb, qbd, q_used), c.eta, self.obs)
-                if _finite(*derivs[:5]) and self._gap(moved) >= min(gap_i, bound):
-                    p = moved
-                flags |= C.QS_FLAG_VP_STEP_LIMITED
-            else:
-                p = p + delta
-            min_gap = min(min_gap, self._gap(p))
+                limit = min(allowed_i, cap) if near and cap > 0 else allowed_i
+                if nd > limit:
+                    delta = delta * (limit / nd)
+                    flags |= C.QS_FLAG_VP_STEP_LIMITED
+                if near:
+                    flags |= C.QS_FLAG_VP_STEP_LIMITED
+                    floor = min(gap_i, bound)
+                    moved = p + delta
+                    if cap > 0 or self._gap(moved) >= floor:
+                        provisional = (p.copy(), floor, (d1, d2, d3, g1, ph1))
+                        p = moved
+                    holds = True  # for the rest of the step
+                else:
+                    p = p + delta
+                min_gap = min(min_gap, self._gap(p))
+            qb, qbd, _ = pn.filter_step(qb, qbd, q_used, c.bp, h)
             finite = _finite(p, qb, qbd)
 
         # 6. thrust: forward Euler, clamped (anti-windup)
@@ -660,10 +690,13 @@ class OnboardReference:
 
         # 7. output and commit
         out = OnboardOutputRef(
-            C.QS_OK, self.lam, w, y, np.asarray(v_e, float), self.p.copy(), pdot.copy(),
+            C.QS_OK, self.lam, w, y, np.asarray(v_e, float), p_ref.copy(), pdot.copy(),
             float(phi), flags, n, min_gap,
         )  # fmt: skip
         self.lam, self.p, self.qbar, self.qbar_dot = lam_next, p, qb, qbd
+        self.vp_pending = provisional is not None
+        if provisional is not None:
+            self.vp_move_start, self.vp_pending_floor, self.vp_move_start_eval = provisional
         self.q_used = q_used
         self.flags = flags
         self.steps += 1
@@ -688,6 +721,15 @@ class OnboardReference:
             self.cmd_seq = int(snap["cmd_seq"])
             self.cmd_limited = int(snap["cmd_limited"])
             self.stamps_ahead = int(snap["stamps_ahead"])
+        if "vp_pending" in snap:
+            ev = snap["vp_move_start_eval"]
+            self.vp_pending = bool(snap["vp_pending"])
+            self.vp_pending_floor = float(snap["vp_pending_floor"])
+            self.vp_move_start = np.asarray(snap["vp_move_start"], dtype=float).copy()
+            vectors = ("pdot", "pddot", "pdddot", "grad_phi")
+            self.vp_move_start_eval = tuple(np.asarray(ev[k], float).copy() for k in vectors) + (
+                float(ev["phi"]),
+            )
         mb = snap["mailbox"]
         self.mailbox = Mailbox(
             np.asarray(mb["q"], dtype=float).copy(), float(mb["t"]), int(mb["seq"]),
@@ -716,6 +758,16 @@ class OnboardReference:
             "cmd_valid": self.cmd_valid,
             "cmd_limited": self.cmd_limited,
             "stamps_ahead": self.stamps_ahead,
+            "vp_pending": int(self.vp_pending),
+            "vp_pending_floor": self.vp_pending_floor,
+            "vp_move_start": self.vp_move_start.copy(),
+            "vp_move_start_eval": dict(
+                zip(
+                    ("pdot", "pddot", "pdddot", "grad_phi", "phi"),
+                    self.vp_move_start_eval,
+                    strict=True,
+                )
+            ),
             "mailbox": {
                 "q": mb.q.copy(),
                 "t": mb.t,

@@ -276,7 +276,22 @@ def compare_step(
         cmp.status_mismatch.append((n, out_c.status, out_r.status))
     if out_c.flags != out_r.flags or snap_c["flags"] != snap_r["flags"]:
         cmp.flag_mismatch.append((n, out_c.flags, out_r.flags))
-    for f in ("steps", "faults", "cmd_seq", "cmd_valid", "cmd_limited", "stamps_ahead"):
+    # step item 5's provisional move (its fields mean something only while one is pending)
+    if snap_c["vp_pending"] or snap_r["vp_pending"]:
+        for f in ("vp_pending_floor", "vp_move_start"):
+            cmp.add("state." + f, rel_err(snap_c[f], snap_r[f]), n)
+        ev_c, ev_r = snap_c["vp_move_start_eval"], snap_r["vp_move_start_eval"]
+        for f in ("pdot", "pddot", "pdddot", "grad_phi", "phi"):
+            cmp.add("state.vp_move_start_eval." + f, rel_err(ev_c[f], ev_r[f]), n)
+    for f in (
+        "steps",
+        "faults",
+        "cmd_seq",
+        "cmd_valid",
+        "cmd_limited",
+        "stamps_ahead",
+        "vp_pending",
+    ):
         if snap_c[f] != snap_r[f]:
             cmp.int_mismatch.append((n, f, snap_c[f], snap_r[f]))
     for f in MAILBOX_FIELDS:
@@ -1294,6 +1309,79 @@ def test_vp_never_enters_r_in_dense_approach(fw, C, base_cfg, variant):
         assert cmp.max_error() <= DOUBLE_TOL, msg
 
 
+@pytest.mark.parametrize("refuse_every", [0, 3])
+def test_rounding_band_moves_are_checked_by_the_next_step(fw, C, base_cfg, refuse_every):
+    """Item 5 within rounding of r_in (vp_step_fraction so near 1 that the whole approach is
+    in the band): every move is provisional and checked by the next step's evaluation at its
+    end.  With refuse_every = 3, every third step after a provisional move runs with obstacle
+    0's gain at the largest qs_real in the packed table (the C's and the reference's), so
+    that evaluation overflows: the step refuses the move (QS_FLAG_VP_MOVE_REFUSED), tracks the
+    move's start with the evaluation made there, and the VP holds.  C and the independent
+    reference agree step by step (double build, from the C's state), and the VP never enters
+    r_in."""
+    fraction = 1.0 - 4.0 * _epsilon(fw)  # the largest few qs_real below 1: all in the band
+    cfg = base_cfg.replace(
+        obstacles=(qconfig.Obstacle((1.0, 0.0, 0.0), 0.5, 1.0, 0.002),),
+        vp_step_fraction=fraction,
+        rate_max=(50.0,) * 3,
+        thrust_max=100.0,
+        command_timeout=1e6,
+    )
+    dt = 0.02
+    uav = fw.onboard(cfg)
+    r = ref.OnboardReference(
+        cfg if fw.precision == "double" else round_config(cfg, fw.dtype), C, epsilon=_epsilon(fw)
+    )
+    q = np.array([0.05, 0.0, 0.0])  # eta q = 0.5 m/s straight at the obstacle
+    uav.on_command(q, 1, 0.0)
+    r.on_command(q.astype(fw.dtype).astype(float), 1, 0.0)
+    huge = float(np.finfo(fw.dtype).max)
+    cmp = Comparison()
+    x, v = np.zeros(3), np.zeros(3)
+    refused = pending_steps = 0
+    min_gap = math.inf
+    for n in range(300):
+        poison = refuse_every and uav.snapshot()["vp_pending"] and n % refuse_every == 0
+        if fw.precision == "double":
+            r.load_state(c_snapshot(uav))
+        gain = float(uav.state.obstacle_table[5])
+        if poison:
+            uav.state.obstacle_table[5] = huge
+            r.obs[5, 0] = huge
+        start = uav.snapshot()
+        out = uav.step(x, v, np.eye(3), dt)
+        if fw.precision == "double":
+            with np.errstate(over="ignore", invalid="ignore"):  # the poisoned evaluation
+                out_r = r.step(x, v, np.eye(3), dt)
+            compare_step(cmp, n, out, out_r, c_snapshot(uav), r.snapshot())
+        uav.state.obstacle_table[5] = gain
+        r.obs[5, 0] = gain
+        assert out.status == C.QS_OK, (n, fw.flag_names(out.flags))
+        if out.flags & C.QS_FLAG_VP_MOVE_REFUSED:
+            refused += 1
+            assert poison, n  # only a poisoned evaluation is refused here
+            # the reference is the move's start with the evaluation made there; the VP holds
+            assert np.array_equal(out.p, start["vp_move_start"])
+            assert np.array_equal(out.pdot, start["vp_move_start_eval"]["pdot"])
+            assert np.array_equal(uav.p, start["vp_move_start"])
+            assert not uav.snapshot()["vp_pending"]
+        else:
+            assert not poison, n
+        pending_steps += uav.snapshot()["vp_pending"]
+        gaps = np.linalg.norm(uav.p - np.array([1.0, 0.0, 0.0])) - 0.5
+        min_gap = min(min_gap, float(gaps))
+        x, v = out.p, out.pdot  # the UAV follows its reference (x = p)
+    assert min_gap > 0.0
+    assert min_gap < 0.05, min_gap  # it approached the obstacle
+    assert pending_steps > 200, pending_steps  # the moves were in the band
+    assert (refused > 20) == bool(refuse_every), refused
+    if fw.precision == "double":
+        msg = _describe(cmp, C)
+        assert not cmp.flag_mismatch and not cmp.status_mismatch, msg
+        assert not cmp.int_mismatch, msg
+        assert cmp.max_error() <= DOUBLE_TOL, msg
+
+
 SLIDE_OBSTACLE = qconfig.Obstacle((2.0, 0.05, 0.0), 0.5, 1.0, 0.002)
 SLIDE_Q = np.array([0.12, 0.0, 0.0])  # eta q = 1.2 m/s straight at the obstacle
 SLIDE_T = 8.0
@@ -1494,6 +1582,39 @@ def test_external_heading_and_yaw_rate_clamp(fw, C, base_cfg):
         assert rel_err(oc.w, orf.w) <= tol
         assert oc.flags == orf.flags
         assert bool(oc.flags & C.QS_FLAG_RATE_SATURATED) == (abs(w_expect) == 3.0)
+
+
+def test_set_period_keeps_results_and_checks_dt(fw, C, base_cfg):
+    """qs_onboard_set_period: a loop that set its period steps bit for bit as one that did
+    not (the transition it keeps is the one the first step would compute), and a step of
+    another length still recomputes; dt outside (0, QS_DT_MAX] or NaN, and an uninitialised
+    state, are refused as the reference refuses them."""
+    cfg = base_cfg.replace(command_timeout=1e6)
+    plain, fixed = fw.onboard(cfg), fw.onboard(cfg)
+    r = ref.OnboardReference(
+        cfg if fw.precision == "double" else round_config(cfg, fw.dtype), C, epsilon=_epsilon(fw)
+    )
+    dt = float(fw.dtype.type(0.005))
+    assert fixed.set_period(dt) == r.set_period(dt) == C.QS_OK
+    assert int(fixed.state.filter_valid) == 1 and float(fixed.state.filter_h) == dt
+    q = np.array([0.05, -0.02, 0.01])
+    for uav in (plain, fixed):
+        uav.on_command(q, 1, 0.0)
+    x, v = np.array([0.01, 0.0, -0.02]), np.array([0.1, 0.0, 0.0])
+    for n in range(60):
+        h = dt if n % 20 else float(fw.dtype.type(0.004))  # now and then another length
+        a, b = plain.step(x, v, np.eye(3), h), fixed.step(x, v, np.eye(3), h)
+        assert a.status == b.status == C.QS_OK
+        for f in ("lam", "w", "y", "v_e", "p", "pdot", "phi", "flags"):
+            assert np.array_equal(getattr(a, f), getattr(b, f)), (n, f)
+        assert np.array_equal(plain.qbar, fixed.qbar) and np.array_equal(plain.p, fixed.p)
+    for bad in (0.0, -dt, math.nan, math.inf, C.QS_DT_MAX * 1.5):
+        assert fixed.set_period(bad) == r.set_period(bad) == C.QS_ERR_INPUT, bad
+    zeroed = ref.OnboardReference(cfg.replace(m=-1.0), C, epsilon=_epsilon(fw))
+    status, state = fw.init_status(cfg.replace(m=-1.0))
+    assert status != C.QS_OK
+    assert fw.lib.qs_onboard_set_period(state, dt) == zeroed.set_period(dt) == C.QS_ERR_CONFIG
+    assert fw.lib.qs_onboard_set_period(fw.ffi.NULL, dt) == C.QS_ERR_NULL
 
 
 def test_init_refuses_bad_initial_state(fw, C, base_cfg):

@@ -531,7 +531,7 @@ def test_status_mask_matches_runtime_flags():
     flags = dict(re.findall(r"#define (QS_FLAG_\w+)\s+\(1u << (\d+)\)", header))
     # version 1 carries the flags of bits 0..12; a flag added later is above the mask, and
     # the onboard masks it out (teleop/onboard_process.py, qs_link.h)
-    later = {"QS_FLAG_COMMAND_LIMITED"}
+    later = {"QS_FLAG_COMMAND_LIMITED", "QS_FLAG_VP_MOVE_REFUSED"}
     carried = {int(b) for name, b in flags.items() if name not in later}
     assert sum(1 << b for b in carried) == proto.STATUS_MASK
     assert all((1 << int(flags[name])) & proto.STATUS_MASK == 0 for name in later)

@@ -22,7 +22,9 @@
  * bench_overlapping: ":three_obstacles" and ":four_obstacles" (3 or 4 active, the VP step
  * limited, not split: vp_max_substeps = 1), ":near_obstacle_guard",
  * ":near_two_obstacles_guard" and ":four_obstacles_guard" (1, 2 or 4 active, the step taking
- * item 5's rounding guard near r_in, which evaluates the VP a second time) and
+ * item 5's rounding guard near r_in: a provisional move, checked by the next step's
+ * evaluation), ":four_obstacles_refused" (4 active, a step refusing the last step's
+ * provisional move: its evaluation at the move's end ran in full and was not finite) and
  * ":four_obstacles_substepped" (the synthetic worst case: 16 sub-steps); and for
  * qs_master_on_feedback ":projected" when the PSPM constraint was active.
  */
@@ -117,9 +119,11 @@ static void call_generated(int g, const uint32_t* p) {
   label(pil_gen[g].name, 0);
 }
 
-/* Whether step item 5 takes its rounding guard (qs_vp_move_near_r_in: one more VP
- * evaluation) from p: the runtime's test vp_check_slope * D > vp_check_offset failing, with D
- * the least clearance ||p - p_o|| - r_in over the used slots (a label only). */
+/* Whether step item 5 takes its rounding guard (qs_vp_move: a provisional move) from p: the
+ * runtime's test vp_check_slope * D > vp_check_offset failing, with D the least clearance
+ * ||p - p_o|| - r_in over the used slots (a label only): 0 if not, 1 if it does, 2 if it does
+ * with D <= 2B (B = 2 QS_VP_ROUNDING_UNIT D + vp_check_offset: a move there is not cut but
+ * checked for its clearance, qs_clearance). */
 static int takes_rounding_guard(const qs_onboard_t* s, const qs_real p[3]) {
   qs_real least = 0;
   int any = 0;
@@ -131,7 +135,13 @@ static int takes_rounding_guard(const qs_onboard_t* s, const qs_real p[3]) {
       any = 1;
     }
   }
-  return any && !(s->vp_check_slope * least > s->vp_check_offset);
+  if (!any || s->vp_check_slope * least > s->vp_check_offset) return 0;
+  {
+    /* 16 FLT_EPSILON: QS_VP_ROUNDING_UNIT of the float build (src/qs_runtime_internal.h) */
+    const qs_real unit = (qs_real)16 * (qs_real)1.1920929e-7f;
+    const qs_real bound = ((qs_real)2 * unit) * least + s->vp_check_offset;
+    return (least - (qs_real)2 * bound > (qs_real)0) ? 1 : 2;
+  }
 }
 
 /* Steps the recorded stream does not reach: n_active (3 or 4) overlapping influence
@@ -139,16 +149,25 @@ static int takes_rounding_guard(const qs_onboard_t* s, const qs_real p[3]) {
  * vp_max_substeps = max_substeps (1: the VP step is limited, never split; QS_VP_MAX_SUBSTEPS:
  * the synthetic worst case).  step_fraction > 0 replaces vp_step_fraction (0.99999 puts the
  * whole influence region inside the band where every move takes item 5's rounding guard).  The
- * configuration is the stream's last accepted one otherwise.  Labels: name for the steps
- * that were not split, name_substepped for those that were, name_guard for those that took
- * the rounding guard (and were not split). */
+ * configuration is the stream's last accepted one otherwise; origin_x shifts the VP and the
+ * obstacles along x (far from the origin the rounding bound B grows with ulp(p)).  Labels:
+ * name for the steps that were not split, name_substepped for those that were, name_guard
+ * for those that took the rounding guard (and were not split), name_inner for those that
+ * took it within 2B of r_in (moves checked for their clearance), name_refused (if not NULL)
+ * for those that refused
+ * the last step's provisional move: with name_refused, each step after a provisional move
+ * runs with obstacle 0's gain at QS_REAL_MAX in the packed table, so that the evaluation at
+ * the move's end runs in full and overflows (not finite), and the gain is restored after it
+ * (the refusing step does not evaluate the VP again: it reuses the evaluation at the move's
+ * start). */
 static void bench_overlapping(const qs_onboard_config_t* base, int n_active, int max_substeps,
-                              qs_real step_fraction, const char* name,
-                              const char* name_substepped, const char* name_guard)
+                              qs_real step_fraction, qs_real origin_x, const char* name,
+                              const char* name_substepped, const char* name_guard,
+                              const char* name_inner, const char* name_refused, int steps)
 {
   static qs_onboard_t s;
   qs_onboard_config_t c = *base;
-  const qs_real P[3] = {0, 0, (qs_real)-1.0};
+  const qs_real P[3] = {origin_x, 0, (qs_real)-1.0};
   const qs_real dir[4][3] = {{1, 0, 0}, {-1, 0, 0}, {0, 1, 0}, {0, -1, 0}};
   qs_real R[9] = {1, 0, 0, 0, 1, 0, 0, 0, 1};
   const qs_real zero[3] = {0, 0, 0};
@@ -169,14 +188,21 @@ static void bench_overlapping(const qs_onboard_config_t* base, int n_active, int
     return;
   }
   (void)qs_onboard_on_command(&s, q, 1u, 0);
-  for (int k = 0; k < 40; k++) {
+  (void)qs_onboard_set_period(&s, (qs_real)0.005); /* a fixed-rate loop (the steps' dt) */
+  for (int k = 0; k < steps; k++) {
     const int guard = takes_rounding_guard(&s, s.p);
+    const qs_real gain = s.obstacle_table[5];
+    const int poison = name_refused && s.vp_pending;
+    if (poison) s.obstacle_table[5] = (qs_real)3.40282347e38f; /* FLT_MAX */
     BRACKET(st = qs_onboard_step(&s, P, zero, R, (qs_real)0.005, &out));
+    s.obstacle_table[5] = gain;
     sink = st;
-    label("qs_onboard_step", (out.flags & QS_FLAG_FAULT)           ? ":fault"
-                             : (out.flags & QS_FLAG_VP_SUBSTEPPED) ? name_substepped
-                             : guard                               ? name_guard
-                                                                   : name);
+    label("qs_onboard_step", (out.flags & QS_FLAG_FAULT)              ? ":fault"
+                             : (out.flags & QS_FLAG_VP_MOVE_REFUSED)  ? name_refused
+                             : (out.flags & QS_FLAG_VP_SUBSTEPPED)    ? name_substepped
+                             : (guard == 2)                           ? name_inner
+                             : guard                                  ? name_guard
+                                                                      : name);
   }
 }
 
@@ -297,18 +323,31 @@ int main(void) {
     /* The rounding guard: vp_step_fraction so close to 1 that the whole influence region
      * is within the guard's band, so every step takes it (a step that does not would be
      * labelled ":guard_run_unguarded", a row the bench is not meant to have). */
-    bench_overlapping(&accepted_cfg, 1, 1, (qs_real)0.99999, ":guard_run_unguarded",
-                      ":guard_run_unguarded", ":near_obstacle_guard");
-    bench_overlapping(&accepted_cfg, 2, 1, (qs_real)0.99999, ":guard_run_unguarded",
-                      ":guard_run_unguarded", ":near_two_obstacles_guard");
-    bench_overlapping(&accepted_cfg, 3, 1, 0, ":three_obstacles", ":three_obstacles",
-                      ":three_obstacles_guard");
-    bench_overlapping(&accepted_cfg, 4, 1, 0, ":four_obstacles", ":four_obstacles",
-                      ":four_obstacles_guard");
-    bench_overlapping(&accepted_cfg, 4, 1, (qs_real)0.99999, ":guard_run_unguarded",
-                      ":guard_run_unguarded", ":four_obstacles_guard");
-    bench_overlapping(&accepted_cfg, 4, QS_VP_MAX_SUBSTEPS, 0, ":four_obstacles_unsplit",
-                      ":four_obstacles_substepped", ":four_obstacles_substepped_guard");
+    bench_overlapping(&accepted_cfg, 1, 1, (qs_real)0.99999, 0, ":guard_run_unguarded",
+                      ":guard_run_unguarded", ":near_obstacle_guard", ":near_obstacle_guard",
+                      NULL, 40);
+    bench_overlapping(&accepted_cfg, 2, 1, (qs_real)0.99999, 0, ":guard_run_unguarded",
+                      ":guard_run_unguarded", ":near_two_obstacles_guard",
+                      ":near_two_obstacles_guard", NULL, 40);
+    bench_overlapping(&accepted_cfg, 3, 1, 0, 0, ":three_obstacles", ":three_obstacles",
+                      ":three_obstacles_guard", ":three_obstacles_guard", NULL, 40);
+    bench_overlapping(&accepted_cfg, 4, 1, 0, 0, ":four_obstacles", ":four_obstacles",
+                      ":four_obstacles_guard", ":four_obstacles_guard", NULL, 40);
+    bench_overlapping(&accepted_cfg, 4, 1, (qs_real)0.99999, 0, ":guard_run_unguarded",
+                      ":guard_run_unguarded", ":four_obstacles_guard", ":four_obstacles_guard",
+                      NULL, 40);
+    /* Every other step refuses the last one's provisional move (the one between moves
+     * again, from the move's start). */
+    bench_overlapping(&accepted_cfg, 4, 1, (qs_real)0.99999, 0, ":guard_run_unguarded",
+                      ":guard_run_unguarded", ":four_obstacles_guard", ":four_obstacles_guard",
+                      ":four_obstacles_refused", 40);
+    /* 5 km from the origin (B about 1.4 cm in float), pushed until within 2B of r_in. */
+    bench_overlapping(&accepted_cfg, 4, 1, (qs_real)0.99999, (qs_real)5000.0,
+                      ":guard_run_unguarded", ":guard_run_unguarded", ":four_obstacles_guard",
+                      ":four_obstacles_guard_within_2b", NULL, 200);
+    bench_overlapping(&accepted_cfg, 4, QS_VP_MAX_SUBSTEPS, 0, 0, ":four_obstacles_unsplit",
+                      ":four_obstacles_substepped", ":four_obstacles_substepped_guard",
+                      ":four_obstacles_substepped_guard", NULL, 40);
   }
   fputs("END\n", stdout);
   fflush(stdout);

@@ -49,8 +49,8 @@ int main(void)
   cfg.heading_ref_cos = 1; cfg.heading_ref_sin = 0;
   cfg.orthonormality_tol = (qs_real)1e-3; cfg.vp_step_fraction = (qs_real)0.25;
   cfg.vp_max_substeps = 1; /* limit the VP step near r_in, never split it: one VP evaluation
-                            * per step (two within rounding of r_in); below 200 Hz 8 follows
-                            * the exact VP (docs/firmware.md item 5) */
+                            * per step; below 200 Hz 8 follows the exact VP (docs/firmware.md
+                            * item 5) */
 
   read_mocap(x, xdot, R);
   st = qs_onboard_init(&uav, &cfg, x, xdot, R); /* validates the gains (qs_gain_margins) */
@@ -58,6 +58,7 @@ int main(void)
     fprintf(stderr, "init refused: %s\n", qs_status_string(st));
     return 1;
   }
+  (void)qs_onboard_set_period(&uav, dt); /* fixed rate: no step evaluates an exponential */
   for (n = 0; n < 400; ++n) {                   /* the fixed-rate loop: 2 s */
     if (n % 2 == 0) {                           /* a master packet (normally from the radio ISR) */
       qs_onboard_on_command(&uav, q_cmd, (uint64_t)n, uav.time);

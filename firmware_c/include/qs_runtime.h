@@ -24,16 +24,16 @@
  *
  * Stack (float build, arm-none-eabi-gcc 12.2 -O2 Cortex-M4F, -fstack-usage summed along the
  * deepest call chain; `make size` reports current figures for both builds; linked with
- * -flto, the flight build, qs_onboard_step 336 B, qs_onboard_init 192 B, qs_master_on_feedback
+ * -flto, the flight build, qs_onboard_step 280 B, qs_onboard_init 192 B, qs_master_on_feedback
  * 120 B): every public function <= 512 B, separately compiled:
- * qs_onboard_step 432 B (its own frame + qs_vp_move_near_r_in + qs_eval_vp +
- * qs_vp_obstacle_support_f32_direct),
+ * qs_onboard_step 376 B (its own frame + qs_eval_vp + qs_vp_obstacle_support_f32_direct +
+ * qs_sqrtf),
  * qs_onboard_init 272 B, qs_master_on_feedback 272 B (168 B of it inside qs_pspm_f32_direct),
  * qs_master_step 60 B, qs_onboard_on_command 32 B, the string functions <= 16 B.  The
  * runtime calls the generated functions through their _direct entry points (one pointer per
  * argument: no pointer or work arrays); the obstacle sums, the VP evaluation and the step's
  * working copy of the state are not on the stack: they live in the caller-owned qs_onboard_t
- * (its `work` member: scratch without meaning between calls, 304 B of the 872 B of
+ * (its `work` member: scratch without meaning between calls, 328 B of the 976 B of
  * qs_onboard_t on the Cortex-M4F).
  *
  * Include path: include/ for this header; the runtime's sources also need generated/, as
@@ -119,9 +119,11 @@ typedef int qs_status;
 #define QS_FLAG_VP_STEP_LIMITED   (1u << 7)  /* a VP (sub-)step was longer than
                                                vp_step_fraction times the clearance to the
                                                nearest r_in: its displacement was limited; or
-                                               the move was checked within rounding of r_in
-                                               (docs/firmware.md item 5: with
-                                               vp_step_fraction near 1, on every step) */
+                                               the move was made within rounding of r_in
+                                               (provisional, or held; refused: see
+                                               QS_FLAG_VP_MOVE_REFUSED; docs/firmware.md item
+                                               5: with vp_step_fraction near 1, on every
+                                               step) */
 #define QS_FLAG_FAULT_INPUT       (1u << 8)  /* non-finite x, xdot, R or dt, or dt not in
                                                (0, QS_DT_MAX]; a NULL pointer or a state
                                                never initialised */
@@ -133,6 +135,12 @@ typedef int qs_status;
                                                active) */
 #define QS_FLAG_COMMAND_LIMITED   (1u << 13) /* the command in use had ||q|| > command_norm_max
                                                (Prop. 1's q_max): scaled to that norm */
+#define QS_FLAG_VP_MOVE_REFUSED   (1u << 14) /* the last step's VP move within rounding of r_in
+                                               failed this step's evaluation at its end (not
+                                               finite, or a clearance below min(D, B)): the VP is back where the move
+                                               started, this step's reference is the
+                                               evaluation made there by that step, and the
+                                               VP holds (docs/firmware.md item 5) */
 #define QS_FLAG_FAULT (QS_FLAG_FAULT_INPUT | QS_FLAG_FAULT_ATTITUDE | QS_FLAG_FAULT_NUMERIC)
 
 /* ---- onboard (slave) side ---------------------------------------------------------- */
@@ -252,6 +260,10 @@ typedef struct {
   qs_real p[3];                            /* VP position, filter state being advanced */
   qs_real qbar[3];
   qs_real qbar_dot[3];
+  qs_real move_start[3]; /* m, the start of this step's provisional move (item 5), */
+  qs_real move_floor;    /* m, the clearance its end must leave, */
+  int provisional;       /* 1 if the step made one */
+  int vp_holds;          /* 1 once the VP holds for the rest of the step (item 5) */
 } qs_onboard_work_t;
 
 typedef struct {
@@ -286,6 +298,13 @@ typedef struct {
   qs_real vp_check_slope;  /* a VP move of clearance D is checked unless slope D > offset */
   qs_real vp_check_offset; /* m, 3 F eps S with S = max over used slots of ||p_o||_1 + r_in
                               (docs/firmware.md item 5) */
+  /* Item 5's provisional move within rounding of r_in (docs/firmware.md): p is the move's
+   * end, not yet evaluated; the next step's evaluation of item 2 at p checks it, and a
+   * refused move returns the VP to vp_move_start (control loop only; init: none). */
+  int vp_pending;                  /* 1 while p is such a move */
+  qs_real vp_pending_floor;        /* m, the clearance its end must leave: min(D, B) */
+  qs_real vp_move_start[3];        /* m, where it started (evaluated) */
+  qs_vp_eval_t vp_move_start_eval; /* item 2's evaluation there, by the step that moved */
   /* exp(A h) of the filter (12) for the last (sub-)step length h, so that the exponential is
    * evaluated only when h changes (control loop only). */
   qs_real filter_h;             /* s, valid if filter_valid */
@@ -381,19 +400,35 @@ qs_status qs_onboard_on_command(qs_onboard_t* s, const qs_real q[3], uint64_t se
  *  only (not concurrently with qs_onboard_step). */
 qs_status qs_onboard_set_yaw_rate(qs_onboard_t* s, qs_real w3);
 
+/** Optional, for a fixed-rate loop: keeps the filter's transition exp(A dt) of (12) for steps
+ *  of length dt (s, in (0, QS_DT_MAX]), so that no step of that length evaluates the
+ *  exponential -- without it the first step does, and every step of the loop then costs the
+ *  same (docs/firmware.md item 5; a step of another length, or a sub-step, recomputes and
+ *  keeps its own, as always).  Call after qs_onboard_init, from the control loop (not
+ *  concurrently with qs_onboard_step).  QS_OK; QS_ERR_NULL; QS_ERR_CONFIG if s was not
+ *  initialised; QS_ERR_INPUT for dt outside (0, QS_DT_MAX] or NaN; QS_ERR_NUMERIC if the
+ *  transition is not finite (then the next step computes it).  Results of later steps are
+ *  bit for bit those without the call. */
+qs_status qs_onboard_set_period(qs_onboard_t* s, qs_real dt);
+
 /** One control period of length dt (s, in (0, QS_DT_MAX]), as specified in docs/firmware.md:
  *  command from the mailbox (with the link-timeout ramp), reference p and derivatives from
  *  qs_vp (11), (13), (14), controller (8)-(10) with heading law and rate limits, haptic
  *  feedback (18), VP Taylor step with obstacle-aware sub-steps and the exact filter step
  *  (12), forward-Euler lambda with thrust limits.  Measured x (m, NED), xdot (m/s),
  *  R (column-major, body to inertial).  Returns QS_OK.
+ *  Within rounding of an obstacle's r_in a VP move is provisional: the next step's
+ *  evaluation at its end checks it, and a move refused there returns the VP to the move's
+ *  start, with the reference of that start one step old (QS_FLAG_VP_MOVE_REFUSED;
+ *  docs/firmware.md item 5); one VP evaluation per step either way (sub-steps aside).
  *  Fault path (docs/firmware.md item 8): on non-finite dt, x, xdot or R, or dt not in
  *  (0, QS_DT_MAX] (QS_FLAG_FAULT_INPUT; finiteness is tested on sums, so finite values whose sum
  *  overflows, |value| near FLT_MAX / 16 or DBL_MAX / 16, are refused too: docs/firmware.md
  *  "Finiteness"), or R not orthonormal (QS_FLAG_FAULT_ATTITUDE), returns
  *  QS_ERR_INPUT; if a computed value is not finite (QS_FLAG_FAULT_NUMERIC), QS_ERR_NUMERIC.
  *  Both output the safe command: lam = m g clamped to [thrust_min, thrust_max], w = y =
- *  v_e = pdot = 0, phi = 0, p = the unchanged VP position, flags = that one fault flag; the
+ *  v_e = pdot = 0, phi = 0, p = the unchanged VP position (the last evaluated one: a pending
+ *  provisional move's start), flags = that one fault flag; the
  *  state (lambda, filter, p, q_used) is not advanced, s->faults is counted, and the clock
  *  (s->time, s->time_lo) advances by dt only if dt is in (0, QS_DT_MAX].
  *  Command age: (s->time - t) + s->time_lo (compensated clock, docs/firmware.md "Clock");

@@ -42,8 +42,8 @@ extern "C" {
 
 /** Status bits a FEEDBACK may carry: the QS_FLAG_* bits 0..12 of qs_runtime.h (checked
  *  against it by tests/protocol_test.py); any other bit set is QS_LINK_E_MALFORMED.  Later
- *  flags (QS_FLAG_COMMAND_LIMITED, bit 13) are not part of version 1: pass
- *  out.flags & QS_LINK_STATUS_MASK to qs_link_onboard_feedback. */
+ *  flags (QS_FLAG_COMMAND_LIMITED, bit 13; QS_FLAG_VP_MOVE_REFUSED, bit 14) are not part of
+ *  version 1: pass out.flags & QS_LINK_STATUS_MASK to qs_link_onboard_feedback. */
 #define QS_LINK_STATUS_MASK 0x00001FFFu
 
 /** Replay window: the highest sequence number seen and the 63 below it. */

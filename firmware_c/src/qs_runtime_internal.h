@@ -50,6 +50,14 @@
 #define QS_COLD
 #endif
 
+/* GCC: inline every call in the function's body (across units in an -flto link).  Empty
+ * elsewhere. */
+#if defined(__GNUC__)
+#define QS_FLATTEN __attribute__((flatten))
+#else
+#define QS_FLATTEN
+#endif
+
 /* For the text units (qs_runtime_status.c, qs_gain_condition_text.c): the number of entries
  * of a generated per-condition table (QS_GAIN_MARGIN_KEYS, _LABELS), and the index i of
  * QS_ERR_GAIN(i) = -100 - i, or -1 if code is not a gain code (QS_GAIN_INDEX). */

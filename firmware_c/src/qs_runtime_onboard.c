@@ -273,13 +273,13 @@ typedef struct {
   qs_real v_e[3];
 } qs_ctrl_eval_t;
 
-/* qs_controller with x_d = s->p and its derivatives from vp, gains s->gain_vector (packed by
- * init). */
+/* qs_controller with x_d = p_ref and its derivatives from vp, gains s->gain_vector (packed
+ * by init). */
 static int qs_eval_controller(qs_onboard_t* s, const qs_real x[3], const qs_real xdot[3],
-                              const qs_real R[9], const qs_vp_eval_t* vp, qs_real w3,
-                              qs_ctrl_eval_t* o)
+                              const qs_real R[9], const qs_real p_ref[3],
+                              const qs_vp_eval_t* vp, qs_real w3, qs_ctrl_eval_t* o)
 {
-  (void)QS_GEN_DIRECT(qs_controller)(x, xdot, R, &s->lam, s->p, vp->pdot, vp->pddot,
+  (void)QS_GEN_DIRECT(qs_controller)(x, xdot, R, &s->lam, p_ref, vp->pdot, vp->pddot,
                                      vp->pdddot, &w3, s->gain_vector, &o->lamdot, o->w,
                                      o->v_e);
   return qs_finite((o->lamdot + qs_sum_n(o->w, 3)) + qs_sum_n(o->v_e, 3));
@@ -296,18 +296,24 @@ static int qs_eval_haptic(qs_onboard_t* s, const qs_real xdot[3], const qs_real 
  * transition exp(A h) (qs_filter_transition, the step's only transcendental) is kept in
  * s->filter_transition and recomputed only when h differs from the last one; applying it
  * (qs_filter_apply) is what the whole qs_filter_step computes. */
+QS_COLD static int qs_filter_prepare(qs_onboard_t* s, qs_real h)
+{
+  s->filter_valid = 0; /* until the new transition is known to be finite */
+  (void)QS_GEN_DIRECT(qs_filter_transition)(&s->cfg.bp, &h, s->filter_transition);
+  if (!qs_finite_n(s->filter_transition, 4)) {
+    return 0;
+  }
+  s->filter_h = h;
+  s->filter_valid = 1;
+  return 1;
+}
+
 static int qs_eval_filter(qs_onboard_t* s, qs_real qbar[3], qs_real qbar_dot[3],
                           const qs_real q[3], qs_real h)
 {
   qs_real in[6]; /* qbar, qbar_dot before the step (the outputs overwrite them) */
-  if (!(s->filter_valid && h == s->filter_h)) {
-    s->filter_valid = 0; /* until the new transition is known to be finite */
-    (void)QS_GEN_DIRECT(qs_filter_transition)(&s->cfg.bp, &h, s->filter_transition);
-    if (!qs_finite_n(s->filter_transition, 4)) {
-      return 0;
-    }
-    s->filter_h = h;
-    s->filter_valid = 1;
+  if (!(s->filter_valid && h == s->filter_h) && !qs_filter_prepare(s, h)) {
+    return 0;
   }
   memcpy(in, qbar, 3 * sizeof in[0]);
   memcpy(in + 3, qbar_dot, 3 * sizeof in[0]);
@@ -633,6 +639,20 @@ qs_status qs_onboard_set_yaw_rate(qs_onboard_t* s, qs_real w3)
   return QS_OK;
 }
 
+QS_COLD qs_status qs_onboard_set_period(qs_onboard_t* s, qs_real dt)
+{
+  if (s == NULL) {
+    return QS_ERR_NULL;
+  }
+  if (!(s->cfg.m > QS_R(0))) { /* zeroed (init failed or not run) */
+    return QS_ERR_CONFIG;
+  }
+  if (!(dt > QS_R(0) && dt <= QS_R(QS_DT_MAX))) { /* false for NaN */
+    return QS_ERR_INPUT;
+  }
+  return qs_filter_prepare(s, dt) ? QS_OK : QS_ERR_NUMERIC;
+}
+
 /* ---- step -------------------------------------------------------------------------------- */
 
 QS_COLD static void qs_safe_output(const qs_onboard_t* s, uint32_t flags,
@@ -642,9 +662,11 @@ QS_COLD static void qs_safe_output(const qs_onboard_t* s, uint32_t flags,
   if (s != NULL) {
     uint32_t ignored = 0;
     int i;
+    /* the VP's last evaluated position: not a provisional move's end (item 5) */
+    const qs_real* p = s->vp_pending ? s->vp_move_start : s->p;
     out->lam = qs_clamp_thrust(&s->cfg, s->cfg.m * s->cfg.g, &ignored);
     for (i = 0; i < 3; ++i) {
-      out->p[i] = s->p[i];
+      out->p[i] = p[i];
     }
   }
   out->flags = flags;
@@ -672,39 +694,80 @@ static void qs_taylor_delta(const qs_vp_eval_t* vp, qs_real h, qs_real d[3])
   }
 }
 
-/* Item 5 within rounding of r_in (vp_check_slope D <= vp_check_offset): p += delta with
- * delta (already limited to vp_step_fraction D) cut to D - 2B, B = QS_VP_ROUNDING_FACTOR
- * epsilon (2 D + 3 S), where that is positive, and only if qs_eval_vp succeeds at the new p
- * with the filter state (qbar, qbar_dot) the next evaluation will use and leaves a clearance
- * >= min(D, B) (so the VP never closes in on r_in below B, and moves away always pass);
- * else p holds (nd: ||delta||).  qs_eval_vp overwrites s->work.vp, which the step no longer
- * reads after the move.  Returns QS_FLAG_VP_STEP_LIMITED (a move this close to r_in is limited by the check
- * whether or not it was cut).  The caller sends a non-finite move (nd) down the ordinary path,
- * whose finiteness test faults (item 8). */
-QS_COLD static uint32_t qs_vp_move_near_r_in(qs_onboard_t* s, const qs_real qbar[3],
-                                             const qs_real qbar_dot[3], const qs_real q[3],
-                                             qs_real D, const qs_real delta[3], qs_real nd,
-                                             qs_real p[3])
+/* Whether p keeps a clearance ||p - p_o|| - r_in >= floor_m to every used slot (gain > 0),
+ * the clearance from the generated support test: the arithmetic of qs_eval_vp's clearance,
+ * so that the next step's check of the move (item 2) agrees.  Flattened: the support test is
+ * inlined here too, so that its one other call, in qs_eval_vp, still is (an out-of-line
+ * support test costs every step some 35 instructions per used slot). */
+QS_FLATTEN static int qs_keeps_clearance(const qs_onboard_t* s, const qs_real p[3],
+                                         qs_real floor_m)
 {
+  int j;
+  for (j = 0; j < QS_MAX_OBSTACLES; ++j) {
+    const qs_real* column = &s->obstacle_table[6 * j];
+    qs_real active;
+    qs_real gap;
+    if (column[5] > QS_R(0)) {
+      (void)QS_GEN_DIRECT(qs_vp_obstacle_active)(p, column, &active, &gap);
+      if (gap < floor_m) {
+        return 0;
+      }
+    }
+  }
+  return 1;
+}
+
+/* Item 5 with an obstacle, for a (sub-)step from p with displacement delta of length nd,
+ * clearance D at p and allowed = vp_step_fraction D: delta is limited to length allowed
+ * (QS_FLAG_VP_STEP_LIMITED in *flags); returns 0, and the caller moves p by it, outside the
+ * rounding band.  Within rounding of r_in (vp_check_slope D <= vp_check_offset, nd finite),
+ * with B = QS_VP_ROUNDING_FACTOR epsilon (2 D + 3 S): delta is limited to D - 2B too, where
+ * that is positive, and p += delta here; where it is not (D <= 2B: the cut would leave less
+ * than the rounding), only if the move leaves a clearance >= min(D, B) (qs_keeps_clearance), else p
+ * holds.  So the VP never closes in on r_in below B, and moves away always pass.  Returns 1,
+ * with QS_FLAG_VP_STEP_LIMITED (whether or not delta was cut).  A move taken there is
+ * provisional (s->work.provisional = 1, from s->work.move_start, and s->work.move_floor =
+ * min(D, B)): its end is not evaluated here but by the next step's item 2, which returns the
+ * VP to the move's start unless that evaluation is finite and leaves a clearance >=
+ * min(D, B) (QS_FLAG_VP_MOVE_REFUSED): one VP evaluation per step, where checking the end
+ * here took a second one.  A non-finite nd takes the ordinary path, whose finiteness test
+ * faults (item 8). */
+static int qs_vp_move(qs_onboard_t* s, qs_real D, qs_real allowed, qs_real nd, qs_real delta[3],
+                      qs_real p[3], uint32_t* flags)
+{
+  const int near = !(s->vp_check_slope * D > s->vp_check_offset) && qs_finite(nd);
   /* B = 2 F eps D + 3 F eps S, the second term precomputed by init */
   const qs_real bound = (QS_R(2) * QS_VP_ROUNDING_UNIT) * D + s->vp_check_offset;
   const qs_real cap = D - QS_R(2) * bound;
-  qs_real scale = QS_R(1);
-  qs_real moved[3];
+  qs_real limit = allowed;
   int i;
-  if (cap > QS_R(0) && nd > cap) {
-    scale = cap / nd;
+  if (near && cap > QS_R(0) && cap < limit) {
+    limit = cap;
   }
-  for (i = 0; i < 3; ++i) {
-    moved[i] = p[i] + delta[i] * scale;
-  }
-  if (qs_eval_vp(s, moved, qbar, qbar_dot, q, &s->work.vp) &&
-      !(s->work.vp.clearance < ((D < bound) ? D : bound))) {
+  if (nd > limit) {
+    const qs_real scale = limit / nd;
     for (i = 0; i < 3; ++i) {
-      p[i] = moved[i];
+      delta[i] = delta[i] * scale;
     }
-  } /* else p holds */
-  return QS_FLAG_VP_STEP_LIMITED;
+    *flags |= QS_FLAG_VP_STEP_LIMITED;
+  }
+  if (!near) {
+    return 0;
+  }
+  *flags |= QS_FLAG_VP_STEP_LIMITED;
+  for (i = 0; i < 3; ++i) {
+    s->work.move_start[i] = p[i];
+    p[i] = p[i] + delta[i];
+  }
+  s->work.move_floor = (D < bound) ? D : bound;
+  if (cap > QS_R(0) || qs_keeps_clearance(s, p, s->work.move_floor)) {
+    s->work.provisional = 1;
+  } else { /* p holds */
+    for (i = 0; i < 3; ++i) {
+      p[i] = s->work.move_start[i];
+    }
+  }
+  return 1;
 }
 
 /* Largest VP displacement a sub-step may make: a fraction of the clearance D to the nearest
@@ -796,7 +859,8 @@ static qs_status qs_step(qs_onboard_t* s, const qs_real x[3], const qs_real xdot
   const qs_onboard_config_t* c;
   uint32_t flags;
   qs_real q_used[3];
-  qs_vp_eval_t* vp;  /* s->work.vp: (11)-(14) at the current (sub-)step start, one at a time */
+  qs_vp_eval_t* vp;  /* s->work.vp: (11)-(14) at the current (sub-)step start, one at a time
+                        (or a refused move's start, item 2) */
   qs_real* p_new;    /* s->work.p, .qbar, .qbar_dot: the state being advanced (item 5) */
   qs_real* qbar_new;
   qs_real* qbar_dot_new;
@@ -806,7 +870,6 @@ static qs_status qs_step(qs_onboard_t* s, const qs_real x[3], const qs_real xdot
   qs_real allowed = QS_R(0);
   qs_real d_full[3];        /* the VP displacement of a full step (with an obstacle) */
   qs_real norm_full = QS_R(0);
-  qs_real nd = QS_R(0); /* m, ||delta|| of the current sub-step (with an obstacle) */
   int n;
   int k;
   int i;
@@ -831,9 +894,30 @@ static qs_status qs_step(qs_onboard_t* s, const qs_real x[3], const qs_real xdot
   /* 1. Command. */
   flags = qs_command(s, q_used);
 
-  /* 2. Reference at t_n. */
-  if (!qs_eval_vp(s, s->p, s->qbar, s->qbar_dot, q_used, vp)) {
-    goto numeric_fault;
+  /* 2. Reference at t_n: at p; where p is a provisional move (item 5) that fails its check
+   * here, at the move's start, with the evaluation the moving step made there, and the VP
+   * holds for this step. */
+  s->work.vp_holds = 0;
+  s->work.provisional = 0;
+  {
+    const qs_real* p_ref = s->p;
+    if (!qs_eval_vp(s, s->p, s->qbar, s->qbar_dot, q_used, vp) ||
+        (s->vp_pending && vp->clearance < s->vp_pending_floor)) {
+      if (!s->vp_pending) {
+        goto numeric_fault;
+      }
+      p_ref = s->vp_move_start;
+      *vp = s->vp_move_start_eval;
+      s->work.vp_holds = 1;
+      flags |= QS_FLAG_VP_MOVE_REFUSED | QS_FLAG_VP_STEP_LIMITED;
+    }
+    /* The state advanced by item 5, on copies in s->work (committed only without fault);
+     * p_new is x_d until then. */
+    for (i = 0; i < 3; ++i) {
+      p_new[i] = p_ref[i];
+      qbar_new[i] = s->qbar[i];
+      qbar_dot_new[i] = s->qbar_dot[i];
+    }
   }
 
   /* 3. Controller and 4. haptic feedback. */
@@ -841,7 +925,7 @@ static qs_status qs_step(qs_onboard_t* s, const qs_real x[3], const qs_real xdot
     qs_ctrl_eval_t ctl;
     qs_real y[3];
     int law = 0;
-    if (!qs_eval_controller(s, x, xdot, R, vp, qs_heading_w3(s, R), &ctl)) {
+    if (!qs_eval_controller(s, x, xdot, R, p_new, vp, qs_heading_w3(s, R), &ctl)) {
       goto numeric_fault;
     }
     for (i = 0; i < 3; ++i) {
@@ -866,22 +950,17 @@ static qs_status qs_step(qs_onboard_t* s, const qs_real x[3], const qs_real xdot
       out->w[i] = ctl.w[i];
       out->y[i] = y[i];
       out->v_e[i] = ctl.v_e[i];
-      out->p[i] = s->p[i];
+      out->p[i] = p_new[i];
       out->pdot[i] = vp->pdot[i];
     }
     out->phi = vp->phi;
   }
 
-  /* 5. VP and filter over dt, on copies of the state in s->work (committed only without
-   * fault). */
-  for (i = 0; i < 3; ++i) {
-    p_new[i] = s->p[i];
-    qbar_new[i] = s->qbar[i];
-    qbar_dot_new[i] = s->qbar_dot[i];
-  }
+  /* 5. VP and filter over dt. */
   {
     n = 1;
-    have_obstacle = vp->has_obstacle; /* the clearance at p_new = s->p, from item 2 */
+    /* the clearance at p_new, from item 2; a VP that holds is not split */
+    have_obstacle = vp->has_obstacle && !s->work.vp_holds;
     if (have_obstacle) {
       allowed = qs_allowed_step(c, vp->clearance);
       qs_taylor_delta(vp, dt, d_full);
@@ -897,46 +976,37 @@ static qs_status qs_step(qs_onboard_t* s, const qs_real x[3], const qs_real xdot
   {
     const qs_real h = dt / (qs_real)n;
     for (k = 0; k < n; ++k) {
-      qs_real delta[3];
-      if (k > 0) { /* the VP at this sub-step's start (k = 0: the evaluation of item 2) */
-        if (!qs_eval_vp(s, p_new, qbar_new, qbar_dot_new, q_used, vp)) {
+      if (!s->work.vp_holds) {
+        qs_real delta[3];
+        if (k > 0) { /* the VP at this sub-step's start (k = 0: the evaluation of item 2) */
+          if (!qs_eval_vp(s, p_new, qbar_new, qbar_dot_new, q_used, vp)) {
+            goto numeric_fault;
+          }
+          allowed = qs_allowed_step(c, vp->clearance);
+        }
+        if (have_obstacle && n == 1) { /* h = dt: the displacement and norm of the test */
+          for (i = 0; i < 3; ++i) {
+            delta[i] = d_full[i];
+          }
+        } else {
+          qs_taylor_delta(vp, h, delta);
+        }
+        if (have_obstacle && qs_vp_move(s, vp->clearance, allowed,
+                                        (n == 1) ? norm_full : qs_norm3(delta), delta,
+                                        p_new, &flags)) {
+          /* a provisional move (or none): the VP holds for the rest of the step, so vp
+           * stays the evaluation at the move's start (committed with it below) */
+          s->work.vp_holds = 1;
+        } else {
+          for (i = 0; i < 3; ++i) {
+            p_new[i] = p_new[i] + delta[i];
+          }
+        }
+        if (!qs_finite_n(p_new, 3)) {
           goto numeric_fault;
         }
-        allowed = qs_allowed_step(c, vp->clearance);
       }
-      if (have_obstacle && n == 1) { /* h = dt: the displacement and norm of the test */
-        for (i = 0; i < 3; ++i) {
-          delta[i] = d_full[i];
-        }
-      } else {
-        qs_taylor_delta(vp, h, delta);
-      }
-      if (have_obstacle) {
-        nd = (n == 1) ? norm_full : qs_norm3(delta);
-        if (nd > allowed) {
-          const qs_real scale = allowed / nd;
-          for (i = 0; i < 3; ++i) {
-            delta[i] = delta[i] * scale;
-          }
-          nd = allowed; /* the length of delta now */
-          flags |= QS_FLAG_VP_STEP_LIMITED;
-        }
-      }
-      /* The filter first (it does not depend on p), so that a move checked near r_in is
-       * checked with the filter state the next evaluation uses. */
       if (!qs_eval_filter(s, qbar_new, qbar_dot_new, q_used, h)) {
-        goto numeric_fault;
-      }
-      if (have_obstacle && !(s->vp_check_slope * vp->clearance > s->vp_check_offset) &&
-          qs_finite(nd)) {
-        flags |= qs_vp_move_near_r_in(s, qbar_new, qbar_dot_new, q_used, vp->clearance, delta,
-                                      nd, p_new);
-      } else {
-        for (i = 0; i < 3; ++i) {
-          p_new[i] = p_new[i] + delta[i];
-        }
-      }
-      if (!qs_finite_n(p_new, 3)) {
         goto numeric_fault;
       }
     }
@@ -960,6 +1030,15 @@ static qs_status qs_step(qs_onboard_t* s, const qs_real x[3], const qs_real xdot
     s->qbar[i] = qbar_new[i];
     s->qbar_dot[i] = qbar_dot_new[i];
     s->q_used[i] = q_used[i];
+  }
+  /* a refusing step makes no move (it holds from item 2), so work.provisional is 0 */
+  s->vp_pending = s->work.provisional;
+  if (s->work.provisional) {
+    s->vp_pending_floor = s->work.move_floor;
+    s->vp_move_start_eval = *vp;
+    for (i = 0; i < 3; ++i) {
+      s->vp_move_start[i] = s->work.move_start[i];
+    }
   }
   s->flags = flags;
   s->steps = s->steps + 1u;

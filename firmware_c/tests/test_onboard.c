@@ -1729,6 +1729,53 @@ static void test_filter_transition_cache(void)
                   sizeof cached.filter_transition) == 0);
 }
 
+/* qs_onboard_set_period keeps exp(A dt) for steps of dt: the first step then does not
+ * recompute it, and every result is bit for bit that of a loop without the call (the kept
+ * transition is the one that step would compute); bad arguments are refused. */
+static void test_set_period(void)
+{
+  static qs_onboard_t plain;
+  static qs_onboard_t fixed;
+  static qs_onboard_t zeroed;
+  qs_onboard_config_t c = default_cfg();
+  qs_onboard_output_t a;
+  qs_onboard_output_t b;
+  const qs_real q[3] = {QS_R(0.05), QS_R(-0.02), QS_R(0.01)};
+  const qs_real x[3] = {QS_R(0.01), 0, QS_R(-0.02)};
+  const qs_real xdot[3] = {QS_R(0.1), 0, 0};
+  const qs_real dt = QS_R(0.005);
+  qs_real transition[4];
+  int n;
+  QS_CHECK(init_default(&plain, &c) == QS_OK && init_default(&fixed, &c) == QS_OK);
+  QS_CHECK(qs_onboard_set_period(&fixed, dt) == QS_OK);
+  QS_CHECK(fixed.filter_valid && fixed.filter_h == dt);
+  memcpy(transition, fixed.filter_transition, sizeof transition);
+  memset(&a, 0, sizeof a); /* the padding too: the outputs are compared with memcmp */
+  memset(&b, 0, sizeof b);
+  QS_CHECK(qs_onboard_on_command(&plain, q, 1u, 0) == QS_OK);
+  QS_CHECK(qs_onboard_on_command(&fixed, q, 1u, 0) == QS_OK);
+  for (n = 0; n < 40; ++n) {
+    const qs_real h = (n % 10 == 9) ? QS_R(0.004) : dt; /* now and then another length */
+    QS_CHECK(qs_onboard_step(&plain, x, xdot, I3, h, &a) == QS_OK);
+    QS_CHECK(qs_onboard_step(&fixed, x, xdot, I3, h, &b) == QS_OK);
+    QS_CHECK(memcmp(&a, &b, sizeof a) == 0);
+    QS_CHECK(memcmp(plain.qbar, fixed.qbar, sizeof plain.qbar) == 0);
+    QS_CHECK(memcmp(plain.p, fixed.p, sizeof plain.p) == 0 && plain.lam == fixed.lam);
+    if (n == 0) { /* the step's own transition for dt is the kept one */
+      QS_CHECK(memcmp(plain.filter_transition, transition, sizeof transition) == 0);
+    }
+  }
+  QS_CHECK(qs_onboard_set_period(NULL, dt) == QS_ERR_NULL);
+  QS_CHECK(qs_onboard_set_period(&fixed, 0) == QS_ERR_INPUT);
+  QS_CHECK(qs_onboard_set_period(&fixed, -dt) == QS_ERR_INPUT);
+  QS_CHECK(qs_onboard_set_period(&fixed, (qs_real)NAN) == QS_ERR_INPUT);
+  QS_CHECK(qs_onboard_set_period(&fixed, QS_R(QS_DT_MAX) * QS_R(1.5)) == QS_ERR_INPUT);
+  QS_CHECK(qs_onboard_set_period(&fixed, QS_R(QS_DT_MAX)) == QS_OK);
+  c.m = QS_R(-1.0);
+  QS_CHECK(init_default(&zeroed, &c) != QS_OK);
+  QS_CHECK(qs_onboard_set_period(&zeroed, dt) == QS_ERR_CONFIG);
+}
+
 /* docs/firmware.md item 5, rounding: far from the origin (ulp(p) ~ 1e-4 m in float), with
  * vp_step_fraction just below 1 and a command that drives the VP at the obstacle, a move
  * limited to fraction * D rounds onto r_in; that fault recurred at every later step (the
@@ -1786,6 +1833,135 @@ static void test_vp_rounding_never_reaches_r_in(void)
       QS_CHECK(min_clearance < 0.1);
       printf("  VP rounding at x0 = %g m, %d sub-step(s): min clearance %.3g m, %d faults\n",
              origins[o], substeps[k], min_clearance, faults);
+    }
+  }
+}
+
+/* Filter (12) over dt from (qb, qbd) under q by the generated qs_filter_step. */
+static void call_filter_step(const qs_onboard_config_t* c, const qs_real qb[3],
+                             const qs_real qbd[3], const qs_real q[3], qs_real dt,
+                             qs_real qb_new[3], qs_real qbd_new[3])
+{
+  GEN_WORK(QS_FILTER_STEP);
+  arg[GENM(QS_FILTER_STEP, ARG_QBAR)] = qb;
+  arg[GENM(QS_FILTER_STEP, ARG_QBAR_DOT)] = qbd;
+  arg[GENM(QS_FILTER_STEP, ARG_Q)] = q;
+  arg[GENM(QS_FILTER_STEP, ARG_BP)] = &c->bp;
+  arg[GENM(QS_FILTER_STEP, ARG_DT)] = &dt;
+  res[GENM(QS_FILTER_STEP, RES_QBAR)] = qb_new;
+  res[GENM(QS_FILTER_STEP, RES_QBAR_DOT)] = qbd_new;
+  QS_CHECK(GEN(qs_filter_step)(arg, res, iw, work, 0) == 0);
+}
+
+/* docs/firmware.md item 5 within rounding of r_in (vp_step_fraction the largest below 1: the
+ * whole approach is in the band).  Every move is provisional: the state keeps its start and
+ * the evaluation there (equal to qs_vp's), and the next step's evaluation at its end checks
+ * it.  Every third step after a move runs with the obstacle's gain at HUGE_FINITE in the
+ * packed table, so that evaluation overflows: that step refuses the move -- its outputs are
+ * the controller's at the move's start with the stored evaluation (qs_controller called
+ * here), the VP holds there and the filter takes one exact step (qs_filter_step).  A raised
+ * clearance floor refuses a move too, and a fault output reports the move's start. */
+static void test_vp_band_moves_are_provisional(void)
+{
+  static qs_onboard_t s;
+  static qs_onboard_t before;
+  qs_onboard_config_t c = default_cfg();
+  qs_onboard_output_t out;
+  const qs_real q[3] = {QS_R(0.05), 0, 0}; /* eta q = 0.5 m/s straight at the obstacle */
+  const qs_real dt = QS_R(0.02);
+  int pending = 0;
+  int refused = 0;
+  int n;
+  int i;
+  c.obstacles[0].position[0] = QS_R(1.0);
+  c.obstacles[0].position[1] = 0;
+  c.obstacles[0].position[2] = 0;
+  c.obstacles[0].r_in = QS_R(0.5);
+  c.obstacles[0].r_out = QS_R(1.0);
+  c.obstacles[0].gain = QS_R(0.002);
+  c.vp_step_fraction = QS_REAL_IS_DOUBLE ? (qs_real)0.99999999999999989 : (qs_real)0.99999994f;
+  c.vp_max_substeps = 1;
+  c.command_timeout = QS_R(1e9);
+  c.thrust_max = QS_R(1000.0);
+  c.rate_max[0] = c.rate_max[1] = c.rate_max[2] = QS_R(1000.0);
+  QS_CHECK(init_default(&s, &c) == QS_OK);
+  QS_CHECK(qs_onboard_on_command(&s, q, 1u, 0) == QS_OK);
+  memset(&out, 0, sizeof out);
+  for (n = 0; n < 300; ++n) {
+    const int poisoned = s.vp_pending && n % 3 == 0;
+    const qs_real gain = s.obstacle_table[5];
+    qs_real x[3];
+    qs_real xdot[3];
+    memcpy(x, out.p, sizeof x); /* perfect tracking: the UAV at the last reference */
+    memcpy(xdot, out.pdot, sizeof xdot);
+    before = s;
+    if (poisoned) {
+      s.obstacle_table[5] = HUGE_FINITE;
+    }
+    if (!QS_CHECK(qs_onboard_step(&s, x, xdot, I3, dt, &out) == QS_OK)) {
+      break;
+    }
+    s.obstacle_table[5] = gain;
+    QS_CHECK(dist_to(s.p, &c.obstacles[0]) > (double)c.obstacles[0].r_in);
+    if (poisoned) {
+      const qs_vp_eval_t* e = &before.vp_move_start_eval;
+      qs_real lamdot, w[3], v_e[3], qb[3], qbd[3];
+      ++refused;
+      QS_CHECK(out.flags & QS_FLAG_VP_MOVE_REFUSED);
+      call_controller(&c, x, xdot, I3, before.lam, before.vp_move_start, e->pdot, e->pddot,
+                      e->pdddot, -c.heading_gain * QS_R(0), &lamdot, w, v_e);
+      call_filter_step(&c, before.qbar, before.qbar_dot, q, dt, qb, qbd);
+      QS_CHECK(memcmp(out.p, before.vp_move_start, sizeof out.p) == 0);
+      QS_CHECK(memcmp(s.p, before.vp_move_start, sizeof s.p) == 0);
+      QS_CHECK(memcmp(out.pdot, e->pdot, sizeof out.pdot) == 0);
+      QS_CHECK(out.phi == e->phi);
+      QS_CHECK(memcmp(out.w, w, sizeof w) == 0 && memcmp(out.v_e, v_e, sizeof v_e) == 0);
+      QS_CHECK(s.lam == before.lam + lamdot * dt);
+      QS_CHECK(memcmp(s.qbar, qb, sizeof qb) == 0 && memcmp(s.qbar_dot, qbd, sizeof qbd) == 0);
+      QS_CHECK(!s.vp_pending);
+      continue;
+    }
+    QS_CHECK(!(out.flags & QS_FLAG_VP_MOVE_REFUSED));
+    QS_CHECK(out.flags & QS_FLAG_VP_STEP_LIMITED); /* the band: every step */
+    QS_CHECK(memcmp(out.p, before.p, sizeof out.p) == 0); /* an accepted move: tracked */
+    if (s.vp_pending) {
+      qs_real qbdd[3], pdot[3], pddot[3], pdddot[3], grad[3], phi;
+      const qs_vp_eval_t* e = &s.vp_move_start_eval;
+      ++pending;
+      filter_accel(&c, q, before.qbar, before.qbar_dot, qbdd);
+      call_vp(&c, before.p, before.qbar, before.qbar_dot, qbdd, pdot, pddot, pdddot, grad, &phi);
+      QS_CHECK(memcmp(s.vp_move_start, before.p, sizeof s.vp_move_start) == 0);
+      QS_CHECK(memcmp(e->pdot, pdot, sizeof pdot) == 0 && memcmp(e->pddot, pddot, sizeof pddot) == 0);
+      QS_CHECK(memcmp(e->pdddot, pdddot, sizeof pdddot) == 0);
+      QS_CHECK(memcmp(e->grad_phi, grad, sizeof grad) == 0 && e->phi == phi);
+      QS_CHECK(s.vp_pending_floor > 0);
+    }
+  }
+  QS_CHECK(pending > 150 && refused > 40);
+  printf("  VP band moves: %d provisional, %d refused, clearance %.3g m at the end\n", pending,
+         refused, dist_to(s.p, &c.obstacles[0]) - (double)c.obstacles[0].r_in);
+  /* A pending move whose end leaves less than its floor is refused too. */
+  QS_CHECK(s.vp_pending);
+  before = s;
+  s.vp_pending_floor = QS_R(1e30);
+  QS_CHECK(qs_onboard_step(&s, out.p, out.pdot, I3, dt, &out) == QS_OK);
+  QS_CHECK(out.flags & QS_FLAG_VP_MOVE_REFUSED);
+  QS_CHECK(memcmp(s.p, before.vp_move_start, sizeof s.p) == 0 && !s.vp_pending);
+  /* The fault path reports the last evaluated position, not a pending move's end. */
+  for (n = 0; n < 5 && !s.vp_pending; ++n) {
+    QS_CHECK(qs_onboard_step(&s, out.p, out.pdot, I3, dt, &out) == QS_OK);
+  }
+  QS_CHECK(s.vp_pending);
+  {
+    qs_real bad[3];
+    memcpy(bad, out.p, sizeof bad);
+    bad[1] = (qs_real)NAN;
+    before = s;
+    QS_CHECK(qs_onboard_step(&s, bad, out.pdot, I3, dt, &out) == QS_ERR_INPUT);
+    QS_CHECK(memcmp(out.p, s.vp_move_start, sizeof out.p) == 0);
+    QS_CHECK(memcmp(s.p, before.p, sizeof s.p) == 0 && s.vp_pending);
+    for (i = 0; i < 3; ++i) {
+      QS_CHECK(out.w[i] == 0);
     }
   }
 }
@@ -2016,8 +2192,10 @@ void qs_suite_onboard(void)
   QS_RUN(test_rate_limits_and_heading);
   QS_RUN(test_step_composition_without_obstacles);
   QS_RUN(test_filter_transition_cache);
+  QS_RUN(test_set_period);
   QS_RUN(test_vp_substeps_near_obstacle);
   QS_RUN(test_vp_rounding_never_reaches_r_in);
+  QS_RUN(test_vp_band_moves_are_provisional);
   QS_RUN(test_vp_substep_count);
   QS_RUN(test_closed_loop_tracks_vp);
 }
