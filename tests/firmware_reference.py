@@ -525,7 +525,7 @@ class OnboardReference:
         self.faults += 1
         self.flags = flag
         z = np.zeros(3)
-        p = self.vp_move_start if self.vp_pending else self.p  # the last evaluated position
+        p = self.vp_move_start if self.vp_pending else self.p  # a pending move: its start
         return OnboardOutputRef(status, safe, z, z.copy(), z.copy(), p.copy(), z.copy(), 0.0, flag)
 
     def heading_w3(self, R: np.ndarray) -> float:
@@ -721,6 +721,7 @@ class OnboardReference:
             self.cmd_seq = int(snap["cmd_seq"])
             self.cmd_limited = int(snap["cmd_limited"])
             self.stamps_ahead = int(snap["stamps_ahead"])
+        self.vp_pending = False  # a snapshot without the fields has no pending move
         if "vp_pending" in snap:
             ev = snap["vp_move_start_eval"]
             self.vp_pending = bool(snap["vp_pending"])

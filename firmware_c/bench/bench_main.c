@@ -123,7 +123,7 @@ static void call_generated(int g, const uint32_t* p) {
  * runtime's test vp_check_slope * D > vp_check_offset failing, with D the least clearance
  * ||p - p_o|| - r_in over the used slots (a label only): 0 if not, 1 if it does, 2 if it does
  * with D <= 2B (B = 2 QS_VP_ROUNDING_UNIT D + vp_check_offset: a move there is not cut but
- * checked for its clearance, qs_clearance). */
+ * checked for its clearance, qs_keeps_clearance). */
 static int takes_rounding_guard(const qs_onboard_t* s, const qs_real p[3]) {
   qs_real least = 0;
   int any = 0;

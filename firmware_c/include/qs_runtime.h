@@ -135,12 +135,14 @@ typedef int qs_status;
                                                active) */
 #define QS_FLAG_COMMAND_LIMITED   (1u << 13) /* the command in use had ||q|| > command_norm_max
                                                (Prop. 1's q_max): scaled to that norm */
-#define QS_FLAG_VP_MOVE_REFUSED   (1u << 14) /* the last step's VP move within rounding of r_in
-                                               failed this step's evaluation at its end (not
-                                               finite, or a clearance below min(D, B)): the VP is back where the move
+#define QS_FLAG_VP_MOVE_REFUSED   (1u << 14) /* the VP move within rounding of r_in of the last
+                                               completed step failed this step's evaluation
+                                               at its end (not finite, or a clearance below
+                                               min(D, B)): the VP is back where the move
                                                started, this step's reference is the
                                                evaluation made there by that step, and the
-                                               VP holds (docs/firmware.md item 5) */
+                                               VP holds; QS_FLAG_VP_STEP_LIMITED is set too
+                                               (docs/firmware.md item 5) */
 #define QS_FLAG_FAULT (QS_FLAG_FAULT_INPUT | QS_FLAG_FAULT_ATTITUDE | QS_FLAG_FAULT_NUMERIC)
 
 /* ---- onboard (slave) side ---------------------------------------------------------- */
@@ -295,7 +297,8 @@ typedef struct {
   /* cfg as the generated functions take it, packed by init (cfg must not change after). */
   qs_real obstacle_table[6 * QS_MAX_OBSTACLES]; /* columns (p_o, r_in, r_out, gain) */
   qs_real gain_vector[7];                       /* (m, g, b, k, gamma, alpha, eps) */
-  qs_real vp_check_slope;  /* a VP move of clearance D is checked unless slope D > offset */
+  qs_real vp_check_slope;  /* a VP move of clearance D is provisional unless slope D >
+                              offset (within rounding of r_in) */
   qs_real vp_check_offset; /* m, 3 F eps S with S = max over used slots of ||p_o||_1 + r_in
                               (docs/firmware.md item 5) */
   /* Item 5's provisional move within rounding of r_in (docs/firmware.md): p is the move's
@@ -400,14 +403,16 @@ qs_status qs_onboard_on_command(qs_onboard_t* s, const qs_real q[3], uint64_t se
  *  only (not concurrently with qs_onboard_step). */
 qs_status qs_onboard_set_yaw_rate(qs_onboard_t* s, qs_real w3);
 
-/** Optional, for a fixed-rate loop: keeps the filter's transition exp(A dt) of (12) for steps
- *  of length dt (s, in (0, QS_DT_MAX]), so that no step of that length evaluates the
- *  exponential -- without it the first step does, and every step of the loop then costs the
- *  same (docs/firmware.md item 5; a step of another length, or a sub-step, recomputes and
- *  keeps its own, as always).  Call after qs_onboard_init, from the control loop (not
- *  concurrently with qs_onboard_step).  QS_OK; QS_ERR_NULL; QS_ERR_CONFIG if s was not
- *  initialised; QS_ERR_INPUT for dt outside (0, QS_DT_MAX] or NaN; QS_ERR_NUMERIC if the
- *  transition is not finite (then the next step computes it).  Results of later steps are
+/** Optional, for a fixed-rate loop: computes and keeps the filter's transition exp(A dt) of
+ *  (12) for steps of length dt (s, in (0, QS_DT_MAX]; the same qs_real the loop passes to
+ *  qs_onboard_step: the cache compares with ==), so that the loop's first step does not
+ *  evaluate the exponential (without the call it does; docs/firmware.md item 5).  A step of
+ *  another length, or a sub-stepped step, computes and keeps its own, as always; the next
+ *  step of length dt then evaluates it again.  Call after qs_onboard_init, from the control
+ *  loop (not concurrently with qs_onboard_step).  QS_OK; QS_ERR_NULL; QS_ERR_CONFIG for a
+ *  zeroed state (its init failed, or zero-initialised and never initialised); QS_ERR_INPUT
+ *  for dt outside (0, QS_DT_MAX] or NaN; QS_ERR_NUMERIC if the transition is not finite
+ *  (nothing kept; a step of that dt would fault the same way).  Results of later steps are
  *  bit for bit those without the call. */
 qs_status qs_onboard_set_period(qs_onboard_t* s, qs_real dt);
 
@@ -427,8 +432,8 @@ qs_status qs_onboard_set_period(qs_onboard_t* s, qs_real dt);
  *  "Finiteness"), or R not orthonormal (QS_FLAG_FAULT_ATTITUDE), returns
  *  QS_ERR_INPUT; if a computed value is not finite (QS_FLAG_FAULT_NUMERIC), QS_ERR_NUMERIC.
  *  Both output the safe command: lam = m g clamped to [thrust_min, thrust_max], w = y =
- *  v_e = pdot = 0, phi = 0, p = the unchanged VP position (the last evaluated one: a pending
- *  provisional move's start), flags = that one fault flag; the
+ *  v_e = pdot = 0, phi = 0, p = the unchanged VP position (or a pending provisional move's
+ *  start), flags = that one fault flag; the
  *  state (lambda, filter, p, q_used) is not advanced, s->faults is counted, and the clock
  *  (s->time, s->time_lo) advances by dt only if dt is in (0, QS_DT_MAX].
  *  Command age: (s->time - t) + s->time_lo (compensated clock, docs/firmware.md "Clock");

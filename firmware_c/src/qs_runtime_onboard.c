@@ -662,7 +662,7 @@ QS_COLD static void qs_safe_output(const qs_onboard_t* s, uint32_t flags,
   if (s != NULL) {
     uint32_t ignored = 0;
     int i;
-    /* the VP's last evaluated position: not a provisional move's end (item 5) */
+    /* the VP position, or a pending provisional move's start (item 5) */
     const qs_real* p = s->vp_pending ? s->vp_move_start : s->p;
     out->lam = qs_clamp_thrust(&s->cfg, s->cfg.m * s->cfg.g, &ignored);
     for (i = 0; i < 3; ++i) {

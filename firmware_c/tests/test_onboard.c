@@ -2,6 +2,7 @@
 #define _POSIX_C_SOURCE 200809L /* pthreads: the mailbox stress test */
 #include "qs_test.h"
 
+#include <float.h>
 #include <pthread.h>
 #include <stdint.h>
 #include <time.h>
@@ -1730,8 +1731,9 @@ static void test_filter_transition_cache(void)
 }
 
 /* qs_onboard_set_period keeps exp(A dt) for steps of dt: the first step then does not
- * recompute it, and every result is bit for bit that of a loop without the call (the kept
- * transition is the one that step would compute); bad arguments are refused. */
+ * recompute it (a marked transition shows in its result), and every result is bit for bit
+ * that of a loop without the call (the kept transition is the one that step would compute);
+ * bad arguments are refused. */
 static void test_set_period(void)
 {
   static qs_onboard_t plain;
@@ -1765,6 +1767,15 @@ static void test_set_period(void)
       QS_CHECK(memcmp(plain.filter_transition, transition, sizeof transition) == 0);
     }
   }
+  /* The first step uses the kept transition, not one of its own: a marked one changes it. */
+  QS_CHECK(init_default(&fixed, &c) == QS_OK && init_default(&plain, &c) == QS_OK);
+  QS_CHECK(qs_onboard_set_period(&fixed, dt) == QS_OK);
+  fixed.filter_transition[0] = QS_R(2) * fixed.filter_transition[0];
+  QS_CHECK(qs_onboard_on_command(&plain, q, 1u, 0) == QS_OK);
+  QS_CHECK(qs_onboard_on_command(&fixed, q, 1u, 0) == QS_OK);
+  QS_CHECK(qs_onboard_step(&plain, x, xdot, I3, dt, &a) == QS_OK);
+  QS_CHECK(qs_onboard_step(&fixed, x, xdot, I3, dt, &b) == QS_OK);
+  QS_CHECK(memcmp(plain.qbar, fixed.qbar, sizeof plain.qbar) != 0);
   QS_CHECK(qs_onboard_set_period(NULL, dt) == QS_ERR_NULL);
   QS_CHECK(qs_onboard_set_period(&fixed, 0) == QS_ERR_INPUT);
   QS_CHECK(qs_onboard_set_period(&fixed, -dt) == QS_ERR_INPUT);
@@ -1780,8 +1791,9 @@ static void test_set_period(void)
  * vp_step_fraction just below 1 and a command that drives the VP at the obstacle, a move
  * limited to fraction * D rounds onto r_in; that fault recurred at every later step (the
  * state does not advance on a fault).  Below the clearance where rounding can matter, moves
- * are cut and checked: no fault, the VP stays outside and keeps approaching (to within a
- * few rounding bounds). */
+ * are cut (within 2B of r_in, checked for their clearance) and provisional until the next
+ * step's evaluation: no fault, the VP stays outside and keeps approaching (to within a few
+ * rounding bounds). */
 static void test_vp_rounding_never_reaches_r_in(void)
 {
   /* Far from the origin for the precision under test, and the largest fraction below 1. */
@@ -1853,117 +1865,167 @@ static void call_filter_step(const qs_onboard_config_t* c, const qs_real qb[3],
   QS_CHECK(GEN(qs_filter_step)(arg, res, iw, work, 0) == 0);
 }
 
-/* docs/firmware.md item 5 within rounding of r_in (vp_step_fraction the largest below 1: the
- * whole approach is in the band).  Every move is provisional: the state keeps its start and
- * the evaluation there (equal to qs_vp's), and the next step's evaluation at its end checks
- * it.  Every third step after a move runs with the obstacle's gain at HUGE_FINITE in the
- * packed table, so that evaluation overflows: that step refuses the move -- its outputs are
- * the controller's at the move's start with the stored evaluation (qs_controller called
- * here), the VP holds there and the filter takes one exact step (qs_filter_step).  A raised
- * clearance floor refuses a move too, and a fault output reports the move's start. */
-static void test_vp_band_moves_are_provisional(void)
+/* Drive the VP straight at an obstacle (eta q = 0.5 m/s, the UAV at the last reference) with
+ * vp_step_fraction the largest below 1, so that the whole approach is within rounding of
+ * r_in (docs/firmware.md item 5): every move is provisional, and the next step's evaluation
+ * at its end checks it.  Every third step after a move that ends inside r_out runs with the
+ * obstacle's gain at HUGE_FINITE in the packed table, so that this evaluation overflows: the
+ * step refuses the
+ * move -- its outputs are the controller's at the move's start with the stored evaluation
+ * (qs_controller called here), the VP holds there and the filter takes one exact step over
+ * dt (qs_filter_step).  With one sub-step, each move starts at the step's p: the stored
+ * start and evaluation are p and qs_vp there, and the floor min(D, B).  origin_x moves the
+ * scene away from the origin (B grows with ulp(p): the approach gets within 2B of r_in).
+ * *s is left with a move pending.  Returns the number of refusals. */
+static int run_band(qs_onboard_t* s, int max_substeps, double origin_x, int* pending,
+                    int* within_2b)
 {
-  static qs_onboard_t s;
   static qs_onboard_t before;
   qs_onboard_config_t c = default_cfg();
   qs_onboard_output_t out;
-  const qs_real q[3] = {QS_R(0.05), 0, 0}; /* eta q = 0.5 m/s straight at the obstacle */
+  const qs_real q[3] = {QS_R(0.05), 0, 0};
   const qs_real dt = QS_R(0.02);
-  int pending = 0;
+  const qs_real x0[3] = {(qs_real)origin_x, 0, 0};
   int refused = 0;
   int n;
-  int i;
-  c.obstacles[0].position[0] = QS_R(1.0);
+  c.obstacles[0].position[0] = (qs_real)(origin_x + 1.0);
   c.obstacles[0].position[1] = 0;
   c.obstacles[0].position[2] = 0;
   c.obstacles[0].r_in = QS_R(0.5);
   c.obstacles[0].r_out = QS_R(1.0);
   c.obstacles[0].gain = QS_R(0.002);
   c.vp_step_fraction = QS_REAL_IS_DOUBLE ? (qs_real)0.99999999999999989 : (qs_real)0.99999994f;
-  c.vp_max_substeps = 1;
+  c.vp_max_substeps = max_substeps;
   c.command_timeout = QS_R(1e9);
   c.thrust_max = QS_R(1000.0);
   c.rate_max[0] = c.rate_max[1] = c.rate_max[2] = QS_R(1000.0);
-  QS_CHECK(init_default(&s, &c) == QS_OK);
-  QS_CHECK(qs_onboard_on_command(&s, q, 1u, 0) == QS_OK);
+  *pending = 0;
+  *within_2b = 0;
+  QS_CHECK(qs_onboard_init(s, &c, x0, ZERO3, I3) == QS_OK);
+  QS_CHECK(qs_onboard_on_command(s, q, 1u, 0) == QS_OK);
   memset(&out, 0, sizeof out);
-  for (n = 0; n < 300; ++n) {
-    const int poisoned = s.vp_pending && n % 3 == 0;
-    const qs_real gain = s.obstacle_table[5];
+  memcpy(out.p, x0, sizeof out.p);
+  for (n = 0; n < 300 || !s->vp_pending; ++n) {
+    /* (the poisoned gain overflows the evaluation only where the obstacle is active) */
+    const int poisoned = s->vp_pending && n % 3 == 0 &&
+                         dist_to(s->p, &c.obstacles[0]) < 0.999 * (double)c.obstacles[0].r_out;
+    const qs_real gain = s->obstacle_table[5];
     qs_real x[3];
     qs_real xdot[3];
     memcpy(x, out.p, sizeof x); /* perfect tracking: the UAV at the last reference */
     memcpy(xdot, out.pdot, sizeof xdot);
-    before = s;
+    before = *s;
     if (poisoned) {
-      s.obstacle_table[5] = HUGE_FINITE;
+      s->obstacle_table[5] = HUGE_FINITE;
     }
-    if (!QS_CHECK(qs_onboard_step(&s, x, xdot, I3, dt, &out) == QS_OK)) {
+    if (!QS_CHECK(qs_onboard_step(s, x, xdot, I3, dt, &out) == QS_OK) || n > 400) {
       break;
     }
-    s.obstacle_table[5] = gain;
-    QS_CHECK(dist_to(s.p, &c.obstacles[0]) > (double)c.obstacles[0].r_in);
+    s->obstacle_table[5] = gain;
+    QS_CHECK(dist_to(s->p, &c.obstacles[0]) > (double)c.obstacles[0].r_in);
     if (poisoned) {
       const qs_vp_eval_t* e = &before.vp_move_start_eval;
       qs_real lamdot, w[3], v_e[3], qb[3], qbd[3];
       ++refused;
       QS_CHECK(out.flags & QS_FLAG_VP_MOVE_REFUSED);
+      QS_CHECK(out.flags & QS_FLAG_VP_STEP_LIMITED);
       call_controller(&c, x, xdot, I3, before.lam, before.vp_move_start, e->pdot, e->pddot,
                       e->pdddot, -c.heading_gain * QS_R(0), &lamdot, w, v_e);
       call_filter_step(&c, before.qbar, before.qbar_dot, q, dt, qb, qbd);
       QS_CHECK(memcmp(out.p, before.vp_move_start, sizeof out.p) == 0);
-      QS_CHECK(memcmp(s.p, before.vp_move_start, sizeof s.p) == 0);
+      QS_CHECK(memcmp(s->p, before.vp_move_start, sizeof s->p) == 0);
       QS_CHECK(memcmp(out.pdot, e->pdot, sizeof out.pdot) == 0);
       QS_CHECK(out.phi == e->phi);
       QS_CHECK(memcmp(out.w, w, sizeof w) == 0 && memcmp(out.v_e, v_e, sizeof v_e) == 0);
-      QS_CHECK(s.lam == before.lam + lamdot * dt);
-      QS_CHECK(memcmp(s.qbar, qb, sizeof qb) == 0 && memcmp(s.qbar_dot, qbd, sizeof qbd) == 0);
-      QS_CHECK(!s.vp_pending);
+      QS_CHECK(s->lam == before.lam + lamdot * dt);
+      QS_CHECK(memcmp(s->qbar, qb, sizeof qb) == 0 &&
+               memcmp(s->qbar_dot, qbd, sizeof qbd) == 0);
+      QS_CHECK(!s->vp_pending && !(out.flags & QS_FLAG_VP_SUBSTEPPED));
       continue;
     }
     QS_CHECK(!(out.flags & QS_FLAG_VP_MOVE_REFUSED));
     QS_CHECK(out.flags & QS_FLAG_VP_STEP_LIMITED); /* the band: every step */
     QS_CHECK(memcmp(out.p, before.p, sizeof out.p) == 0); /* an accepted move: tracked */
-    if (s.vp_pending) {
-      qs_real qbdd[3], pdot[3], pddot[3], pdddot[3], grad[3], phi;
-      const qs_vp_eval_t* e = &s.vp_move_start_eval;
-      ++pending;
-      filter_accel(&c, q, before.qbar, before.qbar_dot, qbdd);
-      call_vp(&c, before.p, before.qbar, before.qbar_dot, qbdd, pdot, pddot, pdddot, grad, &phi);
-      QS_CHECK(memcmp(s.vp_move_start, before.p, sizeof s.vp_move_start) == 0);
-      QS_CHECK(memcmp(e->pdot, pdot, sizeof pdot) == 0 && memcmp(e->pddot, pddot, sizeof pddot) == 0);
-      QS_CHECK(memcmp(e->pdddot, pdddot, sizeof pdddot) == 0);
-      QS_CHECK(memcmp(e->grad_phi, grad, sizeof grad) == 0 && e->phi == phi);
-      QS_CHECK(s.vp_pending_floor > 0);
+    if (s->vp_pending) {
+      const qs_vp_eval_t* e = &s->vp_move_start_eval;
+      /* B = 2 F eps D + offset with D the clearance at the move's start (its evaluation) */
+      const qs_real D = e->clearance;
+      const qs_real B = (QS_R(32) * (QS_REAL_IS_DOUBLE ? (qs_real)DBL_EPSILON : (qs_real)FLT_EPSILON)) * D + s->vp_check_offset;
+      ++*pending;
+      *within_2b += !(D - QS_R(2) * B > 0);
+      QS_CHECK(s->vp_pending_floor == ((D < B) ? D : B));
+      QS_CHECK(dist_to(s->p, &c.obstacles[0]) - (double)c.obstacles[0].r_in >=
+               (double)s->vp_pending_floor * (1.0 - 1e-3));
+      if (max_substeps == 1) {
+        qs_real qbdd[3], pdot[3], pddot[3], pdddot[3], grad[3], phi;
+        filter_accel(&c, q, before.qbar, before.qbar_dot, qbdd);
+        call_vp(&c, before.p, before.qbar, before.qbar_dot, qbdd, pdot, pddot, pdddot, grad,
+                &phi);
+        QS_CHECK(memcmp(s->vp_move_start, before.p, sizeof s->vp_move_start) == 0);
+        QS_CHECK(memcmp(e->pdot, pdot, sizeof pdot) == 0 &&
+                 memcmp(e->pddot, pddot, sizeof pddot) == 0);
+        QS_CHECK(memcmp(e->pdddot, pdddot, sizeof pdddot) == 0);
+        QS_CHECK(memcmp(e->grad_phi, grad, sizeof grad) == 0 && e->phi == phi);
+      }
     }
   }
+  return refused;
+}
+
+/* run_band near the origin with one sub-step (every check), then with 16 sub-steps and far
+ * from the origin (within 2B of r_in: moves checked for their clearance), then the floor's
+ * refusal, a fault while a move is pending and the step after it. */
+static void test_vp_band_moves_are_provisional(void)
+{
+  static qs_onboard_t s;
+  static qs_onboard_t before;
+  static qs_onboard_t twin;
+  qs_onboard_output_t out;
+  qs_onboard_output_t out_twin;
+  const qs_real dt = QS_R(0.02);
+  /* B (item 5) 2.9 cm in float at 5 km and 5.3 cm in double at 5e12 m, more than half the
+   * closest approach (4.4 cm near the origin), so the approach gets within 2B of r_in */
+  const double far = QS_REAL_IS_DOUBLE ? 5e12 : 5000.0;
+  int pending;
+  int within_2b;
+  int refused = run_band(&s, 1, 0.0, &pending, &within_2b);
+  printf("  VP band moves, 1 sub-step: %d provisional, %d refused, %d within 2B\n", pending,
+         refused, within_2b);
   QS_CHECK(pending > 150 && refused > 40);
-  printf("  VP band moves: %d provisional, %d refused, clearance %.3g m at the end\n", pending,
-         refused, dist_to(s.p, &c.obstacles[0]) - (double)c.obstacles[0].r_in);
+  refused = run_band(&s, 16, far, &pending, &within_2b);
+  printf("  VP band moves, 16 sub-steps at %g m: %d provisional, %d refused, %d within 2B\n",
+         far, pending, refused, within_2b);
+  QS_CHECK(pending > 50 && refused > 20 && within_2b > 10);
   /* A pending move whose end leaves less than its floor is refused too. */
+  refused = run_band(&s, 1, 0.0, &pending, &within_2b);
   QS_CHECK(s.vp_pending);
+  memset(&out, 0, sizeof out);
   before = s;
   s.vp_pending_floor = QS_R(1e30);
-  QS_CHECK(qs_onboard_step(&s, out.p, out.pdot, I3, dt, &out) == QS_OK);
+  QS_CHECK(qs_onboard_step(&s, before.p, ZERO3, I3, dt, &out) == QS_OK);
   QS_CHECK(out.flags & QS_FLAG_VP_MOVE_REFUSED);
   QS_CHECK(memcmp(s.p, before.vp_move_start, sizeof s.p) == 0 && !s.vp_pending);
-  /* The fault path reports the last evaluated position, not a pending move's end. */
-  for (n = 0; n < 5 && !s.vp_pending; ++n) {
-    QS_CHECK(qs_onboard_step(&s, out.p, out.pdot, I3, dt, &out) == QS_OK);
-  }
+  /* A fault while a move is pending reports the move's start, keeps the state, and the step
+   * after it is the step the fault interrupted (a twin that never faulted). */
+  refused = run_band(&s, 1, 0.0, &pending, &within_2b);
   QS_CHECK(s.vp_pending);
+  twin = s;
   {
     qs_real bad[3];
-    memcpy(bad, out.p, sizeof bad);
+    memcpy(bad, s.p, sizeof bad);
     bad[1] = (qs_real)NAN;
     before = s;
-    QS_CHECK(qs_onboard_step(&s, bad, out.pdot, I3, dt, &out) == QS_ERR_INPUT);
+    QS_CHECK(qs_onboard_step(&s, bad, ZERO3, I3, dt, &out) == QS_ERR_INPUT);
     QS_CHECK(memcmp(out.p, s.vp_move_start, sizeof out.p) == 0);
     QS_CHECK(memcmp(s.p, before.p, sizeof s.p) == 0 && s.vp_pending);
-    for (i = 0; i < 3; ++i) {
-      QS_CHECK(out.w[i] == 0);
-    }
+    QS_CHECK(out.w[0] == 0 && out.w[1] == 0 && out.w[2] == 0);
   }
+  memset(&out, 0, sizeof out);
+  memset(&out_twin, 0, sizeof out_twin);
+  QS_CHECK(qs_onboard_step(&s, before.vp_move_start, ZERO3, I3, dt, &out) == QS_OK);
+  QS_CHECK(qs_onboard_step(&twin, before.vp_move_start, ZERO3, I3, dt, &out_twin) == QS_OK);
+  QS_CHECK(memcmp(&out, &out_twin, sizeof out) == 0); /* the clock aside: no command ages */
+  QS_CHECK(memcmp(s.p, twin.p, sizeof s.p) == 0 && s.vp_pending == twin.vp_pending);
 }
 
 static void test_vp_substeps_near_obstacle(void)
