@@ -426,6 +426,9 @@ class OnboardLoop(LinkEndpoint):
             _x, v, R = source.state()
             v0, R0 = [float(v[i]) for i in range(3)], [float(R[i]) for i in range(9)]
         self.ob = fw.onboard(self.ob_config, x0, v0, R0)
+        # a fixed-rate loop, as firmware_c/examples/minimal_loop.c: no step evaluates the
+        # filter's exponential (docs/firmware.md item 5; results are the same bits)
+        self.ob.set_period(self.dt)
         ffi, lib = fw.ffi, fw.lib
         self._step = lib.qs_onboard_step
         self._state = self.ob.state
