@@ -1865,29 +1865,30 @@ static void call_filter_step(const qs_onboard_config_t* c, const qs_real qb[3],
   QS_CHECK(GEN(qs_filter_step)(arg, res, iw, work, 0) == 0);
 }
 
-/* Drive the VP straight at an obstacle (eta q = 0.5 m/s, the UAV at the last reference) with
- * vp_step_fraction the largest below 1, so that the whole approach is within rounding of
- * r_in (docs/firmware.md item 5): every move is provisional, and the next step's evaluation
- * at its end checks it.  Every third step after a move that ends inside r_out runs with the
- * obstacle's gain at HUGE_FINITE in the packed table, so that this evaluation overflows: the
- * step refuses the
- * move -- its outputs are the controller's at the move's start with the stored evaluation
- * (qs_controller called here), the VP holds there and the filter takes one exact step over
- * dt (qs_filter_step).  With one sub-step, each move starts at the step's p: the stored
- * start and evaluation are p and qs_vp there, and the floor min(D, B).  origin_x moves the
- * scene away from the origin (B grows with ulp(p): the approach gets within 2B of r_in).
- * *s is left with a move pending.  Returns the number of refusals. */
-static int run_band(qs_onboard_t* s, int max_substeps, double origin_x, int* pending,
-                    int* within_2b)
+/* The least clearance ||p - p_o|| - r_in over the used slots of c (double), and whether p is
+ * inside some used slot's r_out (where the obstacle is active). */
+static double least_clearance(const qs_onboard_config_t* c, const qs_real p[3], int* in_r_out)
 {
-  static qs_onboard_t before;
+  double least = 1e300;
+  int j;
+  *in_r_out = 0;
+  for (j = 0; j < QS_MAX_OBSTACLES; ++j) {
+    const qs_obstacle_t* o = &c->obstacles[j];
+    if (o->gain > 0) {
+      const double d = dist_to(p, o);
+      least = (d - (double)o->r_in < least) ? d - (double)o->r_in : least;
+      *in_r_out |= d < 0.999 * (double)o->r_out;
+    }
+  }
+  return least;
+}
+
+/* One obstacle 1 m ahead of origin_x along x (r_in 0.5, r_out 1, gain 0.002), the command
+ * q = (0.05, 0, 0) (eta q = 0.5 m/s straight at it), vp_step_fraction the largest below 1:
+ * the configuration of run_band's single-obstacle runs. */
+static qs_onboard_config_t band_cfg(double origin_x, int max_substeps)
+{
   qs_onboard_config_t c = default_cfg();
-  qs_onboard_output_t out;
-  const qs_real q[3] = {QS_R(0.05), 0, 0};
-  const qs_real dt = QS_R(0.02);
-  const qs_real x0[3] = {(qs_real)origin_x, 0, 0};
-  int refused = 0;
-  int n;
   c.obstacles[0].position[0] = (qs_real)(origin_x + 1.0);
   c.obstacles[0].position[1] = 0;
   c.obstacles[0].position[2] = 0;
@@ -1899,38 +1900,97 @@ static int run_band(qs_onboard_t* s, int max_substeps, double origin_x, int* pen
   c.command_timeout = QS_R(1e9);
   c.thrust_max = QS_R(1000.0);
   c.rate_max[0] = c.rate_max[1] = c.rate_max[2] = QS_R(1000.0);
+  return c;
+}
+
+/* Drive the VP from x0 = (origin_x, 0, 0) under the command q (the UAV at the last
+ * reference) with the configuration c, whose vp_step_fraction is so near 1 that the whole
+ * approach is within rounding of r_in (docs/firmware.md item 5): every move is provisional,
+ * and the next step's evaluation at its end checks it.  Every third step after a move that
+ * ends inside some r_out runs with every used slot's gain at HUGE_FINITE in the packed
+ * table, so that this evaluation overflows: the step refuses the move -- its outputs are the
+ * controller's at the move's start with the stored evaluation (qs_controller called here,
+ * with the rate limits), the VP holds there and the filter takes one exact step over dt
+ * (qs_filter_step).  A move whose end overflows unforced (qs_vp there, called here, not
+ * finite) or leaves less than its floor is refused the same way (counted in *unforced),
+ * and no other move is.  Every
+ * pending move keeps the floor min(D, B) of its start, and the VP never enters an r_in.
+ * With one sub-step, each move starts at the step's p: the stored start and evaluation are p
+ * and qs_vp there.  *s is left with a move pending.  Returns the number of refusals. */
+static int run_band(qs_onboard_t* s, const qs_onboard_config_t* cfg, const qs_real q[3],
+                    double origin_x, int* pending, int* within_2b, int* unforced)
+{
+  static qs_onboard_t before;
+  const qs_onboard_config_t c = *cfg;
+  qs_onboard_output_t out;
+  const qs_real dt = QS_R(0.02);
+  const qs_real x0[3] = {(qs_real)origin_x, 0, 0};
+  int refused = 0;
+  int n;
+  int j;
   *pending = 0;
   *within_2b = 0;
+  *unforced = 0;
   QS_CHECK(qs_onboard_init(s, &c, x0, ZERO3, I3) == QS_OK);
   QS_CHECK(qs_onboard_on_command(s, q, 1u, 0) == QS_OK);
   memset(&out, 0, sizeof out);
   memcpy(out.p, x0, sizeof out.p);
   for (n = 0; n < 300 || !s->vp_pending; ++n) {
-    /* (the poisoned gain overflows the evaluation only where the obstacle is active) */
-    const int poisoned = s->vp_pending && n % 3 == 0 &&
-                         dist_to(s->p, &c.obstacles[0]) < 0.999 * (double)c.obstacles[0].r_out;
-    const qs_real gain = s->obstacle_table[5];
+    int in_r_out;
+    int poisoned;
+    int overflowed = 0; /* the pending move's end, evaluated by the step, is not finite */
+    qs_real gains[QS_MAX_OBSTACLES];
     qs_real x[3];
     qs_real xdot[3];
+    (void)least_clearance(&c, s->p, &in_r_out);
+    /* (the poisoned gains overflow the evaluation only where an obstacle is active) */
+    poisoned = s->vp_pending && n % 3 == 0 && in_r_out;
     memcpy(x, out.p, sizeof x); /* perfect tracking: the UAV at the last reference */
     memcpy(xdot, out.pdot, sizeof xdot);
     before = *s;
-    if (poisoned) {
-      s->obstacle_table[5] = HUGE_FINITE;
+    for (j = 0; j < QS_MAX_OBSTACLES; ++j) {
+      gains[j] = s->obstacle_table[6 * j + 5];
+      if (poisoned && gains[j] > 0) {
+        s->obstacle_table[6 * j + 5] = HUGE_FINITE;
+      }
+    }
+    if (before.vp_pending && !poisoned) {
+      /* the check the step makes, here by the whole-table qs_vp (the runtime's evaluation
+       * is bit for bit qs_vp's) and the distances in double */
+      qs_real qbdd[3], pdot[3], pddot[3], pdddot[3], grad[3], phi;
+      double sum = 0;
+      int i;
+      filter_accel(&c, q, before.qbar, before.qbar_dot, qbdd);
+      call_vp(&c, before.p, before.qbar, before.qbar_dot, qbdd, pdot, pddot, pdddot, grad,
+              &phi);
+      for (i = 0; i < 3; ++i) {
+        sum += (double)pdot[i] + (double)pddot[i] + (double)pdddot[i] + (double)grad[i];
+      }
+      overflowed = !isfinite(sum + (double)phi) ||
+                   least_clearance(&c, before.p, &in_r_out) < (double)before.vp_pending_floor;
     }
     if (!QS_CHECK(qs_onboard_step(s, x, xdot, I3, dt, &out) == QS_OK) || n > 400) {
       break;
     }
-    s->obstacle_table[5] = gain;
-    QS_CHECK(dist_to(s->p, &c.obstacles[0]) > (double)c.obstacles[0].r_in);
-    if (poisoned) {
+    for (j = 0; j < QS_MAX_OBSTACLES; ++j) {
+      s->obstacle_table[6 * j + 5] = gains[j];
+    }
+    QS_CHECK(least_clearance(&c, s->p, &in_r_out) > 0.0);
+    if (poisoned || overflowed) {
       const qs_vp_eval_t* e = &before.vp_move_start_eval;
       qs_real lamdot, w[3], v_e[3], qb[3], qbd[3];
-      ++refused;
+      int i;
+      refused += poisoned;
+      *unforced += overflowed;
       QS_CHECK(out.flags & QS_FLAG_VP_MOVE_REFUSED);
       QS_CHECK(out.flags & QS_FLAG_VP_STEP_LIMITED);
       call_controller(&c, x, xdot, I3, before.lam, before.vp_move_start, e->pdot, e->pddot,
                       e->pdddot, -c.heading_gain * QS_R(0), &lamdot, w, v_e);
+      for (i = 0; i < 3; ++i) { /* the rate limits, as the step applies them (item 3) */
+        if (!(fabs((double)w[i]) <= (double)c.rate_max[i])) {
+          w[i] = (w[i] > 0) ? c.rate_max[i] : -c.rate_max[i];
+        }
+      }
       call_filter_step(&c, before.qbar, before.qbar_dot, q, dt, qb, qbd);
       QS_CHECK(memcmp(out.p, before.vp_move_start, sizeof out.p) == 0);
       QS_CHECK(memcmp(s->p, before.vp_move_start, sizeof s->p) == 0);
@@ -1950,13 +2010,15 @@ static int run_band(qs_onboard_t* s, int max_substeps, double origin_x, int* pen
       const qs_vp_eval_t* e = &s->vp_move_start_eval;
       /* B = 2 F eps D + offset with D the clearance at the move's start (its evaluation) */
       const qs_real D = e->clearance;
-      const qs_real B = (QS_R(32) * (QS_REAL_IS_DOUBLE ? (qs_real)DBL_EPSILON : (qs_real)FLT_EPSILON)) * D + s->vp_check_offset;
+      const qs_real B =
+          (QS_R(32) * (QS_REAL_IS_DOUBLE ? (qs_real)DBL_EPSILON : (qs_real)FLT_EPSILON)) * D +
+          s->vp_check_offset;
       ++*pending;
       *within_2b += !(D - QS_R(2) * B > 0);
       QS_CHECK(s->vp_pending_floor == ((D < B) ? D : B));
-      QS_CHECK(dist_to(s->p, &c.obstacles[0]) - (double)c.obstacles[0].r_in >=
+      QS_CHECK(least_clearance(&c, s->p, &in_r_out) >=
                (double)s->vp_pending_floor * (1.0 - 1e-3));
-      if (max_substeps == 1) {
+      if (c.vp_max_substeps == 1) {
         qs_real qbdd[3], pdot[3], pddot[3], pdddot[3], grad[3], phi;
         filter_accel(&c, q, before.qbar, before.qbar_dot, qbdd);
         call_vp(&c, before.p, before.qbar, before.qbar_dot, qbdd, pdot, pddot, pdddot, grad,
@@ -1988,16 +2050,21 @@ static void test_vp_band_moves_are_provisional(void)
   const double far = QS_REAL_IS_DOUBLE ? 5e12 : 5000.0;
   int pending;
   int within_2b;
-  int refused = run_band(&s, 1, 0.0, &pending, &within_2b);
+  int unforced;
+  const qs_real q[3] = {QS_R(0.05), 0, 0};
+  qs_onboard_config_t c = band_cfg(0.0, 1);
+  int refused = run_band(&s, &c, q, 0.0, &pending, &within_2b, &unforced);
   printf("  VP band moves, 1 sub-step: %d provisional, %d refused, %d within 2B\n", pending,
          refused, within_2b);
-  QS_CHECK(pending > 150 && refused > 40);
-  refused = run_band(&s, 16, far, &pending, &within_2b);
+  QS_CHECK(pending > 150 && refused > 40 && unforced == 0);
+  c = band_cfg(far, 16);
+  refused = run_band(&s, &c, q, far, &pending, &within_2b, &unforced);
   printf("  VP band moves, 16 sub-steps at %g m: %d provisional, %d refused, %d within 2B\n",
          far, pending, refused, within_2b);
-  QS_CHECK(pending > 50 && refused > 20 && within_2b > 10);
+  QS_CHECK(pending > 50 && refused > 20 && within_2b > 10 && unforced == 0);
   /* A pending move whose end leaves less than its floor is refused too. */
-  refused = run_band(&s, 1, 0.0, &pending, &within_2b);
+  c = band_cfg(0.0, 1);
+  refused = run_band(&s, &c, q, 0.0, &pending, &within_2b, &unforced);
   QS_CHECK(s.vp_pending);
   memset(&out, 0, sizeof out);
   before = s;
@@ -2007,7 +2074,7 @@ static void test_vp_band_moves_are_provisional(void)
   QS_CHECK(memcmp(s.p, before.vp_move_start, sizeof s.p) == 0 && !s.vp_pending);
   /* A fault while a move is pending reports the move's start, keeps the state, and the step
    * after it is the step the fault interrupted (a twin that never faulted). */
-  refused = run_band(&s, 1, 0.0, &pending, &within_2b);
+  refused = run_band(&s, &c, q, 0.0, &pending, &within_2b, &unforced);
   QS_CHECK(s.vp_pending);
   twin = s;
   {
@@ -2026,6 +2093,73 @@ static void test_vp_band_moves_are_provisional(void)
   QS_CHECK(qs_onboard_step(&twin, before.vp_move_start, ZERO3, I3, dt, &out_twin) == QS_OK);
   QS_CHECK(memcmp(&out, &out_twin, sizeof out) == 0); /* the clock aside: no command ages */
   QS_CHECK(memcmp(s.p, twin.p, sizeof s.p) == 0 && s.vp_pending == twin.vp_pending);
+}
+
+/* run_band with four overlapping active obstacles around the VP (as the bench's synthetic
+ * scene: at 0.60, 0.62, 0.64 and 0.66 m along +-x and +-y, r_in 0.55, here r_out 1.2 and
+ * gain 0.002, so that the command q = (0.05, 0.01, 0) brings the VP to within a few cm of
+ * r_in), near the origin with 1 and 8 sub-steps, and far from it (within 2B of r_in, so moves
+ * are checked for their clearance to all four). */
+static void test_vp_band_moves_four_obstacles(void)
+{
+  static qs_onboard_t s;
+  static const double dir[4][2] = {{1, 0}, {-1, 0}, {0, 1}, {0, -1}};
+  const qs_real q[3] = {QS_R(0.05), QS_R(0.01), 0};
+  /* B about 3 cm in both precisions (at 5e12 m in double, B exceeds the clearance the VP
+   * settles at, and the floor min(D, B) = D then holds it: few moves to check) */
+  const double far = QS_REAL_IS_DOUBLE ? 3e12 : 5000.0;
+  static const int substeps[3] = {1, 8, 1};
+  int run;
+  for (run = 0; run < 3; ++run) {
+    const double origin_x = (run == 2) ? far : 0.0;
+    qs_onboard_config_t c = band_cfg(origin_x, substeps[run]);
+    int pending;
+    int within_2b;
+    int unforced;
+    int refused;
+    int j;
+    for (j = 0; j < 4; ++j) {
+      const double dist = 0.6 + 0.02 * j;
+      c.obstacles[j].position[0] = (qs_real)(origin_x + dist * dir[j][0]);
+      c.obstacles[j].position[1] = (qs_real)(dist * dir[j][1]);
+      c.obstacles[j].position[2] = 0;
+      c.obstacles[j].r_in = QS_R(0.55);
+      c.obstacles[j].r_out = QS_R(1.2);
+      c.obstacles[j].gain = QS_R(0.002);
+    }
+    refused = run_band(&s, &c, q, origin_x, &pending, &within_2b, &unforced);
+    printf("  VP band moves, four obstacles, %d sub-step(s) at %g m: %d provisional, %d refused"
+           " (+ %d unforced), %d within 2B\n", substeps[run], origin_x, pending, refused,
+           unforced, within_2b);
+    QS_CHECK(pending > 100 && refused > 40);
+    QS_CHECK((run == 2) ? within_2b > 10 : within_2b == 0);
+  }
+  /* The bench's scene itself (r_out 2, gain 1, its command): the VP reaches to within about
+   * 1.4e-5 m of r_in in its first steps, where in float the derivatives at a move's end
+   * overflow unforced: those moves are refused (and checked as the forced refusals are). */
+  {
+    const qs_real q_bench[3] = {QS_R(0.1), QS_R(0.02), 0};
+    qs_onboard_config_t c = band_cfg(0.0, 1);
+    int pending;
+    int within_2b;
+    int unforced;
+    int refused;
+    int j;
+    for (j = 0; j < 4; ++j) {
+      const double dist = 0.6 + 0.02 * j;
+      c.obstacles[j].position[0] = (qs_real)(dist * dir[j][0]);
+      c.obstacles[j].position[1] = (qs_real)(dist * dir[j][1]);
+      c.obstacles[j].position[2] = 0;
+      c.obstacles[j].r_in = QS_R(0.55);
+      c.obstacles[j].r_out = QS_R(2.0);
+      c.obstacles[j].gain = QS_R(1.0);
+    }
+    refused = run_band(&s, &c, q_bench, 0.0, &pending, &within_2b, &unforced);
+    printf("  VP band moves, the bench's four obstacles: %d provisional, %d refused (+ %d"
+           " unforced)\n", pending, refused, unforced);
+    QS_CHECK(pending > 5);
+    QS_CHECK(QS_REAL_IS_DOUBLE || unforced > 0);
+  }
 }
 
 static void test_vp_substeps_near_obstacle(void)
@@ -2258,6 +2392,7 @@ void qs_suite_onboard(void)
   QS_RUN(test_vp_substeps_near_obstacle);
   QS_RUN(test_vp_rounding_never_reaches_r_in);
   QS_RUN(test_vp_band_moves_are_provisional);
+  QS_RUN(test_vp_band_moves_four_obstacles);
   QS_RUN(test_vp_substep_count);
   QS_RUN(test_closed_loop_tracks_vp);
 }
