@@ -2100,10 +2100,26 @@ static void test_vp_band_moves_are_provisional(void)
  * gain 0.002, so that the command q = (0.05, 0.01, 0) brings the VP to within a few cm of
  * r_in), near the origin with 1 and 8 sub-steps, and far from it (within 2B of r_in, so moves
  * are checked for their clearance to all four). */
+/* Obstacles 0-3 of c at 0.60, 0.62, 0.64 and 0.66 m from (origin_x, 0, 0) along +-x and +-y,
+ * r_in 0.55, with r_out and gain given. */
+static void four_obstacles(qs_onboard_config_t* c, double origin_x, qs_real r_out, qs_real gain)
+{
+  static const double dir[4][2] = {{1, 0}, {-1, 0}, {0, 1}, {0, -1}};
+  int j;
+  for (j = 0; j < 4; ++j) {
+    const double dist = 0.6 + 0.02 * j;
+    c->obstacles[j].position[0] = (qs_real)(origin_x + dist * dir[j][0]);
+    c->obstacles[j].position[1] = (qs_real)(dist * dir[j][1]);
+    c->obstacles[j].position[2] = 0;
+    c->obstacles[j].r_in = QS_R(0.55);
+    c->obstacles[j].r_out = r_out;
+    c->obstacles[j].gain = gain;
+  }
+}
+
 static void test_vp_band_moves_four_obstacles(void)
 {
   static qs_onboard_t s;
-  static const double dir[4][2] = {{1, 0}, {-1, 0}, {0, 1}, {0, -1}};
   const qs_real q[3] = {QS_R(0.05), QS_R(0.01), 0};
   /* B about 3 cm in both precisions (at 5e12 m in double, B exceeds the clearance the VP
    * settles at, and the floor min(D, B) = D then holds it: few moves to check) */
@@ -2117,16 +2133,7 @@ static void test_vp_band_moves_four_obstacles(void)
     int within_2b;
     int unforced;
     int refused;
-    int j;
-    for (j = 0; j < 4; ++j) {
-      const double dist = 0.6 + 0.02 * j;
-      c.obstacles[j].position[0] = (qs_real)(origin_x + dist * dir[j][0]);
-      c.obstacles[j].position[1] = (qs_real)(dist * dir[j][1]);
-      c.obstacles[j].position[2] = 0;
-      c.obstacles[j].r_in = QS_R(0.55);
-      c.obstacles[j].r_out = QS_R(1.2);
-      c.obstacles[j].gain = QS_R(0.002);
-    }
+    four_obstacles(&c, origin_x, QS_R(1.2), QS_R(0.002));
     refused = run_band(&s, &c, q, origin_x, &pending, &within_2b, &unforced);
     printf("  VP band moves, four obstacles, %d sub-step(s) at %g m: %d provisional, %d refused"
            " (+ %d unforced), %d within 2B\n", substeps[run], origin_x, pending, refused,
@@ -2144,16 +2151,7 @@ static void test_vp_band_moves_four_obstacles(void)
     int within_2b;
     int unforced;
     int refused;
-    int j;
-    for (j = 0; j < 4; ++j) {
-      const double dist = 0.6 + 0.02 * j;
-      c.obstacles[j].position[0] = (qs_real)(dist * dir[j][0]);
-      c.obstacles[j].position[1] = (qs_real)(dist * dir[j][1]);
-      c.obstacles[j].position[2] = 0;
-      c.obstacles[j].r_in = QS_R(0.55);
-      c.obstacles[j].r_out = QS_R(2.0);
-      c.obstacles[j].gain = QS_R(1.0);
-    }
+    four_obstacles(&c, 0.0, QS_R(2.0), QS_R(1.0));
     refused = run_band(&s, &c, q_bench, 0.0, &pending, &within_2b, &unforced);
     printf("  VP band moves, the bench's four obstacles: %d provisional, %d refused (+ %d"
            " unforced)\n", pending, refused, unforced);
