@@ -231,6 +231,15 @@ def c_snapshot(uav: fb.Onboard) -> dict[str, Any]:
     return snap
 
 
+def reference_for(
+    fw: fb.FirmwareLibrary, C: ref.HeaderConstants, cfg: fb.OnboardConfig
+) -> ref.OnboardReference:
+    """The independent reference of the build under test: ``cfg`` as its struct holds it
+    and its machine epsilon (item 5's rounding bound)."""
+    rcfg = cfg if fw.precision == "double" else round_config(cfg, fw.dtype)
+    return ref.OnboardReference(rcfg, C, epsilon=_epsilon(fw))
+
+
 @dataclass
 class Comparison:
     """Largest errors per field (with the step), flag and status mismatches."""
@@ -1267,9 +1276,7 @@ def test_vp_never_enters_r_in_dense_approach(fw, C, base_cfg, variant):
     steps = round(8.0 / dt)
     obs = ref.obstacle_matrix(cfg, 4)
     uav = fw.onboard(cfg)
-    r = ref.OnboardReference(
-        cfg if fw.precision == "double" else round_config(cfg, fw.dtype), C, epsilon=_epsilon(fw)
-    )
+    r = reference_for(fw, C, cfg)
     q = np.array([0.12, 0.0, 0.0])
     uav.on_command(q, 1, 0.0)
     r.on_command(q.astype(fw.dtype).astype(float), 1, 0.0)
@@ -1329,9 +1336,7 @@ def test_rounding_band_moves_are_checked_by_the_next_step(fw, C, base_cfg, refus
     )
     dt = 0.02
     uav = fw.onboard(cfg)
-    r = ref.OnboardReference(
-        cfg if fw.precision == "double" else round_config(cfg, fw.dtype), C, epsilon=_epsilon(fw)
-    )
+    r = reference_for(fw, C, cfg)
     q = np.array([0.05, 0.0, 0.0])  # eta q = 0.5 m/s straight at the obstacle
     uav.on_command(q, 1, 0.0)
     r.on_command(q.astype(fw.dtype).astype(float), 1, 0.0)
@@ -1509,9 +1514,7 @@ def test_mailbox_busy_keeps_previous_command(fw, C, base_cfg):
     """A writer holding the sequence lock (generation odd) during all the reader's attempts."""
     cfg = base_cfg
     uav = fw.onboard(cfg)
-    r = ref.OnboardReference(
-        cfg if fw.precision == "double" else round_config(cfg, fw.dtype), C, epsilon=_epsilon(fw)
-    )
+    r = reference_for(fw, C, cfg)
     x, v, R, dt = np.zeros(3), np.zeros(3), np.eye(3), float(fw.dtype.type(0.005))
     q1, q2 = np.array([0.02, 0.0, 0.0]), np.array([0.0, -0.03, 0.0])
     tol = DOUBLE_TOL if fw.precision == "double" else 1e-5
@@ -1591,9 +1594,7 @@ def test_set_period_keeps_results_and_checks_dt(fw, C, base_cfg):
     state, are refused as the reference refuses them."""
     cfg = base_cfg.replace(command_timeout=1e6)
     plain, fixed = fw.onboard(cfg), fw.onboard(cfg)
-    r = ref.OnboardReference(
-        cfg if fw.precision == "double" else round_config(cfg, fw.dtype), C, epsilon=_epsilon(fw)
-    )
+    r = reference_for(fw, C, cfg)
     dt = float(fw.dtype.type(0.005))
     assert fixed.set_period(dt) == r.set_period(dt) == C.QS_OK
     assert int(fixed.state.filter_valid) == 1 and float(fixed.state.filter_h) == dt

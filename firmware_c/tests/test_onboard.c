@@ -197,6 +197,22 @@ static void call_controller(const qs_onboard_config_t* c, const qs_real x[3],
   QS_CHECK(GEN(qs_controller)(arg, res, iw, work, 0) == 0);
 }
 
+/* Filter (12) over dt from (qb, qbd) under q by the generated qs_filter_step. */
+static void call_filter_step(const qs_onboard_config_t* c, const qs_real qb[3],
+                             const qs_real qbd[3], const qs_real q[3], qs_real dt,
+                             qs_real qb_new[3], qs_real qbd_new[3])
+{
+  GEN_WORK(QS_FILTER_STEP);
+  arg[GENM(QS_FILTER_STEP, ARG_QBAR)] = qb;
+  arg[GENM(QS_FILTER_STEP, ARG_QBAR_DOT)] = qbd;
+  arg[GENM(QS_FILTER_STEP, ARG_Q)] = q;
+  arg[GENM(QS_FILTER_STEP, ARG_BP)] = &c->bp;
+  arg[GENM(QS_FILTER_STEP, ARG_DT)] = &dt;
+  res[GENM(QS_FILTER_STEP, RES_QBAR)] = qb_new;
+  res[GENM(QS_FILTER_STEP, RES_QBAR_DOT)] = qbd_new;
+  QS_CHECK(GEN(qs_filter_step)(arg, res, iw, work, 0) == 0);
+}
+
 static qs_status init_default(qs_onboard_t* s, const qs_onboard_config_t* c)
 {
   return qs_onboard_init(s, c, ZERO3, ZERO3, I3);
@@ -1582,17 +1598,7 @@ static void test_step_composition_without_obstacles(void)
           (pdot[i] * dt + (pddot[i] * h2) / QS_R(2)) + (pdddot[i] * h3) / QS_R(6);
       p_new[i] = s.p[i] + d;
     }
-    {
-      GEN_WORK(QS_FILTER_STEP);
-      arg[GENM(QS_FILTER_STEP, ARG_QBAR)] = s.qbar;
-      arg[GENM(QS_FILTER_STEP, ARG_QBAR_DOT)] = s.qbar_dot;
-      arg[GENM(QS_FILTER_STEP, ARG_Q)] = q;
-      arg[GENM(QS_FILTER_STEP, ARG_BP)] = &c.bp;
-      arg[GENM(QS_FILTER_STEP, ARG_DT)] = &dt;
-      res[GENM(QS_FILTER_STEP, RES_QBAR)] = qb_new;
-      res[GENM(QS_FILTER_STEP, RES_QBAR_DOT)] = qbd_new;
-      QS_CHECK(GEN(qs_filter_step)(arg, res, iw, work, 0) == 0);
-    }
+    call_filter_step(&c, s.qbar, s.qbar_dot, q, dt, qb_new, qbd_new);
     QS_CHECK(qs_onboard_step(&s, x, xdot, R, dt, &out) == QS_OK);
     if (!QS_CHECK(out.flags == 0u)) {
       printf("    step %d: flags 0x%x\n", n, (unsigned)out.flags);
@@ -1847,22 +1853,6 @@ static void test_vp_rounding_never_reaches_r_in(void)
              origins[o], substeps[k], min_clearance, faults);
     }
   }
-}
-
-/* Filter (12) over dt from (qb, qbd) under q by the generated qs_filter_step. */
-static void call_filter_step(const qs_onboard_config_t* c, const qs_real qb[3],
-                             const qs_real qbd[3], const qs_real q[3], qs_real dt,
-                             qs_real qb_new[3], qs_real qbd_new[3])
-{
-  GEN_WORK(QS_FILTER_STEP);
-  arg[GENM(QS_FILTER_STEP, ARG_QBAR)] = qb;
-  arg[GENM(QS_FILTER_STEP, ARG_QBAR_DOT)] = qbd;
-  arg[GENM(QS_FILTER_STEP, ARG_Q)] = q;
-  arg[GENM(QS_FILTER_STEP, ARG_BP)] = &c->bp;
-  arg[GENM(QS_FILTER_STEP, ARG_DT)] = &dt;
-  res[GENM(QS_FILTER_STEP, RES_QBAR)] = qb_new;
-  res[GENM(QS_FILTER_STEP, RES_QBAR_DOT)] = qbd_new;
-  QS_CHECK(GEN(qs_filter_step)(arg, res, iw, work, 0) == 0);
 }
 
 /* The least clearance ||p - p_o|| - r_in over the used slots of c (double), and whether p is
