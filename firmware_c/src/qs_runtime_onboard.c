@@ -723,8 +723,8 @@ QS_FLATTEN static int qs_keeps_clearance(const qs_onboard_t* s, const qs_real p[
  * rounding band.  Within rounding of r_in (vp_check_slope D <= vp_check_offset, nd finite),
  * with B = QS_VP_ROUNDING_FACTOR epsilon (2 D + 3 S): delta is limited to D - 2B too, where
  * that is positive, and p += delta here; where it is not (D <= 2B: the cut would leave less
- * than the rounding), only if the move leaves a clearance >= min(D, B) (qs_keeps_clearance), else p
- * holds.  So the VP never closes in on r_in below B, and moves away always pass.  Returns 1,
+ * than the rounding), only if the move leaves a clearance >= min(D, B) (qs_keeps_clearance),
+ * else p holds.  So the VP never closes in on r_in below B, and moves away always pass.  Returns 1,
  * with QS_FLAG_VP_STEP_LIMITED (whether or not delta was cut).  A move taken there is
  * provisional (s->work.provisional = 1, from s->work.move_start, and s->work.move_floor =
  * min(D, B)): its end is not evaluated here but by the next step's item 2, which returns the
@@ -860,7 +860,7 @@ static qs_status qs_step(qs_onboard_t* s, const qs_real x[3], const qs_real xdot
   uint32_t flags;
   qs_real q_used[3];
   qs_vp_eval_t* vp;  /* s->work.vp: (11)-(14) at the current (sub-)step start, one at a time
-                        (or a refused move's start, item 2) */
+                        (a refusing step copies in the one kept at the move's start, item 2) */
   qs_real* p_new;    /* s->work.p, .qbar, .qbar_dot: the state being advanced (item 5) */
   qs_real* qbar_new;
   qs_real* qbar_dot_new;
