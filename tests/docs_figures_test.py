@@ -92,6 +92,10 @@ def test_readme_instruction_table_is_the_budget(phrase):
     stack = f"{BUDGET['stack_bytes_lto'][function]} B / {BUDGET['stack_bytes'][function]} B"
     assert row[3] == stack, (row, function)
     goal = BUDGET["goals"]["instructions"].get(label)
+    if label in BUDGET["goals"]["opt_in_paths"]:  # outside the goals' scope, saying so
+        assert goal is None and row[4].startswith("opt-in, outside the goal's scope ("), row
+    elif label.startswith("qs_onboard_step"):  # every default path has its goal
+        assert goal == 2000, (row, goal)
     if goal is not None:  # the verdict is the flight build's (and says so where only it meets)
         met_lto = BUDGET["instructions_max_lto"][label] <= goal
         met_separate = BUDGET["instructions_max"][label] <= goal
@@ -123,7 +127,9 @@ def test_readme_flash_table_is_the_budget(phrase):
     assert row[2] == f"{lto + lto_extra} B", (row, image)
     assert row[4] == f"{BUDGET['flash_bytes'][image] + sum(newlib.values())} B", (row, image)
     goal = BUDGET["goals"]["flash_bytes"]
-    if lto <= goal and BUDGET["flash_bytes"][image] <= goal:
+    if image not in BUDGET["goals"]["flight_images"]:  # as make size says: the texts are optional
+        verdict = f"{'within' if lto <= goal else 'over'} it, outside its scope: diagnostic texts"
+    elif lto <= goal and BUDGET["flash_bytes"][image] <= goal:
         verdict = "met"
     elif lto <= goal:  # as the instruction table: the flight build's, saying so
         verdict = "met by the flight build"

@@ -6,6 +6,7 @@ link-time unit of -flto writes them (make -C firmware_c size reads them from the
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import subprocess
 import sys
@@ -65,3 +66,82 @@ def _report(objdir: Path, budget_bytes: int) -> subprocess.CompletedProcess[str]
          "--generated", "qs_caller", "--budget", str(budget)],
         capture_output=True, text=True, timeout=60,
     )  # fmt: skip
+
+
+BENCH_REPORT = STACK_REPORT.parent / "bench_report.py"
+
+
+def _bench(tmp_path: Path, runs: dict[str, int], budget: dict, key: str) -> str:
+    """bench_report.py on a hand-made run: one bracket per label of ``runs`` (its count),
+    after the empty and the 10-instruction self-test brackets (2 and 12 instructions)."""
+    brackets = {"_empty": 2, "_known10": 12} | {lab: n + 2 for lab, n in runs.items()}
+    guest, marks, total = [], [], 0
+    for label, count in brackets.items():
+        guest.append(f"M {label}")
+        marks += [f"mark {total}", f"mark {total + count}"]
+        total += count + 5
+    (tmp_path / "guest.txt").write_text("\n".join([*guest, "END"]) + "\n")
+    (tmp_path / "icount.txt").write_text("\n".join([f"total {total}", *marks]) + "\n")
+    (tmp_path / "budget.json").write_text(json.dumps(budget))
+    proc = subprocess.run(
+        [sys.executable, str(BENCH_REPORT), str(tmp_path / "guest.txt"),
+         str(tmp_path / "icount.txt"), str(tmp_path / "budget.json"), "--budget-key", key],
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    return f"rc={proc.returncode}\n{proc.stdout}"
+
+
+def test_bench_goals_score_the_default_paths_and_report_opt_in_paths(tmp_path: Path):
+    """The goals' scope (budget.json "goals"): a default path over its goal is "not met" by
+    the build, an opt-in path is reported outside the scope, whatever it costs; the goals are
+    reported, not enforced, but a path in neither list, or a goal nothing measures, fails."""
+    runs = {"qs_step:nominal": 1500, "qs_step:busy": 2100, "qs_step:substepped": 9000}
+    limits = {"qs_step": 9000} | runs
+    goals = {
+        "instructions": {"qs_step:nominal": 2000, "qs_step:busy": 2000},
+        "opt_in_paths": {"qs_step:substepped": "sub-steps"},
+    }
+    budget = {"goals": goals, "instructions_max_lto": limits, "instructions_max": limits}
+    out = _bench(tmp_path, runs, budget, "instructions_max_lto")
+    assert out.startswith("rc=0") and "BENCH PASS (instructions_max_lto)" in out, out
+    assert "goal not met by the flight build (not enforced): qs_step:busy: max 2100" in out
+    assert "qs_step:nominal: max" not in out, out
+    assert "outside the goals' scope: qs_step:substepped: max 9000 (sub-steps)" in out, out
+    assert "goals (2 rows: every path of the default configuration): 1 not met by the flight" in out
+    # the separately compiled build is scored against the same goals, saying they are the
+    # flight build's
+    out = _bench(tmp_path, runs, budget, "instructions_max")
+    assert "goal not met by separate compilation (goals: the flight build's)" in out, out
+    # all within: met
+    budget["goals"]["instructions"]["qs_step:busy"] = 2100
+    out = _bench(tmp_path, runs, budget, "instructions_max_lto")
+    assert "goals (2 rows: every path of the default configuration): met by the flight" in out
+    # a path in neither list fails, and so does a goal of a path that is not measured
+    del budget["goals"]["opt_in_paths"]["qs_step:substepped"]
+    budget["goals"]["instructions"]["qs_step:gone"] = 2000
+    out = _bench(tmp_path, runs, budget, "instructions_max_lto")
+    assert out.startswith("rc=1") and "BENCH FAIL (instructions_max_lto)" in out, out
+    assert "FAIL: goals: qs_step:substepped: no goal entry and not an opt-in path" in out, out
+    assert "FAIL: goals: qs_step:gone: in goals but not measured" in out, out
+
+
+def test_flash_goal_scores_the_flight_images_of_the_flight_build():
+    """size_report.image_verdict: the flash goal scores the listed flight images; linked
+    separately an image that misses says the goal is the flight build's, and an image with the
+    diagnostic texts is reported outside the scope, within or over the goal."""
+    spec = importlib.util.spec_from_file_location(
+        "size_report", STACK_REPORT.parent / "size_report.py"
+    )
+    assert spec is not None and spec.loader is not None
+    size_report = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(size_report)
+    budget = {"goals": {"flash_bytes": 100, "flight_images": ["side_flight"]}}
+    verdict = size_report.image_verdict
+    assert verdict("side_flight_lto", 100, 100, budget) == ": met"
+    assert verdict("side_flight_lto", 101, 100, budget) == ": not met"
+    assert verdict("side_flight", 99, 100, budget) == ": met"
+    assert verdict("side_flight", 101, 100, budget) == (
+        ": not met by separate compilation (goal: the flight build's)"
+    )
+    assert verdict("side_lto", 101, 100, budget) == ": over it, outside its scope: diagnostic texts"
+    assert verdict("side", 50, 100, budget) == ": within it, outside its scope: diagnostic texts"

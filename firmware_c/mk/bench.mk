@@ -10,7 +10,9 @@
 #                instructions between calls of bench_mark(), and print a table per build
 #                (tools/bench_report.py); fails if a maximum exceeds budget.json
 #                ("instructions_max_lto" for the flight build, "instructions_max" for the
-#                separate one)
+#                separate one) or if a measured path of the step is in neither the goals
+#                nor the opt-in paths ("goals"; reported, not enforced: docs/firmware.md
+#                "Goals and their scope")
 #   bench-build  build without running
 #   bench-lto    the flight build's half of bench alone
 

@@ -11,7 +11,8 @@
 #          dynamic stack, recursion, indirect calls or unknown callees; also the flash of each
 #          side's image alone (size_onboard.elf, size_master.elf: only that side's public
 #          functions kept; size_*_flight.elf: without the diagnostic texts), reported against
-#          the goal.  The flight build (firmware compiled and linked with -flto, qs_common.mk)
+#          the goal (which scores the flight images of the flight build: "goals" /
+#          "flight_images").  The flight build (firmware compiled and linked with -flto, qs_common.mk)
 #          is linked the same way (size_*_lto.elf, each in its own directory: -save-temps
 #          keeps the link-time unit's .su and .ci, written by -fstack-usage and
 #          -fcallgraph-info=su at link time), and reported beside it: each side's image

@@ -16,8 +16,13 @@ BUDGET_JSON[KEY] (default "instructions_max"; make -C firmware_c bench checks th
 build, linked with -flto, against "instructions_max_lto" and the separately compiled one
 against "instructions_max"), if a measured row has no budget entry or a budget entry no
 measured row (a new, renamed or vanished path must not pass unchecked), if the counting
-self-test (a known 10-instruction call) is off, or if the outputs are inconsistent.  "goals"
-/ "instructions" are reported but not enforced.  TITLE names the build in the heading.  With
+self-test (a known 10-instruction call) is off, or if the outputs are inconsistent.  The
+goals, "goals" / "instructions", are reported but not enforced; their scope ("goals" /
+"_scope") is every path of the default configuration in the flight build, and the paths of
+opt-in configurations ("goals" / "opt_in_paths", each with the reason it is outside) are
+reported with their cost.  Every measured path of a function that has a goal must be in one
+of the two, else the report fails (a new path must not fall outside the goals unnoticed).
+A last line sums the goals up for the build.  TITLE names the build in the heading.  With
 QS_UPDATE_BUDGET=1 in the environment (make -C firmware_c budget-update) the measured
 maxima are written to BUDGET_JSON[KEY] instead of being checked.
 Python 3 standard library only.
@@ -55,6 +60,9 @@ def main(argv: list[str]) -> int:
         return 1
     measured: dict[str, int] = {}
     goals: dict[str, int] = budget.get("goals", {}).get("instructions", {})
+    opt_in: dict[str, str] = budget.get("goals", {}).get("opt_in_paths", {})
+    # the goals are the flight build's (-flto); separate compilation is measured against them
+    flight = budget_key.endswith("_lto")
 
     if "END" not in guest:
         print("bench: FAIL: the bench program did not finish; its output ends with:")
@@ -107,6 +115,8 @@ def main(argv: list[str]) -> int:
     funcs = [f for f in PRIMARY if f in by_func] + sorted(f for f in by_func if f not in PRIMARY)
     over: list[str] = []
     over_goal: list[str] = []
+    outside: list[str] = []
+    unscoped: list[str] = []  # the goals' scope broken: a path in neither list, a stale goal
     for f in funcs:
         rows = [(f, by_func[f])]
         subs = sorted(lab for lab in by_label if lab.startswith(f + ":"))
@@ -122,7 +132,7 @@ def main(argv: list[str]) -> int:
             print(
                 f"{name:<34} {len(vals):>6} {min(vals):>7} {int(statistics.median(vals)):>7} "
                 f"{mx:>7} {statistics.fmean(vals):>9.1f} {lim if lim is not None else '-':>7} "
-                f"{goal if goal is not None else '-':>6}"
+                f"{goal if goal is not None else 'opt-in' if name in opt_in else '-':>6}"
             )
             if lim is None:
                 if not update:  # a new or renamed path must get its own budget
@@ -131,18 +141,35 @@ def main(argv: list[str]) -> int:
                 over.append(f"{name}: max {mx} > budget {lim}")
             if goal is not None and mx > goal:
                 over_goal.append(f"{name}: max {mx} > goal {goal}")
+            if name in opt_in:
+                outside.append(f"{name}: max {mx} ({opt_in[name]})")
+            elif goal is None and ":" in name and any(g.startswith(f + ":") for g in goals):
+                unscoped.append(f"{name}: no goal entry and not an opt-in path")
     for key in limits:
         if key not in measured and not update:  # a budget that checks nothing any more
             over.append(f"{key}: budgeted but not measured")
+    for key in [*goals, *opt_in]:
+        if key not in measured:  # a goal that scores nothing any more
+            unscoped.append(f"{key}: in goals but not measured")
     if update:
         budget[budget_key] = measured
         budget_path.write_text(json.dumps(budget, indent=2) + "\n")
         print(f"bench: {budget_path}: {budget_key} set to the measured maxima")
+    build = "the flight build" if flight else "separate compilation (goals: the flight build's)"
     for o in over_goal:
-        print(f"bench: goal not met (not enforced): {o}")
+        print(f"bench: goal not met by {build} (not enforced): {o}")
+    for o in outside:
+        print(f"bench: opt-in path, outside the goals' scope: {o}")
+    scored = sorted(name for name in goals if name in measured)
+    print(
+        f"bench: goals ({len(scored)} rows: every path of the default configuration): "
+        + (f"met by {build}" if not over_goal else f"{len(over_goal)} not met by {build}")
+    )
     for o in over:
         print(f"bench: OVER BUDGET: {o}")
-    if over:
+    for o in unscoped:
+        print(f"bench: FAIL: goals: {o}")
+    if over or unscoped:
         ok = False
     print(f"BENCH PASS ({budget_key})" if ok else f"BENCH FAIL ({budget_key})")
     return 0 if ok else 1

@@ -20,7 +20,8 @@ QS_UPDATE_BUDGET=1 in the environment the measured figures are written there ins
 With --image NAME the map is of one deployable image (e.g. the onboard side alone: only
 its public functions kept): one line with that image's firmware total (runtime + generated
 code) against the goal "goals" / "flash_bytes" -- the goal is per image: the two sides run on
-different computers -- and against its budget "flash_bytes" / NAME, which is enforced (an
+different computers; it scores the flight images "goals" / "flight_images" of the flight build
+(image_verdict) -- and against its budget "flash_bytes" / NAME, which is enforced (an
 image without a budget entry fails too).  The library members the firmware pulls in (newlib's
 memcpy and memset: GCC requires every environment, freestanding ones included, to provide
 memcpy, memmove, memset and memcmp, and emits calls to them for struct copies) are reported
@@ -41,6 +42,21 @@ SECTION_RE = re.compile(r"^ (\S+)(?:\s+0x([0-9a-fA-F]+)\s+0x([0-9a-fA-F]+)\s+(.*
 CONT_RE = re.compile(r"^\s+0x([0-9a-fA-F]+)\s+0x([0-9a-fA-F]+)\s+(.*\S)\s*$")
 MEMBER_RE = re.compile(r"^(\S+\.a)\(([^)]+)\)\s*$")
 KINDS = ("text", "rodata", "data", "bss")
+
+
+def image_verdict(name: str, flash_bytes: int, goal: int, budget: dict) -> str:
+    """The goal's verdict on image ``name``: the goal scores the flight images ("goals" /
+    "flight_images": the public functions a flight loop calls) of the flight build (images
+    named ``*_lto``, linked with -flto); separate compilation is measured against it, saying
+    so, and the images with the optional diagnostic texts are reported outside its scope."""
+    within = flash_bytes <= goal
+    if name.removesuffix("_lto") not in budget.get("goals", {}).get("flight_images", []):
+        return f": {'within' if within else 'over'} it, outside its scope: diagnostic texts"
+    if within:
+        return ": met"
+    if name.endswith("_lto"):
+        return ": not met"
+    return ": not met by separate compilation (goal: the flight build's)"
 
 
 def classify(sec: str) -> str | None:
@@ -179,7 +195,7 @@ def main(argv: list[str]) -> int:
         kept = ", ".join(sorted(n.removesuffix(".o") for n, v in rows.items() if flash(v)))
         if all(".ltrans" in n for n in rows):
             kept = f"one link-time unit ({kept}: -flto, the generated code inlined)"
-        verdict = "" if goal is None else (": met" if flash(image) <= goal else ": not met")
+        verdict = "" if goal is None else image_verdict(args.image, flash(image), goal, budget)
         libs = sorted(
             (owner.split("(")[-1].rstrip(")").removeprefix("lib_a-").removesuffix(".o"), flash(v))
             for owner, (v, _ref) in lib_rows.items()
