@@ -278,6 +278,20 @@ _GRAD_SUM = Arg("grad_phi_sum", 3, 1, "m/s", "(11)", "sum of grad phi_o so far")
 _HESS_SUM = Arg("hess_sum", 3, 3, "1/s", "(13)", "sum of the Hessians so far")
 _HESS_DOT_SUM = Arg("hess_dot_sum", 3, 3, "1/s^2", "(14)", "sum of dH/dt along pdot so far")
 _VP_OBSTACLE_ACC_IN = (_VP_P, _OBSTACLE_COLUMN, _PHI_SUM, _GRAD_SUM, _HESS_SUM)
+# The Hessian is symmetric (each obstacle's H = a n n' + b I, and so their sum): the pieces
+# the runtime chains carry its lower triangle only, which saves the three duplicate sums per
+# obstacle.  Column-major lower triangle: H00, H10, H20, H11, H21, H22.
+HESS_PACKED_INDEX = ((0, 0), (1, 0), (2, 0), (1, 1), (2, 1), (2, 2))
+"""(row, column) of the Hessian's entries in the packed ``hess_sum`` / ``hess`` inputs."""
+_HESS_SUM_PACKED = Arg(
+    "hess_sum",
+    len(HESS_PACKED_INDEX),
+    1,
+    "1/s",
+    "(13)",
+    "sum of the Hessians so far, symmetric: its lower triangle H00, H10, H20, H11, H21, H22",
+)
+_VP_OBSTACLE_SUPPORT_IN = (_VP_P, _OBSTACLE_COLUMN, _PHI_SUM, _GRAD_SUM, _HESS_SUM_PACKED)
 _VP_OBSTACLE_OUT = (
     Arg("phi_sum", 1, 1, "m^2/s", "(11)", "phi_sum + phi_o (+inf inside r_in)"),
     Arg("grad_phi_sum", 3, 1, "m/s", "(11)", "grad_phi_sum + grad phi_o (NaN inside r_in)"),
@@ -292,11 +306,16 @@ _VP_OBSTACLE_SUPPORT_OUT = tuple(
         (
             "phi_sum + phi_o",
             "grad_phi_sum + grad phi_o",
-            _VP_OBSTACLE_OUT[2].doc,
+            "hess_sum + the Hessian of phi_o (lower triangle, as hess_sum)",
             "n = (p - p_o)/d (3), k_nn, k of dH/dt",
         ),
         strict=True,
     )
+)
+_VP_OBSTACLE_SUPPORT_OUT = (
+    *_VP_OBSTACLE_SUPPORT_OUT[0:2],
+    dataclasses.replace(_VP_OBSTACLE_SUPPORT_OUT[2], rows=len(HESS_PACKED_INDEX), cols=1),
+    _VP_OBSTACLE_SUPPORT_OUT[3],
 )
 _VP_PDOT = Arg("pdot", 3, 1, "m/s", "(14)", "VP velocity (qs_vp_velocity)")
 _HESS_DOT_PDOT_SUM = Arg(
@@ -326,7 +345,15 @@ _VP_DERIVATIVES_IN = (
     _VP_QBAR_DDOT,
     _VP_ETA,
     _VP_SUMMED_GRAD,
-    Arg("hess", 3, 3, "1/s", "(13)", "sum over obstacles of the Hessians"),
+    Arg(
+        "hess",
+        len(HESS_PACKED_INDEX),
+        1,
+        "1/s",
+        "(13)",
+        "sum over obstacles of the Hessians, symmetric: its lower triangle H00, H10, H20, "
+        "H11, H21, H22",
+    ),
     Arg("hess_dot_pdot", 3, 1, "m/s^3", "(14)", "sum over obstacles of (dH/dt) pdot"),
 )
 _VP_DERIVATIVES_OUT = (
@@ -369,6 +396,12 @@ def _build_vp_obstacle_active() -> casadi.Function:
     )
 
 
+def _packed(hess: casadi.SX | casadi.MX) -> casadi.SX | casadi.MX:
+    """The lower triangle of a symmetric 3 x 3 matrix as the packed column of
+    :data:`HESS_PACKED_INDEX`."""
+    return casadi.vertcat(*(hess[i, j] for i, j in HESS_PACKED_INDEX))
+
+
 def _obstacle_terms(name: str, outputs: tuple[Arg, ...], regions: bool) -> casadi.Function:
     """phi_o, its gradient and Hessian (13) of one obstacle added to the sums so far, and
     its ``rate_radial`` (14), from the radial scalars of the potential's formula branch.
@@ -378,9 +411,11 @@ def _obstacle_terms(name: str, outputs: tuple[Arg, ...], regions: bool) -> casad
     them (:func:`radial_assembly`), so the region selects run per scalar, not per output
     entry; without, the formula branch alone is translated (valid in the support only).
     Accumulating inside the function (a NULL sum reads as zero) keeps the per-obstacle terms
-    in registers instead of a caller's loop over stored terms.
+    in registers instead of a caller's loop over stored terms.  Without ``regions`` (the
+    runtime's piece) the Hessian sum is packed (:data:`HESS_PACKED_INDEX`).
     """
-    sx = [_sym(a) for a in _VP_OBSTACLE_ACC_IN]
+    inputs = _VP_OBSTACLE_ACC_IN if regions else _VP_OBSTACLE_SUPPORT_IN
+    sx = [_sym(a) for a in inputs]
     p, column, phi_sum, grad_sum, hess_sum = sx
     pot, mapping = _obstacle_mapping(p, column)
     scalars = to_casadi(list(pot.radial_scalars), mapping)
@@ -395,12 +430,13 @@ def _obstacle_terms(name: str, outputs: tuple[Arg, ...], regions: bool) -> casad
     grad_sx, hess_sx, radial_sx = (
         to_casadi_matrix(m, by_name) for m in (grad, hess, sp.Matrix([*n, k_nn, k]))
     )
+    hess_term = hess_sx if regions else _packed(hess_sx)
     return _function(
         name,
-        _VP_OBSTACLE_ACC_IN,
+        inputs,
         outputs,
         sx,
-        [phi_sum + phi, grad_sum + grad_sx, hess_sum + hess_sx, radial_sx],
+        [phi_sum + phi, grad_sum + grad_sx, hess_sum + hess_term, radial_sx],
     )
 
 
@@ -499,10 +535,15 @@ def _build_vp_free() -> casadi.Function:
 
 
 def _build_vp_derivatives() -> casadi.Function:
-    """(13), (14): pddot and pdddot from the summed potential derivatives."""
+    """(13), (14): pddot and pdddot from the summed potential derivatives (the Hessian
+    packed, :data:`HESS_PACKED_INDEX`)."""
     vp = virtual_point.build_virtual_point()
     sx = [_sym(a) for a in _VP_DERIVATIVES_IN]
-    base = _vp_bindings(vp, {a.name: v for a, v in zip(_VP_DERIVATIVES_IN, sx, strict=True)})
+    named = {a.name: v for a, v in zip(_VP_DERIVATIVES_IN, sx, strict=True)}
+    packed = named.pop("hess")
+    base = _vp_bindings(vp, named)
+    for k, (i, j) in enumerate(HESS_PACKED_INDEX):  # H is symmetric: both halves of a pair
+        base[vp.hess[i, j]] = base[vp.hess[j, i]] = packed[k]
     outs = [to_casadi_matrix(vp.pddot, base), to_casadi_matrix(vp.pdddot_rate, base)]
     return _function("qs_vp_derivatives", _VP_DERIVATIVES_IN, _VP_DERIVATIVES_OUT, sx, outs)
 
@@ -550,7 +591,7 @@ def _build_vp(n_obstacles: int) -> casadi.Function:
     hess_dot_pdot = chained_rate(casadi.MX.zeros(3, 1), radial, pdots)[:, last]
     hess_dots = chained_hess_dot(casadi.MX.zeros(3, 3), radial, pdots)
     hess_dot = hess_dots[:, 3 * last : 3 * n_obstacles]
-    pddot, pdddot = f_tail(qb, qbd, qbdd, et, grad, hess, hess_dot_pdot)
+    pddot, pdddot = f_tail(qb, qbd, qbdd, et, grad, _packed(hess), hess_dot_pdot)
     return casadi.Function(
         "qs_vp",
         mx,
@@ -863,7 +904,7 @@ def catalogue(n_obstacles: int = DEFAULT_OBSTACLES) -> list[FunctionSpec]:
             "gain > 0; qs_vp_obstacle_active: active 1, gap > 0), without region selects; "
             "not defined elsewhere.",
             "(11), (13)",
-            _VP_OBSTACLE_ACC_IN,
+            _VP_OBSTACLE_SUPPORT_IN,
             _VP_OBSTACLE_SUPPORT_OUT,
             _build_vp_obstacle_support,
             _sources("potential"),

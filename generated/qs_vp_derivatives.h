@@ -43,7 +43,7 @@ extern "C" {
  *   arg[2]  qbar_ddot      3x1   3      q units/s^2     (14)  its second derivative
  *   arg[3]  eta            1x1   1      m/s per q unit  (11)  velocity scale eta > 0
  *   arg[4]  grad_phi       3x1   3      m/s             (11)  sum over obstacles of grad phi_o
- *   arg[5]  hess           3x3   9      1/s             (13)  sum over obstacles of the Hessians
+ *   arg[5]  hess           6x1   6      1/s             (13)  sum over obstacles of the Hessians, symmetric: its lower triangle H00, H10, H20, H11, H21, H22
  *   arg[6]  hess_dot_pdot  3x1   3      m/s^3           (14)  sum over obstacles of (dH/dt) pdot
  *
  * Outputs: res[i] receives a dense, column-major array of numel reals (every entry
@@ -54,7 +54,7 @@ extern "C" {
  *
  * Work arrays: arg[] and res[] need QS_VP_DERIVATIVES_SZ_ARG and QS_VP_DERIVATIVES_SZ_RES pointers,
  * iw[] QS_VP_DERIVATIVES_SZ_IW casadi_ints and w[] QS_VP_DERIVATIVES_SZ_W reals; a size of 0 allows NULL.
- * Stack: 15 local double temporaries in the function body (qs_vp_derivatives adds a
+ * Stack: 12 local double temporaries in the function body (qs_vp_derivatives adds a
  * 3-real sink for NULL outputs); w[] is unused.
  * Memory: no dynamic allocation, no static mutable state; needs only libm.
  * Thread-safety: re-entrant; mem is ignored (pass 0); checkout/release/incref/decref
@@ -96,7 +96,7 @@ extern "C" {
 #define QS_VP_DERIVATIVES_ARG_GRAD_PHI            4  /* index of grad_phi in arg[] */
 #define QS_VP_DERIVATIVES_ARG_GRAD_PHI_NUMEL      3  /* 3x1 grad_phi */
 #define QS_VP_DERIVATIVES_ARG_HESS                5  /* index of hess in arg[] */
-#define QS_VP_DERIVATIVES_ARG_HESS_NUMEL          9  /* 3x3 hess */
+#define QS_VP_DERIVATIVES_ARG_HESS_NUMEL          6  /* 6x1 hess */
 #define QS_VP_DERIVATIVES_ARG_HESS_DOT_PDOT       6  /* index of hess_dot_pdot in arg[] */
 #define QS_VP_DERIVATIVES_ARG_HESS_DOT_PDOT_NUMEL 3  /* 3x1 hess_dot_pdot */
 #define QS_VP_DERIVATIVES_RES_PDDOT               0  /* index of pddot in res[] */

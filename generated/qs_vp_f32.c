@@ -530,8 +530,8 @@ static int casadi_f4(const float** arg, float** res, casadi_int* iw, float* w, i
   return 0;
 }
 
-/* qs_vp_derivatives:(qbar[3],qbar_dot[3],qbar_ddot[3],eta,grad_phi[3],hess[3x3],hess_dot_pdot[3])->(pddot[3],pdddot[3]) */
-static const float qs_zeros_casadi_f6[9] = {0};
+/* qs_vp_derivatives:(qbar[3],qbar_dot[3],qbar_ddot[3],eta,grad_phi[3],hess[6],hess_dot_pdot[3])->(pddot[3],pdddot[3]) */
+static const float qs_zeros_casadi_f6[6] = {0};
 
 static int casadi_f6(const float** arg, float** res, casadi_int* iw, float* w, int mem) {
   (void)iw;
@@ -550,7 +550,6 @@ static int casadi_f6(const float** arg, float** res, casadi_int* iw, float* w, i
   float* qs_out0 = res[0] ? res[0] : qs_sink;
   float* qs_out1 = res[1] ? res[1] : qs_sink;
   float a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
-  float a12, a13, a14;
   a00=qs_in1[0];
   a01=qs_in3[0];
   a00=(a00*a01);
@@ -565,73 +564,70 @@ static int casadi_f6(const float** arg, float** res, casadi_int* iw, float* w, i
   a04=(a04*a01);
   a05=qs_in4[1];
   a04=(a04-a05);
-  a05=qs_in5[3];
+  a05=qs_in5[1];
   a06=(a04*a05);
   a00=(a00-a06);
   a06=qs_in0[2];
   a06=(a06*a01);
   a07=qs_in4[2];
   a06=(a06-a07);
-  a07=qs_in5[6];
+  a07=qs_in5[2];
   a08=(a06*a07);
   a00=(a00-a08);
   qs_out0[0]=a00;
   a08=qs_in1[1];
   a08=(a08*a01);
-  a09=qs_in5[1];
-  a10=(a02*a09);
+  a09=(a02*a05);
+  a08=(a08-a09);
+  a09=qs_in5[3];
+  a10=(a04*a09);
   a08=(a08-a10);
   a10=qs_in5[4];
-  a11=(a04*a10);
+  a11=(a06*a10);
   a08=(a08-a11);
-  a11=qs_in5[7];
-  a12=(a06*a11);
-  a08=(a08-a12);
   qs_out0[1]=a08;
-  a12=qs_in1[2];
-  a12=(a12*a01);
-  a13=qs_in5[2];
-  a02=(a02*a13);
-  a12=(a12-a02);
-  a02=qs_in5[5];
-  a04=(a04*a02);
-  a12=(a12-a04);
-  a04=qs_in5[8];
+  a11=qs_in1[2];
+  a11=(a11*a01);
+  a02=(a02*a07);
+  a11=(a11-a02);
+  a04=(a04*a10);
+  a11=(a11-a04);
+  a04=qs_in5[5];
   a06=(a06*a04);
-  a12=(a12-a06);
-  qs_out0[2]=a12;
+  a11=(a11-a06);
+  qs_out0[2]=a11;
   a06=qs_in2[0];
   a06=(a06*a01);
-  a14=qs_in6[0];
-  a06=(a06-a14);
+  a02=qs_in6[0];
+  a06=(a06-a02);
   a03=(a00*a03);
   a06=(a06-a03);
-  a05=(a08*a05);
-  a06=(a06-a05);
-  a07=(a12*a07);
-  a06=(a06-a07);
+  a03=(a08*a05);
+  a06=(a06-a03);
+  a03=(a11*a07);
+  a06=(a06-a03);
   qs_out1[0]=a06;
   a06=qs_in2[1];
   a06=(a06*a01);
-  a07=qs_in6[1];
-  a06=(a06-a07);
-  a09=(a00*a09);
+  a03=qs_in6[1];
+  a06=(a06-a03);
+  a05=(a00*a05);
+  a06=(a06-a05);
+  a09=(a08*a09);
   a06=(a06-a09);
-  a10=(a08*a10);
-  a06=(a06-a10);
-  a11=(a12*a11);
-  a06=(a06-a11);
+  a09=(a11*a10);
+  a06=(a06-a09);
   qs_out1[1]=a06;
   a06=qs_in2[2];
   a06=(a06*a01);
   a01=qs_in6[2];
   a06=(a06-a01);
-  a00=(a00*a13);
+  a00=(a00*a07);
   a06=(a06-a00);
-  a08=(a08*a02);
+  a08=(a08*a10);
   a06=(a06-a08);
-  a12=(a12*a04);
-  a06=(a06-a12);
+  a11=(a11*a04);
+  a06=(a06-a11);
   qs_out1[2]=a06;
   return 0;
 }
@@ -783,7 +779,7 @@ static int casadi_f0(const float** arg, float** res, casadi_int* iw, float* w, i
   (void)mem;
   casadi_int i;
   float **res1=res+7, *rr, *w00=w+100, w01, *w02=w+103, *w03=w+106, w05, *w06=w+118, *w07=w+127, *w08=w+131, *w09=w+143, *w10=w+179;
-  float *w11=w+199, *w12=w+202, *w13=w+205, *w14=w+208, *w15=w+211, *w16=w+220;
+  float *w11=w+199, *w12=w+202, *w13=w+205, *w14=w+208, w15, w16, w17, w18, w19, *w20=w+211, *w21=w+217, *w22=w+220;
   const float **arg1=arg+6, *cs, *wr04;
   casadi_copy(arg[1], 3, w00);
   w01 = arg[4] ? arg[4][0] : 0;
@@ -814,7 +810,19 @@ static int casadi_f0(const float** arg, float** res, casadi_int* iw, float* w, i
   casadi_copy(w12, 3, res[0]);
   casadi_copy(arg[2], 3, w13);
   casadi_copy(arg[3], 3, w14);
-  for (rr=w15, cs=w09+27; cs!=w09+36; cs+=1) *rr++ = *cs;
+  for (rr=(&w05), cs=w09+27; cs!=w09+28; cs+=1) *rr++ = *cs;
+  for (rr=(&w15), cs=w09+28; cs!=w09+29; cs+=1) *rr++ = *cs;
+  for (rr=(&w16), cs=w09+29; cs!=w09+30; cs+=1) *rr++ = *cs;
+  for (rr=(&w17), cs=w09+31; cs!=w09+32; cs+=1) *rr++ = *cs;
+  for (rr=(&w18), cs=w09+32; cs!=w09+33; cs+=1) *rr++ = *cs;
+  for (rr=(&w19), cs=w09+35; cs!=w09+36; cs+=1) *rr++ = *cs;
+  rr=w20;
+  *rr++ = w05;
+  *rr++ = w15;
+  *rr++ = w16;
+  *rr++ = w17;
+  *rr++ = w18;
+  *rr++ = w19;
   for (i=0;i<4;++i) {
     casadi_copy(w12, 3, w08+ i*3);
   }
@@ -829,17 +837,18 @@ static int casadi_f0(const float** arg, float** res, casadi_int* iw, float* w, i
   arg1[2]=w14;
   arg1[3]=(&w01);
   arg1[4]=w11;
-  arg1[5]=w15;
+  arg1[5]=w20;
   arg1[6]=w02;
   res1[0]=w12;
-  res1[1]=w16;
+  res1[1]=w21;
   if (casadi_f6(arg1, res1, iw, w, 0)) return 1;
   casadi_copy(w12, 3, res[1]);
-  casadi_copy(w16, 3, res[2]);
+  casadi_copy(w21, 3, res[2]);
   casadi_copy(w11, 3, res[3]);
   for (rr=(&w01), cs=w07+3; cs!=w07+4; cs+=1) *rr++ = *cs;
   if (res[4]) res[4][0] = w01;
-  casadi_copy(w15, 9, res[5]);
+  for (rr=w22, cs=w09+27; cs!=w09+36; cs+=1) *rr++ = *cs;
+  casadi_copy(w22, 9, res[5]);
   arg1[0]=w06;
   arg1[1]=w10;
   arg1[2]=w08;
@@ -932,7 +941,7 @@ int qs_vp_f32_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, ca
   if (sz_arg) *sz_arg = 16;
   if (sz_res) *sz_res = 15;
   if (sz_iw) *sz_iw = 0;
-  if (sz_w) *sz_w = 223;
+  if (sz_w) *sz_w = 229;
   return 0;
 }
 
@@ -940,7 +949,7 @@ int qs_vp_f32_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_
   if (sz_arg) *sz_arg = 16*sizeof(const float*);
   if (sz_res) *sz_res = 15*sizeof(float*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
-  if (sz_w) *sz_w = 223*sizeof(float);
+  if (sz_w) *sz_w = 229*sizeof(float);
   return 0;
 }
 

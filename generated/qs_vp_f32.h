@@ -79,7 +79,7 @@ extern "C" {
 #define QS_VP_F32_SZ_ARG              16  /* length of arg[] */
 #define QS_VP_F32_SZ_RES              15  /* length of res[] */
 #define QS_VP_F32_SZ_IW               0  /* length of iw[] */
-#define QS_VP_F32_SZ_W                223  /* length of w[] */
+#define QS_VP_F32_SZ_W                229  /* length of w[] */
 #define QS_VP_F32_ARG_P               0  /* index of p in arg[] */
 #define QS_VP_F32_ARG_P_NUMEL         3  /* 3x1 p */
 #define QS_VP_F32_ARG_QBAR            1  /* index of qbar in arg[] */

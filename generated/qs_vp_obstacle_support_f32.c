@@ -43,7 +43,6 @@ extern "C" {
 #define casadi_s1 CASADI_PREFIX(s1)
 #define casadi_s2 CASADI_PREFIX(s2)
 #define casadi_s3 CASADI_PREFIX(s3)
-#define casadi_s4 CASADI_PREFIX(s4)
 #define casadi_sq CASADI_PREFIX(sq)
 
 static float casadi_sq(float x) { return x*x;}
@@ -60,11 +59,10 @@ int qs_vp_obstacle_support_f32_casadi_real_size(void) { return (int) sizeof(floa
 static const casadi_int casadi_s0[3] = {3, 1, 1};
 static const casadi_int casadi_s1[3] = {6, 1, 1};
 static const casadi_int casadi_s2[3] = {1, 1, 1};
-static const casadi_int casadi_s3[3] = {3, 3, 1};
-static const casadi_int casadi_s4[3] = {5, 1, 1};
+static const casadi_int casadi_s3[3] = {5, 1, 1};
 
-/* qs_vp_obstacle_support_f32:(p[3],obstacle[6],phi_sum,grad_phi_sum[3],hess_sum[3x3])->(phi_sum,grad_phi_sum[3],hess_sum[3x3],rate_radial[5]) */
-static const float qs_zeros_casadi_f0[9] = {0};
+/* qs_vp_obstacle_support_f32:(p[3],obstacle[6],phi_sum,grad_phi_sum[3],hess_sum[6])->(phi_sum,grad_phi_sum[3],hess_sum[6],rate_radial[5]) */
+static const float qs_zeros_casadi_f0[6] = {0};
 
 #if defined(__GNUC__)
 static inline __attribute__((always_inline)) int qs_body_casadi_f0(const float* qs_in0, const float* qs_in1, const float* qs_in2, const float* qs_in3, const float* qs_in4, float* qs_out0, float* qs_out1, float* qs_out2, float* qs_out3);
@@ -159,31 +157,22 @@ static inline int qs_body_casadi_f0(const float* qs_in0, const float* qs_in1, co
   a00=(a00+a10);
   qs_out2[2]=a00;
   a00=qs_in4[3];
-  a00=(a00+a12);
+  a10=casadi_sq(a05);
+  a10=(a14*a10);
+  a10=(a09+a10);
+  a00=(a00+a10);
   qs_out2[3]=a00;
   a00=qs_in4[4];
-  a12=casadi_sq(a05);
-  a12=(a14*a12);
-  a12=(a09+a12);
-  a00=(a00+a12);
+  a10=(a05*a06);
+  a10=(a10*a14);
+  a00=(a00+a10);
   qs_out2[4]=a00;
   a00=qs_in4[5];
-  a12=(a05*a06);
-  a12=(a12*a14);
-  a00=(a00+a12);
-  qs_out2[5]=a00;
-  a00=qs_in4[6];
-  a00=(a00+a10);
-  qs_out2[6]=a00;
-  a00=qs_in4[7];
-  a00=(a00+a12);
-  qs_out2[7]=a00;
-  a00=qs_in4[8];
-  a12=casadi_sq(a06);
-  a12=(a14*a12);
-  a09=(a09+a12);
+  a10=casadi_sq(a06);
+  a10=(a14*a10);
+  a09=(a09+a10);
   a00=(a00+a09);
-  qs_out2[8]=a00;
+  qs_out2[5]=a00;
   qs_out3[0]=a03;
   qs_out3[1]=a05;
   qs_out3[2]=a06;
@@ -219,7 +208,7 @@ static int casadi_f0(const float** arg, float** res, casadi_int* iw, float* w, i
   (void)mem;
   /* NULL input = zeros, NULL output = not written (CasADi's convention); NULL */
   /* outputs share one sink: the statements write outputs, never read them. */
-  float qs_sink[9];
+  float qs_sink[6];
   return qs_body_casadi_f0(arg[0] ? arg[0] : qs_zeros_casadi_f0, arg[1] ? arg[1] : qs_zeros_casadi_f0, arg[2] ? arg[2] : qs_zeros_casadi_f0, arg[3] ? arg[3] : qs_zeros_casadi_f0, arg[4] ? arg[4] : qs_zeros_casadi_f0, res[0] ? res[0] : qs_sink, res[1] ? res[1] : qs_sink, res[2] ? res[2] : qs_sink, res[3] ? res[3] : qs_sink);
 }
 
@@ -278,7 +267,7 @@ const casadi_int* qs_vp_obstacle_support_f32_sparsity_in(casadi_int i) {
     case 1: return casadi_s1;
     case 2: return casadi_s2;
     case 3: return casadi_s0;
-    case 4: return casadi_s3;
+    case 4: return casadi_s1;
     default: return 0;
   }
 }
@@ -287,8 +276,8 @@ const casadi_int* qs_vp_obstacle_support_f32_sparsity_out(casadi_int i) {
   switch (i) {
     case 0: return casadi_s2;
     case 1: return casadi_s0;
-    case 2: return casadi_s3;
-    case 3: return casadi_s4;
+    case 2: return casadi_s1;
+    case 3: return casadi_s3;
     default: return 0;
   }
 }

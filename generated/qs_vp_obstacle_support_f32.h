@@ -40,20 +40,20 @@ extern "C" {
  *   arg[1]  obstacle      6x1   6      m, m, m, m, m, m^2/s  (11)  p_o (3), r_in, r_out, gain (as qs_vp)
  *   arg[2]  phi_sum       1x1   1      m^2/s                 (11)  sum of phi_o over the obstacles so far
  *   arg[3]  grad_phi_sum  3x1   3      m/s                   (11)  sum of grad phi_o so far
- *   arg[4]  hess_sum      3x3   9      1/s                   (13)  sum of the Hessians so far
+ *   arg[4]  hess_sum      6x1   6      1/s                   (13)  sum of the Hessians so far, symmetric: its lower triangle H00, H10, H20, H11, H21, H22
  *
  * Outputs: res[i] receives a dense, column-major array of numel reals (every entry
  * is written, structural zeros included); a NULL res[i] is skipped.
  *           name          size  numel  units                      eq.   meaning
  *   res[0]  phi_sum       1x1   1      m^2/s                      (11)  phi_sum + phi_o
  *   res[1]  grad_phi_sum  3x1   3      m/s                        (11)  grad_phi_sum + grad phi_o
- *   res[2]  hess_sum      3x3   9      1/s                        (13)  hess_sum + the Hessian of phi_o
+ *   res[2]  hess_sum      6x1   6      1/s                        (13)  hess_sum + the Hessian of phi_o (lower triangle, as hess_sum)
  *   res[3]  rate_radial   5x1   5      -, -, -, 1/(m s), 1/(m s)  (14)  n = (p - p_o)/d (3), k_nn, k of dH/dt
  *
  * Work arrays: arg[] and res[] need QS_VP_OBSTACLE_SUPPORT_F32_SZ_ARG and QS_VP_OBSTACLE_SUPPORT_F32_SZ_RES pointers,
  * iw[] QS_VP_OBSTACLE_SUPPORT_F32_SZ_IW casadi_ints and w[] QS_VP_OBSTACLE_SUPPORT_F32_SZ_W reals; a size of 0 allows NULL.
  * Stack: 17 local float temporaries in the function body (qs_vp_obstacle_support_f32
- * adds a 9-real sink for NULL outputs); w[] is unused.
+ * adds a 6-real sink for NULL outputs); w[] is unused.
  * Memory: no dynamic allocation, no static mutable state; needs only libm.
  * Thread-safety: re-entrant; mem is ignored (pass 0); checkout/release/incref/decref
  * are no-ops kept for CasADi compatibility.
@@ -92,13 +92,13 @@ extern "C" {
 #define QS_VP_OBSTACLE_SUPPORT_F32_ARG_GRAD_PHI_SUM       3  /* index of grad_phi_sum in arg[] */
 #define QS_VP_OBSTACLE_SUPPORT_F32_ARG_GRAD_PHI_SUM_NUMEL 3  /* 3x1 grad_phi_sum */
 #define QS_VP_OBSTACLE_SUPPORT_F32_ARG_HESS_SUM           4  /* index of hess_sum in arg[] */
-#define QS_VP_OBSTACLE_SUPPORT_F32_ARG_HESS_SUM_NUMEL     9  /* 3x3 hess_sum */
+#define QS_VP_OBSTACLE_SUPPORT_F32_ARG_HESS_SUM_NUMEL     6  /* 6x1 hess_sum */
 #define QS_VP_OBSTACLE_SUPPORT_F32_RES_PHI_SUM            0  /* index of phi_sum in res[] */
 #define QS_VP_OBSTACLE_SUPPORT_F32_RES_PHI_SUM_NUMEL      1  /* 1x1 phi_sum */
 #define QS_VP_OBSTACLE_SUPPORT_F32_RES_GRAD_PHI_SUM       1  /* index of grad_phi_sum in res[] */
 #define QS_VP_OBSTACLE_SUPPORT_F32_RES_GRAD_PHI_SUM_NUMEL 3  /* 3x1 grad_phi_sum */
 #define QS_VP_OBSTACLE_SUPPORT_F32_RES_HESS_SUM           2  /* index of hess_sum in res[] */
-#define QS_VP_OBSTACLE_SUPPORT_F32_RES_HESS_SUM_NUMEL     9  /* 3x3 hess_sum */
+#define QS_VP_OBSTACLE_SUPPORT_F32_RES_HESS_SUM_NUMEL     6  /* 6x1 hess_sum */
 #define QS_VP_OBSTACLE_SUPPORT_F32_RES_RATE_RADIAL        3  /* index of rate_radial in res[] */
 #define QS_VP_OBSTACLE_SUPPORT_F32_RES_RATE_RADIAL_NUMEL  5  /* 5x1 rate_radial */
 

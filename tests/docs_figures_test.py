@@ -28,6 +28,10 @@ INSTRUCTION_ROWS = {
     "nominal (VP outside every `r_out`)": ("qs_onboard_step:nominal", "qs_onboard_step"),
     "VP inside one obstacle's `r_out`": ("qs_onboard_step:near_obstacle", "qs_onboard_step"),
     "VP inside two obstacles' `r_out`": ("qs_onboard_step:near_two_obstacles", "qs_onboard_step"),
+    "provisional move within rounding of `r_in` (recorded": (
+        "qs_onboard_step:rounding_guard",
+        "qs_onboard_step",
+    ),
     "three overlapping active obstacles": ("qs_onboard_step:three_obstacles", "qs_onboard_step"),
     "four overlapping active obstacles": ("qs_onboard_step:four_obstacles", "qs_onboard_step"),
     "provisional move within rounding of `r_in` (item 5's rounding guard), one active": (
@@ -44,7 +48,10 @@ INSTRUCTION_ROWS = {
         "qs_onboard_step:four_obstacles_refused",
         "qs_onboard_step",
     ),
-    "sub-stepped near `r_in`": ("qs_onboard_step:substepped", "qs_onboard_step"),
+    "sub-stepping configuration (`vp_max_substeps = 8`, opt-in)": (
+        "qs_onboard_step:substepped",
+        "qs_onboard_step",
+    ),
     "worst case: 4 overlapping obstacles, 16 sub-steps": (
         "qs_onboard_step:four_obstacles_substepped",
         "qs_onboard_step",

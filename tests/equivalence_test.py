@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 import scipy.linalg
 import sympy as sp
+from quadstep.codegen.catalogue import HESS_PACKED_INDEX
 from quadstep.symbolic import (
     backstepping,
     conditions,
@@ -475,7 +476,8 @@ def _vp_by_pieces(library, inp, suffix=""):
     # Sums in the precision of the C code (the runtime's qs_real).
     dt = np.float32 if suffix else np.float64
     phi, grad = np.zeros(n, dt), np.zeros((n, 3), dt)
-    hess, hdp = np.zeros((n, 3, 3), dt), np.zeros((n, 3), dt)
+    # the Hessian sums packed as the pieces take them (lower triangle, HESS_PACKED_INDEX)
+    hess, hdp = np.zeros((n, len(HESS_PACKED_INDEX)), dt), np.zeros((n, 3), dt)
     radial: dict[int, np.ndarray] = {}
     with np.errstate(all="ignore"):
         for j in range(n_obs):
@@ -524,7 +526,15 @@ def _vp_by_pieces(library, inp, suffix=""):
         )
         for full, part in zip((pdot, pddot, pdddot), free_out, strict=True):
             full[free] = part
-    return _flat([pdot, pddot, pdddot, grad, phi[:, None], hess])
+    return _flat([pdot, pddot, pdddot, grad, phi[:, None], _unpacked(hess)])
+
+
+def _unpacked(packed: np.ndarray) -> np.ndarray:
+    """The symmetric (n, 3, 3) Hessians of packed lower triangles (HESS_PACKED_INDEX)."""
+    full = np.zeros((len(packed), 3, 3), packed.dtype)
+    for k, (i, j) in enumerate(HESS_PACKED_INDEX):
+        full[:, i, j] = full[:, j, i] = packed[:, k]
+    return full
 
 
 def test_vp_pieces_match_independent_numpy(library):
@@ -659,14 +669,21 @@ def test_vp_obstacle_support_is_qs_vp_obstacle_in_the_support(library, suffix):
     )
     support = (active == 1) & (gap > 0)
     assert 0.5 < support.mean() < 0.95  # both edges are crossed
+    hess_sum = rng.normal(size=(n, 3, 3))
+    hess_sum = hess_sum + hess_sum.transpose(0, 2, 1)  # running sums of Hessians: symmetric
     sums = {
         "phi_sum": rng.normal(size=n),
         "grad_phi_sum": rng.normal(size=(n, 3)),
-        "hess_sum": rng.normal(size=(n, 3, 3)),
+        "hess_sum": hess_sum,
     }
     inside = {k: v[support] for k, v in {**args, **sums}.items()}
-    whole = _c_batch(library, "qs_vp_obstacle" + suffix, inside)
-    pieces = _c_batch(library, "qs_vp_obstacle_support" + suffix, inside)
+    whole = list(_c_batch(library, "qs_vp_obstacle" + suffix, inside))
+    # the support's piece takes and gives the Hessian sum packed (its lower triangle)
+    rows, cols = np.array(HESS_PACKED_INDEX).T
+    packed = {**inside, "hess_sum": inside["hess_sum"][:, rows, cols]}
+    pieces = list(_c_batch(library, "qs_vp_obstacle_support" + suffix, packed))
+    pieces[2] = _unpacked(np.asarray(pieces[2]).reshape(len(pieces[2]), -1))
+    whole[2] = np.asarray(whole[2]).reshape(len(whole[2]), 3, 3)
     for w, g in zip(whole, pieces, strict=True):
         w, g = np.asarray(w).reshape(len(w), -1), np.asarray(g).reshape(len(g), -1)
         # Within ulps of r_in, sigma can round to 1 with gap > 0: +inf or NaN in both.

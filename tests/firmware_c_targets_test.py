@@ -82,9 +82,21 @@ def test_pil_host_and_cortex_m4_bit_identical():
         "lambda_floor",
         "fault",
         "command_limited",
+        "vp_limited",  # item 5's limit: the default configuration near an obstacle
+        "vp_substepped",
+        "vp_provisional",  # item 5's rounding guard
     }
     assert all(int(v) > 0 for v in counts.values()), counts
     assert "nan_in_onboard_outputs 0" in out, _tail(out)
+
+
+def test_pil_vectors_are_what_the_runtime_records_now():
+    """make pil-record-check: the committed stream pil/vectors.c is the closed loop of the
+    runtime as it is (recorded again on the host, compared byte for byte but for the
+    compiler's version in the banner), so the PIL compares the paths the code takes now."""
+    rc, out = _make("pil-record-check")
+    assert rc == 0, _tail(out)
+    assert "PIL RECORD CHECK PASS: pil/vectors.c, .h up to date" in out, _tail(out)
 
 
 def test_bench_instruction_counts_within_budget():

@@ -17,7 +17,10 @@
  * Labels: the function name, and for qs_onboard_step a path suffix (":nominal" with the VP
  * outside every obstacle's influence (phi = 0: no per-obstacle terms are evaluated),
  * ":near_obstacle" inside one obstacle's r_out (phi > 0), ":near_two_obstacles" inside two,
- * ":substepped" when the VP step was split,
+ * ":rounding_guard" for a step that leaves item 5's provisional move pending (or refuses
+ * one: the stream's scenario with vp_step_fraction = 1 - 1e-5), all of the default
+ * configuration (vp_max_substeps = 1), and ":substepped" for every step of the opt-in
+ * sub-stepping configuration (vp_max_substeps = 8), split or not,
  * ":fault" for the safe-command path; after the stream, synthetic steps of
  * bench_overlapping: ":three_obstacles" and ":four_obstacles" (3 or 4 active, the VP step
  * limited, not split: vp_max_substeps = 1), ":near_obstacle_guard",
@@ -147,9 +150,9 @@ static int takes_rounding_guard(const qs_onboard_t* s, const qs_real p[3]) {
 /* Steps the recorded stream does not reach: n_active (3 or 4) overlapping influence
  * regions, the VP a few cm from every r_in, a command pushing towards one obstacle, and
  * vp_max_substeps = max_substeps (1: the VP step is limited, never split; QS_VP_MAX_SUBSTEPS:
- * the synthetic worst case).  step_fraction > 0 replaces vp_step_fraction (0.99999 puts the
- * whole influence region inside the band where every move takes item 5's rounding guard).  The
- * configuration is the stream's last accepted one otherwise; origin_x shifts the VP and the
+ * the synthetic worst case).  vp_step_fraction is step_fraction where that is > 0 (0.99999 puts
+ * the whole influence region inside the band where every move takes item 5's rounding guard),
+ * else the default 0.25.  The rest of the configuration is the stream's last accepted one; origin_x shifts the VP and the
  * obstacles along x (far from the origin the rounding bound B grows with ulp(p)).  Labels:
  * name for the steps that were not split, name_substepped for those that were, name_guard
  * for those that took the rounding guard (and were not split), name_inner for those that
@@ -182,7 +185,7 @@ static void bench_overlapping(const qs_onboard_config_t* base, int n_active, int
     c.obstacles[j].gain = (j < n_active) ? (qs_real)1.0 : (qs_real)0.0;
   }
   c.vp_max_substeps = max_substeps;
-  if (step_fraction > (qs_real)0) c.vp_step_fraction = step_fraction;
+  c.vp_step_fraction = (step_fraction > (qs_real)0) ? step_fraction : (qs_real)0.25;
   if (qs_onboard_init(&s, &c, P, zero, R) != QS_OK) {
     fputs("error: an overlapping-obstacle bench configuration was refused\n", stdout);
     return;
@@ -190,6 +193,9 @@ static void bench_overlapping(const qs_onboard_config_t* base, int n_active, int
   (void)qs_onboard_on_command(&s, q, 1u, 0);
   (void)qs_onboard_set_period(&s, (qs_real)0.005); /* a fixed-rate loop (the steps' dt) */
   for (int k = 0; k < steps; k++) {
+    /* a fresh command before every step, as from a link at the control rate: the step
+       reads it from the mailbox (the dearer path of item 1) */
+    (void)qs_onboard_on_command(&s, q, 2u + (uint64_t)k, s.time);
     const int guard = takes_rounding_guard(&s, s.p);
     const qs_real gain = s.obstacle_table[5];
     const int poison = name_refused && s.vp_pending;
@@ -269,9 +275,13 @@ int main(void) {
         reals_from(p + 6, R, 9);
         dt = (qs_real)pil_f(p[15]);
         BRACKET(st = qs_onboard_step(&onboard, x, xdot, R, dt, &out));
-        label("qs_onboard_step", (out.flags & QS_FLAG_FAULT)           ? ":fault"
-                                 : (out.flags & QS_FLAG_VP_SUBSTEPPED) ? ":substepped"
-                                 : !(out.phi > (qs_real)0)             ? ":nominal"
+        /* the opt-in sub-stepping configuration's steps, split or not, apart from the
+           default configuration's (vp_max_substeps = 1) */
+        label("qs_onboard_step", (out.flags & QS_FLAG_FAULT)        ? ":fault"
+                                 : (onboard.cfg.vp_max_substeps > 1) ? ":substepped"
+                                 : (onboard.vp_pending || (out.flags & QS_FLAG_VP_MOVE_REFUSED))
+                                     ? ":rounding_guard"
+                                 : !(out.phi > (qs_real)0)                ? ":nominal"
                                  : (influencing(&onboard.cfg, out.p) > 1) ? ":near_two_obstacles"
                                                                           : ":near_obstacle");
         break;

@@ -33,7 +33,7 @@
  * runtime calls the generated functions through their _direct entry points (one pointer per
  * argument: no pointer or work arrays); the obstacle sums, the VP evaluation and the step's
  * working copy of the state are not on the stack: they live in the caller-owned qs_onboard_t
- * (its `work` member: scratch without meaning between calls, 328 B of the 976 B of
+ * (its `work` member: scratch without meaning between calls, 304 B of the 936 B of
  * qs_onboard_t on the Cortex-M4F).
  *
  * Include path: include/ for this header; the runtime's sources also need generated/, as
@@ -235,11 +235,16 @@ typedef struct {
  *  rate_radial output (checked against the generated header). */
 #define QS_RATE_RADIAL_NUMEL 5
 
+/** Length of the summed Hessian as qs_vp_obstacle_support and qs_vp_derivatives take it:
+ *  symmetric, its lower triangle H00, H10, H20, H11, H21, H22 (checked against the generated
+ *  headers). */
+#define QS_HESS_PACKED_NUMEL 6
+
 /** Running sums of the obstacle terms of (11), (13) (qs_vp_obstacle_support's accumulators). */
 typedef struct {
-  qs_real phi;         /* m^2/s */
-  qs_real grad_phi[3]; /* m/s */
-  qs_real hess[9];     /* 1/s, column-major */
+  qs_real phi;                        /* m^2/s */
+  qs_real grad_phi[3];                /* m/s */
+  qs_real hess[QS_HESS_PACKED_NUMEL]; /* 1/s, the lower triangle (QS_HESS_PACKED_NUMEL) */
 } qs_vp_term_sums_t;
 
 /** The sums of one VP evaluation over the active obstacles, in two buffers each: every
@@ -317,7 +322,7 @@ typedef struct {
    * qs_onboard_on_command, else 0: reported by every step that uses cmd_q. */
   uint32_t cmd_limited;
   /* All zero (init's memset), never written: the sums the first active obstacle of a VP
-   * evaluation starts from (a constant in flash would cost its 52 bytes there). */
+   * evaluation starts from (a constant in flash would cost its 40 bytes there). */
   qs_vp_term_sums_t zero_terms;
   qs_onboard_work_t work; /* scratch of init and step (no meaning between calls) */
 } qs_onboard_t;

@@ -5,6 +5,8 @@
 #                                   flight build (-flto) and separately compiled, and on the
 #                                   host; pass iff every board output is bit-identical to it
 #   make -C firmware_c pil-record   re-record pil/vectors.c (+ .h) with pil/record.c
+#   make -C firmware_c pil-record-check
+#                                   fail unless pil/vectors.c (+ .h) is what it records now
 #   make -C firmware_c bench        instructions per call on the emulated Cortex-M4 (TCG
 #                                   plugin bench/qs_icount.c), the flight build (-flto) and
 #                                   separate compilation; fails over budget.json
@@ -32,7 +34,7 @@ export RUNTIME_SRCS GEN_DIR GEN_F32_SRCS GEN_F64_SRCS INCLUDES WARN ARM_CFLAGS H
 QS_SUBMAKE = $(MAKE) --no-print-directory -f mk/qs_common.mk -f mk/pil.mk -f mk/bench.mk \
              -f mk/size.mk QS_IMPL=1
 
-QS_OWN_GOALS := pil pil-record pil-build bench bench-build bench-lto size qs-targets-clean
+QS_OWN_GOALS := pil pil-record pil-record-check pil-build bench bench-build bench-lto size qs-targets-clean
 .PHONY: $(QS_OWN_GOALS) budget-update
 
 # All of these goals given on one command line run in ONE sub-make (started by the first),

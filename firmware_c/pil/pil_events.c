@@ -170,11 +170,11 @@ const char* pil_event_name(uint32_t kind) {
 
 /* ---- categories --------------------------------------------------------------------- */
 
-const char* const pil_cat_names[PIL_CAT_COUNT] = {"near_r_in", "pspm_projected", "lambda_floor",
-                                                  "fault", "command_limited"};
+const char* const pil_cat_names[PIL_CAT_COUNT] = {
+    "near_r_in",       "pspm_projected", "lambda_floor",  "fault",
+    "command_limited", "vp_limited",     "vp_substepped", "vp_provisional"};
 
 int pil_is_near_rin(const qs_onboard_config_t* cfg, const qs_onboard_output_t* out) {
-  if (out->flags & QS_FLAG_VP_SUBSTEPPED) return 1;
   for (int j = 0; j < QS_MAX_OBSTACLES; j++) {
     const qs_obstacle_t* o = &cfg->obstacles[j];
     if (!(o->gain > 0)) continue;
@@ -188,4 +188,16 @@ int pil_is_near_rin(const qs_onboard_config_t* cfg, const qs_onboard_output_t* o
     if (d2 < lim * lim) return 1;
   }
   return 0;
+}
+
+void pil_count_onboard_step(const qs_onboard_config_t* cfg, const qs_onboard_t* s,
+                            const qs_onboard_output_t* out, uint32_t counts[PIL_CAT_COUNT]) {
+  if (pil_is_near_rin(cfg, out)) counts[PIL_CAT_NEAR_RIN]++;
+  if (out->flags & QS_FLAG_LAMBDA_FLOOR) counts[PIL_CAT_LAMBDA_FLOOR]++;
+  if (out->flags & QS_FLAG_FAULT) counts[PIL_CAT_FAULT]++;
+  if (out->flags & QS_FLAG_COMMAND_LIMITED) counts[PIL_CAT_COMMAND_LIMITED]++;
+  if ((out->flags & QS_FLAG_VP_STEP_LIMITED) && !(out->flags & QS_FLAG_VP_SUBSTEPPED))
+    counts[PIL_CAT_VP_LIMITED]++;
+  if (out->flags & QS_FLAG_VP_SUBSTEPPED) counts[PIL_CAT_VP_SUBSTEPPED]++;
+  if (s->vp_pending) counts[PIL_CAT_VP_PROVISIONAL]++;
 }

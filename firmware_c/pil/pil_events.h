@@ -116,21 +116,33 @@ void pil_onboard_cfg_from_words(const uint32_t w[PIL_ONBOARD_CFG_WORDS], qs_onbo
 void pil_master_cfg_to_words(const qs_master_config_t* cfg, uint32_t w[PIL_MASTER_CFG_WORDS]);
 void pil_master_cfg_from_words(const uint32_t w[PIL_MASTER_CFG_WORDS], qs_master_config_t* cfg);
 
-/* Categories the recorded stream must cover (counted by the recorder and again by the replay). */
+/* Categories the recorded stream must cover (counted by the recorder and again by the replay,
+   both with pil_count_onboard_step / PIL_CAT_PSPM_PROJECTED). */
 enum {
-  PIL_CAT_NEAR_RIN = 0,   /* onboard step with the VP within 5% of an obstacle's r_in (distance
-                             ||p - p_o|| - r_in < 0.05 r_in) or QS_FLAG_VP_SUBSTEPPED */
+  PIL_CAT_NEAR_RIN = 0,   /* onboard step with the VP within 5% of an obstacle's r_in
+                             (||p - p_o|| - r_in < 0.05 r_in) */
   PIL_CAT_PSPM_PROJECTED, /* master feedback with QS_FLAG_PSPM_PROJECTED */
   PIL_CAT_LAMBDA_FLOOR,   /* onboard step with QS_FLAG_LAMBDA_FLOOR */
   PIL_CAT_FAULT,          /* onboard step with a QS_FLAG_FAULT bit (safe command) */
   PIL_CAT_COMMAND_LIMITED, /* onboard step with QS_FLAG_COMMAND_LIMITED (||q|| above
                               command_norm_max, scaled to it) */
+  PIL_CAT_VP_LIMITED,     /* onboard step with QS_FLAG_VP_STEP_LIMITED and not split: item 5's
+                             limit, the path of the default configuration (vp_max_substeps = 1)
+                             near an obstacle */
+  PIL_CAT_VP_SUBSTEPPED,  /* onboard step with QS_FLAG_VP_SUBSTEPPED (opt-in sub-steps) */
+  PIL_CAT_VP_PROVISIONAL, /* onboard step that leaves a provisional move pending (item 5's
+                             rounding guard; the next step checks it) */
   PIL_CAT_COUNT
 };
 extern const char* const pil_cat_names[PIL_CAT_COUNT];
 
 /** Whether an onboard step output is in the near-r_in category for configuration cfg. */
 int pil_is_near_rin(const qs_onboard_config_t* cfg, const qs_onboard_output_t* out);
+
+/** Adds an onboard step to the onboard categories of counts (all but PIL_CAT_PSPM_PROJECTED):
+    cfg the configuration, s the state after the step, out its output. */
+void pil_count_onboard_step(const qs_onboard_config_t* cfg, const qs_onboard_t* s,
+                            const qs_onboard_output_t* out, uint32_t counts[PIL_CAT_COUNT]);
 
 /** Expected payload length of an event kind (-1: unknown kind). */
 int pil_event_words(uint32_t kind);

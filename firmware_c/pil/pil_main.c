@@ -144,10 +144,7 @@ static void ev_onboard_step(const uint32_t* p) {
   put_real(out.phi);
   put_word(out.flags);
   print_onboard_state();
-  if (pil_is_near_rin(&onboard_cfg, &out)) counts[PIL_CAT_NEAR_RIN]++;
-  if (out.flags & QS_FLAG_LAMBDA_FLOOR) counts[PIL_CAT_LAMBDA_FLOOR]++;
-  if (out.flags & QS_FLAG_FAULT) counts[PIL_CAT_FAULT]++;
-  if (out.flags & QS_FLAG_COMMAND_LIMITED) counts[PIL_CAT_COMMAND_LIMITED]++;
+  pil_count_onboard_step(&onboard_cfg, &onboard, &out, counts);
   if (has_nan(&out.lam, 1) || has_nan(out.w, 3) || has_nan(out.y, 3) || has_nan(out.v_e, 3) ||
       has_nan(out.p, 3) || has_nan(out.pdot, 3) || has_nan(&out.phi, 1))
     nan_outputs++;

@@ -245,10 +245,7 @@ static qs_status rec_onboard_step(const float x[3], const float xdot[3], const f
   }
   for (int i = 0; i < 9; i++) Rr[i] = R[i];
   qs_status st = qs_onboard_step(&onboard, xr, xdr, Rr, (qs_real)dt, out);
-  if (pil_is_near_rin(&onboard_cfg, out)) counts[PIL_CAT_NEAR_RIN]++;
-  if (out->flags & QS_FLAG_LAMBDA_FLOOR) counts[PIL_CAT_LAMBDA_FLOOR]++;
-  if (out->flags & QS_FLAG_FAULT) counts[PIL_CAT_FAULT]++;
-  if (out->flags & QS_FLAG_COMMAND_LIMITED) counts[PIL_CAT_COMMAND_LIMITED]++;
+  pil_count_onboard_step(&onboard_cfg, &onboard, out, counts);
   if (direct_calls_due && st == QS_OK) {
     /* the arguments from the state before the step, with the q_used of this step */
     qs_onboard_t after = onboard;
@@ -491,7 +488,7 @@ static void base_config(qs_onboard_config_t* c, qs_master_config_t* mc) {
   c->heading_ref_sin = 0.5f;
   c->orthonormality_tol = 1e-3f;
   c->vp_step_fraction = 0.25f;
-  c->vp_max_substeps = 8;
+  c->vp_max_substeps = 1; /* the flight default: the VP step near an obstacle limited */
   memset(mc, 0, sizeof *mc);
   for (int i = 0; i < 3; i++) {
     mc->B[i] = 1.0f;
@@ -515,6 +512,13 @@ static void set_obstacle(qs_onboard_config_t* c, int j, double x, double y, doub
 static const keyframe_t hand_approach[] = {
     {0.0, {0, 0, 0}},        {0.2, {0, 0, 0}},       {0.5, {0.12, 0, 0}},
     {2.6, {0.12, 0.01, 0}},  {2.9, {-0.06, 0, 0}},   {3.4, {0, -0.04, 0}},
+    {4.0, {0, 0, 0}},
+};
+/* as hand_approach, then along the soft obstacle towards the stiff one, so that the VP,
+   held back by the limit, still gets inside both influence regions */
+static const keyframe_t hand_approach_limited[] = {
+    {0.0, {0, 0, 0}},        {0.2, {0, 0, 0}},       {0.5, {0.12, 0, 0}},
+    {2.6, {0.12, 0.01, 0}},  {2.9, {0.02, 0.1, 0}},  {3.5, {0, 0.02, 0}},
     {4.0, {0, 0, 0}},
 };
 static const keyframe_t hand_gust[] = {
@@ -902,7 +906,7 @@ static void write_files(const char* dir, const char* scenario_list) {
 
 int main(int argc, char** argv) {
   const char* dir = argc > 1 ? argv[1] : ".";
-  static scenario_t sc[3];
+  static scenario_t sc[5];
   trace = getenv("QS_RECORD_TRACE") != NULL;
   const char* too_big = pil_gen_check_capacity();
   if (too_big) {
@@ -917,6 +921,7 @@ int main(int argc, char** argv) {
   sc[0].duration = 4.0;
   set_obstacle(&sc[0].cfg, 0, 1.6, 0.0, -1.0, 0.5, 1.5, 0.0005);
   sc[0].cfg.vp_step_fraction = 0.1f; /* sub-steps while the VP closes in on r_in */
+  sc[0].cfg.vp_max_substeps = 8;     /* opt-in sub-steps (below 200 Hz: docs/firmware.md) */
   set_obstacle(&sc[0].cfg, 1, 0.8, 1.3, -1.0, 0.4, 1.0, 1.0);
   sc[0].hand = hand_approach;
   sc[0].n_hand = (int)(sizeof hand_approach / sizeof hand_approach[0]);
@@ -962,9 +967,26 @@ int main(int argc, char** argv) {
   sc[2].faults = 1;
   sc[2].yaw_external = 1;
 
+  /* 4: the approach with the default vp_max_substeps = 1: item 5 limits the VP step near
+        r_in where scenario 1 splits it (the same vp_step_fraction). */
+  sc[3] = sc[0];
+  sc[3].name = "approach limited";
+  sc[3].cfg.vp_max_substeps = 1;
+  sc[3].hand = hand_approach_limited;
+  sc[3].n_hand = (int)(sizeof hand_approach_limited / sizeof hand_approach_limited[0]);
+
+  /* 5: the same with vp_step_fraction = 1 - 1e-5, which puts the whole influence region in
+        item 5's rounding band: every limited move is cut and provisional, checked by the next
+        step's evaluation. */
+  sc[4] = sc[3];
+  sc[4].name = "approach band";
+  sc[4].hand = hand_approach;
+  sc[4].n_hand = (int)(sizeof hand_approach / sizeof hand_approach[0]);
+  sc[4].cfg.vp_step_fraction = 0.99999f;
+
   record_refused_configs();
   char list[512] = "";
-  for (int i = 0; i < 3; i++) {
+  for (int i = 0; i < (int)(sizeof sc / sizeof sc[0]); i++) {
     run_scenario(&sc[i]);
     char item[128];
     snprintf(item, sizeof item, "%s%s (%.1f s)", i ? ", " : "", sc[i].name, sc[i].duration);
