@@ -19,7 +19,9 @@
  * default NaN 0x7fc00000); a NaN input is returned unchanged by every function here.
  *
  * All functions are pure, reentrant and interrupt-safe (no state, no errno).
- * Stack: a few words each (no arrays); `make -C firmware_c size` reports measured figures.
+ * Stack: none (register-only leaf functions: 0 B each on the Cortex-M4F, separately compiled,
+ * as `make -C firmware_c size` reports; linked with -flto they are inlined into their callers,
+ * whose figures include them).
  */
 #ifndef QS_MATH_F32_H
 #define QS_MATH_F32_H

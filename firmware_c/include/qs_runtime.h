@@ -29,7 +29,7 @@
  * qs_onboard_step 376 B (its own frame + qs_eval_vp + qs_vp_obstacle_support_f32_direct +
  * qs_sqrtf),
  * qs_onboard_init 272 B, qs_master_on_feedback 272 B (168 B of it inside qs_pspm_f32_direct),
- * qs_master_step 60 B, qs_onboard_on_command 32 B, the string functions <= 16 B.  The
+ * qs_master_step 60 B, qs_onboard_on_command 32 B, the string functions <= 24 B.  The
  * runtime calls the generated functions through their _direct entry points (one pointer per
  * argument: no pointer or work arrays); the obstacle sums, the VP evaluation and the step's
  * working copy of the state are not on the stack: they live in the caller-owned qs_onboard_t
@@ -390,7 +390,12 @@ qs_status qs_onboard_init(qs_onboard_t* s, const qs_onboard_config_t* cfg, const
  *  command (read from the mailbox, or kept as the reader's copy while the mailbox is busy,
  *  QS_FLAG_MAILBOX_BUSY) and does not fault (a fault's flags are the fault flag alone)
  *  reports QS_FLAG_COMMAND_LIMITED.
- *  NULL s or q: QS_ERR_NULL.
+ *  NULL s or q: QS_ERR_NULL.  A state init has not accepted (zeroed: init refused or not
+ *  run): QS_ERR_CONFIG, nothing stored or counted (as qs_onboard_step and
+ *  qs_onboard_set_period).  Sequence numbers only grow for the life of an init: a master
+ *  that restarts its numbering is refused (QS_ERR_STALE) until the onboard re-initialises,
+ *  so a writer whose link numbers per session passes its own increasing count of newest
+ *  commands across sessions (as `quadstep teleop onboard` does, docs/protocol.md).
  *  Concurrency: the single writer of the mailbox.  May run in an interrupt or another thread
  *  concurrently with qs_onboard_step; it is wait-free (no loop), writes only s->mailbox (and
  *  reads s->cfg, constant after init) and

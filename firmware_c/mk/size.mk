@@ -28,7 +28,8 @@ QS_SIZE_ELF := $(QS_SIZE_DIR)/size.elf
 QS_SIZE_SRCS = $(QS_FW_SRCS) tools/size_main.c pil/startup.c
 QS_FW_OBJS = $(call qs_obj,$(QS_ARM_OBJ),$(QS_FW_SRCS))
 QS_GEN_ENTRY_POINTS = $(basename $(notdir $(GEN_F32_SRCS)))
-QS_PUBLIC_FUNCS = $(shell $(PYTHON) tools/stack_report.py --list-public include/qs_runtime.h)
+QS_PUBLIC_FUNCS = $(shell $(PYTHON) tools/stack_report.py --list-public include/qs_runtime.h \
+                    include/qs_math_f32.h)
 qs_comma := ,
 
 $(QS_SIZE_ELF): $(call qs_obj,$(QS_ARM_OBJ),$(QS_SIZE_SRCS)) pil/mps2_an386.ld | $(QS_SIZE_DIR)/.dir
@@ -111,8 +112,8 @@ size: $(QS_SIZE_ELF) $(foreach side,$(QS_SIZE_SIDES),$(QS_SIZE_DIR)/size_$(side)
 	done; \
 	echo; \
 	QS_UPDATE_BUDGET=$(QS_UPDATE_BUDGET) $(PYTHON) tools/stack_report.py --objdir $(QS_ARM_OBJ) --objects "$(notdir $(QS_FW_OBJS))" \
-	  --header include/qs_runtime.h --generated "$(QS_GEN_ENTRY_POINTS)" --budget budget.json \
-	  --build "separate compilation: per object" --elf $(QS_SIZE_ELF) --objdump $(ARM_OBJDUMP) --nm $(ARM_NM) || rc=1; \
+	  --header include/qs_runtime.h --header include/qs_math_f32.h --generated "$(QS_GEN_ENTRY_POINTS)" \
+	  --budget budget.json --build "separate compilation: per object" --elf $(QS_SIZE_ELF) --objdump $(ARM_OBJDUMP) --nm $(ARM_NM) || rc=1; \
 	exit $$rc
 
 endif

@@ -488,7 +488,7 @@ QS_COLD static qs_status qs_onboard_start(qs_onboard_t* s, const qs_real x0[3],
   /* Three evaluations at p = x0 under q = 0, on s->qbar and s->qbar_dot (zero from init's
    * memset): at rest (grad phi), with qbar(0) (H xdot0), and the start state itself, which
    * the first step evaluates, so it must be evaluable.  A loop with one call site, not three
-   * calls written out: less flash (the separately compiled onboard image is at its goal). */
+   * calls written out: less flash (the onboard flight image's 8 KiB goal). */
   inv_m = QS_R(1) / c->m;
   for (k = 0;; ++k) {
     if (!qs_eval_vp(s, x0, s->qbar, s->qbar_dot, s->zero_terms.grad_phi, vp)) {
@@ -561,6 +561,9 @@ qs_status qs_onboard_on_command(qs_onboard_t* s, const qs_real q[3], uint64_t se
   uint32_t q_flags = 0u;
   if (s == NULL || q == NULL) {
     return QS_ERR_NULL;
+  }
+  if (!(s->cfg.m > QS_R(0))) { /* zeroed (init refused or not run); cfg is constant after */
+    return QS_ERR_CONFIG;
   }
   mb = &s->mailbox;
   norm2 = qs_dot3(q, q);

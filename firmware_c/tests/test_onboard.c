@@ -1417,7 +1417,8 @@ static void test_null_arguments(void)
 }
 
 /* A state whose init failed is zeroed: stepping it is refused (no hover thrust is known),
- * with an all-zero output flagged as an input fault, and the state stays zeroed. */
+ * with an all-zero output flagged as an input fault, and so is a packet for it; the state
+ * stays zeroed. */
 static void test_step_after_failed_init(void)
 {
   qs_onboard_config_t c = default_cfg();
@@ -1431,6 +1432,11 @@ static void test_step_after_failed_init(void)
   QS_CHECK(qs_onboard_step(&s, ZERO3, ZERO3, I3, QS_R(0.01), &out) == QS_ERR_CONFIG);
   QS_CHECK(output_finite(&out) && out.lam == 0 && out.flags == QS_FLAG_FAULT_INPUT);
   QS_CHECK(memcmp(&s, &zero, sizeof s) == 0);
+  { /* a packet before a successful init is refused, nothing stored or counted */
+    const qs_real q[3] = {QS_R(0.01), 0, 0};
+    QS_CHECK(qs_onboard_on_command(&s, q, 1u, 0) == QS_ERR_CONFIG);
+    QS_CHECK(memcmp(&s, &zero, sizeof s) == 0);
+  }
 }
 
 /* ---- limits ---------------------------------------------------------------------------------- */

@@ -2,7 +2,7 @@
 """Worst-case stack of the firmware's functions from GCC's -fstack-usage and call graph.
 
 Usage:
-  stack_report.py --list-public qs_runtime.h   (print the public function names)
+  stack_report.py --list-public qs_runtime.h [qs_math_f32.h ...]   (the public function names)
   stack_report.py --objdir DIR --objects A.o,B.o,... --header qs_runtime.h
                   --generated NAME,... [--elf IMAGE --objdump OBJDUMP --nm NM]
                   [--budget budget.json] [--budget-key KEY] [--build TITLE]
@@ -321,13 +321,20 @@ def public_functions(header: Path) -> list[str]:
 
 
 def main(argv: list[str]) -> int:
-    if len(argv) == 3 and argv[1] == "--list-public":  # used by mk/size.mk
-        print(" ".join(public_functions(Path(argv[2]))))
+    if len(argv) >= 3 and argv[1] == "--list-public":  # used by mk/size.mk
+        names = [n for h in argv[2:] for n in public_functions(Path(h))]
+        print(" ".join(dict.fromkeys(names)))
         return 0
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--objdir", required=True, type=Path)
     ap.add_argument("--objects", required=True, help="comma- or space-separated object names")
-    ap.add_argument("--header", type=Path, help="public API header (qs_runtime.h)")
+    ap.add_argument(
+        "--header",
+        type=Path,
+        action="append",
+        default=[],
+        help="public API header (qs_runtime.h, qs_math_f32.h; repeatable)",
+    )
     ap.add_argument("--generated", default="", help="generated entry points (qs_vp_f32, ...)")
     ap.add_argument("--budget", type=Path)
     ap.add_argument("--elf", type=Path, help="linked image, for library leaf functions")
@@ -367,8 +374,8 @@ def main(argv: list[str]) -> int:
                 leaf_errors[name] = str(e)
     visit = analyse(g, external, leaf, leaf_errors)
     wanted: list[tuple[str, str]] = []
-    if args.header:
-        wanted += [("runtime", n) for n in public_functions(args.header)]
+    for header in args.header:
+        wanted += [("runtime", n) for n in public_functions(header) if ("runtime", n) not in wanted]
     wanted += [("generated", n) for n in re.split(r"[,\s]+", args.generated) if n]
     if subset:
         known = {n for _kind, n in wanted}
