@@ -896,7 +896,8 @@ class Onboard:
     # ---- calls ------------------------------------------------------------------------
 
     def on_command(self, q: Sequence[float] | np.ndarray, seq: int, t: float) -> int:
-        """``qs_onboard_on_command``: returns ``QS_OK``, ``QS_ERR_STALE`` or ``QS_ERR_INPUT``.
+        """``qs_onboard_on_command``: returns ``QS_OK``, ``QS_ERR_STALE`` or ``QS_ERR_INPUT``
+        (``QS_ERR_CONFIG`` only for a state init refused, which this class never holds).
 
         Raises
         ------

@@ -135,7 +135,7 @@ def test_readme_flash_table_is_the_budget(phrase):
     assert row[4] == f"{BUDGET['flash_bytes'][image] + sum(newlib.values())} B", (row, image)
     goal = BUDGET["goals"]["flash_bytes"]
     if image not in BUDGET["goals"]["flight_images"]:  # as make size says: the texts are optional
-        verdict = f"{'within' if lto <= goal else 'over'} it, outside its scope: diagnostic texts"
+        verdict = f"{'within' if lto <= goal else 'over'} it, outside its scope: not a flight image"
     elif lto <= goal and BUDGET["flash_bytes"][image] <= goal:
         verdict = "met"
     elif lto <= goal:  # as the instruction table: the flight build's, saying so

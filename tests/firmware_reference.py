@@ -467,6 +467,8 @@ class OnboardReference:
     def on_command(self, q: Any, seq: int, t: float) -> int:
         """``qs_onboard_on_command``."""
         C, mb = self.C, self.mailbox
+        if self.init_status != C.QS_OK:  # zeroed: the C reads cfg.m = 0, stores nothing
+            return C.QS_ERR_CONFIG
         # SPEC (qs_runtime.h): the decisions are made in qs_real, as the C makes them:
         # n2 = (q0 q0 + q1 q1) + q2 q2; refused if not finite (a NaN or an infinity in q, or
         # q . q overflowing: ||q|| above ~1.8e19 in float); limited if n2 > bound * bound,

@@ -1616,6 +1616,12 @@ def test_set_period_keeps_results_and_checks_dt(fw, C, base_cfg):
     assert status != C.QS_OK
     assert fw.lib.qs_onboard_set_period(state, dt) == zeroed.set_period(dt) == C.QS_ERR_CONFIG
     assert fw.lib.qs_onboard_set_period(fw.ffi.NULL, dt) == C.QS_ERR_NULL
+    # a packet for the refused state is refused too, and leaves the zeroed state as it was
+    before = bytes(fw.ffi.buffer(state))
+    q_zeroed = fw.ffi.new("qs_real[3]", [0.01, 0.0, 0.0])
+    assert fw.lib.qs_onboard_on_command(state, q_zeroed, 1, 0.0) == C.QS_ERR_CONFIG
+    assert zeroed.on_command(np.array([0.01, 0.0, 0.0]), 1, 0.0) == C.QS_ERR_CONFIG
+    assert bytes(fw.ffi.buffer(state)) == before == bytes(len(before))
 
 
 def test_init_refuses_bad_initial_state(fw, C, base_cfg):

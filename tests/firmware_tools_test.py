@@ -123,6 +123,11 @@ def test_bench_goals_score_the_default_paths_and_report_opt_in_paths(tmp_path: P
     assert out.startswith("rc=1") and "BENCH FAIL (instructions_max_lto)" in out, out
     assert "FAIL: goals: qs_step:substepped: no goal entry and not an opt-in path" in out, out
     assert "FAIL: goals: qs_step:gone: in goals but not measured" in out, out
+    # and so does a call of the function without a path label (it would escape the goals)
+    del budget["goals"]["instructions"]["qs_step:gone"]
+    budget["goals"]["opt_in_paths"]["qs_step:substepped"] = "sub-steps"
+    out = _bench(tmp_path, {**runs, "qs_step": 1000}, budget, "instructions_max_lto")
+    assert "FAIL: goals: qs_step: 1 calls without a path label" in out, out
 
 
 def test_flash_goal_scores_the_flight_images_of_the_flight_build():
@@ -143,5 +148,7 @@ def test_flash_goal_scores_the_flight_images_of_the_flight_build():
     assert verdict("side_flight", 101, 100, budget) == (
         ": not met by separate compilation (goal: the flight build's)"
     )
-    assert verdict("side_lto", 101, 100, budget) == ": over it, outside its scope: diagnostic texts"
-    assert verdict("side", 50, 100, budget) == ": within it, outside its scope: diagnostic texts"
+    assert (
+        verdict("side_lto", 101, 100, budget) == ": over it, outside its scope: not a flight image"
+    )
+    assert verdict("side", 50, 100, budget) == ": within it, outside its scope: not a flight image"

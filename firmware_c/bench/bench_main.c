@@ -152,14 +152,14 @@ static int takes_rounding_guard(const qs_onboard_t* s, const qs_real p[3]) {
  * vp_max_substeps = max_substeps (1: the VP step is limited, never split; QS_VP_MAX_SUBSTEPS:
  * the synthetic worst case).  vp_step_fraction is step_fraction where that is > 0 (0.99999 puts
  * the whole influence region inside the band where every move takes item 5's rounding guard),
- * else the default 0.25.  The rest of the configuration is the stream's last accepted one; origin_x shifts the VP and the
+ * else the default 0.25; the heading is held (QS_HEADING_HOLD, the dearer law).  The rest of
+ * the configuration is the stream's last accepted one; origin_x shifts the VP and the
  * obstacles along x (far from the origin the rounding bound B grows with ulp(p)).  Labels:
  * name for the steps that were not split, name_substepped for those that were, name_guard
  * for those that took the rounding guard (and were not split), name_inner for those that
- * took it within 2B of r_in (moves checked for their clearance), name_refused (if not NULL)
- * for those that refused
- * the last step's provisional move: with name_refused, each step after a provisional move
- * runs with obstacle 0's gain at QS_REAL_MAX in the packed table, so that the evaluation at
+ * took it within 2B of r_in (moves checked for their clearance), name_refused (name_guard if
+ * NULL: every step has a path label) for those that refused the last step's provisional
+ * move: with name_refused, each step after a provisional move runs with obstacle 0's gain at QS_REAL_MAX in the packed table, so that the evaluation at
  * the move's end runs in full and overflows (not finite), and the gain is restored after it
  * (the refusing step does not evaluate the VP again: it reuses the evaluation at the move's
  * start). */
@@ -186,6 +186,7 @@ static void bench_overlapping(const qs_onboard_config_t* base, int n_active, int
   }
   c.vp_max_substeps = max_substeps;
   c.vp_step_fraction = (step_fraction > (qs_real)0) ? step_fraction : (qs_real)0.25;
+  c.heading_mode = QS_HEADING_HOLD; /* the dearer heading law, whatever the stream's last */
   if (qs_onboard_init(&s, &c, P, zero, R) != QS_OK) {
     fputs("error: an overlapping-obstacle bench configuration was refused\n", stdout);
     return;
@@ -204,7 +205,8 @@ static void bench_overlapping(const qs_onboard_config_t* base, int n_active, int
     s.obstacle_table[5] = gain;
     sink = st;
     label("qs_onboard_step", (out.flags & QS_FLAG_FAULT)              ? ":fault"
-                             : (out.flags & QS_FLAG_VP_MOVE_REFUSED)  ? name_refused
+                             : (out.flags & QS_FLAG_VP_MOVE_REFUSED)
+                                 ? (name_refused ? name_refused : name_guard)
                              : (out.flags & QS_FLAG_VP_SUBSTEPPED)    ? name_substepped
                              : (guard == 2)                           ? name_inner
                              : guard                                  ? name_guard

@@ -29,7 +29,9 @@
  * QS_RECORD_TRACE=1 in the environment prints a trace line per 5 control periods (stderr).
  *
  * The scenarios are chosen so that the stream covers: the VP near an obstacle's r_in
- * (a soft obstacle the operator pushes against), the PSPM constraint active, the thrust at
+ * (a soft obstacle the operator pushes against: with opt-in sub-steps, with item 5's limit
+ * of the default vp_max_substeps = 1, and with vp_step_fraction = 1 - 1e-5, where every
+ * move is a provisional move of the rounding guard), the PSPM constraint active, the thrust at
  * its floor (an updraft gust, then a fast descent), faults (NaN and non-orthonormal
  * measurements, a non-positive dt, non-finite packets), link timeout and stale packets,
  * and configurations the runtime must refuse.  The counts of each category are printed

@@ -151,6 +151,10 @@ def main(argv: list[str]) -> int:
     for key in [*goals, *opt_in]:
         if key not in measured:  # a goal that scores nothing any more
             unscoped.append(f"{key}: in goals but not measured")
+    for f, calls in by_func.items():  # a call without a path label escapes the paths' goals
+        labelled = sum(len(v) for lab, v in by_label.items() if lab.startswith(f + ":"))
+        if any(g.startswith(f + ":") for g in [*goals, *opt_in]) and labelled != len(calls):
+            unscoped.append(f"{f}: {len(calls) - labelled} calls without a path label")
     if update:
         budget[budget_key] = measured
         budget_path.write_text(json.dumps(budget, indent=2) + "\n")

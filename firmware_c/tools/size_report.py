@@ -48,10 +48,11 @@ def image_verdict(name: str, flash_bytes: int, goal: int, budget: dict) -> str:
     """The goal's verdict on image ``name``: the goal scores the flight images ("goals" /
     "flight_images": the public functions a flight loop calls) of the flight build (images
     named ``*_lto``, linked with -flto); separate compilation is measured against it, saying
-    so, and the images with the optional diagnostic texts are reported outside its scope."""
+    so, and the other images (those with the optional diagnostic texts) are reported outside
+    its scope."""
     within = flash_bytes <= goal
     if name.removesuffix("_lto") not in budget.get("goals", {}).get("flight_images", []):
-        return f": {'within' if within else 'over'} it, outside its scope: diagnostic texts"
+        return f": {'within' if within else 'over'} it, outside its scope: not a flight image"
     if within:
         return ": met"
     if name.endswith("_lto"):
@@ -274,6 +275,11 @@ def main(argv: list[str]) -> int:
         budget.setdefault("ram_bytes", {})["firmware"] = ram(total)
         args.budget.write_text(json.dumps(budget, indent=2) + "\n")
         print(f"size: {args.budget}: flash_bytes / ram_bytes set to the measured figures")
+    for name in budget.get("goals", {}).get("flight_images", []):  # the goal must score them
+        for image in (name, name + "_lto"):
+            if image not in budget.get("flash_bytes", {}):
+                print(f"size: FAIL: flight image {image!r} (goals / flight_images) has no budget")
+                ok = False
     fb = budget.get("flash_bytes", {}).get("firmware")
     rb = budget.get("ram_bytes", {}).get("firmware")
     goal = budget.get("goals", {}).get("flash_bytes")
