@@ -298,24 +298,15 @@ _VP_OBSTACLE_OUT = (
     Arg("hess_sum", 3, 3, "1/s", "(13)", "hess_sum + the Hessian of phi_o"),
     _RATE_RADIAL,
 )
-# The same outputs where the obstacle is in its support (no inactive or inside values).
-_VP_OBSTACLE_SUPPORT_OUT = tuple(
-    dataclasses.replace(out, doc=doc)
-    for out, doc in zip(
-        _VP_OBSTACLE_OUT,
-        (
-            "phi_sum + phi_o",
-            "grad_phi_sum + grad phi_o",
-            "hess_sum + the Hessian of phi_o (lower triangle, as hess_sum)",
-            "n = (p - p_o)/d (3), k_nn, k of dH/dt",
-        ),
-        strict=True,
-    )
-)
+# The same outputs where the obstacle is in its support (no inactive or inside values), the
+# Hessian sum packed as its input.
 _VP_OBSTACLE_SUPPORT_OUT = (
-    *_VP_OBSTACLE_SUPPORT_OUT[0:2],
-    dataclasses.replace(_VP_OBSTACLE_SUPPORT_OUT[2], rows=len(HESS_PACKED_INDEX), cols=1),
-    _VP_OBSTACLE_SUPPORT_OUT[3],
+    dataclasses.replace(_VP_OBSTACLE_OUT[0], doc="phi_sum + phi_o"),
+    dataclasses.replace(_VP_OBSTACLE_OUT[1], doc="grad_phi_sum + grad phi_o"),
+    dataclasses.replace(
+        _HESS_SUM_PACKED, doc="hess_sum + the Hessian of phi_o (lower triangle, as hess_sum)"
+    ),
+    dataclasses.replace(_VP_OBSTACLE_OUT[3], doc="n = (p - p_o)/d (3), k_nn, k of dH/dt"),
 )
 _VP_PDOT = Arg("pdot", 3, 1, "m/s", "(14)", "VP velocity (qs_vp_velocity)")
 _HESS_DOT_PDOT_SUM = Arg(
@@ -345,13 +336,10 @@ _VP_DERIVATIVES_IN = (
     _VP_QBAR_DDOT,
     _VP_ETA,
     _VP_SUMMED_GRAD,
-    Arg(
-        "hess",
-        len(HESS_PACKED_INDEX),
-        1,
-        "1/s",
-        "(13)",
-        "sum over obstacles of the Hessians, symmetric: its lower triangle H00, H10, H20, "
+    dataclasses.replace(
+        _HESS_SUM_PACKED,
+        name="hess",
+        doc="sum over obstacles of the Hessians, symmetric: its lower triangle H00, H10, H20, "
         "H11, H21, H22",
     ),
     Arg("hess_dot_pdot", 3, 1, "m/s^3", "(14)", "sum over obstacles of (dH/dt) pdot"),

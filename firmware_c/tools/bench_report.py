@@ -117,6 +117,8 @@ def main(argv: list[str]) -> int:
     over_goal: list[str] = []
     outside: list[str] = []
     unscoped: list[str] = []  # the goals' scope broken: a path in neither list, a stale goal
+    # functions whose paths are scored: each measured path must be in goals or opt_in
+    scored_funcs = {key.split(":")[0] for key in [*goals, *opt_in] if ":" in key}
     for f in funcs:
         rows = [(f, by_func[f])]
         subs = sorted(lab for lab in by_label if lab.startswith(f + ":"))
@@ -143,7 +145,7 @@ def main(argv: list[str]) -> int:
                 over_goal.append(f"{name}: max {mx} > goal {goal}")
             if name in opt_in:
                 outside.append(f"{name}: max {mx} ({opt_in[name]})")
-            elif goal is None and ":" in name and any(g.startswith(f + ":") for g in goals):
+            elif goal is None and ":" in name and f in scored_funcs:
                 unscoped.append(f"{name}: no goal entry and not an opt-in path")
     for key in limits:
         if key not in measured and not update:  # a budget that checks nothing any more
@@ -151,9 +153,10 @@ def main(argv: list[str]) -> int:
     for key in [*goals, *opt_in]:
         if key not in measured:  # a goal that scores nothing any more
             unscoped.append(f"{key}: in goals but not measured")
-    for f, calls in by_func.items():  # a call without a path label escapes the paths' goals
+    for f in scored_funcs & set(by_func):  # a call without a path label escapes the goals
+        calls = by_func[f]
         labelled = sum(len(v) for lab, v in by_label.items() if lab.startswith(f + ":"))
-        if any(g.startswith(f + ":") for g in [*goals, *opt_in]) and labelled != len(calls):
+        if labelled != len(calls):
             unscoped.append(f"{f}: {len(calls) - labelled} calls without a path label")
     if update:
         budget[budget_key] = measured
